@@ -15,7 +15,7 @@ log() { printf '[setup] %s\n' "$*"; }
 
 # --- Debian packages ---------------------------------------------------------------
 DEB_PKGS="libopenmpi-dev openmpi-bin libopenblas-dev liblapack-dev gfortran libmumps-dev \
-libscalapack-openmpi-dev libptscotch-dev libmetis-dev libhdf5-openmpi-dev pkg-config make"
+libscalapack-openmpi-dev libptscotch-dev libmetis-dev libhdf5-openmpi-dev pkg-config make patchelf"
 missing=""
 for p in $DEB_PKGS; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "ok installed" || missing="$missing $p"
@@ -36,7 +36,13 @@ export PETSC_CONFIGURE_OPTIONS="--with-cuda=0 --with-x=0 --with-fortran-bindings
 --with-metis-include=/usr/include --with-metis-lib=-lmetis"
 HASH=$(printf '%s|%s|%s' "$PETSC_VERSION" "$PETSC_CONFIGURE_OPTIONS" "$(python3 -c 'import sys;print(sys.version_info[:2])')" | sha256sum | cut -c1-16)
 WHEELS="$ROOT/.wheels/$HASH"
+# A second, machine-wide copy lets a fresh clone on the same machine (CI) skip the build.
+SHARED="${CELLMIG_WHEEL_CACHE:-$HOME/.cache/cellmig/wheels}/$HASH"
 mkdir -p "$WHEELS"
+if ! ls "$WHEELS"/petsc4py-*.whl >/dev/null 2>&1 && ls "$SHARED"/petsc4py-*.whl >/dev/null 2>&1; then
+  log "reusing PETSc wheels from $SHARED"
+  cp "$SHARED"/*.whl "$WHEELS"/
+fi
 
 PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
@@ -57,6 +63,7 @@ if ! ls "$WHEELS"/petsc4py-"$PETSC_VERSION"-*.whl >/dev/null 2>&1; then
   $VPIP wheel --no-deps --no-build-isolation -w "$WHEELS" "petsc4py==$PETSC_VERSION"
 fi
 $VPIP install -q --no-deps "$WHEELS"/petsc4py-"$PETSC_VERSION"-*.whl
+mkdir -p "$SHARED" && cp -n "$WHEELS"/*.whl "$SHARED"/ 2>/dev/null || true
 
 # --- cellmig and the rest ----------------------------------------------------------
 log "installing cellmig and its dependencies"

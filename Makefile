@@ -1,0 +1,33 @@
+# cellmig: the two commands of the README.
+#   make demo   set up (once), then run the default scene into runs/demo
+#   make test   set up (once), then the test suite: serially, then its MPI cases on 2 ranks
+VENV      := .venv
+PY        := $(VENV)/bin/python
+MPIEXEC   := OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMPI_MCA_rmaps_base_oversubscribe=1 mpiexec
+PYTEST    := $(PY) -m pytest -p no:cacheprovider
+
+.PHONY: setup demo test test-serial test-mpi bench bench-quick clean
+
+setup:
+	bash scripts/setup.sh
+
+demo: setup
+	$(VENV)/bin/cellmig run -o runs/demo
+
+test: setup
+	$(MAKE) test-serial test-mpi
+
+test-serial:
+	$(PYTEST) -q tests
+
+test-mpi:
+	$(MPIEXEC) -n 2 $(PY) -m mpi4py -m pytest -p no:cacheprovider -q -m mpi tests
+
+bench: setup
+	$(PY) benchmarks/run.py
+
+bench-quick: setup
+	$(PY) benchmarks/run.py --quick
+
+clean:
+	rm -rf runs .pytest_cache

@@ -1,0 +1,206 @@
+"""Fields on a mesh: one PetscSection with one PETSc field per unknown, and Dirichlet
+conditions removed from the global system.
+
+A field is a name, a number of components and a Lagrange degree. The section is laid out
+by PETSc (DMPlex createSection), so `-pc_type fieldsplit` splits by field name. Dirichlet
+conditions are section constraints: constrained dofs live in local vectors only, and the
+layout keeps the list of them with their node coordinates so that their values (and
+rates) can be written into every local vector at time t.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+from petsc4py import PETSc
+
+from .elements import LagrangeElement
+from .mesh import Mesh
+
+
+@dataclass(frozen=True)
+class Field:
+    name: str
+    ncomp: int = 1
+    degree: int = 1
+
+    def __post_init__(self):
+        if self.degree not in (1, 2):
+            raise ValueError(f"field {self.name!r}: Lagrange degree {self.degree} (P1 and P2 exist)")
+
+
+BCValue = Callable[[np.ndarray, float], np.ndarray]  # (coords (n, dim), t) -> (n,) or (n, ncomp)
+
+
+@dataclass
+class DirichletBC:
+    """u_field[components] = value(x, t) on a named region.
+
+    value: a number, or a callable of node coordinates (n, dim) and t returning (n,) for one
+    component or (n, len(components)). rate: d value/dt with the same signature; if omitted
+    it is taken by a central difference of `value` (exact for constants and for linear t).
+    """
+    field: str
+    region: str
+    value: float | BCValue = 0.0
+    components: Sequence[int] | None = None
+    rate: float | BCValue | None = None
+
+    def _call(self, fn, x, t, ncomp):
+        if callable(fn):
+            v = np.asarray(fn(x, t), dtype=float)
+        else:
+            v = np.full(len(x), float(fn))
+        v = v.reshape(len(x), -1)
+        return np.broadcast_to(v, (len(x), ncomp))
+
+    def values(self, x, t, ncomp):
+        return self._call(self.value, x, t, ncomp)
+
+    def rates(self, x, t, ncomp):
+        if self.rate is not None:
+            return self._call(self.rate, x, t, ncomp)
+        if not callable(self.value):
+            return np.zeros((len(x), ncomp))
+        eps = 1e-6 * max(1.0, abs(t))
+        return (self.values(x, t + eps, ncomp) - self.values(x, t - eps, ncomp)) / (2 * eps)
+
+
+class FieldLayout:
+    """Section, local/global maps and cell → local-dof tables for a list of fields."""
+
+    def __init__(self, mesh: Mesh, fields: Sequence[Field], bcs: Sequence[DirichletBC] = ()):
+        self.mesh = mesh
+        self.fields = list(fields)
+        self.index = {f.name: i for i, f in enumerate(self.fields)}
+        if len(self.index) != len(self.fields):
+            raise ValueError("field names must be unique")
+        self.elements = {f.name: LagrangeElement(mesh.dim, f.degree) for f in self.fields}
+        self.bcs = list(bcs)
+        for bc in self.bcs:
+            if bc.field not in self.index:
+                raise KeyError(f"boundary condition on unknown field {bc.field!r}")
+        dm = mesh.dm
+        dim = mesh.dim
+        nf = len(self.fields)
+        numComp = [f.ncomp for f in self.fields]
+        numDof = [0] * (nf * (dim + 1))
+        for i, f in enumerate(self.fields):
+            numDof[i * (dim + 1) + 0] = f.ncomp
+            if f.degree == 2:
+                numDof[i * (dim + 1) + 1] = f.ncomp
+        bcField, bcComps, bcPoints = self._constraint_sets()
+        dm.setNumFields(nf)
+        sec = dm.createSection(numComp, numDof, bcField=bcField or None,
+                               bcComps=bcComps or None, bcPoints=bcPoints or None)
+        for i, f in enumerate(self.fields):
+            sec.setFieldName(i, f.name)
+            if f.ncomp > 1:
+                for k in range(f.ncomp):
+                    sec.setComponentName(i, k, "xyz"[k] if f.ncomp <= 3 else str(k))
+        dm.setLocalSection(sec)
+        self.section = sec
+        self.global_section = dm.getGlobalSection()
+        self.lgmap = dm.getLGMap()
+        self.nlocal = sec.getStorageSize()
+        self.nowned = self.global_section.getConstrainedStorageSize()
+        self.nglobal = mesh.comm.allreduce(self.nowned)
+        self._build_cell_dofs()
+        self._build_bc_tables()
+
+    # -- constraints -------------------------------------------------------------------
+    def _carrier_points(self, f: Field, pts: np.ndarray) -> np.ndarray:
+        m = self.mesh
+        keep = (pts >= m.vStart) & (pts < m.vEnd)
+        if f.degree == 2:
+            keep |= (pts >= m.eStart) & (pts < m.eEnd)
+        return pts[keep]
+
+    def _constraint_sets(self):
+        """Group constrained points by (field, set of constrained components)."""
+        bcField, bcComps, bcPoints = [], [], []
+        for i, f in enumerate(self.fields):
+            masks: dict[int, int] = {}
+            for bc in self.bcs:
+                if bc.field != f.name:
+                    continue
+                comps = range(f.ncomp) if bc.components is None else bc.components
+                bits = sum(1 << int(k) for k in comps)
+                for p in self._carrier_points(f, self.mesh.region_points(bc.region)):
+                    masks[int(p)] = masks.get(int(p), 0) | bits
+            bymask: dict[int, list[int]] = {}
+            for p, bits in masks.items():
+                bymask.setdefault(bits, []).append(p)
+            # The same number of entries on every rank keeps createSection collective-safe.
+            allmasks = sorted(set().union(*self.mesh.comm.allgather(set(bymask))))
+            for bits in allmasks:
+                comps = [k for k in range(f.ncomp) if bits >> k & 1]
+                bcField.append(i)
+                bcComps.append(PETSc.IS().createGeneral(np.array(comps, dtype=PETSc.IntType), comm=PETSc.COMM_SELF))
+                pts = np.array(sorted(bymask.get(bits, [])), dtype=PETSc.IntType)
+                bcPoints.append(PETSc.IS().createGeneral(pts, comm=PETSc.COMM_SELF))
+        return bcField, bcComps, bcPoints
+
+    # -- dof tables ----------------------------------------------------------------------
+    def point_offsets(self, field: str, points: np.ndarray) -> np.ndarray:
+        i = self.index[field]
+        sec = self.section
+        return np.fromiter((sec.getFieldOffset(int(p), i) for p in points), dtype=np.int64, count=len(points))
+
+    def _build_cell_dofs(self):
+        m = self.mesh
+        self.cell_dofs = {}
+        self.node_points = {}
+        for f in self.fields:
+            pts = m.cell_vertices if f.degree == 1 else np.hstack([m.cell_vertices, m.cell_edges])
+            self.node_points[f.name] = pts
+            uniq, inv = np.unique(pts, return_inverse=True)
+            off = self.point_offsets(f.name, uniq)[inv.reshape(pts.shape)]      # (nc, nb)
+            dofs = off[:, :, None] + np.arange(f.ncomp)[None, None, :]         # (nc, nb, ncomp)
+            self.cell_dofs[f.name] = dofs.reshape(len(pts), -1).astype(PETSc.IntType)
+
+    def point_coords(self, points: np.ndarray) -> np.ndarray:
+        """Coordinates of vertex points and of edge midpoints (1D: the cell midpoint)."""
+        m = self.mesh
+        out = np.empty((len(points), m.dim))
+        isv = (points >= m.vStart) & (points < m.vEnd)
+        out[isv] = m.vertex_coords[points[isv] - m.vStart]
+        if (~isv).any():
+            if m.dim == 1:
+                cone = np.array([m.dm.getCone(int(p)) for p in points[~isv]])
+            else:
+                cone = np.array([m.dm.getCone(int(p)) for p in points[~isv]])
+            out[~isv] = m.vertex_coords[cone - m.vStart].mean(axis=1)
+        return out
+
+    def _build_bc_tables(self):
+        """For each BC: the local dof indices it sets, their node coordinates and comps."""
+        self.bc_tables = []
+        for bc in self.bcs:
+            f = self.fields[self.index[bc.field]]
+            pts = np.unique(self._carrier_points(f, self.mesh.region_points(bc.region)))
+            comps = np.arange(f.ncomp) if bc.components is None else np.asarray(bc.components, int)
+            off = self.point_offsets(f.name, pts)
+            idx = (off[:, None] + comps[None, :]).astype(np.int64)
+            self.bc_tables.append((bc, idx, self.point_coords(pts), comps))
+
+    def insert_bc(self, local: np.ndarray, t: float, rates: bool = False) -> None:
+        """Write Dirichlet values (or their time rates) into a local array, in place."""
+        for bc, idx, x, comps in self.bc_tables:
+            if len(idx) == 0:
+                continue
+            v = bc.rates(x, t, len(comps)) if rates else bc.values(x, t, len(comps))
+            local[idx] = v
+
+    def field_slices_of_local(self, field: str):
+        """Local dof indices of a field (all its nodes, any order) and their coordinates."""
+        i = self.index[field]
+        f = self.fields[i]
+        m = self.mesh
+        pts = np.arange(m.vStart, m.vEnd)
+        if f.degree == 2:
+            pts = np.concatenate([pts, np.arange(m.eStart, m.eEnd) if m.dim > 1 else np.arange(m.cStart, m.cEnd)])
+        off = self.point_offsets(f.name, pts)
+        idx = off[:, None] + np.arange(f.ncomp)[None, :]
+        return idx, self.point_coords(pts), pts

@@ -1,0 +1,157 @@
+"""A discrete problem: layout + assembler + the thin PETSc callbacks (dolfinx style).
+
+The callbacks only move data: gather the global vector into a ghosted local array, write
+the Dirichlet values (PETSc's globalToLocal never writes constrained entries), call the
+assembler, and scatter back with ADD. A term that meets an inadmissible state (an element
+turned inside out, say) raises `DomainError`; the residual is then filled with NaN, which
+SNES reports as a failed solve and TS answers by cutting the step.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+from petsc4py import PETSc
+
+from .assembler import Assembler
+from .fields import FieldLayout
+from .terms import Term
+
+
+class DomainError(ArithmeticError):
+    """A state outside the domain of a term (e.g. det F ≤ 0)."""
+
+
+def has_external_package(name: str) -> bool:
+    try:
+        return bool(PETSc.Sys.hasExternalPackage(name))
+    except AttributeError:  # very old petsc4py
+        return False
+
+
+def default_solver_options(comm_size: int) -> dict[str, str]:
+    """A direct solve: PETSc's LU in serial, MUMPS in parallel where it exists."""
+    opts = {"ksp_type": "preonly", "pc_type": "lu"}
+    if comm_size > 1:
+        if has_external_package("mumps"):
+            opts["pc_factor_mat_solver_type"] = "mumps"
+        else:  # a petsc4py built without MUMPS: an iterative fallback that always exists
+            opts = {"ksp_type": "gmres", "pc_type": "bjacobi", "sub_pc_type": "lu",
+                    "ksp_rtol": "1e-12", "ksp_max_it": "2000"}
+    return opts
+
+
+def set_options(prefix: str, options: dict) -> None:
+    db = PETSc.Options()
+    for k, v in options.items():
+        key = prefix + k.lstrip("-")
+        if v is None or v is True:
+            db.setValue(key, "")
+        elif v is False:
+            db.setValue(key, "false")
+        else:
+            db.setValue(key, str(v))
+
+
+class Problem:
+    """F(t, U, U̇) = 0 on a field layout, for TS (transient) or SNES (steady)."""
+
+    _counter = 0
+
+    def __init__(self, layout: FieldLayout, terms: Sequence[Term], quadrature_degree: int | None = None,
+                 options_prefix: str | None = None):
+        self.layout = layout
+        self.mesh = layout.mesh
+        self.dm = layout.mesh.dm
+        self.assembler = Assembler(layout, terms, quadrature_degree)
+        self.J = self.assembler.create_matrix()
+        self._Ul = self.dm.createLocalVec()
+        self._Udl = self.dm.createLocalVec()
+        self._Fl = self.dm.createLocalVec()
+        Problem._counter += 1
+        self.prefix = options_prefix or f"cellmig{Problem._counter}_"
+        self.stats = {"residuals": 0, "jacobians": 0}
+
+    # -- local views ---------------------------------------------------------------------
+    def to_local(self, X: PETSc.Vec, t: float, Xdot: PETSc.Vec | None = None):
+        self.dm.globalToLocal(X, self._Ul, addv=PETSc.InsertMode.INSERT)
+        U = self._Ul.getArray()
+        self.layout.insert_bc(U, t)
+        Ud = None
+        if Xdot is not None:
+            self.dm.globalToLocal(Xdot, self._Udl, addv=PETSc.InsertMode.INSERT)
+            Ud = self._Udl.getArray()
+            self.layout.insert_bc(Ud, t, rates=True)
+        return U, Ud
+
+    def local_solution(self, X: PETSc.Vec, t: float) -> np.ndarray:
+        return self.to_local(X, t)[0].copy()
+
+    def create_global(self) -> PETSc.Vec:
+        X = self.dm.createGlobalVec()
+        X.set(0.0)
+        return X
+
+    # -- callbacks -----------------------------------------------------------------------
+    def _residual_into(self, t, X, Xdot, F):
+        U, Ud = self.to_local(X, t, Xdot)
+        try:
+            R = self.assembler.residual(t, U, Ud)
+            bad = not np.isfinite(R).all()
+        except DomainError:
+            bad = True
+        if bad:
+            F.set(np.nan)   # SNES sees a NaN norm on every rank: a failed solve, the step is cut
+            return
+        self._Fl.getArray()[:] = R
+        F.set(0.0)
+        self.dm.localToGlobal(self._Fl, F, addv=PETSc.InsertMode.ADD)
+        self.stats["residuals"] += 1
+
+    def _jacobian_into(self, t, X, Xdot, shift, A):
+        U, Ud = self.to_local(X, t, Xdot)
+        try:
+            v = self.assembler.jacobian_values(t, U, Ud, shift)
+        except DomainError:
+            v = np.zeros(len(self.assembler.coo_rows))
+        A.setValuesCOO(v, addv=PETSc.InsertMode.INSERT_VALUES)
+        A.assemble()
+        self.stats["jacobians"] += 1
+
+    def ifunction(self, ts, t, X, Xdot, F):
+        self.assembler.dt = ts.getTimeStep()
+        self._residual_into(t, X, Xdot, F)
+
+    def ijacobian(self, ts, t, X, Xdot, shift, A, P):
+        self._jacobian_into(t, X, Xdot, shift, P)
+        if A.handle != P.handle:
+            A.assemble()
+
+    # -- steady solve --------------------------------------------------------------------
+    def solve_steady(self, X: PETSc.Vec | None = None, t: float = 0.0, options: dict | None = None) -> PETSc.Vec:
+        """Newton on F(t, U, 0) = 0. Returns the global solution (converged or raises)."""
+        X = X if X is not None else self.create_global()
+        snes = PETSc.SNES().create(comm=self.dm.getComm())
+        snes.setDM(self.dm)
+        snes.setOptionsPrefix(self.prefix + "steady_")
+        opts = {"snes_rtol": 1e-12, "snes_atol": 1e-12, "snes_linesearch_type": "bt", "snes_max_it": 50,
+                "snes_error_if_not_converged": True}
+        opts.update(default_solver_options(self.mesh.comm.Get_size()))
+        opts.update(options or {})
+        set_options(self.prefix + "steady_", opts)
+        F = X.duplicate()
+        zero = X.duplicate()
+        zero.set(0.0)
+        snes.setFunction(lambda s, Xv, Fv: self._residual_into(t, Xv, zero, Fv), F)
+        snes.setJacobian(lambda s, Xv, A, P: self._jacobian_into(t, Xv, zero, 0.0, P), self.J, self.J)
+        snes.setFromOptions()
+        snes.solve(None, X)
+        self.last_newton_its = snes.getIterationNumber()
+        snes.destroy()
+        F.destroy()
+        zero.destroy()
+        return X
+
+    def destroy(self):
+        for obj in (self.J, self._Ul, self._Udl, self._Fl):
+            obj.destroy()

@@ -1,0 +1,96 @@
+"""Pointwise terms: the physics interface of the assembler (PetscDS-style, in numpy).
+
+A term sees, vectorised over (cells, quadrature points), the values, reference gradients
+and time rates of every field, the reference coordinates X and the time t (a `QuadState`),
+and returns a `Contribution`:
+
+    f0[test]  (nc, nq, nk)          coefficient of the test function's value
+    f1[test]  (nc, nq, nk, d)       coefficient of the test function's gradient
+    g[(test, trial)]  = {"g0": (nc,nq,nk,nl),     ∂f0/∂u
+                         "g1": (nc,nq,nk,nl,d),   ∂f0/∂∇u
+                         "g2": (nc,nq,nk,d,nl),   ∂f1/∂u
+                         "g3": (nc,nq,nk,d,nl,d)} ∂f1/∂∇u
+    gt[(test, trial)] = the same blocks for derivatives with respect to the trial's rate u̇
+
+so that the residual is Σ ∫ f0·v + f1:∇v and the Jacobian is ∂F/∂U + shift ∂F/∂U̇.
+Because everything is pointwise, `cellmig.core.termcheck` can verify every g-block of
+every term against finite differences of its f's.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+BLOCKS = ("g0", "g1", "g2", "g3")
+
+
+@dataclass
+class QuadState:
+    """Everything a term may read at the quadrature points of a batch of cells."""
+    t: float
+    X: np.ndarray                       # (nc, nq, dim) reference coordinates
+    values: dict[str, np.ndarray]       # (nc, nq, nk)
+    grads: dict[str, np.ndarray]        # (nc, nq, nk, dim) gradient w.r.t. X
+    rates: dict[str, np.ndarray]        # (nc, nq, nk)
+    dt: float = 0.0                     # the step being taken (0 outside time stepping)
+    history: dict[str, np.ndarray] = field(default_factory=dict)  # committed internal variables
+
+    @property
+    def dim(self) -> int:
+        return self.X.shape[-1]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.X.shape[:2]
+
+
+@dataclass
+class Contribution:
+    f0: dict[str, np.ndarray] = field(default_factory=dict)
+    f1: dict[str, np.ndarray] = field(default_factory=dict)
+    g: dict[tuple[str, str], dict[str, np.ndarray]] = field(default_factory=dict)
+    gt: dict[tuple[str, str], dict[str, np.ndarray]] = field(default_factory=dict)
+    state: dict[str, np.ndarray] = field(default_factory=dict)   # trial internal variables
+
+    def add(self, kind: str, name: str, arr: np.ndarray) -> None:
+        store = getattr(self, kind)
+        store[name] = store[name] + arr if name in store else arr
+
+    def add_g(self, test: str, trial: str, block: str, arr: np.ndarray, rate: bool = False) -> None:
+        store = (self.gt if rate else self.g).setdefault((test, trial), {})
+        store[block] = store[block] + arr if block in store else arr
+
+    def merge(self, other: "Contribution") -> None:
+        for kind in ("f0", "f1"):
+            for k, v in getattr(other, kind).items():
+                self.add(kind, k, v)
+        for rate, src in ((False, other.g), (True, other.gt)):
+            for (a, b), blocks in src.items():
+                for blk, v in blocks.items():
+                    self.add_g(a, b, blk, v, rate=rate)
+        self.state.update(other.state)
+
+
+class Term:
+    """Base class of a pointwise term. Subclasses set `tests`/`trials` and `evaluate`."""
+
+    #: fields whose test functions this term contributes to
+    tests: tuple[str, ...] = ()
+    #: fields whose values/gradients/rates it reads (its Jacobian's columns)
+    trials: tuple[str, ...] = ()
+    #: name -> shape per quadrature point of internal variables (e.g. viscous strains)
+    internal_variables: dict[str, tuple[int, ...]] = {}
+
+    def couplings(self) -> set[tuple[str, str]]:
+        return {(a, b) for a in self.tests for b in self.trials}
+
+    def evaluate(self, s: QuadState, jacobian: bool) -> Contribution:  # pragma: no cover
+        raise NotImplementedError
+
+    def initial_state(self, shape: tuple[int, int]) -> dict[str, np.ndarray]:
+        return {k: np.zeros(shape + tuple(v)) for k, v in self.internal_variables.items()}
+
+    def describe(self) -> dict[str, Any]:
+        return {"term": type(self).__name__, "tests": self.tests, "trials": self.trials}

@@ -1,0 +1,143 @@
+"""Time integration on PETSc TS → SNES → KSP/PC.
+
+Methods: backward Euler (the paper's scheme, default), BDF of order 2–6, θ-methods
+(Crank–Nicolson = θ ½). Fixed steps or adaptive (`-ts_adapt_type basic` with atol/rtol).
+A failed Newton solve cuts the step (×¼ by PETSc) instead of ending the run; with fixed
+steps the nominal step is restored after a successful cut step, and a step that still
+fails at `dt_min` ends the run with reason `step failed at dt_min`. Every PETSc option is
+reachable: `options` is a dict of PETSc options applied under this integrator's prefix
+(and anything given on the command line under that prefix wins over nothing).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from petsc4py import PETSc
+
+from .problem import Problem, default_solver_options, set_options
+
+
+@dataclass
+class TimeSettings:
+    t_end: float
+    dt: float
+    t_start: float = 0.0
+    method: str = "beuler"          # beuler | bdf | theta | cn
+    order: int = 2                  # for bdf
+    theta: float = 0.5              # for theta
+    adaptive: bool = False
+    atol: float = 1e-6
+    rtol: float = 1e-6
+    dt_min: float | None = None     # floor for cut-backs (default dt·1e-6)
+    dt_max: float | None = None
+    max_steps: int = 10_000_000
+    line_search: str = "bt"         # bt | basic (none) | l2 | cp
+    snes_rtol: float = 1e-10
+    snes_atol: float = 1e-10
+    snes_max_it: int = 25
+    options: dict = field(default_factory=dict)
+
+
+class StepFailure(RuntimeError):
+    pass
+
+
+class TimeIntegrator:
+    def __init__(self, problem: Problem, settings: TimeSettings):
+        self.problem = problem
+        self.s = settings
+        comm = problem.dm.getComm()
+        ts = PETSc.TS().create(comm=comm)
+        ts.setDM(problem.dm)
+        self.prefix = problem.prefix + "ts_"
+        ts.setOptionsPrefix(self.prefix)
+        ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
+        ts.setEquationType(PETSc.TS.EquationType.IMPLICIT)
+        self.F = problem.create_global()
+        ts.setIFunction(problem.ifunction, self.F)
+        ts.setIJacobian(problem.ijacobian, problem.J, problem.J)
+        s = settings
+        opts = self._method_options(s)
+        opts.update(default_solver_options(problem.mesh.comm.Get_size()))
+        opts.update({
+            "snes_rtol": s.snes_rtol, "snes_atol": s.snes_atol, "snes_stol": 0.0, "snes_max_it": s.snes_max_it,
+            "snes_linesearch_type": s.line_search,
+        })
+        opts.update(s.options)
+        set_options(self.prefix, opts)
+        ts.setTime(s.t_start)
+        ts.setTimeStep(s.dt)
+        ts.setMaxTime(s.t_end)
+        ts.setMaxSteps(s.max_steps)
+        ts.setExactFinalTime(PETSc.TS.ExactFinalTime.MATCHSTEP)
+        self.dt_min = s.dt_min if s.dt_min else s.dt * 1e-6
+        ts.setMaxSNESFailures(-1)
+        ts.setErrorIfStepFails(False)
+        ts.setFromOptions()
+        # Cut-backs are by ×¼: allow as many as it takes to reach the floor from dt.
+        ts.setMaxStepRejections(max(1, int(math.ceil(math.log(s.dt / self.dt_min) / math.log(4.0))) + 1))
+        self.ts = ts
+        self.opts = opts
+
+    @staticmethod
+    def _method_options(s: TimeSettings) -> dict:
+        m = s.method.lower()
+        if m in ("beuler", "backward_euler", "be"):
+            o = {"ts_type": "beuler"}
+        elif m == "bdf":
+            o = {"ts_type": "bdf", "ts_bdf_order": s.order}
+        elif m in ("cn", "crank_nicolson"):
+            o = {"ts_type": "cn"}
+        elif m == "theta":
+            o = {"ts_type": "theta", "ts_theta_theta": s.theta, "ts_theta_endpoint": True}
+        else:
+            raise ValueError(f"unknown time method {s.method!r} (beuler, bdf, cn, theta)")
+        if s.adaptive:
+            o.update({"ts_adapt_type": "basic", "ts_rtol": s.rtol, "ts_atol": s.atol})
+            o["ts_adapt_dt_min"] = s.dt_min if s.dt_min else s.dt * 1e-6
+            if s.dt_max:
+                o["ts_adapt_dt_max"] = s.dt_max
+        else:
+            o["ts_adapt_type"] = "none"
+        return o
+
+    def run(self, X: PETSc.Vec, monitor: Callable | None = None) -> dict:
+        """Integrate from X (overwritten). monitor(step, t, dt_taken, X, newton_its) after
+        every accepted step (and once at step 0). Returns a summary dict."""
+        ts = self.ts
+        s = self.s
+        state = {"t_prev": s.t_start, "steps": 0, "newton": 0, "failed_solves": 0}
+
+        def _monitor(ts_, step, t, Xv):
+            its = ts_.getSNES().getIterationNumber() if step > 0 else 0
+            dt_taken = t - state["t_prev"]
+            state["t_prev"] = t
+            if step > 0:
+                state["steps"] = step
+                state["newton"] += its
+                self.problem.assembler.commit()
+                if not s.adaptive:
+                    ts_.setTimeStep(s.dt)   # recover the nominal step after a cut-back
+            if monitor is not None:
+                monitor(step, t, dt_taken, Xv, its)
+
+        ts.setMonitor(_monitor)
+        ts.solve(X)
+        reason = ts.getConvergedReason()
+        state["reason"] = int(reason)
+        state["t"] = ts.getTime()
+        state["rejected"] = ts.getStepRejections()
+        state["snes_failures"] = ts.getSNESFailures()
+        ts.cancelMonitor()
+        if reason < 0:
+            raise StepFailure(
+                f"time step failed at t = {ts.getTime():.6g} (dt = {ts.getTimeStep():.3g}, floor {self.dt_min:.3g}); "
+                f"TS reason {reason}")
+        return state
+
+    def destroy(self):
+        self.ts.destroy()
+        self.F.destroy()

@@ -1,0 +1,45 @@
+"""The material-law interface: Ψ(F), P = ∂Ψ/∂F and A = ∂²Ψ/∂F∂F on batches of 3×3 F.
+
+Shapes: F (n, 3, 3); energy (n,); stress P (n, 3, 3); tangent A (n, 3, 3, 3, 3) with
+A[:, i, J, k, L] = ∂P_iJ/∂F_kL. A law written once on the full 3×3 F serves every
+kinematic reduction (strip, membrane, solid), which embeds its reduced F and applies
+the chain rule.
+
+What comes next in the paper fits without changing this interface:
+- viscoelastic laws declare `internal_variables` (name -> shape per quadrature point)
+  and read the committed values from `history` with the step `dt`; `evaluate` returns
+  the trial values in `new_history`, which the assembler commits after each accepted
+  step and checkpoints write;
+- active laws add a stress through `active_stress(F, history)` (default none).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class MaterialResponse:
+    P: np.ndarray                     # (n, 3, 3)
+    A: np.ndarray | None              # (n, 3, 3, 3, 3) or None when not asked for
+    new_history: dict = field(default_factory=dict)
+
+
+class MaterialLaw:
+    params = ()
+    incompressible = True
+    internal_variables: dict[str, tuple[int, ...]] = {}
+
+    def energy(self, F: np.ndarray) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    def stress(self, F: np.ndarray) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    def tangent(self, F: np.ndarray) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    def evaluate(self, F: np.ndarray, tangent: bool, history: dict | None = None, dt: float = 0.0) -> MaterialResponse:
+        """P (and A) at F; laws with internal variables override this."""
+        return MaterialResponse(self.stress(F), self.tangent(F) if tangent else None)

@@ -1,0 +1,35 @@
+"""Incompressible neo-Hookean cell continuum (the paper's eq. 2–3): Ψ = μ/2 (I1 − 3).
+
+P = μ F; A = μ δ_ik δ_JL. The pressure-like multiplier Π is not part of the law: the
+kinematic reduction eliminates it (strip, membrane) or the solid adds it as a field.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from cellmig.core.registry import Param
+from cellmig.registries import MATERIALS
+
+from .base import MaterialLaw
+
+_I4 = np.einsum("ik,jl->ijkl", np.eye(3), np.eye(3))
+
+
+@MATERIALS.register("neo_hookean")
+class NeoHookean(MaterialLaw):
+    """Incompressible neo-Hookean solid, Ψ = μ/2 (tr FᵀF − 3)."""
+
+    params = (Param("mu", "kPa", 2.5, minimum=0.0, exclusive_minimum=True,
+                    doc="shear modulus of the cell continuum"),)
+
+    def __init__(self, mu: float = 2.5):
+        self.mu = float(mu)
+
+    def energy(self, F):
+        return 0.5 * self.mu * (np.einsum("nij,nij->n", F, F) - 3.0)
+
+    def stress(self, F):
+        return self.mu * F
+
+    def tangent(self, F):
+        return np.broadcast_to(self.mu * _I4, F.shape[:1] + (3, 3, 3, 3))

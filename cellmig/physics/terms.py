@@ -1,0 +1,221 @@
+"""The seed model's pointwise terms (MODEL.md), on any kinematic reduction.
+
+Fields: u (displacement), p (polarisation), Pi (pressure, solid only). All integrals are
+over the reference configuration; F = I + ∇_X u, J = det F_r, x = X + u.
+
+    momentum      ∫ h0 P_r(F) : ∇φ                                  (strip, membrane)
+                  ∫ (P(F) − Π cof F) : ∇φ − q (J − 1)               (solid)
+    friction      ∫ m(F) ζ u̇ · φ
+    propulsion    ∫ −m(F) f̃(E_s(x)) p · φ
+    p rate        ∫ J ṗ · ψ                         (material rate: p moves with the cells)
+    p diffusion   ∫ κ J (∇p F⁻¹) : (∇ψ F⁻¹)         (current-configuration Laplacian)
+    durotaxis     ∫ γ J E_s(x) tr(∇ψ F⁻¹)           (= −∫ γ ∇_x E_s · ψ dx, by parts)
+
+m(F) is the reduction's contact measure. Every term declares only the couplings it has,
+and a term a scene does not need is not built (γ = 0, ξ = 0, uniform E_s).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from cellmig.core.terms import Contribution, QuadState, Term
+
+from .tensors import cofactor_derivative, det_inv
+
+
+def _kinematics(s: QuadState, u: str | None):
+    """F, J, F⁻¹ at the points (F = I where there is no displacement field)."""
+    d = s.dim
+    if u is None or u not in s.grads:
+        F = np.broadcast_to(np.eye(d), s.shape + (d, d))
+    else:
+        F = s.grads[u] + np.eye(d)
+    J, Finv = det_inv(F)
+    return F, J, Finv
+
+
+def _position(s: QuadState, u: str | None):
+    return s.X + s.values[u] if u is not None and u in s.values else s.X
+
+
+class Momentum(Term):
+    """Hyperelastic stress divergence under a reduction (with Π for the solid)."""
+
+    def __init__(self, reduction, material, h0: float, u: str = "u", pressure: str = "Pi"):
+        self.red, self.mat, self.h0 = reduction, material, float(h0)
+        self.u, self.pi = u, pressure
+        self.tests = (u, pressure) if reduction.mixed else (u,)
+        self.trials = self.tests
+        self.internal_variables = dict(getattr(material, "internal_variables", {}))
+
+    def couplings(self):
+        if self.red.mixed:
+            return {(self.u, self.u), (self.u, self.pi), (self.pi, self.u)}
+        return {(self.u, self.u)}
+
+    def evaluate(self, s: QuadState, jacobian: bool) -> Contribution:
+        out = Contribution()
+        F = s.grads[self.u] + np.eye(s.dim)
+        hist = {k: s.history[k] for k in self.internal_variables if k in s.history}
+        if not self.red.mixed:
+            P, A, new = self.red.response(self.mat, F, jacobian, hist, s.dt)
+            out.add("f1", self.u, self.h0 * P)
+            if jacobian:
+                out.add_g(self.u, self.u, "g3", self.h0 * A)
+            out.state.update(new)
+            return out
+        nc, nq = s.shape
+        res = self.mat.evaluate(F.reshape(-1, 3, 3), jacobian, hist, s.dt)
+        P = res.P.reshape(F.shape)
+        Pi = s.values[self.pi][..., 0]
+        J, Finv = det_inv(F)
+        FinvT = np.swapaxes(Finv, -1, -2)
+        cof = J[..., None, None] * FinvT
+        out.add("f1", self.u, P - Pi[..., None, None] * cof)
+        out.add("f0", self.pi, -(J - 1.0)[..., None])
+        if jacobian:
+            A = res.A.reshape(F.shape + (3, 3))
+            out.add_g(self.u, self.u, "g3", A - Pi[..., None, None, None, None] * cofactor_derivative(J, FinvT))
+            out.add_g(self.u, self.pi, "g2", -cof[..., None])
+            out.add_g(self.pi, self.u, "g1", -cof[:, :, None])
+        out.state.update(res.new_history)
+        return out
+
+
+class _Contact:
+    """The contact measure m(F) of the reduction (and its F-derivative)."""
+
+    def _measure(self, s, F):
+        if self.red.mixed:
+            return self.red.contact(F, self.h0)
+        return self.red.contact(F)
+
+
+class Friction(Term, _Contact):
+    """ζ u̇ per unit current contact area."""
+
+    def __init__(self, reduction, zeta: float, h0: float = 1.0, u: str = "u"):
+        self.red, self.zeta, self.h0, self.u = reduction, float(zeta), float(h0), u
+        self.tests = self.trials = (u,)
+
+    def evaluate(self, s, jacobian):
+        out = Contribution()
+        F = s.grads[self.u] + np.eye(s.dim)
+        m, dm = self._measure(s, F)
+        ud = s.rates[self.u]
+        out.add("f0", self.u, self.zeta * m[..., None] * ud)
+        if jacobian:
+            d = s.dim
+            out.add_g(self.u, self.u, "g0", self.zeta * m[..., None, None] * np.eye(d), rate=True)
+            out.add_g(self.u, self.u, "g1", self.zeta * np.einsum("cqi,cqkl->cqikl", ud, dm))
+        return out
+
+
+class Propulsion(Term, _Contact):
+    """−f̃(E_s(x)) p per unit current contact area, E_s at the current position."""
+
+    def __init__(self, reduction, law, substrate, h0: float = 1.0, u: str = "u", p: str = "p"):
+        self.red, self.law, self.sub, self.h0 = reduction, law, substrate, float(h0)
+        self.u, self.p = u, p
+        self.tests = (u,)
+        self.trials = (u, p)
+        self.position_dependent = law.depends_on_stiffness and not substrate.is_uniform
+
+    def _ftilde(self, s):
+        x = _position(s, self.u)
+        E = self.sub.value(x)
+        f = self.law.value(E)
+        if not self.position_dependent:
+            return f, None
+        df = self.law.derivative(E)[..., None] * self.sub.gradient(x)   # ∂f̃/∂x
+        return f, df
+
+    def evaluate(self, s, jacobian):
+        out = Contribution()
+        F = s.grads[self.u] + np.eye(s.dim)
+        m, dm = self._measure(s, F)
+        p = s.values[self.p]
+        f, df = self._ftilde(s)
+        out.add("f0", self.u, -(m * f)[..., None] * p)
+        if jacobian:
+            d = s.dim
+            out.add_g(self.u, self.p, "g0", -(m * f)[..., None, None] * np.eye(d))
+            out.add_g(self.u, self.u, "g1", -np.einsum("cqi,cqkl->cqikl", f[..., None] * p, dm))
+            if df is not None:
+                out.add_g(self.u, self.u, "g0", -m[..., None, None] * np.einsum("cqi,cqk->cqik", p, df))
+        return out
+
+
+class PolarisationRate(Term):
+    """∫ J ṗ·ψ: the material rate of p per unit current measure."""
+
+    def __init__(self, u: str | None = "u", p: str = "p"):
+        self.u, self.p = u, p
+        self.tests = (p,)
+        self.trials = (p, u) if u else (p,)
+
+    def evaluate(self, s, jacobian):
+        out = Contribution()
+        F, J, Finv = _kinematics(s, self.u)
+        pd = s.rates[self.p]
+        out.add("f0", self.p, J[..., None] * pd)
+        if jacobian:
+            d = s.dim
+            out.add_g(self.p, self.p, "g0", J[..., None, None] * np.eye(d), rate=True)
+            if self.u:
+                dJ = J[..., None, None] * np.swapaxes(Finv, -1, -2)
+                out.add_g(self.p, self.u, "g1", np.einsum("cqi,cqkl->cqikl", pd, dJ))
+        return out
+
+
+class PolarisationDiffusion(Term):
+    """∫ κ J (∇_X p F⁻¹):(∇_X ψ F⁻¹) = ∫ κ J ∇_X p C⁻¹ : ∇_X ψ."""
+
+    def __init__(self, kappa: float, u: str | None = "u", p: str = "p"):
+        self.kappa, self.u, self.p = float(kappa), u, p
+        self.tests = (p,)
+        self.trials = (p, u) if u else (p,)
+
+    def evaluate(self, s, jacobian):
+        out = Contribution()
+        F, J, Finv = _kinematics(s, self.u)
+        Cinv = np.einsum("...Mj,...Kj->...MK", Finv, Finv)
+        G = s.grads[self.p]                                        # (c, q, i, M)
+        k = self.kappa
+        out.add("f1", self.p, k * J[..., None, None] * np.einsum("cqiM,cqMK->cqiK", G, Cinv))
+        if jacobian:
+            d = s.dim
+            out.add_g(self.p, self.p, "g3", k * J[..., None, None, None, None] * np.einsum("il,cqMK->cqiKlM", np.eye(d), Cinv))
+            if self.u:
+                FinvT = np.swapaxes(Finv, -1, -2)
+                GC = np.einsum("cqiM,cqMK->cqiK", G, Cinv)
+                t1 = np.einsum("cqiK,cqkl->cqiKkl", GC, FinvT)
+                # ∂C⁻¹_MK/∂F_kl = −F⁻¹_Mk C⁻¹_lK − C⁻¹_Ml F⁻¹_Kk
+                t2 = -np.einsum("cqiM,cqMk,cqlK->cqiKkl", G, Finv, Cinv) - np.einsum("cqiM,cqMl,cqKk->cqiKkl", G, Cinv, Finv)
+                out.add_g(self.p, self.u, "g3", k * J[..., None, None, None, None] * (t1 + t2))
+        return out
+
+
+class Durotaxis(Term):
+    """∫ γ J E_s(x) tr(∇_X ψ F⁻¹): the weak form of +γ ∇E_s in ṗ."""
+
+    def __init__(self, gamma: float, substrate, u: str | None = "u", p: str = "p"):
+        self.gamma, self.sub, self.u, self.p = float(gamma), substrate, u, p
+        self.tests = (p,)
+        self.trials = (u,) if u else ()
+
+    def evaluate(self, s, jacobian):
+        out = Contribution()
+        F, J, Finv = _kinematics(s, self.u)
+        x = _position(s, self.u)
+        E = self.sub.value(x)
+        JFinvT = J[..., None, None] * np.swapaxes(Finv, -1, -2)    # f1[i, K] ∝ J F⁻¹_Ki
+        out.add("f1", self.p, self.gamma * E[..., None, None] * JFinvT)
+        if jacobian and self.u:
+            dE = self.sub.gradient(x)
+            out.add_g(self.p, self.u, "g2", self.gamma * np.einsum("cqiK,cql->cqiKl", JFinvT, dE))
+            FinvT = np.swapaxes(Finv, -1, -2)
+            # ∂(J F⁻¹_Ki)/∂F_kl = J F⁻ᵀ_kl F⁻¹_Ki − J F⁻¹_Kk F⁻¹_li
+            d3 = np.einsum("cqkl,cqKi->cqiKkl", FinvT, Finv) - np.einsum("cqKk,cqli->cqiKkl", Finv, Finv)
+            out.add_g(self.p, self.u, "g3", self.gamma * (E * J)[..., None, None, None, None] * d3)
+        return out
