@@ -68,7 +68,7 @@ def build(comm, dim: int, n: int, degree: int, transient: bool = False, mesh=Non
              NonlinearDiffusion("v", 1.0, 0.0), LinearReaction("c", "v", ALPHA), Source("v", sv_fn)]
     if transient:
         terms = [Rate("c"), Rate("v")] + terms
-    problem = Problem(layout, terms, quadrature_degree=2 * degree + 2)
+    problem = Problem(layout, terms, quadrature_degree=2 * degree + 1)
     return problem, (c_fn, v_fn)
 
 

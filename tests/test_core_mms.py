@@ -32,11 +32,11 @@ def test_spatial_rates_steady(comm, dim, degree):
     assert r_c[-1] >= min_rate and r_v[-1] >= min_rate, (errs, r_c, r_v)
 
 
-def _transient_error(comm, method, dt, order=2, n=32, degree=2, T=0.5):
+def _transient_error(comm, method, dt, order=2, n=128, degree=2, T=0.5):
     prob, ex = mms.build(comm, 1, n, degree, transient=True)
     X = mms.initial_vector(prob, 0.0, ex)
     ts = TimeIntegrator(prob, TimeSettings(t_end=T, dt=dt, method=method, order=order,
-                                           snes_rtol=1e-13, snes_atol=1e-13))
+                                           snes_rtol=1e-12, snes_atol=1e-12))
     info = ts.run(X)
     assert abs(info["t"] - T) < 1e-12
     e = mms.l2_errors(prob, prob.local_solution(X, T), T, ex)
@@ -47,10 +47,10 @@ def _transient_error(comm, method, dt, order=2, n=32, degree=2, T=0.5):
 
 @pytest.mark.parametrize("method,order,expected", [("beuler", 1, 1.0), ("bdf", 2, 2.0)])
 def test_temporal_rates(comm, method, order, expected):
-    dts = [0.05, 0.025, 0.0125]
+    dts = [0.01, 0.005, 0.0025]
     errs = [_transient_error(comm, method, dt, order) for dt in dts]
     r = rates(errs)
-    assert abs(r[-1] - expected) < 0.15, (errs, r)
+    assert abs(r[-1] - expected) < 0.1, (errs, r)
 
 
 def test_adaptive_bdf_meets_tolerance(comm):

@@ -17,12 +17,6 @@ from .elements import quadrature
 from .fields import FieldLayout
 from .terms import Contribution, QuadState, Term
 
-_EIN = {
-    "g0": "cqkl,qb,qB->cbkBl",
-    "g1": "cqkle,qb,cqBe->cbkBl",
-    "g2": "cqkdl,cqbd,qB->cbkBl",
-    "g3": "cqkdle,cqbd,cqBe->cbkBl",
-}
 
 
 class Assembler:
@@ -51,6 +45,7 @@ class Assembler:
         for term in self.terms:
             self.history.update(term.initial_state((self.nc, len(q.weights))))
         self.trial_state: dict[str, np.ndarray] = {}
+        self._dl: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._setup_coo()
         self.dt = 0.0
 
@@ -84,17 +79,29 @@ class Assembler:
         return A
 
     # -- interpolation -------------------------------------------------------------------
+    def _grad_layouts(self, name):
+        """dphi as (c, q·d, b) and (c, b, q·d): the two matmul layouts (built lazily, cached)."""
+        if name not in self._dl:
+            dp = self.dphi[name]
+            nc, nq, nb, d = dp.shape
+            self._dl[name] = (np.ascontiguousarray(dp.transpose(0, 1, 3, 2).reshape(nc, nq * d, nb)),
+                              np.ascontiguousarray(dp.transpose(0, 2, 1, 3).reshape(nc, nb, nq * d)))
+        return self._dl[name]
+
     def state(self, t: float, U: np.ndarray, Udot: np.ndarray | None) -> QuadState:
         vals, grads, rates = {}, {}, {}
         lay = self.layout
+        nq, d = len(self.quad.weights), lay.mesh.dim
         for f in lay.fields:
             dofs = lay.cell_dofs[f.name]
             nb = dofs.shape[1] // f.ncomp
             Ue = U[dofs].reshape(self.nc, nb, f.ncomp)
-            vals[f.name] = np.einsum("qb,cbk->cqk", self.phi[f.name], Ue)
-            grads[f.name] = np.einsum("cqbd,cbk->cqkd", self.dphi[f.name], Ue, optimize=True)
+            phi = self.phi[f.name]
+            vals[f.name] = np.einsum("qb,cbk->cqk", phi, Ue)
+            dqb, _ = self._grad_layouts(f.name)
+            grads[f.name] = np.matmul(dqb, Ue).reshape(self.nc, nq, d, f.ncomp).transpose(0, 1, 3, 2)
             if Udot is not None:
-                rates[f.name] = np.einsum("qb,cbk->cqk", self.phi[f.name], Udot[dofs].reshape(self.nc, nb, f.ncomp))
+                rates[f.name] = np.einsum("qb,cbk->cqk", phi, Udot[dofs].reshape(self.nc, nb, f.ncomp))
             else:
                 rates[f.name] = np.zeros_like(vals[f.name])
         return QuadState(t=t, X=self.Xq, values=vals, grads=grads, rates=rates, dt=self.dt,
@@ -114,6 +121,7 @@ class Assembler:
         self.trial_state = c.state
         out = np.zeros(self.layout.nlocal)
         w = self.wdet
+        nq = len(self.quad.weights)
         for f in self.layout.fields:
             name = f.name
             if name not in c.f0 and name not in c.f1:
@@ -123,29 +131,77 @@ class Assembler:
             if name in c.f0:
                 R += np.einsum("cqk,qb->cbk", c.f0[name] * w[:, :, None], self.phi[name])
             if name in c.f1:
-                R += np.einsum("cqkd,cqbd->cbk", c.f1[name] * w[:, :, None, None], self.dphi[name], optimize=True)
+                f1 = np.broadcast_to(c.f1[name], (self.nc, nq, f.ncomp, s.dim)) * w[:, :, None, None]
+                _, dbq = self._grad_layouts(name)
+                R += np.matmul(dbq, f1.transpose(0, 1, 3, 2).reshape(self.nc, nq * s.dim, f.ncomp))
             out += np.bincount(self.layout.cell_dofs[name].ravel(), weights=R.ravel(), minlength=self.layout.nlocal)
         return out
 
     # -- Jacobian ------------------------------------------------------------------------
+    def _block(self, blk: str, arr: np.ndarray, a: str, b: str, nk: int, nl: int):
+        """Element matrix (c, nb_a, nk, nb_b, nl) of one weighted g-block.
+
+        Compact forms (same number of components on both sides): g0 of shape (c, q) is
+        s δ_kl; g3 of shape (c, q, d, d) is δ_kl G_de. They cost a fraction of the full ones.
+        """
+        nc, nq, d = self.nc, len(self.quad.weights), self.layout.mesh.dim
+        pa, pb = self.phi[a], self.phi[b]
+        na, nb = pa.shape[1], pb.shape[1]
+        compact = (blk == "g0" and arr.ndim == 2) or (blk == "g3" and arr.ndim == 4)
+        if compact:
+            if blk == "g0":
+                M = np.einsum("qb,qB->qbB", pa, pb).reshape(nq, na * nb)
+                Ks = (arr @ M).reshape(nc, na, nb)
+            else:
+                T = np.matmul(arr.reshape(nc * nq, d, d), self.dphi[b].reshape(nc * nq, nb, d).transpose(0, 2, 1))
+                Ks = np.matmul(self._grad_layouts(a)[1], T.reshape(nc, nq * d, nb))
+            K = np.zeros((nc, na, nk, nb, nl))
+            for k in range(nk):
+                K[:, :, k, :, k] = Ks
+            return K
+        arr = np.broadcast_to(arr, {"g0": (nc, nq, nk, nl), "g1": (nc, nq, nk, nl, d),
+                                    "g2": (nc, nq, nk, d, nl), "g3": (nc, nq, nk, d, nl, d)}[blk])
+        if blk == "g0":
+            M = np.einsum("qb,qB->qbB", pa, pb).reshape(nq, na * nb)
+            K = np.matmul(arr.transpose(0, 2, 3, 1).reshape(nc, nk * nl, nq), M)     # (c, kl, bB)
+            return K.reshape(nc, nk, nl, na, nb).transpose(0, 3, 1, 4, 2)
+        if blk == "g1":   # test value, trial gradient
+            T = np.matmul(arr.reshape(nc * nq, nk * nl, d), self.dphi[b].reshape(nc * nq, nb, d).transpose(0, 2, 1))
+            T = T.reshape(nc, nq, nk * nl * nb).transpose(0, 2, 1)                   # (c, klB, q)
+            K = np.matmul(T, pa)                                                      # (c, klB, b)
+            return K.reshape(nc, nk, nl, nb, na).transpose(0, 4, 1, 3, 2)
+        if blk == "g2":   # test gradient, trial value
+            arr2 = arr.transpose(0, 1, 3, 2, 4)                                       # (c, q, d, k, l)
+            T = np.einsum("cqdx,qB->cqdxB", arr2.reshape(nc, nq, d, nk * nl), pb)    # (c,q,d,kl,B)
+            K = np.matmul(self._grad_layouts(a)[1], T.reshape(nc, nq * d, nk * nl * nb))
+            return K.reshape(nc, na, nk, nl, nb).transpose(0, 1, 2, 4, 3)
+        # g3: contract the trial gradient first, then the test gradient
+        T = np.matmul(arr.reshape(nc * nq, nk * d * nl, d), self.dphi[b].reshape(nc * nq, nb, d).transpose(0, 2, 1))
+        T = T.reshape(nc, nq, nk, d, nl, nb).transpose(0, 1, 3, 2, 4, 5).reshape(nc, nq * d, nk * nl * nb)
+        K = np.matmul(self._grad_layouts(a)[1], T)
+        return K.reshape(nc, na, nk, nl, nb).transpose(0, 1, 2, 4, 3)
+
     def jacobian_values(self, t: float, U: np.ndarray, Udot: np.ndarray | None, shift: float) -> np.ndarray:
         s = self.state(t, U, Udot)
         c = self.contributions(s, jacobian=True)
         w = self.wdet
+        lay = self.layout
         vals = []
         for a, b in self.pairs:
-            na = self.layout.cell_dofs[a].shape[1]
-            nb = self.layout.cell_dofs[b].shape[1]
-            K = np.zeros((self.nc, na, nb))
-            blocks = dict(c.g.get((a, b), {}))
+            nk = lay.fields[lay.index[a]].ncomp
+            nl = lay.fields[lay.index[b]].ncomp
+            na, nb = self.phi[a].shape[1], self.phi[b].shape[1]
+            K = np.zeros((self.nc, na, nk, nb, nl))
+            blocks = {}
+            for blk, arr in c.g.get((a, b), {}).items():
+                blocks[blk] = [arr]
             for blk, arr in c.gt.get((a, b), {}).items():
-                blocks[blk] = blocks[blk] + shift * arr if blk in blocks else shift * arr
-            for blk, arr in blocks.items():
-                wa = arr * w.reshape(w.shape + (1,) * (arr.ndim - 2))
-                opa = self.phi[a] if blk in ("g0", "g1") else self.dphi[a]
-                opb = self.phi[b] if blk in ("g0", "g2") else self.dphi[b]
-                K += np.einsum(_EIN[blk], wa, opa, opb, optimize=True).reshape(self.nc, na, nb)
-            vals.append(K.ravel())
+                blocks.setdefault(blk, []).append(shift * arr)
+            for blk, arrs in blocks.items():
+                for arr in arrs:
+                    wa = arr * w.reshape(w.shape + (1,) * (arr.ndim - 2))
+                    K += self._block(blk, wa, a, b, nk, nl)
+            vals.append(K.reshape(-1))
         return np.concatenate(vals) if vals else np.zeros(0)
 
     # -- internal variables --------------------------------------------------------------

@@ -96,9 +96,6 @@ class FieldLayout:
                                bcComps=bcComps or None, bcPoints=bcPoints or None)
         for i, f in enumerate(self.fields):
             sec.setFieldName(i, f.name)
-            if f.ncomp > 1:
-                for k in range(f.ncomp):
-                    sec.setComponentName(i, k, "xyz"[k] if f.ncomp <= 3 else str(k))
         dm.setLocalSection(sec)
         self.section = sec
         self.global_section = dm.getGlobalSection()

@@ -32,7 +32,7 @@ class Rate(Term):
         out.add("f0", self.field, self.c * ud)
         if jacobian:
             nc, nq, nk = ud.shape
-            out.add_g(self.field, self.field, "g0", np.broadcast_to(self.c * np.eye(nk), (nc, nq, nk, nk)), rate=True)
+            out.add_g(self.field, self.field, "g0", np.full((nc, nq), self.c), rate=True)
         return out
 
 
@@ -50,8 +50,10 @@ class NonlinearDiffusion(Term):
         out.add("f1", self.field, k[..., None] * gu)
         if jacobian:
             nc, nq, nk, d = gu.shape
-            g3 = _eye_block(nc, nq, nk, d) * k[:, :, :, None, None, None]
-            out.add_g(self.field, self.field, "g3", g3)
+            if nk == 1 or not self.k1:   # the same isotropic k for every component: compact
+                out.add_g(self.field, self.field, "g3", k[..., 0, None, None] * np.eye(d))
+            else:
+                out.add_g(self.field, self.field, "g3", _eye_block(nc, nq, nk, d) * k[:, :, :, None, None, None])
             if self.k1:
                 dk = 2 * self.k1 * u                          # ∂k_k/∂u_k
                 g2 = np.zeros((nc, nq, nk, d, nk))
@@ -75,7 +77,7 @@ class LinearReaction(Term):
         out.add("f0", self.b, self.alpha * a[..., None] * b)
         if jacobian:
             nc, nq, nk = b.shape
-            out.add_g(self.b, self.b, "g0", self.alpha * a[..., None, None] * np.eye(nk))
+            out.add_g(self.b, self.b, "g0", self.alpha * a)
             out.add_g(self.b, self.a, "g0", self.alpha * b[..., None])
         return out
 
@@ -107,6 +109,8 @@ class Source(Term):
 
     def evaluate(self, s: QuadState, jacobian: bool) -> Contribution:
         out = Contribution()
+        if jacobian:          # a given source has no tangent
+            return out
         val = np.asarray(self.fn(s.X, s.t), dtype=float)
         shape = s.values[self.field].shape
         out.add("f0", self.field, -np.broadcast_to(val.reshape(shape[:2] + (-1,)), shape))

@@ -153,14 +153,14 @@ def from_cell_list(comm, dim: int, cells: np.ndarray | None, coords: np.ndarray 
         dm.createLabel(name)
     if rank == 0 and len(cells):
         fStart, fEnd = dm.getHeightStratum(1)
-        vStart, _ = dm.getDepthStratum(0)
+        vStart, vEnd = dm.getDepthStratum(0)
         dm.createLabel("_boundary")
         dm.markBoundaryFaces("_boundary", 1)
         bfaces = np.asarray(dm.getStratumIS("_boundary", 1).getIndices(), dtype=np.int64)
         fverts = []
         for f in bfaces:
             pts = dm.getTransitiveClosure(int(f))[0]
-            fverts.append(np.sort(pts[pts >= vStart][: dim] - vStart) if dim > 1 else np.array([f - vStart]))
+            fverts.append(np.sort(pts[(pts >= vStart) & (pts < vEnd)] - vStart))
         fverts = np.array(fverts, dtype=np.int64).reshape(len(bfaces), -1)
         centroids = coords[fverts].mean(axis=1)
         for name, sel in facet_regions.items():

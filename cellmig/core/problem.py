@@ -29,9 +29,13 @@ def has_external_package(name: str) -> bool:
         return False
 
 
-def default_solver_options(comm_size: int) -> dict[str, str]:
-    """A direct solve: PETSc's LU in serial, MUMPS in parallel where it exists."""
+def default_solver_options(comm_size: int, ndofs: int = 0) -> dict[str, str]:
+    """A direct solve: MUMPS where it exists (in parallel, and in serial beyond a few
+    thousand dofs, where its fill-reducing orderings beat PETSc's own LU several times
+    over); PETSc's LU for small serial systems, where MUMPS's set-up costs more."""
     opts = {"ksp_type": "preonly", "pc_type": "lu"}
+    if comm_size == 1 and ndofs > 5000 and has_external_package("mumps"):
+        opts["pc_factor_mat_solver_type"] = "mumps"
     if comm_size > 1:
         if has_external_package("mumps"):
             opts["pc_factor_mat_solver_type"] = "mumps"
@@ -136,7 +140,7 @@ class Problem:
         snes.setOptionsPrefix(self.prefix + "steady_")
         opts = {"snes_rtol": 1e-12, "snes_atol": 1e-12, "snes_linesearch_type": "bt", "snes_max_it": 50,
                 "snes_error_if_not_converged": True}
-        opts.update(default_solver_options(self.mesh.comm.Get_size()))
+        opts.update(default_solver_options(self.mesh.comm.Get_size(), self.layout.nglobal))
         opts.update(options or {})
         set_options(self.prefix + "steady_", opts)
         F = X.duplicate()

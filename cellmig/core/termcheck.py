@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .terms import QuadState, Term
+from .terms import QuadState, Term, expand_compact
 
 
 @dataclass
@@ -87,6 +87,8 @@ def check_term(term: Term, state: QuadState, rtol: float = 1e-6, h: float = 1e-6
                         num[(Ellipsis,) + idx] = d
                     store = base.gt if rate else base.g
                     ana = store.get((test, trial), {}).get(block)
+                    if ana is not None:
+                        ana = expand_compact(block, ana, out_shape[0])
                     ana = np.zeros_like(num) if ana is None else np.broadcast_to(ana, num.shape)
                     err = float(np.abs(ana - num).max())
                     scale = max(float(np.abs(num).max()), float(np.abs(ana).max()), floor)

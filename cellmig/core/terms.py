@@ -13,6 +13,10 @@ and returns a `Contribution`:
     gt[(test, trial)] = the same blocks for derivatives with respect to the trial's rate u̇
 
 so that the residual is Σ ∫ f0·v + f1:∇v and the Jacobian is ∂F/∂U + shift ∂F/∂U̇.
+
+Two compact forms save most of the work where a block is the same for every component
+(mass, friction, isotropic diffusion): g0 of shape (nc, nq) means s δ_kl, and g3 of shape
+(nc, nq, d, d) means δ_kl G_de.
 Because everything is pointwise, `cellmig.core.termcheck` can verify every g-block of
 every term against finite differences of its f's.
 """
@@ -60,7 +64,14 @@ class Contribution:
 
     def add_g(self, test: str, trial: str, block: str, arr: np.ndarray, rate: bool = False) -> None:
         store = (self.gt if rate else self.g).setdefault((test, trial), {})
-        store[block] = store[block] + arr if block in store else arr
+        if block not in store:
+            store[block] = arr
+            return
+        old = store[block]
+        if old.ndim != arr.ndim:   # one compact, one full: add in the full form
+            nk = (old if old.ndim > arr.ndim else arr).shape[2]
+            old, arr = expand_compact(block, old, nk), expand_compact(block, arr, nk)
+        store[block] = old + arr
 
     def merge(self, other: "Contribution") -> None:
         for kind in ("f0", "f1"):
@@ -71,6 +82,19 @@ class Contribution:
                 for blk, v in blocks.items():
                     self.add_g(a, b, blk, v, rate=rate)
         self.state.update(other.state)
+
+
+def is_compact(block: str, arr: np.ndarray) -> bool:
+    return (block == "g0" and arr.ndim == 2) or (block == "g3" and arr.ndim == 4)
+
+
+def expand_compact(block: str, arr: np.ndarray, nk: int) -> np.ndarray:
+    """The full form of a compact block (a full block is returned as it is)."""
+    if not is_compact(block, arr):
+        return arr
+    if block == "g0":
+        return arr[..., None, None] * np.eye(nk)
+    return np.einsum("kl,cqde->cqkdle", np.eye(nk), arr)
 
 
 class Term:

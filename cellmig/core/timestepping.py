@@ -61,9 +61,9 @@ class TimeIntegrator:
         ts.setIJacobian(problem.ijacobian, problem.J, problem.J)
         s = settings
         opts = self._method_options(s)
-        opts.update(default_solver_options(problem.mesh.comm.Get_size()))
+        opts.update(default_solver_options(problem.mesh.comm.Get_size(), problem.layout.nglobal))
         opts.update({
-            "snes_rtol": s.snes_rtol, "snes_atol": s.snes_atol, "snes_stol": 0.0, "snes_max_it": s.snes_max_it,
+            "snes_rtol": s.snes_rtol, "snes_atol": s.snes_atol, "snes_stol": 1e-13, "snes_max_it": s.snes_max_it,
             "snes_linesearch_type": s.line_search,
         })
         opts.update(s.options)
@@ -119,8 +119,14 @@ class TimeIntegrator:
                 state["steps"] = step
                 state["newton"] += its
                 self.problem.assembler.commit()
-                if not s.adaptive:
-                    ts_.setTimeStep(s.dt)   # recover the nominal step after a cut-back
+                left = s.t_end - t
+                if left <= 1e-9 * s.dt:
+                    # t_end reached up to round-off in the summed steps: stop here rather
+                    # than let TS attempt a step of 1e-17
+                    ts_.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_TIME)
+                elif not s.adaptive:
+                    # recover the nominal step after a cut-back, still landing on t_end
+                    ts_.setTimeStep(min(s.dt, left))
             if monitor is not None:
                 monitor(step, t, dt_taken, Xv, its)
 
@@ -131,7 +137,7 @@ class TimeIntegrator:
         state["t"] = ts.getTime()
         state["rejected"] = ts.getStepRejections()
         state["snes_failures"] = ts.getSNESFailures()
-        ts.cancelMonitor()
+        ts.monitorCancel()
         if reason < 0:
             raise StepFailure(
                 f"time step failed at t = {ts.getTime():.6g} (dt = {ts.getTimeStep():.3g}, floor {self.dt_min:.3g}); "
