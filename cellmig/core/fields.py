@@ -163,13 +163,21 @@ class FieldLayout:
         out = np.empty((len(points), m.dim))
         isv = (points >= m.vStart) & (points < m.vEnd)
         out[isv] = m.vertex_coords[points[isv] - m.vStart]
-        if (~isv).any():
-            if m.dim == 1:
-                cone = np.array([m.dm.getCone(int(p)) for p in points[~isv]])
-            else:
-                cone = np.array([m.dm.getCone(int(p)) for p in points[~isv]])
+        if (~isv).any():   # an edge's (1D: a cell's) cone is its two vertices
+            cone = np.array([m.dm.getCone(int(p)) for p in points[~isv]])
             out[~isv] = m.vertex_coords[cone - m.vStart].mean(axis=1)
         return out
+
+    def owned(self, points: np.ndarray) -> np.ndarray:
+        """Mask of the points this rank owns (the global section marks ghosts negative)."""
+        g = self.global_section
+        return np.fromiter((g.getDof(int(p)) >= 0 for p in points), dtype=bool, count=len(points))
+
+    def owned_node_values(self, field: str, U: np.ndarray):
+        """Coordinates (n, dim) and values (n, ncomp) of a field at the nodes this rank owns."""
+        idx, xy, pts = self.field_slices_of_local(field)
+        mask = self.owned(pts)
+        return xy[mask], U[idx[mask]]
 
     def _build_bc_tables(self):
         """For each BC: the local dof indices it sets, their node coordinates and comps."""

@@ -101,8 +101,9 @@ class Mesh:
         label = self.dm.getLabel(name)
         if label is None or label.handle == 0:
             raise KeyError(f"mesh has no region {name!r}; it has {self.boundary_regions + self.cell_regions}")
-        is_ = self.dm.getStratumIS(name, 1)
-        return np.asarray(is_.getIndices(), dtype=np.int64) if is_.getSize() else np.empty(0, np.int64)
+        if self.dm.getStratumSize(name, 1) == 0:   # an empty stratum's IS is NULL: do not touch it
+            return np.empty(0, np.int64)
+        return np.asarray(self.dm.getStratumIS(name, 1).getIndices(), dtype=np.int64)
 
     def global_num_cells(self) -> int:
         return self.comm.allreduce(self.ncells)
