@@ -27,7 +27,7 @@ class Substrate:
     def value(self, x):  # pragma: no cover
         raise NotImplementedError
 
-    def gradient(self, x):
+    def gradient_at(self, x):
         """Central differences of `value` (subclasses with a closed form override)."""
         h = 1e-3
         g = np.zeros(x.shape)
@@ -47,7 +47,7 @@ class Uniform(Substrate):
     def value(self, x):
         return np.full(x.shape[:-1], float(self.E))
 
-    def gradient(self, x):
+    def gradient_at(self, x):
         return np.zeros(x.shape)
 
 
@@ -67,9 +67,9 @@ class Linear(Substrate):
     def value(self, x):
         return self._lin(x)
 
-    def gradient(self, x):  # noqa: F811 (the method shadows the parameter name on purpose)
+    def gradient_at(self, x):
         g = np.zeros(x.shape)
-        g[..., int(self.axis)] = float(self.__dict__["gradient"])
+        g[..., int(self.axis)] = float(self.gradient)
         return g
 
 
@@ -84,11 +84,11 @@ class ClippedLinear(Linear):
     def value(self, x):
         return np.clip(self._lin(x), float(self.E_min), float(self.E_max))
 
-    def gradient(self, x):
+    def gradient_at(self, x):
         lin = self._lin(x)
         g = np.zeros(x.shape)
         inside = (lin > float(self.E_min)) & (lin < float(self.E_max))
-        g[..., int(self.axis)] = np.where(inside, float(self.__dict__["gradient"]), 0.0)
+        g[..., int(self.axis)] = np.where(inside, float(self.gradient), 0.0)
         return g
 
 
@@ -117,7 +117,7 @@ class Profile(Substrate):
     def value(self, x):
         return np.interp(x[..., int(self.axis)], self.xs, self.Es)
 
-    def gradient(self, x):
+    def gradient_at(self, x):
         xa = x[..., int(self.axis)]
         k = np.clip(np.searchsorted(self.xs, xa) - 1, 0, len(self.slopes) - 1)
         inside = (xa > self.xs[0]) & (xa < self.xs[-1])

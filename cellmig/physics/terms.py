@@ -127,7 +127,7 @@ class Propulsion(Term, _Contact):
         f = self.law.value(E)
         if not self.position_dependent:
             return f, None
-        df = self.law.derivative(E)[..., None] * self.sub.gradient(x)   # ∂f̃/∂x
+        df = self.law.derivative(E)[..., None] * self.sub.gradient_at(x)   # ∂f̃/∂x
         return f, df
 
     def evaluate(self, s, jacobian):
@@ -212,7 +212,7 @@ class Durotaxis(Term):
         JFinvT = J[..., None, None] * np.swapaxes(Finv, -1, -2)    # f1[i, K] ∝ J F⁻¹_Ki
         out.add("f1", self.p, self.gamma * E[..., None, None] * JFinvT)
         if jacobian and self.u:
-            dE = self.sub.gradient(x)
+            dE = self.sub.gradient_at(x)
             out.add_g(self.p, self.u, "g2", self.gamma * np.einsum("cqiK,cql->cqiKl", JFinvT, dE))
             FinvT = np.swapaxes(Finv, -1, -2)
             # ∂(J F⁻¹_Ki)/∂F_kl = J F⁻ᵀ_kl F⁻¹_Ki − J F⁻¹_Kk F⁻¹_li

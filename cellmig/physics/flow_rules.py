@@ -1,0 +1,37 @@
+"""Polarisation flow rules: the terms of the p-equation (material rate, current gradients)."""
+from __future__ import annotations
+
+from cellmig.core.registry import Param
+from cellmig.registries import FLOW_RULES
+
+from .terms import Durotaxis, PolarisationDiffusion, PolarisationRate
+
+
+class FlowRule:
+    params = ()
+
+    def __init__(self, **kw):
+        for p in self.params:
+            setattr(self, p.name, float(kw.get(p.name, p.default)))
+
+    def terms(self, substrate, u: str | None = "u", p: str = "p") -> list:  # pragma: no cover
+        raise NotImplementedError
+
+
+@FLOW_RULES.register("diffusion_durotaxis")
+class DiffusionDurotaxis(FlowRule):
+    """ṗ = κ ∇²p + γ ∇E_s (the paper's eq. 6); γ = 0 leaves the durotactic term out."""
+
+    params = (
+        Param("kappa", "um^2/s", 0.3, minimum=0.0, exclusive_minimum=True, doc="polarisation diffusivity κ"),
+        Param("gamma", "um/(kPa*s)", 0.0, minimum=0.0,
+              doc="durotactic sensitivity γ (hypothesis i: 0.01 μm/(MPa s) = 1e-5 μm/(kPa s))"),
+    )
+
+    def terms(self, substrate, u="u", p="p"):
+        out = [PolarisationRate(u, p), PolarisationDiffusion(self.kappa, u, p)]
+        # ∇E_s = 0 on a uniform substrate: the durotactic term vanishes (its boundary part
+        # too, since p is prescribed wherever ψ·n ≠ 0), so it is not assembled at all.
+        if self.gamma and not substrate.is_uniform:
+            out.append(Durotaxis(self.gamma, substrate, u, p))
+        return out
