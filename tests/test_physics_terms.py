@@ -27,6 +27,7 @@ def terms(dim, sub):
     red = RED[dim]
     law = LinearStiffness(zeta=1.0, f_ref=0.25, xi=0.008, E_ref=8.0)
     return [Momentum(red, NeoHookean(2.5), 6.0), Friction(red, 1.0, 6.0), Propulsion(red, law, sub, 6.0),
+            Friction(red, 1.0, 6.0, in_plane=min(dim, 2)),
             PolarisationRate(), PolarisationDiffusion(0.3), Durotaxis(1e-5, sub)]
 
 

@@ -92,21 +92,29 @@ class _Contact:
 
 
 class Friction(Term, _Contact):
-    """ζ u̇ per unit current contact area."""
+    """ζ u̇ per unit current contact area, on the in-plane components (the first
+    `in_plane` ones: the solid's z has no substrate friction)."""
 
-    def __init__(self, reduction, zeta: float, h0: float = 1.0, u: str = "u"):
+    def __init__(self, reduction, zeta: float, h0: float = 1.0, u: str = "u", in_plane: int | None = None):
         self.red, self.zeta, self.h0, self.u = reduction, float(zeta), float(h0), u
         self.tests = self.trials = (u,)
+        self.in_plane = in_plane
 
     def evaluate(self, s, jacobian):
         out = Contribution()
         F = s.grads[self.u] + np.eye(s.dim)
         m, dm = self._measure(s, F)
-        ud = s.rates[self.u]
+        d = s.dim
+        mask = np.ones(d)
+        if self.in_plane is not None:
+            mask[self.in_plane:] = 0.0
+        ud = s.rates[self.u] * mask
         out.add("f0", self.u, self.zeta * m[..., None] * ud)
         if jacobian:
-            d = s.dim
-            out.add_g(self.u, self.u, "g0", self.zeta * m[..., None, None] * np.eye(d), rate=True)
+            if self.in_plane is None:
+                out.add_g(self.u, self.u, "g0", self.zeta * m, rate=True)
+            else:
+                out.add_g(self.u, self.u, "g0", self.zeta * m[..., None, None] * np.diag(mask), rate=True)
             out.add_g(self.u, self.u, "g1", self.zeta * np.einsum("cqi,cqkl->cqikl", ud, dm))
         return out
 
@@ -139,7 +147,7 @@ class Propulsion(Term, _Contact):
         out.add("f0", self.u, -(m * f)[..., None] * p)
         if jacobian:
             d = s.dim
-            out.add_g(self.u, self.p, "g0", -(m * f)[..., None, None] * np.eye(d))
+            out.add_g(self.u, self.p, "g0", -(m * f))
             out.add_g(self.u, self.u, "g1", -np.einsum("cqi,cqkl->cqikl", f[..., None] * p, dm))
             if df is not None:
                 out.add_g(self.u, self.u, "g0", -m[..., None, None] * np.einsum("cqi,cqk->cqik", p, df))
@@ -161,7 +169,7 @@ class PolarisationRate(Term):
         out.add("f0", self.p, J[..., None] * pd)
         if jacobian:
             d = s.dim
-            out.add_g(self.p, self.p, "g0", J[..., None, None] * np.eye(d), rate=True)
+            out.add_g(self.p, self.p, "g0", J, rate=True)
             if self.u:
                 dJ = J[..., None, None] * np.swapaxes(Finv, -1, -2)
                 out.add_g(self.p, self.u, "g1", np.einsum("cqi,cqkl->cqikl", pd, dJ))
@@ -185,7 +193,7 @@ class PolarisationDiffusion(Term):
         out.add("f1", self.p, k * J[..., None, None] * np.einsum("cqiM,cqMK->cqiK", G, Cinv))
         if jacobian:
             d = s.dim
-            out.add_g(self.p, self.p, "g3", k * J[..., None, None, None, None] * np.einsum("il,cqMK->cqiKlM", np.eye(d), Cinv))
+            out.add_g(self.p, self.p, "g3", k * J[..., None, None] * Cinv)   # compact: δ_il κ J C⁻¹_KM
             if self.u:
                 FinvT = np.swapaxes(Finv, -1, -2)
                 GC = np.einsum("cqiM,cqMK->cqiK", G, Cinv)

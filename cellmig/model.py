@@ -1,0 +1,129 @@
+"""From a resolved config (internal units) to meshes, fields, conditions and terms.
+
+This is the one place where the cell model meets the generic core: it picks the registered
+types named in the config, builds the fields the reduction needs (Π only for the solid),
+the conditions of the scene (p = outward normal on leading edges, symmetry planes, the
+basal plane of the slab) and the list of terms, leaving out every term the scene does
+not need.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cellmig.core import gmsh_io
+from cellmig.core import mesh as meshes
+from cellmig.core.fields import DirichletBC, Field
+from cellmig.core.geometry import region_normals
+from cellmig.physics.terms import Friction, Momentum, Propulsion
+from cellmig.registries import FLOW_RULES, MATERIALS, REDUCTIONS, SUBSTRATES, TRACTIONS, load_builtins
+
+load_builtins()
+
+DOMAIN_DIM = {"interval": 1, "rectangle": 2, "box": 3, "disc": 2, "rounded_rectangle": 2, "gmsh": None}
+DEFAULT_LEADING = {"interval": ["left", "right"], "rectangle": ["left", "right"], "box": ["left", "right"],
+                   "disc": ["edge"], "rounded_rectangle": ["edge"]}
+DEFAULT_SYMMETRY = {"rectangle": ["bottom", "top"], "box": ["front", "back"]}
+# symmetry planes of the structured domains: the normal component of each
+_NORMAL_AXIS = {"left": 0, "right": 0, "bottom": 1, "top": 1, "front": 1, "back": 1}
+
+
+def make(registry, spec: dict):
+    spec = dict(spec)
+    cls = registry.get(spec.pop("type"))
+    return cls(**spec)
+
+
+def build_mesh(comm, dom: dict):
+    t = dom["type"]
+    L = dom.get("length", 500.0)
+    if t == "interval":
+        return meshes.interval(comm, int(dom["cells"]), -L / 2, L / 2)
+    if t == "rectangle":
+        W = dom["width"]
+        nx, ny = dom["cells"]
+        return meshes.rectangle(comm, int(nx), int(ny), (-L / 2, -W / 2), (L / 2, W / 2))
+    if t == "box":
+        W, H = dom["width"], dom["height"]
+        nx, ny, nz = dom["cells"]
+        return meshes.box(comm, int(nx), int(ny), int(nz), (-L / 2, -W / 2, 0.0), (L / 2, W / 2, H))
+    if t == "disc":
+        return gmsh_io.load(comm, gmsh_io.disc(dom["radius"]), 2, size=dom["cell_size"])
+    if t == "rounded_rectangle":
+        return gmsh_io.load(comm, gmsh_io.rounded_rectangle(L, dom["width"], dom["corner_radius"]), 2,
+                            size=dom["cell_size"])
+    if t == "gmsh":
+        return gmsh_io.load(comm, dom["file"], int(dom["dim"]), size=dom.get("cell_size"))
+    raise ValueError(f"unknown domain type {t!r}")
+
+
+@dataclass
+class ModelParts:
+    reduction: object
+    material: object
+    traction: object
+    flow: object
+    substrate: object
+    h0: float
+
+
+def build_parts(model: dict) -> ModelParts:
+    return ModelParts(
+        reduction=make(REDUCTIONS, model["reduction"]),
+        material=make(MATERIALS, model["material"]),
+        traction=make(TRACTIONS, model["traction"]),
+        flow=make(FLOW_RULES, model["flow_rule"]),
+        substrate=make(SUBSTRATES, model["substrate"]),
+        h0=float(model["height"]),
+    )
+
+
+def fields_for(parts: ModelParts, dim: int, degree: int, pressure_degree: int | None = None):
+    fs = [Field("u", dim, degree), Field("p", dim, degree)]
+    if parts.reduction.mixed:
+        fs.append(Field("Pi", 1, pressure_degree or getattr(parts.reduction, "pressure_degree", 1)))
+    return fs
+
+
+def conditions(mesh, dom: dict, parts: ModelParts):
+    """Dirichlet conditions: p = outward normal on leading edges; u·n = p·n = 0 on
+    symmetry planes; the slab's base stays on the substrate (u_z = 0) and p has no
+    out-of-plane part (p_z = 0 on top and base)."""
+    dim = mesh.dim
+    bcs = []
+    for region in dom.get("leading_edges") or DEFAULT_LEADING.get(dom["type"], []):
+        if dim == 1:
+            sign = -1.0 if region == "left" else 1.0
+            bcs.append(DirichletBC("p", region, sign))
+        elif region in _NORMAL_AXIS and dom["type"] in ("rectangle", "box"):
+            sign = -1.0 if region in ("left", "bottom", "front") else 1.0
+            for k in range(dim):
+                bcs.append(DirichletBC("p", region, sign if k == _NORMAL_AXIS[region] else 0.0, components=[k]))
+        else:
+            normal = region_normals(mesh, region)
+            bcs.append(DirichletBC("p", region, normal))
+    for region in dom.get("symmetry") or DEFAULT_SYMMETRY.get(dom["type"], []):
+        k = _NORMAL_AXIS[region]
+        bcs.append(DirichletBC("u", region, 0.0, components=[k]))
+        bcs.append(DirichletBC("p", region, 0.0, components=[k]))
+    if dim == 3:
+        bcs.append(DirichletBC("u", "bottom", 0.0, components=[2]))
+        for region in ("bottom", "top"):
+            bcs.append(DirichletBC("p", region, 0.0, components=[2]))
+    return bcs
+
+
+def terms_for(parts: ModelParts, dim: int, mechanics: bool = True):
+    red = parts.reduction
+    out = []
+    if mechanics:
+        if getattr(red, "loading", "thickness") == "basal":
+            raise NotImplementedError("basal loading of the slab (a facet traction) is not implemented yet; "
+                                      "use loading: thickness")
+        in_plane = 2 if dim == 3 else None
+        out += [Momentum(red, parts.material, parts.h0),
+                Friction(red, parts.traction.zeta, parts.h0, in_plane=in_plane),
+                Propulsion(red, parts.traction, parts.substrate, parts.h0)]
+    out += parts.flow.terms(parts.substrate, "u" if mechanics else None, "p")
+    return out

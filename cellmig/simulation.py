@@ -1,0 +1,306 @@
+"""One run of a scene: set-up, time stepping, and everything a run folder holds.
+
+The path of a run (DESIGN.md): resolved config → mesh → fields and conditions → terms →
+Problem → TS; after each accepted step a history row (appended, flushed), fields every
+`output.every` steps (.pvd rewritten each time), a checkpoint every
+`output.checkpoint_every` steps, and at the end the midline profile and the figures.
+Every rank makes the same collective calls in the same order; only rank 0 writes the
+CSV/JSON files and prints.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import sys
+import time
+
+import numpy as np
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from cellmig import diagnostics
+from cellmig.core.fields import FieldLayout
+from cellmig.core.output import VTKSeries
+from cellmig.core.problem import Problem
+from cellmig.core.timestepping import StepFailure, TimeIntegrator, TimeSettings
+from cellmig.model import build_mesh, build_parts, conditions, fields_for, terms_for
+
+HISTORY_COLUMNS = ["step", "t", "dt", "newton_its", "x_min", "x_max", "x_centroid", "sigma_xx_max",
+                   "disp_left", "disp_right", "area"]
+PROFILE_COLUMNS = ["x", "X", "sigma_xx", "p_x", "u_x"]
+
+
+class Interrupted(RuntimeError):
+    pass
+
+
+class Simulation:
+    def __init__(self, cfg: dict, outdir: str | None = None, comm=MPI.COMM_WORLD, quiet: bool = True,
+                 log=None):
+        self.cfg = cfg
+        self.comm = comm
+        self.rank = comm.Get_rank()
+        self.outdir = outdir
+        self.quiet = quiet
+        self._log = log
+        dom, model, disc = cfg["domain"], cfg["model"], cfg.get("discretisation", {})
+        pcomm = PETSc.Comm(comm)
+        self.mesh = build_mesh(pcomm, dom)
+        self.parts = build_parts(model)
+        dim = self.mesh.dim
+        if self.parts.reduction.dim != dim:
+            raise ValueError(f"reduction {model['reduction']['type']!r} is {self.parts.reduction.dim}D "
+                             f"but the domain is {dim}D")
+        self.mechanics = model.get("mechanics", True)
+        fields = fields_for(self.parts, dim, int(disc.get("degree", 1)), disc.get("pressure_degree"))
+        if not self.mechanics:
+            fields = [f for f in fields if f.name == "p"]
+        bcs = [bc for bc in conditions(self.mesh, dom, self.parts) if any(f.name == bc.field for f in fields)]
+        self.layout = FieldLayout(self.mesh, fields, bcs)
+        terms = terms_for(self.parts, dim, self.mechanics)
+        self.problem = Problem(self.layout, terms, disc.get("quadrature_degree"))
+        self.X = self.problem.create_global()
+        self.t, self.step = 0.0, 0
+        self.series = None
+        self._stop = False
+        self.warnings = []
+        self._check_resolution()
+
+    # -- messages ------------------------------------------------------------------------
+    def log(self, msg: str) -> None:
+        if self.rank == 0:
+            if self._log:
+                self._log(msg)
+            elif not self.quiet:
+                print(msg, flush=True)
+
+    def _check_resolution(self):
+        """Warn where the mesh cannot resolve the polarisation boundary layer √(κ t)."""
+        tcfg = self.cfg["time"]
+        kappa = self.parts.flow.kappa if hasattr(self.parts.flow, "kappa") else None
+        if kappa is None:
+            return
+        h = self.mesh.max_cell_size()
+        t_first = float(tcfg["dt"])
+        ell = np.sqrt(kappa * t_first)
+        deg = int(self.cfg.get("discretisation", {}).get("degree", 1))
+        if h / deg > ell:
+            w = (f"cell size {h:.3g} um (P{deg}) exceeds the polarisation boundary layer sqrt(kappa*dt) = "
+                 f"{ell:.3g} um of the first step: early edge values are under-resolved")
+            self.warnings.append(w)
+            self.log("warning: " + w)
+
+    # -- state ---------------------------------------------------------------------------
+    def local_state(self) -> np.ndarray:
+        return self.problem.local_solution(self.X, self.t)
+
+    def summary(self, U=None) -> dict:
+        U = self.local_state() if U is None else U
+        if not self.mechanics:
+            return {}
+        s = diagnostics.summary(self, U)
+        lo, hi = self.mesh.bounding_box()
+        s["disp_left"] = s["x_min"] - lo[0]
+        s["disp_right"] = s["x_max"] - hi[0]
+        return s
+
+    # -- run -----------------------------------------------------------------------------
+    def time_settings(self, t_end: float) -> TimeSettings:
+        tc = self.cfg["time"]
+        sc = self.cfg.get("solver", {})
+        return TimeSettings(
+            t_start=self.t, t_end=t_end, dt=float(tc["dt"]), method=tc.get("method", "beuler"),
+            order=int(tc.get("order", 2)), theta=float(tc.get("theta", 0.5)),
+            adaptive=bool(tc.get("adaptive", False)), atol=float(tc.get("atol", 1e-4)),
+            rtol=float(tc.get("rtol", 1e-4)), dt_min=tc.get("dt_min"), dt_max=tc.get("dt_max"),
+            line_search=sc.get("line_search", "bt"), snes_rtol=float(sc.get("snes_rtol", 1e-10)),
+            snes_atol=float(sc.get("snes_atol", 1e-10)), snes_max_it=int(sc.get("snes_max_it", 25)),
+            options=dict(sc.get("petsc_options", {}) or {}),
+        )
+
+    def run(self, t_end: float | None = None, on_step=None) -> dict:
+        """Integrate to t_end (default: time.end). on_step(sim, step, t, dt, its) after each step."""
+        t_end = float(self.cfg["time"]["end"] if t_end is None else t_end)
+        ocfg = self.cfg.get("output", {})
+        every = int(ocfg.get("every", 10))
+        ck_every = int(ocfg.get("checkpoint_every", 0) or 0)
+        write = self.outdir is not None
+        if write and self.series is None and ocfg.get("fields", True):
+            self.series = VTKSeries(self.outdir, self.layout)
+        if write and self.step == 0:
+            self._history_open(fresh=True)
+            self._record(0, 0.0, 0, self.local_state())
+            if self.series:
+                self._write_fields()
+        ts = TimeIntegrator(self.problem, self.time_settings(t_end))
+        self.integrator = ts
+        start = time.perf_counter()
+        step0 = self.step
+
+        def monitor(step, t, dt, Xv, its):
+            if step == 0:
+                return
+            self.step = step0 + step
+            self.t = t
+            U = self.local_state()
+            if not np.isfinite(U).all():
+                raise StepFailure(f"NaN or inf in the state at step {self.step} (t = {t:.6g} s)")
+            if write:
+                self._record(self.step, dt, its, U)
+                last = abs(t - t_end) <= 1e-9 * max(1.0, abs(t_end))
+                if self.series and (self.step % every == 0 or last):
+                    self._write_fields(U)
+                if ck_every and self.step % ck_every == 0:
+                    self.checkpoint()
+            if on_step:
+                on_step(self, self.step, t, dt, its)
+            stop = self.comm.allreduce(self._stop, op=MPI.LOR)
+            if stop:
+                ts.ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
+                self._interrupted = True
+
+        self._interrupted = False
+        try:
+            info = ts.run(self.X, monitor)
+        finally:
+            ts.destroy()
+        info["wall"] = time.perf_counter() - start
+        info["steps_taken"] = self.step - step0
+        if self._interrupted:
+            raise Interrupted("stopped by a signal")
+        return info
+
+    # -- outputs -------------------------------------------------------------------------
+    def _history_open(self, fresh: bool):
+        if self.rank != 0:
+            return
+        path = os.path.join(self.outdir, "history.csv")
+        new = fresh or not os.path.exists(path)
+        self._hist = open(path, "w" if new else "a", newline="")
+        self._hist_writer = csv.writer(self._hist)
+        if new:
+            self._hist_writer.writerow(HISTORY_COLUMNS)
+            self._hist.flush()
+
+    def _record(self, step, dt, its, U):
+        s = self.summary(U)
+        if self.rank == 0:
+            row = {"step": step, "t": self.t, "dt": dt, "newton_its": its, **s}
+            self._hist_writer.writerow([repr(float(row.get(c, np.nan))) if c not in ("step", "newton_its")
+                                        else int(row.get(c, 0)) for c in HISTORY_COLUMNS])
+            self._hist.flush()
+        self.last_summary = s
+
+    def _write_fields(self, U=None):
+        U = self.local_state() if U is None else U
+        sxx = None
+        self.series.write(self.step, self.t, U)
+
+    def write_profile(self, n: int = 201):
+        if not self.mechanics:
+            return None
+        rows = diagnostics.profile(self, self.local_state(), n)
+        if self.rank == 0 and self.outdir:
+            with open(os.path.join(self.outdir, "profile.csv"), "w", newline="") as fh:
+                w = csv.writer(fh)
+                w.writerow(PROFILE_COLUMNS)
+                for r in rows:
+                    w.writerow([repr(float(v)) for v in r])
+        return rows
+
+    def close(self):
+        if self.rank == 0 and getattr(self, "_hist", None):
+            self._hist.close()
+            self._hist = None
+
+    # -- checkpoints ---------------------------------------------------------------------
+    def checkpoint(self) -> str | None:
+        """Write checkpoints/last.npz: node coordinates and values of every field, t, step,
+        the output series so far, and internal variables at quadrature points. Nodes are
+        stored by coordinates, so a run may restart on another number of ranks."""
+        U = self.local_state()
+        data = {}
+        for f in self.layout.fields:
+            xy, v = self.layout.owned_node_values(f.name, U)
+            g = self.comm.gather((xy, v), root=0)
+            if self.rank == 0:
+                data[f"{f.name}_x"] = np.vstack([a for a, _ in g])
+                data[f"{f.name}_v"] = np.vstack([b for _, b in g])
+        a = self.problem.assembler
+        cent = a.Xq.mean(axis=1) if a.nc else np.zeros((0, self.mesh.dim))
+        for k, v in a.history.items():
+            g = self.comm.gather((cent, v), root=0)
+            if self.rank == 0:
+                data[f"iv_{k}_x"] = np.vstack([c for c, _ in g])
+                data[f"iv_{k}_v"] = np.concatenate([b for _, b in g])
+        path = None
+        if self.rank == 0:
+            d = os.path.join(self.outdir, "checkpoints")
+            os.makedirs(d, exist_ok=True)
+            path = os.path.join(d, "last.npz")
+            entries = self.series.entries if self.series else []
+            meta = {"t": self.t, "step": self.step, "series": entries}
+            tmp = path + ".tmp.npz"
+            np.savez(tmp, meta=json.dumps(meta), **data)
+            os.replace(tmp, path)
+        self.comm.Barrier()
+        return path
+
+    def restore(self, path: str):
+        from scipy.spatial import cKDTree
+        blob = np.load(path, allow_pickle=False) if self.rank == 0 else None
+        meta = json.loads(str(blob["meta"])) if self.rank == 0 else None
+        meta = self.comm.bcast(meta, root=0)
+        Ul = np.zeros(self.layout.nlocal)
+        for f in self.layout.fields:
+            xy = self.comm.bcast(blob[f"{f.name}_x"] if self.rank == 0 else None, root=0)
+            v = self.comm.bcast(blob[f"{f.name}_v"] if self.rank == 0 else None, root=0)
+            idx, X, _ = self.layout.field_slices_of_local(f.name)
+            dist, j = cKDTree(xy).query(X)
+            if len(dist) and dist.max() > 1e-6 * max(1.0, np.abs(X).max()):
+                raise ValueError(f"checkpoint {path} does not match this mesh (field {f.name})")
+            Ul[idx] = v[j]
+        a = self.problem.assembler
+        for k in list(a.history):
+            xy = self.comm.bcast(blob[f"iv_{k}_x"] if self.rank == 0 else None, root=0)
+            v = self.comm.bcast(blob[f"iv_{k}_v"] if self.rank == 0 else None, root=0)
+            _, j = cKDTree(xy).query(a.Xq.mean(axis=1))
+            a.history[k] = v[j]
+        lv = self.problem.dm.createLocalVec()
+        lv.setArray(Ul)
+        self.problem.dm.localToGlobal(lv, self.X, addv=PETSc.InsertMode.INSERT)
+        lv.destroy()
+        self.t, self.step = float(meta["t"]), int(meta["step"])
+        if self.outdir and self.cfg.get("output", {}).get("fields", True):
+            self.series = VTKSeries(self.outdir, self.layout)
+            self.series.restore_entries([tuple(e) for e in meta["series"] if e[0] <= self.t + 1e-12])
+        if self.outdir:
+            self._history_open(fresh=False)
+            self._truncate_history()
+
+    def _truncate_history(self):
+        """Drop history rows after the checkpoint (a run killed after its last checkpoint)."""
+        if self.rank != 0:
+            return
+        path = os.path.join(self.outdir, "history.csv")
+        self._hist.close()
+        rows = list(csv.reader(open(path)))
+        keep = [rows[0]] + [r for r in rows[1:] if int(r[0]) <= self.step]
+        with open(path, "w", newline="") as fh:
+            csv.writer(fh).writerows(keep)
+        self._hist = open(path, "a", newline="")
+        self._hist_writer = csv.writer(self._hist)
+
+    # -- signals -------------------------------------------------------------------------
+    def install_signal_handlers(self):
+        def handler(signum, frame):
+            self._stop = True
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, handler)
+
+    def destroy(self):
+        self.close()
+        self.X.destroy()
+        self.problem.destroy()
