@@ -145,8 +145,12 @@ class Simulation:
             self.step = step0 + step
             self.t = t
             U = self.local_state()
-            if not np.isfinite(U).all():
-                raise StepFailure(f"NaN or inf in the state at step {self.step} (t = {t:.6g} s)")
+            flags = self.comm.allreduce(np.array([float(self._stop), float(not np.isfinite(U).all())]), op=MPI.MAX)
+            if flags[1]:
+                # never raise inside a PETSc callback: stop TS and report after it returns
+                self._failure = f"NaN or inf in the state at step {self.step} (t = {t:.6g} s)"
+                ts.ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
+                return
             if write:
                 self._record(self.step, dt, its, U)
                 last = abs(t - t_end) <= 1e-9 * max(1.0, abs(t_end))
@@ -156,18 +160,20 @@ class Simulation:
                     self.checkpoint()
             if on_step:
                 on_step(self, self.step, t, dt, its)
-            stop = self.comm.allreduce(self._stop, op=MPI.LOR)
-            if stop:
+            if flags[0]:
                 ts.ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
                 self._interrupted = True
 
         self._interrupted = False
+        self._failure = None
         try:
             info = ts.run(self.X, monitor)
         finally:
             ts.destroy()
         info["wall"] = time.perf_counter() - start
         info["steps_taken"] = self.step - step0
+        if self._failure:
+            raise StepFailure(self._failure)
         if self._interrupted:
             raise Interrupted("stopped by a signal")
         return info
@@ -195,7 +201,6 @@ class Simulation:
 
     def _write_fields(self, U=None):
         U = self.local_state() if U is None else U
-        sxx = None
         self.series.write(self.step, self.t, U)
 
     def write_profile(self, n: int = 201):

@@ -1,0 +1,80 @@
+"""Configs: YAML with units → a validated, resolved dict in internal units."""
+from __future__ import annotations
+
+import importlib
+import os
+
+import yaml
+
+from .schema import SCHEMA, ConfigError, json_schema, resolve, with_units  # noqa: F401
+from .yamlio import YAMLError, dump, load
+
+SET_MARK = "--set"
+
+
+def _set_path(data: dict, dotted: str, value, lines: dict):
+    keys = dotted.split(".")
+    cur = data
+    for k in keys[:-1]:
+        nxt = cur.get(k)
+        if nxt is None:
+            nxt = cur[k] = {}
+        if not isinstance(nxt, dict):
+            raise ConfigError(SET_MARK, None, dotted, f"{k} is not a section")
+        cur = nxt
+    cur[keys[-1]] = value
+    lines[dotted] = None
+    lines.setdefault("__set__", set()).add(dotted)
+
+
+def parse_set(item: str):
+    if "=" not in item:
+        raise ConfigError(SET_MARK, None, item, "expected KEY=VALUE, e.g. model.material.mu='5 kPa'")
+    key, _, raw = item.partition("=")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        value = raw
+    return key.strip(), value
+
+
+def import_plugins(modules, lines, filename):
+    for i, mod in enumerate(modules or []):
+        try:
+            importlib.import_module(mod)
+        except Exception as exc:
+            raise ConfigError(filename, lines.get(f"plugins.{i}") or lines.get("plugins"), f"plugins.{i}",
+                              f"cannot import plugin module {mod!r}: {type(exc).__name__}: {exc}") from None
+
+
+def load_config(path: str | None, sets=()) -> tuple[dict, str]:
+    """Validated config from a file (None: the default scene) with --set overrides."""
+    from cellmig.registries import load_builtins
+    load_builtins()
+    if path is None:
+        filename, text, base = "<default scene>", "", os.getcwd()
+    else:
+        filename = path
+        if not os.path.exists(path):
+            raise ConfigError(path, None, "", "no such config file")
+        if os.path.isdir(path):
+            raise ConfigError(path, None, "", "is a folder, not a config file")
+        try:
+            text = open(path, encoding="utf-8").read()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(path, None, "", f"cannot read: {exc}") from None
+        base = os.path.dirname(os.path.abspath(path))
+    try:
+        data, lines = load(text, filename)
+    except YAMLError as exc:
+        raise ConfigError(exc.filename, exc.line, "", exc.message) from None
+    for item in sets:
+        k, v = parse_set(item) if isinstance(item, str) else item
+        _set_path(data, k, v, lines)
+    import_plugins(data.get("plugins") if isinstance(data.get("plugins"), list) else [], lines, filename)
+    cfg = resolve(data, lines, filename, base)
+    return cfg, text
+
+
+def resolved_yaml(cfg: dict) -> str:
+    return "# cellmig: the resolved config (defaults filled in, units explicit)\n" + dump(with_units(cfg))

@@ -1,0 +1,370 @@
+"""The config schema: sections of parameters with units, ranges and defaults, and typed
+sub-sections (`type:` + that type's own parameter table from its registry).
+
+`resolve(data, lines, filename, base_dir)` validates a loaded YAML mapping and returns
+the resolved config in internal units; every error is a ConfigError that names the
+file, the line, the dotted path and what was expected. Nothing here builds a mesh or a
+PETSc object, so a bad config fails in well under a second.
+"""
+from __future__ import annotations
+
+import copy
+import difflib
+import os
+
+from cellmig.core.registry import Param, UnknownType
+from cellmig.registries import FLOW_RULES, MATERIALS, REDUCTIONS, SUBSTRATES, TRACTIONS
+
+from .units import UnitError, to_internal, with_unit
+
+
+class ConfigError(ValueError):
+    def __init__(self, filename, line, path, message):
+        self.filename, self.line, self.path, self.message = filename, line, path, message
+        loc = f"{filename}:{line}" if line else f"{filename}"
+        super().__init__(f"{loc}: {path}: {message}" if path else f"{loc}: {message}")
+
+
+class Typed:
+    """A sub-section picked by `type:` from a registry."""
+    def __init__(self, registry, default_type, doc=""):
+        self.registry, self.default_type, self.doc = registry, default_type, doc
+
+
+DOMAIN_TYPES = ("interval", "rectangle", "box", "disc", "rounded_rectangle", "gmsh")
+DOMAIN_KEYS = {
+    "interval": {"length", "cells"},
+    "rectangle": {"length", "width", "cells"},
+    "box": {"length", "width", "height", "cells"},
+    "disc": {"radius", "cell_size"},
+    "rounded_rectangle": {"length", "width", "corner_radius", "cell_size"},
+    "gmsh": {"file", "dim", "cell_size"},
+}
+DOMAIN_DIMS = {"interval": 1, "rectangle": 2, "box": 3, "disc": 2, "rounded_rectangle": 2}
+DEFAULT_REDUCTION = {1: "strip", 2: "membrane", 3: "solid"}
+POS = dict(minimum=0.0, exclusive_minimum=True)
+
+SCHEMA = {
+    "name": Param("name", None, "homogeneous substrate, strip", kind="str", doc="a name for the scene"),
+    "description": Param("description", None, "", kind="str", doc="free text"),
+    "plugins": Param("plugins", None, [], kind="list",
+                     doc="modules to import before the run (each may register new types)"),
+    "domain": {
+        "type": Param("type", None, "interval", kind="str", choices=DOMAIN_TYPES, doc="shape of the monolayer"),
+        "length": Param("length", "um", 500.0, doc="initial extent along x (centred at x = 0)", **POS),
+        "width": Param("width", "um", 50.0, doc="extent along y", **POS),
+        "height": Param("height", "um", 6.0, doc="thickness of a 3D slab (z from 0)", **POS),
+        "radius": Param("radius", "um", 250.0, doc="disc radius", **POS),
+        "corner_radius": Param("corner_radius", "um", 50.0, doc="rounded-rectangle corner radius", **POS),
+        "cell_size": Param("cell_size", "um", 10.0, doc="target element size for gmsh meshes", **POS),
+        "cells": Param("cells", None, 250, kind="cells", doc="cells along each axis (int, or a list per axis)"),
+        "file": Param("file", None, None, kind="path", doc="a gmsh .geo or .msh file"),
+        "dim": Param("dim", None, 2, kind="int", choices=(1, 2, 3), doc="dimension of a gmsh mesh"),
+        "leading_edges": Param("leading_edges", None, None, kind="list",
+                               doc="boundary regions where p = outward normal (default by shape)"),
+        "symmetry": Param("symmetry", None, None, kind="list",
+                          doc="boundary regions with u·n = p·n = 0 (default: the long sides of a rectangle)"),
+    },
+    "model": {
+        "reduction": Typed(REDUCTIONS, None, "kinematic reduction (default by domain dimension)"),
+        "material": Typed(MATERIALS, "neo_hookean", "material law of the cell continuum"),
+        "height": Param("height", "um", 6.0, doc="initial monolayer height h0", **POS),
+        "traction": Typed(TRACTIONS, "linear_stiffness", "friction and propulsion law"),
+        "flow_rule": Typed(FLOW_RULES, "diffusion_durotaxis", "polarisation flow rule"),
+        "substrate": Typed(SUBSTRATES, "uniform", "substrate stiffness field E_s(x)"),
+        "mechanics": Param("mechanics", None, True, kind="bool",
+                           doc="false: polarisation alone on the fixed domain (a verification mode)"),
+    },
+    "discretisation": {
+        "degree": Param("degree", None, 1, kind="int", choices=(1, 2), doc="Lagrange degree of u and p"),
+        "pressure_degree": Param("pressure_degree", None, None, kind="int", choices=(1, 2),
+                                 doc="degree of Π in the solid (default: the reduction's)"),
+        "quadrature_degree": Param("quadrature_degree", None, None, kind="int", minimum=1, maximum=12,
+                                   doc="exact degree of the quadrature (default 2·degree + 1)"),
+    },
+    "time": {
+        "end": Param("end", "s", 28800.0, doc="end time", **POS),
+        "dt": Param("dt", "s", 60.0, doc="time step (initial step when adaptive)", **POS),
+        "method": Param("method", None, "beuler", kind="str", choices=("beuler", "bdf", "cn", "theta"),
+                        doc="backward Euler (the paper's), BDF, Crank–Nicolson, θ-method"),
+        "order": Param("order", None, 2, kind="int", minimum=1, maximum=6, doc="BDF order"),
+        "theta": Param("theta", None, 0.5, minimum=0.0, maximum=1.0, doc="θ of the θ-method"),
+        "adaptive": Param("adaptive", None, False, kind="bool", doc="adaptive step control (-ts_adapt_type basic)"),
+        "atol": Param("atol", None, 1e-4, doc="absolute local error tolerance (solution units)", **POS),
+        "rtol": Param("rtol", None, 1e-4, doc="relative local error tolerance", **POS),
+        "dt_min": Param("dt_min", "s", None, doc="smallest step after cut-backs (default dt·1e-6)", **POS),
+        "dt_max": Param("dt_max", "s", None, doc="largest adaptive step", **POS),
+    },
+    "solver": {
+        "line_search": Param("line_search", None, "bt", kind="str", choices=("bt", "basic", "l2", "cp"),
+                             doc="Newton line search (basic = none)"),
+        "snes_rtol": Param("snes_rtol", None, 1e-10, doc="Newton relative tolerance", **POS),
+        "snes_atol": Param("snes_atol", None, 1e-10, doc="Newton absolute tolerance", **POS),
+        "snes_max_it": Param("snes_max_it", None, 25, kind="int", minimum=1, doc="Newton iterations per step"),
+        "petsc_options": Param("petsc_options", None, {}, kind="dict", doc="any PETSc options, e.g. {ksp_type: gmres}"),
+    },
+    "output": {
+        "every": Param("every", None, 20, kind="int", minimum=1, doc="write fields every N steps (and the last)"),
+        "fields": Param("fields", None, True, kind="bool", doc="write the ParaView series"),
+        "checkpoint_every": Param("checkpoint_every", None, 100, kind="int", minimum=0,
+                                  doc="checkpoint every N steps (0: only at the end)"),
+        "profile_points": Param("profile_points", None, 201, kind="int", minimum=2, doc="points of profile.csv (2D/3D)"),
+        "figures": Param("figures", None, True, kind="bool", doc="write PNG figures at the end"),
+    },
+}
+
+
+class Resolver:
+    def __init__(self, lines: dict, filename: str, base_dir: str):
+        self.lines, self.filename, self.base_dir = lines, filename, base_dir
+
+    def error(self, path, message):
+        if path in self.lines.get("__set__", ()):
+            return ConfigError("--set", None, path, message)
+        line = self.lines.get(path)
+        p = path
+        while line is None and "." in p:
+            p = p.rsplit(".", 1)[0]
+            line = self.lines.get(p)
+        return ConfigError(self.filename, line, path, message)
+
+    def unknown_key(self, path, key, known):
+        close = difflib.get_close_matches(key, list(known), n=1, cutoff=0.5)
+        hint = f"; did you mean {close[0]!r}?" if close else f"; expected one of: {', '.join(sorted(known))}"
+        return self.error(f"{path}.{key}" if path else key, f"unknown key{hint}")
+
+    # -- values --------------------------------------------------------------------------
+    def value(self, p: Param, v, path):
+        if v is None:
+            if p.required:
+                raise self.error(path, "a value is required")
+            return None
+        kind = p.kind
+        try:
+            if kind == "float":
+                out = to_internal(v, p.unit)
+            elif kind == "int":
+                if isinstance(v, bool) or not isinstance(v, int):
+                    raise UnitError(f"expected a whole number, got {v!r}")
+                out = v
+            elif kind == "bool":
+                if not isinstance(v, bool):
+                    raise UnitError(f"expected true or false, got {v!r}")
+                return v
+            elif kind in ("str", "expr"):
+                if not isinstance(v, str):
+                    raise UnitError(f"expected text, got {v!r}")
+                out = v
+                if kind == "expr":
+                    from cellmig.core.expr import Expression, UnsafeExpression
+                    try:
+                        Expression(v)
+                    except UnsafeExpression as exc:
+                        raise UnitError(str(exc)) from None
+            elif kind == "path":
+                if not isinstance(v, str):
+                    raise UnitError(f"expected a file path, got {v!r}")
+                full = v if os.path.isabs(v) else os.path.normpath(os.path.join(self.base_dir, v))
+                if not os.path.exists(full):
+                    raise UnitError(f"file {v!r} does not exist (looked for {full})")
+                return full
+            elif kind == "list":
+                if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+                    raise UnitError(f"expected a list of names, got {v!r}")
+                return list(v)
+            elif kind == "cells":
+                vals = v if isinstance(v, list) else [v]
+                if not vals or not all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in vals):
+                    raise UnitError(f"expected a positive whole number of cells (or a list of them), got {v!r}")
+                if max(vals) > 10_000_000:
+                    raise UnitError(f"{max(vals)} cells along an axis is more than this tool can mesh")
+                return v
+            elif kind == "dict":
+                if not isinstance(v, dict):
+                    raise UnitError(f"expected a mapping, got {v!r}")
+                for k, x in v.items():
+                    if isinstance(x, (dict, list)):
+                        raise UnitError(f"option {k!r}: expected a plain value")
+                return dict(v)
+            else:
+                raise UnitError(f"unknown parameter kind {kind}")
+        except UnitError as exc:
+            raise self.error(path, str(exc)) from None
+        if p.choices is not None and out not in p.choices:
+            close = difflib.get_close_matches(str(out), [str(c) for c in p.choices], n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise self.error(path, f"expected one of {', '.join(map(str, p.choices))}, got {out!r}{hint}")
+        if isinstance(out, (int, float)) and not isinstance(out, bool):
+            unit = f" {p.unit}" if p.unit else ""
+            if p.minimum is not None:
+                if (p.exclusive_minimum and out <= p.minimum) or out < p.minimum:
+                    op = ">" if p.exclusive_minimum else ">="
+                    raise self.error(path, f"must be {op} {p.minimum:g}{unit}, got {v!r}")
+            if p.maximum is not None and out > p.maximum:
+                raise self.error(path, f"must be <= {p.maximum:g}{unit}, got {v!r}")
+        return out
+
+    def section(self, schema: dict, data, path):
+        if data is None:
+            data = {}
+        if not isinstance(data, dict):
+            raise self.error(path, f"expected a mapping of {', '.join(schema)}, got {data!r}")
+        for k in data:
+            if k not in schema:
+                raise self.unknown_key(path, k, schema)
+        out = {}
+        for k, spec in schema.items():
+            sub = f"{path}.{k}" if path else k
+            if isinstance(spec, dict):
+                out[k] = self.section(spec, data.get(k), sub)
+            elif isinstance(spec, Typed):
+                out[k] = self.typed(spec, data.get(k), sub)
+            elif k in data:
+                out[k] = self.value(spec, data[k], sub)
+            else:   # defaults are in internal units already
+                out[k] = self.default(spec, sub)
+        return out
+
+    def typed(self, spec: Typed, data, path, default_type=None):
+        if data is None:
+            data = {}
+        if isinstance(data, str):
+            data = {"type": data}
+        if not isinstance(data, dict):
+            raise self.error(path, f"expected a mapping with a type:, got {data!r}")
+        tname = data.get("type", default_type or spec.default_type)
+        if tname is None:
+            return None   # filled in later (the reduction follows the domain)
+        if not isinstance(tname, str):
+            raise self.error(f"{path}.type", f"expected a {spec.registry.kind} type name, got {tname!r}")
+        try:
+            cls = spec.registry.get(tname)
+        except UnknownType as exc:
+            raise self.error(f"{path}.type", str(exc)) from None
+        params = {p.name: p for p in cls.params}
+        for k in data:
+            if k != "type" and k not in params:
+                if not params:
+                    raise self.error(f"{path}.{k}", f"{spec.registry.kind} type {tname!r} takes no parameters")
+                raise self.unknown_key(path, k, params)
+        out = {"type": tname}
+        for name, p in params.items():
+            out[name] = (self.value(p, data[name], f"{path}.{name}") if name in data
+                         else self.default(p, f"{path}.{name}"))
+        return out
+
+    def default(self, p: Param, path):
+        if p.required and p.default is None:
+            raise self.error(path, "a value is required")
+        return copy.deepcopy(p.default)
+
+
+def resolve(data: dict, lines: dict, filename: str, base_dir: str) -> dict:
+    r = Resolver(lines, filename, base_dir)
+    cfg = r.section(SCHEMA, data, "")
+    dom = cfg["domain"]
+    given = set((data.get("domain") or {}).keys()) - {"type", "leading_edges", "symmetry"}
+    allowed = DOMAIN_KEYS[dom["type"]]
+    for k in sorted(given - allowed):
+        raise r.error(f"domain.{k}", f"not used by domain type {dom['type']!r} (it takes {', '.join(sorted(allowed))})")
+    dom = cfg["domain"] = {k: v for k, v in dom.items() if k in allowed | {"type", "leading_edges", "symmetry"}}
+    if dom["type"] == "gmsh" and not dom.get("file"):
+        raise r.error("domain.file", "a gmsh domain needs a .geo or .msh file")
+    dim = DOMAIN_DIMS.get(dom["type"]) or dom["dim"]
+    cells = dom["cells"]
+    if dom["type"] in ("interval", "rectangle", "box"):
+        n = 1 if not isinstance(cells, list) else len(cells)
+        if isinstance(cells, int):
+            cells = [cells] * dim if dim > 1 else cells
+        elif n != dim:
+            raise r.error("domain.cells", f"expected {dim} numbers of cells for a {dom['type']}, got {n}")
+        if dim == 1 and isinstance(cells, list):
+            cells = cells[0]
+        dom["cells"] = cells
+    m = cfg["model"]
+    if m["reduction"] is None:
+        m["reduction"] = r.typed(SCHEMA["model"]["reduction"], (data.get("model") or {}).get("reduction"),
+                                 "model.reduction", DEFAULT_REDUCTION[dim])
+    red_dim = REDUCTIONS.get(m["reduction"]["type"]).dim
+    if red_dim and red_dim != dim:
+        raise r.error("model.reduction.type", f"reduction {m['reduction']['type']!r} is {red_dim}D but the "
+                      f"domain {dom['type']!r} is {dim}D (use {DEFAULT_REDUCTION[dim]!r})")
+    t = cfg["time"]
+    if t["dt"] > t["end"]:
+        raise r.error("time.dt", f"the step ({t['dt']:g} s) is longer than the run ({t['end']:g} s)")
+    cfg["_dim"] = dim
+    return cfg
+
+
+def with_units(cfg: dict) -> dict:
+    """The resolved config written back with explicit units (for config.resolved.yaml)."""
+    def sec(schema, data):
+        out = {}
+        for k, spec in schema.items():
+            if k not in data:
+                continue
+            v = data.get(k)
+            if isinstance(spec, dict):
+                out[k] = sec(spec, v or {})
+            elif isinstance(spec, Typed):
+                if v is None:
+                    continue
+                cls = spec.registry.get(v["type"])
+                out[k] = {"type": v["type"], **{p.name: with_unit(v[p.name], p.unit) if p.kind == "float"
+                                                and v[p.name] is not None else v[p.name] for p in cls.params}}
+            else:
+                out[k] = with_unit(v, spec.unit) if spec.kind == "float" and v is not None else v
+        return out
+    return sec(SCHEMA, cfg)
+
+
+def json_schema() -> dict:
+    """JSON Schema (draft 2020-12) of the whole config, every registered type included."""
+    def param(p: Param):
+        d = {"description": p.doc + (f" [{p.unit}]" if p.unit else "")}
+        if p.kind == "float":
+            d["type"] = ["string", "number"] if p.unit else "number"
+            if p.unit:
+                d["x-unit"] = p.unit
+        elif p.kind == "int":
+            d["type"] = "integer"
+        elif p.kind == "bool":
+            d["type"] = "boolean"
+        elif p.kind in ("str", "expr", "path"):
+            d["type"] = "string"
+        elif p.kind == "list":
+            d["type"] = "array"
+            d["items"] = {"type": "string"}
+        elif p.kind == "cells":
+            d["type"] = ["integer", "array"]
+        elif p.kind == "dict":
+            d["type"] = "object"
+        if p.choices:
+            d["enum"] = list(p.choices)
+        if p.default is not None and not p.required:
+            d["default"] = p.default
+        if p.minimum is not None and p.kind in ("int",) or (p.minimum is not None and not p.unit and p.kind == "float"):
+            d["exclusiveMinimum" if p.exclusive_minimum else "minimum"] = p.minimum
+        return d
+
+    def typed(spec: Typed):
+        variants = []
+        for name in spec.registry.names():
+            cls = spec.registry.get(name)
+            props = {"type": {"const": name}}
+            props.update({p.name: param(p) for p in cls.params})
+            req = ["type"] + [p.name for p in cls.params if p.required]
+            variants.append({"type": "object", "title": name, "description": (cls.__doc__ or "").strip(),
+                             "properties": props, "required": req, "additionalProperties": False})
+        return {"description": spec.doc, "oneOf": variants}
+
+    def sec(schema):
+        props = {}
+        for k, spec in schema.items():
+            props[k] = sec(spec) if isinstance(spec, dict) else typed(spec) if isinstance(spec, Typed) else param(spec)
+        return {"type": "object", "properties": props, "additionalProperties": False}
+
+    out = sec(SCHEMA)
+    out["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    out["title"] = "cellmig scene configuration"
+    return out

@@ -1,0 +1,81 @@
+"""Quantities with units at the edges, internal units (μm, s, nN ⇒ kPa) inside.
+
+"2.5 kPa", "0.3 um^2/s", "57.5 kPa/mm", "8 h", "1 nN/um^3*s" are parsed with pint and
+converted to the parameter's internal unit; a quantity of another dimension is an error
+that names the dimension expected. A bare number is accepted only for dimensionless
+parameters, or as 0 (zero is zero in any unit).
+"""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+DIMENSION_NAMES = {
+    "[length]": "a length",
+    "[time]": "a time",
+    "[mass] / [length] / [time] ** 2": "a pressure",
+    "[length] ** 2 / [time]": "a diffusivity (length^2/time)",
+    "[mass] / [length] ** 2 / [time]": "a friction coefficient (pressure*time/length)",
+    "[length] * [time] / [mass]": "a sensitivity (length/(pressure*time))",
+    "[mass] / [length] ** 2 / [time] ** 2": "a stiffness gradient (pressure/length)",
+}
+
+
+class UnitError(ValueError):
+    pass
+
+
+@lru_cache(maxsize=1)
+def registry():
+    import pint
+    ureg = pint.UnitRegistry()
+    return ureg
+
+
+def dimension_name(unit: str) -> str:
+    ureg = registry()
+    dim = str(ureg.Quantity(1.0, unit).dimensionality)
+    return DIMENSION_NAMES.get(dim, f"a quantity in {unit}")
+
+
+def to_internal(value, unit: str | None) -> float:
+    """Convert a config value to a float in `unit` (None: dimensionless)."""
+    if isinstance(value, bool):
+        raise UnitError("expected a number, got a boolean")
+    if unit is None:
+        if isinstance(value, (int, float)):
+            return float(value)
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise UnitError(f"expected a number, got {value!r}") from None
+    if isinstance(value, (int, float)):
+        if value == 0:
+            return 0.0
+        raise UnitError(f"expected {dimension_name(unit)} with its unit, e.g. \"{value} {unit}\", got the bare number {value}")
+    if not isinstance(value, str):
+        raise UnitError(f"expected {dimension_name(unit)}, got {value!r}")
+    ureg = registry()
+    import pint
+    try:
+        q = ureg.Quantity(value.strip())
+    except (pint.errors.UndefinedUnitError, pint.errors.DefinitionSyntaxError) as exc:
+        raise UnitError(f"expected {dimension_name(unit)}, got {value!r} ({exc})") from None
+    except Exception:
+        raise UnitError(f"expected {dimension_name(unit)}, got {value!r}") from None
+    if not isinstance(q, pint.Quantity):
+        q = ureg.Quantity(float(q), "")
+    try:
+        out = float(q.to(unit).magnitude)
+    except pint.errors.DimensionalityError:
+        raise UnitError(f"expected {dimension_name(unit)}, got \"{value}\"") from None
+    if not math.isfinite(out):
+        raise UnitError(f"expected a finite {dimension_name(unit)}, got {value!r}")
+    return out
+
+
+def with_unit(value: float, unit: str | None) -> str | float:
+    """An internal value written back with its unit (for config.resolved.yaml)."""
+    if unit is None:
+        return value
+    return f"{value:.10g} {unit}"

@@ -1,0 +1,223 @@
+"""A run folder and its life: run.json, the log, progress, signals, failures, restarts.
+
+Status in run.json: `running` while it runs, then `completed`, `failed` (with the reason,
+exit status 1) or `interrupted` (SIGINT/SIGTERM: a checkpoint and a valid .pvd are
+written first; exit status 130/143). An exception on one MPI rank is written to
+run.json and the log by that rank, then MPI_Abort ends every rank at once.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import traceback
+
+from mpi4py import MPI
+
+import cellmig
+
+
+def _now():
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def git_revision() -> str | None:
+    here = os.path.dirname(os.path.abspath(cellmig.__file__))
+    try:
+        out = subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        if out.returncode == 0:
+            dirty = subprocess.run(["git", "-C", here, "status", "--porcelain", "--untracked-files=no"],
+                                   capture_output=True, text=True, timeout=5).stdout.strip()
+            return out.stdout.strip() + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return None
+
+
+def versions() -> dict:
+    import mpi4py
+    import numpy
+    import petsc4py
+    from petsc4py import PETSc
+    return {"cellmig": cellmig.__version__, "git": git_revision(),
+            "petsc": ".".join(map(str, PETSc.Sys.getVersion())), "petsc4py": petsc4py.__version__,
+            "mpi4py": mpi4py.__version__, "numpy": numpy.__version__,
+            "mpi": MPI.Get_library_version().strip().splitlines()[0], "python": sys.version.split()[0]}
+
+
+class RunFolder:
+    def __init__(self, path: str, comm=MPI.COMM_WORLD, quiet: bool = False):
+        self.path = os.path.abspath(path)
+        self.comm = comm
+        self.rank = comm.Get_rank()
+        self.quiet = quiet
+        self.info: dict = {}
+        self._logfh = None
+        self._tty = sys.stdout.isatty()
+        self._last_progress = 0.0
+
+    def open(self, argv, cfg_text_resolved: str, restart: bool = False):
+        err = None
+        if self.rank == 0:
+            try:
+                os.makedirs(self.path, exist_ok=True)
+                probe = os.path.join(self.path, ".write-test")
+                with open(probe, "w") as fh:
+                    fh.write("ok")
+                os.remove(probe)
+            except OSError as exc:
+                err = f"cannot write to the run folder {self.path}: {exc.strerror or exc}"
+        err = self.comm.bcast(err, root=0)
+        if err:
+            raise PermissionError(err)
+        if self.rank == 0:
+            self._logfh = open(os.path.join(self.path, "run.log"), "a")
+            if not restart:
+                with open(os.path.join(self.path, "config.resolved.yaml"), "w") as fh:
+                    fh.write(cfg_text_resolved)
+            old = self.read()
+            self.info = {**(old if restart else {}), **versions(), "mpi_size": self.comm.Get_size(),
+                         "command": argv, "status": "running", "reason": None}
+            if restart:
+                self.info.setdefault("restarts", []).append(_now())
+            else:
+                self.info["start"] = _now()
+            self.info["end"] = None
+            self.write()
+
+    def read(self) -> dict:
+        p = os.path.join(self.path, "run.json")
+        try:
+            return json.load(open(p))
+        except (OSError, ValueError):
+            return {}
+
+    def write(self):
+        tmp = os.path.join(self.path, "run.json.tmp")
+        with open(tmp, "w") as fh:
+            json.dump(self.info, fh, indent=2, default=str)
+        os.replace(tmp, os.path.join(self.path, "run.json"))
+
+    def finish(self, status: str, reason: str | None = None, **extra):
+        if self.rank == 0:
+            self.info.update(status=status, reason=reason, end=_now(), **extra)
+            self.write()
+            self.log(f"status: {status}" + (f" ({reason})" if reason else ""))
+
+    def log(self, msg: str, echo: bool = True):
+        if self.rank != 0:
+            return
+        stamp = _dt.datetime.now().strftime("%H:%M:%S")
+        if self._logfh:
+            self._logfh.write(f"{stamp} {msg}\n")
+            self._logfh.flush()
+        if echo and not self.quiet:
+            if self._tty:
+                sys.stdout.write("\r\033[K")
+            print(msg, flush=True)
+
+    def progress(self, t, t_end, dt, its, step, wall):
+        if self.rank != 0 or self.quiet:
+            return
+        frac = t / t_end if t_end else 1.0
+        eta = wall * (1 - frac) / frac if frac > 0 else float("nan")
+        line = (f"t = {t / 3600:7.3f} h / {t_end / 3600:.3g} h  ({100 * frac:5.1f} %)  dt = {dt:.3g} s  "
+                f"Newton {its}  step {step}  ETA {eta:6.1f} s")
+        if self._tty:
+            sys.stdout.write("\r\033[K" + line)
+            sys.stdout.flush()
+        elif time.perf_counter() - self._last_progress > 5.0 or frac >= 1.0:
+            self._last_progress = time.perf_counter()
+            print(line, flush=True)
+        if self._logfh and (frac >= 1.0 or step % 100 == 0):
+            self._logfh.write(line + "\n")
+
+    def close(self):
+        if self.rank == 0 and self._tty and not self.quiet:
+            sys.stdout.write("\n")
+        if self._logfh:
+            self._logfh.close()
+            self._logfh = None
+
+
+def die_everywhere(comm, folder: RunFolder | None, exc: BaseException):
+    """An error on this rank: record it, say it, and end all ranks (never a hang)."""
+    msg = f"{type(exc).__name__}: {exc}"
+    try:
+        if folder is not None:
+            p = os.path.join(folder.path, "run.json")
+            info = folder.read() or {}
+            info.update(status="failed", reason=f"rank {comm.Get_rank()}: {msg}", end=_now())
+            with open(p + f".rank{comm.Get_rank()}", "w") as fh:
+                json.dump(info, fh, indent=2, default=str)
+            os.replace(p + f".rank{comm.Get_rank()}", p)
+            with open(os.path.join(folder.path, "run.log"), "a") as fh:
+                fh.write(traceback.format_exc())
+    except Exception:
+        pass
+    sys.stderr.write(f"cellmig: error on rank {comm.Get_rank()}: {msg}\n")
+    sys.stderr.flush()
+    if comm.Get_size() > 1:
+        comm.Abort(1)
+
+
+def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_from: str | None = None) -> int:
+    """Run a Simulation to t_end in `folder`; returns the exit status."""
+    from cellmig.core.timestepping import StepFailure
+    from cellmig.plotting import plot_run
+    from cellmig.simulation import Interrupted
+
+    comm = folder.comm
+    sim = sim_factory()
+    for w in sim.warnings:
+        folder.log("warning: " + w)
+    if restart_from:
+        sim.restore(restart_from)
+        folder.log(f"restarted from {restart_from} at t = {sim.t:g} s (step {sim.step})")
+    folder.log(f"mesh: {sim.mesh.global_num_cells()} cells, {sim.layout.nglobal} unknowns on {comm.Get_size()} rank(s)")
+    sim.install_signal_handlers()
+    wall0 = time.perf_counter()
+    received = {"sig": None}
+
+    def on_step(s, step, t, dt, its):
+        folder.progress(t, t_end, dt, its, step, time.perf_counter() - wall0)
+
+    old = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+
+    def note(signum, frame):
+        received["sig"] = signum
+        sim._stop = True
+    for sig in old:
+        signal.signal(sig, note)
+    try:
+        info = sim.run(t_end, on_step=on_step)
+        sim.write_profile(int(cfg["output"].get("profile_points", 201)))
+        sim.checkpoint()
+        sim.close()
+        figs = plot_run(folder.path) if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else []
+        folder.finish("completed", None, t=sim.t, steps=sim.step, wall_seconds=round(time.perf_counter() - wall0, 3),
+                      newton_iterations=info.get("newton"), rejected_steps=info.get("rejected"),
+                      summary=getattr(sim, "last_summary", {}), warnings=sim.warnings,
+                      figures=[os.path.basename(f) for f in figs])
+        return 0
+    except Interrupted:
+        sim.checkpoint()
+        sim.close()
+        name = signal.Signals(received["sig"]).name if received["sig"] else "signal"
+        folder.finish("interrupted", f"{name} at t = {sim.t:g} s (step {sim.step}); checkpoint written",
+                      t=sim.t, steps=sim.step)
+        return 128 + (received["sig"] or signal.SIGTERM)
+    except StepFailure as exc:
+        sim.close()
+        folder.finish("failed", str(exc), t=sim.t, steps=sim.step)
+        if comm.Get_rank() == 0:
+            sys.stderr.write(f"cellmig: run failed: {exc}\n")
+        return 1
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        folder.close()
