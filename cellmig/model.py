@@ -125,5 +125,6 @@ def terms_for(parts: ModelParts, dim: int, mechanics: bool = True):
         out += [Momentum(red, parts.material, parts.h0),
                 Friction(red, parts.traction.zeta, parts.h0, in_plane=in_plane),
                 Propulsion(red, parts.traction, parts.substrate, parts.h0)]
-    out += parts.flow.terms(parts.substrate, "u" if mechanics else None, "p")
+    measure = red.flow_measure if (mechanics and red.mixed) else None
+    out += parts.flow.terms(parts.substrate, "u" if mechanics else None, "p", measure)
     return out

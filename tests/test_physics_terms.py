@@ -28,7 +28,9 @@ def terms(dim, sub):
     law = LinearStiffness(zeta=1.0, f_ref=0.25, xi=0.008, E_ref=8.0)
     return [Momentum(red, NeoHookean(2.5), 6.0), Friction(red, 1.0, 6.0), Propulsion(red, law, sub, 6.0),
             Friction(red, 1.0, 6.0, in_plane=min(dim, 2)),
-            PolarisationRate(), PolarisationDiffusion(0.3), Durotaxis(1e-5, sub)]
+            PolarisationRate(), PolarisationDiffusion(0.3), Durotaxis(1e-5, sub)] + (
+            [PolarisationRate(measure=red.flow_measure), PolarisationDiffusion(0.3, measure=red.flow_measure),
+             Durotaxis(1e-5, sub, measure=red.flow_measure)] if dim == 3 else [])
 
 
 @pytest.mark.parametrize("dim", [1, 2, 3])

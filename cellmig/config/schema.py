@@ -271,7 +271,7 @@ def resolve(data: dict, lines: dict, filename: str, base_dir: str) -> dict:
     if dom["type"] == "gmsh" and not dom.get("file"):
         raise r.error("domain.file", "a gmsh domain needs a .geo or .msh file")
     dim = DOMAIN_DIMS.get(dom["type"]) or dom["dim"]
-    cells = dom["cells"]
+    cells = dom.get("cells")
     if dom["type"] in ("interval", "rectangle", "box"):
         n = 1 if not isinstance(cells, list) else len(cells)
         if isinstance(cells, int):

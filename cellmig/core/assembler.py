@@ -26,7 +26,8 @@ class Assembler:
         mesh = layout.mesh
         dim = mesh.dim
         maxdeg = max(f.degree for f in layout.fields)
-        self.qdeg = quadrature_degree if quadrature_degree else 2 * maxdeg + 1
+        # 2p is exact for the mass-like terms (P_p × P_p) and enough for the optimal rates
+        self.qdeg = quadrature_degree if quadrature_degree else 2 * maxdeg
         q = quadrature(dim, self.qdeg)
         self.quad = q
         Xv = mesh.cell_vertex_coords()                       # (nc, dim+1, dim)

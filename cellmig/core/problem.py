@@ -29,13 +29,18 @@ def has_external_package(name: str) -> bool:
         return False
 
 
-def default_solver_options(comm_size: int, ndofs: int = 0) -> dict[str, str]:
-    """A direct solve: MUMPS where it exists (in parallel, and in serial beyond a few
-    thousand dofs, where its fill-reducing orderings beat PETSc's own LU several times
-    over); PETSc's LU for small serial systems, where MUMPS's set-up costs more."""
+def default_solver_options(comm_size: int, ndofs: int = 0, saddle: bool = False) -> dict[str, str]:
+    """A direct solve: MUMPS where it exists (in parallel; in serial beyond a few thousand
+    dofs, where its fill-reducing orderings beat PETSc's own LU several times over; and
+    for saddle-point systems, whose zero diagonal block PETSc's LU cannot pivot through);
+    PETSc's LU for small serial systems, where MUMPS's set-up costs more."""
     opts = {"ksp_type": "preonly", "pc_type": "lu"}
-    if comm_size == 1 and ndofs > 5000 and has_external_package("mumps"):
+    if comm_size == 1 and (ndofs > 5000 or saddle) and has_external_package("mumps"):
         opts["pc_factor_mat_solver_type"] = "mumps"
+    elif comm_size == 1 and saddle:
+        raise RuntimeError("a saddle-point system (e.g. the mixed u–Π solid) needs a pivoting direct solver: "
+                           "this PETSc has no MUMPS; build PETSc with MUMPS or give solver.petsc_options "
+                           "(e.g. pc_type: fieldsplit, pc_fieldsplit_type: schur)")
     if comm_size > 1:
         if has_external_package("mumps"):
             opts["pc_factor_mat_solver_type"] = "mumps"
@@ -75,6 +80,12 @@ class Problem:
         Problem._counter += 1
         self.prefix = options_prefix or f"cellmig{Problem._counter}_"
         self.stats = {"residuals": 0, "jacobians": 0}
+        pairs = set(self.assembler.pairs)
+        # a field without a diagonal block (a Lagrange multiplier such as Π) makes a saddle point
+        self.saddle = any((f.name, f.name) not in pairs for f in layout.fields)
+
+    def solver_options(self) -> dict:
+        return default_solver_options(self.mesh.comm.Get_size(), self.layout.nglobal, self.saddle)
 
     # -- local views ---------------------------------------------------------------------
     def to_local(self, X: PETSc.Vec, t: float, Xdot: PETSc.Vec | None = None):
@@ -140,7 +151,7 @@ class Problem:
         snes.setOptionsPrefix(self.prefix + "steady_")
         opts = {"snes_rtol": 1e-12, "snes_atol": 1e-12, "snes_linesearch_type": "bt", "snes_max_it": 50,
                 "snes_error_if_not_converged": True}
-        opts.update(default_solver_options(self.mesh.comm.Get_size(), self.layout.nglobal))
+        opts.update(self.solver_options())
         opts.update(options or {})
         set_options(self.prefix + "steady_", opts)
         F = X.duplicate()

@@ -44,7 +44,7 @@ def _copy(s: QuadState) -> QuadState:
     return QuadState(t=s.t, X=s.X, values={k: v.copy() for k, v in s.values.items()},
                      grads={k: v.copy() for k, v in s.grads.items()},
                      rates={k: v.copy() for k, v in s.rates.items()}, dt=s.dt,
-                     history=s.history)
+                     history=s.history)   # a fresh cache: perturbed states share nothing
 
 
 def check_term(term: Term, state: QuadState, rtol: float = 1e-6, h: float = 1e-6,

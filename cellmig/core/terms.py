@@ -40,6 +40,13 @@ class QuadState:
     rates: dict[str, np.ndarray]        # (nc, nq, nk)
     dt: float = 0.0                     # the step being taken (0 outside time stepping)
     history: dict[str, np.ndarray] = field(default_factory=dict)  # committed internal variables
+    cache: dict = field(default_factory=dict)   # quantities several terms share (F, J, F⁻¹, …)
+
+    def cached(self, key, fn):
+        """fn() once per state: terms share kinematics instead of recomputing them."""
+        if key not in self.cache:
+            self.cache[key] = fn()
+        return self.cache[key]
 
     @property
     def dim(self) -> int:

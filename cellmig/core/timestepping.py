@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 from petsc4py import PETSc
 
-from .problem import Problem, default_solver_options, set_options
+from .problem import Problem, set_options
 
 
 @dataclass
@@ -61,7 +61,7 @@ class TimeIntegrator:
         ts.setIJacobian(problem.ijacobian, problem.J, problem.J)
         s = settings
         opts = self._method_options(s)
-        opts.update(default_solver_options(problem.mesh.comm.Get_size(), problem.layout.nglobal))
+        opts.update(problem.solver_options())
         opts.update({
             "snes_rtol": s.snes_rtol, "snes_atol": s.snes_atol, "snes_stol": 1e-13, "snes_max_it": s.snes_max_it,
             "snes_linesearch_type": s.line_search,

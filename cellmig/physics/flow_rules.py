@@ -14,7 +14,8 @@ class FlowRule:
         for p in self.params:
             setattr(self, p.name, float(kw.get(p.name, p.default)))
 
-    def terms(self, substrate, u: str | None = "u", p: str = "p") -> list:  # pragma: no cover
+    def terms(self, substrate, u: str | None = "u", p: str = "p", measure=None) -> list:  # pragma: no cover
+        """The p-equation's terms; `measure` (F -> (m, ∂m/∂F)) is the reduction's flow measure."""
         raise NotImplementedError
 
 
@@ -28,10 +29,10 @@ class DiffusionDurotaxis(FlowRule):
               doc="durotactic sensitivity γ (hypothesis i: 0.01 μm/(MPa s) = 1e-5 μm/(kPa s))"),
     )
 
-    def terms(self, substrate, u="u", p="p"):
-        out = [PolarisationRate(u, p), PolarisationDiffusion(self.kappa, u, p)]
+    def terms(self, substrate, u="u", p="p", measure=None):
+        out = [PolarisationRate(u, p, measure), PolarisationDiffusion(self.kappa, u, p, measure)]
         # ∇E_s = 0 on a uniform substrate: the durotactic term vanishes (its boundary part
         # too, since p is prescribed wherever ψ·n ≠ 0), so it is not assembled at all.
         if self.gamma and not substrate.is_uniform:
-            out.append(Durotaxis(self.gamma, substrate, u, p))
+            out.append(Durotaxis(self.gamma, substrate, u, p, measure))
         return out

@@ -110,6 +110,11 @@ class Solid(Reduction):
         P = material.stress(F.reshape(-1, 3, 3)).reshape(F.shape)
         return np.einsum("...ik,...jk->...ij", P, F) / J[..., None, None] - Pi[..., None, None] * np.eye(3)
 
+    def flow_measure(self, F):
+        """The current contact-area density |cof F e_z| (per unit reference volume × h0)."""
+        m, dm = self.contact(F, 1.0)
+        return m, dm
+
     def contact(self, F, h0, normal=(0.0, 0.0, 1.0)):
         """|cof(F) N| / h0 and its derivative in F."""
         N = np.asarray(normal, float)

@@ -24,14 +24,16 @@ from .tensors import cofactor_derivative, det_inv
 
 
 def _kinematics(s: QuadState, u: str | None):
-    """F, J, F⁻¹ at the points (F = I where there is no displacement field)."""
-    d = s.dim
-    if u is None or u not in s.grads:
-        F = np.broadcast_to(np.eye(d), s.shape + (d, d))
-    else:
-        F = s.grads[u] + np.eye(d)
-    J, Finv = det_inv(F)
-    return F, J, Finv
+    """F, J, F⁻¹ at the points (F = I where there is no displacement field), shared by all terms."""
+    def compute():
+        d = s.dim
+        if u is None or u not in s.grads:
+            F = np.broadcast_to(np.eye(d), s.shape + (d, d))
+        else:
+            F = s.grads[u] + np.eye(d)
+        J, Finv = det_inv(F)
+        return F, J, Finv
+    return s.cached(("kinematics", u), compute)
 
 
 def _position(s: QuadState, u: str | None):
@@ -87,8 +89,8 @@ class _Contact:
 
     def _measure(self, s, F):
         if self.red.mixed:
-            return self.red.contact(F, self.h0)
-        return self.red.contact(F)
+            return s.cached(("contact", id(self.red), self.h0), lambda: self.red.contact(F, self.h0))
+        return s.cached(("contact", id(self.red)), lambda: self.red.contact(F))
 
 
 class Friction(Term, _Contact):
@@ -102,7 +104,7 @@ class Friction(Term, _Contact):
 
     def evaluate(self, s, jacobian):
         out = Contribution()
-        F = s.grads[self.u] + np.eye(s.dim)
+        F = _kinematics(s, self.u)[0]
         m, dm = self._measure(s, F)
         d = s.dim
         mask = np.ones(d)
@@ -140,7 +142,7 @@ class Propulsion(Term, _Contact):
 
     def evaluate(self, s, jacobian):
         out = Contribution()
-        F = s.grads[self.u] + np.eye(s.dim)
+        F = _kinematics(s, self.u)[0]
         m, dm = self._measure(s, F)
         p = s.values[self.p]
         f, df = self._ftilde(s)
@@ -154,76 +156,92 @@ class Propulsion(Term, _Contact):
         return out
 
 
-class PolarisationRate(Term):
-    """∫ J ṗ·ψ: the material rate of p per unit current measure."""
+class _FlowMeasure:
+    """The measure the p-equation is written in: the current area (strip: λ, membrane:
+    det F2), or for the solid the current contact-area density |cof F e_z| / h0 — so that p
+    is a field per unit substrate area in every reduction. (Weighting by the current volume
+    instead would add the thickness-gradient term of diffusion in a sheet of varying
+    thickness, which the paper's strip does not have, and break strip = membrane = slab.)"""
 
-    def __init__(self, u: str | None = "u", p: str = "p"):
-        self.u, self.p = u, p
+    measure = None   # None: det F; else a callable F -> (m, ∂m/∂F)
+
+    def _m(self, s, F, J, Finv):
+        if self.measure is None:
+            return s.cached(("flow_measure", None), lambda: (J, J[..., None, None] * np.swapaxes(Finv, -1, -2)))
+        return s.cached(("flow_measure", self.measure), lambda: self.measure(F))
+
+
+class PolarisationRate(Term, _FlowMeasure):
+    """∫ m ṗ·ψ: the material rate of p per unit current measure."""
+
+    def __init__(self, u: str | None = "u", p: str = "p", measure=None):
+        self.u, self.p, self.measure = u, p, measure
         self.tests = (p,)
         self.trials = (p, u) if u else (p,)
 
     def evaluate(self, s, jacobian):
         out = Contribution()
         F, J, Finv = _kinematics(s, self.u)
+        m, dm = self._m(s, F, J, Finv)
         pd = s.rates[self.p]
-        out.add("f0", self.p, J[..., None] * pd)
+        out.add("f0", self.p, m[..., None] * pd)
         if jacobian:
-            d = s.dim
-            out.add_g(self.p, self.p, "g0", J, rate=True)
+            out.add_g(self.p, self.p, "g0", m, rate=True)
             if self.u:
-                dJ = J[..., None, None] * np.swapaxes(Finv, -1, -2)
-                out.add_g(self.p, self.u, "g1", np.einsum("cqi,cqkl->cqikl", pd, dJ))
+                out.add_g(self.p, self.u, "g1", np.einsum("cqi,cqkl->cqikl", pd, dm))
         return out
 
 
-class PolarisationDiffusion(Term):
-    """∫ κ J (∇_X p F⁻¹):(∇_X ψ F⁻¹) = ∫ κ J ∇_X p C⁻¹ : ∇_X ψ."""
+class PolarisationDiffusion(Term, _FlowMeasure):
+    """∫ κ m (∇_X p F⁻¹):(∇_X ψ F⁻¹) = ∫ κ m ∇_X p C⁻¹ : ∇_X ψ."""
 
-    def __init__(self, kappa: float, u: str | None = "u", p: str = "p"):
-        self.kappa, self.u, self.p = float(kappa), u, p
+    def __init__(self, kappa: float, u: str | None = "u", p: str = "p", measure=None):
+        self.kappa, self.u, self.p, self.measure = float(kappa), u, p, measure
         self.tests = (p,)
         self.trials = (p, u) if u else (p,)
 
     def evaluate(self, s, jacobian):
         out = Contribution()
         F, J, Finv = _kinematics(s, self.u)
+        m, dm = self._m(s, F, J, Finv)
         Cinv = np.einsum("...Mj,...Kj->...MK", Finv, Finv)
         G = s.grads[self.p]                                        # (c, q, i, M)
         k = self.kappa
-        out.add("f1", self.p, k * J[..., None, None] * np.einsum("cqiM,cqMK->cqiK", G, Cinv))
+        GC = np.einsum("cqiM,cqMK->cqiK", G, Cinv)
+        out.add("f1", self.p, k * m[..., None, None] * GC)
         if jacobian:
-            d = s.dim
-            out.add_g(self.p, self.p, "g3", k * J[..., None, None] * Cinv)   # compact: δ_il κ J C⁻¹_KM
+            out.add_g(self.p, self.p, "g3", k * m[..., None, None] * Cinv)   # compact: δ_il κ m C⁻¹_KM
             if self.u:
-                FinvT = np.swapaxes(Finv, -1, -2)
-                GC = np.einsum("cqiM,cqMK->cqiK", G, Cinv)
-                t1 = np.einsum("cqiK,cqkl->cqiKkl", GC, FinvT)
+                t1 = np.einsum("cqiK,cqkl->cqiKkl", GC, dm)
                 # ∂C⁻¹_MK/∂F_kl = −F⁻¹_Mk C⁻¹_lK − C⁻¹_Ml F⁻¹_Kk
-                t2 = -np.einsum("cqiM,cqMk,cqlK->cqiKkl", G, Finv, Cinv) - np.einsum("cqiM,cqMl,cqKk->cqiKkl", G, Cinv, Finv)
-                out.add_g(self.p, self.u, "g3", k * J[..., None, None, None, None] * (t1 + t2))
+                GF = np.einsum("cqiM,cqMk->cqik", G, Finv)
+                t2 = -np.einsum("cqik,cqlK->cqiKkl", GF, Cinv) - np.einsum("cqil,cqKk->cqiKkl", GC, Finv)
+                out.add_g(self.p, self.u, "g3", k * (t1 + m[..., None, None, None, None] * t2))
         return out
 
 
-class Durotaxis(Term):
-    """∫ γ J E_s(x) tr(∇_X ψ F⁻¹): the weak form of +γ ∇E_s in ṗ."""
+class Durotaxis(Term, _FlowMeasure):
+    """∫ γ m E_s(x) tr(∇_X ψ F⁻¹): the weak form of +γ ∇E_s in ṗ."""
 
-    def __init__(self, gamma: float, substrate, u: str | None = "u", p: str = "p"):
-        self.gamma, self.sub, self.u, self.p = float(gamma), substrate, u, p
+    def __init__(self, gamma: float, substrate, u: str | None = "u", p: str = "p", measure=None):
+        self.gamma, self.sub, self.u, self.p, self.measure = float(gamma), substrate, u, p, measure
         self.tests = (p,)
         self.trials = (u,) if u else ()
 
     def evaluate(self, s, jacobian):
         out = Contribution()
         F, J, Finv = _kinematics(s, self.u)
+        m, dm = self._m(s, F, J, Finv)
         x = _position(s, self.u)
         E = self.sub.value(x)
-        JFinvT = J[..., None, None] * np.swapaxes(Finv, -1, -2)    # f1[i, K] ∝ J F⁻¹_Ki
-        out.add("f1", self.p, self.gamma * E[..., None, None] * JFinvT)
+        FinvT = np.swapaxes(Finv, -1, -2)
+        mFinvT = m[..., None, None] * FinvT                         # f1[i, K] ∝ m F⁻¹_Ki
+        out.add("f1", self.p, self.gamma * E[..., None, None] * mFinvT)
         if jacobian and self.u:
             dE = self.sub.gradient_at(x)
-            out.add_g(self.p, self.u, "g2", self.gamma * np.einsum("cqiK,cql->cqiKl", JFinvT, dE))
-            FinvT = np.swapaxes(Finv, -1, -2)
-            # ∂(J F⁻¹_Ki)/∂F_kl = J F⁻ᵀ_kl F⁻¹_Ki − J F⁻¹_Kk F⁻¹_li
-            d3 = np.einsum("cqkl,cqKi->cqiKkl", FinvT, Finv) - np.einsum("cqKk,cqli->cqiKkl", Finv, Finv)
-            out.add_g(self.p, self.u, "g3", self.gamma * (E * J)[..., None, None, None, None] * d3)
+            out.add_g(self.p, self.u, "g2", self.gamma * np.einsum("cqiK,cql->cqiKl", mFinvT, dE))
+            # ∂(m F⁻¹_Ki)/∂F_kl = ∂m/∂F_kl F⁻¹_Ki − m F⁻¹_Kk F⁻¹_li
+            d3 = (np.einsum("cqkl,cqKi->cqiKkl", dm, Finv)
+                  - m[..., None, None, None, None] * np.einsum("cqKk,cqli->cqiKkl", Finv, Finv))
+            out.add_g(self.p, self.u, "g3", self.gamma * E[..., None, None, None, None] * d3)
         return out
