@@ -62,11 +62,27 @@ class Simulation:
         terms = terms_for(self.parts, dim, self.mechanics)
         self.problem = Problem(self.layout, terms, disc.get("quadrature_degree"))
         self.X = self.problem.create_global()
+        self._initial_state()
         self.t, self.step = 0.0, 0
         self.series = None
         self._stop = False
         self.warnings = []
         self._check_resolution()
+
+    def _initial_state(self):
+        """u = 0, p = 0 inside (the edge values come from the conditions), and for the solid
+        the pressure that makes the rest state stress-free, Π0 = ∂Ψ/∂F(I)_zz (μ for
+        neo-Hookean): a consistent initial value of the algebraic variable."""
+        if not (self.mechanics and self.parts.reduction.mixed):
+            return
+        Pi0 = float(self.parts.material.stress(np.eye(3)[None])[0, 2, 2])
+        U = np.zeros(self.layout.nlocal)
+        idx, _, _ = self.layout.field_slices_of_local("Pi")
+        U[idx] = Pi0
+        lv = self.problem.dm.createLocalVec()
+        lv.setArray(U)
+        self.problem.dm.localToGlobal(lv, self.X, addv=PETSc.InsertMode.INSERT)
+        lv.destroy()
 
     # -- messages ------------------------------------------------------------------------
     def log(self, msg: str) -> None:
