@@ -1,0 +1,85 @@
+"""The reduction chain (strip = membrane = thin slab) and the stability of the mixed solid."""
+import os
+import time
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+import scipy.sparse as sps
+from mpi4py import MPI
+
+from cellmig.config import load_config
+from cellmig.core import mesh as meshes
+from cellmig.core.fields import DirichletBC, Field, FieldLayout
+from cellmig.core.library import Rate
+from cellmig.core.problem import Problem
+from cellmig.materials.neohookean import NeoHookean
+from cellmig.physics.reductions import Solid
+from cellmig.physics.terms import Momentum
+from cellmig.simulation import Simulation
+
+CONFIGS = os.path.join(os.path.dirname(__file__), "..", "configs")
+COMMON = ["time.dt=20 min", "discretisation.degree=2"]
+
+
+def _run(name, sets):
+    cfg, _ = load_config(os.path.join(CONFIGS, name), COMMON + sets)
+    sim = Simulation(cfg, None)
+    t0 = time.perf_counter()
+    sim.run()
+    return sim.summary(), time.perf_counter() - t0, sim.layout.nglobal
+
+
+@pytest.mark.slow
+def test_strip_membrane_and_thin_slab_agree():
+    strip = _run("homogeneous.yaml", ["domain.cells=50"])
+    memb = _run("membrane_strip.yaml", ["domain.cells=[50, 1]"])
+    slab = _run("slab_strip.yaml", ["domain.cells=[50, 1, 1]"])
+    ref = strip[0]
+    for other in (memb[0], slab[0]):
+        for k in ("x_min", "x_max"):
+            assert abs(other[k] / ref[k] - 1) < 5e-3, (k, other[k], ref[k])
+        assert abs((other["x_max"] - 250) / (ref["x_max"] - 250) - 1) < 5e-3   # the displacement itself
+    print("\nreduction chain (8 h, dt 20 min, P2): "
+          + ", ".join(f"{n}: x_max {r[0]['x_max']:.3f} um, {r[1]:.2f} s, {r[2]} dofs"
+                      for n, r in (("strip", strip), ("membrane", memb), ("slab", slab))))
+
+
+def _blocks(n, degree_u):
+    """Stokes-type blocks of the solid at rest (A: u–u, B: Π–u) and the pressure mass matrix."""
+    comm = MPI.COMM_SELF
+    mesh = meshes.box(comm, n, n, n)
+    faces = ["left", "right", "front", "back", "bottom", "top"]
+    lay = FieldLayout(mesh, [Field("u", 3, degree_u), Field("Pi", 1, 1)], [DirichletBC("u", f, 0.0) for f in faces])
+    prob = Problem(lay, [Momentum(Solid(), NeoHookean(1.0), 1.0), Rate("Pi")])
+    X = prob.create_global()
+    prob._jacobian_into(0.0, X, X.duplicate(), 1.0, prob.J)   # shift 1: the Rate term is Π's mass matrix
+    ai, aj, av = prob.J.getValuesCSR()
+    K = sps.csr_matrix((av, aj, ai)).toarray()
+    gidx = {}
+    for f in ("u", "Pi"):
+        idx, _, _ = lay.field_slices_of_local(f)
+        g = lay.lgmap.apply(idx.ravel().astype(np.int32))
+        gidx[f] = np.unique(g[g >= 0])
+    u, p = gidx["u"], gidx["Pi"]
+    return K[np.ix_(u, u)], K[np.ix_(p, u)], K[np.ix_(p, p)]
+
+
+def inf_sup(n, degree_u):
+    A, B, M = _blocks(n, degree_u)
+    S = B @ np.linalg.solve(A, B.T)
+    ev = sla.eigh(S, M, eigvals_only=True)
+    return np.sqrt(max(ev[1], 0.0)), int((ev < 1e-10 * ev.max()).sum())   # ev[0]: the constant mode
+
+
+def test_taylor_hood_is_inf_sup_stable_and_p1p1_is_not():
+    th = [inf_sup(n, 2) for n in (2, 3, 4)]
+    eq = [inf_sup(n, 1) for n in (2, 3, 4)]
+    beta_th = [b for b, _ in th]          # measured: 0.173, 0.210, 0.219
+    assert min(beta_th) > 0.15 and all(b2 >= b1 for b1, b2 in zip(beta_th, beta_th[1:]))  # bounded below
+    assert all(z == 1 for _, z in th)     # the only pressure the velocity cannot see: the constant
+    beta_eq = [b for b, _ in eq]          # measured: 0 with 24, 40, 48 zero modes
+    # equal order: spurious pressure modes (checkerboards) that the displacement cannot see
+    assert all(b < 1e-8 for b in beta_eq)
+    zeros = [z for _, z in eq]
+    assert zeros[0] > 1 and zeros == sorted(zeros) and zeros[-1] > zeros[0]
