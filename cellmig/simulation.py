@@ -105,8 +105,7 @@ class Simulation:
         if h / deg > ell:
             w = (f"cell size {h:.3g} um (P{deg}) exceeds the polarisation boundary layer sqrt(kappa*dt) = "
                  f"{ell:.3g} um of the first step: early edge values are under-resolved")
-            self.warnings.append(w)
-            self.log("warning: " + w)
+            self.warnings.append(w)   # the runner logs them
 
     # -- state ---------------------------------------------------------------------------
     def local_state(self) -> np.ndarray:
@@ -156,17 +155,18 @@ class Simulation:
         step0 = self.step
 
         def monitor(step, t, dt, Xv, its):
+            """After each accepted step; returns True to stop the run."""
             if step == 0:
-                return
+                return False
             self.step = step0 + step
             self.t = t
             U = self.local_state()
-            flags = self.comm.allreduce(np.array([float(self._stop), float(not np.isfinite(U).all())]), op=MPI.MAX)
+            flags = np.zeros(2)
+            self.comm.Allreduce(np.array([float(self._stop), float(not np.isfinite(U).all())]), flags, op=MPI.MAX)
             if flags[1]:
-                # never raise inside a PETSc callback: stop TS and report after it returns
+                # stop at this step; the failure is reported once the integrator returns
                 self._failure = f"NaN or inf in the state at step {self.step} (t = {t:.6g} s)"
-                ts.ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
-                return
+                return True
             if write:
                 self._record(self.step, dt, its, U)
                 last = abs(t - t_end) <= 1e-9 * max(1.0, abs(t_end))
@@ -177,8 +177,9 @@ class Simulation:
             if on_step:
                 on_step(self, self.step, t, dt, its)
             if flags[0]:
-                ts.ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
                 self._interrupted = True
+                return True
+            return False
 
         self._interrupted = False
         self._failure = None

@@ -112,7 +112,10 @@ class Mesh:
         lo = self.vertex_coords.min(axis=0) if len(self.vertex_coords) else np.full(self.dim, np.inf)
         hi = self.vertex_coords.max(axis=0) if len(self.vertex_coords) else np.full(self.dim, -np.inf)
         from mpi4py import MPI
-        return self.comm.allreduce(lo, op=MPI.MIN), self.comm.allreduce(hi, op=MPI.MAX)
+        glo, ghi = np.empty(self.dim), np.empty(self.dim)
+        self.comm.Allreduce(np.ascontiguousarray(lo, float), glo, op=MPI.MIN)   # buffers: elementwise
+        self.comm.Allreduce(np.ascontiguousarray(hi, float), ghi, op=MPI.MAX)
+        return glo, ghi
 
     def min_cell_size(self) -> float:
         from mpi4py import MPI

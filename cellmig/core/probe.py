@@ -44,7 +44,8 @@ class Probe:
         # the lowest rank holding a point reports it
         ranks = np.where(found, self.comm.Get_rank(), self.comm.Get_size())
         from mpi4py import MPI
-        owner = self.comm.allreduce(ranks, op=MPI.MIN)
+        owner = np.empty_like(ranks)
+        self.comm.Allreduce(np.ascontiguousarray(ranks), owner, op=MPI.MIN)   # elementwise
         self.mine = owner == self.comm.Get_rank()
         self.missing = owner == self.comm.Get_size()
 

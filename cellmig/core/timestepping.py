@@ -105,43 +105,51 @@ class TimeIntegrator:
         return o
 
     def run(self, X: PETSc.Vec, monitor: Callable | None = None) -> dict:
-        """Integrate from X (overwritten). monitor(step, t, dt_taken, X, newton_its) after
-        every accepted step (and once at step 0). Returns a summary dict."""
+        """Integrate from X (overwritten) to t_end. monitor(step, t, dt_taken, X, newton_its)
+        after every accepted step; it returns True to stop the run there (a signal, a
+        detected fault). Returns a summary dict; raises StepFailure if a step fails at the
+        floor.
+
+        We drive TS one TSStep at a time rather than with TSSolve: the loop then owns
+        landing on t_end, restoring the nominal step after a cut-back, and stopping cleanly
+        between steps, which a reason set from inside TSSolve's monitor cannot do (TSStep
+        resets it)."""
         ts = self.ts
         s = self.s
-        state = {"t_prev": s.t_start, "steps": 0, "newton": 0, "failed_solves": 0}
-
-        def _monitor(ts_, step, t, Xv):
-            its = ts_.getSNES().getIterationNumber() if step > 0 else 0
-            dt_taken = t - state["t_prev"]
-            state["t_prev"] = t
-            if step > 0:
-                state["steps"] = step
-                state["newton"] += its
-                self.problem.assembler.commit()
-                left = s.t_end - t
-                if left <= 1e-9 * s.dt:
-                    # t_end reached up to round-off in the summed steps: stop here rather
-                    # than let TS attempt a step of 1e-17
-                    ts_.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_TIME)
-                elif not s.adaptive:
-                    # recover the nominal step after a cut-back, still landing on t_end
-                    ts_.setTimeStep(min(s.dt, left))
-            if monitor is not None:
-                monitor(step, t, dt_taken, Xv, its)
-
-        ts.setMonitor(_monitor)
-        ts.solve(X)
-        reason = ts.getConvergedReason()
-        state["reason"] = int(reason)
+        ts.setSolution(X)
+        ts.setUp()
+        t = ts.getTime()
+        state = {"steps": 0, "newton": 0, "stopped": False}
+        if monitor is not None:
+            monitor(0, t, 0.0, X, 0)
+        eps = 1e-9 * s.dt
+        step = 0
+        while t < s.t_end - eps and step < s.max_steps:
+            left = s.t_end - t
+            dt = ts.getTimeStep() if s.adaptive else s.dt
+            if left < dt * (1 + 1e-9):
+                dt = left                      # land on t_end
+            ts.setTimeStep(dt)
+            ts.step()
+            reason = ts.getConvergedReason()
+            if reason < 0:
+                raise StepFailure(
+                    f"time step failed at t = {ts.getTime():.6g} (dt = {ts.getTimeStep():.3g}, floor "
+                    f"{self.dt_min:.3g}); TS reason {int(reason)}")
+            t_new = ts.getTime()
+            its = ts.getSNES().getIterationNumber()
+            step += 1
+            state["steps"] = step
+            state["newton"] += its
+            self.problem.assembler.commit()
+            taken, t = t_new - t, t_new
+            if monitor is not None and monitor(step, t, taken, X, its):
+                state["stopped"] = True
+                break
+        state["reason"] = int(ts.getConvergedReason())
         state["t"] = ts.getTime()
         state["rejected"] = ts.getStepRejections()
         state["snes_failures"] = ts.getSNESFailures()
-        ts.monitorCancel()
-        if reason < 0:
-            raise StepFailure(
-                f"time step failed at t = {ts.getTime():.6g} (dt = {ts.getTimeStep():.3g}, floor {self.dt_min:.3g}); "
-                f"TS reason {reason}")
         return state
 
     def destroy(self):

@@ -1,0 +1,2 @@
+name: bad cells
+domain: {type: rectangle, length: 500 um, width: 20 um, cells: [10, 0]}

@@ -1,0 +1,3 @@
+name: bare number
+model:
+  height: 6

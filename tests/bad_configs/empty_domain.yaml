@@ -1,0 +1,5 @@
+name: empty domain
+domain:
+  type: interval
+  length: 0 um
+  cells: 10

@@ -1,0 +1,2 @@
+name: python tag
+model: !!python/object/apply:os.system ["echo owned"]

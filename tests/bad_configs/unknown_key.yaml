@@ -1,0 +1,3 @@
+name: unknown key
+model:
+  materail: {type: neo_hookean}

@@ -1,0 +1,2 @@
+name: unknown section
+domian: {type: interval}

@@ -1,0 +1,3 @@
+name: wrong time unit
+time:
+  end: 8 kPa

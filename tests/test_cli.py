@@ -1,0 +1,198 @@
+"""The cellmig command end to end: bad configs, run folders, sweeps, restarts, signals, MPI."""
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BAD = os.path.join(ROOT, "tests", "bad_configs")
+CELLMIG = [sys.executable, "-m", "cellmig.cli"]
+ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMPI_MCA_rmaps_base_oversubscribe="1")
+SHORT = ["--set", "time.end=1 h", "--set", "output.every=10", "--set", "output.checkpoint_every=20"]
+
+
+def cellmig(*args, timeout=300, mpi=False, check=False):
+    cmd = (["mpiexec", "-n", "2"] if mpi else []) + CELLMIG + list(args)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=ENV, cwd=ROOT)
+    if check and r.returncode != 0:
+        raise AssertionError(r.stdout + r.stderr)
+    return r
+
+
+# file, line, what the message must say
+BAD_CASES = [
+    ("wrong_units.yaml", 5, "model.material.mu: expected a pressure"),
+    ("unknown_key.yaml", 3, "model.materail: unknown key; did you mean 'material'?"),
+    ("misspelt_type.yaml", 3, "unknown material type 'neo_hooken'; did you mean 'neo_hookean'?"),
+    ("negative_modulus.yaml", 5, "model.material.mu: must be > 0 kPa"),
+    ("missing_mesh.yaml", 4, "domain.file: file 'no_such_mesh.msh' does not exist"),
+    ("malformed_yaml.yaml", 4, "malformed YAML"),
+    ("python_tag.yaml", 2, "is not allowed"),
+    ("empty_domain.yaml", 4, "domain.length: must be > 0 um"),
+    ("wrong_reduction.yaml", 4, "reduction 'membrane' is 2D but the domain 'interval' is 1D"),
+    ("bare_number.yaml", 3, 'model.height: expected a length with its unit, e.g. "6 um"'),
+    ("unsafe_formula.yaml", 5, "is not allowed"),
+    ("dt_longer_than_run.yaml", 4, "time.dt: the step"),
+    ("wrong_time_unit.yaml", 3, 'time.end: expected a time, got "8 kPa"'),
+    ("unknown_section.yaml", 2, "domian: unknown key; did you mean 'domain'?"),
+    ("bad_cells.yaml", 2, "domain.cells: expected a positive whole number of cells"),
+]
+
+
+@pytest.mark.parametrize("name,line,message", BAD_CASES, ids=[c[0] for c in BAD_CASES])
+def test_bad_config_is_named_with_file_and_line(name, line, message, capsys):
+    from cellmig.cli import main
+    with pytest.raises(SystemExit) as exc:
+        main(["validate", os.path.join(BAD, name)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert f"{name}:{line}:" in err, err
+    assert message in err, err
+    assert "Traceback" not in err
+
+
+def test_bad_config_via_the_command_is_exit_2_without_traceback(tmp_path):
+    r = cellmig("run", os.path.join(BAD, "wrong_units.yaml"), "-o", str(tmp_path / "r"))
+    assert r.returncode == 2
+    assert "wrong_units.yaml:5: model.material.mu: expected a pressure" in r.stderr
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "r").exists()          # found before anything was made
+
+
+def test_set_overrides_with_units_and_their_errors(capsys):
+    from cellmig.cli import main
+    from cellmig.config import load_config
+    cfg, _ = load_config(None, ['model.material.mu=5 kPa', 'time.end=2 h'])
+    assert cfg["model"]["material"]["mu"] == 5.0 and cfg["time"]["end"] == 7200.0
+    with pytest.raises(SystemExit):
+        main(["validate", os.path.join(ROOT, "configs", "homogeneous.yaml"), "--set", "model.material.mu=5 um"])
+    assert "--set: model.material.mu: expected a pressure" in capsys.readouterr().err
+
+
+def test_schema_and_plugins():
+    r = cellmig("schema", check=True)
+    schema = json.loads(r.stdout)
+    mats = schema["properties"]["model"]["properties"]["material"]["oneOf"]
+    assert any(m["title"] == "neo_hookean" and "mu" in m["properties"] for m in mats)
+    r = cellmig("plugins", check=True)
+    assert "neo_hookean" in r.stdout and "kPa" in r.stdout and "[built-in]" in r.stdout
+
+
+def _rows(path):
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_run_writes_a_complete_folder(tmp_path):
+    d = tmp_path / "run"
+    cellmig("run", "-o", str(d), "--quiet", *SHORT, check=True)
+    for f in ("fields.pvd", "history.csv", "profile.csv", "run.json", "config.resolved.yaml", "run.log",
+              "expansion.png", "profile.png", "checkpoints/last.npz"):
+        assert (d / f).exists(), f
+    info = json.loads((d / "run.json").read_text())
+    assert info["status"] == "completed" and info["mpi_size"] == 1 and info["petsc"].startswith("3.")
+    hist = _rows(d / "history.csv")
+    assert len(hist) == 61 and float(hist[-1]["t"]) == 3600.0
+    # the resolved config is itself a valid config that gives the same run
+    from cellmig.config import load_config
+    a, _ = load_config(str(d / "config.resolved.yaml"))
+    b, _ = load_config(None, SHORT[1::2])
+    assert a == b
+    r = cellmig("plot", str(d), check=True)
+    assert "expansion.png" in r.stdout
+
+
+def test_restart_gives_the_uninterrupted_result(tmp_path):
+    full, part = tmp_path / "full", tmp_path / "part"
+    cellmig("run", "-o", str(full), "-q", "--set", "time.end=2 h", "--set", "output.checkpoint_every=60", check=True)
+    cellmig("run", "-o", str(part), "-q", "--set", "time.end=1 h", check=True)
+    cellmig("restart", str(part), "--until", "2 h", "-q", check=True)
+    a, b = _rows(full / "profile.csv"), _rows(part / "profile.csv")
+    ua = np.array([float(r["u_x"]) for r in a])
+    ub = np.array([float(r["u_x"]) for r in b])
+    assert np.abs(ua - ub).max() <= 1e-8 * np.abs(ua).max()
+    ha, hb = _rows(full / "history.csv"), _rows(part / "history.csv")
+    assert [r["step"] for r in ha] == [r["step"] for r in hb]       # appended, not rewritten
+    assert json.loads((part / "run.json").read_text())["status"] == "completed"
+
+
+def test_sigterm_leaves_checkpoint_pvd_and_status_interrupted(tmp_path):
+    from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
+    d = tmp_path / "run"
+    p = subprocess.Popen(CELLMIG + ["run", "-o", str(d), "-q", "--set", "time.end=200 h", "--set", "output.every=5"],
+                         cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        if (d / "history.csv").exists() and len((d / "history.csv").read_text().splitlines()) > 30:
+            break
+        time.sleep(0.2)
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 128 + signal.SIGTERM, err
+    info = json.loads((d / "run.json").read_text())
+    assert info["status"] == "interrupted" and "SIGTERM" in info["reason"]
+    assert (d / "checkpoints" / "last.npz").exists()
+    import xml.etree.ElementTree as ET
+    files = [e.get("file") for e in ET.parse(d / "fields.pvd").getroot().iter("DataSet")]
+    r = vtkXMLUnstructuredGridReader()
+    r.SetFileName(str(d / files[-1]))
+    r.Update()
+    assert r.GetOutput().GetNumberOfPoints() == 251
+
+
+def test_sweep_runs_records_failures_and_skips_done_points(tmp_path):
+    base = tmp_path / "sweep"
+    args = ["sweep", os.path.join(ROOT, "configs", "gradient_i.yaml"), "-o", str(base),
+            "--set", "time.end=30 min", "--set", "time.dt_min=60 s", "--set", "solver.snes_rtol=1e-14",
+            "--set", "solver.snes_atol=1e-30", "--param", "solver.snes_max_it=1,25"]
+    r = cellmig(*args)
+    assert r.returncode == 1                      # one point failed, the other ran on
+    rows = {row["point"]: row for row in _rows(base / "summary.csv")}
+    assert rows["snes_max_it=1"]["status"] == "failed" and "time step failed" in rows["snes_max_it=1"]["reason"]
+    assert rows["snes_max_it=25"]["status"] == "completed"
+    r2 = cellmig(*args)
+    assert "snes_max_it=25: completed earlier, skipped" in r2.stdout
+
+
+def test_sweep_and_run_under_mpi(tmp_path):
+    base = tmp_path / "mpisweep"
+    r = cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(base), "--set", "time.end=1 h",
+                "--param", "model.traction.xi=4 Pa,8 Pa", mpi=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    rows = _rows(base / "summary.csv")
+    assert [row["status"] for row in rows] == ["completed", "completed"]
+    assert float(rows[1]["x_centroid"]) > float(rows[0]["x_centroid"]) > 0
+    assert r.stdout.count("summary:") == 1       # only rank 0 prints
+    d = tmp_path / "mpirun"
+    cellmig("run", os.path.join(ROOT, "configs", "membrane_strip.yaml"), "-o", str(d), "-q",
+            "--set", "time.end=30 min", mpi=True, check=True)
+    info = json.loads((d / "run.json").read_text())
+    assert info["status"] == "completed" and info["mpi_size"] == 2
+    assert (d / "fields" / "fields_000000_1.vtu").exists()
+
+
+def test_restart_on_two_ranks(tmp_path):
+    full, part = tmp_path / "full", tmp_path / "part"
+    cfg = os.path.join(ROOT, "configs", "membrane_strip.yaml")
+    cellmig("run", cfg, "-o", str(full), "-q", "--set", "time.end=40 min", mpi=True, check=True)
+    cellmig("run", cfg, "-o", str(part), "-q", "--set", "time.end=20 min", mpi=True, check=True)
+    cellmig("restart", str(part), "--until", "40 min", "-q", mpi=True, check=True)
+    a, b = _rows(full / "profile.csv"), _rows(part / "profile.csv")
+    ua = np.array([float(r["u_x"]) for r in a])
+    ub = np.array([float(r["u_x"]) for r in b])
+    assert np.abs(ua - ub).max() <= 1e-8 * np.abs(ua).max()
+
+
+def test_error_on_one_rank_ends_all_ranks_promptly(tmp_path):
+    t0 = time.time()
+    r = cellmig("run", "-o", str(tmp_path / "r"), "-q", "--set", "time.end=1 h", "--set",
+                "solver.petsc_options={pc_type: no_such_pc}", mpi=True, timeout=120)
+    assert r.returncode != 0
+    assert time.time() - t0 < 60
+    assert "no_such_pc" in (r.stderr + r.stdout)
