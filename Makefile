@@ -21,7 +21,7 @@ test-serial:
 	$(PYTEST) -q tests
 
 test-mpi:
-	$(MPIEXEC) -n 2 $(PY) -m mpi4py -m pytest -p no:cacheprovider -q -m mpi tests
+	$(MPIEXEC) -n 2 $(PY) -m mpi4py -m pytest -p no:cacheprovider --color=no -q -m mpi tests
 
 bench: setup
 	$(PY) benchmarks/run.py

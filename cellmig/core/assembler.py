@@ -19,7 +19,40 @@ from .terms import Contribution, QuadState, Term
 
 
 
+class _Rule:
+    """One quadrature rule on every local cell: points, weights·|det J|, basis tables."""
+
+    def __init__(self, layout: FieldLayout, degree: int, Xv, J, detJ, Jinv):
+        q = quadrature(layout.mesh.dim, degree)
+        self.degree, self.quad = degree, q
+        self.Xq = Xv[:, None, 0, :] + np.einsum("cir,qr->cqi", J, q.points)
+        self.wdet = np.abs(detJ)[:, None] * q.weights[None, :]   # (nc, nq)
+        self.phi, self.dphi = {}, {}
+        for f in layout.fields:
+            phi, dref = layout.elements[f.name].tabulate(q.points)
+            self.phi[f.name] = phi
+            self.dphi[f.name] = np.einsum("qbr,cri->cqbi", dref, Jinv, optimize=True)
+        self._dl: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def grad_layouts(self, name):
+        """dphi as (c, q·d, b) and (c, b, q·d): the two matmul layouts (built lazily, cached)."""
+        if name not in self._dl:
+            dp = self.dphi[name]
+            nc, nq, nb, d = dp.shape
+            self._dl[name] = (np.ascontiguousarray(dp.transpose(0, 1, 3, 2).reshape(nc, nq * d, nb)),
+                              np.ascontiguousarray(dp.transpose(0, 2, 1, 3).reshape(nc, nb, nq * d)))
+        return self._dl[name]
+
+
 class Assembler:
+    """Residual and Jacobian of a list of terms on a field layout.
+
+    Terms are grouped by the quadrature they need: the problem's rule (exact to degree 2p by
+    default), or a cheaper one where a term says its integrand allows it (e.g. hyperelastic
+    stress of P1 fields: constant per cell, exact with one point). Each group is evaluated
+    on its own rule; the contributions add up.
+    """
+
     def __init__(self, layout: FieldLayout, terms: Sequence[Term], quadrature_degree: int | None = None):
         self.layout = layout
         self.terms = list(terms)
@@ -28,25 +61,30 @@ class Assembler:
         maxdeg = max(f.degree for f in layout.fields)
         # 2p is exact for the mass-like terms (P_p × P_p) and enough for the optimal rates
         self.qdeg = quadrature_degree if quadrature_degree else 2 * maxdeg
-        q = quadrature(dim, self.qdeg)
-        self.quad = q
         Xv = mesh.cell_vertex_coords()                       # (nc, dim+1, dim)
         J = np.transpose(Xv[:, 1:] - Xv[:, :1], (0, 2, 1))     # (nc, i, r) = dX_i/dξ_r
         self.detJ = np.linalg.det(J) if len(J) else np.zeros(0)
         Jinv = np.linalg.inv(J) if len(J) else np.zeros((0, dim, dim))  # (nc, r, i)
-        self.Xq = Xv[:, None, 0, :] + np.einsum("cir,qr->cqi", J, q.points)
-        self.wdet = np.abs(self.detJ)[:, None] * q.weights[None, :]   # (nc, nq)
-        self.phi, self.dphi = {}, {}
-        for f in layout.fields:
-            phi, dref = layout.elements[f.name].tabulate(q.points)
-            self.phi[f.name] = phi
-            self.dphi[f.name] = np.einsum("qbr,cri->cqbi", dref, Jinv, optimize=True)
         self.nc = len(Xv)
-        self.history: dict[str, np.ndarray] = {}
+        degrees = {f.name: f.degree for f in layout.fields}
+        rules: dict[int, _Rule] = {}
+        groups: dict[int, list[Term]] = {}
         for term in self.terms:
-            self.history.update(term.initial_state((self.nc, len(q.weights))))
+            want = term.quadrature_degree(degrees)   # exact for that term: never less accurate
+            deg = self.qdeg if want is None else max(min(int(want), self.qdeg), 1)
+            groups.setdefault(deg, []).append(term)
+        for deg in sorted(set(groups) | {self.qdeg}):
+            rules[deg] = _Rule(layout, deg, Xv, J, self.detJ, Jinv)
+        self.main = rules[self.qdeg]
+        self.groups = [(rules[d], ts) for d, ts in sorted(groups.items())]
+        # the main rule's tables, for diagnostics and output
+        self.quad, self.Xq, self.wdet = self.main.quad, self.main.Xq, self.main.wdet
+        self.phi, self.dphi = self.main.phi, self.main.dphi
+        self.history: dict[str, np.ndarray] = {}
+        for rule, ts in self.groups:
+            for term in ts:
+                self.history.update(term.initial_state((self.nc, len(rule.quad.weights))))
         self.trial_state: dict[str, np.ndarray] = {}
-        self._dl: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._setup_coo()
         self.dt = 0.0
 
@@ -80,73 +118,68 @@ class Assembler:
         return A
 
     # -- interpolation -------------------------------------------------------------------
-    def _grad_layouts(self, name):
-        """dphi as (c, q·d, b) and (c, b, q·d): the two matmul layouts (built lazily, cached)."""
-        if name not in self._dl:
-            dp = self.dphi[name]
-            nc, nq, nb, d = dp.shape
-            self._dl[name] = (np.ascontiguousarray(dp.transpose(0, 1, 3, 2).reshape(nc, nq * d, nb)),
-                              np.ascontiguousarray(dp.transpose(0, 2, 1, 3).reshape(nc, nb, nq * d)))
-        return self._dl[name]
-
-    def state(self, t: float, U: np.ndarray, Udot: np.ndarray | None) -> QuadState:
+    def state(self, t: float, U: np.ndarray, Udot: np.ndarray | None, rule: _Rule | None = None) -> QuadState:
+        rule = rule or self.main
         vals, grads, rates = {}, {}, {}
         lay = self.layout
-        nq, d = len(self.quad.weights), lay.mesh.dim
+        nq, d = len(rule.quad.weights), lay.mesh.dim
         for f in lay.fields:
             dofs = lay.cell_dofs[f.name]
             nb = dofs.shape[1] // f.ncomp
             Ue = U[dofs].reshape(self.nc, nb, f.ncomp)
-            phi = self.phi[f.name]
+            phi = rule.phi[f.name]
             vals[f.name] = np.einsum("qb,cbk->cqk", phi, Ue)
-            dqb, _ = self._grad_layouts(f.name)
+            dqb, _ = rule.grad_layouts(f.name)
             grads[f.name] = np.matmul(dqb, Ue).reshape(self.nc, nq, d, f.ncomp).transpose(0, 1, 3, 2)
             if Udot is not None:
                 rates[f.name] = np.einsum("qb,cbk->cqk", phi, Udot[dofs].reshape(self.nc, nb, f.ncomp))
             else:
                 rates[f.name] = np.zeros_like(vals[f.name])
-        return QuadState(t=t, X=self.Xq, values=vals, grads=grads, rates=rates, dt=self.dt,
+        return QuadState(t=t, X=rule.Xq, values=vals, grads=grads, rates=rates, dt=self.dt,
                          history=self.history)
 
-    def contributions(self, s: QuadState, jacobian: bool) -> Contribution:
+    @staticmethod
+    def contributions(s: QuadState, terms, jacobian: bool) -> Contribution:
         total = Contribution()
-        for term in self.terms:
+        for term in terms:
             total.merge(term.evaluate(s, jacobian))
         return total
 
     # -- residual ------------------------------------------------------------------------
     def residual(self, t: float, U: np.ndarray, Udot: np.ndarray | None) -> np.ndarray:
         """Local residual array (ghost rows included, to be summed by localToGlobal)."""
-        s = self.state(t, U, Udot)
-        c = self.contributions(s, jacobian=False)
-        self.trial_state = c.state
         out = np.zeros(self.layout.nlocal)
-        w = self.wdet
-        nq = len(self.quad.weights)
-        for f in self.layout.fields:
-            name = f.name
-            if name not in c.f0 and name not in c.f1:
-                continue
-            nb = self.phi[name].shape[1]
-            R = np.zeros((self.nc, nb, f.ncomp))
-            if name in c.f0:
-                R += np.einsum("cqk,qb->cbk", c.f0[name] * w[:, :, None], self.phi[name])
-            if name in c.f1:
-                f1 = np.broadcast_to(c.f1[name], (self.nc, nq, f.ncomp, s.dim)) * w[:, :, None, None]
-                _, dbq = self._grad_layouts(name)
-                R += np.matmul(dbq, f1.transpose(0, 1, 3, 2).reshape(self.nc, nq * s.dim, f.ncomp))
-            out += np.bincount(self.layout.cell_dofs[name].ravel(), weights=R.ravel(), minlength=self.layout.nlocal)
+        self.trial_state = {}
+        for rule, terms in self.groups:
+            s = self.state(t, U, Udot, rule)
+            c = self.contributions(s, terms, jacobian=False)
+            self.trial_state.update(c.state)
+            w = rule.wdet
+            nq = len(rule.quad.weights)
+            for f in self.layout.fields:
+                name = f.name
+                if name not in c.f0 and name not in c.f1:
+                    continue
+                nb = rule.phi[name].shape[1]
+                R = np.zeros((self.nc, nb, f.ncomp))
+                if name in c.f0:
+                    R += np.einsum("cqk,qb->cbk", c.f0[name] * w[:, :, None], rule.phi[name])
+                if name in c.f1:
+                    f1 = np.broadcast_to(c.f1[name], (self.nc, nq, f.ncomp, s.dim)) * w[:, :, None, None]
+                    _, dbq = rule.grad_layouts(name)
+                    R += np.matmul(dbq, f1.transpose(0, 1, 3, 2).reshape(self.nc, nq * s.dim, f.ncomp))
+                out += np.bincount(self.layout.cell_dofs[name].ravel(), weights=R.ravel(), minlength=self.layout.nlocal)
         return out
 
     # -- Jacobian ------------------------------------------------------------------------
-    def _block(self, blk: str, arr: np.ndarray, a: str, b: str, nk: int, nl: int):
+    def _block(self, rule: _Rule, blk: str, arr: np.ndarray, a: str, b: str, nk: int, nl: int):
         """Element matrix (c, nb_a, nk, nb_b, nl) of one weighted g-block.
 
         Compact forms (same number of components on both sides): g0 of shape (c, q) is
         s δ_kl; g3 of shape (c, q, d, d) is δ_kl G_de. They cost a fraction of the full ones.
         """
-        nc, nq, d = self.nc, len(self.quad.weights), self.layout.mesh.dim
-        pa, pb = self.phi[a], self.phi[b]
+        nc, nq, d = self.nc, len(rule.quad.weights), self.layout.mesh.dim
+        pa, pb = rule.phi[a], rule.phi[b]
         na, nb = pa.shape[1], pb.shape[1]
         compact = (blk == "g0" and arr.ndim == 2) or (blk == "g3" and arr.ndim == 4)
         if compact:
@@ -154,8 +187,8 @@ class Assembler:
                 M = np.einsum("qb,qB->qbB", pa, pb).reshape(nq, na * nb)
                 Ks = (arr @ M).reshape(nc, na, nb)
             else:
-                T = np.matmul(arr.reshape(nc * nq, d, d), self.dphi[b].reshape(nc * nq, nb, d).transpose(0, 2, 1))
-                Ks = np.matmul(self._grad_layouts(a)[1], T.reshape(nc, nq * d, nb))
+                T = np.matmul(arr.reshape(nc * nq, d, d), rule.dphi[b].reshape(nc * nq, nb, d).transpose(0, 2, 1))
+                Ks = np.matmul(rule.grad_layouts(a)[1], T.reshape(nc, nq * d, nb))
             K = np.zeros((nc, na, nk, nb, nl))
             for k in range(nk):
                 K[:, :, k, :, k] = Ks
@@ -167,42 +200,43 @@ class Assembler:
             K = np.matmul(arr.transpose(0, 2, 3, 1).reshape(nc, nk * nl, nq), M)     # (c, kl, bB)
             return K.reshape(nc, nk, nl, na, nb).transpose(0, 3, 1, 4, 2)
         if blk == "g1":   # test value, trial gradient
-            T = np.matmul(arr.reshape(nc * nq, nk * nl, d), self.dphi[b].reshape(nc * nq, nb, d).transpose(0, 2, 1))
+            T = np.matmul(arr.reshape(nc * nq, nk * nl, d), rule.dphi[b].reshape(nc * nq, nb, d).transpose(0, 2, 1))
             T = T.reshape(nc, nq, nk * nl * nb).transpose(0, 2, 1)                   # (c, klB, q)
             K = np.matmul(T, pa)                                                      # (c, klB, b)
             return K.reshape(nc, nk, nl, nb, na).transpose(0, 4, 1, 3, 2)
         if blk == "g2":   # test gradient, trial value
             arr2 = arr.transpose(0, 1, 3, 2, 4)                                       # (c, q, d, k, l)
             T = np.einsum("cqdx,qB->cqdxB", arr2.reshape(nc, nq, d, nk * nl), pb)    # (c,q,d,kl,B)
-            K = np.matmul(self._grad_layouts(a)[1], T.reshape(nc, nq * d, nk * nl * nb))
+            K = np.matmul(rule.grad_layouts(a)[1], T.reshape(nc, nq * d, nk * nl * nb))
             return K.reshape(nc, na, nk, nl, nb).transpose(0, 1, 2, 4, 3)
         # g3: contract the trial gradient first, then the test gradient
-        T = np.matmul(arr.reshape(nc * nq, nk * d * nl, d), self.dphi[b].reshape(nc * nq, nb, d).transpose(0, 2, 1))
+        T = np.matmul(arr.reshape(nc * nq, nk * d * nl, d), rule.dphi[b].reshape(nc * nq, nb, d).transpose(0, 2, 1))
         T = T.reshape(nc, nq, nk, d, nl, nb).transpose(0, 1, 3, 2, 4, 5).reshape(nc, nq * d, nk * nl * nb)
-        K = np.matmul(self._grad_layouts(a)[1], T)
+        K = np.matmul(rule.grad_layouts(a)[1], T)
         return K.reshape(nc, na, nk, nl, nb).transpose(0, 1, 2, 4, 3)
 
     def jacobian_values(self, t: float, U: np.ndarray, Udot: np.ndarray | None, shift: float) -> np.ndarray:
-        s = self.state(t, U, Udot)
-        c = self.contributions(s, jacobian=True)
-        w = self.wdet
         lay = self.layout
-        vals = []
+        Ks = {}
         for a, b in self.pairs:
             nk = lay.fields[lay.index[a]].ncomp
             nl = lay.fields[lay.index[b]].ncomp
-            na, nb = self.phi[a].shape[1], self.phi[b].shape[1]
-            K = np.zeros((self.nc, na, nk, nb, nl))
-            blocks = {}
-            for blk, arr in c.g.get((a, b), {}).items():
-                blocks[blk] = [arr]
-            for blk, arr in c.gt.get((a, b), {}).items():
-                blocks.setdefault(blk, []).append(shift * arr)
-            for blk, arrs in blocks.items():
-                for arr in arrs:
-                    wa = arr * w.reshape(w.shape + (1,) * (arr.ndim - 2))
-                    K += self._block(blk, wa, a, b, nk, nl)
-            vals.append(K.reshape(-1))
+            Ks[(a, b)] = np.zeros((self.nc, self.phi[a].shape[1], nk, self.phi[b].shape[1], nl))
+        for rule, terms in self.groups:
+            s = self.state(t, U, Udot, rule)
+            c = self.contributions(s, terms, jacobian=True)
+            w = rule.wdet
+            for (a, b), K in Ks.items():
+                nk, nl = K.shape[2], K.shape[4]
+                blocks = {}
+                for blk, arr in c.g.get((a, b), {}).items():
+                    blocks[blk] = [arr]
+                for blk, arr in c.gt.get((a, b), {}).items():
+                    blocks.setdefault(blk, []).append(shift * arr)
+                for blk, arrs in blocks.items():
+                    for arr in arrs:
+                        K += self._block(rule, blk, arr * w.reshape(w.shape + (1,) * (arr.ndim - 2)), a, b, nk, nl)
+        vals = [Ks[p].reshape(-1) for p in self.pairs]
         return np.concatenate(vals) if vals else np.zeros(0)
 
     # -- internal variables --------------------------------------------------------------
@@ -212,7 +246,7 @@ class Assembler:
             self.history[k] = v.copy()
 
     def integrate(self, fn, U: np.ndarray) -> np.ndarray:
-        """∫ fn(QuadState) dX over the local cells; fn returns (nc, nq, ...)."""
+        """∫ fn(QuadState) dX over the local cells (main rule); fn returns (nc, nq, ...)."""
         s = self.state(0.0, U, None)
         v = fn(s)
         return np.einsum("cq...,cq->...", v, self.wdet)

@@ -117,6 +117,12 @@ class Term:
     def couplings(self) -> set[tuple[str, str]]:
         return {(a, b) for a in self.tests for b in self.trials}
 
+    def quadrature_degree(self, field_degrees: dict[str, int]) -> int | None:
+        """The polynomial degree of this term's integrand for these field degrees, where it
+        has one (the assembler then uses the cheapest rule exact for it); None: use the
+        problem's rule."""
+        return None
+
     def evaluate(self, s: QuadState, jacobian: bool) -> Contribution:  # pragma: no cover
         raise NotImplementedError
 

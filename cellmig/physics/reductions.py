@@ -38,37 +38,44 @@ class Reduction:
 class PlaneStress(Reduction):
     """Shared by strip (d = 1) and membrane (d = 2)."""
 
-    def embed(self, Fr: np.ndarray):
+    def embed(self, Fr: np.ndarray, second: bool = False):
+        """F3 = embed(F_r), J = det F_r, F_r⁻ᵀ, D22 = ∂F3_zz/∂F_r and (second) H22 = ∂²F3_zz/∂F_r²."""
         d = self.dim
         n = Fr.shape[:-2]
         J, Finv = det_inv(Fr)
         FinvT = np.swapaxes(Finv, -1, -2)
-        F3 = np.broadcast_to(np.eye(3), n + (3, 3)).copy()
+        F3 = np.zeros(n + (3, 3))
         F3[..., :d, :d] = Fr
+        for k in range(d, 2):
+            F3[..., k, k] = 1.0
         F3[..., 2, 2] = 1.0 / J
-        D22 = -FinvT / J[..., None, None]                      # ∂(1/J)/∂F_r
-        H22 = (np.einsum("...kl,...ij->...ijkl", FinvT, FinvT) +
-               np.einsum("...il,...kj->...ijkl", FinvT, FinvT)) / J[..., None, None, None, None]
+        Jinv = (1.0 / J)[..., None, None]
+        D22 = -FinvT * Jinv                                    # ∂(1/J)/∂F_r
+        H22 = None
+        if second:   # outer products by broadcasting: several times faster than einsum here
+            H22 = (FinvT[..., :, :, None, None] * FinvT[..., None, None, :, :]
+                   + FinvT[..., :, None, None, :] * Finv[..., None, :, :, None]) * Jinv[..., None, None]
         return F3, J, FinvT, D22, H22
 
     def response(self, material, Fr: np.ndarray, tangent: bool, history=None, dt=0.0):
         """Reduced first Piola stress P_r (.., d, d) and tangent A_r (.., d, d, d, d)."""
         d = self.dim
         shp = Fr.shape[:-2]
-        F3, J, FinvT, D22, H22 = self.embed(Fr)
+        F3, J, FinvT, D22, H22 = self.embed(Fr, second=tangent)
         res = material.evaluate(F3.reshape(-1, 3, 3), tangent, history, dt)
         P3 = res.P.reshape(shp + (3, 3))
-        Pr = P3[..., :d, :d] + P3[..., 2, 2, None, None] * D22
+        P33 = P3[..., 2, 2, None, None]
+        Pr = P3[..., :d, :d] + P33 * D22
         Ar = None
         if tangent:
-            A3 = res.A.reshape(shp + (3, 3, 3, 3))
+            A3 = np.broadcast_to(res.A, (int(np.prod(shp)), 3, 3, 3, 3)).reshape(shp + (3, 3, 3, 3))
             a = A3[..., :d, :d, :d, :d]
             b = A3[..., :d, :d, 2, 2]
             c = A3[..., 2, 2, :d, :d]
-            e = A3[..., 2, 2, 2, 2]
-            Ar = (a + np.einsum("...ij,...kl->...ijkl", b, D22) + np.einsum("...ij,...kl->...ijkl", D22, c)
-                  + e[..., None, None, None, None] * np.einsum("...ij,...kl->...ijkl", D22, D22)
-                  + P3[..., 2, 2, None, None, None, None] * H22)
+            e = A3[..., 2, 2, 2, 2][..., None, None, None, None]
+            Dk = D22[..., None, None, :, :]
+            Di = D22[..., :, :, None, None]
+            Ar = a + b[..., :, :, None, None] * Dk + Di * c[..., None, None, :, :] + e * Di * Dk + P33[..., None, None] * H22
         return Pr, Ar, res.new_history
 
     def cauchy(self, material, Fr):

@@ -50,6 +50,13 @@ class Momentum(Term):
         self.trials = self.tests
         self.internal_variables = dict(getattr(material, "internal_variables", {}))
 
+    def quadrature_degree(self, field_degrees):
+        """P1 displacement on affine cells: F is constant per cell, so the stress term is
+        too (and linear in a P1 Π): one point integrates it exactly."""
+        if field_degrees.get(self.u) == 1 and (not self.red.mixed or field_degrees.get(self.pi) == 1):
+            return 1
+        return None
+
     def couplings(self):
         if self.red.mixed:
             return {(self.u, self.u), (self.u, self.pi), (self.pi, self.u)}
