@@ -18,7 +18,7 @@ test: setup
 	$(MAKE) test-serial test-mpi
 
 test-serial:
-	$(PYTEST) -q tests
+	$(PYTEST) -q tests plugins/cellmig-lab/tests
 
 test-mpi:
 	$(MPIEXEC) -n 2 $(PY) -m mpi4py -m pytest -p no:cacheprovider --color=no -q -m mpi tests

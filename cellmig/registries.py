@@ -14,8 +14,20 @@ FLOW_RULES = Registry("flow rule", "cellmig.flow_rules")
 SUBSTRATES = Registry("substrate", "cellmig.substrates")
 WRITERS = Registry("output writer", "cellmig.writers")
 
+# Types of third-party packages this cellmig knows of: when one is asked for but its package
+# is not installed, the error can say which package to install.
+KNOWN_PROVIDERS = {
+    "maxwell_neo_hookean": "cellmig-lab (pip install ./plugins/cellmig-lab)",
+    "relaxation": "cellmig-lab (pip install ./plugins/cellmig-lab)",
+    "saturating": "cellmig-lab (pip install ./plugins/cellmig-lab)",
+}
+
 ALL = {"materials": MATERIALS, "reductions": REDUCTIONS, "tractions": TRACTIONS,
        "flow_rules": FLOW_RULES, "substrates": SUBSTRATES, "writers": WRITERS}
+
+
+for _reg in ALL.values():
+    _reg.known_providers = KNOWN_PROVIDERS
 
 
 def load_builtins() -> None:

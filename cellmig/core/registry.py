@@ -68,6 +68,7 @@ class Registry:
         self._loaded = False
         self.errors: dict[str, str] = {}       # entry-point name -> error
         self.providers: dict[str, str] = {}    # entry-point name -> distribution
+        self.known_providers: dict[str, str] = {}  # type -> package, for types not installed
 
     def register(self, name: str, source: str = "built-in"):
         def deco(cls):
@@ -120,6 +121,9 @@ class Registry:
         if name in self.errors:
             raise UnknownType(self, name, f"{self.kind} type {name!r} is provided by "
                               f"{self.providers.get(name)}, which failed to load: {self.errors[name]}")
+        if name in self.known_providers:
+            raise UnknownType(self, name, f"{self.kind} type {name!r} is provided by the package "
+                              f"{self.known_providers[name]}, which is not installed")
         import difflib
         close = difflib.get_close_matches(name, list(self._entries), n=1)
         hint = f"unknown {self.kind} type {name!r}"

@@ -76,7 +76,7 @@ class PlaneStress(Reduction):
             Dk = D22[..., None, None, :, :]
             Di = D22[..., :, :, None, None]
             Ar = a + b[..., :, :, None, None] * Dk + Di * c[..., None, None, :, :] + e * Di * Dk + P33[..., None, None] * H22
-        return Pr, Ar, res.new_history
+        return Pr, Ar, {k: v.reshape(shp + v.shape[1:]) for k, v in res.new_history.items()}
 
     def cauchy(self, material, Fr):
         """In-plane Cauchy stress σ = P_r F_rᵀ (σ_zz = 0, J = 1 built in)."""

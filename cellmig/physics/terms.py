@@ -87,7 +87,7 @@ class Momentum(Term):
             out.add_g(self.u, self.u, "g3", A - Pi[..., None, None, None, None] * cofactor_derivative(J, FinvT))
             out.add_g(self.u, self.pi, "g2", -cof[..., None])
             out.add_g(self.pi, self.u, "g1", -cof[:, :, None])
-        out.state.update(res.new_history)
+        out.state.update({k: v.reshape((nc, nq) + v.shape[1:]) for k, v in res.new_history.items()})
         return out
 
 

@@ -1,0 +1,86 @@
+"""The term checker for plugin authors: `cellmig check TYPE` and `assert_type_tangents`.
+
+Builds every term a registered type takes part in (on the default scene, with that type
+substituted, for each reduction it applies to), and compares each g-block with central
+differences of its f's at random admissible states — internal variables included.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from cellmig.core.termcheck import check_term, random_state
+from cellmig.registries import ALL, load_builtins
+
+DEFAULTS = {"materials": "material", "reductions": "reduction", "tractions": "traction",
+            "flow_rules": "flow_rule", "substrates": "substrate"}
+
+
+def _find(name):
+    load_builtins()
+    hits = [(kind, reg) for kind, reg in ALL.items() if kind in DEFAULTS and name in reg]
+    if not hits:
+        raise KeyError(f"no registered type {name!r} (see `cellmig plugins`)")
+    return hits[0]
+
+
+def terms_of(name: str, dims=(1, 2, 3)):
+    """(dim, term) pairs for every term built with `name` in the default model."""
+    from cellmig.config import load_config
+    from cellmig.model import build_parts, terms_for
+    kind, reg = _find(name)
+    cls = reg.get(name)
+    out = []
+    for dim in dims:
+        red = {1: "strip", 2: "membrane", 3: "solid"}[dim]
+        if kind == "reductions" and getattr(cls, "dim", dim) != dim:
+            continue
+        cfg, _ = load_config(None)
+        model = cfg["model"]
+        model["reduction"] = {"type": name if kind == "reductions" else red}
+        key = DEFAULTS[kind]
+        model[key] = {"type": name, **{p.name: p.default for p in cls.params}}
+        if kind != "substrates":
+            model["substrate"] = {"type": "linear", "E0": 20.0, "gradient": 0.0575, "x0": 0.0, "axis": 0}
+        model["traction"].setdefault("xi", 0.008)
+        if model["traction"].get("type") == "linear_stiffness" and not model["traction"]["xi"]:
+            model["traction"]["xi"] = 0.008
+        if model["flow_rule"].get("type") == "diffusion_durotaxis" and not model["flow_rule"]["gamma"]:
+            model["flow_rule"]["gamma"] = 1e-5
+        parts = build_parts(model)
+        out += [(dim, t) for t in terms_for(parts, dim)]
+    return out
+
+
+def check_type(name: str, dims=None, seed: int = 0, rtol: float = 1e-5):
+    """(ok, report text) for all terms of a registered type."""
+    dims = dims or (1, 2, 3)
+    rng = np.random.default_rng(seed)
+    lines, ok = [], True
+    try:
+        pairs = terms_of(name, dims)
+    except Exception as exc:
+        return False, f"cannot build the terms of {name!r}: {exc}"
+    for dim, term in pairs:
+        fields = {"u": dim, "p": dim}
+        if dim == 3:
+            fields["Pi"] = 1
+        s = random_state(fields, dim, rng, X_scale=100.0)
+        s.dt = 1800.0      # steps comparable to relaxation times, so rate-dependent tangents count
+        for k, shape in getattr(term, "internal_variables", {}).items():
+            h = 0.05 * rng.standard_normal(s.shape + tuple(shape))
+            if len(shape) == 2 and shape[0] == shape[1]:
+                h = 0.5 * (h + np.swapaxes(h, -1, -2))        # symmetric tensors stay symmetric
+            s.history[k] = h
+        reports = check_term(term, s, rtol=rtol)
+        bad = [r for r in reports if not r.ok]
+        ok &= not bad
+        lines.append(f"{'FAIL' if bad else 'ok  '} {dim}D {type(term).__name__}: {len(reports)} blocks"
+                     + "".join(f"\n       {r}" for r in bad))
+    return ok, "\n".join(lines)
+
+
+def assert_type_tangents(name: str, dims=None):
+    """For an author's pytest: fails with the wrong blocks named and by how much."""
+    ok, report = check_type(name, dims)
+    assert ok, report
+    return report
