@@ -106,6 +106,29 @@ class Simulation:
             w = (f"cell size {h:.3g} um (P{deg}) exceeds the polarisation boundary layer sqrt(kappa*dt) = "
                  f"{ell:.3g} um of the first step: early edge values are under-resolved")
             self.warnings.append(w)   # the runner logs them
+        method = tcfg.get("method", "beuler")
+        if method == "cn" or (method == "theta" and float(tcfg.get("theta", 0.5)) < 1.0):
+            self.warnings.append("Crank-Nicolson / theta < 1 does not damp the jump of p at the leading edges at "
+                                 "t = 0: expect oscillations near the edges (backward Euler and BDF damp them)")
+        red = self.parts.reduction
+        if self.mechanics and red.mixed and deg == 1 and self.layout.fields[self.layout.index["Pi"]].degree == 1:
+            self.warnings.append("P1-P1 for the incompressible solid violates the inf-sup condition: the pressure "
+                                 "will show spurious (checkerboard) modes; use degree 2 (Taylor-Hood P2-P1)")
+
+    def _check_substrate(self, U):
+        """Warn once if the substrate's modulus is not positive under the monolayer (a linear
+        gradient has no ends: the monolayer can run off its physical range)."""
+        if getattr(self, "_warned_substrate", False) or not self.mechanics or self.parts.substrate.is_uniform:
+            return
+        s = self.problem.assembler.state(self.t, U, None)
+        E = self.parts.substrate.value(s.X + s.values["u"])
+        bad = self.comm.allreduce(bool(E.size and E.min() <= 0.0), op=MPI.LOR)
+        if bad:
+            self._warned_substrate = True
+            w = (f"E_s <= 0 under the monolayer at t = {self.t:g} s: the linear gradient has left its physical "
+                 "range (use clipped_linear for a gel with ends)")
+            self.warnings.append(w)
+            self.log("warning: " + w)
 
     # -- state ---------------------------------------------------------------------------
     def local_state(self) -> np.ndarray:
@@ -135,7 +158,7 @@ class Simulation:
             options=dict(sc.get("petsc_options", {}) or {}),
         )
 
-    def run(self, t_end: float | None = None, on_step=None) -> dict:
+    def run(self, t_end: float | None = None, on_step=None, stops=()) -> dict:
         """Integrate to t_end (default: time.end). on_step(sim, step, t, dt, its) after each step."""
         t_end = float(self.cfg["time"]["end"] if t_end is None else t_end)
         ocfg = self.cfg.get("output", {})
@@ -167,6 +190,7 @@ class Simulation:
                 # stop at this step; the failure is reported once the integrator returns
                 self._failure = f"NaN or inf in the state at step {self.step} (t = {t:.6g} s)"
                 return True
+            self._check_substrate(U)
             if write:
                 self._record(self.step, dt, its, U)
                 last = abs(t - t_end) <= 1e-9 * max(1.0, abs(t_end))
@@ -184,7 +208,7 @@ class Simulation:
         self._interrupted = False
         self._failure = None
         try:
-            info = ts.run(self.X, monitor)
+            info = ts.run(self.X, monitor, stops)
         finally:
             ts.destroy()
         info["wall"] = time.perf_counter() - start

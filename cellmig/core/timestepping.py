@@ -104,10 +104,11 @@ class TimeIntegrator:
             o["ts_adapt_type"] = "none"
         return o
 
-    def run(self, X: PETSc.Vec, monitor: Callable | None = None) -> dict:
+    def run(self, X: PETSc.Vec, monitor: Callable | None = None, stops=()) -> dict:
         """Integrate from X (overwritten) to t_end. monitor(step, t, dt_taken, X, newton_its)
         after every accepted step; it returns True to stop the run there (a signal, a
-        detected fault). Returns a summary dict; raises StepFailure if a step fails at the
+        detected fault). `stops`: times the steps must land on (outputs, samples), also
+        when adaptive. Returns a summary dict; raises StepFailure if a step fails at the
         floor.
 
         We drive TS one TSStep at a time rather than with TSSolve: the loop then owns
@@ -124,11 +125,14 @@ class TimeIntegrator:
             monitor(0, t, 0.0, X, 0)
         eps = 1e-9 * s.dt
         step = 0
+        marks = sorted(float(x) for x in stops if s.t_start < x < s.t_end) + [s.t_end]
         while t < s.t_end - eps and step < s.max_steps:
-            left = s.t_end - t
+            while marks and marks[0] <= t + eps:
+                marks.pop(0)
+            left = marks[0] - t
             dt = ts.getTimeStep() if s.adaptive else s.dt
             if left < dt * (1 + 1e-9):
-                dt = left                      # land on t_end
+                dt = left                      # land on the next mark (t_end last)
             ts.setTimeStep(dt)
             ts.step()
             reason = ts.getConvergedReason()

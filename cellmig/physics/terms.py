@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from cellmig.core.problem import DomainError
 from cellmig.core.terms import Contribution, QuadState, Term
 
 from .tensors import cofactor_derivative, det_inv
@@ -64,7 +65,11 @@ class Momentum(Term):
 
     def evaluate(self, s: QuadState, jacobian: bool) -> Contribution:
         out = Contribution()
-        F = s.grads[self.u] + np.eye(s.dim)
+        F, J, _ = _kinematics(s, self.u)
+        if J.size and not (J > 0).all():
+            # an element turned inside out: outside the domain of the law. The residual
+            # becomes NaN, SNES fails, and TS cuts the step (or the line search backtracks).
+            raise DomainError(f"det F <= 0 at {(J <= 0).sum()} quadrature point(s) (min {J.min():.3g})")
         hist = {k: s.history[k] for k in self.internal_variables if k in s.history}
         if not self.red.mixed:
             P, A, new = self.red.response(self.mat, F, jacobian, hist, s.dt)
