@@ -86,10 +86,21 @@ def fields_for(parts: ModelParts, dim: int, degree: int, pressure_degree: int | 
     return fs
 
 
+def check_regions(mesh, dom: dict):
+    """A boundary region the config names but the mesh lacks is an error naming both."""
+    have = set(mesh.boundary_regions)
+    for key in ("leading_edges", "symmetry"):
+        for region in dom.get(key) or []:
+            if region not in have:
+                raise ValueError(f"domain.{key}: the mesh has no boundary region {region!r}; "
+                                 f"it has {', '.join(sorted(have)) or 'none'}")
+
+
 def conditions(mesh, dom: dict, parts: ModelParts):
     """Dirichlet conditions: p = outward normal on leading edges; u·n = p·n = 0 on
     symmetry planes; the slab's base stays on the substrate (u_z = 0) and p has no
     out-of-plane part (p_z = 0 on top and base)."""
+    check_regions(mesh, dom)
     dim = mesh.dim
     bcs = []
     for region in dom.get("leading_edges") or DEFAULT_LEADING.get(dom["type"], []):

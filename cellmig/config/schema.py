@@ -42,6 +42,9 @@ DOMAIN_KEYS = {
 }
 DOMAIN_DIMS = {"interval": 1, "rectangle": 2, "box": 3, "disc": 2, "rounded_rectangle": 2}
 DEFAULT_REDUCTION = {1: "strip", 2: "membrane", 3: "solid"}
+REGIONS = {"interval": {"left", "right"}, "rectangle": {"left", "right", "bottom", "top"},
+           "box": {"left", "right", "front", "back", "bottom", "top"}, "disc": {"edge"},
+           "rounded_rectangle": {"edge"}}
 POS = dict(minimum=0.0, exclusive_minimum=True)
 
 SCHEMA = {
@@ -100,15 +103,16 @@ SCHEMA = {
                              doc="Newton line search (basic = none)"),
         "snes_rtol": Param("snes_rtol", None, 1e-10, doc="Newton relative tolerance", **POS),
         "snes_atol": Param("snes_atol", None, 1e-10, doc="Newton absolute tolerance", **POS),
-        "snes_max_it": Param("snes_max_it", None, 25, kind="int", minimum=1, doc="Newton iterations per step"),
+        "snes_max_it": Param("snes_max_it", None, 25, kind="int", minimum=1, maximum=10000, doc="Newton iterations per step"),
         "petsc_options": Param("petsc_options", None, {}, kind="dict", doc="any PETSc options, e.g. {ksp_type: gmres}"),
     },
     "output": {
-        "every": Param("every", None, 20, kind="int", minimum=1, doc="write fields every N steps (and the last)"),
+        "every": Param("every", None, 20, kind="int", minimum=1, maximum=10**9, doc="write fields every N steps (and the last)"),
         "fields": Param("fields", None, True, kind="bool", doc="write the ParaView series"),
-        "checkpoint_every": Param("checkpoint_every", None, 100, kind="int", minimum=0,
+        "checkpoint_every": Param("checkpoint_every", None, 100, kind="int", minimum=0, maximum=10**9,
                                   doc="checkpoint every N steps (0: only at the end)"),
-        "profile_points": Param("profile_points", None, 201, kind="int", minimum=2, doc="points of profile.csv (2D/3D)"),
+        "profile_points": Param("profile_points", None, 201, kind="int", minimum=2, maximum=100000,
+                                doc="points of profile.csv (2D/3D)"),
         "figures": Param("figures", None, True, kind="bool", doc="write PNG figures at the end"),
     },
 }
@@ -136,8 +140,8 @@ class Resolver:
     # -- values --------------------------------------------------------------------------
     def value(self, p: Param, v, path):
         if v is None:
-            if p.required:
-                raise self.error(path, "a value is required")
+            if p.required or p.default is not None:   # null only where "none" is a meaning
+                raise self.error(path, "a value is required (got null)")
             return None
         kind = p.kind
         try:
@@ -146,6 +150,8 @@ class Resolver:
             elif kind == "int":
                 if isinstance(v, bool) or not isinstance(v, int):
                     raise UnitError(f"expected a whole number, got {v!r}")
+                if abs(v) > 2**31 - 1:
+                    raise UnitError(f"{v} is too large")
                 out = v
             elif kind == "bool":
                 if not isinstance(v, bool):
@@ -268,6 +274,16 @@ def resolve(data: dict, lines: dict, filename: str, base_dir: str) -> dict:
     for k in sorted(given - allowed):
         raise r.error(f"domain.{k}", f"not used by domain type {dom['type']!r} (it takes {', '.join(sorted(allowed))})")
     dom = cfg["domain"] = {k: v for k, v in dom.items() if k in allowed | {"type", "leading_edges", "symmetry"}}
+    for key in ("leading_edges", "symmetry"):
+        for i, region in enumerate(dom.get(key) or []):
+            known = REGIONS.get(dom["type"])
+            if known is not None and region not in known:
+                close = difflib.get_close_matches(region, sorted(known), n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                raise r.error(f"domain.{key}.{i}", f"a {dom['type']} has no boundary region {region!r} "
+                              f"(it has {', '.join(sorted(known))}){hint}")
+            if key == "symmetry" and region == "edge":
+                raise r.error(f"domain.{key}.{i}", "symmetry planes must be straight sides of a rectangle or box")
     if dom["type"] == "gmsh" and not dom.get("file"):
         raise r.error("domain.file", "a gmsh domain needs a .geo or .msh file")
     dim = DOMAIN_DIMS.get(dom["type"]) or dom["dim"]

@@ -43,14 +43,15 @@ def to_internal(value, unit: str | None) -> float:
     if isinstance(value, bool):
         raise UnitError("expected a number, got a boolean")
     if unit is None:
-        if isinstance(value, (int, float)):
-            return float(value)
         try:
-            return float(value)
-        except (TypeError, ValueError):
+            out = float(value)
+        except (TypeError, ValueError, OverflowError):
             raise UnitError(f"expected a number, got {value!r}") from None
+        if not math.isfinite(out):
+            raise UnitError(f"expected a finite number, got {value!r}")
+        return out
     if isinstance(value, (int, float)):
-        if value == 0:
+        if value == 0 and math.isfinite(value):
             return 0.0
         raise UnitError(f"expected {dimension_name(unit)} with its unit, e.g. \"{value} {unit}\", got the bare number {value}")
     if not isinstance(value, str):

@@ -19,20 +19,25 @@ _PLAIN_TAGS = {"tag:yaml.org,2002:" + t for t in ("str", "int", "float", "bool",
 
 
 def load(text: str, filename: str = "<config>"):
-    loader = yaml.SafeLoader(text)
+    loader = None
     try:
+        loader = yaml.SafeLoader(text)
         node = loader.get_single_node()
     except yaml.MarkedYAMLError as exc:
         line = exc.problem_mark.line + 1 if exc.problem_mark else None
         raise YAMLError(filename, line, f"malformed YAML: {exc.problem}") from None
     except yaml.YAMLError as exc:
-        raise YAMLError(filename, None, f"malformed YAML: {exc}") from None
+        raise YAMLError(filename, None, f"malformed YAML: {exc}".replace("\n", " ")) from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
     lines: dict[str, int] = {}
     if node is None:
         return {}, lines
-    data = _walk(loader, node, "", lines, filename)
+    try:
+        data = _walk(loader, node, "", lines, filename)
+    except yaml.YAMLError as exc:   # a scalar the constructor rejects (e.g. a bad timestamp)
+        raise YAMLError(filename, None, f"malformed YAML: {exc}") from None
     if not isinstance(data, dict):
         raise YAMLError(filename, node.start_mark.line + 1, "a config is a mapping of sections (domain:, model:, ...)")
     return data, lines

@@ -15,7 +15,6 @@ from .mesh import Mesh, from_cell_list
 
 # gmsh element types: (dimension, number of corner nodes) for the simplices we accept
 _SIMPLEX = {1: (1, 2), 8: (1, 2), 2: (2, 3), 9: (2, 3), 4: (3, 4), 11: (3, 4)}
-_FACET = {1: 15, 2: (1, 8), 3: (2, 9)}
 
 
 class MeshError(ValueError):
@@ -55,7 +54,9 @@ def _extract(gmsh, dim: int):
                     k = dim  # corner nodes of a facet
                     arr = np.asarray(nodes, dtype=np.int64).reshape(-1, nn)[:, :k]
                     for row in arr:
-                        sel.add(tuple(sorted(renum[int(t)] for t in row)))
+                        ids = [renum.get(int(t)) for t in row]
+                        if None not in ids:       # a facet of no cell (a stray line) is ignored
+                            sel.add(tuple(sorted(ids)))
             facet_regions[name] = sel
         elif gdim == dim:
             cell_regions[name] = None  # filled below
@@ -63,7 +64,6 @@ def _extract(gmsh, dim: int):
         for gdim, gtag in gmsh.model.getPhysicalGroups(dim):
             name = gmsh.model.getPhysicalName(gdim, gtag) or f"{gdim}d_{gtag}"
             ids = []
-            start = 0
             for ent in gmsh.model.getEntitiesForPhysicalGroup(gdim, gtag):
                 _, etags, _ = gmsh.model.mesh.getElements(gdim, ent)
                 ids.extend(int(t) for arr in etags for t in arr)

@@ -133,14 +133,26 @@ class Problem:
         A.assemble()
         self.stats["jacobians"] += 1
 
+    # PETSc turns a Python exception in a callback into "error code 101"; keep the original
+    # so that the caller can report what really went wrong.
+    callback_error: BaseException | None = None
+
     def ifunction(self, ts, t, X, Xdot, F):
-        self.assembler.dt = ts.getTimeStep()
-        self._residual_into(t, X, Xdot, F)
+        try:
+            self.assembler.dt = ts.getTimeStep()
+            self._residual_into(t, X, Xdot, F)
+        except BaseException as exc:
+            self.callback_error = exc
+            raise
 
     def ijacobian(self, ts, t, X, Xdot, shift, A, P):
-        self._jacobian_into(t, X, Xdot, shift, P)
-        if A.handle != P.handle:
-            A.assemble()
+        try:
+            self._jacobian_into(t, X, Xdot, shift, P)
+            if A.handle != P.handle:
+                A.assemble()
+        except BaseException as exc:
+            self.callback_error = exc
+            raise
 
     # -- steady solve --------------------------------------------------------------------
     def solve_steady(self, X: PETSc.Vec | None = None, t: float = 0.0, options: dict | None = None) -> PETSc.Vec:

@@ -134,7 +134,14 @@ class TimeIntegrator:
             if left < dt * (1 + 1e-9):
                 dt = left                      # land on the next mark (t_end last)
             ts.setTimeStep(dt)
-            ts.step()
+            try:
+                ts.step()
+            except PETSc.Error:
+                err = self.problem.callback_error
+                if err is not None:
+                    self.problem.callback_error = None
+                    raise err from None
+                raise
             reason = ts.getConvergedReason()
             if reason < 0:
                 raise StepFailure(

@@ -1,0 +1,331 @@
+"""Reliability: bad input ends in clear errors, faults are handled, long runs stay flat,
+numbers are reproducible. docs/reliability.md lists each case with its test."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from cellmig.config import ConfigError
+from cellmig.config.schema import SCHEMA, resolve
+from cellmig.config.yamlio import YAMLError, load
+from cellmig.core.expr import Expression, UnsafeExpression
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMPI_MCA_rmaps_base_oversubscribe="1")
+CELLMIG = [sys.executable, "-m", "cellmig.cli"]
+
+
+def cellmig(*args, mpi=False, timeout=300, env=None):
+    cmd = (["mpiexec", "-n", "2"] if mpi else []) + CELLMIG + list(args)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env or ENV, cwd=ROOT)
+
+
+# -- fuzzing the config loader ---------------------------------------------------------------
+
+def _keys(schema, prefix=""):
+    out = []
+    for k, v in schema.items():
+        out.append(prefix + k)
+        if isinstance(v, dict):
+            out += _keys(v, prefix + k + ".")
+    return out
+
+
+KEYS = _keys(SCHEMA) + ["model.material.mu", "model.material.type", "model.substrate.type", "model.substrate.E",
+                        "model.traction.xi", "model.flow_rule.gamma", "domain.cells", "nonsense", "model.x.y"]
+UNITS = ["kPa", "Pa", "um", "mm", "s", "h", "um^2/s", "kPa*s/um", "um/(MPa*s)", "kPa/mm", "furlong", "", "%", "1/0"]
+scalars = st.one_of(
+    st.none(), st.booleans(), st.integers(-10**30, 10**30),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=20),
+    st.builds(lambda x, u: f"{x} {u}", st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                                                   st.integers(-10**400, 10**400), st.sampled_from(["nan", "inf", "-inf", "1e999", "1e-999"])),
+              st.sampled_from(UNITS)),
+)
+values = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=4),
+                                                       st.dictionaries(st.sampled_from(["type", "mu", "E", "a", "cells"]), inner, max_size=4)),
+                      max_leaves=12)
+
+
+def _nest(pairs):
+    data = {}
+    for k, v in pairs:
+        cur = data
+        parts = k.split(".")
+        for p in parts[:-1]:
+            nxt = cur.get(p)
+            if not isinstance(nxt, dict):
+                nxt = cur[p] = {}
+            cur = nxt
+        cur[parts[-1]] = v
+    return data
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(st.sampled_from(KEYS), values), max_size=6))
+def test_fuzzed_configs_end_in_clear_errors(pairs):
+    text = yaml.safe_dump(_nest(pairs))
+    try:
+        data, lines = load(text, "fuzz.yaml")
+        resolve(data, lines, "fuzz.yaml", ROOT)
+    except ConfigError as exc:
+        assert str(exc).startswith("fuzz.yaml")
+    except YAMLError as exc:
+        assert str(exc).startswith("fuzz.yaml")
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=60))
+def test_fuzzed_yaml_text_ends_in_clear_errors(text):
+    try:
+        data, lines = load(text, "fuzz.yaml")
+        if isinstance(data, dict):
+            resolve(data, lines, "fuzz.yaml", ROOT)
+    except (ConfigError, YAMLError) as exc:
+        assert "fuzz.yaml" in str(exc)
+
+
+@pytest.mark.parametrize("text", [
+    "__import__('os').system('ls')", "x.__class__", "(lambda: 1)()", "[x for x in y]", "open('f')", "x[0]",
+    "globals()", "sin.__name__", "eval('1')", "1 if True else 2 + x.y",
+])
+def test_unsafe_formulas_are_rejected(text):
+    with pytest.raises(UnsafeExpression):
+        Expression(text)
+
+
+def test_safe_formulas_evaluate():
+    e = Expression("clip(20 + 0.0575*x, 2, 50) + 0*y")
+    x = np.array([-1000.0, 0.0, 1000.0])
+    assert np.allclose(e(x=x, y=x, z=x), [2.0, 20.0, 50.0])
+
+
+# -- bad meshes ----------------------------------------------------------------------------------
+
+def _msh_config(tmp_path, mesh_text, extra=""):
+    (tmp_path / "m.msh").write_text(mesh_text)
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(f"domain: {{type: gmsh, file: m.msh, dim: 2}}\n{extra}time: {{end: 10 min}}\n")
+    return cfg
+
+
+GOOD_MSH = """$MeshFormat
+2.2 0 8
+$EndMeshFormat
+$PhysicalNames
+2
+1 1 "edge"
+2 2 "cells"
+$EndPhysicalNames
+$Nodes
+4
+1 0 0 0
+2 100 0 0
+3 100 100 0
+4 0 100 0
+$EndNodes
+$Elements
+6
+1 1 2 1 1 1 2
+2 1 2 1 1 2 3
+3 1 2 1 1 3 4
+4 1 2 1 1 4 1
+5 2 2 2 1 1 2 3
+6 2 2 2 1 1 3 4
+$EndElements
+"""
+
+
+def test_mesh_file_errors(tmp_path):
+    cfg = _msh_config(tmp_path, GOOD_MSH, "model: {reduction: {type: membrane}}\n")
+    r = cellmig("run", str(cfg), "-o", str(tmp_path / "ok"), "-q", "--set", "domain.leading_edges=[edge]")
+    assert r.returncode == 0, r.stderr
+    # truncated
+    cfg = _msh_config(tmp_path, GOOD_MSH[: len(GOOD_MSH) // 2], "model: {reduction: {type: membrane}}\n")
+    r = cellmig("run", str(cfg), "-o", str(tmp_path / "t"), "-q", "--set", "domain.leading_edges=[edge]")
+    assert r.returncode != 0 and "Traceback" not in r.stderr and "m.msh" in r.stderr
+    # unsupported cell type: quadrilaterals
+    quads = GOOD_MSH.replace("6\n1 1 2 1 1 1 2", "5\n1 1 2 1 1 1 2").replace(
+        "5 2 2 2 1 1 2 3\n6 2 2 2 1 1 3 4\n", "5 3 2 2 1 1 2 3 4\n")
+    cfg = _msh_config(tmp_path, quads, "model: {reduction: {type: membrane}}\n")
+    r = cellmig("run", str(cfg), "-o", str(tmp_path / "q"), "-q", "--set", "domain.leading_edges=[edge]")
+    assert r.returncode != 0 and "unsupported cell type" in r.stderr
+    # zero-volume element
+    flat = GOOD_MSH.replace("4\n1 0 0 0", "5\n1 0 0 0").replace("4 0 100 0\n", "4 0 100 0\n5 50 50 0\n").replace(
+        "6\n1 1 2 1 1 1 2", "7\n1 1 2 1 1 1 2").replace("6 2 2 2 1 1 3 4\n", "6 2 2 2 1 1 3 4\n7 2 2 2 1 1 5 3\n")
+    cfg = _msh_config(tmp_path, flat, "model: {reduction: {type: membrane}}\n")
+    r = cellmig("run", str(cfg), "-o", str(tmp_path / "z"), "-q", "--set", "domain.leading_edges=[edge]")
+    assert r.returncode != 0 and "zero volume" in r.stderr
+    # a boundary name the mesh lacks
+    cfg = _msh_config(tmp_path, GOOD_MSH, "model: {reduction: {type: membrane}}\n")
+    r = cellmig("run", str(cfg), "-o", str(tmp_path / "n"), "-q", "--set", "domain.leading_edges=[front]")
+    assert r.returncode != 0 and "no boundary region 'front'" in r.stderr and "edge" in r.stderr
+
+
+def test_inverted_elements_in_a_mesh_are_reoriented(tmp_path):
+    inv = GOOD_MSH.replace("5 2 2 2 1 1 2 3", "5 2 2 2 1 1 3 2")      # clockwise triangle
+    cfg = _msh_config(tmp_path, inv, "model: {reduction: {type: membrane}}\n")
+    r = cellmig("run", str(cfg), "-o", str(tmp_path / "i"), "-q", "--set", "domain.leading_edges=[edge]")
+    assert r.returncode == 0, r.stderr
+
+
+def test_builtin_shape_with_a_wrong_region_is_a_config_error(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("domain: {type: rectangle, length: 100 um, width: 20 um, cells: [10, 2], symmetry: [botom, top]}\n")
+    r = cellmig("validate", str(cfg))
+    assert r.returncode == 2 and "c.yaml:1: domain.symmetry.0: a rectangle has no boundary region 'botom'" in r.stderr
+    assert "did you mean 'bottom'?" in r.stderr
+
+
+# -- faults during a run ---------------------------------------------------------------------------
+
+def test_inverted_element_in_a_newton_iterate_cuts_the_step():
+    from cellmig.config import load_config
+    from cellmig.simulation import Simulation
+    cfg, _ = load_config(os.path.join(ROOT, "configs", "gradient_ii.yaml"),
+                         ["model.material.mu=0.05 kPa", "time.dt=8 h", "solver.line_search=basic", "time.dt_min=1 s",
+                          "solver.snes_max_it=50", "output.fields=false"])
+    sim = Simulation(cfg, None)
+    a = sim.problem.assembler
+    hits = {"domain": 0}
+    orig = sim.problem._residual_into
+
+    def counting(t, X, Xd, F):
+        orig(t, X, Xd, F)
+        if np.isnan(F.getArray()).any():
+            hits["domain"] += 1
+    sim.problem._residual_into = counting
+    info = sim.run()
+    assert info["rejected"] > 0 and hits["domain"] > 0         # NaN residuals met, steps cut
+    s = a.state(sim.t, sim.local_state(), None)
+    assert (1 + s.grads["u"][..., 0, 0] > 0).all()              # and the result is not inside out
+
+
+def test_nan_in_the_model_stops_the_run_as_failed(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(textwrap.dedent("""\
+        model:
+          traction: {type: linear_stiffness, xi: 8 Pa}
+          substrate: {type: formula, expression: "sqrt(280 - x)"}
+        time: {end: 8 h, dt: 10 min}
+        """))
+    r = cellmig("run", str(cfg), "-o", str(tmp_path / "r"), "-q")
+    assert r.returncode == 1
+    info = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert info["status"] == "failed" and "time step failed at t =" in info["reason"]
+    assert len((tmp_path / "r" / "history.csv").read_text().splitlines()) > 2     # what was done is kept
+    assert (tmp_path / "r" / "fields.pvd").exists()
+
+
+def test_unwritable_output_is_reported_before_the_run(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    r = cellmig("run", "-o", str(blocker / "run"), "-q")
+    assert r.returncode == 1 and "cannot write to the run folder" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_sigint_checkpoints_and_marks_interrupted(tmp_path):
+    d = tmp_path / "run"
+    p = subprocess.Popen(CELLMIG + ["run", "-o", str(d), "-q", "--set", "time.end=500 h"], cwd=ROOT, env=ENV,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and not ((d / "history.csv").exists()
+                                          and len((d / "history.csv").read_text().splitlines()) > 20):
+        time.sleep(0.2)
+    p.send_signal(signal.SIGINT)
+    p.communicate(timeout=60)
+    assert p.returncode == 128 + signal.SIGINT
+    info = json.loads((d / "run.json").read_text())
+    assert info["status"] == "interrupted" and "SIGINT" in info["reason"]
+    assert (d / "checkpoints" / "last.npz").exists()
+
+
+def test_an_exception_on_one_rank_stops_both(tmp_path):
+    mod = tmp_path / "rank_bomb.py"
+    mod.write_text(textwrap.dedent("""
+        from mpi4py import MPI
+        from cellmig.core.registry import Param
+        from cellmig.physics.substrates import Uniform
+        from cellmig.registries import SUBSTRATES
+
+        @SUBSTRATES.register("rank_bomb", source="rank_bomb")
+        class Bomb(Uniform):
+            '''raises on rank 1 after a while'''
+            calls = 0
+            def value(self, x):
+                Bomb.calls += 1
+                if MPI.COMM_WORLD.rank == 1 and Bomb.calls > 40:
+                    raise RuntimeError("bomb on rank 1")
+                return super().value(x)
+        """))
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("plugins: [rank_bomb]\nmodel:\n  traction: {type: linear_stiffness, xi: 8 Pa}\n"
+                   "  substrate: {type: rank_bomb, E: 20 kPa}\ntime: {end: 8 h}\n")
+    env = dict(ENV, PYTHONPATH=str(tmp_path))
+    t0 = time.time()
+    r = cellmig("run", str(cfg), "-o", str(tmp_path / "r"), "-q", mpi=True, env=env, timeout=120)
+    assert time.time() - t0 < 30
+    assert r.returncode != 0 and "bomb on rank 1" in r.stderr
+
+
+# -- long runs and reproducibility -------------------------------------------------------------------
+
+def _rss_mb():
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+@pytest.mark.slow
+def test_twenty_thousand_steps_with_flat_memory(tmp_path):
+    from cellmig.config import load_config
+    from cellmig.simulation import Simulation
+    cfg, _ = load_config(None, ["time.dt=10 s", "time.end=200000 s", "output.every=2000", "output.checkpoint_every=5000"])
+    sim = Simulation(cfg, str(tmp_path))
+    samples = {}
+
+    def on_step(s, step, t, dt, its):
+        if step in (2000, 20000) or step % 4000 == 0:
+            samples[step] = _rss_mb()
+    info = sim.run(on_step=on_step)
+    sim.close()
+    assert info["steps"] == 20000
+    assert samples[20000] - samples[2000] < 10.0, samples               # MB
+    assert len(os.listdir(tmp_path / "fields")) == 11                    # bounded output
+    assert len((tmp_path / "history.csv").read_text().splitlines()) == 20002
+
+
+def test_bitwise_reproducible_on_one_rank():
+    from cellmig.config import load_config
+    from cellmig.simulation import Simulation
+    out = []
+    for _ in range(2):
+        cfg, _ = load_config(os.path.join(ROOT, "configs", "gradient_ii_gamma.yaml"), ["time.end=2 h", "output.fields=false"])
+        sim = Simulation(cfg, None)
+        sim.run()
+        out.append(sim.local_state().copy())
+    assert np.array_equal(out[0], out[1])
+
+
+def test_one_and_two_ranks_agree_on_the_strip(tmp_path):
+    for ranks in (1, 2):
+        r = cellmig("run", os.path.join(ROOT, "configs", "gradient_ii_gamma.yaml"), "-o", str(tmp_path / f"r{ranks}"),
+                    "-q", "--set", "time.end=2 h", mpi=ranks == 2)
+        assert r.returncode == 0, r.stderr
+    a = np.loadtxt(tmp_path / "r1" / "profile.csv", delimiter=",", skiprows=1)
+    b = np.loadtxt(tmp_path / "r2" / "profile.csv", delimiter=",", skiprows=1)
+    assert a.shape == b.shape
+    cont = [0, 1, 3, 4]     # x, X, p_x, u_x: continuous fields (σ_xx of P1 jumps at nodes: which cell
+    assert np.abs(a[:, cont] - b[:, cont]).max() <= 1e-8 * np.abs(a[:, cont]).max()   # a rank reads it from differs)
+    sa = json.loads((tmp_path / "r1" / "run.json").read_text())["summary"]
+    sb = json.loads((tmp_path / "r2" / "run.json").read_text())["summary"]
+    for k in ("x_min", "x_max", "x_centroid", "sigma_xx_max"):
+        assert abs(sa[k] - sb[k]) <= 1e-8 * max(abs(sa[k]), 1.0), k
