@@ -24,16 +24,17 @@ from mpi4py import MPI
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
-def ours(n, repeat):
+def ours(n, repeat, comm=None, length=1.0):
+    """Median residual and Jacobian times of the membrane momentum + friction on an n×n mesh."""
     from cellmig.core import mesh as meshes
     from cellmig.core.fields import Field, FieldLayout
     from cellmig.core.problem import Problem
     from cellmig.materials.neohookean import NeoHookean
     from cellmig.physics.reductions import Membrane
     from cellmig.physics.terms import Friction, Momentum
-    comm = MPI.COMM_WORLD
+    comm = comm or MPI.COMM_WORLD
     t0 = time.perf_counter()
-    mesh = meshes.rectangle(comm, n, n, (0, 0), (1.0, 1.0), diagonal="right")
+    mesh = meshes.rectangle(comm, n, n, (0, 0), (length, length), diagonal="right")
     lay = FieldLayout(mesh, [Field("u", 2, 1)])
     red = Membrane()
     prob = Problem(lay, [Momentum(red, NeoHookean(2.5), 6.0), Friction(red, 1.0)], quadrature_degree=2)

@@ -118,30 +118,9 @@ def skfem_membrane_assembly(n: int, repeat: int = 3):
 
 
 def ours_membrane_assembly(n: int, repeat: int = 3):
+    """The same on cellmig (serial), through the assembly benchmark's own measurement."""
     from mpi4py import MPI
 
-    from cellmig.core import mesh as meshes
-    from cellmig.core.fields import Field, FieldLayout
-    from cellmig.core.problem import Problem
-    from cellmig.materials.neohookean import NeoHookean
-    from cellmig.physics.reductions import Membrane
-    from cellmig.physics.terms import Friction, Momentum
-    mesh = meshes.rectangle(MPI.COMM_SELF, n, n, (0, 0), (500.0, 500.0), diagonal="right")
-    lay = FieldLayout(mesh, [Field("u", 2, 1)])
-    red = Membrane()
-    prob = Problem(lay, [Momentum(red, NeoHookean(MU), H0), Friction(red, ZETA)], quadrature_degree=2)
-    X = prob.create_global()
-    rng = np.random.default_rng(0)
-    X.setArray(0.01 * rng.standard_normal(X.getLocalSize()))
-    Xd = X.duplicate()
-    Xd.setArray(0.01 * rng.standard_normal(X.getLocalSize()))
-    F = X.duplicate()
-    tr, tj = [], []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        prob._residual_into(0.0, X, Xd, F)
-        tr.append(time.perf_counter() - t)
-        t = time.perf_counter()
-        prob._jacobian_into(0.0, X, Xd, 10.0, prob.J)
-        tj.append(time.perf_counter() - t)
-    return {"dofs": int(lay.nglobal), "residual_s": float(np.median(tr)), "jacobian_s": float(np.median(tj))}
+    from assembly import ours
+    r = ours(n, repeat, comm=MPI.COMM_SELF, length=500.0)
+    return {"dofs": r["dofs"], "residual_s": r["residual_s"], "jacobian_s": r["jacobian_s"]}
