@@ -16,8 +16,8 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 SIZES = {
     "full": {"homogeneous.yaml": ["250", "1000", "4000", "16000"],
-             "membrane_strip.yaml": ["[50, 10]", "[100, 20]", "[200, 40]", "[400, 80]"],
-             "slab_strip.yaml": ["[10, 1, 1]", "[20, 2, 2]", "[40, 4, 2]", "[80, 4, 4]"]},
+             "membrane_strip.yaml": ["[50, 10]", "[100, 20]", "[200, 40]", "[300, 60]"],
+             "slab_strip.yaml": ["[10, 1, 1]", "[20, 2, 2]", "[40, 2, 2]", "[40, 4, 4]"]},
     "quick": {"homogeneous.yaml": ["250", "2000"], "membrane_strip.yaml": ["[50, 10]", "[100, 20]"],
               "slab_strip.yaml": ["[10, 1, 1]", "[20, 2, 2]"]},
 }

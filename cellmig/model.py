@@ -129,13 +129,18 @@ def terms_for(parts: ModelParts, dim: int, mechanics: bool = True):
     red = parts.reduction
     out = []
     if mechanics:
-        if getattr(red, "loading", "thickness") == "basal":
-            raise NotImplementedError("basal loading of the slab (a facet traction) is not implemented yet; "
-                                      "use loading: thickness")
         in_plane = 2 if dim == 3 else None
-        out += [Momentum(red, parts.material, parts.h0),
-                Friction(red, parts.traction.zeta, parts.h0, in_plane=in_plane),
-                Propulsion(red, parts.traction, parts.substrate, parts.h0)]
+        out.append(Momentum(red, parts.material, parts.h0))
+        if getattr(red, "loading", "thickness") == "basal":
+            # the traction acts on the basal face only: per current basal area, |cof F e_z| per
+            # reference area (contact measure with h0 = 1), integrated over the region `bottom`
+            fr = Friction(red, parts.traction.zeta, 1.0, in_plane=in_plane)
+            pr = Propulsion(red, parts.traction, parts.substrate, 1.0)
+            fr.region = pr.region = "bottom"
+            out += [fr, pr]
+        else:
+            out += [Friction(red, parts.traction.zeta, parts.h0, in_plane=in_plane),
+                    Propulsion(red, parts.traction, parts.substrate, parts.h0)]
     measure = red.flow_measure if (mechanics and red.mixed) else None
     out += parts.flow.terms(parts.substrate, "u" if mechanics else None, "p", measure)
     return out

@@ -83,3 +83,14 @@ def test_taylor_hood_is_inf_sup_stable_and_p1p1_is_not():
     assert all(b < 1e-8 for b in beta_eq)
     zeros = [z for _, z in eq]
     assert zeros[0] > 1 and zeros == sorted(zeros) and zeros[-1] > zeros[0]
+
+
+@pytest.mark.slow
+def test_slab_loaded_on_its_base_only():
+    """The traction on the basal face alone (a face integral) against the same traction spread
+    through the thickness: a thin slab shears little, so the edges nearly agree."""
+    thick = _run("slab_strip.yaml", ["domain.cells=[50, 1, 1]", "time.end=2 h"])[0]
+    basal = _run("slab_strip.yaml", ["domain.cells=[50, 1, 1]", "time.end=2 h", "model.reduction.loading=basal"])[0]
+    for k in ("disp_left", "disp_right"):
+        assert abs(basal[k] / thick[k] - 1) < 0.01, (k, basal[k], thick[k])
+    assert basal["disp_right"] != thick["disp_right"]          # a different loading, not the same code path

@@ -69,7 +69,17 @@ class Assembler:
         degrees = {f.name: f.degree for f in layout.fields}
         rules: dict[int, _Rule] = {}
         groups: dict[int, list[Term]] = {}
+        from .facets import FacetRule
+        self.facet_groups = []
+        by_region: dict[str, list[Term]] = {}
         for term in self.terms:
+            if getattr(term, "region", None):
+                by_region.setdefault(term.region, []).append(term)
+        for region, ts in sorted(by_region.items()):
+            self.facet_groups.append((FacetRule(layout, region, self.qdeg, Jinv), ts))
+        for term in self.terms:
+            if getattr(term, "region", None):
+                continue
             want = term.quadrature_degree(degrees)   # exact for that term: never less accurate
             deg = self.qdeg if want is None else max(min(int(want), self.qdeg), 1)
             groups.setdefault(deg, []).append(term)
@@ -169,6 +179,9 @@ class Assembler:
                     _, dbq = rule.grad_layouts(name)
                     R += np.matmul(dbq, f1.transpose(0, 1, 3, 2).reshape(self.nc, nq * s.dim, f.ncomp))
                 out += np.bincount(self.layout.cell_dofs[name].ravel(), weights=R.ravel(), minlength=self.layout.nlocal)
+        for frule, terms in self.facet_groups:
+            s = frule.state(self.layout, t, U, Udot, self.dt, self.history)
+            frule.residual(self.layout, self.contributions(s, terms, jacobian=False), out)
         return out
 
     # -- Jacobian ------------------------------------------------------------------------
@@ -236,6 +249,9 @@ class Assembler:
                 for blk, arrs in blocks.items():
                     for arr in arrs:
                         K += self._block(rule, blk, arr * w.reshape(w.shape + (1,) * (arr.ndim - 2)), a, b, nk, nl)
+        for frule, terms in self.facet_groups:
+            s = frule.state(self.layout, t, U, Udot, self.dt, self.history)
+            frule.add_jacobian(self.layout, self.contributions(s, terms, jacobian=True), shift, Ks)
         vals = [Ks[p].reshape(-1) for p in self.pairs]
         return np.concatenate(vals) if vals else np.zeros(0)
 

@@ -113,6 +113,8 @@ class Term:
     trials: tuple[str, ...] = ()
     #: name -> shape per quadrature point of internal variables (e.g. viscous strains)
     internal_variables: dict[str, tuple[int, ...]] = {}
+    #: a boundary region to integrate over instead of the cells (cellmig.core.facets)
+    region: str | None = None
 
     def couplings(self) -> set[tuple[str, str]]:
         return {(a, b) for a in self.tests for b in self.trials}
