@@ -19,7 +19,8 @@ def configurations(quick: bool):
         adapt = [(25, 1e-3), (50, 1e-4)]
         ref = (100, 60)
     else:
-        paper = [(n, dt) for n, dt in ((100, 600), (200, 300), (250, 60), (400, 30), (800, 15), (1600, 5), (3200, 2))]
+        # backward Euler's error ≈ 6e-5 per second of step here: 1e-4 needs dt ≈ 1.5 s
+        paper = [(n, dt) for n, dt in ((100, 600), (250, 60), (400, 15), (800, 5), (1600, 1.5))]
         bdf = [(n, dt) for n, dt in ((25, 600), (50, 300), (50, 120), (100, 60), (200, 30))]
         adapt = [(n, tol) for n, tol in ((25, 1e-3), (50, 1e-4), (100, 1e-5), (200, 1e-6))]
         ref = (800, 5)

@@ -38,7 +38,7 @@ def terms_of(name: str, dims=(1, 2, 3)):
         model = cfg["model"]
         model["reduction"] = {"type": name if kind == "reductions" else red}
         key = DEFAULTS[kind]
-        model[key] = {"type": name, **{p.name: p.default for p in cls.params}}
+        model[key] = {"type": name, **{p.name: p.default if p.default is not None else p.example for p in cls.params}}
         if kind != "substrates":
             model["substrate"] = {"type": "linear", "E0": 20.0, "gradient": 0.0575, "x0": 0.0, "axis": 0}
         model["traction"].setdefault("xi", 0.008)

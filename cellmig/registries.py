@@ -34,3 +34,6 @@ def load_builtins() -> None:
     """Import the built-in physics so that their decorators register them."""
     import cellmig.materials  # noqa: F401
     import cellmig.physics  # noqa: F401
+    if "vtk" not in WRITERS._entries:
+        from cellmig.core.output import VTKSeries
+        WRITERS.register("vtk")(VTKSeries)

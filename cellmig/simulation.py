@@ -22,7 +22,6 @@ from petsc4py import PETSc
 
 from cellmig import diagnostics
 from cellmig.core.fields import FieldLayout
-from cellmig.core.output import VTKSeries
 from cellmig.core.problem import Problem
 from cellmig.core.timestepping import StepFailure, TimeIntegrator, TimeSettings
 from cellmig.model import build_mesh, build_parts, conditions, fields_for, terms_for
@@ -166,7 +165,7 @@ class Simulation:
         ck_every = int(ocfg.get("checkpoint_every", 0) or 0)
         write = self.outdir is not None
         if write and self.series is None and ocfg.get("fields", True):
-            self.series = VTKSeries(self.outdir, self.layout)
+            self.series = self._writer()
         if write and self.step == 0:
             self._history_open(fresh=True)
             self._record(0, 0.0, 0, self.local_state())
@@ -209,6 +208,8 @@ class Simulation:
         self._failure = None
         try:
             info = ts.run(self.X, monitor, stops)
+        except StepFailure as exc:
+            raise StepFailure(f"{exc} (after step {self.step})") from None
         finally:
             ts.destroy()
         info["wall"] = time.perf_counter() - start
@@ -220,6 +221,11 @@ class Simulation:
         return info
 
     # -- outputs -------------------------------------------------------------------------
+    def _writer(self):
+        from cellmig.registries import WRITERS, load_builtins
+        load_builtins()
+        return WRITERS.get(self.cfg.get("output", {}).get("writer", "vtk"))(self.outdir, self.layout)
+
     def _history_open(self, fresh: bool):
         if self.rank != 0:
             return
@@ -320,7 +326,7 @@ class Simulation:
         lv.destroy()
         self.t, self.step = float(meta["t"]), int(meta["step"])
         if self.outdir and self.cfg.get("output", {}).get("fields", True):
-            self.series = VTKSeries(self.outdir, self.layout)
+            self.series = self._writer()
             self.series.restore_entries([tuple(e) for e in meta["series"] if e[0] <= self.t + 1e-12])
         if self.outdir:
             self._history_open(fresh=False)

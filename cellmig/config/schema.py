@@ -108,7 +108,9 @@ SCHEMA = {
     },
     "output": {
         "every": Param("every", None, 20, kind="int", minimum=1, maximum=10**9, doc="write fields every N steps (and the last)"),
-        "fields": Param("fields", None, True, kind="bool", doc="write the ParaView series"),
+        "fields": Param("fields", None, True, kind="bool", doc="write the field series"),
+        "writer": Param("writer", None, "vtk", kind="str",
+                        doc="registered output writer of the field series (vtk: .pvd + .vtu/.pvtu)"),
         "checkpoint_every": Param("checkpoint_every", None, 100, kind="int", minimum=0, maximum=10**9,
                                   doc="checkpoint every N steps (0: only at the end)"),
         "profile_points": Param("profile_points", None, 201, kind="int", minimum=2, maximum=100000,
@@ -305,6 +307,11 @@ def resolve(data: dict, lines: dict, filename: str, base_dir: str) -> dict:
     if red_dim and red_dim != dim:
         raise r.error("model.reduction.type", f"reduction {m['reduction']['type']!r} is {red_dim}D but the "
                       f"domain {dom['type']!r} is {dim}D (use {DEFAULT_REDUCTION[dim]!r})")
+    from cellmig.registries import WRITERS
+    try:
+        WRITERS.get(cfg["output"]["writer"])
+    except UnknownType as exc:
+        raise r.error("output.writer", str(exc)) from None
     t = cfg["time"]
     if t["dt"] > t["end"]:
         raise r.error("time.dt", f"the step ({t['dt']:g} s) is longer than the run ({t['end']:g} s)")

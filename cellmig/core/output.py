@@ -26,6 +26,8 @@ def _atomic_write(path: str, text: str) -> None:
 
 
 class VTKSeries:
+    """The default output writer ("vtk"): write(step, t, U), restore_entries(entries), entries."""
+
     def __init__(self, directory: str, layout: FieldLayout, basename: str = "fields"):
         self.dir = directory
         self.layout = layout

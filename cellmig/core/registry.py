@@ -31,6 +31,7 @@ class Param:
     choices: tuple | None = None
     kind: str = "float"              # float | int | bool | str | vector | expr | path | list
     exclusive_minimum: bool = False
+    example: Any = None              # a valid value for required parameters (term checker, docs)
 
     def describe(self) -> dict:
         d = {"name": self.name, "kind": self.kind, "doc": self.doc}

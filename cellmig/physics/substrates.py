@@ -170,7 +170,7 @@ class Image(Substrate):
 @SUBSTRATES.register("formula")
 class Formula(Substrate):
     """E(x, y, z) in kPa from a formula in μm, through the safe evaluator (no eval)."""
-    params = (Param("expression", None, None, kind="expr", required=True,
+    params = (Param("expression", None, None, kind="expr", required=True, example="clip(20 + 0.0575*x, 2, 50)",
                     doc="e.g. '20 + 0.0575*x' or 'clip(20 + 0.0575*x, 2, 50)'"),)
 
     def __init__(self, **kw):
