@@ -107,6 +107,15 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
     except PermissionError as exc:
         say(f"error: {exc}", err=True)
         return 1
+    except OSError as exc:
+        # a full disk or a vanished folder mid-run: what was written before is intact (every
+        # file is written beside and renamed, the history is appended row by row)
+        msg = f"{exc.strerror or exc} while writing {exc.filename or folder.path}; the run stopped, files written before are intact"
+        folder.finish("failed", msg)
+        say(f"error: {msg}", err=True)
+        if comm.Get_size() > 1:
+            comm.Abort(1)
+        return 1
     except Exception as exc:
         if comm.Get_size() == 1:
             folder.finish("failed", f"{type(exc).__name__}: {exc}")

@@ -97,16 +97,18 @@ class RunFolder:
             return {}
 
     def write(self):
-        tmp = os.path.join(self.path, "run.json.tmp")
-        with open(tmp, "w") as fh:
-            json.dump(self.info, fh, indent=2, default=str)
-        os.replace(tmp, os.path.join(self.path, "run.json"))
+        from cellmig.core.output import _atomic_write
+        _atomic_write(os.path.join(self.path, "run.json"), json.dumps(self.info, indent=2, default=str))
 
     def finish(self, status: str, reason: str | None = None, **extra):
         if self.rank == 0:
             self.info.update(status=status, reason=reason, end=_now(), **extra)
-            self.write()
-            self.log(f"status: {status}" + (f" ({reason})" if reason else ""))
+            try:
+                self.write()
+                self.log(f"status: {status}" + (f" ({reason})" if reason else ""))
+            except OSError as exc:   # e.g. the disk that stopped the run is still full
+                sys.stderr.write(f"cellmig: could not update {self.path}/run.json ({exc.strerror}); "
+                                 f"status {status}: {reason}\n")
 
     def log(self, msg: str, echo: bool = True):
         if self.rank != 0:

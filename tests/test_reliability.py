@@ -329,3 +329,24 @@ def test_one_and_two_ranks_agree_on_the_strip(tmp_path):
     sb = json.loads((tmp_path / "r2" / "run.json").read_text())["summary"]
     for k in ("x_min", "x_max", "x_centroid", "sigma_xx_max"):
         assert abs(sa[k] - sb[k]) <= 1e-8 * max(abs(sa[k]), 1.0), k
+
+
+def test_full_disk_stops_cleanly_with_data_intact(tmp_path):
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=300k", "tmpfs", str(mnt)], capture_output=True).returncode:
+        pytest.skip("cannot mount a small tmpfs here (needs root)")
+    try:
+        r = cellmig("run", "-o", str(mnt / "run"), "-q", "--set", "output.every=1")
+        assert r.returncode == 1 and "No space left on device" in r.stderr and "Traceback" not in r.stderr
+        import xml.etree.ElementTree as ET
+        from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
+        files = [e.get("file") for e in ET.parse(mnt / "run" / "fields.pvd").getroot().iter("DataSet")]
+        assert len(files) > 5
+        rd = vtkXMLUnstructuredGridReader()
+        rd.SetFileName(str(mnt / "run" / files[-1]))
+        rd.Update()
+        assert rd.GetOutput().GetNumberOfPoints() == 251
+        assert not [f for f in os.listdir(mnt / "run") if f.endswith(".tmp")]
+    finally:
+        subprocess.run(["umount", str(mnt)], capture_output=True)
