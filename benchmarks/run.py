@@ -23,7 +23,7 @@ import failures  # noqa: E402
 import peers  # noqa: E402
 import scaling  # noqa: E402
 import workprecision  # noqa: E402
-from common import edge_error, run_scene  # noqa: E402
+from common import edge_error, run_scene  # noqa: E402  (run_scene: the chain)
 
 
 def _clean(o):
@@ -91,17 +91,16 @@ def main(argv=None):
     step("work-precision")
     res["workprecision"] = []
     refs = {}
-    for scene in ("homogeneous.yaml", "gradient_i.yaml"):
-        wp = workprecision.study(scene, a.quick)
+    for scene, two_d in (("homogeneous.yaml", False), ("gradient_i.yaml", False), ("membrane_strip.yaml", True)):
+        wp = workprecision.study(scene, a.quick, two_d)
         wp["speedups"] = workprecision.speedups(wp["rows"])
         res["workprecision"].append(wp)
     workprecision.plot(res["workprecision"], os.path.join(a.out, "workprecision.png"))
 
     step("peer (a): finite differences + solve_ivp")
-    nref, dtref = workprecision.configurations(a.quick)[3]
-    ref_run = run_scene("homogeneous.yaml", [f"domain.cells={nref}", "discretisation.degree=2", "time.method=bdf",
-                                             f"time.dt={dtref} s"])
-    res["peer_fd"] = peer_fd(res["workprecision"][0]["rows"], ref_run, a.quick)
+    res["peer_fd"] = peer_fd(res["workprecision"][0]["rows"], res["workprecision"][0]["_ref_run"], a.quick)
+    for wp in res["workprecision"]:
+        wp.pop("_ref_run")
 
     step("peer (b): scikit-fem membrane assembly")
     n = 60 if a.quick else 250

@@ -12,7 +12,11 @@ import numpy as np
 from common import edge_error, profile_error, run_scene
 
 
-def configurations(quick: bool):
+def configurations(quick: bool, two_d: bool = False):
+    if two_d:   # the membrane rectangle: the same refinements, fewer of them (2D costs more)
+        if quick:
+            return [(50, 600)], [(25, 600)], [(25, 1e-3)], (50, 120)
+        return [(50, 600), (125, 60), (250, 15)], [(25, 600), (50, 120)], [(25, 1e-3), (50, 1e-4)], (200, 30)
     if quick:
         paper = [(100, 600), (200, 300)]
         bdf = [(25, 600), (50, 300)]
@@ -27,10 +31,11 @@ def configurations(quick: bool):
     return paper, bdf, adapt, ref
 
 
-def study(scene: str, quick: bool):
-    paper, bdf, adapt, (nref, dtref) = configurations(quick)
-    ref = run_scene(scene, [f"domain.cells={nref}", "discretisation.degree=2", "time.method=bdf", f"time.dt={dtref} s"])
-    coarse = run_scene(scene, [f"domain.cells={nref // 2}", "discretisation.degree=2", "time.method=bdf",
+def study(scene: str, quick: bool, two_d: bool = False):
+    paper, bdf, adapt, (nref, dtref) = configurations(quick, two_d)
+    cells = (lambda n: f"[{n}, 1]") if two_d else (lambda n: str(n))
+    ref = run_scene(scene, [f"domain.cells={cells(nref)}", "discretisation.degree=2", "time.method=bdf", f"time.dt={dtref} s"])
+    coarse = run_scene(scene, [f"domain.cells={cells(nref // 2)}", "discretisation.degree=2", "time.method=bdf",
                                f"time.dt={2 * dtref} s"])
     ref_err = edge_error(coarse, ref) / 3.0            # Richardson, order 2: e(ref) ≈ |ref − coarse| / (2² − 1)
     rows = []
@@ -40,16 +45,16 @@ def study(scene: str, quick: bool):
                      "edge_error": edge_error(r, ref), "profile_error": profile_error(r, ref)})
 
     for n, dt in paper:
-        add("P1 BE fixed (paper)", f"P1 n={n} dt={dt}s", run_scene(scene, [f"domain.cells={n}", f"time.dt={dt} s"]))
+        add("P1 BE fixed (paper)", f"P1 n={n} dt={dt}s", run_scene(scene, [f"domain.cells={cells(n)}", f"time.dt={dt} s"]))
     for n, dt in bdf:
         add("P2 BDF2 fixed", f"P2 n={n} dt={dt}s",
-            run_scene(scene, [f"domain.cells={n}", "discretisation.degree=2", "time.method=bdf", f"time.dt={dt} s"]))
+            run_scene(scene, [f"domain.cells={cells(n)}", "discretisation.degree=2", "time.method=bdf", f"time.dt={dt} s"]))
     for n, tol in adapt:
         add("P2 BDF2 adaptive", f"P2 n={n} tol={tol:g}",
-            run_scene(scene, [f"domain.cells={n}", "discretisation.degree=2", "time.method=bdf", "time.adaptive=true",
+            run_scene(scene, [f"domain.cells={cells(n)}", "discretisation.degree=2", "time.method=bdf", "time.adaptive=true",
                               f"time.atol={tol}", f"time.rtol={tol}", "time.dt=10 s", "time.dt_max=1 h"]))
-    return {"scene": scene, "reference": {"cells": nref, "dt": dtref, "wall": ref["wall"], "estimated_error": ref_err},
-            "rows": rows}
+    return {"scene": scene, "reference": {"cells": cells(nref), "dt": dtref, "wall": ref["wall"], "estimated_error": ref_err},
+            "rows": rows, "_ref_run": ref}
 
 
 def speedups(rows, targets=(1e-3, 1e-4, 1e-5)):
