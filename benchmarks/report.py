@@ -27,8 +27,9 @@ def markdown(res: dict, figdir: str) -> str:
         L += ["", "| target error | cheapest of all | wall s | cheapest paper scheme | wall s | speed-up |",
               "|---|---|---|---|---|---|"]
         for tgt, s in wp["speedups"].items():
+            mark = " (≥, extrapolated)" if s.get("extrapolated") else ""
             L.append(f"| {tgt} | {s['best'] or 'not reached'} | {_f(s['best_wall'])} | "
-                     f"{s['paper'] or 'not reached'} | {_f(s['paper_wall'])} | {_f(s['speedup'], '{:.1f}×')} |")
+                     f"{s['paper'] or 'not reached'} | {_f(s['paper_wall'])} | {_f(s['speedup'], '{:.1f}×')}{mark} |")
         L.append("")
     L += ["## Peers in the same run", "",
           "(a) the strip by finite differences and `scipy.integrate.solve_ivp` (BDF with the band "
@@ -85,7 +86,9 @@ def markdown(res: dict, figdir: str) -> str:
     mp = f["mixed_pairs"]
     L += ["", "At the paper's parameters plain Newton converges even with one 8 h step, in fewer iterations "
           "than with the backtracking line search; only at extreme softness (μ = 0.05 kPa, stretches ≈ 15) do "
-          "steps fail, and the cut-back recovers them. Inverted elements (det F ≤ 0) are reported to SNES as "
+          "steps fail, and the cut-back recovers them — the two runs then take different step sequences, and "
+          "their very different answers say that an 8 h step is far outside any accuracy at such strains, not "
+          "that either solver is wrong. Inverted elements (det F ≤ 0) are reported to SNES as "
           "a domain error (NaN residual), so Newton never converges to a mirrored, inside-out solution.", "",
           "**P1–P1 against P2–P1 for the incompressible slab.** Discrete inf–sup constants on three meshes: "
           "P2–P1 " + ", ".join(f"{b:.3f}" for b, _ in mp["inf_sup"]["P2-P1"]) + " (one zero mode: the constant); "
@@ -105,3 +108,19 @@ def markdown(res: dict, figdir: str) -> str:
         L.append(f"| {r['cells']} | {r['h_um']:.1f} | {r['layer_10min_um']:.1f} | {r['edge_error']:.2e} | {r['warned']} |")
     L.append("")
     return "\n".join(L)
+
+
+if __name__ == "__main__":
+    # re-render a report from a saved run: python benchmarks/report.py RESULTS.json DOC.md
+    import json
+    import os
+    import sys
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import workprecision
+    res = json.load(open(sys.argv[1]))
+    for wp in res["workprecision"]:
+        wp["speedups"] = workprecision.speedups(wp["rows"])
+    out = sys.argv[2]
+    with open(out, "w") as fh:
+        fh.write(markdown(res, os.path.relpath(os.path.dirname(os.path.abspath(sys.argv[1])),
+                                               os.path.dirname(os.path.abspath(out)))))

@@ -65,9 +65,20 @@ def speedups(rows, targets=(1e-3, 1e-4, 1e-5)):
         paper = [r for r in ok if r["kind"].startswith("P1 BE")]
         best = min(ok, key=lambda r: r["wall"]) if ok else None
         pbest = min(paper, key=lambda r: r["wall"]) if paper else None
+        extrapolated = False
+        if best and not pbest:
+            # the paper's scheme did not reach the target within the runner's budget: extrapolate from
+            # its finest run, backward Euler's error ∝ Δt and cost ∝ number of steps (a lower bound:
+            # the mesh would have to be refined too)
+            runs = [r for r in rows if r["kind"].startswith("P1 BE")]
+            fin = min(runs, key=lambda r: r["edge_error"]) if runs else None
+            if fin and fin["edge_error"] > 0:
+                pbest = {"label": f"extrapolated from {fin['label']}", "wall": fin["wall"] * fin["edge_error"] / tgt}
+                extrapolated = True
         out[f"{tgt:g}"] = {"best": best and best["label"], "best_wall": best and best["wall"],
                            "paper": pbest and pbest["label"], "paper_wall": pbest and pbest["wall"],
-                           "speedup": (pbest["wall"] / best["wall"]) if (best and pbest) else None}
+                           "speedup": (pbest["wall"] / best["wall"]) if (best and pbest) else None,
+                           "extrapolated": extrapolated}
     return out
 
 

@@ -181,7 +181,6 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         sim.restore(restart_from)
         folder.log(f"restarted from {restart_from} at t = {sim.t:g} s (step {sim.step})")
     folder.log(f"mesh: {sim.mesh.global_num_cells()} cells, {sim.layout.nglobal} unknowns on {comm.Get_size()} rank(s)")
-    sim.install_signal_handlers()
     wall0 = time.perf_counter()
     received = {"sig": None}
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import signal
 import sys
 import time
 
@@ -344,13 +343,6 @@ class Simulation:
             csv.writer(fh).writerows(keep)
         self._hist = open(path, "a", newline="")
         self._hist_writer = csv.writer(self._hist)
-
-    # -- signals -------------------------------------------------------------------------
-    def install_signal_handlers(self):
-        def handler(signum, frame):
-            self._stop = True
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, handler)
 
     def destroy(self):
         self.close()

@@ -22,8 +22,8 @@ def test_fieldsplit_splits_by_field_name():
     ts.run(X)
     pc = ts.ts.getSNES().getKSP().getPC()
     assert pc.getType() == "fieldsplit"
-    names = [name for name, _ in pc.getFieldSplitSubKSP() and [(k.getOptionsPrefix(), k) for k in pc.getFieldSplitSubKSP()]]
-    assert any("fieldsplit_c_" in n for n in names) and any("fieldsplit_v_" in n for n in names)
+    prefixes = [k.getOptionsPrefix() for k in pc.getFieldSplitSubKSP()]
+    assert any(p.endswith("fieldsplit_c_") for p in prefixes) and any(p.endswith("fieldsplit_v_") for p in prefixes)
     e = mms.l2_errors(prob, prob.local_solution(X, 0.1), 0.1, ex)
     assert max(e) < 5e-3
 
