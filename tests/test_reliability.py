@@ -70,7 +70,7 @@ def _nest(pairs):
     return data
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=500, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.tuples(st.sampled_from(KEYS), values), max_size=6))
 def test_fuzzed_configs_end_in_clear_errors(pairs):
     text = yaml.safe_dump(_nest(pairs))
@@ -83,7 +83,7 @@ def test_fuzzed_configs_end_in_clear_errors(pairs):
         assert str(exc).startswith("fuzz.yaml")
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=300, deadline=None, derandomize=True)
 @given(st.text(max_size=60))
 def test_fuzzed_yaml_text_ends_in_clear_errors(text):
     try:

@@ -240,6 +240,8 @@ class Resolver:
             data = {"type": data}
         if not isinstance(data, dict):
             raise self.error(path, f"expected a mapping with a type:, got {data!r}")
+        if "type" in data and data["type"] is None:
+            raise self.error(f"{path}.type", f"expected a {spec.registry.kind} type name, got null")
         tname = data.get("type", default_type or spec.default_type)
         if tname is None:
             return None   # filled in later (the reduction follows the domain)
