@@ -70,8 +70,10 @@ def to_internal(value, unit: str | None) -> float:
         out = float(q.to(unit).magnitude)
     except pint.errors.DimensionalityError:
         raise UnitError(f"expected {dimension_name(unit)}, got \"{value}\"") from None
+    except (OverflowError, ValueError, TypeError, ZeroDivisionError, ArithmeticError):
+        raise UnitError(f"expected {dimension_name(unit)}, got {value!r}, which is not a finite number") from None
     if not math.isfinite(out):
-        raise UnitError(f"expected a finite {dimension_name(unit)}, got {value!r}")
+        raise UnitError(f"expected {dimension_name(unit)}, got {value!r}, which is not a finite number")
     return out
 
 
