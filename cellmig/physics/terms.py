@@ -168,33 +168,39 @@ class Propulsion(Term, _Contact):
         return out
 
 
-class _FlowMeasure:
-    """The measure the p-equation is written in: the current area (strip: λ, membrane:
-    det F2), or for the solid the current contact-area density |cof F e_z| / h0 — so that p
-    is a field per unit substrate area in every reduction. (Weighting by the current volume
-    instead would add the thickness-gradient term of diffusion in a sheet of varying
-    thickness, which the paper's strip does not have, and break strip = membrane = slab.)"""
+class FlowTerm(Term):
+    """Base of the p-equation's terms (built-in and plugins alike).
 
-    measure = None   # None: det F; else a callable F -> (m, ∂m/∂F)
+    They are written in one measure m: the current area (strip: λ, membrane: det F2), or for
+    the solid the current contact-area density |cof F e_z| / h0 — so that p is a field per
+    unit substrate area in every reduction. (Weighting by the current volume instead would
+    add the thickness-gradient term of diffusion in a sheet of varying thickness, which the
+    paper's strip does not have, and break strip = membrane = slab.) Without a displacement
+    field (u = None: polarisation on a fixed domain) F = I and m = 1.
+    """
 
-    def _m(self, s, F, J, Finv):
-        if self.measure is None:
-            return s.cached(("flow_measure", None), lambda: (J, J[..., None, None] * np.swapaxes(Finv, -1, -2)))
-        return s.cached(("flow_measure", self.measure), lambda: self.measure(F))
-
-
-class PolarisationRate(Term, _FlowMeasure):
-    """∫ m ṗ·ψ: the material rate of p per unit current measure."""
-
-    def __init__(self, u: str | None = "u", p: str = "p", measure=None):
-        self.u, self.p, self.measure = u, p, measure
+    def __init__(self, u: str | None = "u", p: str = "p", measure=None, reads_p: bool = True):
+        self.u, self.p = u, p
+        self.measure = measure          # None: det F; else a callable F -> (m, ∂m/∂F)
         self.tests = (p,)
-        self.trials = (p, u) if u else (p,)
+        self.trials = tuple(x for x in ((p if reads_p else None), u) if x)
+
+    def measure_at(self, s):
+        """F, J, F⁻¹, m and ∂m/∂F at the points (shared by all terms of the state)."""
+        F, J, Finv = _kinematics(s, self.u)
+        if self.measure is None:
+            m = s.cached(("flow_measure", None), lambda: (J, J[..., None, None] * np.swapaxes(Finv, -1, -2)))
+        else:
+            m = s.cached(("flow_measure", self.measure), lambda: self.measure(F))
+        return F, J, Finv, m[0], m[1]
+
+
+class PolarisationRate(FlowTerm):
+    """∫ m ṗ·ψ: the material rate of p per unit current measure."""
 
     def evaluate(self, s, jacobian):
         out = Contribution()
-        F, J, Finv = _kinematics(s, self.u)
-        m, dm = self._m(s, F, J, Finv)
+        F, J, Finv, m, dm = self.measure_at(s)
         pd = s.rates[self.p]
         out.add("f0", self.p, m[..., None] * pd)
         if jacobian:
@@ -204,18 +210,16 @@ class PolarisationRate(Term, _FlowMeasure):
         return out
 
 
-class PolarisationDiffusion(Term, _FlowMeasure):
+class PolarisationDiffusion(FlowTerm):
     """∫ κ m (∇_X p F⁻¹):(∇_X ψ F⁻¹) = ∫ κ m ∇_X p C⁻¹ : ∇_X ψ."""
 
     def __init__(self, kappa: float, u: str | None = "u", p: str = "p", measure=None):
-        self.kappa, self.u, self.p, self.measure = float(kappa), u, p, measure
-        self.tests = (p,)
-        self.trials = (p, u) if u else (p,)
+        super().__init__(u, p, measure)
+        self.kappa = float(kappa)
 
     def evaluate(self, s, jacobian):
         out = Contribution()
-        F, J, Finv = _kinematics(s, self.u)
-        m, dm = self._m(s, F, J, Finv)
+        F, J, Finv, m, dm = self.measure_at(s)
         Cinv = np.einsum("...Mj,...Kj->...MK", Finv, Finv)
         G = s.grads[self.p]                                        # (c, q, i, M)
         k = self.kappa
@@ -232,18 +236,16 @@ class PolarisationDiffusion(Term, _FlowMeasure):
         return out
 
 
-class Durotaxis(Term, _FlowMeasure):
+class Durotaxis(FlowTerm):
     """∫ γ m E_s(x) tr(∇_X ψ F⁻¹): the weak form of +γ ∇E_s in ṗ."""
 
     def __init__(self, gamma: float, substrate, u: str | None = "u", p: str = "p", measure=None):
-        self.gamma, self.sub, self.u, self.p, self.measure = float(gamma), substrate, u, p, measure
-        self.tests = (p,)
-        self.trials = (u,) if u else ()
+        super().__init__(u, p, measure, reads_p=False)
+        self.gamma, self.sub = float(gamma), substrate
 
     def evaluate(self, s, jacobian):
         out = Contribution()
-        F, J, Finv = _kinematics(s, self.u)
-        m, dm = self._m(s, F, J, Finv)
+        F, J, Finv, m, dm = self.measure_at(s)
         x = _position(s, self.u)
         E = self.sub.value(x)
         FinvT = np.swapaxes(Finv, -1, -2)

@@ -5,23 +5,21 @@ from __future__ import annotations
 import numpy as np
 
 from cellmig.core.registry import Param
-from cellmig.core.terms import Contribution, Term
+from cellmig.core.terms import Contribution
 from cellmig.physics.flow_rules import DiffusionDurotaxis
-from cellmig.physics.terms import _FlowMeasure, _kinematics
+from cellmig.physics.terms import FlowTerm
 
 
-class PolarisationRelaxation(Term, _FlowMeasure):
+class PolarisationRelaxation(FlowTerm):
     """∫ m p·ψ / τ (m: the reduction's flow measure, as for the other p terms)."""
 
     def __init__(self, tau, u="u", p="p", measure=None):
-        self.tau, self.u, self.p, self.measure = float(tau), u, p, measure
-        self.tests = (p,)
-        self.trials = (p, u) if u else (p,)
+        super().__init__(u, p, measure)
+        self.tau = float(tau)
 
     def evaluate(self, s, jacobian):
         out = Contribution()
-        F, J, Finv = _kinematics(s, self.u)
-        m, dm = self._m(s, F, J, Finv)
+        F, J, Finv, m, dm = self.measure_at(s)
         p = s.values[self.p]
         out.add("f0", self.p, m[..., None] * p / self.tau)
         if jacobian:
