@@ -6,7 +6,6 @@ import sys
 
 import numpy as np
 from mpi4py import MPI
-from petsc4py import PETSc
 
 from common import CONFIGS, edge_error, run_scene
 

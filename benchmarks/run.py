@@ -90,7 +90,6 @@ def main(argv=None):
 
     step("work-precision")
     res["workprecision"] = []
-    refs = {}
     for scene, two_d in (("homogeneous.yaml", False), ("gradient_i.yaml", False), ("membrane_strip.yaml", True)):
         wp = workprecision.study(scene, a.quick, two_d)
         wp["speedups"] = workprecision.speedups(wp["rows"])

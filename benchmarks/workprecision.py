@@ -7,7 +7,6 @@ extrapolation against the next coarser reference (BDF2 and P2: order 2 in time d
 """
 from __future__ import annotations
 
-import numpy as np
 
 from common import edge_error, profile_error, run_scene
 

@@ -172,7 +172,7 @@ def _slug(s):
 
 
 def cmd_sweep(a):
-    from cellmig.config import ConfigError, load_config, parse_set
+    from cellmig.config import ConfigError, load_config
     from mpi4py import MPI
     axes = []
     for item in a.param:

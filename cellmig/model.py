@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 
 from cellmig.core import gmsh_io
 from cellmig.core import mesh as meshes

@@ -4,7 +4,6 @@ import pytest
 
 from cellmig.core.library import LinearReaction, NonlinearDiffusion, Rate, SquaredNorm, Source
 from cellmig.core.termcheck import assert_term, check_term, random_state
-from cellmig.core.terms import Contribution, Term
 
 
 @pytest.mark.parametrize("dim", [1, 2, 3])

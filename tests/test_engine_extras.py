@@ -1,5 +1,4 @@
 """Engine features not covered elsewhere: fieldsplit by field name, gmsh .geo files."""
-import os
 
 import numpy as np
 from mpi4py import MPI

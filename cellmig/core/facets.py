@@ -113,7 +113,7 @@ class FacetRule:
 
     def add_jacobian(self, layout, c, shift, Ks):
         for (a, b), K in Ks.items():
-            nk, nl = K.shape[2], K.shape[4]
+            nk = K.shape[2]
             blocks = [(blk, arr) for blk, arr in c.g.get((a, b), {}).items()]
             blocks += [(blk, shift * arr) for blk, arr in c.gt.get((a, b), {}).items()]
             for blk, arr in blocks:

@@ -12,7 +12,7 @@ without it unless the config asks for one of its types.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import metadata
 from typing import Any, Iterable
 

@@ -14,7 +14,6 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable
 
-import numpy as np
 from petsc4py import PETSc
 
 from .problem import Problem, set_options

@@ -160,7 +160,6 @@ class Propulsion(Term, _Contact):
         f, df = self._ftilde(s)
         out.add("f0", self.u, -(m * f)[..., None] * p)
         if jacobian:
-            d = s.dim
             out.add_g(self.u, self.p, "g0", -(m * f))
             out.add_g(self.u, self.u, "g1", -np.einsum("cqi,cqkl->cqikl", f[..., None] * p, dm))
             if df is not None:
