@@ -41,7 +41,6 @@ def terms_of(name: str, dims=(1, 2, 3)):
         model[key] = {"type": name, **{p.name: p.default if p.default is not None else p.example for p in cls.params}}
         if kind != "substrates":
             model["substrate"] = {"type": "linear", "E0": 20.0, "gradient": 0.0575, "x0": 0.0, "axis": 0}
-        model["traction"].setdefault("xi", 0.008)
         if model["traction"].get("type") == "linear_stiffness" and not model["traction"]["xi"]:
             model["traction"]["xi"] = 0.008
         if model["flow_rule"].get("type") == "diffusion_durotaxis" and not model["flow_rule"]["gamma"]:

@@ -30,15 +30,16 @@ def contact_measure(parts, s, dim):
     return parts.reduction.contact(F)[0]
 
 
-def summary(sim, U: np.ndarray) -> dict:
-    """x_min, x_max, x_centroid, sigma_xx_max (and the reference extent) for the local array U."""
+def summary(sim, U: np.ndarray, s=None) -> dict:
+    """x_min, x_max, x_centroid, sigma_xx_max (and the contact area) for the local array U;
+    s: its quadrature state, if the caller has it already."""
     lay, comm, dim = sim.layout, sim.mesh.comm, sim.mesh.dim
     idx, X, _ = lay.field_slices_of_local("u")
     x = X[:, 0] + U[idx[:, 0]]
     lo = comm.allreduce(float(x.min()) if len(x) else np.inf, op=MPI.MIN)
     hi = comm.allreduce(float(x.max()) if len(x) else -np.inf, op=MPI.MAX)
     a = sim.problem.assembler
-    s = a.state(0.0, U, None)
+    s = a.state(0.0, U, None) if s is None else s
     m = contact_measure(sim.parts, s, dim)
     xq = s.X[..., 0] + s.values["u"][..., 0]
     num = comm.allreduce(float((xq * m * a.wdet).sum()))

@@ -11,50 +11,45 @@ def _read(path):
     return {k: [float(r[k]) for r in rows] for k in (rows[0] if rows else {})}
 
 
-def plot_run(run_dir: str) -> list[str]:
+def _two_panels(path, panels):
+    """One PNG of two side-by-side plots; panels: (curves [(x, y, label)], xlabel, ylabel, title)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, (curves, xlabel, ylabel, title) in zip(axes, panels):
+        for x, y, label in curves:
+            ax.plot(x, y, label=label)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.set_title(title)
+        if any(label for _, _, label in curves):
+            ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_run(run_dir: str) -> list[str]:
     out = []
     hist = os.path.join(run_dir, "history.csv")
     if os.path.exists(hist):
         h = _read(hist)
         if h and h.get("t"):
             t = [x / 3600.0 for x in h["t"]]
-            fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-            ax[0].plot(t, [-v for v in h["disp_left"]], label="left edge (towards −x)")
-            ax[0].plot(t, h["disp_right"], label="right edge (towards +x)")
-            ax[0].set_xlabel("t [h]")
-            ax[0].set_ylabel("edge displacement [μm]")
-            ax[0].legend()
-            ax[0].set_title("expansion of both edges")
-            ax[1].plot(t, h["x_centroid"])
-            ax[1].set_xlabel("t [h]")
-            ax[1].set_ylabel("centroid x [μm]")
-            ax[1].set_title("net migration")
-            fig.tight_layout()
-            p = os.path.join(run_dir, "expansion.png")
-            fig.savefig(p, dpi=110)
-            plt.close(fig)
-            out.append(p)
+            out.append(_two_panels(os.path.join(run_dir, "expansion.png"), [
+                ([(t, [-v for v in h["disp_left"]], "left edge (towards −x)"),
+                  (t, h["disp_right"], "right edge (towards +x)")],
+                 "t [h]", "edge displacement [μm]", "expansion of both edges"),
+                ([(t, h["x_centroid"], None)], "t [h]", "centroid x [μm]", "net migration")]))
     prof = os.path.join(run_dir, "profile.csv")
     if os.path.exists(prof):
         pr = _read(prof)
         if pr and pr.get("x"):
-            fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-            ax[0].plot(pr["x"], pr["sigma_xx"])
-            ax[0].set_xlabel("x [μm]")
-            ax[0].set_ylabel("σ_xx [kPa]")
-            ax[0].set_title("final stress along the midline")
-            ax[1].plot(pr["x"], pr["p_x"])
-            ax[1].set_xlabel("x [μm]")
-            ax[1].set_ylabel("p_x")
-            ax[1].set_title("final polarisation")
-            fig.tight_layout()
-            p = os.path.join(run_dir, "profile.png")
-            fig.savefig(p, dpi=110)
-            plt.close(fig)
-            out.append(p)
+            out.append(_two_panels(os.path.join(run_dir, "profile.png"), [
+                ([(pr["x"], pr["sigma_xx"], None)], "x [μm]", "σ_xx [kPa]", "final stress along the midline"),
+                ([(pr["x"], pr["p_x"], None)], "x [μm]", "p_x", "final polarisation")]))
     return out
 
 

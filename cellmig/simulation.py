@@ -45,6 +45,7 @@ class Simulation:
         dom, model, disc = cfg["domain"], cfg["model"], cfg.get("discretisation", {})
         pcomm = PETSc.Comm(comm)
         self.mesh = build_mesh(pcomm, dom)
+        self.reference_box = self.mesh.bounding_box()   # the undeformed extent, for edge displacements
         self.parts = build_parts(model)
         dim = self.mesh.dim
         if self.parts.reduction.dim != dim:
@@ -112,12 +113,11 @@ class Simulation:
             self.warnings.append("P1-P1 for the incompressible solid violates the inf-sup condition: the pressure "
                                  "will show spurious (checkerboard) modes; use degree 2 (Taylor-Hood P2-P1)")
 
-    def _check_substrate(self, U):
+    def _check_substrate(self, s):
         """Warn once if the substrate's modulus is not positive under the monolayer (a linear
         gradient has no ends: the monolayer can run off its physical range)."""
         if getattr(self, "_warned_substrate", False) or not self.mechanics or self.parts.substrate.is_uniform:
             return
-        s = self.problem.assembler.state(self.t, U, None)
         E = self.parts.substrate.value(s.X + s.values["u"])
         bad = self.comm.allreduce(bool(E.size and E.min() <= 0.0), op=MPI.LOR)
         if bad:
@@ -131,12 +131,12 @@ class Simulation:
     def local_state(self) -> np.ndarray:
         return self.problem.local_solution(self.X, self.t)
 
-    def summary(self, U=None) -> dict:
+    def summary(self, U=None, state=None) -> dict:
         U = self.local_state() if U is None else U
         if not self.mechanics:
             return {}
-        s = diagnostics.summary(self, U)
-        lo, hi = self.mesh.bounding_box()
+        s = diagnostics.summary(self, U, state)
+        lo, hi = self.reference_box
         s["disp_left"] = s["x_min"] - lo[0]
         s["disp_right"] = s["x_max"] - hi[0]
         return s
@@ -187,9 +187,10 @@ class Simulation:
                 # stop at this step; the failure is reported once the integrator returns
                 self._failure = f"NaN or inf in the state at step {self.step} (t = {t:.6g} s)"
                 return True
-            self._check_substrate(U)
+            state = self.problem.assembler.state(t, U, None) if self.mechanics else None
+            self._check_substrate(state)
             if write:
-                self._record(self.step, dt, its, U)
+                self._record(self.step, dt, its, U, state)
                 last = abs(t - t_end) <= 1e-9 * max(1.0, abs(t_end))
                 if self.series and (self.step % every == 0 or last):
                     self._write_fields(U)
@@ -235,8 +236,8 @@ class Simulation:
             self._hist_writer.writerow(HISTORY_COLUMNS)
             self._hist.flush()
 
-    def _record(self, step, dt, its, U):
-        s = self.summary(U)
+    def _record(self, step, dt, its, U, state=None):
+        s = self.summary(U, state)
         if self.rank == 0:
             row = {"step": step, "t": self.t, "dt": dt, "newton_its": its, **s}
             self._hist_writer.writerow([repr(float(row.get(c, np.nan))) if c not in ("step", "newton_its")

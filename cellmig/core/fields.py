@@ -103,6 +103,7 @@ class FieldLayout:
         self.nlocal = sec.getStorageSize()
         self.nowned = self.global_section.getConstrainedStorageSize()
         self.nglobal = mesh.comm.allreduce(self.nowned)
+        self._slices: dict[str, tuple] = {}
         self._build_cell_dofs()
         self._build_bc_tables()
 
@@ -199,7 +200,14 @@ class FieldLayout:
             local[idx] = v
 
     def field_slices_of_local(self, field: str):
-        """Local dof indices of a field (all its nodes, any order) and their coordinates."""
+        """Local dof indices of a field (all its nodes, any order), their coordinates and points.
+
+        Built once per field (a Python loop over points) and kept: diagnostics ask every step."""
+        if field not in self._slices:
+            self._slices[field] = self._field_slices(field)
+        return self._slices[field]
+
+    def _field_slices(self, field: str):
         i = self.index[field]
         f = self.fields[i]
         m = self.mesh

@@ -117,14 +117,8 @@ class Mesh:
         self.comm.Allreduce(np.ascontiguousarray(hi, float), ghi, op=MPI.MAX)
         return glo, ghi
 
-    def min_cell_size(self) -> float:
-        from mpi4py import MPI
-        X = self.cell_vertex_coords()
-        e = REF_EDGES[self.dim]
-        h = np.linalg.norm(X[:, e[:, 1]] - X[:, e[:, 0]], axis=2).min() if len(X) else np.inf
-        return self.comm.allreduce(float(h), op=MPI.MIN)
-
     def max_cell_size(self) -> float:
+        """The longest edge of any cell, over all ranks."""
         from mpi4py import MPI
         X = self.cell_vertex_coords()
         e = REF_EDGES[self.dim]
