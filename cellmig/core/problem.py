@@ -8,9 +8,11 @@ SNES reports as a failed solve and TS answers by cutting the step.
 """
 from __future__ import annotations
 
+from collections import deque
 from typing import Sequence
 
 import numpy as np
+from mpi4py import MPI
 from petsc4py import PETSc
 
 from .assembler import Assembler
@@ -79,7 +81,10 @@ class Problem:
         self._Fl = self.dm.createLocalVec()
         Problem._counter += 1
         self.prefix = options_prefix or f"cellmig{Problem._counter}_"
-        self.stats = {"residuals": 0, "jacobians": 0}
+        # evaluations (numbered from 1) at which this rank met a domain error or a non-finite
+        # residual: the record that shows a failure decided on one rank was acted on by all
+        self.residual_evaluations = 0
+        self.domain_errors: deque[int] = deque(maxlen=1000)
         pairs = set(self.assembler.pairs)
         # a field without a diagonal block (a Lagrange multiplier such as Π) makes a saddle point
         self.saddle = any((f.name, f.name) not in pairs for f in layout.fields)
@@ -108,30 +113,46 @@ class Problem:
         return X
 
     # -- callbacks -----------------------------------------------------------------------
+    def _any_rank(self, flag: bool) -> bool:
+        """A decision taken inside a callback, reduced over the ranks before anyone acts on it:
+        a domain error on one rank must cut the step on every rank (and every rank must make
+        the same collective calls), or the ranks part ways and hang."""
+        comm = self.mesh.comm
+        return bool(comm.allreduce(bool(flag), op=MPI.LOR)) if comm.Get_size() > 1 else bool(flag)
+
     def _residual_into(self, t, X, Xdot, F):
         U, Ud = self.to_local(X, t, Xdot)
         try:
             R = self.assembler.residual(t, U, Ud)
             bad = not np.isfinite(R).all()
         except DomainError:
-            bad = True
+            R, bad = None, True
+        self.residual_evaluations += 1
         if bad:
-            F.set(np.nan)   # SNES sees a NaN norm on every rank: a failed solve, the step is cut
-            return
-        self._Fl.getArray()[:] = R
+            self.domain_errors.append(self.residual_evaluations)
+        Fl = self._Fl.getArray()
+        if R is None:
+            Fl[:] = 0.0
+        else:
+            Fl[:] = R
         F.set(0.0)
-        self.dm.localToGlobal(self._Fl, F, addv=PETSc.InsertMode.ADD)
-        self.stats["residuals"] += 1
+        self.dm.localToGlobal(self._Fl, F, addv=PETSc.InsertMode.ADD)   # collective: always made
+        if self._any_rank(bad):
+            F.set(np.nan)   # SNES sees a NaN norm on every rank: a failed solve, the step is cut
 
     def _jacobian_into(self, t, X, Xdot, shift, A):
         U, Ud = self.to_local(X, t, Xdot)
         try:
             v = self.assembler.jacobian_values(t, U, Ud, shift)
+            bad = False
         except DomainError:
+            v, bad = None, True
+        if self._any_rank(bad):
+            # outside the domain on some rank: a zero (singular) matrix on every rank makes the
+            # factorisation fail everywhere alike (SNES: linear solve failed, TS: the step is cut)
             v = np.zeros(len(self.assembler.coo_rows))
         A.setValuesCOO(v, addv=PETSc.InsertMode.INSERT_VALUES)
         A.assemble()
-        self.stats["jacobians"] += 1
 
     # PETSc turns a Python exception in a callback into "error code 101"; keep the original
     # so that the caller can report what really went wrong.

@@ -1,0 +1,71 @@
+"""One rank's trouble is every rank's: a failure decided on one rank is acted on by all.
+
+The scene: the hypothesis-(ii) gradient with a soft monolayer (μ = 0.05 kPa) and 8 h steps,
+so that Newton iterates turn elements inside out near the stiff edge — on the rank that owns
+them only. Before the decisions were reduced over the ranks, the rank that met the domain
+error skipped the collective scatter of the residual and the 2-rank run hung at t ≈ 0.002 h
+(the 1-rank run finishes in 5 steps).
+"""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+           OMPI_MCA_rmaps_base_oversubscribe="1")
+SOFT = ["model.material.mu=0.05 kPa", "time.dt=8 h", "solver.line_search=bt"]
+
+
+def _run(tmp_path, ranks):
+    out = tmp_path / f"r{ranks}"
+    cmd = ["mpiexec", "-n", str(ranks), sys.executable, "-m", "cellmig.cli", "run",
+           os.path.join(ROOT, "configs", "gradient_ii.yaml"), "-o", str(out), "-q",
+           "--set", "output.fields=false", "--set", "output.figures=false"]
+    for s in SOFT:
+        cmd += ["--set", s]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=90, env=ENV, cwd=ROOT)
+    assert r.returncode == 0, r.stdout + r.stderr
+    hist = np.genfromtxt(out / "history.csv", delimiter=",", names=True)
+    prof = np.genfromtxt(out / "profile.csv", delimiter=",", names=True)
+    return hist, prof
+
+
+def test_failing_steps_are_the_same_on_1_2_and_3_ranks(tmp_path):
+    runs = {n: _run(tmp_path, n) for n in (1, 2, 3)}
+    h1, p1 = runs[1]
+    assert len(h1) >= 4                                    # several steps: cut-backs happened
+    assert h1["dt"][1] < 8 * 3600                          # the first 8 h step was cut
+    for n in (2, 3):
+        h, p = runs[n]
+        # the same step sequence: times, step sizes and Newton iterations
+        assert np.array_equal(h["step"], h1["step"]) and np.array_equal(h["newton_its"], h1["newton_its"]), n
+        assert np.allclose(h["t"], h1["t"], rtol=1e-12, atol=0) and np.allclose(h["dt"], h1["dt"], rtol=1e-12), n
+        for c in ("x_min", "x_max", "x_centroid"):
+            assert np.abs(h[c] - h1[c]).max() <= 1e-8 * np.abs(h1[c]).max(), (n, c)
+        for c in ("x", "u_x", "p_x"):
+            assert np.abs(p[c] - p1[c]).max() <= 1e-8 * max(np.abs(p1[c]).max(), 1.0), (n, c)
+
+
+@pytest.mark.mpi
+def test_a_domain_error_on_one_rank_only_cuts_the_step_on_all(comm):
+    from cellmig.config import load_config
+    from cellmig.simulation import Simulation
+    cfg, _ = load_config(os.path.join(ROOT, "configs", "gradient_ii.yaml"), SOFT + ["output.fields=false"])
+    sim = Simulation(cfg, None, comm=comm)
+    info = sim.run()
+    pb = sim.problem
+    mine = set(pb.domain_errors)
+    every = comm.allgather(mine)
+    n_evals = comm.allgather(pb.residual_evaluations)
+    assert len(set(n_evals)) == 1                          # the same evaluations on every rank
+    union = set().union(*every)
+    # the point of the test: some evaluation met inverted elements on one rank and not the other
+    one_rank_only = {e for e in union if sum(e in s for s in every) == 1}
+    assert one_rank_only, every
+    assert info["rejected"] > 0
+    assert abs(sim.t - 8 * 3600) < 1e-6
+    s = pb.assembler.state(sim.t, sim.local_state(), None)
+    assert (1 + s.grads["u"][..., 0, 0] > 0).all()         # the accepted state is not inside out
