@@ -46,7 +46,14 @@ def versions() -> dict:
     return {"cellmig": cellmig.__version__, "git": git_revision(),
             "petsc": ".".join(map(str, PETSc.Sys.getVersion())), "petsc4py": petsc4py.__version__,
             "mpi4py": mpi4py.__version__, "numpy": numpy.__version__,
-            "mpi": MPI.Get_library_version().strip().splitlines()[0], "python": sys.version.split()[0]}
+            "mpi": mpi_library(), "mpi_standard": "{}.{}".format(*MPI.Get_version()),
+            "python": sys.version.split()[0]}
+
+
+def mpi_library() -> str:
+    """The MPI library's own version string, as mpi4py gives it less the C string's NUL
+    terminator (OpenMPI's ends in one) and surrounding white space."""
+    return MPI.Get_library_version().replace("\x00", "").strip()
 
 
 class RunFolder:

@@ -9,6 +9,7 @@ PETSc object, so a bad config fails in well under a second.
 from __future__ import annotations
 
 import copy
+import math
 import difflib
 import os
 
@@ -302,6 +303,18 @@ def resolve(data: dict, lines: dict, filename: str, base_dir: str) -> dict:
             cells = cells[0]
         dom["cells"] = cells
     m = cfg["model"]
+    if dom["type"] == "box":
+        # one thickness: the slab's height is the monolayer's h0 (the solid's h0 scales its
+        # contact measure); either key may give it, both must then agree
+        given_dom = "height" in (data.get("domain") or {})
+        given_model = "height" in (data.get("model") or {})
+        if given_dom and given_model and not math.isclose(dom["height"], m["height"], rel_tol=1e-12):
+            raise r.error("model.height", f"{m['height']:g} um differs from domain.height ({dom['height']:g} um): "
+                          "a box's height is the monolayer's initial height h0; give one of them")
+        if given_dom:
+            m["height"] = dom["height"]
+        else:
+            dom["height"] = m["height"]
     if m["reduction"] is None:
         m["reduction"] = r.typed(SCHEMA["model"]["reduction"], (data.get("model") or {}).get("reduction"),
                                  "model.reduction", DEFAULT_REDUCTION[dim])
