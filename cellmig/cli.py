@@ -304,6 +304,16 @@ def build_parser():
 def main(argv=None):
     os.environ.setdefault("OMPI_ALLOW_RUN_AS_ROOT", "1")
     os.environ.setdefault("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # PETSc's own options (-snes_monitor, -ksp_type gmres, -log_view, or anything after --)
+    # go to PETSc before it starts, as in any PETSc application; the rest is cellmig's
+    from cellmig.core import options as petsc_options
+    argv, petsc_tokens = petsc_options.split_command_line(argv)
+    try:
+        petsc_options.init(petsc_tokens)
+    except ValueError as exc:
+        say(f"error: {exc}", err=True)
+        sys.exit(EXIT_CONFIG)
     args = build_parser().parse_args(argv)
     try:
         code = args.fn(args)

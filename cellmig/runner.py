@@ -201,26 +201,36 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         sim._stop = True
     for sig in old:
         signal.signal(sig, note)
+    from cellmig.core.options import write_log_view
+
+    def petsc_log():
+        # -log_view: PETSc's performance summary in the run folder too (a collective call,
+        # made on the paths every rank takes alike)
+        return write_log_view(os.path.join(folder.path, "petsc_log_view.txt"), sim.problem.dm.getComm())
     try:
         info = sim.run(t_end, on_step=on_step)
         sim.write_profile(int(cfg["output"].get("profile_points", 201)))
         sim.checkpoint()
         sim.close()
+        petsc_log()
         figs = plot_run(folder.path) if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else []
         folder.finish("completed", None, t=sim.t, steps=sim.step, wall_seconds=round(time.perf_counter() - wall0, 3),
                       newton_iterations=info.get("newton"), rejected_steps=info.get("rejected"),
                       summary=getattr(sim, "last_summary", {}), warnings=sim.warnings,
+                      petsc_options=getattr(sim, "petsc_options", {}),
                       figures=[os.path.basename(f) for f in figs])
         return 0
     except Interrupted:
         sim.checkpoint()
         sim.close()
+        petsc_log()
         name = signal.Signals(received["sig"]).name if received["sig"] else "signal"
         folder.finish("interrupted", f"{name} at t = {sim.t:g} s (step {sim.step}); checkpoint written",
                       t=sim.t, steps=sim.step)
         return 128 + (received["sig"] or signal.SIGTERM)
     except StepFailure as exc:
         sim.close()
+        petsc_log()
         folder.finish("failed", str(exc), t=sim.t, steps=sim.step)
         if comm.Get_rank() == 0:
             sys.stderr.write(f"cellmig: run failed: {exc}\n")

@@ -171,6 +171,7 @@ class Simulation:
                 self._write_fields()
         ts = TimeIntegrator(self.problem, self.time_settings(t_end))
         self.integrator = ts
+        self.petsc_options = ts.options_in_force     # for run.json: what PETSc was told, and by whom
         start = time.perf_counter()
         step0 = self.step
 
@@ -223,7 +224,12 @@ class Simulation:
     def _writer(self):
         from cellmig.registries import WRITERS, load_builtins
         load_builtins()
-        return WRITERS.get(self.cfg.get("output", {}).get("writer", "vtk"))(self.outdir, self.layout)
+        writer = WRITERS.get(self.cfg.get("output", {}).get("writer", "vtk"))(self.outdir, self.layout)
+        # the stress, traction, E_s, J and height arrays go to writers that take extra arrays
+        import inspect
+        params = inspect.signature(writer.write).parameters
+        self._writer_takes_extras = "extra_point" in params and "extra_cell" in params and hasattr(writer, "point_values")
+        return writer
 
     def _history_open(self, fresh: bool):
         if self.rank != 0:
@@ -247,7 +253,12 @@ class Simulation:
 
     def _write_fields(self, U=None):
         U = self.local_state() if U is None else U
-        self.series.write(self.step, self.t, U)
+        if not (self.mechanics and self._writer_takes_extras):
+            self.series.write(self.step, self.t, U)
+            return
+        from cellmig import mechanics
+        self.series.write(self.step, self.t, U, extra_point=mechanics.point_arrays(self, U, self.series),
+                          extra_cell=mechanics.cell_arrays(self, U))
 
     def write_profile(self, n: int = 201):
         if not self.mechanics:

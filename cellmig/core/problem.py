@@ -15,6 +15,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from . import options as petsc_options
 from .assembler import Assembler
 from .fields import FieldLayout
 from .terms import Term
@@ -52,25 +53,11 @@ def default_solver_options(comm_size: int, ndofs: int = 0, saddle: bool = False)
     return opts
 
 
-def set_options(prefix: str, options: dict) -> None:
-    db = PETSc.Options()
-    for k, v in options.items():
-        key = prefix + k.lstrip("-")
-        if v is None or v is True:
-            db.setValue(key, "")
-        elif v is False:
-            db.setValue(key, "false")
-        else:
-            db.setValue(key, str(v))
-
-
 class Problem:
     """F(t, U, U̇) = 0 on a field layout, for TS (transient) or SNES (steady)."""
 
-    _counter = 0
-
     def __init__(self, layout: FieldLayout, terms: Sequence[Term], quadrature_degree: int | None = None,
-                 options_prefix: str | None = None):
+                 options_prefix: str = ""):
         self.layout = layout
         self.mesh = layout.mesh
         self.dm = layout.mesh.dm
@@ -79,11 +66,13 @@ class Problem:
         self._Ul = self.dm.createLocalVec()
         self._Udl = self.dm.createLocalVec()
         self._Fl = self.dm.createLocalVec()
-        Problem._counter += 1
-        self.prefix = options_prefix or f"cellmig{Problem._counter}_"
+        # PETSc options prefix of this problem's solvers (see core/options.py): the time
+        # integrator reads `prefix`, the steady solve `prefix + "steady_"`
+        self.prefix = options_prefix
         # evaluations (numbered from 1) at which this rank met a domain error or a non-finite
         # residual: the record that shows a failure decided on one rank was acted on by all
         self.residual_evaluations = 0
+        self.committed_rates = np.zeros(layout.nlocal)   # U̇ of the last accepted step (local)
         self.domain_errors: deque[int] = deque(maxlen=1000)
         pairs = set(self.assembler.pairs)
         # a field without a diagonal block (a Lagrange multiplier such as Π) makes a saddle point
@@ -140,6 +129,14 @@ class Problem:
         if self._any_rank(bad):
             F.set(np.nan)   # SNES sees a NaN norm on every rank: a failed solve, the step is cut
 
+    def commit(self) -> None:
+        """After an accepted step: the internal variables of its last residual evaluation (the
+        converged state) become the committed ones, and so does its rate U̇ — the time
+        scheme's own discrete rate (BE, BDF, θ alike), which outputs such as the friction
+        traction ζ u̇ need."""
+        self.assembler.commit()
+        self.committed_rates = self._Udl.getArray().copy()
+
     def _jacobian_into(self, t, X, Xdot, shift, A):
         U, Ud = self.to_local(X, t, Xdot)
         try:
@@ -186,7 +183,7 @@ class Problem:
                 "snes_error_if_not_converged": True}
         opts.update(self.solver_options())
         opts.update(options or {})
-        set_options(self.prefix + "steady_", opts)
+        petsc_options.apply(self.prefix + "steady_", opts)
         F = X.duplicate()
         zero = X.duplicate()
         zero.set(0.0)
@@ -196,6 +193,7 @@ class Problem:
         snes.solve(None, X)
         self.last_newton_its = snes.getIterationNumber()
         snes.destroy()
+        petsc_options.release(self.prefix + "steady_")
         F.destroy()
         zero.destroy()
         return X

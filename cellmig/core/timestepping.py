@@ -5,8 +5,8 @@ Methods: backward Euler (the paper's scheme, default), BDF of order 2–6, θ-me
 A failed Newton solve cuts the step (×¼ by PETSc) instead of ending the run; with fixed
 steps the nominal step is restored after a successful cut step, and a step that still
 fails at `dt_min` ends the run with reason `step failed at dt_min`. Every PETSc option is
-reachable: `options` is a dict of PETSc options applied under this integrator's prefix
-(and anything given on the command line under that prefix wins over nothing).
+reachable: `options` is a dict of PETSc options applied under the problem's prefix ("" for
+a run), and the command line wins over it (core/options.py).
 """
 from __future__ import annotations
 
@@ -16,7 +16,8 @@ from typing import Callable
 
 from petsc4py import PETSc
 
-from .problem import Problem, set_options
+from . import options as petsc_options
+from .problem import Problem
 
 
 @dataclass
@@ -51,7 +52,7 @@ class TimeIntegrator:
         comm = problem.dm.getComm()
         ts = PETSc.TS().create(comm=comm)
         ts.setDM(problem.dm)
-        self.prefix = problem.prefix + "ts_"
+        self.prefix = problem.prefix        # "" for a run: the command line's -snes_monitor etc. reach it
         ts.setOptionsPrefix(self.prefix)
         ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
         ts.setEquationType(PETSc.TS.EquationType.IMPLICIT)
@@ -66,7 +67,8 @@ class TimeIntegrator:
             "snes_linesearch_type": s.line_search,
         })
         opts.update(s.options)
-        set_options(self.prefix, opts)
+        # the command line wins over the config, the config over the defaults
+        self.options_in_force = petsc_options.apply(self.prefix, opts)
         ts.setTime(s.t_start)
         ts.setTimeStep(s.dt)
         ts.setMaxTime(s.t_end)
@@ -151,7 +153,7 @@ class TimeIntegrator:
             step += 1
             state["steps"] = step
             state["newton"] += its
-            self.problem.assembler.commit()
+            self.problem.commit()
             taken, t = t_new - t, t_new
             if monitor is not None and monitor(step, t, taken, X, its):
                 state["stopped"] = True
@@ -165,3 +167,4 @@ class TimeIntegrator:
     def destroy(self):
         self.ts.destroy()
         self.F.destroy()
+        petsc_options.release(self.prefix)

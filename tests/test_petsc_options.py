@@ -1,0 +1,72 @@
+"""PETSc's conventions: options from the command line reach PETSc and win over the config."""
+import json
+import os
+import subprocess
+import sys
+
+from cellmig.core import options as petsc_options
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SHORT = ["--set", "time.end=10 min", "--set", "output.figures=false", "--set", "output.fields=false"]
+
+
+def cellmig(*args):
+    return subprocess.run([sys.executable, "-m", "cellmig.cli", *args], capture_output=True, text=True,
+                          timeout=120, cwd=ROOT)
+
+
+def test_command_line_is_split_between_cellmig_and_petsc():
+    ours, petsc = petsc_options.split_command_line(
+        ["run", "configs/homogeneous.yaml", "-snes_monitor", "--set", "time.dt=1 min", "-ksp_type", "gmres",
+         "-o", "d", "-ksp_rtol", "1e-8", "-q"])
+    assert ours == ["run", "configs/homogeneous.yaml", "--set", "time.dt=1 min", "-o", "d", "-q"]
+    assert petsc == ["-snes_monitor", "-ksp_type", "gmres", "-ksp_rtol", "1e-8"]
+    # a flag right before the config does not swallow it; after `--` everything is PETSc's
+    ours, petsc = petsc_options.split_command_line(["run", "-snes_monitor", "c.yaml", "--", "-pc_type", "lu", "-x"])
+    assert ours == ["run", "c.yaml"] and petsc == ["-snes_monitor", "-pc_type", "lu", "-x"]
+    assert petsc_options.parse(["-a", "1", "-b", "-c", "-2.5"]) == {"a": "1", "b": "", "c": "-2.5"}
+
+
+def test_snes_monitor_and_a_krylov_solver_from_the_command_line_take_effect(tmp_path):
+    d = tmp_path / "r"
+    # the config asks for a direct solve; the command line wins
+    r = cellmig("run", "-o", str(d), "-q", *SHORT, "--set", "solver.petsc_options={ksp_type: preonly, pc_type: lu}",
+                "-snes_monitor", "-ksp_type", "gmres", "-pc_type", "ilu", "-ksp_view")
+    assert r.returncode == 0, r.stderr
+    assert "SNES Function norm" in r.stdout
+    assert "KSP Object: 1 MPI process" in r.stdout and "type: gmres" in r.stdout and "type: ilu" in r.stdout
+    assert "type: preonly" not in r.stdout and "type: lu" not in r.stdout
+    info = json.loads((d / "run.json").read_text())
+    po = info["petsc_options"]
+    assert po["ksp_type"] == {"value": "gmres", "from": "user"} and po["pc_type"]["value"] == "ilu"
+    assert po["ts_type"] == {"value": "beuler", "from": "cellmig"}
+    # the same answer as the direct solve (GMRES+ILU converges to the solver tolerance)
+    r2 = cellmig("run", "-o", str(tmp_path / "direct"), "-q", *SHORT)
+    a = json.loads((d / "run.json").read_text())["summary"]
+    b = json.loads((tmp_path / "direct" / "run.json").read_text())["summary"]
+    assert r2.returncode == 0 and abs(a["x_max"] - b["x_max"]) < 1e-6
+
+
+def test_log_view_lands_in_the_run_folder(tmp_path):
+    d = tmp_path / "r"
+    r = cellmig("run", "-o", str(d), "-q", *SHORT, "--", "-log_view")
+    assert r.returncode == 0, r.stderr
+    text = (d / "petsc_log_view.txt").read_text()
+    assert "PETSc Performance Summary" in text and "SNESSolve" in text and "TSStep" in text
+
+
+def test_a_solvers_options_do_not_leak_into_the_next_one():
+    from mpi4py import MPI
+
+    import mms
+    from cellmig.core.timestepping import TimeIntegrator, TimeSettings
+    types = []
+    for opts in ({"ksp_type": "gmres", "pc_type": "jacobi"}, {}):
+        prob, _ = mms.build(MPI.COMM_WORLD, 1, 8, 1, transient=True)
+        ts = TimeIntegrator(prob, TimeSettings(t_end=0.1, dt=0.05, options=opts))
+        ts.ts.setUp()
+        ksp = ts.ts.getSNES().getKSP()
+        types.append((ksp.getType(), ksp.getPC().getType()))
+        ts.destroy()
+    assert types[0] == ("gmres", "jacobi")
+    assert types[1][0] == "preonly"
