@@ -8,19 +8,12 @@ from __future__ import annotations
 import numpy as np
 from mpi4py import MPI
 
+from cellmig import mechanics
 from cellmig.core.probe import Probe
 
 
 def _F(s, dim):
     return s.grads["u"] + np.eye(dim)
-
-
-def cauchy_xx(parts, s, dim):
-    """σ_xx at the quadrature points of the state s (kPa)."""
-    F = _F(s, dim)
-    if parts.reduction.mixed:
-        return parts.reduction.cauchy(parts.material, F, s.values["Pi"][..., 0])[..., 0, 0]
-    return parts.reduction.cauchy(parts.material, F)[..., 0, 0]
 
 
 def contact_measure(parts, s, dim):
@@ -44,7 +37,7 @@ def summary(sim, U: np.ndarray, s=None) -> dict:
     xq = s.X[..., 0] + s.values["u"][..., 0]
     num = comm.allreduce(float((xq * m * a.wdet).sum()))
     den = comm.allreduce(float((m * a.wdet).sum()))
-    sxx = cauchy_xx(sim.parts, s, dim)
+    sxx = mechanics.cauchy_at_points(sim, U)[0][..., 0, 0]     # the committed material state
     smax = comm.allreduce(float(sxx.max()) if sxx.size else -np.inf, op=MPI.MAX)
     return {"x_min": lo, "x_max": hi, "x_centroid": num / den, "sigma_xx_max": smax, "area": den}
 
@@ -72,13 +65,9 @@ def profile(sim, U: np.ndarray, n: int = 201):
     u, gu = probe.evaluate(U, "u")
     p, _ = probe.evaluate(U, "p")
     pi = probe.evaluate(U, "Pi")[0] if sim.parts.reduction.mixed else None
+    F = gu + np.eye(sim.mesh.dim) if gu is not None else None
+    sxx = mechanics.sigma_xx_at(sim, U, probe, F, pi[:, 0] if pi is not None else None)
     if sim.mesh.comm.Get_rank() != 0:
         return None
-    dim = sim.mesh.dim
-    F = gu + np.eye(dim)
-    if sim.parts.reduction.mixed:
-        sxx = sim.parts.reduction.cauchy(sim.parts.material, F, pi[:, 0])[:, 0, 0]
-    else:
-        sxx = sim.parts.reduction.cauchy(sim.parts.material, F)[:, 0, 0]
     keep = ~np.isnan(u[:, 0])
     return np.column_stack([P[keep, 0] + u[keep, 0], P[keep, 0], sxx[keep], p[keep, 0], u[keep, 0]])

@@ -255,6 +255,13 @@ class Assembler:
         vals = [Ks[p].reshape(-1) for p in self.pairs]
         return np.concatenate(vals) if vals else np.zeros(0)
 
+    def rule_of(self, term: Term) -> _Rule:
+        """The quadrature rule a term is evaluated on (its internal variables live there)."""
+        for rule, terms in self.groups:
+            if any(t is term for t in terms):
+                return rule
+        raise KeyError(f"{type(term).__name__} is not a cell term of this assembler")
+
     # -- internal variables --------------------------------------------------------------
     def commit(self) -> None:
         """Accept the internal variables of the last residual evaluation (after a step)."""

@@ -9,7 +9,9 @@ What comes next in the paper fits without changing this interface:
 - viscoelastic laws declare `internal_variables` (name -> shape per quadrature point)
   and read the committed values from `history` with the step `dt`; `evaluate` returns
   the trial values in `new_history`, which the assembler commits after each accepted
-  step and checkpoints write;
+  step and checkpoints write. With dt = 0 the internal variables must not evolve: that is
+  how outputs (σ in history.csv, profile.csv, the VTK series) get the stress of the
+  committed state;
 - active laws add a stress through `active_stress(F, history)` (default none).
 """
 from __future__ import annotations

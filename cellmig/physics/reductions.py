@@ -22,7 +22,7 @@ import numpy as np
 from cellmig.core.registry import Param
 from cellmig.registries import REDUCTIONS
 
-from .tensors import cofactor_derivative, det_inv
+from .tensors import det_inv
 
 
 class Reduction:
@@ -78,10 +78,15 @@ class PlaneStress(Reduction):
             Ar = a + b[..., :, :, None, None] * Dk + Di * c[..., None, None, :, :] + e * Di * Dk + P33[..., None, None] * H22
         return Pr, Ar, {k: v.reshape(shp + v.shape[1:]) for k, v in res.new_history.items()}
 
-    def cauchy(self, material, Fr):
-        """In-plane Cauchy stress σ = P_r F_rᵀ (σ_zz = 0, J = 1 built in)."""
-        Pr, _, _ = self.response(material, Fr, False)
+    def cauchy(self, material, Fr, history=None):
+        """In-plane Cauchy stress σ = P_r F_rᵀ (σ_zz = 0, J = 1 built in) at the committed
+        internal variables `history` (a zero step: they do not evolve)."""
+        Pr, _, _ = self.response(material, Fr, False, history, 0.0)
         return np.einsum("...ik,...jk->...ij", Pr, Fr)
+
+    def height(self, Fr, h0):
+        """Current monolayer height h = h0 λ_z = h0 / det F_r."""
+        return h0 / det_inv(Fr)[0]
 
     def contact(self, Fr):
         J, Finv = det_inv(Fr)
@@ -112,9 +117,10 @@ class Solid(Reduction):
               doc="traction spread through the thickness as a body force, or on the basal face only"),
     )
 
-    def cauchy(self, material, F, Pi):
+    def cauchy(self, material, F, Pi, history=None):
+        """σ = J⁻¹ P Fᵀ − Π I at the committed internal variables `history` (a zero step)."""
         J, Finv = det_inv(F)
-        P = material.stress(F.reshape(-1, 3, 3)).reshape(F.shape)
+        P = material.evaluate(F.reshape(-1, 3, 3), False, history, 0.0).P.reshape(F.shape)
         return np.einsum("...ik,...jk->...ij", P, F) / J[..., None, None] - Pi[..., None, None] * np.eye(3)
 
     def flow_measure(self, F):
@@ -126,10 +132,11 @@ class Solid(Reduction):
         """|cof(F) N| / h0 and its derivative in F."""
         N = np.asarray(normal, float)
         J, Finv = det_inv(F)
-        FinvT = np.swapaxes(Finv, -1, -2)
-        c = J[..., None] * np.einsum("...iJ,J->...i", FinvT, N)
-        nrm = np.linalg.norm(c, axis=-1)
-        dcof = cofactor_derivative(J, FinvT)                       # (.., i, J, a, B)
-        dc = np.einsum("...iJaB,J->...iaB", dcof, N)
-        dm = np.einsum("...i,...iaB->...aB", c / nrm[..., None], dc) / h0
-        return nrm / h0, dm
+        cof = J[..., None, None] * np.swapaxes(Finv, -1, -2)
+        c = cof @ N                                                # cof(F) N, (.., 3)
+        nrm = np.sqrt((c * c).sum(axis=-1))
+        # ∂c_i/∂F_aB = (c_i cof_aB − cof_iB c_a)/J, contracted with ĉ = c/|c| in closed form
+        # (the full ∂cof/∂F, 81 entries a point, is never formed)
+        chat = c / nrm[..., None]
+        dm = (nrm[..., None, None] * cof - c[..., :, None] * np.einsum("...i,...iB->...B", chat, cof)[..., None, :])
+        return nrm / h0, dm / (h0 * J)[..., None, None]

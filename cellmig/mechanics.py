@@ -1,0 +1,128 @@
+"""The mechanical state a run reports, from the same material state as the equations.
+
+Stresses are evaluated where the momentum term is integrated (its quadrature rule, where a
+viscoelastic law keeps its internal variables), at the *committed* internal variables (a
+zero step, so they do not evolve): history.csv, profile.csv and the VTK series all report
+the stress of the accepted state, relaxed branches included. The traction uses the time
+scheme's own rate u̇ of the last accepted step (Problem.commit).
+
+Arrays written to the field series (names carry their units; docs/outputs.md):
+
+    cell data   "sigma [kPa]"     Cauchy stress (3×3; plane stress: σ_zz = 0), cell average
+                "sigma_xx [kPa]"  its xx component
+                "J [-]"           area ratio (strip: λ, membrane: det F₂) or volume ratio (solid)
+                "height [um]"     current monolayer height h0/J (strip, membrane)
+    point data  "traction [kPa]"  T = f̃(E_s(x)) p − ζ u̇ on the substrate, per current contact area
+                "E_s [kPa]"       substrate modulus at the current position x = X + u
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from cellmig.physics.terms import Momentum
+
+
+def momentum_term(sim):
+    for t in sim.problem.assembler.terms:
+        if isinstance(t, Momentum):
+            return t
+    return None
+
+
+def cauchy_at_points(sim, U: np.ndarray):
+    """(σ (nc, nq, d, d) or 3×3 for the solid, rule) at the momentum term's quadrature points."""
+    a = sim.problem.assembler
+    term = momentum_term(sim)
+    rule = a.rule_of(term)
+    s = a.state(0.0, U, None, rule)
+    dim = sim.mesh.dim
+    F = s.grads["u"] + np.eye(dim)
+    red, mat = sim.parts.reduction, sim.parts.material
+    hist = {k: a.history[k] for k in term.internal_variables if k in a.history}
+    if red.mixed:
+        sig = red.cauchy(mat, F, s.values["Pi"][..., 0], hist or None)
+    else:
+        sig = red.cauchy(mat, F, hist or None)
+    return sig, F, rule
+
+
+def _cell_average(q, w):
+    """Weighted average over the quadrature points of each cell: q (nc, nq, ...), w (nc, nq)."""
+    ww = w / w.sum(axis=1, keepdims=True)
+    return np.einsum("cq...,cq->c...", q, ww)
+
+
+def _full3(sig):
+    d = sig.shape[-1]
+    if d == 3:
+        return sig
+    out = np.zeros(sig.shape[:-2] + (3, 3))
+    out[..., :d, :d] = sig
+    return out
+
+
+def cell_arrays(sim, U: np.ndarray) -> dict:
+    sig, F, rule = cauchy_at_points(sim, U)
+    red = sim.parts.reduction
+    sc = _cell_average(sig, rule.wdet)
+    J = np.linalg.det(F) if F.shape[-1] > 1 else F[..., 0, 0]
+    out = {"sigma [kPa]": _full3(sc).reshape(len(sc), 9), "sigma_xx [kPa]": sc[:, 0, 0],
+           "J [-]": _cell_average(J, rule.wdet)}
+    if hasattr(red, "height"):
+        out["height [um]"] = _cell_average(red.height(F, sim.parts.h0), rule.wdet)
+    return out
+
+
+def point_arrays(sim, U: np.ndarray, series) -> dict:
+    """Traction and E_s at the output points of a VTK series (its `point_values`)."""
+    dim = sim.mesh.dim
+    u = series.point_values(U, "u")
+    x = series.xyz[:, :dim] + u
+    sub, law = sim.parts.substrate, sim.parts.traction
+    E = np.broadcast_to(sub.value(x), (len(x),)).astype(float)
+    p = series.point_values(U, "p")
+    v = series.point_values(sim.problem.committed_rates, "u")
+    T = law.value(E)[:, None] * p - law.zeta * v
+    if dim == 3:
+        T[:, 2] = 0.0                           # the substrate pulls in its plane only
+    return {"traction [kPa]": T, "E_s [kPa]": E}
+
+
+def sigma_xx_at(sim, U: np.ndarray, probe, F_at_points: np.ndarray | None, Pi_at_points=None):
+    """σ_xx at a probe's points, on rank 0: F from the probe, the internal variables of the
+    nearest quadrature point of the momentum rule in the cell that holds the point. Cell
+    values for P1 (F and the internal variables are constant per cell)."""
+    a = sim.problem.assembler
+    term = momentum_term(sim)
+    rule = a.rule_of(term)
+    names = [k for k in term.internal_variables if k in a.history]
+    idx = np.flatnonzero(probe.mine)
+    local = {}
+    if names and len(idx):
+        c = probe.cell[idx]
+        d2 = ((rule.Xq[c] - probe.points[idx][:, None, :]) ** 2).sum(axis=-1)
+        q = d2.argmin(axis=1)
+        local = {k: a.history[k][c, q] for k in names}
+    parts = sim.mesh.comm.gather((idx, local), root=0)
+    if sim.mesh.comm.Get_rank() != 0:
+        return None
+    hist = None
+    if names:
+        hist = {}
+        for k in names:
+            shape = a.history[k].shape[2:]
+            H = np.zeros((len(probe.points),) + shape)
+            for i, loc in parts:
+                if len(i):
+                    H[i] = loc[k]
+            hist[k] = H
+    red, mat = sim.parts.reduction, sim.parts.material
+    ok = ~np.isnan(F_at_points).any(axis=(1, 2))
+    Fs = np.where(ok[:, None, None], F_at_points, np.eye(F_at_points.shape[-1]))
+    if red.mixed:
+        sig = red.cauchy(mat, Fs, np.nan_to_num(Pi_at_points), hist)
+    else:
+        sig = red.cauchy(mat, Fs, hist)
+    out = sig[:, 0, 0]
+    out[~ok] = np.nan
+    return out
