@@ -19,6 +19,8 @@ def test_quadrature_integrates_monomials_exactly(dim, degree):
         val = (q.weights * np.prod(q.points ** np.array(a), axis=1)).sum()
         assert abs(val - exact) < 1e-14, (a, val, exact)
     assert (q.weights > 0).all()
+    if dim == 3 and degree in (4, 5):
+        assert len(q.weights) == 14        # the symmetric rule, not the 27-point collapsed one
 
 
 @pytest.mark.parametrize("dim", [1, 2, 3])

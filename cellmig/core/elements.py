@@ -56,6 +56,24 @@ def _sym_tet(degree: int):
         a, b = 0.1381966011250105, 0.5854101966249685
         p = np.array([[a, a, a], [b, a, a], [a, b, a], [a, a, b]])
         return p, np.full(4, 1 / 24)
+    if degree <= 5:
+        # Walkington (2000) / Keast: 14 points, positive weights, exact to degree 5 (the
+        # collapsed rule needs 27 for degree 4–5). Orbits: 2 × (a, a, a, 1 − 3a), 1 × (c, c, ½ − c, ½ − c).
+        pts, wts = [], []
+        for a, w in ((0.31088591926330060980, 0.018781320953002641800),
+                     (0.092735250310891226402, 0.012248840519393658257)):
+            for k in range(4):
+                L = np.full(4, a)
+                L[k] = 1.0 - 3.0 * a
+                pts.append(L[1:])
+                wts.append(w)
+        c, w = 0.045503704125649649492, 0.0070910034628469110730
+        for i, j in ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)):
+            L = np.full(4, 0.5 - c)
+            L[[i, j]] = c
+            pts.append(L[1:])
+            wts.append(w)
+        return np.array(pts), np.array(wts)
     return None
 
 

@@ -65,7 +65,7 @@ class Momentum(Term):
 
     def evaluate(self, s: QuadState, jacobian: bool) -> Contribution:
         out = Contribution()
-        F, J, _ = _kinematics(s, self.u)
+        F, J, Finv = _kinematics(s, self.u)
         if J.size and not (J > 0).all():
             # an element turned inside out: outside the domain of the law. The residual
             # becomes NaN, SNES fails, and TS cuts the step (or the line search backtracks).
@@ -82,7 +82,6 @@ class Momentum(Term):
         res = self.mat.evaluate(F.reshape(-1, 3, 3), jacobian, hist, s.dt)
         P = res.P.reshape(F.shape)
         Pi = s.values[self.pi][..., 0]
-        J, Finv = det_inv(F)
         FinvT = np.swapaxes(Finv, -1, -2)
         cof = J[..., None, None] * FinvT
         out.add("f1", self.u, P - Pi[..., None, None] * cof)
