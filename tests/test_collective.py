@@ -69,3 +69,54 @@ def test_a_domain_error_on_one_rank_only_cuts_the_step_on_all(comm):
     assert abs(sim.t - 8 * 3600) < 1e-6
     s = pb.assembler.state(sim.t, sim.local_state(), None)
     assert (1 + s.grads["u"][..., 0, 0] > 0).all()         # the accepted state is not inside out
+
+
+@pytest.mark.mpi
+def test_a_jacobian_domain_error_on_one_rank_is_handled_alike_on_all(comm):
+    """A tangent that meets an inadmissible state on rank 1 only: every rank keeps the last
+    Jacobian (a lagged Newton step), no rank hangs, and the run converges to the same state
+    as without the fault (to the Newton tolerance)."""
+    from cellmig.config import load_config
+    from cellmig.core.problem import DomainError
+    from cellmig.simulation import Simulation
+    out = []
+    for fault in (False, True):
+        cfg, _ = load_config(None, ["time.end=30 min", "output.fields=false"])
+        sim = Simulation(cfg, None, comm=comm)
+        a = sim.problem.assembler
+        orig = a.jacobian_values
+        calls = {"n": 0}
+
+        def bomb(*args):
+            calls["n"] += 1
+            if fault and comm.Get_rank() == 1 and calls["n"] in (3, 5):
+                raise DomainError("inverted element on rank 1 only (test)")
+            return orig(*args)
+        a.jacobian_values = bomb
+        info = sim.run()
+        assert abs(sim.t - 1800.0) < 1e-9 and len(set(comm.allgather(sim.t))) == 1
+        assert sim.problem.jacobian_domain_errors == (2 if fault else 0)      # counted on every rank
+        out.append(sim.summary())
+    for k in ("x_min", "x_max", "sigma_xx_max"):
+        assert abs(out[0][k] - out[1][k]) <= 1e-8 * abs(out[0][k]), k
+
+
+@pytest.mark.mpi
+def test_a_first_jacobian_domain_error_on_one_rank_fails_the_run_on_all(comm):
+    from cellmig.config import load_config
+    from cellmig.core.problem import DomainError
+    from cellmig.core.timestepping import StepFailure
+    from cellmig.simulation import Simulation
+    cfg, _ = load_config(None, ["time.end=30 min", "output.fields=false"])
+    sim = Simulation(cfg, None, comm=comm)
+    orig = sim.problem.assembler.jacobian_values
+
+    def bomb(*args):
+        if comm.Get_rank() == 1:
+            raise DomainError("inverted element on rank 1 only (test)")
+        return orig(*args)
+    sim.problem.assembler.jacobian_values = bomb
+    with pytest.raises(StepFailure) as exc:
+        sim.run()
+    assert "before any Jacobian was formed" in str(exc.value)
+    assert ("rank 1 only" in str(exc.value)) == (comm.Get_rank() == 1)

@@ -73,6 +73,8 @@ class Problem:
         # residual: the record that shows a failure decided on one rank was acted on by all
         self.residual_evaluations = 0
         self.committed_rates = np.zeros(layout.nlocal)   # U̇ of the last accepted step (local)
+        self.jacobian_domain_errors = 0
+        self._jacobian_set = False
         self.domain_errors: deque[int] = deque(maxlen=1000)
         pairs = set(self.assembler.pairs)
         # a field without a diagonal block (a Lagrange multiplier such as Π) makes a saddle point
@@ -142,13 +144,24 @@ class Problem:
         try:
             v = self.assembler.jacobian_values(t, U, Ud, shift)
             bad = False
-        except DomainError:
-            v, bad = None, True
+        except DomainError as exc:
+            v, bad, exc_text = None, True, str(exc)
+        else:
+            exc_text = ""
         if self._any_rank(bad):
-            # outside the domain on some rank: a zero (singular) matrix on every rank makes the
-            # factorisation fail everywhere alike (SNES: linear solve failed, TS: the step is cut)
-            v = np.zeros(len(self.assembler.coo_rows))
-        A.setValuesCOO(v, addv=PETSc.InsertMode.INSERT_VALUES)
+            # The tangent failed where the residual did not (a term whose Jacobian path alone
+            # meets an inadmissible state): every rank keeps the last Jacobian — a lagged
+            # Newton step; if Newton then fails, TS cuts the step. A zero matrix would make
+            # MUMPS fail this factorisation and every later one (FACTOR_OUTMEMORY, measured).
+            self.jacobian_domain_errors += 1
+            if not self._jacobian_set:
+                # no Jacobian to keep; a stand-in (the identity) would spoil MUMPS's analysis for
+                # the rest of the run (measured: FACTOR_OUTMEMORY / ZEROPIVOT ever after)
+                raise DomainError("the Jacobian meets an inadmissible state before any Jacobian was formed"
+                                  + (f" (on this rank: {exc_text})" if exc_text else " (on another rank)"))
+        else:
+            A.setValuesCOO(v, addv=PETSc.InsertMode.INSERT_VALUES)
+            self._jacobian_set = True
         A.assemble()
 
     # PETSc turns a Python exception in a callback into "error code 101"; keep the original

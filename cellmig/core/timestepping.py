@@ -17,7 +17,7 @@ from typing import Callable
 from petsc4py import PETSc
 
 from . import options as petsc_options
-from .problem import Problem
+from .problem import DomainError, Problem
 
 
 @dataclass
@@ -141,6 +141,8 @@ class TimeIntegrator:
                 err = self.problem.callback_error
                 if err is not None:
                     self.problem.callback_error = None
+                    if isinstance(err, DomainError):    # decided on every rank alike
+                        raise StepFailure(f"time step failed at t = {ts.getTime():.6g}: {err}") from None
                     raise err from None
                 raise
             reason = ts.getConvergedReason()
