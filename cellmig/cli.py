@@ -94,12 +94,15 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
     from mpi4py import MPI
 
     from cellmig.config import resolved_yaml
+    from cellmig.provenance import fingerprint
     from cellmig.runner import RunFolder, die_everywhere, execute
     from cellmig.simulation import Simulation
     comm = MPI.COMM_WORLD
     folder = RunFolder(folder_path, comm, quiet=quiet)
     try:
-        folder.open(argv or sys.argv, resolved_yaml(cfg), restart=restart_from is not None)
+        text = resolved_yaml(cfg)
+        fp = fingerprint(cfg, text) if comm.Get_rank() == 0 else None
+        folder.open(argv or sys.argv, text, restart=restart_from is not None, fingerprint=fp)
         folder.log(f"cellmig {cfg['name']!r} -> {folder.path}")
         factory = lambda: Simulation(cfg, folder.path, comm, quiet=True, log=lambda m: folder.log(m))
         return execute(factory, folder, float(t_end if t_end is not None else cfg["time"]["end"]), cfg,
@@ -171,16 +174,67 @@ def _slug(s):
     return re.sub(r"[^A-Za-z0-9_.=+-]+", "_", s)
 
 
+def _sweep_axes(params):
+    """[(key, [values])] from --param KEY=V1,V2,...; an axis without values is an error."""
+    axes = []
+    for item in params:
+        key, eq, vals = item.partition("=")
+        values = [v.strip() for v in vals.split(",") if v.strip()]
+        if not eq or not key.strip():
+            raise ValueError(f"--param {item!r}: expected KEY=V1,V2,...")
+        if not values:
+            raise ValueError(f"--param {item!r}: no values given for {key.strip()} (expected KEY=V1,V2,...)")
+        if key.strip() in [k for k, _ in axes]:
+            raise ValueError(f"--param {key.strip()}: given twice (put all its values in one --param)")
+        axes.append((key.strip(), values))
+    return axes
+
+
+def point_status(d, cfg) -> tuple[bool, str]:
+    """(up to date, what to say) for a sweep point's folder: it is up to date only when it
+    completed with this very resolved config, cellmig version and plugin versions."""
+    import yaml
+
+    from cellmig.config import resolved_yaml, with_units
+    from cellmig.provenance import config_changes, fingerprint, fingerprint_changes
+    try:
+        info = json.load(open(os.path.join(d, "run.json")))
+    except FileNotFoundError:
+        return False, "running"
+    except (OSError, ValueError):
+        return False, "rerun: its run.json is unreadable"
+    if info.get("status") != "completed":
+        return False, f"rerun: the earlier run is {info.get('status')}"
+    old = info.get("fingerprint")
+    if not old:
+        return False, "rerun: no record of the config and versions it ran with"
+    text = resolved_yaml(cfg)
+    new = fingerprint(cfg, text)
+    why = fingerprint_changes(old, new)
+    if old.get("config_sha256") != new["config_sha256"]:
+        try:
+            before = yaml.safe_load(open(os.path.join(d, "config.resolved.yaml")))
+            diff = config_changes(before, yaml.safe_load(yaml.safe_dump(with_units(cfg))))
+        except (OSError, yaml.YAMLError):
+            diff = []
+        why.insert(0, f"the config changed ({'; '.join(diff) if diff else 'config.resolved.yaml is missing'})")
+    if why:
+        return False, "rerun: " + ", ".join(why)
+    return True, "completed earlier with the same config and versions, skipped"
+
+
+SUMMARY_COLUMNS = ["status", "t", "t_end", "x_min", "x_max", "x_centroid", "y_min", "y_max", "y_centroid",
+                   "sigma_xx_max", "wall_seconds", "warnings", "reason"]
+
+
 def cmd_sweep(a):
     from cellmig.config import ConfigError, load_config
     from mpi4py import MPI
-    axes = []
-    for item in a.param:
-        if "=" not in item:
-            say(f"error: --param {item!r}: expected KEY=V1,V2,...", err=True)
-            return EXIT_CONFIG
-        key, _, vals = item.partition("=")
-        axes.append((key.strip(), [v.strip() for v in vals.split(",") if v.strip()]))
+    try:
+        axes = _sweep_axes(a.param)
+    except ValueError as exc:
+        say(f"error: {exc}", err=True)
+        return EXIT_CONFIG
     points = list(itertools.product(*[[(k, v) for v in vs] for k, vs in axes]))
     # validate every point before running any
     cfgs = []
@@ -203,19 +257,10 @@ def cmd_sweep(a):
     for pt, cfg in zip(points, cfgs):
         name = "_".join(_slug(f"{k.split('.')[-1]}={v}") for k, v in pt)
         d = os.path.join(base, name)
-        done = False
-        if comm.Get_rank() == 0 and os.path.exists(os.path.join(d, "run.json")):
-            try:
-                done = json.load(open(os.path.join(d, "run.json"))).get("status") == "completed"
-            except ValueError:
-                done = False
-        done = comm.bcast(done, root=0)
-        if done:
-            say(f"[sweep] {name}: completed earlier, skipped")
-            code = 0
-        else:
-            say(f"[sweep] {name}: running")
-            code = _execute(cfg, d, True)
+        done, why = point_status(d, cfg) if comm.Get_rank() == 0 else (None, None)
+        done, why = comm.bcast((done, why), root=0)
+        say(f"[sweep] {name}: {why}")
+        code = 0 if done else _execute(cfg, d, True)
         info = {}
         if comm.Get_rank() == 0:
             try:
@@ -225,8 +270,10 @@ def cmd_sweep(a):
         status_any_failed |= code != 0
         if comm.Get_rank() == 0:
             s = info.get("summary") or {}
-            rows.append([name] + [v for _, v in pt] + [info.get("status"), s.get("x_min"), s.get("x_max"),
-                         s.get("x_centroid"), s.get("sigma_xx_max"), info.get("wall_seconds"), info.get("reason") or ""])
+            vals = {"status": info.get("status"), "t": info.get("t"), "t_end": cfg["time"]["end"],
+                    "wall_seconds": info.get("wall_seconds"), "reason": info.get("reason") or "",
+                    "warnings": " | ".join(info.get("warnings") or [])}
+            rows.append([name] + [v for _, v in pt] + [vals[c] if c in vals else s.get(c) for c in SUMMARY_COLUMNS])
             _write_summary(base, keys, rows)
     if comm.Get_rank() == 0:
         from cellmig.plotting import plot_sweep
@@ -240,7 +287,7 @@ def _write_summary(base, keys, rows):
     tmp = os.path.join(base, "summary.csv.tmp")
     with open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["point"] + keys + ["status", "x_min", "x_max", "x_centroid", "sigma_xx_max", "wall_seconds", "reason"])
+        w.writerow(["point"] + keys + SUMMARY_COLUMNS)
         w.writerows(rows)
     os.replace(tmp, os.path.join(base, "summary.csv"))
 

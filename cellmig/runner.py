@@ -49,6 +49,24 @@ def versions() -> dict:
             "mpi": MPI.Get_library_version().strip().splitlines()[0], "python": sys.version.split()[0]}
 
 
+# what a run writes into its folder (run.log is appended to, never removed)
+OUTPUTS = ("fields.pvd", "fields", "history.csv", "profile.csv", "checkpoints", "expansion.png", "profile.png",
+           "shape.png", "run.json")
+
+
+def clear_outputs(path: str, old_info: dict | None = None) -> None:
+    """Remove what an earlier run left in `path`, so that a new run's folder never mixes
+    its files with stale ones (a failed rerun must not leave the old profile behind)."""
+    import shutil
+    names = set(OUTPUTS) | set((old_info or {}).get("figures") or [])
+    for name in names:
+        p = os.path.join(path, os.path.basename(name))
+        if os.path.isdir(p) and not os.path.islink(p):
+            shutil.rmtree(p)
+        elif os.path.lexists(p):
+            os.remove(p)
+
+
 class RunFolder:
     def __init__(self, path: str, comm=MPI.COMM_WORLD, quiet: bool = False):
         self.path = os.path.abspath(path)
@@ -60,7 +78,7 @@ class RunFolder:
         self._tty = sys.stdout.isatty()
         self._last_progress = 0.0
 
-    def open(self, argv, cfg_text_resolved: str, restart: bool = False):
+    def open(self, argv, cfg_text_resolved: str, restart: bool = False, fingerprint: dict | None = None):
         err = None
         if self.rank == 0:
             try:
@@ -75,13 +93,17 @@ class RunFolder:
         if err:
             raise PermissionError(err)
         if self.rank == 0:
-            self._logfh = open(os.path.join(self.path, "run.log"), "a")
-            if not restart:
-                with open(os.path.join(self.path, "config.resolved.yaml"), "w") as fh:
-                    fh.write(cfg_text_resolved)
             old = self.read()
+            if not restart:
+                clear_outputs(self.path, old)
+            self._logfh = open(os.path.join(self.path, "run.log"), "a")
+            # a restart to a later end rewrites it too: the file always says what the folder holds
+            with open(os.path.join(self.path, "config.resolved.yaml"), "w") as fh:
+                fh.write(cfg_text_resolved)
             self.info = {**(old if restart else {}), **versions(), "mpi_size": self.comm.Get_size(),
                          "command": argv, "status": "running", "reason": None}
+            if fingerprint is not None:
+                self.info["fingerprint"] = fingerprint
             if restart:
                 self.info.setdefault("restarts", []).append(_now())
             else:

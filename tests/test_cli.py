@@ -157,7 +157,8 @@ def test_sweep_runs_records_failures_and_skips_done_points(tmp_path):
     assert rows["snes_max_it=1"]["status"] == "failed" and "time step failed" in rows["snes_max_it=1"]["reason"]
     assert rows["snes_max_it=25"]["status"] == "completed"
     r2 = cellmig(*args)
-    assert "snes_max_it=25: completed earlier, skipped" in r2.stdout
+    assert "snes_max_it=25: completed earlier with the same config and versions, skipped" in r2.stdout
+    assert "snes_max_it=1: rerun: the earlier run is failed" in r2.stdout
 
 
 def test_sweep_and_run_under_mpi(tmp_path):
@@ -196,3 +197,41 @@ def test_error_on_one_rank_ends_all_ranks_promptly(tmp_path):
     assert r.returncode != 0
     assert time.time() - t0 < 60
     assert "no_such_pc" in (r.stderr + r.stdout)
+
+
+TINY = ["--set", "domain.cells=50", "--set", "output.fields=false", "--set", "output.figures=false"]
+
+
+def test_sweep_reruns_a_point_whose_resolved_config_changed(tmp_path):
+    """A point is skipped only when the config it would run is the one it ran with."""
+    base = tmp_path / "S"
+    args = ["sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(base), *TINY,
+            "--param", "model.traction.xi=2 Pa,4 Pa"]
+    cellmig(*args, "--set", "time.end=10 min", check=True)
+    short = {r["point"]: float(r["x_centroid"]) for r in _rows(base / "summary.csv")}
+    r = cellmig(*args, "--set", "time.end=20 min", check=True)
+    assert "skipped" not in r.stdout
+    assert "xi=2_Pa: rerun: the config changed (time.end: 600 s -> 1200 s)" in r.stdout, r.stdout
+    rows = _rows(base / "summary.csv")
+    for row in rows:                                # the 20-min numbers, not the 10-min ones
+        assert float(row["x_centroid"]) > 1.5 * short[row["point"]]
+        assert float(row["t_end"]) == 1200.0
+    info = json.loads((base / "xi=2_Pa" / "run.json").read_text())
+    assert info["t"] == 1200.0
+    r = cellmig(*args, "--set", "time.end=20 min", check=True)
+    assert r.stdout.count("completed earlier with the same config and versions, skipped") == 2, r.stdout
+    assert [float(row["x_centroid"]) for row in _rows(base / "summary.csv")] == [float(row["x_centroid"]) for row in rows]
+    # a changed cellmig version also reruns: pretend the point ran under another version
+    info["fingerprint"]["cellmig"] = "0.0.0-other"
+    (base / "xi=2_Pa" / "run.json").write_text(json.dumps(info))
+    r = cellmig(*args, "--set", "time.end=20 min", check=True)
+    assert "xi=2_Pa: rerun: cellmig 0.0.0-other -> " in r.stdout, r.stdout
+    assert "xi=4_Pa: completed earlier" in r.stdout
+
+
+@pytest.mark.parametrize("param", ["model.traction.xi=", "model.traction.xi= , ", "model.traction.xi"])
+def test_sweep_with_no_values_is_an_error(tmp_path, param):
+    r = cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(tmp_path / "S"), "--param", param)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "--param" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "S").exists()
