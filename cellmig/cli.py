@@ -29,13 +29,22 @@ def say(msg, err=False):
         print(msg, file=sys.stderr if err else sys.stdout, flush=True)
 
 
+def config_error(exc) -> int:
+    """Print every error of a ConfigError (one line each, then their count); exit status 2."""
+    errors = getattr(exc, "errors", None) or [exc]
+    for e in errors:
+        say(f"error: {e}", err=True)
+    if len(errors) > 1:
+        say(f"{errors[0].filename}: {len(errors)} errors", err=True)
+    return EXIT_CONFIG
+
+
 def _load(path, sets):
     from cellmig.config import ConfigError, load_config
     try:
         return load_config(path, sets)
     except ConfigError as exc:
-        say(f"error: {exc}", err=True)
-        raise SystemExit(EXIT_CONFIG)
+        raise SystemExit(config_error(exc))
 
 
 def cmd_validate(a):
@@ -144,8 +153,7 @@ def cmd_restart(a):
     try:
         cfg, _ = load_config(cfgp)
     except ConfigError as exc:
-        say(f"error: {exc}", err=True)
-        return EXIT_CONFIG
+        return config_error(exc)
     if a.until is not None:
         from cellmig.config.units import UnitError, to_internal
         try:
@@ -243,8 +251,7 @@ def cmd_sweep(a):
         try:
             cfg, _ = load_config(a.config, sets)
         except ConfigError as exc:
-            say(f"error: {exc}", err=True)
-            return EXIT_CONFIG
+            return config_error(exc)
         cfgs.append(cfg)
     base = a.output or os.path.join("runs", os.path.splitext(os.path.basename(a.config))[0] + "-sweep")
     comm = MPI.COMM_WORLD

@@ -25,6 +25,20 @@ class ConfigError(ValueError):
         super().__init__(f"{loc}: {path}: {message}" if path else f"{loc}: {message}")
 
 
+class ConfigErrors(ConfigError):
+    """Every error of one config, in file order; str() is one line per error."""
+    def __init__(self, errors):
+        def key(e):
+            return (e.filename != "--set", e.line or 0)
+        self.errors = sorted(errors, key=key)
+        first = self.errors[0]
+        super().__init__(first.filename, first.line, first.path, first.message)
+        self.args = ("\n".join(str(e) for e in self.errors),)
+
+    def __str__(self):
+        return self.args[0]
+
+
 class Typed:
     """A sub-section picked by `type:` from a registry."""
     def __init__(self, registry, default_type, doc=""):
@@ -121,8 +135,25 @@ SCHEMA = {
 
 
 class Resolver:
+    """Validates section by section and keeps going after an error, so that one pass names
+    every mistake; a value in error resolves to None and the checks that need it are skipped."""
     def __init__(self, lines: dict, filename: str, base_dir: str):
         self.lines, self.filename, self.base_dir = lines, filename, base_dir
+        self.errors: list[ConfigError] = []
+
+    def record(self, err: ConfigError):
+        self.errors.append(err)
+        return None
+
+    def failed(self, *prefixes) -> bool:
+        """True if an error was recorded at or under any of these dotted paths."""
+        return any(e.path == p or e.path.startswith(p + ".") for e in self.errors for p in prefixes)
+
+    def attempt(self, fn, *args):
+        try:
+            return fn(*args)
+        except ConfigError as exc:
+            return self.record(exc)
 
     def error(self, path, message):
         if path in self.lines.get("__set__", ()):
@@ -216,22 +247,36 @@ class Resolver:
         if data is None:
             data = {}
         if not isinstance(data, dict):
-            raise self.error(path, f"expected a mapping of {', '.join(schema)}, got {data!r}")
+            self.record(self.error(path, f"expected a mapping of {', '.join(schema)}, got {data!r}"))
+            data = {}
         for k in data:
             if k not in schema:
-                raise self.unknown_key(path, k, schema)
+                self.record(self.unknown_key(path, k, schema))
         out = {}
         for k, spec in schema.items():
             sub = f"{path}.{k}" if path else k
             if isinstance(spec, dict):
                 out[k] = self.section(spec, data.get(k), sub)
             elif isinstance(spec, Typed):
-                out[k] = self.typed(spec, data.get(k), sub)
+                out[k] = self.attempt(self.typed, spec, data.get(k), sub)
             elif k in data:
-                out[k] = self.value(spec, data[k], sub)
+                out[k] = self.attempt(self.value, spec, data[k], sub)
             else:   # defaults are in internal units already
-                out[k] = self.default(spec, sub)
+                out[k] = self.attempt(self.default, spec, sub)
         return out
+
+    def missing_type(self, spec: Typed, path, tname, unknown):
+        """A section without `type:` whose keys belong to another type: say that type: is
+        missing (and which type takes these keys), not that E0 might be E."""
+        fits = sorted((n for n in spec.registry.names() if n != tname
+                       and set(unknown) <= {p.name for p in spec.registry.get(n).params}),
+                      key=lambda n: len(spec.registry.get(n).params))    # the closest fit first
+        if not fits:
+            return None
+        takes = ", ".join(p.name for p in spec.registry.get(tname).params) or "no parameters"
+        return self.error(path, f"no type: given, so the default {spec.registry.kind} type {tname!r} applies, which "
+                          f"takes {takes}; {', '.join(sorted(unknown))} belong to "
+                          f"{' or '.join(repr(f) for f in fits)}: add `type: {fits[0]}`")
 
     def typed(self, spec: Typed, data, path, default_type=None):
         if data is None:
@@ -252,15 +297,20 @@ class Resolver:
         except UnknownType as exc:
             raise self.error(f"{path}.type", str(exc)) from None
         params = {p.name: p for p in cls.params}
-        for k in data:
-            if k != "type" and k not in params:
-                if not params:
-                    raise self.error(f"{path}.{k}", f"{spec.registry.kind} type {tname!r} takes no parameters")
-                raise self.unknown_key(path, k, params)
+        unknown = [k for k in data if k != "type" and k not in params]
+        if unknown and "type" not in data:
+            err = self.missing_type(spec, path, tname, unknown)
+            if err is not None:
+                raise err
+        for k in unknown:
+            if not params:
+                self.record(self.error(f"{path}.{k}", f"{spec.registry.kind} type {tname!r} takes no parameters"))
+            else:
+                self.record(self.unknown_key(path, k, params))
         out = {"type": tname}
         for name, p in params.items():
-            out[name] = (self.value(p, data[name], f"{path}.{name}") if name in data
-                         else self.default(p, f"{path}.{name}"))
+            out[name] = (self.attempt(self.value, p, data[name], f"{path}.{name}") if name in data
+                         else self.attempt(self.default, p, f"{path}.{name}"))
         return out
 
     def default(self, p: Param, path):
@@ -270,13 +320,37 @@ class Resolver:
 
 
 def resolve(data: dict, lines: dict, filename: str, base_dir: str) -> dict:
+    """The resolved config; raises ConfigErrors naming every error found (one pass)."""
     r = Resolver(lines, filename, base_dir)
     cfg = r.section(SCHEMA, data, "")
+    _check_domain(r, cfg, data)
+    dim = _check_model(r, cfg, data)
+    if not r.failed("output.writer") and cfg["output"]["writer"] is not None:
+        from cellmig.registries import WRITERS
+        try:
+            WRITERS.get(cfg["output"]["writer"])
+        except UnknownType as exc:
+            r.record(r.error("output.writer", str(exc)))
+    t = cfg["time"]
+    if not r.failed("time.dt", "time.end") and t["dt"] > t["end"]:
+        r.record(r.error("time.dt", f"the step ({t['dt']:g} s) is longer than the run ({t['end']:g} s)"))
+    if not r.errors:
+        _build_parts(r, cfg)
+    if r.errors:
+        raise ConfigErrors(r.errors)
+    cfg["_dim"] = dim
+    return cfg
+
+
+def _check_domain(r: Resolver, cfg: dict, data: dict):
     dom = cfg["domain"]
-    given = set((data.get("domain") or {}).keys()) - {"type", "leading_edges", "symmetry"}
+    if dom["type"] is None:
+        return
+    raw = data.get("domain") if isinstance(data.get("domain"), dict) else {}
+    given = set(raw) - {"type", "leading_edges", "symmetry"}
     allowed = DOMAIN_KEYS[dom["type"]]
     for k in sorted(given - allowed):
-        raise r.error(f"domain.{k}", f"not used by domain type {dom['type']!r} (it takes {', '.join(sorted(allowed))})")
+        r.record(r.error(f"domain.{k}", f"not used by domain type {dom['type']!r} (it takes {', '.join(sorted(allowed))})"))
     dom = cfg["domain"] = {k: v for k, v in dom.items() if k in allowed | {"type", "leading_edges", "symmetry"}}
     for key in ("leading_edges", "symmetry"):
         for i, region in enumerate(dom.get(key) or []):
@@ -284,41 +358,60 @@ def resolve(data: dict, lines: dict, filename: str, base_dir: str) -> dict:
             if known is not None and region not in known:
                 close = difflib.get_close_matches(region, sorted(known), n=1)
                 hint = f"; did you mean {close[0]!r}?" if close else ""
-                raise r.error(f"domain.{key}.{i}", f"a {dom['type']} has no boundary region {region!r} "
-                              f"(it has {', '.join(sorted(known))}){hint}")
-            if key == "symmetry" and region == "edge":
-                raise r.error(f"domain.{key}.{i}", "symmetry planes must be straight sides of a rectangle or box")
-    if dom["type"] == "gmsh" and not dom.get("file"):
-        raise r.error("domain.file", "a gmsh domain needs a .geo or .msh file")
-    dim = DOMAIN_DIMS.get(dom["type"]) or dom["dim"]
+                r.record(r.error(f"domain.{key}.{i}", f"a {dom['type']} has no boundary region {region!r} "
+                                 f"(it has {', '.join(sorted(known))}){hint}"))
+            elif key == "symmetry" and region == "edge":
+                r.record(r.error(f"domain.{key}.{i}", "symmetry planes must be straight sides of a rectangle or box"))
+    if dom["type"] == "gmsh" and not dom.get("file") and not r.failed("domain.file"):
+        r.record(r.error("domain.file", "a gmsh domain needs a .geo or .msh file"))
+    dim = DOMAIN_DIMS.get(dom["type"]) or dom.get("dim")
     cells = dom.get("cells")
-    if dom["type"] in ("interval", "rectangle", "box"):
+    if dom["type"] in ("interval", "rectangle", "box") and cells is not None:
         n = 1 if not isinstance(cells, list) else len(cells)
         if isinstance(cells, int):
             cells = [cells] * dim if dim > 1 else cells
         elif n != dim:
-            raise r.error("domain.cells", f"expected {dim} numbers of cells for a {dom['type']}, got {n}")
+            r.record(r.error("domain.cells", f"expected {dim} numbers of cells for a {dom['type']}, got {n}"))
         if dim == 1 and isinstance(cells, list):
             cells = cells[0]
         dom["cells"] = cells
+
+
+def _check_model(r: Resolver, cfg: dict, data: dict):
+    dom = cfg["domain"]
+    if dom["type"] is None or r.failed("domain.dim"):
+        return None
+    dim = DOMAIN_DIMS.get(dom["type"]) or dom["dim"]
     m = cfg["model"]
-    if m["reduction"] is None:
-        m["reduction"] = r.typed(SCHEMA["model"]["reduction"], (data.get("model") or {}).get("reduction"),
-                                 "model.reduction", DEFAULT_REDUCTION[dim])
-    red_dim = REDUCTIONS.get(m["reduction"]["type"]).dim
-    if red_dim and red_dim != dim:
-        raise r.error("model.reduction.type", f"reduction {m['reduction']['type']!r} is {red_dim}D but the "
-                      f"domain {dom['type']!r} is {dim}D (use {DEFAULT_REDUCTION[dim]!r})")
-    from cellmig.registries import WRITERS
-    try:
-        WRITERS.get(cfg["output"]["writer"])
-    except UnknownType as exc:
-        raise r.error("output.writer", str(exc)) from None
-    t = cfg["time"]
-    if t["dt"] > t["end"]:
-        raise r.error("time.dt", f"the step ({t['dt']:g} s) is longer than the run ({t['end']:g} s)")
-    cfg["_dim"] = dim
-    return cfg
+    if m["reduction"] is None and not r.failed("model.reduction"):
+        raw = data.get("model") if isinstance(data.get("model"), dict) else {}
+        m["reduction"] = r.attempt(r.typed, SCHEMA["model"]["reduction"], raw.get("reduction"),
+                                   "model.reduction", DEFAULT_REDUCTION[dim])
+    if m["reduction"] is not None:
+        red_dim = REDUCTIONS.get(m["reduction"]["type"]).dim
+        if red_dim and red_dim != dim:
+            r.record(r.error("model.reduction.type", f"reduction {m['reduction']['type']!r} is {red_dim}D but the "
+                             f"domain {dom['type']!r} is {dim}D (use {DEFAULT_REDUCTION[dim]!r})"))
+    return dim
+
+
+def _build_parts(r: Resolver, cfg: dict):
+    """Construct every typed part as a run would: data files (a substrate's CSV or image)
+    are read now, so that `validate` finds a bad header or value, not the run."""
+    for key, spec in SCHEMA["model"].items():
+        if not isinstance(spec, Typed) or not cfg["model"].get(key):
+            continue
+        params = dict(cfg["model"][key])
+        cls = spec.registry.get(params.pop("type"))
+        try:
+            cls(**params)
+        except Exception as exc:   # a plugin's constructor may raise anything: name the section
+            files = [p.name for p in cls.params if p.kind == "path" and params.get(p.name)]
+            where = f"model.{key}.{files[0]}" if files else f"model.{key}"
+            msg = str(exc) if isinstance(exc, (ValueError, OSError)) else f"{type(exc).__name__}: {exc}"
+            if isinstance(exc, FileNotFoundError):
+                msg = f"cannot read {exc.filename or exc}: no such file"
+            r.record(r.error(where, msg))
 
 
 def with_units(cfg: dict) -> dict:

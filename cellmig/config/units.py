@@ -61,20 +61,57 @@ def to_internal(value, unit: str | None) -> float:
     try:
         q = ureg.Quantity(value.strip())
     except (pint.errors.UndefinedUnitError, pint.errors.DefinitionSyntaxError) as exc:
-        raise UnitError(f"expected {dimension_name(unit)}, got {value!r} ({exc})") from None
+        raise UnitError(f"expected {dimension_name(unit)}, got {value!r} ({exc}){_suggestion(value, unit)}") from None
     except Exception:
-        raise UnitError(f"expected {dimension_name(unit)}, got {value!r}") from None
+        raise UnitError(f"expected {dimension_name(unit)}, got {value!r}{_suggestion(value, unit)}") from None
     if not isinstance(q, pint.Quantity):
         q = ureg.Quantity(float(q), "")
     try:
         out = float(q.to(unit).magnitude)
     except pint.errors.DimensionalityError:
-        raise UnitError(f"expected {dimension_name(unit)}, got \"{value}\"") from None
+        raise UnitError(f"expected {dimension_name(unit)}, got \"{value}\"{_suggestion(value, unit)}") from None
     except (OverflowError, ValueError, TypeError, ZeroDivisionError, ArithmeticError):
         raise UnitError(f"expected {dimension_name(unit)}, got {value!r}, which is not a finite number") from None
     if not math.isfinite(out):
         raise UnitError(f"expected {dimension_name(unit)}, got {value!r}, which is not a finite number")
     return out
+
+
+# the units a config of this tool uses; a misspelt or mis-cased one is matched against these
+COMMON_UNITS = ("Pa", "kPa", "MPa", "GPa", "mPa", "nm", "um", "mm", "cm", "m", "ms", "s", "min", "h", "hour", "day",
+                "pN", "nN", "uN", "mN", "N")
+
+
+def _suggestion(value: str, unit: str) -> str:
+    """'; did you mean "2.5 kPa"?' when fixing the case (or a near spelling) of the unit
+    names in `value` gives a quantity of the expected dimension; '' otherwise."""
+    import difflib
+    import itertools
+    import re
+    ureg = registry()
+    tokens = list(dict.fromkeys(re.findall(r"[A-Za-zµμ]+", value)))
+    if not tokens or len(tokens) > 4:
+        return ""
+    options = []
+    for tok in tokens:
+        same = [c for c in COMMON_UNITS if c.lower() == tok.lower()]
+        near = difflib.get_close_matches(tok, COMMON_UNITS, n=2, cutoff=0.6)
+        options.append(list(dict.fromkeys(([tok] if tok in COMMON_UNITS else []) + same + near)) or [tok])
+    fits = []
+    for combo in itertools.product(*options):
+        fixed = value
+        for tok, rep in zip(tokens, combo):
+            fixed = re.sub(rf"(?<![A-Za-z]){re.escape(tok)}(?![A-Za-z])", rep, fixed)
+        if fixed == value or fixed in fits:
+            continue
+        try:
+            ureg.Quantity(fixed.strip()).to(unit)
+        except Exception:
+            continue
+        fits.append(fixed.strip())
+    if not fits:
+        return ""
+    return "; did you mean " + " or ".join(f'"{f}"' for f in fits[:2]) + "?"
 
 
 def with_unit(value: float, unit: str | None) -> str | float:

@@ -104,14 +104,28 @@ class Profile(Substrate):
     def __init__(self, **kw):
         super().__init__(**kw)
         with open(self.file, newline="") as fh:
-            rows = list(csv.DictReader(fh))
-        if not rows or "x" not in rows[0] or "E" not in rows[0]:
-            raise ValueError(f"{self.file}: expected a CSV with columns x (um) and E (kPa)")
-        xy = np.array([[float(r["x"]), float(r["E"])] for r in rows])
+            reader = csv.DictReader(fh)
+            rows = [(reader.line_num, r) for r in reader]
+        if not reader.fieldnames or "x" not in reader.fieldnames or "E" not in reader.fieldnames:
+            raise ValueError(f"{self.file}: expected a CSV with columns x (um) and E (kPa), "
+                             f"got the header {','.join(reader.fieldnames or [])!r}")
+        xy = np.empty((len(rows), 2))
+        for i, (line, r) in enumerate(rows):      # every bad value named by its file and line
+            for j, col in enumerate(("x", "E")):
+                try:
+                    xy[i, j] = float(r[col])
+                except (TypeError, ValueError):
+                    raise ValueError(f"{self.file}:{line}: column {col}: expected a number, got {r[col]!r}") from None
+                if not np.isfinite(xy[i, j]):
+                    raise ValueError(f"{self.file}:{line}: column {col}: expected a finite number, got {r[col]!r}")
+            if xy[i, 1] <= 0:
+                raise ValueError(f"{self.file}:{line}: column E: E must be > 0 kPa, got {r['E']}")
         order = np.argsort(xy[:, 0])
         self.xs, self.Es = xy[order, 0], xy[order, 1]
-        if len(self.xs) < 2 or (self.Es <= 0).any():
-            raise ValueError(f"{self.file}: need at least two rows and E > 0")
+        if len(self.xs) < 2:
+            raise ValueError(f"{self.file}: need at least two rows")
+        if (np.diff(self.xs) <= 0).any():
+            raise ValueError(f"{self.file}: two rows have the same x")
         self.slopes = np.diff(self.Es) / np.diff(self.xs)
 
     def value(self, x):
