@@ -156,6 +156,7 @@ def cmd_restart(a):
         return config_error(exc)
     if a.until is not None:
         from cellmig.config.units import UnitError, to_internal
+        a.until_text = f"{to_internal(a.until, 's'):g} s" if _valid_time(a.until) else a.until
         try:
             until = to_internal(a.until, "s")
         except UnitError as exc:
@@ -164,7 +165,51 @@ def cmd_restart(a):
         cfg["time"]["end"] = max(cfg["time"]["end"], until)
     else:
         until = cfg["time"]["end"]
+    t_ck = _checkpoint_time(ck)
+    if until <= t_ck + 1e-9 * max(1.0, abs(t_ck)):
+        what = (f"restart --until {a.until_text} is not after the checkpoint at t = {t_ck:g} s" if a.until is not None
+                else f"the run already reached its end time {until:g} s (checkpoint at t = {t_ck:g} s; give --until)")
+        msg = f"{what}: nothing to run"
+        say(f"warning: {msg}", err=True)
+        if _rank() == 0:
+            _note_warning(run, msg)
+        return 0
     return _execute(cfg, run, a.quiet, t_end=until, restart_from=ck)
+
+
+def _checkpoint_time(path) -> float:
+    import numpy as np
+    from mpi4py import MPI
+    t = None
+    if _rank() == 0:
+        with np.load(path, allow_pickle=False) as blob:
+            t = float(json.loads(str(blob["meta"]))["t"])
+    return MPI.COMM_WORLD.bcast(t, root=0)
+
+
+def _note_warning(run, msg):
+    """Add a warning to a run folder's run.json (and its log) without changing its status."""
+    import datetime as dt
+
+    from cellmig.core.output import _atomic_write
+    p = os.path.join(run, "run.json")
+    try:
+        info = json.load(open(p))
+    except (OSError, ValueError):
+        return
+    info.setdefault("warnings", []).append(msg)
+    _atomic_write(p, json.dumps(info, indent=2, default=str))
+    with open(os.path.join(run, "run.log"), "a") as fh:
+        fh.write(f"{dt.datetime.now().strftime('%H:%M:%S')} warning: {msg}\n")
+
+
+def _valid_time(text):
+    from cellmig.config.units import UnitError, to_internal
+    try:
+        to_internal(text, "s")
+        return True
+    except UnitError:
+        return False
 
 
 def cmd_plot(a):

@@ -199,6 +199,11 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     sim = sim_factory()
     for w in sim.warnings:
         folder.log("warning: " + w)
+    if comm.Get_rank() == 0:
+        # earlier segments' warnings first; the same list object, so run.json shows every warning so far
+        sim.warnings[:0] = [w for w in (folder.info.get("warnings") or []) if w not in sim.warnings]
+        folder.info["warnings"] = sim.warnings
+        folder.write()
     if restart_from:
         sim.restore(restart_from)
         folder.log(f"restarted from {restart_from} at t = {sim.t:g} s (step {sim.step})")
@@ -232,11 +237,11 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         sim.close()
         name = signal.Signals(received["sig"]).name if received["sig"] else "signal"
         folder.finish("interrupted", f"{name} at t = {sim.t:g} s (step {sim.step}); checkpoint written",
-                      t=sim.t, steps=sim.step)
+                      t=sim.t, steps=sim.step, warnings=sim.warnings)
         return 128 + (received["sig"] or signal.SIGTERM)
     except StepFailure as exc:
         sim.close()
-        folder.finish("failed", str(exc), t=sim.t, steps=sim.step)
+        folder.finish("failed", str(exc), t=sim.t, steps=sim.step, warnings=sim.warnings)
         if comm.Get_rank() == 0:
             sys.stderr.write(f"cellmig: run failed: {exc}\n")
         return 1

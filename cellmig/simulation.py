@@ -66,6 +66,8 @@ class Simulation:
         self._stop = False
         self.warnings = []
         self._check_resolution()
+        from cellmig import scene_warnings
+        self.warnings += scene_warnings.at_start(self)
 
     def _initial_state(self):
         """u = 0, p = 0 inside (the edge values come from the conditions), and for the solid
@@ -114,16 +116,12 @@ class Simulation:
                                  "will show spurious (checkerboard) modes; use degree 2 (Taylor-Hood P2-P1)")
 
     def _check_substrate(self, s):
-        """Warn once if the substrate's modulus is not positive under the monolayer (a linear
-        gradient has no ends: the monolayer can run off its physical range)."""
-        if getattr(self, "_warned_substrate", False) or not self.mechanics or self.parts.substrate.is_uniform:
+        """Warn once per kind when the monolayer leaves the substrate's physical range or its data."""
+        if not self.mechanics:
             return
-        E = self.parts.substrate.value(s.X + s.values["u"])
-        bad = self.comm.allreduce(bool(E.size and E.min() <= 0.0), op=MPI.LOR)
-        if bad:
-            self._warned_substrate = True
-            w = (f"E_s <= 0 under the monolayer at t = {self.t:g} s: the linear gradient has left its physical "
-                 "range (use clipped_linear for a gel with ends)")
+        from cellmig import scene_warnings
+        self._warned = getattr(self, "_warned", set())
+        for w in scene_warnings.during_run(self, s, self._warned):
             self.warnings.append(w)
             self.log("warning: " + w)
 

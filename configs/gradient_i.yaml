@@ -1,6 +1,8 @@
 # The paper's Fig. 4, hypothesis (i): stiffness gradients polarise the cells (gamma > 0, xi = 0).
 # Open choices: E_s = 20 kPa at the monolayer's centre, the 57.5 kPa/mm gradient of the
-# Sunyer et al. gels taken as linear over the whole run (E_s stays within 2-55 kPa here).
+# Sunyer et al. gels taken as linear and unbounded over the whole run: by 8 h the monolayer
+# spans E_s = -0.5 to 46 kPa (its soft edge reaches E_s = 0 at 5.7 h and cellmig warns;
+# use clipped_linear for a gel with ends).
 name: gradient, hypothesis (i)
 domain: {type: interval, length: 500 um, cells: 250}
 model:

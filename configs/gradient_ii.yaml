@@ -1,6 +1,7 @@
 # The paper's Fig. 4, hypothesis (ii): stiffer substrate means stronger propulsion (xi = 8 Pa), with gamma = 0 as the text says.
 # Open choices: E_s = 20 kPa at the monolayer's centre, the 57.5 kPa/mm gradient of the
-# Sunyer et al. gels taken as linear over the whole run (E_s stays within 2-55 kPa here).
+# Sunyer et al. gels taken as linear and unbounded over the whole run: by 8 h the monolayer
+# spans E_s = 1.4 to 52 kPa (use clipped_linear for a gel with ends).
 name: gradient, hypothesis (ii), gamma = 0
 domain: {type: interval, length: 500 um, cells: 250}
 model:

@@ -235,3 +235,47 @@ def test_sweep_with_no_values_is_an_error(tmp_path, param):
     assert r.returncode == 2, r.stdout + r.stderr
     assert "--param" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "S").exists()
+
+
+def test_gamma_on_a_uniform_substrate_is_a_warning_not_a_silent_no_op(tmp_path):
+    d = tmp_path / "r"
+    r = cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=2 min",
+                "--set", "model.flow_rule.gamma=0.01 um/(MPa*s)", check=True)
+    info = json.loads((d / "run.json").read_text())
+    w = [x for x in info["warnings"] if "gamma" in x]
+    assert len(w) == 1 and "uniform" in w[0] and "no effect" in w[0], info["warnings"]
+    assert "gamma" in (d / "run.log").read_text()
+
+
+def test_a_profile_substrate_narrower_than_the_monolayer_is_a_warning(tmp_path):
+    (tmp_path / "E.csv").write_text("x,E\n-100,10\n100,30\n")
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("domain: {type: interval, length: 300 um, cells: 30}\n"
+                   "model:\n  substrate: {type: profile, file: E.csv}\n"
+                   "time: {end: 2 min, dt: 60 s}\noutput: {fields: false, figures: false}\n")
+    d = tmp_path / "r"
+    cellmig("run", str(cfg), "-o", str(d), "-q", check=True)
+    w = json.loads((d / "run.json").read_text())["warnings"]
+    assert any("E.csv covers x in [-100, 100] um" in x and "[-150, 150] um" in x for x in w), w
+
+
+def test_substrate_leaving_its_physical_range_is_in_summary_csv(tmp_path):
+    base = tmp_path / "S"
+    cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(base), *TINY, "--set", "time.end=2 min",
+            "--param", "model.substrate.E0=5 kPa,30 kPa", check=True)
+    rows = {r["point"]: r for r in _rows(base / "summary.csv")}
+    assert "E_s <= 0 under the monolayer" in rows["E0=5_kPa"]["warnings"]
+    assert "E_s" not in rows["E0=30_kPa"]["warnings"]
+
+
+def test_restart_until_not_after_the_checkpoint_warns_and_records_it(tmp_path):
+    d = tmp_path / "r"
+    cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=20 min", check=True)
+    hist = (d / "history.csv").read_text()
+    r = cellmig("restart", str(d), "--until", "10 min", "-q")
+    assert r.returncode == 0
+    assert "warning: restart --until 600 s is not after the checkpoint at t = 1200 s: nothing to run" in r.stderr, r.stderr
+    info = json.loads((d / "run.json").read_text())
+    assert info["status"] == "completed" and info["t"] == 1200.0
+    assert any("not after the checkpoint" in w for w in info["warnings"])
+    assert (d / "history.csv").read_text() == hist

@@ -27,6 +27,11 @@ class Substrate:
     def value(self, x):  # pragma: no cover
         raise NotImplementedError
 
+    def data_extent(self) -> dict:
+        """{axis: (lo, hi)} in μm where the field comes from data (beyond it E_s is held
+        constant); empty for a field defined everywhere."""
+        return {}
+
     def gradient_at(self, x):
         """Central differences of `value` (subclasses with a closed form override)."""
         h = 1e-3
@@ -128,6 +133,9 @@ class Profile(Substrate):
             raise ValueError(f"{self.file}: two rows have the same x")
         self.slopes = np.diff(self.Es) / np.diff(self.xs)
 
+    def data_extent(self):
+        return {int(self.axis): (float(self.xs[0]), float(self.xs[-1]))}
+
     def value(self, x):
         return np.interp(x[..., int(self.axis)], self.xs, self.Es)
 
@@ -171,7 +179,11 @@ class Image(Substrate):
         self.keep = keep
         self.lo = np.array([axes[k][0] for k in keep])
         self.hi = np.array([axes[k][-1] for k in keep])
+        self.extent = {k: (float(axes[k][0]), float(axes[k][-1])) for k in keep}
         self.interp = RegularGridInterpolator([axes[k] for k in keep], data.squeeze(), bounds_error=False, fill_value=None)
+
+    def data_extent(self):
+        return dict(self.extent)
 
     def value(self, x):
         pts = np.zeros(x.shape[:-1] + (len(self.keep),))
