@@ -26,7 +26,10 @@ def _rank():
 
 def say(msg, err=False):
     if _rank() == 0:
-        print(msg, file=sys.stderr if err else sys.stdout, flush=True)
+        try:
+            print(msg, file=sys.stderr if err else sys.stdout, flush=True)
+        except BrokenPipeError:     # `cellmig ... | head`: the reader has what it wanted
+            pass
 
 
 def config_error(exc) -> int:
@@ -104,8 +107,9 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
 
     from cellmig.config import resolved_yaml
     from cellmig.provenance import fingerprint
-    from cellmig.runner import RunFolder, die_everywhere, execute
+    from cellmig.runner import RunFolder, die_everywhere, execute, ignore_sigpipe
     from cellmig.simulation import Simulation
+    ignore_sigpipe()
     comm = MPI.COMM_WORLD
     folder = RunFolder(folder_path, comm, quiet=quiet)
     try:

@@ -67,6 +67,31 @@ def clear_outputs(path: str, old_info: dict | None = None) -> None:
             os.remove(p)
 
 
+# set by MPI launchers: a rank's stdout is then a pseudo-terminal of the launcher even when
+# the launcher's own stdout is a pipe or a file, so isatty() cannot be believed
+LAUNCHER_VARS = ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_RANK", "MPI_LOCALNRANKS", "SLURM_STEP_ID")
+
+
+def interactive_stdout() -> bool:
+    """True only where a one-line progress display (carriage returns, ANSI erase) is safe:
+    a real terminal, not 'dumb', not behind an MPI launcher."""
+    try:
+        tty = sys.stdout.isatty()
+    except (ValueError, OSError):
+        return False
+    if not tty or os.environ.get("TERM", "dumb") == "dumb":
+        return False
+    return not any(v in os.environ for v in LAUNCHER_VARS)
+
+
+def ignore_sigpipe() -> None:
+    """PETSc's signal handler turns SIGPIPE (a reader of our stdout went away: `| head`)
+    into an abort; with SIGPIPE ignored a write raises BrokenPipeError instead, which the
+    run folder handles by going on without stdout."""
+    if hasattr(signal, "SIGPIPE"):
+        signal.signal(signal.SIGPIPE, signal.SIG_IGN)
+
+
 class RunFolder:
     def __init__(self, path: str, comm=MPI.COMM_WORLD, quiet: bool = False):
         self.path = os.path.abspath(path)
@@ -75,7 +100,8 @@ class RunFolder:
         self.quiet = quiet
         self.info: dict = {}
         self._logfh = None
-        self._tty = sys.stdout.isatty()
+        self._tty = interactive_stdout()
+        self._stdout_open = True
         self._last_progress = 0.0
 
     def open(self, argv, cfg_text_resolved: str, restart: bool = False, fingerprint: dict | None = None):
@@ -140,9 +166,28 @@ class RunFolder:
             self._logfh.write(f"{stamp} {msg}\n")
             self._logfh.flush()
         if echo and not self.quiet:
-            if self._tty:
-                sys.stdout.write("\r\033[K")
-            print(msg, flush=True)
+            self._emit(("\r\033[K" if self._tty else "") + msg + "\n")
+
+    def _emit(self, text: str):
+        """Write to stdout; if its reader has gone (a closed pipe), go on without it."""
+        if not self._stdout_open:
+            return
+        try:
+            sys.stdout.write(text)
+            sys.stdout.flush()
+        except (BrokenPipeError, ValueError):
+            self._stdout_open = False
+            try:   # later writes (and the interpreter's flush at exit) go nowhere, quietly
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, sys.stdout.fileno())
+                os.close(devnull)
+            except (OSError, ValueError):
+                pass
+            if self._logfh:
+                stamp = _dt.datetime.now().strftime("%H:%M:%S")
+                self._logfh.write(f"{stamp} stdout closed (its reader went away); the run goes on, "
+                                  "its progress is in this log\n")
+                self._logfh.flush()
 
     def progress(self, t, t_end, dt, its, step, wall):
         if self.rank != 0 or self.quiet:
@@ -152,17 +197,16 @@ class RunFolder:
         line = (f"t = {t / 3600:7.3f} h / {t_end / 3600:.3g} h  ({100 * frac:5.1f} %)  dt = {dt:.3g} s  "
                 f"Newton {its}  step {step}  ETA {eta:6.1f} s")
         if self._tty:
-            sys.stdout.write("\r\033[K" + line)
-            sys.stdout.flush()
-        elif time.perf_counter() - self._last_progress > 5.0 or frac >= 1.0:
+            self._emit("\r\033[K" + line)
+        elif time.perf_counter() - self._last_progress > 5.0 or frac >= 1.0 or step == 1:
             self._last_progress = time.perf_counter()
-            print(line, flush=True)
+            self._emit(line + "\n")
         if self._logfh and (frac >= 1.0 or step % 100 == 0):
             self._logfh.write(line + "\n")
 
     def close(self):
         if self.rank == 0 and self._tty and not self.quiet:
-            sys.stdout.write("\n")
+            self._emit("\n")
         if self._logfh:
             self._logfh.close()
             self._logfh = None

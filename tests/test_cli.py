@@ -279,3 +279,46 @@ def test_restart_until_not_after_the_checkpoint_warns_and_records_it(tmp_path):
     assert info["status"] == "completed" and info["t"] == 1200.0
     assert any("not after the checkpoint" in w for w in info["warnings"])
     assert (d / "history.csv").read_text() == hist
+
+
+def test_progress_to_a_pipe_has_no_carriage_returns_or_ansi_codes(tmp_path):
+    """Under mpiexec the ranks' stdout is a pseudo-terminal even when mpiexec's is a pipe."""
+    for mpi in (False, True):
+        r = cellmig("run", "-o", str(tmp_path / f"r{mpi}"), *TINY, "--set", "time.end=10 min", mpi=mpi, check=True)
+        assert "\r" not in r.stdout and "\x1b" not in r.stdout, repr(r.stdout[:300])
+        assert "status: completed" in r.stdout
+
+
+def test_progress_on_a_terminal_is_one_updating_line(tmp_path):
+    import pty
+    master, slave = pty.openpty()
+    p = subprocess.Popen(CELLMIG + ["run", "-o", str(tmp_path / "r"), *TINY, "--set", "time.end=10 min"],
+                         cwd=ROOT, env=ENV, stdout=slave, stderr=subprocess.DEVNULL)
+    os.close(slave)
+    out = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:
+            break
+        if not chunk:
+            break
+        out += chunk
+    assert p.wait(timeout=60) == 0
+    assert b"\r\x1b[K" in out and b"step 10" in out
+
+
+def test_a_closed_stdout_pipe_does_not_leave_the_run_running(tmp_path):
+    d = tmp_path / "r"
+    p = subprocess.Popen(CELLMIG + ["run", "-o", str(d), *TINY, "--set", "time.end=2 h"], cwd=ROOT, env=ENV,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    first = p.stdout.readline()                    # like `cellmig run | head -1`
+    assert b"cellmig" in first
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 0, err
+    info = json.loads((d / "run.json").read_text())
+    assert info["status"] == "completed", info
+    assert "Traceback" not in err and "PETSC ERROR" not in err, err
+    assert "stdout closed" in (d / "run.log").read_text()
+    assert float(_rows(d / "history.csv")[-1]["t"]) == 7200.0
