@@ -26,7 +26,20 @@ def _rank():
 
 def say(msg, err=False):
     if _rank() == 0:
-        print(msg, file=sys.stderr if err else sys.stdout, flush=True)
+        try:
+            print(msg, file=sys.stderr if err else sys.stdout, flush=True)
+        except BrokenPipeError:     # `cellmig ... | head`: the reader has what it wanted
+            pass
+
+
+def config_error(exc) -> int:
+    """Print every error of a ConfigError (one line each, then their count); exit status 2."""
+    errors = getattr(exc, "errors", None) or [exc]
+    for e in errors:
+        say(f"error: {e}", err=True)
+    if len(errors) > 1:
+        say(f"{errors[0].filename}: {len(errors)} errors", err=True)
+    return EXIT_CONFIG
 
 
 def _load(path, sets):
@@ -34,8 +47,7 @@ def _load(path, sets):
     try:
         return load_config(path, sets)
     except ConfigError as exc:
-        say(f"error: {exc}", err=True)
-        raise SystemExit(EXIT_CONFIG)
+        raise SystemExit(config_error(exc))
 
 
 def cmd_validate(a):
@@ -94,12 +106,16 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
     from mpi4py import MPI
 
     from cellmig.config import resolved_yaml
-    from cellmig.runner import RunFolder, die_everywhere, execute
+    from cellmig.provenance import fingerprint
+    from cellmig.runner import RunFolder, die_everywhere, execute, ignore_sigpipe
     from cellmig.simulation import Simulation
+    ignore_sigpipe()
     comm = MPI.COMM_WORLD
     folder = RunFolder(folder_path, comm, quiet=quiet)
     try:
-        folder.open(argv or sys.argv, resolved_yaml(cfg), restart=restart_from is not None)
+        text = resolved_yaml(cfg)
+        fp = fingerprint(cfg, text) if comm.Get_rank() == 0 else None
+        folder.open(argv or sys.argv, text, restart=restart_from is not None, fingerprint=fp)
         folder.log(f"cellmig {cfg['name']!r} -> {folder.path}")
         factory = lambda: Simulation(cfg, folder.path, comm, quiet=True, log=lambda m: folder.log(m))
         return execute(factory, folder, float(t_end if t_end is not None else cfg["time"]["end"]), cfg,
@@ -141,10 +157,10 @@ def cmd_restart(a):
     try:
         cfg, _ = load_config(cfgp)
     except ConfigError as exc:
-        say(f"error: {exc}", err=True)
-        return EXIT_CONFIG
+        return config_error(exc)
     if a.until is not None:
         from cellmig.config.units import UnitError, to_internal
+        a.until_text = f"{to_internal(a.until, 's'):g} s" if _valid_time(a.until) else a.until
         try:
             until = to_internal(a.until, "s")
         except UnitError as exc:
@@ -153,7 +169,51 @@ def cmd_restart(a):
         cfg["time"]["end"] = max(cfg["time"]["end"], until)
     else:
         until = cfg["time"]["end"]
+    t_ck = _checkpoint_time(ck)
+    if until <= t_ck + 1e-9 * max(1.0, abs(t_ck)):
+        what = (f"restart --until {a.until_text} is not after the checkpoint at t = {t_ck:g} s" if a.until is not None
+                else f"the run already reached its end time {until:g} s (checkpoint at t = {t_ck:g} s; give --until)")
+        msg = f"{what}: nothing to run"
+        say(f"warning: {msg}", err=True)
+        if _rank() == 0:
+            _note_warning(run, msg)
+        return 0
     return _execute(cfg, run, a.quiet, t_end=until, restart_from=ck)
+
+
+def _checkpoint_time(path) -> float:
+    import numpy as np
+    from mpi4py import MPI
+    t = None
+    if _rank() == 0:
+        with np.load(path, allow_pickle=False) as blob:
+            t = float(json.loads(str(blob["meta"]))["t"])
+    return MPI.COMM_WORLD.bcast(t, root=0)
+
+
+def _note_warning(run, msg):
+    """Add a warning to a run folder's run.json (and its log) without changing its status."""
+    import datetime as dt
+
+    from cellmig.core.output import _atomic_write
+    p = os.path.join(run, "run.json")
+    try:
+        info = json.load(open(p))
+    except (OSError, ValueError):
+        return
+    info.setdefault("warnings", []).append(msg)
+    _atomic_write(p, json.dumps(info, indent=2, default=str))
+    with open(os.path.join(run, "run.log"), "a") as fh:
+        fh.write(f"{dt.datetime.now().strftime('%H:%M:%S')} warning: {msg}\n")
+
+
+def _valid_time(text):
+    from cellmig.config.units import UnitError, to_internal
+    try:
+        to_internal(text, "s")
+        return True
+    except UnitError:
+        return False
 
 
 def cmd_plot(a):
@@ -171,16 +231,67 @@ def _slug(s):
     return re.sub(r"[^A-Za-z0-9_.=+-]+", "_", s)
 
 
+def _sweep_axes(params):
+    """[(key, [values])] from --param KEY=V1,V2,...; an axis without values is an error."""
+    axes = []
+    for item in params:
+        key, eq, vals = item.partition("=")
+        values = [v.strip() for v in vals.split(",") if v.strip()]
+        if not eq or not key.strip():
+            raise ValueError(f"--param {item!r}: expected KEY=V1,V2,...")
+        if not values:
+            raise ValueError(f"--param {item!r}: no values given for {key.strip()} (expected KEY=V1,V2,...)")
+        if key.strip() in [k for k, _ in axes]:
+            raise ValueError(f"--param {key.strip()}: given twice (put all its values in one --param)")
+        axes.append((key.strip(), values))
+    return axes
+
+
+def point_status(d, cfg) -> tuple[bool, str]:
+    """(up to date, what to say) for a sweep point's folder: it is up to date only when it
+    completed with this very resolved config, cellmig version and plugin versions."""
+    import yaml
+
+    from cellmig.config import resolved_yaml, with_units
+    from cellmig.provenance import config_changes, fingerprint, fingerprint_changes
+    try:
+        info = json.load(open(os.path.join(d, "run.json")))
+    except FileNotFoundError:
+        return False, "running"
+    except (OSError, ValueError):
+        return False, "rerun: its run.json is unreadable"
+    if info.get("status") != "completed":
+        return False, f"rerun: the earlier run is {info.get('status')}"
+    old = info.get("fingerprint")
+    if not old:
+        return False, "rerun: no record of the config and versions it ran with"
+    text = resolved_yaml(cfg)
+    new = fingerprint(cfg, text)
+    why = fingerprint_changes(old, new)
+    if old.get("config_sha256") != new["config_sha256"]:
+        try:
+            before = yaml.safe_load(open(os.path.join(d, "config.resolved.yaml")))
+            diff = config_changes(before, yaml.safe_load(yaml.safe_dump(with_units(cfg))))
+        except (OSError, yaml.YAMLError):
+            diff = []
+        why.insert(0, f"the config changed ({'; '.join(diff) if diff else 'config.resolved.yaml is missing'})")
+    if why:
+        return False, "rerun: " + ", ".join(why)
+    return True, "completed earlier with the same config and versions, skipped"
+
+
+SUMMARY_COLUMNS = ["status", "t", "t_end", "x_min", "x_max", "x_centroid", "y_min", "y_max", "y_centroid",
+                   "sigma_xx_max", "wall_seconds", "warnings", "reason"]
+
+
 def cmd_sweep(a):
     from cellmig.config import ConfigError, load_config
     from mpi4py import MPI
-    axes = []
-    for item in a.param:
-        if "=" not in item:
-            say(f"error: --param {item!r}: expected KEY=V1,V2,...", err=True)
-            return EXIT_CONFIG
-        key, _, vals = item.partition("=")
-        axes.append((key.strip(), [v.strip() for v in vals.split(",") if v.strip()]))
+    try:
+        axes = _sweep_axes(a.param)
+    except ValueError as exc:
+        say(f"error: {exc}", err=True)
+        return EXIT_CONFIG
     points = list(itertools.product(*[[(k, v) for v in vs] for k, vs in axes]))
     # validate every point before running any
     cfgs = []
@@ -189,8 +300,7 @@ def cmd_sweep(a):
         try:
             cfg, _ = load_config(a.config, sets)
         except ConfigError as exc:
-            say(f"error: {exc}", err=True)
-            return EXIT_CONFIG
+            return config_error(exc)
         cfgs.append(cfg)
     base = a.output or os.path.join("runs", os.path.splitext(os.path.basename(a.config))[0] + "-sweep")
     comm = MPI.COMM_WORLD
@@ -203,19 +313,10 @@ def cmd_sweep(a):
     for pt, cfg in zip(points, cfgs):
         name = "_".join(_slug(f"{k.split('.')[-1]}={v}") for k, v in pt)
         d = os.path.join(base, name)
-        done = False
-        if comm.Get_rank() == 0 and os.path.exists(os.path.join(d, "run.json")):
-            try:
-                done = json.load(open(os.path.join(d, "run.json"))).get("status") == "completed"
-            except ValueError:
-                done = False
-        done = comm.bcast(done, root=0)
-        if done:
-            say(f"[sweep] {name}: completed earlier, skipped")
-            code = 0
-        else:
-            say(f"[sweep] {name}: running")
-            code = _execute(cfg, d, True)
+        done, why = point_status(d, cfg) if comm.Get_rank() == 0 else (None, None)
+        done, why = comm.bcast((done, why), root=0)
+        say(f"[sweep] {name}: {why}")
+        code = 0 if done else _execute(cfg, d, True)
         info = {}
         if comm.Get_rank() == 0:
             try:
@@ -225,8 +326,10 @@ def cmd_sweep(a):
         status_any_failed |= code != 0
         if comm.Get_rank() == 0:
             s = info.get("summary") or {}
-            rows.append([name] + [v for _, v in pt] + [info.get("status"), s.get("x_min"), s.get("x_max"),
-                         s.get("x_centroid"), s.get("sigma_xx_max"), info.get("wall_seconds"), info.get("reason") or ""])
+            vals = {"status": info.get("status"), "t": info.get("t"), "t_end": cfg["time"]["end"],
+                    "wall_seconds": info.get("wall_seconds"), "reason": info.get("reason") or "",
+                    "warnings": " | ".join(info.get("warnings") or [])}
+            rows.append([name] + [v for _, v in pt] + [vals[c] if c in vals else s.get(c) for c in SUMMARY_COLUMNS])
             _write_summary(base, keys, rows)
     if comm.Get_rank() == 0:
         from cellmig.plotting import plot_sweep
@@ -240,7 +343,7 @@ def _write_summary(base, keys, rows):
     tmp = os.path.join(base, "summary.csv.tmp")
     with open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["point"] + keys + ["status", "x_min", "x_max", "x_centroid", "sigma_xx_max", "wall_seconds", "reason"])
+        w.writerow(["point"] + keys + SUMMARY_COLUMNS)
         w.writerows(rows)
     os.replace(tmp, os.path.join(base, "summary.csv"))
 

@@ -56,6 +56,49 @@ def mpi_library() -> str:
     return MPI.Get_library_version().replace("\x00", "").strip()
 
 
+# what a run writes into its folder (run.log is appended to, never removed)
+OUTPUTS = ("fields.pvd", "fields", "history.csv", "profile.csv", "checkpoints", "expansion.png", "profile.png",
+           "shape.png", "run.json")
+
+
+def clear_outputs(path: str, old_info: dict | None = None) -> None:
+    """Remove what an earlier run left in `path`, so that a new run's folder never mixes
+    its files with stale ones (a failed rerun must not leave the old profile behind)."""
+    import shutil
+    names = set(OUTPUTS) | set((old_info or {}).get("figures") or [])
+    for name in names:
+        p = os.path.join(path, os.path.basename(name))
+        if os.path.isdir(p) and not os.path.islink(p):
+            shutil.rmtree(p)
+        elif os.path.lexists(p):
+            os.remove(p)
+
+
+# set by MPI launchers: a rank's stdout is then a pseudo-terminal of the launcher even when
+# the launcher's own stdout is a pipe or a file, so isatty() cannot be believed
+LAUNCHER_VARS = ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_RANK", "MPI_LOCALNRANKS", "SLURM_STEP_ID")
+
+
+def interactive_stdout() -> bool:
+    """True only where a one-line progress display (carriage returns, ANSI erase) is safe:
+    a real terminal, not 'dumb', not behind an MPI launcher."""
+    try:
+        tty = sys.stdout.isatty()
+    except (ValueError, OSError):
+        return False
+    if not tty or os.environ.get("TERM", "dumb") == "dumb":
+        return False
+    return not any(v in os.environ for v in LAUNCHER_VARS)
+
+
+def ignore_sigpipe() -> None:
+    """PETSc's signal handler turns SIGPIPE (a reader of our stdout went away: `| head`)
+    into an abort; with SIGPIPE ignored a write raises BrokenPipeError instead, which the
+    run folder handles by going on without stdout."""
+    if hasattr(signal, "SIGPIPE"):
+        signal.signal(signal.SIGPIPE, signal.SIG_IGN)
+
+
 class RunFolder:
     def __init__(self, path: str, comm=MPI.COMM_WORLD, quiet: bool = False):
         self.path = os.path.abspath(path)
@@ -64,10 +107,11 @@ class RunFolder:
         self.quiet = quiet
         self.info: dict = {}
         self._logfh = None
-        self._tty = sys.stdout.isatty()
+        self._tty = interactive_stdout()
+        self._stdout_open = True
         self._last_progress = 0.0
 
-    def open(self, argv, cfg_text_resolved: str, restart: bool = False):
+    def open(self, argv, cfg_text_resolved: str, restart: bool = False, fingerprint: dict | None = None):
         err = None
         if self.rank == 0:
             try:
@@ -82,13 +126,17 @@ class RunFolder:
         if err:
             raise PermissionError(err)
         if self.rank == 0:
-            self._logfh = open(os.path.join(self.path, "run.log"), "a")
-            if not restart:
-                with open(os.path.join(self.path, "config.resolved.yaml"), "w") as fh:
-                    fh.write(cfg_text_resolved)
             old = self.read()
+            if not restart:
+                clear_outputs(self.path, old)
+            self._logfh = open(os.path.join(self.path, "run.log"), "a")
+            # a restart to a later end rewrites it too: the file always says what the folder holds
+            with open(os.path.join(self.path, "config.resolved.yaml"), "w") as fh:
+                fh.write(cfg_text_resolved)
             self.info = {**(old if restart else {}), **versions(), "mpi_size": self.comm.Get_size(),
                          "command": argv, "status": "running", "reason": None}
+            if fingerprint is not None:
+                self.info["fingerprint"] = fingerprint
             if restart:
                 self.info.setdefault("restarts", []).append(_now())
             else:
@@ -125,9 +173,28 @@ class RunFolder:
             self._logfh.write(f"{stamp} {msg}\n")
             self._logfh.flush()
         if echo and not self.quiet:
-            if self._tty:
-                sys.stdout.write("\r\033[K")
-            print(msg, flush=True)
+            self._emit(("\r\033[K" if self._tty else "") + msg + "\n")
+
+    def _emit(self, text: str):
+        """Write to stdout; if its reader has gone (a closed pipe), go on without it."""
+        if not self._stdout_open:
+            return
+        try:
+            sys.stdout.write(text)
+            sys.stdout.flush()
+        except (BrokenPipeError, ValueError):
+            self._stdout_open = False
+            try:   # later writes (and the interpreter's flush at exit) go nowhere, quietly
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, sys.stdout.fileno())
+                os.close(devnull)
+            except (OSError, ValueError):
+                pass
+            if self._logfh:
+                stamp = _dt.datetime.now().strftime("%H:%M:%S")
+                self._logfh.write(f"{stamp} stdout closed (its reader went away); the run goes on, "
+                                  "its progress is in this log\n")
+                self._logfh.flush()
 
     def progress(self, t, t_end, dt, its, step, wall):
         if self.rank != 0 or self.quiet:
@@ -137,17 +204,16 @@ class RunFolder:
         line = (f"t = {t / 3600:7.3f} h / {t_end / 3600:.3g} h  ({100 * frac:5.1f} %)  dt = {dt:.3g} s  "
                 f"Newton {its}  step {step}  ETA {eta:6.1f} s")
         if self._tty:
-            sys.stdout.write("\r\033[K" + line)
-            sys.stdout.flush()
-        elif time.perf_counter() - self._last_progress > 5.0 or frac >= 1.0:
+            self._emit("\r\033[K" + line)
+        elif time.perf_counter() - self._last_progress > 5.0 or frac >= 1.0 or step == 1:
             self._last_progress = time.perf_counter()
-            print(line, flush=True)
+            self._emit(line + "\n")
         if self._logfh and (frac >= 1.0 or step % 100 == 0):
             self._logfh.write(line + "\n")
 
     def close(self):
         if self.rank == 0 and self._tty and not self.quiet:
-            sys.stdout.write("\n")
+            self._emit("\n")
         if self._logfh:
             self._logfh.close()
             self._logfh = None
@@ -184,6 +250,11 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     sim = sim_factory()
     for w in sim.warnings:
         folder.log("warning: " + w)
+    if comm.Get_rank() == 0:
+        # earlier segments' warnings first; the same list object, so run.json shows every warning so far
+        sim.warnings[:0] = [w for w in (folder.info.get("warnings") or []) if w not in sim.warnings]
+        folder.info["warnings"] = sim.warnings
+        folder.write()
     if restart_from:
         sim.restore(restart_from)
         folder.log(f"restarted from {restart_from} at t = {sim.t:g} s (step {sim.step})")
@@ -226,12 +297,12 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         petsc_log()
         name = signal.Signals(received["sig"]).name if received["sig"] else "signal"
         folder.finish("interrupted", f"{name} at t = {sim.t:g} s (step {sim.step}); checkpoint written",
-                      t=sim.t, steps=sim.step)
+                      t=sim.t, steps=sim.step, warnings=sim.warnings)
         return 128 + (received["sig"] or signal.SIGTERM)
     except StepFailure as exc:
         sim.close()
         petsc_log()
-        folder.finish("failed", str(exc), t=sim.t, steps=sim.step)
+        folder.finish("failed", str(exc), t=sim.t, steps=sim.step, warnings=sim.warnings)
         if comm.Get_rank() == 0:
             sys.stderr.write(f"cellmig: run failed: {exc}\n")
         return 1

@@ -157,7 +157,8 @@ def test_sweep_runs_records_failures_and_skips_done_points(tmp_path):
     assert rows["snes_max_it=1"]["status"] == "failed" and "time step failed" in rows["snes_max_it=1"]["reason"]
     assert rows["snes_max_it=25"]["status"] == "completed"
     r2 = cellmig(*args)
-    assert "snes_max_it=25: completed earlier, skipped" in r2.stdout
+    assert "snes_max_it=25: completed earlier with the same config and versions, skipped" in r2.stdout
+    assert "snes_max_it=1: rerun: the earlier run is failed" in r2.stdout
 
 
 def test_sweep_and_run_under_mpi(tmp_path):
@@ -196,3 +197,128 @@ def test_error_on_one_rank_ends_all_ranks_promptly(tmp_path):
     assert r.returncode != 0
     assert time.time() - t0 < 60
     assert "no_such_pc" in (r.stderr + r.stdout)
+
+
+TINY = ["--set", "domain.cells=50", "--set", "output.fields=false", "--set", "output.figures=false"]
+
+
+def test_sweep_reruns_a_point_whose_resolved_config_changed(tmp_path):
+    """A point is skipped only when the config it would run is the one it ran with."""
+    base = tmp_path / "S"
+    args = ["sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(base), *TINY,
+            "--param", "model.traction.xi=2 Pa,4 Pa"]
+    cellmig(*args, "--set", "time.end=10 min", check=True)
+    short = {r["point"]: float(r["x_centroid"]) for r in _rows(base / "summary.csv")}
+    r = cellmig(*args, "--set", "time.end=20 min", check=True)
+    assert "skipped" not in r.stdout
+    assert "xi=2_Pa: rerun: the config changed (time.end: 600 s -> 1200 s)" in r.stdout, r.stdout
+    rows = _rows(base / "summary.csv")
+    for row in rows:                                # the 20-min numbers, not the 10-min ones
+        assert float(row["x_centroid"]) > 1.5 * short[row["point"]]
+        assert float(row["t_end"]) == 1200.0
+    info = json.loads((base / "xi=2_Pa" / "run.json").read_text())
+    assert info["t"] == 1200.0
+    r = cellmig(*args, "--set", "time.end=20 min", check=True)
+    assert r.stdout.count("completed earlier with the same config and versions, skipped") == 2, r.stdout
+    assert [float(row["x_centroid"]) for row in _rows(base / "summary.csv")] == [float(row["x_centroid"]) for row in rows]
+    # a changed cellmig version also reruns: pretend the point ran under another version
+    info["fingerprint"]["cellmig"] = "0.0.0-other"
+    (base / "xi=2_Pa" / "run.json").write_text(json.dumps(info))
+    r = cellmig(*args, "--set", "time.end=20 min", check=True)
+    assert "xi=2_Pa: rerun: cellmig 0.0.0-other -> " in r.stdout, r.stdout
+    assert "xi=4_Pa: completed earlier" in r.stdout
+
+
+@pytest.mark.parametrize("param", ["model.traction.xi=", "model.traction.xi= , ", "model.traction.xi"])
+def test_sweep_with_no_values_is_an_error(tmp_path, param):
+    r = cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(tmp_path / "S"), "--param", param)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "--param" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "S").exists()
+
+
+def test_gamma_on_a_uniform_substrate_is_a_warning_not_a_silent_no_op(tmp_path):
+    d = tmp_path / "r"
+    r = cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=2 min",
+                "--set", "model.flow_rule.gamma=0.01 um/(MPa*s)", check=True)
+    info = json.loads((d / "run.json").read_text())
+    w = [x for x in info["warnings"] if "gamma" in x]
+    assert len(w) == 1 and "uniform" in w[0] and "no effect" in w[0], info["warnings"]
+    assert "gamma" in (d / "run.log").read_text()
+
+
+def test_a_profile_substrate_narrower_than_the_monolayer_is_a_warning(tmp_path):
+    (tmp_path / "E.csv").write_text("x,E\n-100,10\n100,30\n")
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("domain: {type: interval, length: 300 um, cells: 30}\n"
+                   "model:\n  substrate: {type: profile, file: E.csv}\n"
+                   "time: {end: 2 min, dt: 60 s}\noutput: {fields: false, figures: false}\n")
+    d = tmp_path / "r"
+    cellmig("run", str(cfg), "-o", str(d), "-q", check=True)
+    w = json.loads((d / "run.json").read_text())["warnings"]
+    assert any("E.csv covers x in [-100, 100] um" in x and "[-150, 150] um" in x for x in w), w
+
+
+def test_substrate_leaving_its_physical_range_is_in_summary_csv(tmp_path):
+    base = tmp_path / "S"
+    cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(base), *TINY, "--set", "time.end=2 min",
+            "--param", "model.substrate.E0=5 kPa,30 kPa", check=True)
+    rows = {r["point"]: r for r in _rows(base / "summary.csv")}
+    assert "E_s <= 0 under the monolayer" in rows["E0=5_kPa"]["warnings"]
+    assert "E_s" not in rows["E0=30_kPa"]["warnings"]
+
+
+def test_restart_until_not_after_the_checkpoint_warns_and_records_it(tmp_path):
+    d = tmp_path / "r"
+    cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=20 min", check=True)
+    hist = (d / "history.csv").read_text()
+    r = cellmig("restart", str(d), "--until", "10 min", "-q")
+    assert r.returncode == 0
+    assert "warning: restart --until 600 s is not after the checkpoint at t = 1200 s: nothing to run" in r.stderr, r.stderr
+    info = json.loads((d / "run.json").read_text())
+    assert info["status"] == "completed" and info["t"] == 1200.0
+    assert any("not after the checkpoint" in w for w in info["warnings"])
+    assert (d / "history.csv").read_text() == hist
+
+
+def test_progress_to_a_pipe_has_no_carriage_returns_or_ansi_codes(tmp_path):
+    """Under mpiexec the ranks' stdout is a pseudo-terminal even when mpiexec's is a pipe."""
+    for mpi in (False, True):
+        r = cellmig("run", "-o", str(tmp_path / f"r{mpi}"), *TINY, "--set", "time.end=10 min", mpi=mpi, check=True)
+        assert "\r" not in r.stdout and "\x1b" not in r.stdout, repr(r.stdout[:300])
+        assert "status: completed" in r.stdout
+
+
+def test_progress_on_a_terminal_is_one_updating_line(tmp_path):
+    import pty
+    master, slave = pty.openpty()
+    p = subprocess.Popen(CELLMIG + ["run", "-o", str(tmp_path / "r"), *TINY, "--set", "time.end=10 min"],
+                         cwd=ROOT, env=ENV, stdout=slave, stderr=subprocess.DEVNULL)
+    os.close(slave)
+    out = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:
+            break
+        if not chunk:
+            break
+        out += chunk
+    assert p.wait(timeout=60) == 0
+    assert b"\r\x1b[K" in out and b"step 10" in out
+
+
+def test_a_closed_stdout_pipe_does_not_leave_the_run_running(tmp_path):
+    d = tmp_path / "r"
+    p = subprocess.Popen(CELLMIG + ["run", "-o", str(d), *TINY, "--set", "time.end=2 h"], cwd=ROOT, env=ENV,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    first = p.stdout.readline()                    # like `cellmig run | head -1`
+    assert b"cellmig" in first
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 0, err
+    info = json.loads((d / "run.json").read_text())
+    assert info["status"] == "completed", info
+    assert "Traceback" not in err and "PETSC ERROR" not in err, err
+    assert "stdout closed" in (d / "run.log").read_text()
+    assert float(_rows(d / "history.csv")[-1]["t"]) == 7200.0
