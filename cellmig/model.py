@@ -95,6 +95,24 @@ def check_regions(mesh, dom: dict):
                                  f"it has {', '.join(sorted(have)) or 'none'}")
 
 
+def check_substrate_finite(mesh, substrate):
+    """E_s must be finite at the mesh's vertices (a formula or data file that overflows or
+    leaves its range there is a config error, found before the first step). Collective: every
+    rank raises the same message."""
+    import numpy as np
+    X = mesh.vertex_coords
+    E = np.asarray(substrate.value(X), dtype=float) if len(X) else np.zeros(0)
+    bad = ~np.isfinite(E)
+    msg = None
+    if bad.any():
+        i = int(np.argmax(bad))
+        at = ", ".join(f"{c:.6g}" for c in X[i])
+        msg = f"model.substrate: E_s is not finite on the mesh: {E[i]} at ({at}) um ({int(bad.sum())} vertices)"
+    msgs = [m for m in mesh.comm.allgather(msg) if m]
+    if msgs:
+        raise ValueError(msgs[0])
+
+
 def conditions(mesh, dom: dict, parts: ModelParts):
     """Dirichlet conditions: p = outward normal on leading edges; u·n = p·n = 0 on
     symmetry planes; the slab's base stays on the substrate (u_z = 0) and p has no

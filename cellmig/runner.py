@@ -190,6 +190,12 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     old = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
 
     def note(signum, frame):
+        if received["sig"] is not None:
+            # a second signal: the user will not wait for the step to end (a long Newton
+            # solve, a step cut many times): die now, as without a handler
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
         received["sig"] = signum
         sim._stop = True
     for sig in old:

@@ -22,7 +22,7 @@ from cellmig import diagnostics
 from cellmig.core.fields import FieldLayout
 from cellmig.core.problem import Problem
 from cellmig.core.timestepping import StepFailure, TimeIntegrator, TimeSettings
-from cellmig.model import build_mesh, build_parts, conditions, fields_for, terms_for
+from cellmig.model import build_mesh, build_parts, check_substrate_finite, conditions, fields_for, terms_for
 
 HISTORY_COLUMNS = ["step", "t", "dt", "newton_its", "x_min", "x_max", "x_centroid", "sigma_xx_max",
                    "disp_left", "disp_right", "area"]
@@ -47,6 +47,7 @@ class Simulation:
         self.mesh = build_mesh(pcomm, dom)
         self.reference_box = self.mesh.bounding_box()   # the undeformed extent, for edge displacements
         self.parts = build_parts(model)
+        check_substrate_finite(self.mesh, self.parts.substrate)
         dim = self.mesh.dim
         if self.parts.reduction.dim != dim:
             raise ValueError(f"reduction {model['reduction']['type']!r} is {self.parts.reduction.dim}D "

@@ -42,6 +42,8 @@ BAD_CASES = [
     ("wrong_time_unit.yaml", 3, 'time.end: expected a time, got "8 kPa"'),
     ("unknown_section.yaml", 2, "domian: unknown key; did you mean 'domain'?"),
     ("bad_cells.yaml", 2, "domain.cells: expected a positive whole number of cells"),
+    ("formula_overflow.yaml", 5, "model.substrate.expression: formula '9**9**9 + x': exponent 3.8742e+08 is too large"),
+    ("formula_not_finite.yaml", 5, "model.substrate.expression: formula '20 + log(x)' is not finite on the domain"),
 ]
 
 

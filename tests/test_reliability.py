@@ -109,6 +109,77 @@ def test_safe_formulas_evaluate():
     assert np.allclose(e(x=x, y=x, z=x), [2.0, 20.0, 50.0])
 
 
+# A corpus of hostile formulas: each must end in well under a second with a clear error, both
+# through Expression and through `cellmig validate` (9**9**9 used to be a Python big integer
+# computed for hours in C, deaf to SIGTERM).
+HOSTILE = {
+    "power tower": "9**9**9 + x", "power tower alone": "9**9**9", "towers": "(9**9)**(9**9)",
+    "huge exponent": "x**(10**6)", "huge float power": "10.0**400 * x", "integer literal beyond float": "1" + "0" * 400 + "*x",
+    "inf literal": "1e999 + x", "exp overflow": "exp(1e6) + x", "division by zero": "1/0 + x",
+    "NaN constant": "(-8)**(1/3) + x", "modulo zero": "20 + x % 0", "overflow on the domain": "exp(x*1e3)",
+    "log of negative positions": "20 + log(x)", "sqrt of negative positions": "sqrt(-1 - x*x)",
+    "deep unary minus": "-" * 1900 + "x", "unary minus beyond the parser": "-" * 100000 + "x",
+    "deep parentheses": "(" * 999 + "x" + ")" * 999, "parentheses beyond the parser": "(" * 5000 + "x" + ")" * 5000,
+    "long sum": "+".join(["x"] * 999), "long product": "*".join(["x"] * 600),
+    "sum beyond the parser": "+".join(["x"] * 100000), "nested calls": "sin(" * 100 + "x" + ")" * 100,
+    "wide balanced tree": "+".join(f"(x*{k}+1)" for k in range(200)), "wrong arity": "where(x)",
+    "NUL byte": "x\x00", "huge repeated multiplication": "*".join(["1e300"] * 300),
+}
+HOSTILE_POINTS = np.array([[-250.0, 0.0, 0.0], [0.0, 0.0, 0.0], [250.0, 0.0, 0.0]])
+
+
+@pytest.mark.parametrize("text", HOSTILE.values(), ids=HOSTILE.keys())
+def test_hostile_formulas_end_quickly_with_a_clear_error(text):
+    t0 = time.perf_counter()
+    with pytest.raises(UnsafeExpression, match="formula"):
+        Expression(text).require_finite(HOSTILE_POINTS)
+    assert time.perf_counter() - t0 < 1.0
+
+
+@pytest.mark.parametrize("text", HOSTILE.values(), ids=HOSTILE.keys())
+def test_hostile_formulas_are_config_errors_in_validate(text, tmp_path, capsys):
+    from cellmig.cli import main
+    cfg = tmp_path / "f.yaml"
+    cfg.write_text("name: hostile\nmodel:\n  substrate:\n    type: formula\n    expression: " + json.dumps(text) + "\n")
+    t0 = time.perf_counter()
+    with pytest.raises(SystemExit) as exc:
+        main(["validate", str(cfg)])
+    assert time.perf_counter() - t0 < 2.0
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and f"f.yaml:5: model.substrate.expression: " in err and "Traceback" not in err, err
+
+
+def test_the_power_tower_no_longer_hangs_run(tmp_path):
+    """The reported case through the real command: `cellmig run` ends at once (exit 2)."""
+    cfg = tmp_path / "tower.yaml"
+    cfg.write_text('model:\n  substrate: {type: formula, expression: "9**9**9 + x"}\n')
+    r = cellmig("run", str(cfg), "-o", str(tmp_path / "r"), "-q", timeout=60)
+    assert r.returncode == 2 and "exponent 3.8742e+08 is too large" in r.stderr, r.stderr
+    assert not (tmp_path / "r").exists()
+
+
+def test_formulas_are_floats_and_stay_usable():
+    # integer arithmetic is float arithmetic (no big integers), comparisons are numbers
+    e = Expression("2**10 + 7 % 3 + (x > 0) - (x < 0) * 1")
+    assert np.allclose(e(x=np.array([-1.0, 1.0])), [1024.0 + 1.0 - 1.0, 1024.0 + 1.0 + 1.0])
+    assert Expression("+".join(["x"] * 50))(x=np.array([2.0])) == 100.0          # long but fine
+    assert np.allclose(Expression("(" * 150 + "x" + ")" * 150)(x=np.array([3.0])), 3.0)
+    # the whole domain is sampled, its sides included: a formula undefined at one corner is caught
+    with pytest.raises(UnsafeExpression, match="not finite on the domain: nan at x = 250, y = 25"):
+        from cellmig.config.schema import domain_sample_points
+        pts = domain_sample_points({"type": "rectangle", "length": 500.0, "width": 50.0})
+        Expression("20 + sqrt(274.9 - x - y)").require_finite(pts)
+
+
+def test_a_formula_not_finite_on_a_gmsh_mesh_stops_before_the_first_step(tmp_path):
+    # a mesh file's extent is known only once meshed: checked on its vertices at the start
+    cfg = _msh_config(tmp_path, GOOD_MSH, 'model: {reduction: {type: membrane}, '
+                                          'substrate: {type: formula, expression: "20 + log(90 - x)"}}\n')
+    r = cellmig("run", str(cfg), "-o", str(tmp_path / "r"), "-q", "--set", "domain.leading_edges=[edge]")
+    assert r.returncode == 1 and "model.substrate: E_s is not finite on the mesh: nan at (100, 0) um" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
 # -- bad meshes ----------------------------------------------------------------------------------
 
 def _msh_config(tmp_path, mesh_text, extra=""):
@@ -247,6 +318,39 @@ def test_sigint_checkpoints_and_marks_interrupted(tmp_path):
     info = json.loads((d / "run.json").read_text())
     assert info["status"] == "interrupted" and "SIGINT" in info["reason"]
     assert (d / "checkpoints" / "last.npz").exists()
+
+
+def test_a_second_signal_ends_a_run_inside_a_long_step(tmp_path):
+    """The first SIGTERM stops the run after the current step (checkpoint, status); a second
+    one ends it at once, even inside a step that takes long."""
+    (tmp_path / "slow_substrate.py").write_text(textwrap.dedent("""
+        import time
+        from cellmig.physics.substrates import Uniform
+        from cellmig.registries import SUBSTRATES
+
+        @SUBSTRATES.register("slow", source="slow_substrate")
+        class Slow(Uniform):
+            # a substrate that takes 0.5 s per evaluation (a stand-in for a long step)
+            def value(self, x):
+                time.sleep(0.5)
+                return super().value(x)
+        """))
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("plugins: [slow_substrate]\nmodel:\n  substrate: {type: slow}\ntime: {end: 8 h}\n")
+    env = dict(ENV, PYTHONPATH=str(tmp_path) + os.pathsep + ROOT)
+    d = tmp_path / "r"
+    p = subprocess.Popen(CELLMIG + ["run", str(cfg), "-o", str(d), "-q"], cwd=ROOT, env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and not (d / "history.csv").exists():
+        time.sleep(0.1)
+    time.sleep(1.0)                       # inside the first step (several evaluations of 0.5 s)
+    p.send_signal(signal.SIGTERM)
+    time.sleep(0.2)
+    t0 = time.time()
+    p.send_signal(signal.SIGTERM)
+    p.communicate(timeout=60)
+    assert p.returncode == -signal.SIGTERM and time.time() - t0 < 1.5, (p.returncode, time.time() - t0)
 
 
 def test_an_exception_on_one_rank_stops_both(tmp_path):

@@ -309,6 +309,7 @@ def resolve(data: dict, lines: dict, filename: str, base_dir: str) -> dict:
     if red_dim and red_dim != dim:
         raise r.error("model.reduction.type", f"reduction {m['reduction']['type']!r} is {red_dim}D but the "
                       f"domain {dom['type']!r} is {dim}D (use {DEFAULT_REDUCTION[dim]!r})")
+    check_formulas_on_domain(r, cfg["model"], dom)
     from cellmig.registries import WRITERS
     try:
         WRITERS.get(cfg["output"]["writer"])
@@ -319,6 +320,54 @@ def resolve(data: dict, lines: dict, filename: str, base_dir: str) -> dict:
         raise r.error("time.dt", f"the step ({t['dt']:g} s) is longer than the run ({t['end']:g} s)")
     cfg["_dim"] = dim
     return cfg
+
+
+def domain_sample_points(dom: dict):
+    """Points (n, d) in μm covering the reference domain of an analytic shape (its sides
+    included), or None for a gmsh file (its extent is known only once meshed)."""
+    import numpy as np
+    t = dom["type"]
+    if t == "gmsh":
+        return None
+    L = dom.get("length", 0.0)
+    if t == "interval":
+        return np.linspace(-L / 2, L / 2, 201)[:, None]
+    if t == "disc":
+        R = dom["radius"]
+        r, a = np.meshgrid(np.linspace(0.0, R, 21), np.linspace(0.0, 2 * np.pi, 64, endpoint=False))
+        return np.column_stack([(r * np.cos(a)).ravel(), (r * np.sin(a)).ravel()])
+    W = dom["width"]
+    n = 41 if t != "box" else 21
+    axes = [np.linspace(-L / 2, L / 2, n), np.linspace(-W / 2, W / 2, n)]
+    if t == "box":
+        axes.append(np.linspace(0.0, dom["height"], 11))
+    pts = np.column_stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")])
+    if t == "rounded_rectangle":   # leave out the corners beyond the arcs
+        rc = min(dom["corner_radius"], L / 2, W / 2)
+        c = np.clip(np.abs(pts), 0.0, [L / 2 - rc, W / 2 - rc])
+        pts = pts[np.linalg.norm(np.abs(pts) - c, axis=1) <= rc * (1 + 1e-12)]
+    return pts
+
+
+def check_formulas_on_domain(r: Resolver, model: dict, dom: dict):
+    """Every formula parameter of the model's typed sections (a function of the position
+    x, y, z in μm) must be finite on the reference domain: evaluated on sample points here,
+    so that `cellmig validate` finds a formula that overflows, divides by zero or leaves its
+    domain (a gmsh domain is checked on its mesh when the run starts)."""
+    from cellmig.core.expr import Expression, UnsafeExpression
+    pts = domain_sample_points(dom)
+    if pts is None:
+        return
+    for key, spec in SCHEMA["model"].items():
+        sec = model.get(key)
+        if not isinstance(spec, Typed) or not sec:
+            continue
+        for p in spec.registry.get(sec["type"]).params:
+            if p.kind == "expr" and sec.get(p.name) is not None:
+                try:
+                    Expression(sec[p.name]).require_finite(pts, where="on the domain")
+                except UnsafeExpression as exc:
+                    raise r.error(f"model.{key}.{p.name}", str(exc)) from None
 
 
 def with_units(cfg: dict) -> dict:

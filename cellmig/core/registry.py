@@ -30,6 +30,7 @@ class Param:
     required: bool = False
     choices: tuple | None = None
     kind: str = "float"              # float | int | bool | str | vector | expr | path | list
+    #                                  (expr: a formula of the position x, y, z in μm, checked finite on the domain)
     exclusive_minimum: bool = False
     example: Any = None              # a valid value for required parameters (term checker, docs)
 
