@@ -46,7 +46,7 @@ def terms_of(name: str, dims=(1, 2, 3)):
         if model["flow_rule"].get("type") == "diffusion_durotaxis" and not model["flow_rule"]["gamma"]:
             model["flow_rule"]["gamma"] = 1e-5
         parts = build_parts(model)
-        out += [(dim, t) for t in terms_for(parts, dim)]
+        out += [(dim, t) for t in terms_for(parts, dim, free_region="free boundary")]
     return out
 
 

@@ -85,6 +85,14 @@ def fields_for(parts: ModelParts, dim: int, degree: int, pressure_degree: int | 
     return fs
 
 
+def regions_of(dom: dict, key: str) -> list:
+    """The leading edges / symmetry planes of a domain: as given (an empty list means none),
+    else the shape's default."""
+    given = dom.get(key)
+    default = (DEFAULT_LEADING if key == "leading_edges" else DEFAULT_SYMMETRY).get(dom["type"], [])
+    return list(default if given is None else given)
+
+
 def check_regions(mesh, dom: dict):
     """A boundary region the config names but the mesh lacks is an error naming both."""
     have = set(mesh.boundary_regions)
@@ -120,7 +128,7 @@ def conditions(mesh, dom: dict, parts: ModelParts):
     check_regions(mesh, dom)
     dim = mesh.dim
     bcs = []
-    for region in dom.get("leading_edges") or DEFAULT_LEADING.get(dom["type"], []):
+    for region in regions_of(dom, "leading_edges"):
         if dim == 1:
             sign = -1.0 if region == "left" else 1.0
             bcs.append(DirichletBC("p", region, sign))
@@ -131,7 +139,7 @@ def conditions(mesh, dom: dict, parts: ModelParts):
         else:
             normal = region_normals(mesh, region)
             bcs.append(DirichletBC("p", region, normal))
-    for region in dom.get("symmetry") or DEFAULT_SYMMETRY.get(dom["type"], []):
+    for region in regions_of(dom, "symmetry"):
         k = _NORMAL_AXIS[region]
         bcs.append(DirichletBC("u", region, 0.0, components=[k]))
         bcs.append(DirichletBC("p", region, 0.0, components=[k]))
@@ -142,7 +150,40 @@ def conditions(mesh, dom: dict, parts: ModelParts):
     return bcs
 
 
-def terms_for(parts: ModelParts, dim: int, mechanics: bool = True):
+FREE_BOUNDARY = "free boundary"
+
+
+def free_boundary(mesh, dom: dict) -> str | None:
+    """Mark the boundary faces where p is free — neither a leading edge (p = n) nor a plane
+    with p·n = 0 (symmetry planes; the slab's top and base, p_z = 0) — in a label of that
+    name; None if there are none on any rank. Terms integrated by parts put their boundary
+    integral there (on the other parts ψ = 0 or ψ·n = 0 and it vanishes)."""
+    import numpy as np
+    from petsc4py import PETSc
+    dm = mesh.dm
+    excluded = regions_of(dom, "leading_edges") + regions_of(dom, "symmetry")
+    if mesh.dim == 3:
+        excluded += ["bottom", "top"]
+    tmp = "boundary faces (all)"
+    dm.markBoundaryFaces(tmp, 1)
+    allf = (np.asarray(dm.getStratumIS(tmp, 1).getIndices(), dtype=np.int64)
+            if dm.getStratumSize(tmp, 1) else np.empty(0, np.int64))
+    dm.removeLabel(tmp)
+    drop = [mesh.region_points(r) for r in excluded if r in mesh.boundary_regions]
+    keep = np.setdiff1d(allf, np.concatenate(drop) if drop else np.empty(0, np.int64))
+    if mesh.comm.allreduce(len(keep)) == 0:
+        return None
+    if dm.hasLabel(FREE_BOUNDARY):
+        dm.removeLabel(FREE_BOUNDARY)
+    dm.createLabel(FREE_BOUNDARY)
+    if len(keep):
+        dm.getLabel(FREE_BOUNDARY).setStratumIS(1, PETSc.IS().createGeneral(keep.astype(PETSc.IntType), comm=PETSc.COMM_SELF))
+    return FREE_BOUNDARY
+
+
+def terms_for(parts: ModelParts, dim: int, mechanics: bool = True, free_region: str | None = None):
+    """The scene's terms; `free_region` (see free_boundary) receives the boundary integrals
+    of terms integrated by parts (their `boundary_term(region)`)."""
     red = parts.reduction
     out = []
     if mechanics:
@@ -159,5 +200,8 @@ def terms_for(parts: ModelParts, dim: int, mechanics: bool = True):
             out += [Friction(red, parts.traction.zeta, parts.h0, in_plane=in_plane),
                     Propulsion(red, parts.traction, parts.substrate, parts.h0)]
     measure = red.flow_measure if (mechanics and red.mixed) else None
-    out += parts.flow.terms(parts.substrate, "u" if mechanics else None, "p", measure)
+    flow = parts.flow.terms(parts.substrate, "u" if mechanics else None, "p", measure)
+    out += flow
+    if free_region:
+        out += [t.boundary_term(free_region) for t in flow if hasattr(t, "boundary_term")]
     return out

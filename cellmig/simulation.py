@@ -22,7 +22,8 @@ from cellmig import diagnostics
 from cellmig.core.fields import FieldLayout
 from cellmig.core.problem import Problem
 from cellmig.core.timestepping import StepFailure, TimeIntegrator, TimeSettings
-from cellmig.model import build_mesh, build_parts, check_substrate_finite, conditions, fields_for, terms_for
+from cellmig.model import (build_mesh, build_parts, check_substrate_finite, conditions, fields_for,
+                           free_boundary, terms_for)
 
 HISTORY_COLUMNS = ["step", "t", "dt", "newton_its", "x_min", "x_max", "x_centroid", "sigma_xx_max",
                    "disp_left", "disp_right", "area"]
@@ -58,7 +59,7 @@ class Simulation:
             fields = [f for f in fields if f.name == "p"]
         bcs = [bc for bc in conditions(self.mesh, dom, self.parts) if any(f.name == bc.field for f in fields)]
         self.layout = FieldLayout(self.mesh, fields, bcs)
-        terms = terms_for(self.parts, dim, self.mechanics)
+        terms = terms_for(self.parts, dim, self.mechanics, free_boundary(self.mesh, dom))
         self.problem = Problem(self.layout, terms, disc.get("quadrature_degree"))
         self.X = self.problem.create_global()
         self._initial_state()

@@ -66,6 +66,42 @@ def test_polarisation_steady_state_with_durotaxis():
     assert g * L ** 2 / (2 * KAPPA) > 0.05          # the durotactic part is not negligible
 
 
+def _p_rectangle(nx, ny, degree, symmetry="[]"):
+    """Check 1 on a rectangle: p = ±e_x on left/right, the gradient of E_s along y, top and
+    bottom free (zero flux) — or symmetry planes."""
+    c = cfg(**{"model.mechanics": "false", "domain.type": "rectangle", "domain.length": '"500 um"',
+               "domain.width": '"100 um"', "domain.cells": f"[{nx},{ny}]", "discretisation.degree": degree,
+               "domain.leading_edges": "[left,right]", "domain.symmetry": symmetry,
+               "model.flow_rule.gamma": '"0.01 um/(MPa*s)"'})
+    c["model"]["substrate"] = {"type": "linear", "E0": 20.0, "gradient": 0.0575, "x0": 0.0, "axis": 1}
+    sim = Simulation(c, None)
+    X = sim.problem.solve_steady()
+    x, p = sim.layout.owned_node_values("p", sim.problem.local_solution(X, 0.0))
+    g = 1e-5 * 0.0575
+    # p_x = x/L; p_y is check 1's durotactic part, g (L² − x²)/(2κ), whatever y (zero flux on top/bottom)
+    exact = np.column_stack([x[:, 0] / L, g * (L ** 2 - x[:, 0] ** 2) / (2 * KAPPA)])
+    err = MPI.COMM_WORLD.allreduce(float(np.abs(p - exact).max()) if len(p) else 0.0, op=MPI.MAX)
+    return err, g * L ** 2 / (2 * KAPPA)
+
+
+def test_durotaxis_on_free_boundaries_has_zero_flux():
+    """The durotactic term's boundary integral on free sides: without it the natural
+    condition there is κ ∂p/∂n = −γ E_s n, and p_y is off by 0.095 (more than its size,
+    0.060) on every mesh. With it: P2 holds the exact (quadratic) solution to round-off, P1
+    converges at h² (9.4e-6 → 2.3e-6 from 50×10 to 100×20 cells)."""
+    e2, size = _p_rectangle(25, 5, 2)
+    assert size > 0.05 and e2 <= 1e-10
+    e_coarse, _ = _p_rectangle(50, 10, 1)
+    e_fine, _ = _p_rectangle(100, 20, 1)
+    assert e_fine <= 5e-6 and 3.5 <= e_coarse / e_fine <= 4.5      # second order, nothing left over
+
+
+@pytest.mark.mpi
+def test_durotaxis_on_free_boundaries_on_two_ranks():
+    e2, _ = _p_rectangle(25, 5, 2)          # the free faces of each rank, none at the cut
+    assert e2 <= 1e-10
+
+
 # -- check 2: small strain with p held at x/L -----------------------------------------------------
 
 def test_small_strain_tension_and_edge_displacement():

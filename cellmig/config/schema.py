@@ -66,7 +66,7 @@ SCHEMA = {
         "leading_edges": Param("leading_edges", None, None, kind="list",
                                doc="boundary regions where p = outward normal (default by shape)"),
         "symmetry": Param("symmetry", None, None, kind="list",
-                          doc="boundary regions with u·n = p·n = 0 (default: the long sides of a rectangle)"),
+                          doc="boundary regions with u·n = p·n = 0 (default: the long sides of a rectangle; [] for none)"),
     },
     "model": {
         "reduction": Typed(REDUCTIONS, None, "kinematic reduction (default by domain dimension)"),

@@ -37,14 +37,20 @@ def random_state(fields: dict[str, int], dim: int, rng, nc: int = 3, nq: int = 4
     grads = {n: grad_scale * rng.standard_normal((nc, nq, k, dim)) for n, k in fields.items()}
     rates = {n: value_scale * rng.standard_normal((nc, nq, k)) for n, k in fields.items()}
     X = X_scale * rng.uniform(-1.0, 1.0, (nc, nq, dim))
-    return QuadState(t=t, X=X, values=vals, grads=grads, rates=rates, dt=0.1)
+    s = QuadState(t=t, X=X, values=vals, grads=grads, rates=rates, dt=0.1)
+    n = rng.standard_normal((nc, nq, dim))
+    s.normal = n / np.linalg.norm(n, axis=-1, keepdims=True)   # read by face terms only
+    return s
 
 
 def _copy(s: QuadState) -> QuadState:
-    return QuadState(t=s.t, X=s.X, values={k: v.copy() for k, v in s.values.items()},
-                     grads={k: v.copy() for k, v in s.grads.items()},
-                     rates={k: v.copy() for k, v in s.rates.items()}, dt=s.dt,
-                     history=s.history)   # a fresh cache: perturbed states share nothing
+    out = QuadState(t=s.t, X=s.X, values={k: v.copy() for k, v in s.values.items()},
+                    grads={k: v.copy() for k, v in s.grads.items()},
+                    rates={k: v.copy() for k, v in s.rates.items()}, dt=s.dt,
+                    history=s.history)   # a fresh cache: perturbed states share nothing
+    if hasattr(s, "normal"):                      # a face state: the reference outward normal
+        out.normal = s.normal
+    return out
 
 
 def check_term(term: Term, state: QuadState, rtol: float = 1e-6, h: float = 1e-6,

@@ -31,8 +31,9 @@ class DiffusionDurotaxis(FlowRule):
 
     def terms(self, substrate, u="u", p="p", measure=None):
         out = [PolarisationRate(u, p, measure), PolarisationDiffusion(self.kappa, u, p, measure)]
-        # ∇E_s = 0 on a uniform substrate: the durotactic term vanishes (its boundary part
-        # too, since p is prescribed wherever ψ·n ≠ 0), so it is not assembled at all.
+        # ∇E_s = 0 on a uniform substrate: the durotactic term (its volume part and its
+        # boundary integral on free sides, DurotaxisBoundary, together) vanishes, so neither
+        # is assembled.
         if self.gamma and not substrate.is_uniform:
             out.append(Durotaxis(self.gamma, substrate, u, p, measure))
         return out

@@ -9,7 +9,8 @@ over the reference configuration; F = I + ∇_X u, J = det F_r, x = X + u.
     propulsion    ∫ −m(F) f̃(E_s(x)) p · φ
     p rate        ∫ J ṗ · ψ                         (material rate: p moves with the cells)
     p diffusion   ∫ κ J (∇p F⁻¹) : (∇ψ F⁻¹)         (current-configuration Laplacian)
-    durotaxis     ∫ γ J E_s(x) tr(∇ψ F⁻¹)           (= −∫ γ ∇_x E_s · ψ dx, by parts)
+    durotaxis     ∫ γ J E_s(x) tr(∇ψ F⁻¹) − ∫_Γfree γ J E_s (F⁻ᵀN)·ψ dS
+                                                    (= −∫ γ ∇_x E_s · ψ dx, by parts)
 
 m(F) is the reduction's contact measure. Every term declares only the couplings it has,
 and a term a scene does not need is not built (γ = 0, ξ = 0, uniform E_s).
@@ -257,4 +258,44 @@ class Durotaxis(FlowTerm):
             d3 = (np.einsum("cqkl,cqKi->cqiKkl", dm, Finv)
                   - m[..., None, None, None, None] * np.einsum("cqKk,cqli->cqiKkl", Finv, Finv))
             out.add_g(self.p, self.u, "g3", self.gamma * E[..., None, None, None, None] * d3)
+        return out
+
+    def boundary_term(self, region: str):
+        """Its companion on the free boundary `region` (see DurotaxisBoundary)."""
+        return DurotaxisBoundary(self.gamma, self.sub, self.u, self.p, self.measure, region)
+
+
+class DurotaxisBoundary(FlowTerm):
+    """−∫_Γfree γ m E_s(x) (F⁻ᵀN)·ψ dS: the boundary integral of the durotactic term's
+    integration by parts, on the boundary parts where p is free (neither a leading edge,
+    p = n, nor a plane with p·n = 0).
+
+    In reference form, ∫ γ m E_s F⁻¹_Ki ∂ψ_i/∂X_K dX = −∫ ψ_i ∂_K(γ m E_s F⁻¹_Ki) dX
+    + ∫_∂Ω0 γ m E_s F⁻¹_Ki N_K ψ_i dS, so Durotaxis + this term is the weak form of the
+    volume source alone (with m = J, Piola's identity ∂_K(J F⁻¹_Ki) = 0 leaves −∫ γ ∇_x E_s·ψ dx,
+    and m F⁻ᵀN dS is Nanson's n da). Without it the natural condition on a free side would
+    be κ ∂p/∂n = −γ E_s n instead of zero flux. Its u-derivatives: through x = X + u
+    (g0: −γ m (F⁻ᵀN)_i ∂E_s/∂x_l) and through F (g1: −γ E_s N_K ∂(m F⁻¹_Ki)/∂F_kl).
+    """
+
+    def __init__(self, gamma: float, substrate, u: str | None = "u", p: str = "p", measure=None,
+                 region: str = "free boundary"):
+        super().__init__(u, p, measure, reads_p=False)
+        self.gamma, self.sub, self.region = float(gamma), substrate, region
+
+    def evaluate(self, s, jacobian):
+        out = Contribution()
+        F, J, Finv, m, dm = self.measure_at(s)
+        N = s.normal                                                 # (c, q, K) reference outward normal
+        x = _position(s, self.u)
+        E = self.sub.value(x)
+        FinvTN = np.einsum("cqKi,cqK->cqi", Finv, N)                 # F⁻ᵀN
+        out.add("f0", self.p, -self.gamma * (m * E)[..., None] * FinvTN)
+        if jacobian and self.u:
+            dE = self.sub.gradient_at(x)
+            out.add_g(self.p, self.u, "g0", -self.gamma * m[..., None, None] * np.einsum("cqi,cql->cqil", FinvTN, dE))
+            # ∂(m F⁻¹_Ki N_K)/∂F_kl = ∂m/∂F_kl (F⁻ᵀN)_i − m (F⁻ᵀN)_k F⁻¹_li
+            d = (np.einsum("cqkl,cqi->cqikl", dm, FinvTN)
+                 - m[..., None, None, None] * np.einsum("cqk,cqli->cqikl", FinvTN, Finv))
+            out.add_g(self.p, self.u, "g1", -self.gamma * E[..., None, None, None] * d)
         return out
