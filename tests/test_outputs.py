@@ -22,7 +22,7 @@ def test_reported_stress_of_a_held_maxwell_stretch_follows_its_closed_form():
     """A strip held at a homogeneous stretch λ from t = 0: the Maxwell metric obeys
     A_n = C + (I − C)(1 + Δt/τ)^−n (backward Euler, exact), so the reported Cauchy stress is
     σ_xx = μ(λ² − λ⁻²) + μ_v(λ²/A_xx − λ⁻²/A_zz), relaxing to the spring's μ(λ² − λ⁻²)."""
-    cellmig_lab = pytest.importorskip("cellmig_lab.maxwell")
+    import cellmig_lab.maxwell as cellmig_lab          # installed by the set-up with cellmig
     from cellmig import diagnostics
     from cellmig.core import mesh as meshes
     from cellmig.core.fields import DirichletBC, Field, FieldLayout
@@ -77,10 +77,10 @@ def _run(tmp_path, name, ranks, *sets):
     return d
 
 
-def _last_dataset(d):
+def _last_dataset(d, which=-1):
     import xml.etree.ElementTree as ET
     from vtkmodules.vtkIOXML import vtkXMLPUnstructuredGridReader, vtkXMLUnstructuredGridReader
-    f = [e.get("file") for e in ET.parse(d / "fields.pvd").getroot().iter("DataSet")][-1]
+    f = [e.get("file") for e in ET.parse(d / "fields.pvd").getroot().iter("DataSet")][which]
     rd = vtkXMLPUnstructuredGridReader() if f.endswith(".pvtu") else vtkXMLUnstructuredGridReader()
     rd.SetFileName(str(d / f))
     rd.Update()
@@ -99,7 +99,7 @@ def _arrays(grid):
 
 
 def test_vtk_series_carries_the_mechanics_and_matches_profile_csv(tmp_path):
-    d = _run(tmp_path, "m1", 1)
+    d = _run(tmp_path, "m1", 1, "output.every=1")
     pts, conn, pd, cd = _arrays(_last_dataset(d))
     for name in ("u", "p", "traction [kPa]", "E_s [kPa]"):
         assert name in pd, sorted(pd)
@@ -108,11 +108,20 @@ def test_vtk_series_carries_the_mechanics_and_matches_profile_csv(tmp_path):
     sig = cd["sigma [kPa]"].reshape(-1, 3, 3)
     assert np.array_equal(sig[:, 0, 0], cd["sigma_xx [kPa]"]) and np.abs(sig[:, 2, :]).max() == 0.0   # plane stress
     assert np.allclose(cd["height [um]"] * cd["J [-]"], 6.0, rtol=1e-12)                 # h J = h0
-    # the traction is f̃ p − ζ u̇: at t = 30 min it is below the propulsion f_ref|p| at the edges
-    T, p = pd["traction [kPa]"], pd["p"]
-    edge = np.abs(p[:, 0]) > 0.999
-    assert (np.abs(T[edge, 0]) < 0.25).all() and (np.abs(T[edge, 0]) > 0.1).all()
-    assert np.allclose(pd["E_s [kPa]"], 20.0)
+    # the traction is f̃ p − ζ u̇ with backward Euler's own rate: recomputed from the last two
+    # outputs (written every step) and the resolved traction law
+    from cellmig.config import load_config
+    law = load_config(str(d / "config.resolved.yaml"))[0]["model"]["traction"]     # internal units
+    f_ref, xi, E_ref, zeta = (law[k] for k in ("f_ref", "xi", "E_ref", "zeta"))
+    prev = _arrays(_last_dataset(d, -2))[2]
+    hist = np.genfromtxt(d / "history.csv", delimiter=",", names=True)
+    v = (pd["u"] - prev["u"]) / hist["dt"][-1]
+    E = pd["E_s [kPa]"]
+    T_expected = (f_ref + xi * E / E_ref)[:, None] * pd["p"] - zeta * v
+    T = pd["traction [kPa]"]
+    assert np.abs(T - T_expected).max() <= 1e-9 * np.abs(T_expected).max()
+    assert 0.1 < np.abs(T[:, 0]).max() < f_ref                # friction takes a real part of it
+    assert np.allclose(E, 20.0)
     # profile.csv's σ_xx at its points equals the VTK cell value of the cell holding each point
     prof = np.genfromtxt(d / "profile.csv", delimiter=",", names=True)
     ymid = 0.5 * (pts[:, 1].min() + pts[:, 1].max())

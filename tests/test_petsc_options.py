@@ -57,16 +57,25 @@ def test_log_view_lands_in_the_run_folder(tmp_path):
 
 def test_a_solvers_options_do_not_leak_into_the_next_one():
     from mpi4py import MPI
+    from petsc4py import PETSc
 
     import mms
     from cellmig.core.timestepping import TimeIntegrator, TimeSettings
-    types = []
-    for opts in ({"ksp_type": "gmres", "pc_type": "jacobi"}, {}):
+    seen = []
+    # options that are not cellmig defaults, so that only a release can take them out again
+    for opts in ({"ksp_type": "gmres", "ksp_max_it": 77, "ksp_rtol": 1e-3}, {"ksp_type": "gmres"}):
         prob, _ = mms.build(MPI.COMM_WORLD, 1, 8, 1, transient=True)
         ts = TimeIntegrator(prob, TimeSettings(t_end=0.1, dt=0.05, options=opts))
         ts.ts.setUp()
-        ksp = ts.ts.getSNES().getKSP()
-        types.append((ksp.getType(), ksp.getPC().getType()))
+        rtol, _, _, max_it = ts.ts.getSNES().getKSP().getTolerances()
+        seen.append((max_it, rtol))
         ts.destroy()
-    assert types[0] == ("gmres", "jacobi")
-    assert types[1][0] == "preonly"
+        left = PETSc.Options().getAll()
+        assert "ksp_max_it" not in left and "ksp_rtol" not in left and "ksp_type" not in left
+    assert seen[0] == (77, 1e-3)
+    assert seen[1] == (10000, 1e-5)              # PETSc's defaults again
+
+
+def test_a_flag_before_a_positional_path_does_not_take_it():
+    ours, petsc = petsc_options.split_command_line(["restart", "-snes_monitor", ROOT, "--until", "2 h"])
+    assert ours == ["restart", ROOT, "--until", "2 h"] and petsc == ["-snes_monitor"]

@@ -6,6 +6,7 @@ under one documented prefix (README, "A first run"):
 
     ""          the run's time integrator (TS, its SNES, KSP and PC): `-snes_monitor`,
                 `-ksp_type gmres -pc_type ilu`, `-ts_monitor` reach it as in any PETSc tutorial
+                (the step size, end time and step count are the config's `time.*`)
     "steady_"   the steady Newton solve (`Problem.solve_steady`)
 
 cellmig writes its defaults and the config's options into the global database only where the
@@ -31,7 +32,7 @@ _PETSC_FLAG = re.compile(r"^-[A-Za-z][A-Za-z0-9_]+$")
 def split_command_line(argv: list[str]) -> tuple[list[str], list[str]]:
     """(cellmig's arguments, PETSc's options). PETSc's are everything after `--`, and before it
     every single-dash word of two or more letters (`-snes_monitor`, `-ksp_type gmres`) with its
-    value, the next word unless that starts with a dash or names a YAML file (the config)."""
+    value, the next word unless that starts with a dash or is a path (the config, a run folder)."""
     if "--" in argv:
         i = argv.index("--")
         ours, petsc = _split(argv[:i])
@@ -47,7 +48,7 @@ def _split(argv):
         if _PETSC_FLAG.match(a) and not ours[-1:] == ["--set"] and not ours[-1:] == ["--param"]:
             petsc.append(a)
             nxt = argv[i + 1] if i + 1 < len(argv) else None
-            if nxt is not None and not _is_flag(nxt) and not nxt.endswith((".yaml", ".yml")):
+            if nxt is not None and not _is_flag(nxt) and not _is_path(nxt):
                 petsc.append(nxt)
                 i += 1
         else:
@@ -56,11 +57,16 @@ def _split(argv):
     return ours, petsc
 
 
+def _is_path(word: str) -> bool:
+    """A config or a run folder (cellmig's positional arguments), never an option's value."""
+    return word.endswith((".yaml", ".yml", ".json")) or os.path.exists(word)
+
+
 def _is_flag(word: str) -> bool:
     if not word.startswith("-"):
         return False
     try:
-        float(word)          # a negative number is a value (-ksp_rtol -1 is not, but -da_x -1 is)
+        float(word)          # a negative number is a value (-snes_lag_jacobian -2)
         return False
     except ValueError:
         return True

@@ -70,7 +70,8 @@ class Problem:
         # integrator reads `prefix`, the steady solve `prefix + "steady_"`
         self.prefix = options_prefix
         # evaluations (numbered from 1) at which this rank met a domain error or a non-finite
-        # residual: the record that shows a failure decided on one rank was acted on by all
+        # residual, and the Jacobian's domain errors: a record for tests and diagnosis that
+        # shows a failure decided on one rank was acted on by all
         self.residual_evaluations = 0
         self.committed_rates = np.zeros(layout.nlocal)   # U̇ of the last accepted step (local)
         self.jacobian_domain_errors = 0

@@ -31,9 +31,10 @@ class DiffusionDurotaxis(FlowRule):
 
     def terms(self, substrate, u="u", p="p", measure=None):
         out = [PolarisationRate(u, p, measure), PolarisationDiffusion(self.kappa, u, p, measure)]
-        # ∇E_s = 0 on a uniform substrate: the durotactic term (its volume part and its
-        # boundary integral on free sides, DurotaxisBoundary, together) vanishes, so neither
-        # is assembled.
+        # ∇E_s = 0 on a uniform substrate: the durotactic term is zero, so neither its volume
+        # part nor its boundary integral on free sides (DurotaxisBoundary) is assembled. (For
+        # the measure m = J of strip and membrane the two parts cancel exactly; for the slab's
+        # contact measure they would not, but the term they stand for is zero.)
         if self.gamma and not substrate.is_uniform:
             out.append(Durotaxis(self.gamma, substrate, u, p, measure))
         return out
