@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from cellmig.core.termcheck import check_term, random_state
+from cellmig.core.terms import UndeclaredCoupling
 from cellmig.registries import ALL, load_builtins
 
 DEFAULTS = {"materials": "material", "reductions": "reduction", "tractions": "traction",
@@ -70,7 +71,12 @@ def check_type(name: str, dims=None, seed: int = 0, rtol: float = 1e-5):
             if len(shape) == 2 and shape[0] == shape[1]:
                 h = 0.5 * (h + np.swapaxes(h, -1, -2))        # symmetric tensors stay symmetric
             s.history[k] = h
-        reports = check_term(term, s, rtol=rtol)
+        try:
+            reports = check_term(term, s, rtol=rtol)
+        except UndeclaredCoupling as exc:
+            ok = False
+            lines.append(f"FAIL {dim}D {type(term).__name__}: {exc}")
+            continue
         bad = [r for r in reports if not r.ok]
         ok &= not bad
         lines.append(f"{'FAIL' if bad else 'ok  '} {dim}D {type(term).__name__}: {len(reports)} blocks"

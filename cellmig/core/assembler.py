@@ -15,7 +15,7 @@ from petsc4py import PETSc
 
 from .elements import quadrature
 from .fields import FieldLayout
-from .terms import Contribution, QuadState, Term
+from .terms import Contribution, QuadState, Term, check_declared
 
 
 
@@ -152,7 +152,9 @@ class Assembler:
     def contributions(s: QuadState, terms, jacobian: bool) -> Contribution:
         total = Contribution()
         for term in terms:
-            total.merge(term.evaluate(s, jacobian))
+            c = term.evaluate(s, jacobian)
+            check_declared(term, c)          # a few set lookups: never a silently dropped block
+            total.merge(c)
         return total
 
     # -- residual ------------------------------------------------------------------------

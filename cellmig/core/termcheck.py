@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .terms import QuadState, Term, expand_compact
+from .terms import QuadState, Term, check_declared, expand_compact
 
 
 @dataclass
@@ -53,10 +53,22 @@ def _copy(s: QuadState) -> QuadState:
     return out
 
 
+NOISE = 1e3   # round-off of a central difference, in units of eps·|f|/step (generous)
+
+
 def check_term(term: Term, state: QuadState, rtol: float = 1e-6, h: float = 1e-6,
-               floor: float = 1e-8) -> list[BlockReport]:
-    """Compare every g-block of `term` at `state` with central differences."""
+               floor: float = 0.0) -> list[BlockReport]:
+    """Compare every g-block of `term` at `state` with central differences.
+
+    A block passes if max|analytic − FD| <= rtol·scale + noise, scale = max(|FD|, |analytic|).
+    The noise is the round-off of the difference quotient itself, NOISE·eps·max|f|/step for
+    the f the block differentiates — relative to the term's own size, so a small block (γ =
+    1e-5) is checked to rtol as a large one is, and a block that is zero is recognised as
+    such whatever the units (`floor` adds an absolute allowance, 0 by default). A term
+    returning a block for a coupling it does not declare is an error (UndeclaredCoupling)."""
     base = term.evaluate(state, jacobian=True)
+    check_declared(term, base)
+    eps = np.finfo(float).eps
     reports = []
     nc, nq = state.shape
     for trial in sorted(set(term.trials)):
@@ -97,10 +109,12 @@ def check_term(term: Term, state: QuadState, rtol: float = 1e-6, h: float = 1e-6
                         ana = expand_compact(block, ana, out_shape[0])
                     ana = np.zeros_like(num) if ana is None else np.broadcast_to(ana, num.shape)
                     err = float(np.abs(ana - num).max())
-                    scale = max(float(np.abs(num).max()), float(np.abs(ana).max()), floor)
-                    if scale <= floor and err <= floor:
+                    fmag = float(np.abs(getattr(base, which)[test]).max())
+                    noise = NOISE * eps * fmag / h + floor     # h: the smallest step taken
+                    scale = max(float(np.abs(num).max()), float(np.abs(ana).max()), noise, 1e-300)
+                    if scale <= noise and err <= noise:
                         continue   # structurally zero block, correctly absent
-                    reports.append(BlockReport(test, trial, block, rate, err, scale, err <= rtol * scale + floor))
+                    reports.append(BlockReport(test, trial, block, rate, err, scale, err <= rtol * scale + noise))
     return reports
 
 

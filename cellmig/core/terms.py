@@ -104,6 +104,31 @@ def expand_compact(block: str, arr: np.ndarray, nk: int) -> np.ndarray:
     return np.einsum("kl,cqde->cqkdle", np.eye(nk), arr)
 
 
+class UndeclaredCoupling(ValueError):
+    """A term returned an f or a g-block for a field pair it does not declare."""
+
+
+def check_declared(term, c: "Contribution") -> None:
+    """A term's contribution may only use its declared tests and couplings: a block outside
+    them would be silently dropped from the Jacobian (or, for f0/f1, break its consistency
+    with the residual)."""
+    tests = set(term.tests)
+    for kind in ("f0", "f1"):
+        for name in getattr(c, kind):
+            if name not in tests:
+                raise UndeclaredCoupling(f"term {type(term).__name__} returned {kind}[{name}] but does not "
+                                         f"declare {name!r} among its tests {tuple(term.tests)}")
+    pairs = term.couplings()
+    for rate, store in ((False, c.g), (True, c.gt)):
+        for (a, b), blocks in store.items():
+            if (a, b) not in pairs and blocks:
+                blk = sorted(blocks)[0]
+                raise UndeclaredCoupling(
+                    f"term {type(term).__name__} returned a {'rate ' if rate else ''}{blk} block for the coupling "
+                    f"({a}, {b}) that it does not declare (its couplings: {sorted(pairs)}); add {b!r} to its "
+                    f"trials (or {a!r} to its tests), or drop the block")
+
+
 class Term:
     """Base class of a pointwise term. Subclasses set `tests`/`trials` and `evaluate`."""
 
