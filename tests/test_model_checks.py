@@ -259,6 +259,34 @@ def test_hypothesis_i_migrates_with_unchanged_stress(scenes):
     assert abs(s["sigma_xx_max"] / h["sigma_xx_max"] - 1) < 0.05
 
 
+def documented_scenes():
+    """docs/model.md's table 'What the scenes show': scene -> (centroid shift μm, σ_xx,max kPa,
+    change %, peak x μm), read from the doc itself so that the two cannot drift apart."""
+    import re
+    text = open(os.path.join(os.path.dirname(__file__), "..", "docs", "model.md"), encoding="utf-8").read()
+    table = text.split("## What the scenes show", 1)[1].split("\n\n", 2)[1]
+    rows = [r.strip("|").split("|") for r in table.splitlines() if r.startswith("|")][2:]
+    num = lambda s: 0.0 if s.strip() in ("0", "—", "centre") else float(re.sub(r"[^0-9.+-]", "", s))
+    names = ["homogeneous", "gradient_i", "gradient_ii", "gradient_ii_gamma"]
+    assert len(rows) == len(names)
+    return {n: tuple(num(c) for c in r[1:]) for n, r in zip(names, rows)}
+
+
+def test_the_documented_numbers(scenes):
+    """Each number of docs/model.md's scene table, at tolerances that a 10 % error in γ or ξ
+    breaks (measured once by perturbing them: γ + 10 % moves the centroid of (i) by +4.9 μm and
+    its peak by +5 μm; ξ + 10 % moves (ii)'s centroid by +11.8 μm, σmax by +0.31 kPa, the peak by
+    +20 μm; γ + 10 % in (ii, γ) moves its centroid by +5.4 μm and σmax by +0.024 kPa)."""
+    h = scenes["homogeneous"][0]["sigma_xx_max"]
+    for name, (shift, smax, change, peak) in documented_scenes().items():
+        s, rows = scenes[name]
+        x_peak = rows[np.argmax(rows[:, 2]), 0]
+        assert abs(s["x_centroid"] - shift) <= 0.005 * abs(shift) + 0.06, (name, s["x_centroid"], shift)
+        assert abs(s["sigma_xx_max"] - smax) <= 0.001 * smax, (name, s["sigma_xx_max"], smax)
+        assert abs(100 * (s["sigma_xx_max"] / h - 1) - change) <= 0.1, (name, s["sigma_xx_max"] / h, change)
+        assert abs(x_peak - peak) <= 3.0, (name, x_peak, peak)   # the profile's spacing is ~3.5 μm
+
+
 @pytest.mark.parametrize("variant", ["gradient_ii", "gradient_ii_gamma"])
 def test_hypothesis_ii_migrates_with_raised_skewed_stress(scenes, variant):
     h, _ = scenes["homogeneous"]
