@@ -94,3 +94,38 @@ def test_slab_loaded_on_its_base_only():
     for k in ("disp_left", "disp_right"):
         assert abs(basal[k] / thick[k] - 1) < 0.01, (k, basal[k], thick[k])
     assert basal["disp_right"] != thick["disp_right"]          # a different loading, not the same code path
+
+
+RECTANGLE_GEO = """// an unstructured 500 x 50 um rectangle with named sides
+L = 500; W = 50;
+Point(1) = {-L/2, -W/2, 0}; Point(2) = {L/2, -W/2, 0}; Point(3) = {L/2, W/2, 0}; Point(4) = {-L/2, W/2, 0};
+Line(1) = {1, 2}; Line(2) = {2, 3}; Line(3) = {3, 4}; Line(4) = {4, 1};
+Curve Loop(1) = {1, 2, 3, 4}; Plane Surface(1) = {1};
+Physical Curve("bottom") = {1}; Physical Curve("right") = {2}; Physical Curve("top") = {3};
+Physical Curve("left") = {4}; Physical Surface("monolayer") = {1};
+"""
+
+
+@pytest.mark.slow
+def test_membrane_on_an_unstructured_mesh_is_the_strip(tmp_path):
+    """The membrane leg of the chain on a mesh that is not the strip by construction: gmsh
+    triangles, several cells across, no row of vertices lined up with the strip's nodes."""
+    (tmp_path / "rect.geo").write_text(RECTANGLE_GEO)
+    text = open(os.path.join(CONFIGS, "membrane_strip.yaml")).read().splitlines()
+    dom = ("domain: {type: gmsh, file: rect.geo, dim: 2, cell_size: 12 um, "
+           "leading_edges: [left, right], symmetry: [bottom, top]}")
+    (tmp_path / "m.yaml").write_text("\n".join(dom if line.startswith("domain:") else line for line in text))
+    cfg, _ = load_config(str(tmp_path / "m.yaml"), COMMON)
+    sim = Simulation(cfg, None)
+    X = sim.mesh.vertex_coords
+    inside = np.abs(X[:, 1]) < 25.0 - 1e-6
+    assert sim.mesh.global_num_cells() > 300 and len(np.unique(np.round(X[inside, 1], 6))) > 20   # unstructured
+    assert len(np.unique(np.round(X[:, 1], 6))) > 4          # several cells across
+    sim.run()
+    memb = sim.summary()
+    strip = _run("homogeneous.yaml", ["domain.cells=50"])[0]
+    for k in ("x_min", "x_max"):
+        assert abs(memb[k] / strip[k] - 1) < 5e-3, (k, memb[k], strip[k])
+    # measured: displacement 153.5729 against the strip's 153.5750 um (1.4e-5 relative)
+    assert abs((memb["x_max"] - 250) / (strip["x_max"] - 250) - 1) < 1e-3
+    assert abs(memb["x_centroid"]) < 1e-3 * memb["x_max"]
