@@ -16,6 +16,7 @@ from typing import Callable
 
 from petsc4py import PETSc
 
+from .bdf import BDFStepper
 from .problem import Problem, set_options
 
 
@@ -77,9 +78,39 @@ class TimeIntegrator:
         ts.setErrorIfStepFails(False)
         ts.setFromOptions()
         # Cut-backs are by ×¼: allow as many as it takes to reach the floor from dt.
-        ts.setMaxStepRejections(max(1, int(math.ceil(math.log(s.dt / self.dt_min) / math.log(4.0))) + 1))
+        self.max_reject = max(1, int(math.ceil(math.log(s.dt / self.dt_min) / math.log(4.0))) + 1)
+        ts.setMaxStepRejections(self.max_reject)
         self.ts = ts
         self.opts = opts
+        self.stepper = self._make_stepper()
+
+    def _make_stepper(self):
+        """BDF (any order, fixed or adaptive) and adaptive backward Euler (= BDF1) are
+        stepped by cellmig's BDFStepper, whose whole state can be checkpointed (see
+        cellmig/core/bdf.py for why not TSBDF); fixed-step backward Euler and the θ-methods
+        by PETSc's TS, whose state is (t, X) alone."""
+        s = self.s
+        m = s.method.lower()
+        if m == "bdf" or (s.adaptive and m in ("beuler", "backward_euler", "be")):
+            order = s.order if m == "bdf" else 1
+            return BDFStepper(self.ts, self.problem, order, s.adaptive, s.atol, s.rtol, s.dt, self.dt_min,
+                              s.dt_max, s.t_end, s.t_start, self.max_reject)
+        return self.ts
+
+    def export_state(self) -> dict:
+        """The integrator's state after the last accepted step: scalars (JSON-able) and, under
+        "vectors", the global vectors a multistep method needs (newest first; live references)."""
+        if isinstance(self.stepper, BDFStepper):
+            return self.stepper.export_state()
+        return {"scheme": "petsc-ts", "type": self.ts.getType(), "t": self.ts.getTime(), "vectors": []}
+
+    def import_state(self, state: dict) -> None:
+        """Continue from export_state() of an earlier run of the same scheme (a restart)."""
+        if isinstance(self.stepper, BDFStepper):
+            self.stepper.import_state(state)
+        elif state.get("scheme") != "petsc-ts":
+            raise ValueError(f"the saved integrator state is of scheme {state.get('scheme')!r}; this run "
+                             f"steps with PETSc TS {self.ts.getType()!r}")
 
     @staticmethod
     def _method_options(s: TimeSettings) -> dict:
@@ -114,7 +145,7 @@ class TimeIntegrator:
         landing on t_end, restoring the nominal step after a cut-back, and stopping cleanly
         between steps, which a reason set from inside TSSolve's monitor cannot do (TSStep
         resets it)."""
-        ts = self.ts
+        ts = self.stepper          # PETSc's TS or cellmig's BDFStepper (the same calls)
         s = self.s
         ts.setSolution(X)
         ts.setUp()
@@ -163,5 +194,7 @@ class TimeIntegrator:
         return state
 
     def destroy(self):
+        if self.stepper is not self.ts:
+            self.stepper.destroy()
         self.ts.destroy()
         self.F.destroy()
