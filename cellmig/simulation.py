@@ -10,7 +10,6 @@ CSV/JSON files and prints.
 from __future__ import annotations
 
 import csv
-import json
 import os
 import time
 
@@ -19,6 +18,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from cellmig import diagnostics
+from cellmig.core import checkpoint
 from cellmig.core.fields import FieldLayout
 from cellmig.core.problem import Problem
 from cellmig.core.timestepping import StepFailure, TimeIntegrator, TimeSettings
@@ -62,6 +62,8 @@ class Simulation:
         self.X = self.problem.create_global()
         self._initial_state()
         self.t, self.step = 0.0, 0
+        self._integrator_state = None      # kept between runs and from a checkpoint
+        self.integrator = None
         self.series = None
         self._stop = False
         self.warnings = []
@@ -170,6 +172,8 @@ class Simulation:
             if self.series:
                 self._write_fields()
         ts = TimeIntegrator(self.problem, self.time_settings(t_end))
+        if self._integrator_state is not None:
+            ts.import_state(self._integrator_state)    # continue the step history (a restart)
         self.integrator = ts
         start = time.perf_counter()
         step0 = self.step
@@ -210,6 +214,8 @@ class Simulation:
         except StepFailure as exc:
             raise StepFailure(f"{exc} (after step {self.step})") from None
         finally:
+            self._keep_integrator_state(ts)
+            self.integrator = None
             ts.destroy()
         info["wall"] = time.perf_counter() - start
         info["steps_taken"] = self.step - step0
@@ -267,69 +273,84 @@ class Simulation:
             self._hist = None
 
     # -- checkpoints ---------------------------------------------------------------------
+    def _integrator_snapshot(self) -> dict | None:
+        """The integrator's state now: live while running, else the one kept after the last run."""
+        integ = getattr(self, "integrator", None)
+        if integ is not None:
+            return integ.export_state()
+        return self._integrator_state
+
     def checkpoint(self) -> str | None:
-        """Write checkpoints/last.npz: node coordinates and values of every field, t, step,
-        the output series so far, and internal variables at quadrature points. Nodes are
-        stored by coordinates, so a run may restart on another number of ranks."""
-        U = self.local_state()
-        data = {}
-        for f in self.layout.fields:
-            xy, v = self.layout.owned_node_values(f.name, U)
-            g = self.comm.gather((xy, v), root=0)
-            if self.rank == 0:
-                data[f"{f.name}_x"] = np.vstack([a for a, _ in g])
-                data[f"{f.name}_v"] = np.vstack([b for _, b in g])
+        """Write checkpoints/last.npz (cellmig.core.checkpoint): the solution, the previous
+        solutions and step state of the integrator (a restart continues the same step
+        sequence), internal variables at quadrature points, t, step and the output series."""
+        st = self._integrator_snapshot()
+        vectors = {"solution": self.local_state()}
+        integ_meta = None
+        if st is not None:
+            integ_meta = {k: v for k, v in st.items() if k != "vectors"}
+            for i, (ti, v) in enumerate(zip(st.get("times", []), st["vectors"])):
+                vectors[f"history{i}"] = self.problem.local_solution(v, ti)
         a = self.problem.assembler
         cent = a.Xq.mean(axis=1) if a.nc else np.zeros((0, self.mesh.dim))
-        for k, v in a.history.items():
-            g = self.comm.gather((cent, v), root=0)
-            if self.rank == 0:
-                data[f"iv_{k}_x"] = np.vstack([c for c, _ in g])
-                data[f"iv_{k}_v"] = np.concatenate([b for _, b in g])
-        path = None
-        if self.rank == 0:
-            d = os.path.join(self.outdir, "checkpoints")
-            os.makedirs(d, exist_ok=True)
-            path = os.path.join(d, "last.npz")
-            entries = self.series.entries if self.series else []
-            meta = {"t": self.t, "step": self.step, "series": entries}
-            tmp = path + ".tmp.npz"
-            np.savez(tmp, meta=json.dumps(meta), **data)
-            os.replace(tmp, path)
-        self.comm.Barrier()
-        return path
+        meta = {"t": self.t, "step": self.step, "series": self.series.entries if self.series else [],
+                "integrator": integ_meta}
+        path = os.path.join(self.outdir, "checkpoints", "last.npz") if self.outdir else None
+        path = self.comm.bcast(path, root=0)
+        return checkpoint.write(path, self.comm, self.layout, vectors, dict(a.history), cent, meta)
 
     def restore(self, path: str):
-        from scipy.spatial import cKDTree
-        blob = np.load(path, allow_pickle=False) if self.rank == 0 else None
-        meta = json.loads(str(blob["meta"])) if self.rank == 0 else None
-        meta = self.comm.bcast(meta, root=0)
-        Ul = np.zeros(self.layout.nlocal)
-        for f in self.layout.fields:
-            xy = self.comm.bcast(blob[f"{f.name}_x"] if self.rank == 0 else None, root=0)
-            v = self.comm.bcast(blob[f"{f.name}_v"] if self.rank == 0 else None, root=0)
-            idx, X, _ = self.layout.field_slices_of_local(f.name)
-            dist, j = cKDTree(xy).query(X)
-            if len(dist) and dist.max() > 1e-6 * max(1.0, np.abs(X).max()):
-                raise ValueError(f"checkpoint {path} does not match this mesh (field {f.name})")
-            Ul[idx] = v[j]
+        """Continue from a checkpoint (collective). Raises checkpoint.CheckpointError, on every
+        rank, if the file is unreadable or does not fit this scene."""
         a = self.problem.assembler
-        for k in list(a.history):
-            xy = self.comm.bcast(blob[f"iv_{k}_x"] if self.rank == 0 else None, root=0)
-            v = self.comm.bcast(blob[f"iv_{k}_v"] if self.rank == 0 else None, root=0)
-            _, j = cKDTree(xy).query(a.Xq.mean(axis=1))
-            a.history[k] = v[j]
-        lv = self.problem.dm.createLocalVec()
-        lv.setArray(Ul)
-        self.problem.dm.localToGlobal(lv, self.X, addv=PETSc.InsertMode.INSERT)
-        lv.destroy()
+        cent = a.Xq.mean(axis=1) if a.nc else np.zeros((0, self.mesh.dim))
+        meta, vectors, cells = checkpoint.read(path, self.comm, self.layout, cent,
+                                               {k: v.shape for k, v in a.history.items()})
+        for k, v in cells.items():
+            a.history[k] = v
+        self._to_global(vectors["solution"], self.X)
         self.t, self.step = float(meta["t"]), int(meta["step"])
+        st = meta.get("integrator")
+        if st is not None:
+            vecs = []
+            for i in range(len(st.get("times", []))):
+                v = self.problem.create_global()
+                self._to_global(vectors[f"history{i}"], v)
+                vecs.append(v)
+            self._drop_integrator_state()
+            self._integrator_state = {**st, "vectors": vecs}
+            # the scheme must be the one this config steps with (collective, before any step)
+            probe = TimeIntegrator(self.problem, self.time_settings(float(self.cfg["time"]["end"])))
+            try:
+                probe.import_state(self._integrator_state)
+            except ValueError as exc:
+                raise checkpoint.CheckpointError(f"checkpoint {path}: {exc}") from None
+            finally:
+                probe.destroy()
         if self.outdir and self.cfg.get("output", {}).get("fields", True):
             self.series = self._writer()
             self.series.restore_entries([tuple(e) for e in meta["series"] if e[0] <= self.t + 1e-12])
         if self.outdir:
             self._history_open(fresh=False)
             self._truncate_history()
+
+    def _to_global(self, U: np.ndarray, X: PETSc.Vec) -> None:
+        lv = self.problem.dm.createLocalVec()
+        lv.setArray(U)
+        self.problem.dm.localToGlobal(lv, X, addv=PETSc.InsertMode.INSERT)
+        lv.destroy()
+
+    def _keep_integrator_state(self, integ: TimeIntegrator) -> None:
+        """Copy the state out of an integrator about to be destroyed (a later run continues it)."""
+        st = integ.export_state()
+        self._drop_integrator_state()
+        self._integrator_state = {**st, "vectors": [v.copy() for v in st["vectors"]]}
+
+    def _drop_integrator_state(self) -> None:
+        st = getattr(self, "_integrator_state", None)
+        for v in (st or {}).get("vectors", []):
+            v.destroy()
+        self._integrator_state = None
 
     def _truncate_history(self):
         """Drop history rows after the checkpoint (a run killed after its last checkpoint)."""
@@ -346,5 +367,6 @@ class Simulation:
 
     def destroy(self):
         self.close()
+        self._drop_integrator_state()
         self.X.destroy()
         self.problem.destroy()

@@ -1,0 +1,188 @@
+"""Checkpoint files: named nodal vectors, cell-wise internal variables and a JSON record.
+
+One `.npz` file written by rank 0: every nodal vector (the solution and the integrator's
+previous solutions) as node coordinates + values per field, internal variables (arrays of
+shape (cells, quadrature points, ...)) with the cell centroids, and `meta` (JSON: format,
+version, time, step, the integrator's scalars, whatever the caller adds). Nodes and cells
+are matched by coordinates on reading, so a run may restart on another number of ranks
+(the partition differs from run to run); on the same mesh and rank count the values come
+back bit for bit.
+
+Reading is collective and never a traceback for a bad file: rank 0 validates the whole
+file (zip structure, every array readable, the record, the fields and internal variables
+this problem needs, the mesh) and every rank raises the same `CheckpointError` naming the
+file and what is wrong.
+"""
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+import zlib
+
+import numpy as np
+
+FORMAT = "cellmig-checkpoint"
+VERSION = 2
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used: truncated, foreign, or for another problem/mesh."""
+
+
+def write(path: str, comm, layout, vectors: dict[str, np.ndarray], cell_data: dict[str, np.ndarray],
+          centroids: np.ndarray, meta: dict) -> str | None:
+    """Write `vectors` (local arrays of the layout, ghosts included) and `cell_data`
+    (arrays over the local cells) gathered on rank 0; atomic (written beside, renamed)."""
+    rank = comm.Get_rank()
+    data = {}
+    for name, U in vectors.items():
+        for f in layout.fields:
+            xy, v = layout.owned_node_values(f.name, U)
+            g = comm.gather((xy, v), root=0)
+            if rank == 0:
+                data[f"vec:{name}:{f.name}:x"] = np.vstack([a for a, _ in g])
+                data[f"vec:{name}:{f.name}:v"] = np.vstack([b for _, b in g])
+    for k, v in cell_data.items():
+        g = comm.gather((centroids, v), root=0)
+        if rank == 0:
+            data[f"cell:{k}:x"] = np.vstack([c for c, _ in g])
+            data[f"cell:{k}:v"] = np.concatenate([b for _, b in g])
+    out = None
+    if rank == 0:
+        record = {"format": FORMAT, "version": VERSION, "vectors": sorted(vectors),
+                  "fields": [f.name for f in layout.fields], "cell_data": sorted(cell_data), **meta}
+        os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+        tmp = path + ".tmp.npz"
+        np.savez(tmp, meta=json.dumps(record), **data)
+        os.replace(tmp, path)
+        out = path
+    comm.Barrier()
+    return out
+
+
+def _load_all(path: str) -> tuple[dict, dict]:
+    """Rank 0: every array of the file and its record, or CheckpointError."""
+    if not os.path.exists(path):
+        raise CheckpointError(f"checkpoint {path}: no such file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError) as exc:
+        raise CheckpointError(f"checkpoint {path}: unreadable ({type(exc).__name__}: {exc}); "
+                              "the file is truncated or is not a cellmig checkpoint") from None
+    if "meta" not in arrays:
+        raise CheckpointError(f"checkpoint {path}: no 'meta' record, so not a cellmig checkpoint "
+                              f"(it holds {', '.join(sorted(arrays)[:6]) or 'nothing'})")
+    try:
+        meta = json.loads(str(arrays.pop("meta")))
+        if not isinstance(meta, dict):
+            raise ValueError("not an object")
+    except ValueError as exc:
+        raise CheckpointError(f"checkpoint {path}: its 'meta' record is not valid JSON ({exc})") from None
+    if "format" not in meta:          # version 1: written before the format had a name
+        if not {"t", "step"} <= set(meta):
+            raise CheckpointError(f"checkpoint {path}: its record has no time and step: not a cellmig checkpoint")
+        meta = _upgrade_v1(meta, arrays)
+    elif meta["format"] != FORMAT:
+        raise CheckpointError(f"checkpoint {path}: format {meta['format']!r}, not {FORMAT!r}")
+    elif int(meta.get("version", 0)) > VERSION:
+        raise CheckpointError(f"checkpoint {path}: format version {meta['version']} is newer than this "
+                              f"cellmig reads ({VERSION}); update cellmig")
+    for key in ("t", "step"):
+        if key not in meta:
+            raise CheckpointError(f"checkpoint {path}: its record has no {key!r}")
+    for name in meta.get("vectors", []):
+        for f in meta.get("fields", []):
+            for part in ("x", "v"):
+                if f"vec:{name}:{f}:{part}" not in arrays:
+                    raise CheckpointError(f"checkpoint {path}: vector {name!r} lacks field {f!r} (incomplete file)")
+    for k in meta.get("cell_data", []):
+        if f"cell:{k}:x" not in arrays or f"cell:{k}:v" not in arrays:
+            raise CheckpointError(f"checkpoint {path}: internal variable {k!r} is listed but missing")
+    return meta, arrays
+
+
+def _upgrade_v1(meta: dict, arrays: dict) -> dict:
+    """The first format: <field>_x/_v for the solution, iv_<name>_x/_v; no integrator state."""
+    fields = sorted({k[:-2] for k in arrays if k.endswith("_x") and not k.startswith("iv_")})
+    cells = sorted({k[3:-2] for k in arrays if k.startswith("iv_") and k.endswith("_x")})
+    for f in fields:
+        arrays[f"vec:solution:{f}:x"], arrays[f"vec:solution:{f}:v"] = arrays.pop(f"{f}_x"), arrays.pop(f"{f}_v")
+    for k in cells:
+        arrays[f"cell:{k}:x"], arrays[f"cell:{k}:v"] = arrays.pop(f"iv_{k}_x"), arrays.pop(f"iv_{k}_v")
+    return {**meta, "format": FORMAT, "version": 1, "vectors": ["solution"], "fields": fields, "cell_data": cells}
+
+
+def inspect(path: str, comm) -> dict:
+    """Collective: validate the file (everything that does not need the mesh) and return
+    its record on every rank, or raise the same CheckpointError on every rank."""
+    meta, err = None, None
+    if comm.Get_rank() == 0:
+        try:
+            meta, _ = _load_all(path)
+        except CheckpointError as exc:
+            err = str(exc)
+    meta, err = comm.bcast((meta, err), root=0)
+    if err:
+        raise CheckpointError(err)
+    return meta
+
+
+def read(path: str, comm, layout, centroids: np.ndarray, cell_shapes: dict[str, tuple]):
+    """Collective: (record, {vector name: local array}, {internal variable: local cell array}).
+
+    Local arrays hold every local dof (ghosts included; constrained dofs 0, the caller
+    writes its boundary values). Raises CheckpointError on every rank for any mismatch."""
+    from scipy.spatial import cKDTree
+    rank = comm.Get_rank()
+    arrays, err = None, None
+    if rank == 0:
+        try:
+            meta, arrays = _load_all(path)
+            need = [f.name for f in layout.fields]
+            if sorted(meta["fields"]) != sorted(need):
+                raise CheckpointError(f"checkpoint {path}: written for fields {', '.join(meta['fields'])}, "
+                                      f"this problem has {', '.join(need)} (another model?)")
+            missing = sorted(set(cell_shapes) - set(meta["cell_data"]))
+            if missing:
+                raise CheckpointError(f"checkpoint {path}: no internal variable {', '.join(missing)} "
+                                      "(written for another material?)")
+        except CheckpointError as exc:
+            err, meta = str(exc), None
+    meta, err = comm.bcast((meta, err), root=0)
+    if err:
+        raise CheckpointError(err)
+    vectors = {}
+    bad = None
+    for name in meta["vectors"]:
+        U = np.zeros(layout.nlocal)
+        for f in layout.fields:
+            xy = comm.bcast(arrays[f"vec:{name}:{f.name}:x"] if rank == 0 else None, root=0)
+            v = comm.bcast(arrays[f"vec:{name}:{f.name}:v"] if rank == 0 else None, root=0)
+            idx, X, _ = layout.field_slices_of_local(f.name)
+            if len(X):
+                dist, j = cKDTree(xy).query(X) if len(xy) else (np.full(len(X), np.inf), None)
+                if dist.max() > 1e-6 * max(1.0, np.abs(X).max()) or v.shape[1:] != idx.shape[1:]:
+                    bad = f"field {f.name}"
+                else:
+                    U[idx] = v[j]
+        vectors[name] = U
+    cells = {}
+    for k, shape in cell_shapes.items():
+        xy = comm.bcast(arrays[f"cell:{k}:x"] if rank == 0 else None, root=0)
+        v = comm.bcast(arrays[f"cell:{k}:v"] if rank == 0 else None, root=0)
+        if len(centroids):
+            dist, j = cKDTree(xy).query(centroids) if len(xy) else (np.full(len(centroids), np.inf), None)
+            if dist.max() > 1e-6 * max(1.0, np.abs(centroids).max()) or v.shape[1:] != tuple(shape[1:]):
+                bad = bad or f"internal variable {k}"
+                continue
+            cells[k] = v[j]
+        else:
+            cells[k] = np.zeros((0,) + tuple(shape[1:]))
+    bad = comm.allgather(bad)
+    bad = next((b for b in bad if b), None)
+    if bad:
+        raise CheckpointError(f"checkpoint {path} does not match this mesh ({bad}: nodes or cells of the mesh "
+                              "are not in the file, or the shapes differ)")
+    return meta, vectors, cells
