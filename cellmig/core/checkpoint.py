@@ -136,7 +136,7 @@ def read(path: str, comm, layout, centroids: np.ndarray, cell_shapes: dict[str, 
     writes its boundary values). Raises CheckpointError on every rank for any mismatch."""
     from scipy.spatial import cKDTree
     rank = comm.Get_rank()
-    arrays, err = None, None
+    meta, arrays, err = None, None, None
     if rank == 0:
         try:
             meta, arrays = _load_all(path)
