@@ -94,6 +94,7 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
     from mpi4py import MPI
 
     from cellmig.config import resolved_yaml
+    from cellmig.core.checkpoint import CheckpointError
     from cellmig.runner import RunFolder, die_everywhere, execute
     from cellmig.simulation import Simulation
     comm = MPI.COMM_WORLD
@@ -107,6 +108,10 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
     except PermissionError as exc:
         say(f"error: {exc}", err=True)
         return 1
+    except CheckpointError as exc:       # raised on every rank alike (a checkpoint for another mesh)
+        folder.finish("failed", str(exc))
+        say(f"error: {exc}", err=True)
+        return EXIT_CONFIG
     except OSError as exc:
         # a full disk or a vanished folder mid-run: what was written before is intact (every
         # file is written beside and renamed, the history is appended row by row)
@@ -141,6 +146,14 @@ def cmd_restart(a):
     try:
         cfg, _ = load_config(cfgp)
     except ConfigError as exc:
+        say(f"error: {exc}", err=True)
+        return EXIT_CONFIG
+    from mpi4py import MPI
+
+    from cellmig.core.checkpoint import CheckpointError, inspect
+    try:
+        inspect(ck, MPI.COMM_WORLD)      # a truncated or foreign file: one line, before any mesh exists
+    except CheckpointError as exc:
         say(f"error: {exc}", err=True)
         return EXIT_CONFIG
     if a.until is not None:

@@ -196,3 +196,40 @@ def test_error_on_one_rank_ends_all_ranks_promptly(tmp_path):
     assert r.returncode != 0
     assert time.time() - t0 < 60
     assert "no_such_pc" in (r.stderr + r.stdout)
+
+
+def test_restart_from_a_bad_checkpoint_says_which_file_and_what(tmp_path):
+    """Truncated, foreign, garbage or other-mesh checkpoints: one line naming the file, exit 2."""
+    import shutil
+    good = tmp_path / "good"
+    cellmig("run", "-o", str(good), "-q", "--set", "time.end=10 min", "--set", "output.figures=false", check=True)
+    ck = good / "checkpoints" / "last.npz"
+    blob = ck.read_bytes()
+    other = tmp_path / "other"
+    cellmig("run", "-o", str(other), "-q", "--set", "time.end=10 min", "--set", "domain.cells=40",
+            "--set", "output.figures=false", check=True)
+
+    def damaged(name, write):
+        d = tmp_path / name
+        shutil.copytree(good, d)
+        write(d / "checkpoints" / "last.npz")
+        return d
+
+    foreign = tmp_path / "foreign.npz"
+    np.savez(foreign, temperature=np.zeros(3))
+    cases = {
+        "truncated": (lambda p: p.write_bytes(blob[: len(blob) // 2]), "truncated"),
+        "empty": (lambda p: p.write_bytes(b""), "truncated"),
+        "foreign": (lambda p: p.write_bytes(foreign.read_bytes()), "not a cellmig checkpoint"),
+        "text": (lambda p: p.write_text("hello\n"), "truncated or is not a cellmig checkpoint"),
+        "othermesh": (lambda p: p.write_bytes((other / "checkpoints" / "last.npz").read_bytes()),
+                      "does not match this mesh"),
+    }
+    for name, (write, says) in cases.items():
+        d = damaged(name, write)
+        r = cellmig("restart", str(d), "--until", "20 min", "-q")
+        assert r.returncode == 2, (name, r.stdout, r.stderr)
+        assert str(d / "checkpoints" / "last.npz") in r.stderr and says in r.stderr, (name, r.stderr)
+        assert "Traceback" not in r.stderr + r.stdout, (name, r.stderr)
+    # the untouched run still restarts
+    cellmig("restart", str(good), "--until", "20 min", "-q", check=True)
