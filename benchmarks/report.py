@@ -14,7 +14,9 @@ def markdown(res: dict, figdir: str) -> str:
     L += ["## Work–precision", "",
           "Error = the largest relative error of the two edge displacements, sampled every hour of the 8 h "
           "scene, against a fine reference (P2, BDF2) whose own error is estimated by Richardson "
-          "extrapolation against the next coarser reference.", "",
+          "extrapolation against the next coarser reference. BDF2 runs are stepped by cellmig's "
+          "`BDFStepper` (cellmig/core/bdf.py), a transcription of PETSc's TSBDF + TSAdapt basic whose "
+          "history can be checkpointed: it takes TSBDF's steps (tests/test_core_bdf.py).", "",
           f"![work-precision]({figdir}/workprecision.png)", ""]
     for wp in res["workprecision"]:
         ref = wp["reference"]
