@@ -23,6 +23,7 @@ SCHEMES = {
                              "time.rtol=1e-5"]),
     "beuler_adaptive": (None, ["time.adaptive=true", "time.atol=1e-4", "time.rtol=1e-4"]),
     "bdf3": (None, ["time.method=bdf", "time.order=3"]),
+    "cn": (None, ["time.method=cn"]),
     "maxwell_bdf2": (MAXWELL, ["time.method=bdf", "time.order=2", "model.material.tau=10 min"]),
     "maxwell_beuler": (MAXWELL, ["model.material.tau=10 min"]),
 }
