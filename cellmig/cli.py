@@ -138,10 +138,12 @@ def cmd_run(a):
 def cmd_restart(a):
     from cellmig.config import ConfigError, load_config
     run = a.run_dir
-    ck = os.path.join(run, "checkpoints", "last.npz")
+    from cellmig.core.checkpoint import find
+    ck = find(os.path.join(run, "checkpoints"))
     cfgp = os.path.join(run, "config.resolved.yaml")
-    if not os.path.exists(ck) or not os.path.exists(cfgp):
-        say(f"error: {run}: no checkpoint to restart from (need checkpoints/last.npz and config.resolved.yaml)", err=True)
+    if ck is None or not os.path.exists(cfgp):
+        say(f"error: {run}: no checkpoint to restart from (need checkpoints/last.h5 or last.npz, and "
+            "config.resolved.yaml)", err=True)
         return EXIT_CONFIG
     try:
         cfg, _ = load_config(cfgp)

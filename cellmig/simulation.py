@@ -281,7 +281,7 @@ class Simulation:
         return self._integrator_state
 
     def checkpoint(self) -> str | None:
-        """Write checkpoints/last.npz (cellmig.core.checkpoint): the solution, the previous
+        """Write checkpoints/last.h5 (last.npz where PETSc has no HDF5; cellmig.core.checkpoint): the solution, the previous
         solutions and step state of the integrator (a restart continues the same step
         sequence), internal variables at quadrature points, t, step and the output series."""
         st = self._integrator_snapshot()
@@ -292,10 +292,10 @@ class Simulation:
             for i, (ti, v) in enumerate(zip(st.get("times", []), st["vectors"])):
                 vectors[f"history{i}"] = self.problem.local_solution(v, ti)
         a = self.problem.assembler
-        cent = a.Xq.mean(axis=1) if a.nc else np.zeros((0, self.mesh.dim))
+        cent = self._cell_keys()
         meta = {"t": self.t, "step": self.step, "series": self.series.entries if self.series else [],
                 "integrator": integ_meta}
-        path = os.path.join(self.outdir, "checkpoints", "last.npz") if self.outdir else None
+        path = checkpoint.default_path(os.path.join(self.outdir, "checkpoints")) if self.outdir else None
         path = self.comm.bcast(path, root=0)
         return checkpoint.write(path, self.comm, self.layout, vectors, dict(a.history), cent, meta)
 
@@ -303,7 +303,7 @@ class Simulation:
         """Continue from a checkpoint (collective). Raises checkpoint.CheckpointError, on every
         rank, if the file is unreadable or does not fit this scene."""
         a = self.problem.assembler
-        cent = a.Xq.mean(axis=1) if a.nc else np.zeros((0, self.mesh.dim))
+        cent = self._cell_keys()
         meta, vectors, cells = checkpoint.read(path, self.comm, self.layout, cent,
                                                {k: v.shape for k, v in a.history.items()})
         for k, v in cells.items():
@@ -333,6 +333,11 @@ class Simulation:
         if self.outdir:
             self._history_open(fresh=False)
             self._truncate_history()
+
+    def _cell_keys(self) -> np.ndarray:
+        """Cell centroids, the same bits on every partition: the keys of internal variables."""
+        from cellmig.core.checkpoint_h5 import canonical_centroids
+        return canonical_centroids(self.mesh.cell_vertex_coords())
 
     def _to_global(self, U: np.ndarray, X: PETSc.Vec) -> None:
         lv = self.problem.dm.createLocalVec()

@@ -93,7 +93,7 @@ def test_run_writes_a_complete_folder(tmp_path):
     d = tmp_path / "run"
     cellmig("run", "-o", str(d), "--quiet", *SHORT, check=True)
     for f in ("fields.pvd", "history.csv", "profile.csv", "run.json", "config.resolved.yaml", "run.log",
-              "expansion.png", "profile.png", "checkpoints/last.npz"):
+              "expansion.png", "profile.png", "checkpoints/last.h5"):
         assert (d / f).exists(), f
     info = json.loads((d / "run.json").read_text())
     assert info["status"] == "completed" and info["mpi_size"] == 1 and info["petsc"].startswith("3.")
@@ -137,7 +137,7 @@ def test_sigterm_leaves_checkpoint_pvd_and_status_interrupted(tmp_path):
     assert p.returncode == 128 + signal.SIGTERM, err
     info = json.loads((d / "run.json").read_text())
     assert info["status"] == "interrupted" and "SIGTERM" in info["reason"]
-    assert (d / "checkpoints" / "last.npz").exists()
+    assert (d / "checkpoints" / "last.h5").exists()
     import xml.etree.ElementTree as ET
     files = [e.get("file") for e in ET.parse(d / "fields.pvd").getroot().iter("DataSet")]
     r = vtkXMLUnstructuredGridReader()
@@ -203,7 +203,7 @@ def test_restart_from_a_bad_checkpoint_says_which_file_and_what(tmp_path):
     import shutil
     good = tmp_path / "good"
     cellmig("run", "-o", str(good), "-q", "--set", "time.end=10 min", "--set", "output.figures=false", check=True)
-    ck = good / "checkpoints" / "last.npz"
+    ck = good / "checkpoints" / "last.h5"
     blob = ck.read_bytes()
     other = tmp_path / "other"
     cellmig("run", "-o", str(other), "-q", "--set", "time.end=10 min", "--set", "domain.cells=40",
@@ -212,7 +212,7 @@ def test_restart_from_a_bad_checkpoint_says_which_file_and_what(tmp_path):
     def damaged(name, write):
         d = tmp_path / name
         shutil.copytree(good, d)
-        write(d / "checkpoints" / "last.npz")
+        write(d / "checkpoints" / "last.h5")
         return d
 
     foreign = tmp_path / "foreign.npz"
@@ -222,14 +222,14 @@ def test_restart_from_a_bad_checkpoint_says_which_file_and_what(tmp_path):
         "empty": (lambda p: p.write_bytes(b""), "truncated"),
         "foreign": (lambda p: p.write_bytes(foreign.read_bytes()), "not a cellmig checkpoint"),
         "text": (lambda p: p.write_text("hello\n"), "truncated or is not a cellmig checkpoint"),
-        "othermesh": (lambda p: p.write_bytes((other / "checkpoints" / "last.npz").read_bytes()),
+        "othermesh": (lambda p: p.write_bytes((other / "checkpoints" / "last.h5").read_bytes()),
                       "does not match this mesh"),
     }
     for name, (write, says) in cases.items():
         d = damaged(name, write)
         r = cellmig("restart", str(d), "--until", "20 min", "-q")
         assert r.returncode == 2, (name, r.stdout, r.stderr)
-        assert str(d / "checkpoints" / "last.npz") in r.stderr and says in r.stderr, (name, r.stderr)
+        assert str(d / "checkpoints" / "last.h5") in r.stderr and says in r.stderr, (name, r.stderr)
         assert "Traceback" not in r.stderr + r.stdout, (name, r.stderr)
     # the untouched run still restarts
     cellmig("restart", str(good), "--until", "20 min", "-q", check=True)

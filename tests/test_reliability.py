@@ -246,7 +246,7 @@ def test_sigint_checkpoints_and_marks_interrupted(tmp_path):
     assert p.returncode == 128 + signal.SIGINT
     info = json.loads((d / "run.json").read_text())
     assert info["status"] == "interrupted" and "SIGINT" in info["reason"]
-    assert (d / "checkpoints" / "last.npz").exists()
+    assert (d / "checkpoints" / "last.h5").exists()
 
 
 def test_an_exception_on_one_rank_stops_both(tmp_path):

@@ -11,6 +11,8 @@ import os
 import numpy as np
 import pytest
 
+from cellmig.core.checkpoint import find
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MAXWELL = os.path.join(ROOT, "plugins", "cellmig-lab", "configs", "maxwell_strip.yaml")
 
@@ -62,7 +64,7 @@ def _run(cfg, outdir, stop_after=None, restart=False):
     from cellmig.simulation import Interrupted, Simulation
     sim = Simulation(cfg, outdir)
     if restart:
-        sim.restore(os.path.join(outdir, "checkpoints", "last.npz"))
+        sim.restore(find(os.path.join(outdir, "checkpoints")))
 
     def on_step(s, step, t, dt, its):
         if stop_after is not None and step == stop_after - 1:
@@ -107,6 +109,22 @@ def test_restart_is_bit_equal_on_one_rank(tmp_path, comm, name):
         assert np.array_equal(ha[k], hb[k]), k
 
 
+@pytest.mark.parametrize("name", ["bdf2_adaptive", "maxwell_bdf2"])
+def test_restart_is_bit_equal_from_the_npz_fallback(tmp_path, comm, name, monkeypatch):
+    """Where PETSc has no HDF5 the checkpoint is last.npz (gathered on rank 0): exact too."""
+    from cellmig.core import checkpoint_h5
+    monkeypatch.setattr(checkpoint_h5, "available", lambda: False)
+    (full, fa, ha), (part, fb, hb) = _pair(tmp_path, comm, name, stop_after=13)
+    assert os.path.exists(os.path.join(part, "checkpoints", "last.npz"))
+    _, rows_a = _history(os.path.join(full, "history.csv"))
+    _, rows_b = _history(os.path.join(part, "history.csv"))
+    assert np.array_equal(rows_a, rows_b, equal_nan=True)
+    for f in fa:
+        assert np.array_equal(fa[f][1], fb[f][1]), f
+    for k in ha:
+        assert np.array_equal(ha[k], hb[k]), k
+
+
 @pytest.mark.mpi
 @pytest.mark.parametrize("name", ["bdf2_adaptive", "maxwell_bdf2", "beuler"])
 def test_restart_on_two_ranks_to_1e_12(tmp_path_factory, comm, name):
@@ -137,7 +155,7 @@ def test_bdf_restart_used_to_restart_the_history(tmp_path, comm):
     (fa, _), _ = _run(cfg, str(tmp_path / "full"))
     _run(cfg, str(tmp_path / "part"), stop_after=13)
     sim = Simulation(cfg, str(tmp_path / "part"))
-    sim.restore(str(tmp_path / "part" / "checkpoints" / "last.npz"))
+    sim.restore(find(str(tmp_path / "part" / "checkpoints")))
     sim._drop_integrator_state()           # forget the history: a fresh start at order 1
     sim.run()
     fb, _ = _fields(sim)

@@ -1,6 +1,11 @@
 """Checkpoint files: named nodal vectors, cell-wise internal variables and a JSON record.
 
-One `.npz` file written by rank 0: every nodal vector (the solution and the integrator's
+Two containers with the same content: `last.h5` (checkpoint_h5.py: written and read in
+parallel through PETSc's HDF5 viewer, each rank its part; the default where PETSc has
+HDF5) and `last.npz` (below: gathered on rank 0; the fallback without HDF5, and the
+format of older runs). `write`, `read` and `inspect` choose by the file's name / content.
+
+The `.npz` container, written by rank 0: every nodal vector (the solution and the integrator's
 previous solutions) as node coordinates + values per field, internal variables (arrays of
 shape (cells, quadrature points, ...)) with the cell centroids, and `meta` (JSON: format,
 version, time, step, the integrator's scalars, whatever the caller adds). Nodes and cells
@@ -30,10 +35,37 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be used: truncated, foreign, or for another problem/mesh."""
 
 
+def default_path(directory: str) -> str:
+    from . import checkpoint_h5
+    return os.path.join(directory, "last.h5" if checkpoint_h5.available() else "last.npz")
+
+
+def find(directory: str) -> str | None:
+    """The newest of directory/last.h5 and directory/last.npz, or None."""
+    have = [os.path.join(directory, n) for n in ("last.h5", "last.npz") if os.path.exists(os.path.join(directory, n))]
+    return max(have, key=os.path.getmtime) if have else None
+
+
+def _is_hdf5(path: str, comm) -> bool:
+    from .checkpoint_h5 import SIGNATURE
+    kind = None
+    if comm.Get_rank() == 0:
+        try:
+            with open(path, "rb") as fh:
+                kind = fh.read(8) == SIGNATURE
+        except OSError:
+            kind = path.endswith(".h5")
+    return comm.bcast(kind, root=0)
+
+
 def write(path: str, comm, layout, vectors: dict[str, np.ndarray], cell_data: dict[str, np.ndarray],
           centroids: np.ndarray, meta: dict) -> str | None:
     """Write `vectors` (local arrays of the layout, ghosts included) and `cell_data`
-    (arrays over the local cells) gathered on rank 0; atomic (written beside, renamed)."""
+    (arrays over the local cells, keyed by `centroids`); atomic (written beside, renamed).
+    A path ending in .h5: in parallel by PETSc's HDF5 viewer; else gathered on rank 0."""
+    if path.endswith(".h5"):
+        from . import checkpoint_h5
+        return checkpoint_h5.write(path, comm, layout, vectors, cell_data, centroids, meta)
     rank = comm.Get_rank()
     data = {}
     for name, U in vectors.items():
@@ -117,6 +149,9 @@ def _upgrade_v1(meta: dict, arrays: dict) -> dict:
 def inspect(path: str, comm) -> dict:
     """Collective: validate the file (everything that does not need the mesh) and return
     its record on every rank, or raise the same CheckpointError on every rank."""
+    if _is_hdf5(path, comm):
+        from . import checkpoint_h5
+        return checkpoint_h5.inspect(path, comm)
     meta, err = None, None
     if comm.Get_rank() == 0:
         try:
@@ -134,6 +169,9 @@ def read(path: str, comm, layout, centroids: np.ndarray, cell_shapes: dict[str, 
 
     Local arrays hold every local dof (ghosts included; constrained dofs 0, the caller
     writes its boundary values). Raises CheckpointError on every rank for any mismatch."""
+    if _is_hdf5(path, comm):
+        from . import checkpoint_h5
+        return checkpoint_h5.read(path, comm, layout, centroids, cell_shapes)
     from scipy.spatial import cKDTree
     rank = comm.Get_rank()
     meta, arrays, err = None, None, None
