@@ -162,3 +162,36 @@ def test_bdf_restart_used_to_restart_the_history(tmp_path, comm):
     sim.close()
     sim.destroy()
     assert not np.array_equal(fa["u"][1], fb["u"][1])
+
+
+def _cli(n, *args):
+    import subprocess
+    import sys
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1")
+    cmd = ["mpiexec", "-n", str(n), sys.executable, "-m", "cellmig.cli"] + list(args)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return r
+
+
+@pytest.mark.parametrize("ranks", [(2, 1), (1, 3)], ids=["2to1", "1to3"])
+def test_restart_on_another_number_of_ranks(tmp_path, ranks):
+    """Checkpoint on n ranks (BDF2: history and internal state), continue on m: the
+    uninterrupted run's history and profile to 1e-10."""
+    n, m = ranks
+    sets = []
+    for s in BASE[1:] + ["time.method=bdf", "time.order=2", "model.material.tau=10 min"]:
+        sets += ["--set", s]
+    full, part = tmp_path / "full", tmp_path / "part"
+    _cli(m, "run", MAXWELL, "-o", str(full), "-q", "--set", "time.end=40 min", *sets)
+    _cli(n, "run", MAXWELL, "-o", str(part), "-q", "--set", "time.end=20 min", *sets)
+    assert (part / "checkpoints" / "last.h5").exists()
+    _cli(m, "restart", str(part), "--until", "40 min", "-q")
+    _, ha = _history(full / "history.csv")
+    _, hb = _history(part / "history.csv")
+    assert ha.shape == hb.shape
+    assert (np.abs(ha - hb) / np.maximum(np.abs(ha), 1.0)).max() <= 1e-10
+    _, pa = _history(full / "profile.csv")
+    _, pb = _history(part / "profile.csv")
+    assert (np.abs(pa - pb) / np.maximum(np.abs(pa).max(axis=0), 1e-30)).max() <= 1e-10

@@ -82,11 +82,10 @@ def _uint(buf: bytes, off: int, n: int) -> int:
 
 
 # -- writing ---------------------------------------------------------------------------------------
-def _write_rows(viewer, comm, group: str, name: str, rows: np.ndarray) -> None:
-    rows = np.ascontiguousarray(rows, dtype=float).reshape(len(rows), -1)
-    bs = max(int(comm.allreduce(rows.shape[1] if len(rows) else 0, op=_max())), 1)
-    if len(rows) == 0:
-        rows = np.zeros((0, bs))
+def _write_rows(viewer, comm, group: str, name: str, rows: np.ndarray, width: int) -> None:
+    """Rows (n, width) of this rank into dataset group/name (collective; n may be 0)."""
+    bs = max(int(width), 1)
+    rows = np.ascontiguousarray(rows, dtype=float).reshape(len(rows), bs)
     v = PETSc.Vec().createMPI((rows.size, PETSc.DECIDE), bsize=bs, comm=comm)
     v.getArray()[:] = rows.ravel()
     v.setName(name)
@@ -94,11 +93,6 @@ def _write_rows(viewer, comm, group: str, name: str, rows: np.ndarray) -> None:
     v.view(viewer)
     viewer.popGroup()
     v.destroy()
-
-
-def _max():
-    from mpi4py import MPI
-    return MPI.MAX
 
 
 def write(path: str, comm, layout, vectors: dict[str, np.ndarray], cell_data: dict[str, np.ndarray],
@@ -114,13 +108,14 @@ def write(path: str, comm, layout, vectors: dict[str, np.ndarray], cell_data: di
     for name in sorted(vectors):
         for f in layout.fields:
             xy, v = layout.owned_node_values(f.name, vectors[name])
-            _write_rows(viewer, comm, f"/vec/{name}/{f.name}", "x", xy)
-            _write_rows(viewer, comm, f"/vec/{name}/{f.name}", "v", v.reshape(len(v), -1))
+            _write_rows(viewer, comm, f"/vec/{name}/{f.name}", "x", xy, layout.mesh.dim)
+            _write_rows(viewer, comm, f"/vec/{name}/{f.name}", "v", v, f.ncomp)
     for k in sorted(cell_data):
-        _write_rows(viewer, comm, f"/cell/{k}", "x", centroids)
-        _write_rows(viewer, comm, f"/cell/{k}", "v", cell_data[k].reshape(len(cell_data[k]), -1))
+        width = int(np.prod(cell_data[k].shape[1:]))
+        _write_rows(viewer, comm, f"/cell/{k}", "x", centroids, layout.mesh.dim)
+        _write_rows(viewer, comm, f"/cell/{k}", "v", cell_data[k], width)
     blob = np.frombuffer(json.dumps(record).encode(), dtype=np.uint8).astype(float) if rank == 0 else np.zeros(0)
-    _write_rows(viewer, comm, "/meta", "json", blob.reshape(-1, 1))
+    _write_rows(viewer, comm, "/meta", "json", blob, 1)
     viewer.destroy()
     comm.Barrier()
     if rank == 0:
