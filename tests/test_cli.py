@@ -217,11 +217,20 @@ def test_restart_from_a_bad_checkpoint_says_which_file_and_what(tmp_path):
 
     foreign = tmp_path / "foreign.npz"
     np.savez(foreign, temperature=np.zeros(3))
+    from petsc4py import PETSc
+    foreign_h5 = str(tmp_path / "foreign.h5")
+    v = PETSc.Vec().createSeq(5, comm=PETSc.COMM_SELF)
+    v.setName("temperature")
+    w = PETSc.ViewerHDF5().create(foreign_h5, "w", comm=PETSc.COMM_SELF)
+    v.view(w)
+    w.destroy()
+    v.destroy()
     cases = {
         "truncated": (lambda p: p.write_bytes(blob[: len(blob) // 2]), "truncated"),
         "empty": (lambda p: p.write_bytes(b""), "truncated"),
         "foreign": (lambda p: p.write_bytes(foreign.read_bytes()), "not a cellmig checkpoint"),
         "text": (lambda p: p.write_text("hello\n"), "truncated or is not a cellmig checkpoint"),
+        "foreign_hdf5": (lambda p: p.write_bytes(open(foreign_h5, "rb").read()), "not a cellmig checkpoint"),
         "othermesh": (lambda p: p.write_bytes((other / "checkpoints" / "last.h5").read_bytes()),
                       "does not match this mesh"),
     }
@@ -230,6 +239,6 @@ def test_restart_from_a_bad_checkpoint_says_which_file_and_what(tmp_path):
         r = cellmig("restart", str(d), "--until", "20 min", "-q")
         assert r.returncode == 2, (name, r.stdout, r.stderr)
         assert str(d / "checkpoints" / "last.h5") in r.stderr and says in r.stderr, (name, r.stderr)
-        assert "Traceback" not in r.stderr + r.stdout, (name, r.stderr)
+        assert "Traceback" not in r.stderr + r.stdout and len(r.stderr.strip().splitlines()) == 1, (name, r.stderr)
     # the untouched run still restarts
     cellmig("restart", str(good), "--until", "20 min", "-q", check=True)

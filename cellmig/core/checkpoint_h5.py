@@ -145,7 +145,10 @@ def _collective(comm, fn):
         out, err = fn(), None
     except CheckpointError as exc:
         out, err = None, str(exc)
-    except (PETSc.Error, ValueError, KeyError, UnicodeDecodeError) as exc:
+    except PETSc.Error as exc:      # PETSc's message is a stack: its last line says what
+        lines = [ln.split("] ", 1)[-1].strip() for ln in str(exc).splitlines() if ln.strip()]
+        out, err = None, (lines[-1] if lines else f"PETSc error {exc.ierr}")
+    except (ValueError, KeyError, UnicodeDecodeError) as exc:
         out, err = None, f"{type(exc).__name__}: {exc}"
     errs = [e for e in comm.allgather(err) if e]
     if errs:
