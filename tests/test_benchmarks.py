@@ -32,3 +32,21 @@ def test_quick_runner(tmp_path):
     assert all(z == 1 for _, z in f["mixed_pairs"]["inf_sup"]["P2-P1"])
     assert all(z > 1 for _, z in f["mixed_pairs"]["inf_sup"]["P1-P1"])
     assert any("inf-sup" in w for w in f["mixed_pairs"]["P1-P1"]["warnings"])
+
+
+def test_checkpoint_memory_quick(tmp_path):
+    """benchmarks/checkpoint_memory.py --quick: peaks of each rank during checkpoint and
+    restart, HDF5 and npz, 1 and 2 ranks, against its peak while running (target < 1.5×)."""
+    out = tmp_path / "mem.json"
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "checkpoint_memory.py"), "--quick",
+                        "--out", str(out)], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    res = json.load(open(out))["results"]
+    assert {(x["container"], x["ranks"]) for x in res} == {("h5", 1), ("npz", 1), ("h5", 2), ("npz", 2)}
+    for x in res:
+        assert len(x["per_rank"]) == x["ranks"]
+        for row in x["per_rank"]:
+            assert row["reset_ok"]                      # the peaks are per phase, not since start-up
+            assert 50 < row["running_mb"] < 4000
+        assert x["max_checkpoint_ratio"] < 1.5 and x["max_restore_ratio"] < 1.5, x
