@@ -18,6 +18,9 @@ options prefix and every SNES/KSP/PC option apply unchanged. The TS object is ne
 it carries t and dt for the callbacks (the assembler reads `ts.getTimeStep()`, the step of
 backward Euler for internal variables).
 
+TSAdapt's options under the TS's prefix (`-cellmigN_ts_ts_adapt_safety`, `_reject_safety`,
+`_clip`, `_scale_solve_failed`) are honoured; atol/rtol/dt_min/dt_max come from TimeSettings.
+
 The API is the subset of `PETSc.TS` that `TimeIntegrator.run` uses (`step`, `getTime`,
 `getTimeStep`, `setTimeStep`, `getConvergedReason`, `getSNES`, ...), so the run loop is the
 same for both routes.
@@ -94,6 +97,14 @@ class BDFStepper:
         self.rejections = 0
         self.snes_failures = 0
         self.X = None
+        # the TSAdapt options a PETSc user would give, read under the TS's prefix
+        o = PETSc.Options(ts.getOptionsPrefix() or "")
+        self.safety = o.getReal("ts_adapt_safety", 0.9)
+        self.reject_safety = o.getReal("ts_adapt_reject_safety", 0.5)
+        self.scale_failed = o.getReal("ts_adapt_scale_solve_failed", 0.25)
+        clip = o.getString("ts_adapt_clip", "")
+        lo, hi = (float(x) for x in clip.split(",")) if clip else (0.1, 10.0)
+        self.clip = (lo, min(hi, 2.0))        # TSBDF caps the growth at 2
         self.snes = ts.getSNES()
         self._V0 = problem.create_global()
         self._Xdot = problem.create_global()
@@ -187,15 +198,15 @@ class BDFStepper:
 
     def _choose(self, h: float, enorm: float, order: int, accept_before: bool) -> tuple[bool, float]:
         """TSAdapt basic with TSBDF's clip [0.1, 2]."""
-        safety = 0.9
+        safety = self.safety
         if enorm > 1.0:
             if not accept_before:
-                safety *= 0.5
+                safety *= self.reject_safety
             accept = h < (1 + _SQRT_EPS) * self.dt_min
         else:
             accept = True
         hfac = safety * enorm ** (-1.0 / order) if enorm > 0 else math.inf
-        h_new = h * min(max(hfac, 0.1), 2.0)
+        h_new = h * min(max(hfac, self.clip[0]), self.clip[1])
         return accept, min(max(h_new, self.dt_min), self.dt_max)
 
     def _cap_at_end(self, t: float, h: float, next_h: float) -> float:
@@ -244,7 +255,7 @@ class BDFStepper:
                 self._extrapolate(self.k - (0 if accept else 1), t1, Y)
                 ok = self._solve(t1, self.times[:self.k], self.vecs[:self.k], h, Y)
             if not ok:
-                self.h = h * 0.25
+                self.h = h * self.scale_failed
             else:
                 next_h = h
                 if self.adaptive:
