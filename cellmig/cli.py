@@ -106,6 +106,7 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
     from mpi4py import MPI
 
     from cellmig.config import resolved_yaml
+    from cellmig.core.checkpoint import CheckpointError
     from cellmig.provenance import fingerprint
     from cellmig.runner import RunFolder, die_everywhere, execute, ignore_sigpipe
     from cellmig.simulation import Simulation
@@ -123,6 +124,10 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
     except PermissionError as exc:
         say(f"error: {exc}", err=True)
         return 1
+    except CheckpointError as exc:       # raised on every rank alike (a checkpoint for another mesh)
+        folder.finish("failed", str(exc))
+        say(f"error: {exc}", err=True)
+        return EXIT_CONFIG
     except OSError as exc:
         # a full disk or a vanished folder mid-run: what was written before is intact (every
         # file is written beside and renamed, the history is appended row by row)
@@ -149,15 +154,25 @@ def cmd_run(a):
 def cmd_restart(a):
     from cellmig.config import ConfigError, load_config
     run = a.run_dir
-    ck = os.path.join(run, "checkpoints", "last.npz")
+    from cellmig.core.checkpoint import find
+    ck = find(os.path.join(run, "checkpoints"))
     cfgp = os.path.join(run, "config.resolved.yaml")
-    if not os.path.exists(ck) or not os.path.exists(cfgp):
-        say(f"error: {run}: no checkpoint to restart from (need checkpoints/last.npz and config.resolved.yaml)", err=True)
+    if ck is None or not os.path.exists(cfgp):
+        say(f"error: {run}: no checkpoint to restart from (need checkpoints/last.h5 or last.npz, and "
+            "config.resolved.yaml)", err=True)
         return EXIT_CONFIG
     try:
         cfg, _ = load_config(cfgp)
     except ConfigError as exc:
         return config_error(exc)
+    from mpi4py import MPI
+
+    from cellmig.core.checkpoint import CheckpointError, inspect
+    try:
+        record = inspect(ck, MPI.COMM_WORLD)   # a truncated or foreign file: one line, before any mesh exists
+    except CheckpointError as exc:
+        say(f"error: {exc}", err=True)
+        return EXIT_CONFIG
     if a.until is not None:
         from cellmig.config.units import UnitError, to_internal
         a.until_text = f"{to_internal(a.until, 's'):g} s" if _valid_time(a.until) else a.until
@@ -169,7 +184,7 @@ def cmd_restart(a):
         cfg["time"]["end"] = max(cfg["time"]["end"], until)
     else:
         until = cfg["time"]["end"]
-    t_ck = _checkpoint_time(ck)
+    t_ck = float(record["t"])
     if until <= t_ck + 1e-9 * max(1.0, abs(t_ck)):
         what = (f"restart --until {a.until_text} is not after the checkpoint at t = {t_ck:g} s" if a.until is not None
                 else f"the run already reached its end time {until:g} s (checkpoint at t = {t_ck:g} s; give --until)")
@@ -179,16 +194,6 @@ def cmd_restart(a):
             _note_warning(run, msg)
         return 0
     return _execute(cfg, run, a.quiet, t_end=until, restart_from=ck)
-
-
-def _checkpoint_time(path) -> float:
-    import numpy as np
-    from mpi4py import MPI
-    t = None
-    if _rank() == 0:
-        with np.load(path, allow_pickle=False) as blob:
-            t = float(json.loads(str(blob["meta"]))["t"])
-    return MPI.COMM_WORLD.bcast(t, root=0)
 
 
 def _note_warning(run, msg):

@@ -95,7 +95,7 @@ def test_run_writes_a_complete_folder(tmp_path):
     d = tmp_path / "run"
     cellmig("run", "-o", str(d), "--quiet", *SHORT, check=True)
     for f in ("fields.pvd", "history.csv", "profile.csv", "run.json", "config.resolved.yaml", "run.log",
-              "expansion.png", "profile.png", "checkpoints/last.npz"):
+              "expansion.png", "profile.png", "checkpoints/last.h5"):
         assert (d / f).exists(), f
     info = json.loads((d / "run.json").read_text())
     assert info["status"] == "completed" and info["mpi_size"] == 1 and info["petsc"].startswith("3.")
@@ -139,7 +139,7 @@ def test_sigterm_leaves_checkpoint_pvd_and_status_interrupted(tmp_path):
     assert p.returncode == 128 + signal.SIGTERM, err
     info = json.loads((d / "run.json").read_text())
     assert info["status"] == "interrupted" and "SIGTERM" in info["reason"]
-    assert (d / "checkpoints" / "last.npz").exists()
+    assert (d / "checkpoints" / "last.h5").exists()
     import xml.etree.ElementTree as ET
     files = [e.get("file") for e in ET.parse(d / "fields.pvd").getroot().iter("DataSet")]
     r = vtkXMLUnstructuredGridReader()
@@ -324,3 +324,49 @@ def test_a_closed_stdout_pipe_does_not_leave_the_run_running(tmp_path):
     assert "Traceback" not in err and "PETSC ERROR" not in err, err
     assert "stdout closed" in (d / "run.log").read_text()
     assert float(_rows(d / "history.csv")[-1]["t"]) == 7200.0
+
+
+def test_restart_from_a_bad_checkpoint_says_which_file_and_what(tmp_path):
+    """Truncated, foreign, garbage or other-mesh checkpoints: one line naming the file, exit 2."""
+    import shutil
+    good = tmp_path / "good"
+    cellmig("run", "-o", str(good), "-q", "--set", "time.end=10 min", "--set", "output.figures=false", check=True)
+    ck = good / "checkpoints" / "last.h5"
+    blob = ck.read_bytes()
+    other = tmp_path / "other"
+    cellmig("run", "-o", str(other), "-q", "--set", "time.end=10 min", "--set", "domain.cells=40",
+            "--set", "output.figures=false", check=True)
+
+    def damaged(name, write):
+        d = tmp_path / name
+        shutil.copytree(good, d)
+        write(d / "checkpoints" / "last.h5")
+        return d
+
+    foreign = tmp_path / "foreign.npz"
+    np.savez(foreign, temperature=np.zeros(3))
+    from petsc4py import PETSc
+    foreign_h5 = str(tmp_path / "foreign.h5")
+    v = PETSc.Vec().createSeq(5, comm=PETSc.COMM_SELF)
+    v.setName("temperature")
+    w = PETSc.ViewerHDF5().create(foreign_h5, "w", comm=PETSc.COMM_SELF)
+    v.view(w)
+    w.destroy()
+    v.destroy()
+    cases = {
+        "truncated": (lambda p: p.write_bytes(blob[: len(blob) // 2]), "truncated"),
+        "empty": (lambda p: p.write_bytes(b""), "truncated"),
+        "foreign": (lambda p: p.write_bytes(foreign.read_bytes()), "not a cellmig checkpoint"),
+        "text": (lambda p: p.write_text("hello\n"), "truncated or is not a cellmig checkpoint"),
+        "foreign_hdf5": (lambda p: p.write_bytes(open(foreign_h5, "rb").read()), "not a cellmig checkpoint"),
+        "othermesh": (lambda p: p.write_bytes((other / "checkpoints" / "last.h5").read_bytes()),
+                      "does not match this mesh"),
+    }
+    for name, (write, says) in cases.items():
+        d = damaged(name, write)
+        r = cellmig("restart", str(d), "--until", "20 min", "-q")
+        assert r.returncode == 2, (name, r.stdout, r.stderr)
+        assert str(d / "checkpoints" / "last.h5") in r.stderr and says in r.stderr, (name, r.stderr)
+        assert "Traceback" not in r.stderr + r.stdout and len(r.stderr.strip().splitlines()) == 1, (name, r.stderr)
+    # the untouched run still restarts
+    cellmig("restart", str(good), "--until", "20 min", "-q", check=True)

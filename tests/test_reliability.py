@@ -317,7 +317,7 @@ def test_sigint_checkpoints_and_marks_interrupted(tmp_path):
     assert p.returncode == 128 + signal.SIGINT
     info = json.loads((d / "run.json").read_text())
     assert info["status"] == "interrupted" and "SIGINT" in info["reason"]
-    assert (d / "checkpoints" / "last.npz").exists()
+    assert (d / "checkpoints" / "last.h5").exists()
 
 
 def test_a_second_signal_ends_a_run_inside_a_long_step(tmp_path):
