@@ -79,3 +79,13 @@ def test_a_solvers_options_do_not_leak_into_the_next_one():
 def test_a_flag_before_a_positional_path_does_not_take_it():
     ours, petsc = petsc_options.split_command_line(["restart", "-snes_monitor", ROOT, "--until", "2 h"])
     assert ours == ["restart", ROOT, "--until", "2 h"] and petsc == ["-snes_monitor"]
+
+
+def test_ts_monitor_and_view_work_and_the_time_span_stays_the_configs(tmp_path):
+    d = tmp_path / "r"
+    r = cellmig("run", "-o", str(d), "-q", *SHORT, "-ts_monitor", "-ts_view", "-ts_max_step_rejections", "3")
+    assert r.returncode == 0, r.stderr
+    assert "TS dt 60. time 600." in r.stdout                 # PETSc's monitor line of the 10th step
+    assert "TS Object: 1 MPI process" in r.stdout and "maximum number of step rejections=3" in r.stdout
+    r = cellmig("run", "-o", str(tmp_path / "x"), "-q", *SHORT, "-ts_max_time", "60")
+    assert r.returncode == 2 and "--set time.end=VALUE" in r.stderr and "Traceback" not in r.stderr

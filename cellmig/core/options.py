@@ -6,7 +6,7 @@ under one documented prefix (README, "A first run"):
 
     ""          the run's time integrator (TS, its SNES, KSP and PC): `-snes_monitor`,
                 `-ksp_type gmres -pc_type ilu`, `-ts_monitor` reach it as in any PETSc tutorial
-                (the step size, end time and step count are the config's `time.*`)
+                (the time step and span are the config's `time.*`: `-ts_dt`, `-ts_max_time` … are refused)
     "steady_"   the steady Newton solve (`Problem.solve_steady`)
 
 cellmig writes its defaults and the config's options into the global database only where the
@@ -90,11 +90,21 @@ def parse(tokens: list[str]) -> dict[str, str]:
     return out
 
 
+# the run's time span and step are the config's (time.*): the run loop, its outputs and its
+# progress are laid out on them, so PETSc's own keys for them are refused, not ignored
+CONFIG_OWNED = {"ts_time_step": "time.dt", "ts_dt": "time.dt", "ts_max_time": "time.end",
+                "ts_final_time": "time.end", "ts_max_steps": "time.end", "ts_init_time": "time.end"}
+
+
 def init(petsc_tokens: list[str]) -> dict[str, str]:
     """Hand the command line's PETSc options to PETSc: before PETSc is imported through
     petsc4py.init (so that `-log_view`, `-malloc_debug` … work as they do in C), else into the
     database directly. Returns them as a dict."""
     opts = parse(petsc_tokens)
+    for k in opts:
+        if k in CONFIG_OWNED:
+            raise ValueError(f"-{k}: the run's time steps and span are the config's; use "
+                             f"--set {CONFIG_OWNED[k]}=VALUE (with its unit), or cellmig restart --until")
     if "petsc4py.PETSc" not in sys.modules:
         import petsc4py
         petsc4py.init([sys.argv[0] if sys.argv else "cellmig"] + list(petsc_tokens))

@@ -82,10 +82,12 @@ class TimeIntegrator:
         self.dt_min = s.dt_min if s.dt_min else s.dt * 1e-6
         ts.setMaxSNESFailures(-1)
         ts.setErrorIfStepFails(False)
+        # Cut-backs are by ×¼: allow as many as it takes to reach the floor from dt (set before
+        # setFromOptions, so that a user's -ts_max_step_rejections wins)
+        reject = max(1, int(math.ceil(math.log(s.dt / self.dt_min) / math.log(4.0))) + 1)
+        ts.setMaxStepRejections(reject)
         ts.setFromOptions()
-        # Cut-backs are by ×¼: allow as many as it takes to reach the floor from dt.
-        self.max_reject = max(1, int(math.ceil(math.log(s.dt / self.dt_min) / math.log(4.0))) + 1)
-        ts.setMaxStepRejections(self.max_reject)
+        self.max_reject = PETSc.Options().getInt(self.prefix + "ts_max_step_rejections", reject)   # for BDFStepper
         self.ts = ts
         self.opts = opts
         self.stepper = self._make_stepper()
@@ -192,9 +194,11 @@ class TimeIntegrator:
             state["newton"] += its
             self.problem.commit()
             taken, t = t_new - t, t_new
+            self.ts.monitor(step, t, X)       # PETSc's own monitors (-ts_monitor, ...): the loop owns TSStep
             if monitor is not None and monitor(step, t, taken, X, its):
                 state["stopped"] = True
                 break
+        self.ts.viewFromOptions("-ts_view")
         state["reason"] = int(ts.getConvergedReason())
         state["t"] = ts.getTime()
         state["rejected"] = ts.getStepRejections()
