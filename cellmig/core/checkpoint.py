@@ -164,6 +164,18 @@ def inspect(path: str, comm) -> dict:
     return meta
 
 
+def check_record(meta: dict, path: str, layout, cell_shapes: dict) -> None:
+    """A checkpoint of this model: the same fields and every internal variable it needs."""
+    need = [f.name for f in layout.fields]
+    if sorted(meta["fields"]) != sorted(need):
+        raise CheckpointError(f"checkpoint {path}: written for fields {', '.join(meta['fields'])}, "
+                              f"this problem has {', '.join(need)} (another model?)")
+    missing = sorted(set(cell_shapes) - set(meta["cell_data"]))
+    if missing:
+        raise CheckpointError(f"checkpoint {path}: no internal variable {', '.join(missing)} "
+                              "(written for another material?)")
+
+
 def read(path: str, comm, layout, centroids: np.ndarray, cell_shapes: dict[str, tuple]):
     """Collective: (record, {vector name: local array}, {internal variable: local cell array}).
 
@@ -178,14 +190,7 @@ def read(path: str, comm, layout, centroids: np.ndarray, cell_shapes: dict[str, 
     if rank == 0:
         try:
             meta, arrays = _load_all(path)
-            need = [f.name for f in layout.fields]
-            if sorted(meta["fields"]) != sorted(need):
-                raise CheckpointError(f"checkpoint {path}: written for fields {', '.join(meta['fields'])}, "
-                                      f"this problem has {', '.join(need)} (another model?)")
-            missing = sorted(set(cell_shapes) - set(meta["cell_data"]))
-            if missing:
-                raise CheckpointError(f"checkpoint {path}: no internal variable {', '.join(missing)} "
-                                      "(written for another material?)")
+            check_record(meta, path, layout, cell_shapes)
         except CheckpointError as exc:
             err, meta = str(exc), None
     meta, err = comm.bcast((meta, err), root=0)

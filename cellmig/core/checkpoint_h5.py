@@ -30,7 +30,7 @@ import struct
 import numpy as np
 from petsc4py import PETSc
 
-from .checkpoint import FORMAT, VERSION, CheckpointError
+from .checkpoint import FORMAT, VERSION, CheckpointError, check_record
 
 SIGNATURE = b"\x89HDF\r\n\x1a\n"
 
@@ -270,14 +270,7 @@ def read(path: str, comm, layout, centroids: np.ndarray, cell_shapes: dict[str, 
     viewer = _open(path, comm)
     try:
         meta = _read_meta(viewer, comm, path)
-        need = [f.name for f in layout.fields]
-        if sorted(meta["fields"]) != sorted(need):
-            raise CheckpointError(f"checkpoint {path}: written for fields {', '.join(meta['fields'])}, "
-                                  f"this problem has {', '.join(need)} (another model?)")
-        missing = sorted(set(cell_shapes) - set(meta["cell_data"]))
-        if missing:
-            raise CheckpointError(f"checkpoint {path}: no internal variable {', '.join(missing)} "
-                                  "(written for another material?)")
+        check_record(meta, path, layout, cell_shapes)
         bad = None
         vectors = {}
         for name in meta["vectors"]:
