@@ -157,7 +157,10 @@ def cmd_restart(a):
     try:
         cfg, _ = load_config(cfgp)
     except ConfigError as exc:
-        return config_error(exc)
+        missing = _missing_plugins(run)
+        for m in missing:
+            say(f"error: {run}: cannot restart: {m}", err=True)
+        return EXIT_CONFIG if missing else config_error(exc)
     if a.until is not None:
         from cellmig.config.units import UnitError, to_internal
         a.until_text = f"{to_internal(a.until, 's'):g} s" if _valid_time(a.until) else a.until
@@ -179,6 +182,31 @@ def cmd_restart(a):
             _note_warning(run, msg)
         return 0
     return _execute(cfg, run, a.quiet, t_end=until, restart_from=ck)
+
+
+def _missing_plugins(run) -> list[str]:
+    """The types a run used (run.json -> types) that this installation cannot provide,
+    each with the package and version that supplied it."""
+    from cellmig import registries
+    regs = {"model.reduction": registries.REDUCTIONS, "model.material": registries.MATERIALS,
+            "model.traction": registries.TRACTIONS, "model.flow_rule": registries.FLOW_RULES,
+            "model.substrate": registries.SUBSTRATES, "output.writer": registries.WRITERS}
+    try:
+        types = json.load(open(os.path.join(run, "run.json"))).get("types") or {}
+    except (OSError, ValueError):
+        return []
+    out = []
+    for sec, o in sorted(types.items()):
+        reg = regs.get(sec)
+        if reg is None or o.get("type") in reg:
+            continue
+        if o.get("package"):
+            out.append(f"{sec} type {o['type']!r} came from the package {o['package']} {o.get('version')}, which is "
+                       f"not installed (pip install '{o['package']}=={o.get('version')}')")
+        else:
+            out.append(f"{sec} type {o['type']!r} came from the module {o.get('module')}, which is not importable "
+                       "here (put it on PYTHONPATH)")
+    return out
 
 
 def _checkpoint_time(path) -> float:

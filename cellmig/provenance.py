@@ -49,18 +49,19 @@ def _file_sha256(module_name: str) -> str | None:
         return None
 
 
-def origin_of(cls) -> dict:
-    """{module, package, version} of a registered class; a module no installed
-    distribution provides gets `source_sha256` of its file instead of a version."""
+def origin_of(cls, source: str | None = None) -> dict:
+    """{module, package, version} of a registered class (source: the distribution its entry
+    point came from, if any); a module no installed distribution provides gets
+    `source_sha256` of its file instead of a version."""
     module = cls.__module__
     top = module.split(".")[0]
     if top == "cellmig":
         return {"module": module, "package": "cellmig", "version": cellmig.__version__}
-    dists = _packages_of_modules().get(top) or []
+    dists = ([source] if source and source != "built-in" else []) + (_packages_of_modules().get(top) or [])
     for dist in dists:
         try:
             return {"module": module, "package": dist, "version": metadata.version(dist)}
-        except metadata.PackageNotFoundError:
+        except (metadata.PackageNotFoundError, ValueError):
             continue
     return {"module": module, "package": None, "version": None, "source_sha256": _file_sha256(module)}
 
@@ -81,10 +82,12 @@ def type_origins(cfg: dict) -> dict:
         spec = _section(cfg, sec)
         if not spec:
             continue
-        out[sec] = {"type": spec["type"], **origin_of(reg.get(spec["type"]))}
+        e = reg.entry(spec["type"])
+        out[sec] = {"type": spec["type"], **origin_of(e.cls, e.source)}
     writer = (cfg.get("output") or {}).get("writer")
     if writer:
-        out["output.writer"] = {"type": writer, **origin_of(WRITERS.get(writer))}
+        e = WRITERS.entry(writer)
+        out["output.writer"] = {"type": writer, **origin_of(e.cls, e.source)}
     return out
 
 
@@ -129,3 +132,110 @@ def config_changes(old: dict, new: dict) -> list[str]:
     a, b = flatten(old), flatten(new)
     return [f"{k}: {a.get(k, '(absent)')} -> {b.get(k, '(absent)')}" for k in sorted(set(a) | set(b))
             if a.get(k) != b.get(k)]
+
+
+# -- what PETSc did --------------------------------------------------------------------
+def solver_info(ts) -> dict:
+    """The time stepper, nonlinear and linear solvers as PETSc set them up (read from the
+    objects after set-up, so options from the config, the defaults and the command line
+    are all accounted for)."""
+    snes = ts.getSNES()
+    ksp = snes.getKSP()
+    out = {"ts_type": ts.getType(), "snes_type": snes.getType()}
+    try:
+        out["line_search"] = snes.getLineSearch().getType()
+    except Exception:
+        pass
+    out.update(_ksp_info(ksp))
+    return out
+
+
+def _ksp_info(ksp, depth=0) -> dict:
+    pc = ksp.getPC()
+    out = {"ksp_type": ksp.getType(), "pc_type": pc.getType()}
+    if ksp.getType() != "preonly":
+        rtol, atol, _, max_it = ksp.getTolerances()
+        out.update(ksp_rtol=rtol, ksp_atol=atol, ksp_max_it=max_it)
+    if pc.getType() in ("lu", "cholesky", "ilu", "icc"):
+        try:
+            out["factor_solver_type"] = pc.getFactorSolverType()
+        except Exception:
+            pass
+    if depth < 2:
+        subs = []
+        try:
+            if pc.getType() == "bjacobi":
+                subs = pc.getBJacobiSubKSP()[:1]
+            elif pc.getType() == "asm":
+                subs = pc.getASMSubKSP()[:1]
+            elif pc.getType() == "fieldsplit":
+                subs = pc.getFieldSplitSubKSP()
+        except Exception:
+            subs = []
+        if subs:
+            out["sub"] = [_ksp_info(k, depth + 1) for k in subs]
+    return out
+
+
+# PETSc's own event log: every rank measures, run.json has the slowest rank's seconds
+TIMED_EVENTS = {"assembly_seconds": ("SNESFunctionEval", "SNESJacobianEval"),
+                "linear_solve_seconds": ("KSPSolve",), "factorisation_seconds": ("PCSetUp",)}
+
+
+def start_event_log() -> None:
+    from petsc4py import PETSc
+    PETSc.Log.begin()
+
+
+def event_seconds() -> dict:
+    """Seconds so far in PETSc's events (collective: the maximum over ranks)."""
+    import numpy as np
+    from mpi4py import MPI
+    from petsc4py import PETSc
+    vals = np.array([sum(PETSc.Log.Event(e).getPerfInfo()["time"] for e in evs) for evs in TIMED_EVENTS.values()])
+    MPI.COMM_WORLD.Allreduce(MPI.IN_PLACE, vals, op=MPI.MAX)
+    return dict(zip(TIMED_EVENTS, vals.tolist()))
+
+
+# -- the mesh --------------------------------------------------------------------------
+def mesh_info(sim, domain_type: str) -> dict:
+    """Cells, nodal dofs per field (Dirichlet-constrained included), unknowns of the system,
+    shortest and longest cell edge (μm), and what made the mesh. Collective."""
+    import numpy as np
+    from mpi4py import MPI
+
+    from cellmig.core.mesh import REF_EDGES
+    mesh, lay, comm = sim.mesh, sim.layout, sim.comm
+    U = np.zeros(lay.nlocal)
+    dofs = {}
+    for f in lay.fields:
+        _, v = lay.owned_node_values(f.name, U)
+        dofs[f.name] = int(comm.allreduce(int(v.size)))
+    X = mesh.cell_vertex_coords()
+    e = REF_EDGES[mesh.dim]
+    h = np.linalg.norm(X[:, e[:, 1]] - X[:, e[:, 0]], axis=2) if len(X) else np.zeros((0, 1))
+    hmin = comm.allreduce(float(h.min()) if h.size else np.inf, op=MPI.MIN)
+    hmax = comm.allreduce(float(h.max()) if h.size else 0.0, op=MPI.MAX)
+    if domain_type in ("interval", "rectangle", "box"):
+        gen = "cellmig (structured)"
+    else:
+        try:
+            import gmsh
+            gen = f"gmsh {gmsh.__version__}"
+        except ImportError:  # pragma: no cover - a .msh read without the gmsh module
+            gen = "gmsh (version unknown: module not importable)"
+    return {"cells": mesh.global_num_cells(), "dofs": dofs, "unknowns": int(lay.nglobal),
+            "h_min": hmin, "h_max": hmax, "generator": gen}
+
+
+def resolved_defaults(sim, dt_min: float | None) -> dict:
+    """The values behind the config's null defaults, as this run used them."""
+    from cellmig.config.units import with_unit
+    a = sim.problem.assembler
+    out = {"discretisation.quadrature_degree": int(a.qdeg),
+           "quadrature_degree_per_term": {type(t).__name__: int(rule.degree) for rule, ts in a.groups for t in ts}}
+    if sim.parts.reduction.mixed and "Pi" in sim.layout.index:
+        out["discretisation.pressure_degree"] = int(sim.layout.fields[sim.layout.index["Pi"]].degree)
+    if dt_min is not None:
+        out["time.dt_min"] = with_unit(float(dt_min), "s")
+    return out

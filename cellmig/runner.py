@@ -126,16 +126,24 @@ class RunFolder:
             # a restart to a later end rewrites it too: the file always says what the folder holds
             with open(os.path.join(self.path, "config.resolved.yaml"), "w") as fh:
                 fh.write(cfg_text_resolved)
-            self.info = {**(old if restart else {}), **versions(), "mpi_size": self.comm.Get_size(),
-                         "command": argv, "status": "running", "reason": None}
+            segment = {"command": argv, "start": _now(), "end": None, "mpi_size": self.comm.Get_size(),
+                       "status": "running"}
+            if restart:
+                segments = old.get("segments") or [_legacy_segment(old)]
+                self.info = {**old, **versions(), "mpi_size": self.comm.Get_size(), "status": "running",
+                             "reason": None, "command": old.get("command", argv), "segments": segments + [segment]}
+            else:
+                self.info = {**versions(), "mpi_size": self.comm.Get_size(), "command": argv, "status": "running",
+                             "reason": None, "start": segment["start"], "segments": [segment]}
             if fingerprint is not None:
                 self.info["fingerprint"] = fingerprint
-            if restart:
-                self.info.setdefault("restarts", []).append(_now())
-            else:
-                self.info["start"] = _now()
             self.info["end"] = None
             self.write()
+
+    @property
+    def segment(self) -> dict:
+        """This invocation's entry in run.json's `segments` (one per run or restart)."""
+        return self.info["segments"][-1]
 
     def read(self) -> dict:
         p = os.path.join(self.path, "run.json")
@@ -148,9 +156,15 @@ class RunFolder:
         from cellmig.core.output import _atomic_write
         _atomic_write(os.path.join(self.path, "run.json"), json.dumps(self.info, indent=2, default=str))
 
-    def finish(self, status: str, reason: str | None = None, **extra):
+    def finish(self, status: str, reason: str | None = None, segment: dict | None = None, **extra):
+        """Final status of this segment and of the run; counts and times are the segment's
+        in `segments` and their sums at the top level."""
         if self.rank == 0:
             self.info.update(status=status, reason=reason, end=_now(), **extra)
+            if self.info.get("segments"):
+                seg = self.segment
+                seg.update(status=status, reason=reason, end=self.info["end"], **(segment or {}))
+                _totals(self.info)
             try:
                 self.write()
                 self.log(f"status: {status}" + (f" ({reason})" if reason else ""))
@@ -212,6 +226,30 @@ class RunFolder:
             self._logfh = None
 
 
+SUMMED = ("wall_seconds", "newton_iterations", "krylov_iterations", "rejected_steps")
+
+
+def _legacy_segment(old: dict) -> dict:
+    """A run.json written before segments existed: its one segment, from its top level."""
+    return {k: old.get(k) for k in ("command", "start", "end", "mpi_size", "status", "reason", "t", "steps",
+                                    *SUMMED)}
+
+
+def _totals(info: dict) -> None:
+    """Top-level counts and times: the sums over segments (the time reached is the last's)."""
+    segs = info["segments"]
+    for k in ("t", "steps"):
+        if segs[-1].get(k) is not None:
+            info[k] = segs[-1][k]
+    for k in SUMMED:
+        vals = [s.get(k) for s in segs]
+        if all(isinstance(v, (int, float)) for v in vals):
+            info[k] = round(sum(vals), 6) if k == "wall_seconds" else sum(vals)
+    timings = [s.get("timing") for s in segs]
+    if all(isinstance(t, dict) for t in timings):
+        info["timing"] = {k: round(sum(t.get(k, 0.0) for t in timings), 6) for k in timings[-1]}
+
+
 def die_everywhere(comm, folder: RunFolder | None, exc: BaseException):
     """An error on this rank: record it, say it, and end all ranks (never a hang)."""
     msg = f"{type(exc).__name__}: {exc}"
@@ -239,24 +277,48 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     from cellmig.plotting import plot_run
     from cellmig.simulation import Interrupted
 
+    from cellmig import provenance
     comm = folder.comm
+    provenance.start_event_log()
+    events0 = provenance.event_seconds()
     sim = sim_factory()
     for w in sim.warnings:
         folder.log("warning: " + w)
-    if comm.Get_rank() == 0:
-        # earlier segments' warnings first; the same list object, so run.json shows every warning so far
-        sim.warnings[:0] = [w for w in (folder.info.get("warnings") or []) if w not in sim.warnings]
-        folder.info["warnings"] = sim.warnings
-        folder.write()
     if restart_from:
         sim.restore(restart_from)
         folder.log(f"restarted from {restart_from} at t = {sim.t:g} s (step {sim.step})")
-    folder.log(f"mesh: {sim.mesh.global_num_cells()} cells, {sim.layout.nglobal} unknowns on {comm.Get_size()} rank(s)")
+    mesh = provenance.mesh_info(sim, cfg["domain"]["type"])
+    if comm.Get_rank() == 0:
+        # earlier segments' warnings first; the same list object, so run.json shows every warning so far
+        sim.warnings[:0] = [w for w in (folder.info.get("warnings") or []) if w not in sim.warnings]
+        folder.info.update(warnings=sim.warnings, mesh=mesh, types=provenance.type_origins(cfg))
+        folder.segment["t_from"] = sim.t
+        folder.write()
+    folder.log(f"mesh: {mesh['cells']} cells, {mesh['unknowns']} unknowns on {comm.Get_size()} rank(s)")
     wall0 = time.perf_counter()
     received = {"sig": None}
 
     def on_step(s, step, t, dt, its):
         folder.progress(t, t_end, dt, its, step, time.perf_counter() - wall0)
+
+    def segment(info=None):
+        """This segment's counts and measured times (collective: PETSc's event times)."""
+        ev = provenance.event_seconds()
+        timing = {k: round(ev[k] - events0[k], 6) for k in ev}
+        timing["output_seconds"] = round(getattr(sim, "output_seconds", 0.0), 6)
+        if info is not None:
+            timing["time_stepping_seconds"] = round(info["wall"], 6)
+        out = {"t": sim.t, "steps": sim.step, "wall_seconds": round(time.perf_counter() - wall0, 3),
+               "krylov_iterations": getattr(sim, "krylov_iterations", None), "timing": timing}
+        if info is not None:
+            out.update(newton_iterations=info.get("newton"), rejected_steps=info.get("rejected"))
+        return out
+
+    def provenance_after():
+        if comm.Get_rank() == 0 and hasattr(sim, "solver_info"):
+            folder.info["solver"] = sim.solver_info
+            folder.info["resolved_defaults"] = rd = provenance.resolved_defaults(sim, getattr(sim, "dt_min", None))
+            _note_resolved_defaults(folder.path, rd)
 
     old = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
 
@@ -271,21 +333,25 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         sim.checkpoint()
         sim.close()
         figs = plot_run(folder.path) if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else []
-        folder.finish("completed", None, t=sim.t, steps=sim.step, wall_seconds=round(time.perf_counter() - wall0, 3),
-                      newton_iterations=info.get("newton"), rejected_steps=info.get("rejected"),
-                      summary=getattr(sim, "last_summary", {}), warnings=sim.warnings,
+        seg = segment(info)
+        provenance_after()
+        folder.finish("completed", None, segment=seg, summary=getattr(sim, "last_summary", {}), warnings=sim.warnings,
                       figures=[os.path.basename(f) for f in figs])
         return 0
     except Interrupted:
         sim.checkpoint()
         sim.close()
         name = signal.Signals(received["sig"]).name if received["sig"] else "signal"
+        seg = segment()
+        provenance_after()
         folder.finish("interrupted", f"{name} at t = {sim.t:g} s (step {sim.step}); checkpoint written",
-                      t=sim.t, steps=sim.step, warnings=sim.warnings)
+                      segment=seg, t=sim.t, steps=sim.step, warnings=sim.warnings)
         return 128 + (received["sig"] or signal.SIGTERM)
     except StepFailure as exc:
         sim.close()
-        folder.finish("failed", str(exc), t=sim.t, steps=sim.step, warnings=sim.warnings)
+        seg = segment()
+        provenance_after()
+        folder.finish("failed", str(exc), segment=seg, t=sim.t, steps=sim.step, warnings=sim.warnings)
         if comm.Get_rank() == 0:
             sys.stderr.write(f"cellmig: run failed: {exc}\n")
         return 1
@@ -293,3 +359,16 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         for sig, h in old.items():
             signal.signal(sig, h)
         folder.close()
+
+
+def _note_resolved_defaults(path: str, rd: dict) -> None:
+    """Append to config.resolved.yaml, as comments, the values behind its null defaults."""
+    items = [(k.split(".")[-1], v) for k, v in rd.items() if "." in k]
+    if not items:
+        return
+    p = os.path.join(path, "config.resolved.yaml")
+    try:
+        with open(p, "a") as fh:
+            fh.write("# behind the nulls above this run used: " + ", ".join(f"{k} = {v}" for k, v in items) + "\n")
+    except OSError:
+        pass

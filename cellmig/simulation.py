@@ -33,6 +33,20 @@ class Interrupted(RuntimeError):
     pass
 
 
+def _timed_output(method):
+    """Adds the seconds a method takes to the simulation's output_seconds (run.json)."""
+    import functools
+
+    @functools.wraps(method)
+    def wrapper(self, *a, **kw):
+        t0 = time.perf_counter()
+        try:
+            return method(self, *a, **kw)
+        finally:
+            self.output_seconds = getattr(self, "output_seconds", 0.0) + time.perf_counter() - t0
+    return wrapper
+
+
 class Simulation:
     def __init__(self, cfg: dict, outdir: str | None = None, comm=MPI.COMM_WORLD, quiet: bool = True,
                  log=None):
@@ -203,11 +217,17 @@ class Simulation:
 
         self._interrupted = False
         self._failure = None
+        self.krylov_iterations_before = getattr(self, "krylov_iterations", 0)
         try:
             info = ts.run(self.X, monitor, stops)
         except StepFailure as exc:
             raise StepFailure(f"{exc} (after step {self.step})") from None
         finally:
+            # what PETSc actually used, read from its objects before they go (run.json)
+            from cellmig.provenance import solver_info
+            self.solver_info = solver_info(ts.ts)
+            self.krylov_iterations = self.krylov_iterations_before + int(ts.ts.getKSPIterations())
+            self.dt_min = ts.dt_min
             ts.destroy()
         info["wall"] = time.perf_counter() - start
         info["steps_taken"] = self.step - step0
@@ -234,6 +254,7 @@ class Simulation:
             self._hist_writer.writerow(HISTORY_COLUMNS)
             self._hist.flush()
 
+    @_timed_output
     def _record(self, step, dt, its, U, state=None):
         s = self.summary(U, state)
         if self.rank == 0:
@@ -243,10 +264,12 @@ class Simulation:
             self._hist.flush()
         self.last_summary = s
 
+    @_timed_output
     def _write_fields(self, U=None):
         U = self.local_state() if U is None else U
         self.series.write(self.step, self.t, U)
 
+    @_timed_output
     def write_profile(self, n: int = 201):
         if not self.mechanics:
             return None
@@ -265,6 +288,7 @@ class Simulation:
             self._hist = None
 
     # -- checkpoints ---------------------------------------------------------------------
+    @_timed_output
     def checkpoint(self) -> str | None:
         """Write checkpoints/last.npz: node coordinates and values of every field, t, step,
         the output series so far, and internal variables at quadrature points. Nodes are

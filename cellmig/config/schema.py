@@ -97,7 +97,7 @@ SCHEMA = {
         "pressure_degree": Param("pressure_degree", None, None, kind="int", choices=(1, 2),
                                  doc="degree of Π in the solid (default: the reduction's)"),
         "quadrature_degree": Param("quadrature_degree", None, None, kind="int", minimum=1, maximum=12,
-                                   doc="exact degree of the quadrature (default 2·degree + 1)"),
+                                   doc="exact degree of the quadrature (default 2 × the highest field degree; run.json → resolved_defaults has the value used)"),
     },
     "time": {
         "end": Param("end", "s", 28800.0, doc="end time", **POS),
@@ -109,7 +109,7 @@ SCHEMA = {
         "adaptive": Param("adaptive", None, False, kind="bool", doc="adaptive step control (-ts_adapt_type basic)"),
         "atol": Param("atol", None, 1e-4, doc="absolute local error tolerance (solution units)", **POS),
         "rtol": Param("rtol", None, 1e-4, doc="relative local error tolerance", **POS),
-        "dt_min": Param("dt_min", "s", None, doc="smallest step after cut-backs (default dt·1e-6)", **POS),
+        "dt_min": Param("dt_min", "s", None, doc="smallest step after cut-backs (default dt·1e-6; run.json → resolved_defaults has the value used)", **POS),
         "dt_max": Param("dt_max", "s", None, doc="largest adaptive step", **POS),
     },
     "solver": {

@@ -1,0 +1,96 @@
+"""run.json as a methods section cites it: solver, mesh, code, plugins, work done, time spent."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from test_plugins import fake_distribution
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMPI_MCA_rmaps_base_oversubscribe="1")
+TINY = ["--set", "domain.cells=50", "--set", "output.figures=false", "--set", "output.every=5"]
+
+
+def cellmig(*args, mpi=False, env=ENV):
+    cmd = (["mpiexec", "-n", "2"] if mpi else []) + [sys.executable, "-m", "cellmig.cli", *args]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return r
+
+
+def test_run_json_names_solver_mesh_code_and_time(tmp_path):
+    d = tmp_path / "r"
+    cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=10 min")
+    info = json.loads((d / "run.json").read_text())
+    # the solver as PETSc set it up: a 200-unknown strip on 1 rank is PETSc's own LU
+    assert info["solver"]["ksp_type"] == "preonly" and info["solver"]["pc_type"] == "lu"
+    assert info["solver"]["factor_solver_type"] == "petsc"
+    assert info["solver"]["ts_type"] == "beuler" and info["solver"]["snes_type"] == "newtonls"
+    # preonly: one Krylov iteration per Newton iteration
+    assert info["krylov_iterations"] == info["newton_iterations"] > 0
+    m = info["mesh"]
+    assert m["cells"] == 50 and m["dofs"] == {"u": 51, "p": 51} and m["unknowns"] == 100
+    assert m["h_min"] == pytest.approx(10.0, rel=1e-12) and m["h_max"] == pytest.approx(10.0, rel=1e-12)
+    assert m["generator"] == "cellmig (structured)"
+    assert info["types"]["model.material"] == {"type": "neo_hookean", "module": "cellmig.materials.neohookean",
+                                                "package": "cellmig", "version": info["cellmig"]}
+    assert info["resolved_defaults"]["discretisation.quadrature_degree"] == 2
+    assert info["resolved_defaults"]["time.dt_min"] == "6e-05 s"
+    assert "quadrature_degree = 2" in (d / "config.resolved.yaml").read_text()
+    t = info["timing"]
+    for k in ("assembly_seconds", "linear_solve_seconds", "factorisation_seconds", "output_seconds",
+              "time_stepping_seconds"):
+        assert t[k] > 0, (k, t)
+    inside = t["assembly_seconds"] + t["linear_solve_seconds"] + t["factorisation_seconds"]
+    assert inside <= t["time_stepping_seconds"] * 1.01
+    assert t["time_stepping_seconds"] <= info["wall_seconds"]
+
+
+def test_two_ranks_record_mumps_and_the_gmsh_version(tmp_path):
+    d = tmp_path / "r"
+    cellmig("run", os.path.join(ROOT, "configs", "disc_gradient.yaml"), "-o", str(d), "-q",
+            "--set", "domain.cell_size=50 um", "--set", "time.end=10 min", "--set", "output.figures=false", mpi=True)
+    info = json.loads((d / "run.json").read_text())
+    assert info["solver"]["factor_solver_type"] == "mumps" and info["mpi_size"] == 2
+    import gmsh
+    assert info["mesh"]["generator"] == f"gmsh {gmsh.__version__}"
+    assert info["mesh"]["cells"] > 10 and info["mesh"]["h_min"] < info["mesh"]["h_max"]
+
+
+def test_a_restart_adds_a_segment(tmp_path):
+    d = tmp_path / "r"
+    cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=10 min")
+    first = json.loads((d / "run.json").read_text())
+    cellmig("restart", str(d), "--until", "20 min", "-q")
+    info = json.loads((d / "run.json").read_text())
+    segs = info["segments"]
+    assert len(segs) == 2
+    assert segs[0]["command"] == first["command"] and "restart" in segs[1]["command"]
+    assert (segs[0]["t_from"], segs[0]["t"], segs[1]["t_from"], segs[1]["t"]) == (0.0, 600.0, 600.0, 1200.0)
+    assert info["command"] == first["command"]
+    assert info["wall_seconds"] == pytest.approx(segs[0]["wall_seconds"] + segs[1]["wall_seconds"], abs=2e-3)
+    assert info["newton_iterations"] == segs[0]["newton_iterations"] + segs[1]["newton_iterations"]
+    assert all(s["status"] == "completed" for s in segs)
+
+
+def test_restart_without_the_plugin_names_its_package(tmp_path):
+    env = fake_distribution(tmp_path, "soft-lab", """
+        from cellmig.materials.neohookean import NeoHookean
+        class Soft(NeoHookean):
+            '''neo-Hookean under another name'''
+        """, "[cellmig.materials]\nsoft_neo_hookean = soft_lab:Soft\n")
+    env["PYTHONPATH"] = env["PYTHONPATH"] + os.pathsep + os.environ.get("PYTHONPATH", "")
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("domain: {type: interval, cells: 20}\nmodel:\n  material: {type: soft_neo_hookean}\n"
+                   "time: {end: 2 min}\noutput: {fields: false, figures: false}\n")
+    d = tmp_path / "r"
+    cellmig("run", str(cfg), "-o", str(d), "-q", env=env)
+    info = json.loads((d / "run.json").read_text())
+    assert info["types"]["model.material"]["package"] == "soft-lab"
+    assert info["types"]["model.material"]["version"] == "1.0"
+    r = subprocess.run([sys.executable, "-m", "cellmig.cli", "restart", str(d), "--until", "4 min"],
+                       capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=120)
+    assert r.returncode == 2
+    assert "model.material type 'soft_neo_hookean' came from the package soft-lab 1.0, which is not installed" in r.stderr, r.stderr
