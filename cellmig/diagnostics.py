@@ -30,23 +30,52 @@ def contact_measure(parts, s, dim):
     return parts.reduction.contact(F)[0]
 
 
+def _extreme(comm, values, positions, op):
+    """(value, position) of the largest (op=max) or smallest value over all ranks; the
+    position is that of the quadrature point where it is (the lowest rank's on a tie)."""
+    dim = positions.shape[-1]
+    if values.size:
+        k = int(values.argmax() if op is max else values.argmin())
+        mine = (float(values.reshape(-1)[k]), positions.reshape(-1, dim)[k].tolist())
+    else:
+        mine = (-np.inf if op is max else np.inf, [np.nan] * dim)
+    allv = comm.allgather(mine)
+    return op(allv, key=lambda vp: vp[0])
+
+
+def _with_position(out, name, vp, dim):
+    out[name] = vp[0]
+    for k, ax in enumerate("xyz"[:dim] if dim > 1 else "x"):
+        out[f"{name}_{ax}"] = vp[1][k]
+
+
 def summary(sim, U: np.ndarray, s=None) -> dict:
-    """x_min, x_max, x_centroid, sigma_xx_max (and the contact area) for the local array U;
-    s: its quadrature state, if the caller has it already."""
+    """Extents along x (and y in 2D/3D), centroids over the current contact measure, the
+    contact area, and the extremes of σ_xx and of the propulsive traction |f̃(E_s) p| at
+    quadrature points with their current positions, for the local array U; s: its
+    quadrature state, if the caller has it already."""
     lay, comm, dim = sim.layout, sim.mesh.comm, sim.mesh.dim
     idx, X, _ = lay.field_slices_of_local("u")
-    x = X[:, 0] + U[idx[:, 0]]
-    lo = comm.allreduce(float(x.min()) if len(x) else np.inf, op=MPI.MIN)
-    hi = comm.allreduce(float(x.max()) if len(x) else -np.inf, op=MPI.MAX)
+    out = {}
+    for k, ax in enumerate("xy"[:min(dim, 2)]):
+        x = X[:, k] + U[idx[:, k]]
+        out[f"{ax}_min"] = comm.allreduce(float(x.min()) if len(x) else np.inf, op=MPI.MIN)
+        out[f"{ax}_max"] = comm.allreduce(float(x.max()) if len(x) else -np.inf, op=MPI.MAX)
     a = sim.problem.assembler
     s = a.state(0.0, U, None) if s is None else s
     m = contact_measure(sim.parts, s, dim)
-    xq = s.X[..., 0] + s.values["u"][..., 0]
-    num = comm.allreduce(float((xq * m * a.wdet).sum()))
+    xq = s.X + s.values["u"]
     den = comm.allreduce(float((m * a.wdet).sum()))
+    for k, ax in enumerate("xy"[:min(dim, 2)]):
+        out[f"{ax}_centroid"] = comm.allreduce(float((xq[..., k] * m * a.wdet).sum())) / den
+    out["area"] = den
     sxx = cauchy_xx(sim.parts, s, dim)
-    smax = comm.allreduce(float(sxx.max()) if sxx.size else -np.inf, op=MPI.MAX)
-    return {"x_min": lo, "x_max": hi, "x_centroid": num / den, "sigma_xx_max": smax, "area": den}
+    _with_position(out, "sigma_xx_max", _extreme(comm, sxx, xq, max), dim)
+    _with_position(out, "sigma_xx_min", _extreme(comm, sxx, xq, min), dim)
+    f = sim.parts.traction.value(sim.parts.substrate.value(xq))
+    t = np.abs(f) * np.linalg.norm(s.values["p"], axis=-1)
+    _with_position(out, "propulsive_traction_max", _extreme(comm, t, xq, max), dim)
+    return out
 
 
 def midline_points(sim, n: int = 201) -> np.ndarray:

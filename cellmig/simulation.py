@@ -25,7 +25,9 @@ from cellmig.core.timestepping import StepFailure, TimeIntegrator, TimeSettings
 from cellmig.model import build_mesh, build_parts, conditions, fields_for, terms_for
 
 HISTORY_COLUMNS = ["step", "t", "dt", "newton_its", "x_min", "x_max", "x_centroid", "sigma_xx_max",
-                   "disp_left", "disp_right", "area"]
+                   "disp_left", "disp_right", "area", "y_min", "y_max", "y_centroid",
+                   "sigma_xx_max_x", "sigma_xx_max_y", "sigma_xx_min", "sigma_xx_min_x", "sigma_xx_min_y",
+                   "propulsive_traction_max", "propulsive_traction_max_x", "propulsive_traction_max_y"]
 PROFILE_COLUMNS = ["x", "X", "sigma_xx", "p_x", "u_x"]
 
 
