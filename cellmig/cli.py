@@ -244,14 +244,36 @@ def _valid_time(text):
         return False
 
 
+def _is_sweep(d):
+    return os.path.exists(os.path.join(d, "summary.csv")) and not os.path.exists(os.path.join(d, "history.csv"))
+
+
 def cmd_plot(a):
-    from cellmig.plotting import plot_run
-    if not os.path.isdir(a.run_dir) or not os.path.exists(os.path.join(a.run_dir, "history.csv")):
-        say(f"error: {a.run_dir}: not a run folder (no history.csv)", err=True)
-        return EXIT_CONFIG
+    from cellmig.plotting import plot_compare, plot_run, run_labels, sweep_points
+    for d in a.run_dir:
+        if not os.path.isdir(d) or not (os.path.exists(os.path.join(d, "history.csv")) or _is_sweep(d)):
+            say(f"error: {d}: not a run folder (no history.csv) nor a sweep folder (no summary.csv)", err=True)
+            return EXIT_CONFIG
+    if not a.compare:
+        if len(a.run_dir) > 1 or _is_sweep(a.run_dir[0]):
+            say("error: several folders or a sweep folder: use --compare to overlay them", err=True)
+            return EXIT_CONFIG
+        if _rank() == 0:
+            for p in plot_run(a.run_dir[0]):
+                say(p)
+        return 0
+    points = []
+    for d in a.run_dir:
+        if _is_sweep(d):
+            points += sweep_points(d)
+    runs = [d for d in a.run_dir if not _is_sweep(d)]
+    points += list(zip(run_labels(runs), runs)) if runs else []
+    out = a.output or (os.path.join(a.run_dir[0], "compare.png") if len(a.run_dir) == 1 else "compare.png")
     if _rank() == 0:
-        for p in plot_run(a.run_dir):
-            print(p)
+        plot_compare(points, out)
+        say(out)
+        for label, d in points:
+            say(f"  {label}: {d}")
     return 0
 
 
@@ -360,8 +382,10 @@ def cmd_sweep(a):
             rows.append([name] + [v for _, v in pt] + [vals[c] if c in vals else s.get(c) for c in SUMMARY_COLUMNS])
             _write_summary(base, keys, rows)
     if comm.Get_rank() == 0:
-        from cellmig.plotting import plot_sweep
-        plot_sweep(base, [(r[0], os.path.join(base, r[0])) for r in rows])
+        from cellmig.plotting import plot_sweep, sweep_points
+        points = sweep_points(base)
+        if plot_sweep(base, points):
+            say(f"[sweep] profiles.png: {', '.join(label for label, _ in points)}")
         say(f"[sweep] summary: {os.path.join(base, 'summary.csv')}")
     return 1 if status_any_failed else 0
 
@@ -415,8 +439,13 @@ def build_parser():
     sw.add_argument("-o", "--output", help="sweep folder (default runs/<config>-sweep)")
     sw.set_defaults(fn=cmd_sweep)
 
-    pt = sub.add_parser("plot", help="figures of an existing run folder")
-    pt.add_argument("run_dir")
+    pt = sub.add_parser("plot", help="figures of an existing run folder, or several runs (or a sweep) compared")
+    pt.add_argument("run_dir", nargs="+", help="a run folder; with --compare: run folders and/or sweep folders")
+    pt.add_argument("--compare", action="store_true",
+                    help="overlay the runs' expansion curves and final profiles, labelled with what differs "
+                         "(a sweep folder: with its swept values)")
+    pt.add_argument("-o", "--output", help="with --compare: the PNG to write (default compare.png, inside a "
+                                           "sweep folder given alone)")
     pt.set_defaults(fn=cmd_plot)
 
     rs = sub.add_parser("restart", help="continue a run from its last checkpoint")

@@ -322,3 +322,26 @@ def test_a_closed_stdout_pipe_does_not_leave_the_run_running(tmp_path):
     assert "Traceback" not in err and "PETSC ERROR" not in err, err
     assert "stdout closed" in (d / "run.log").read_text()
     assert float(_rows(d / "history.csv")[-1]["t"]) == 7200.0
+
+
+def test_plot_compare_overlays_runs_labelled_by_what_differs(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d, mu in ((a, "2.5 kPa"), (b, "5 kPa")):
+        cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=10 min", "--set", f"model.material.mu={mu}",
+                check=True)
+    out = tmp_path / "cmp.png"
+    r = cellmig("plot", "--compare", str(a), str(b), "-o", str(out), check=True)
+    assert out.exists() and out.stat().st_size > 10000
+    assert "model.material.mu = 2.5 kPa" in r.stdout and "model.material.mu = 5 kPa" in r.stdout, r.stdout
+    r = cellmig("plot", "--compare", str(a), str(tmp_path / "nothing"))
+    assert r.returncode == 2 and "not a run folder" in r.stderr
+
+
+def test_plot_compare_of_a_sweep_uses_the_swept_values(tmp_path):
+    base = tmp_path / "S"
+    r = cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(base), *TINY,
+                "--set", "time.end=10 min", "--param", "model.traction.xi=2 Pa,4 Pa", check=True)
+    assert "profiles.png: xi = 2 Pa, xi = 4 Pa" in r.stdout, r.stdout
+    r = cellmig("plot", "--compare", str(base), check=True)
+    assert (base / "compare.png").exists()
+    assert "xi = 2 Pa" in r.stdout and "xi = 4 Pa" in r.stdout
