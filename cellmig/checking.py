@@ -23,12 +23,25 @@ def _find(name):
     return hits[0]
 
 
-def terms_of(name: str, dims=(1, 2, 3)):
-    """(dim, term) pairs for every term built with `name` in the default model."""
+def _switch_on(spec: dict, cls, where: str, switched: list) -> dict:
+    """A parameter that must be ≥ 0 and is 0 by default is taken for an on/off switch
+    (γ = 0 leaves the durotactic term out, ξ = 0 the stiffness part of the propulsion):
+    give it its `example` value (else 1), so that the terms it switches on are checked."""
+    for p in cls.params:
+        if p.kind == "float" and p.minimum == 0.0 and not p.exclusive_minimum and spec.get(p.name) == 0.0:
+            spec[p.name] = p.example if p.example is not None else 1.0
+            switched.append(f"{where}.{p.name} = {spec[p.name]:g}")
+    return spec
+
+
+def terms_of(name: str, dims=(1, 2, 3), switched: list | None = None):
+    """(dim, term) pairs for every term built with `name` in the default model, with every
+    part's off-by-default parameters switched on (listed in `switched`)."""
     from cellmig.config import load_config
     from cellmig.model import build_parts, terms_for
     kind, reg = _find(name)
     cls = reg.get(name)
+    switched = [] if switched is None else switched
     out = []
     for dim in dims:
         red = {1: "strip", 2: "membrane", 3: "solid"}[dim]
@@ -41,10 +54,13 @@ def terms_of(name: str, dims=(1, 2, 3)):
         model[key] = {"type": name, **{p.name: p.default if p.default is not None else p.example for p in cls.params}}
         if kind != "substrates":
             model["substrate"] = {"type": "linear", "E0": 20.0, "gradient": 0.0575, "x0": 0.0, "axis": 0}
-        if model["traction"].get("type") == "linear_stiffness" and not model["traction"]["xi"]:
-            model["traction"]["xi"] = 0.008
-        if model["flow_rule"].get("type") == "diffusion_durotaxis" and not model["flow_rule"]["gamma"]:
-            model["flow_rule"]["gamma"] = 1e-5
+        here = []
+        for part, spec in model.items():
+            if isinstance(spec, dict) and "type" in spec and part != "reduction":
+                part_cls = {"material": "materials", "traction": "tractions", "flow_rule": "flow_rules",
+                            "substrate": "substrates"}[part]
+                _switch_on(spec, ALL[part_cls].get(spec["type"]), part, here)
+        switched += [w for w in here if w not in switched]
         parts = build_parts(model)
         out += [(dim, t) for t in terms_for(parts, dim)]
     return out
@@ -55,10 +71,13 @@ def check_type(name: str, dims=None, seed: int = 0, rtol: float = 1e-5):
     dims = dims or (1, 2, 3)
     rng = np.random.default_rng(seed)
     lines, ok = [], True
+    switched = []
     try:
-        pairs = terms_of(name, dims)
+        pairs = terms_of(name, dims, switched)
     except Exception as exc:
         return False, f"cannot build the terms of {name!r}: {exc}"
+    if switched:
+        lines.append("switched on for the check (0 by default, which leaves their terms out): " + ", ".join(switched))
     for dim, term in pairs:
         fields = {"u": dim, "p": dim}
         if dim == 3:

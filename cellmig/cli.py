@@ -402,6 +402,13 @@ def _write_summary(base, keys, rows):
 
 def cmd_check(a):
     from cellmig.checking import check_type
+    from cellmig.config import ConfigError, import_plugins
+    from cellmig.registries import load_builtins
+    load_builtins()
+    try:
+        import_plugins(a.plugin, {}, "--plugin")
+    except ConfigError as exc:
+        return config_error(exc)
     ok, report = check_type(a.type, dims=a.dim)
     say(report)
     return 0 if ok else 1
@@ -456,6 +463,8 @@ def build_parser():
 
     ck = sub.add_parser("check", help="check the tangents of a registered type's terms")
     ck.add_argument("type", help="a registered type name, e.g. neo_hookean")
+    ck.add_argument("--plugin", action="append", default=[], metavar="MODULE",
+                    help="import MODULE first (as a config's plugins: list does), e.g. for a type it registers")
     ck.add_argument("--dim", type=int, action="append", help="dimensions to check (default 1 2 3)")
     ck.set_defaults(fn=cmd_check)
     return p

@@ -25,7 +25,7 @@ class DiffusionDurotaxis(FlowRule):
 
     params = (
         Param("kappa", "um^2/s", 0.3, minimum=0.0, exclusive_minimum=True, doc="polarisation diffusivity κ"),
-        Param("gamma", "um/(kPa*s)", 0.0, minimum=0.0,
+        Param("gamma", "um/(kPa*s)", 0.0, minimum=0.0, example=1e-5,
               doc="durotactic sensitivity γ (hypothesis i: 0.01 μm/(MPa s) = 1e-5 μm/(kPa s))"),
     )
 

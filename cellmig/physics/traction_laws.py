@@ -34,7 +34,7 @@ class LinearStiffness(TractionLaw):
     params = (
         FRICTION,
         Param("f_ref", "kPa", 0.25, minimum=0.0, doc="propulsion (traction) stress without stiffness weighting"),
-        Param("xi", "kPa", 0.0, minimum=0.0, doc="stiffness weighting ξ (hypothesis ii: 8 Pa)"),
+        Param("xi", "kPa", 0.0, minimum=0.0, example=0.008, doc="stiffness weighting ξ (hypothesis ii: 8 Pa)"),
         Param("E_ref", "kPa", 8.0, minimum=0.0, exclusive_minimum=True, doc="reference substrate modulus E_s,ref"),
     )
 
