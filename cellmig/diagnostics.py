@@ -55,26 +55,29 @@ def summary(sim, U: np.ndarray, s=None) -> dict:
     quadrature points with their current positions, for the local array U; s: its
     quadrature state, if the caller has it already."""
     lay, comm, dim = sim.layout, sim.mesh.comm, sim.mesh.dim
+    # every local quantity first, the reductions after: an error in a plugin's law on one
+    # rank is raised before this rank enters any collective call (no rank left waiting)
     idx, X, _ = lay.field_slices_of_local("u")
-    out = {}
-    for k, ax in enumerate("xy"[:min(dim, 2)]):
-        x = X[:, k] + U[idx[:, k]]
-        out[f"{ax}_min"] = comm.allreduce(float(x.min()) if len(x) else np.inf, op=MPI.MIN)
-        out[f"{ax}_max"] = comm.allreduce(float(x.max()) if len(x) else -np.inf, op=MPI.MAX)
     a = sim.problem.assembler
     s = a.state(0.0, U, None) if s is None else s
     m = contact_measure(sim.parts, s, dim)
     xq = s.X + s.values["u"]
+    sxx = cauchy_xx(sim.parts, s, dim)
+    f = sim.parts.traction.value(sim.parts.substrate.value(xq))
+    traction = np.abs(f) * np.linalg.norm(s.values["p"], axis=-1)
+    axes = "xy"[:min(dim, 2)]
+    xs = [X[:, k] + U[idx[:, k]] for k in range(len(axes))]
+    out = {}
+    for k, ax in enumerate(axes):
+        out[f"{ax}_min"] = comm.allreduce(float(xs[k].min()) if len(xs[k]) else np.inf, op=MPI.MIN)
+        out[f"{ax}_max"] = comm.allreduce(float(xs[k].max()) if len(xs[k]) else -np.inf, op=MPI.MAX)
     den = comm.allreduce(float((m * a.wdet).sum()))
-    for k, ax in enumerate("xy"[:min(dim, 2)]):
+    for k, ax in enumerate(axes):
         out[f"{ax}_centroid"] = comm.allreduce(float((xq[..., k] * m * a.wdet).sum())) / den
     out["area"] = den
-    sxx = cauchy_xx(sim.parts, s, dim)
     _with_position(out, "sigma_xx_max", _extreme(comm, sxx, xq, max), dim)
     _with_position(out, "sigma_xx_min", _extreme(comm, sxx, xq, min), dim)
-    f = sim.parts.traction.value(sim.parts.substrate.value(xq))
-    t = np.abs(f) * np.linalg.norm(s.values["p"], axis=-1)
-    _with_position(out, "propulsive_traction_max", _extreme(comm, t, xq, max), dim)
+    _with_position(out, "propulsive_traction_max", _extreme(comm, traction, xq, max), dim)
     return out
 
 

@@ -220,9 +220,12 @@ class Simulation:
         self._interrupted = False
         self._failure = None
         self.krylov_iterations_before = getattr(self, "krylov_iterations", 0)
+        collective_end = False
         try:
             info = ts.run(self.X, monitor, stops)
+            collective_end = True
         except StepFailure as exc:
+            collective_end = True          # every rank fails the same step
             raise StepFailure(f"{exc} (after step {self.step})") from None
         finally:
             # what PETSc actually used, read from its objects before they go (run.json)
@@ -230,7 +233,11 @@ class Simulation:
             self.solver_info = solver_info(ts.ts)
             self.krylov_iterations = self.krylov_iterations_before + int(ts.ts.getKSPIterations())
             self.dt_min = ts.dt_min
-            ts.destroy()
+            # destroying the TS is collective (MUMPS ends its instance on every rank): after an
+            # error on one rank only, the others are waiting elsewhere and the run is about to
+            # be aborted, so leave it
+            if collective_end or self.comm.Get_size() == 1:
+                ts.destroy()
         info["wall"] = time.perf_counter() - start
         info["steps_taken"] = self.step - step0
         if self._failure:
