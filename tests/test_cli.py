@@ -345,3 +345,21 @@ def test_plot_compare_of_a_sweep_uses_the_swept_values(tmp_path):
     r = cellmig("plot", "--compare", str(base), check=True)
     assert (base / "compare.png").exists()
     assert "xi = 2 Pa" in r.stdout and "xi = 4 Pa" in r.stdout
+
+
+def test_sweep_reruns_a_point_when_a_plugin_module_changed(tmp_path):
+    lab = tmp_path / "mylab.py"
+    src = ("from cellmig.materials.neohookean import NeoHookean\nfrom cellmig.registries import MATERIALS\n\n"
+           "@MATERIALS.register('my_nh', source='mylab')\nclass MyNH(NeoHookean):\n    '''neo-Hookean'''\n")
+    lab.write_text(src)
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("plugins: [mylab]\ndomain: {type: interval, cells: 20}\nmodel:\n  material: {type: my_nh}\n"
+                   "time: {end: 2 min}\noutput: {fields: false, figures: false}\n")
+    env = dict(ENV, PYTHONPATH=str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    args = CELLMIG + ["sweep", str(cfg), "-o", str(tmp_path / "S"), "--param", "model.material.mu=2 kPa"]
+    run = lambda: subprocess.run(args, capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
+    assert run().returncode == 0
+    assert "completed earlier" in run().stdout
+    lab.write_text(src + "# a changed law\n")
+    r = run()
+    assert "rerun: model.material from mylab (file sha256 " in r.stdout, r.stdout
