@@ -239,8 +239,8 @@ def test_sweep_with_no_values_is_an_error(tmp_path, param):
 
 def test_gamma_on_a_uniform_substrate_is_a_warning_not_a_silent_no_op(tmp_path):
     d = tmp_path / "r"
-    r = cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=2 min",
-                "--set", "model.flow_rule.gamma=0.01 um/(MPa*s)", check=True)
+    cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=2 min",
+            "--set", "model.flow_rule.gamma=0.01 um/(MPa*s)", check=True)
     info = json.loads((d / "run.json").read_text())
     w = [x for x in info["warnings"] if "gamma" in x]
     assert len(w) == 1 and "uniform" in w[0] and "no effect" in w[0], info["warnings"]

@@ -1,5 +1,4 @@
 """`cellmig validate` finds every mistake of a config in one pass, data files included."""
-import os
 import textwrap
 
 import pytest
@@ -55,7 +54,7 @@ def test_a_typed_section_without_type_says_so(tmp_path, capsys):
 
 def _profile(tmp_path, body):
     (tmp_path / "E.csv").write_text(body)
-    return f"domain: {{type: interval, length: 100 um, cells: 10}}\nmodel:\n  substrate: {{type: profile, file: E.csv}}\n"
+    return "domain: {type: interval, length: 100 um, cells: 10}\nmodel:\n  substrate: {type: profile, file: E.csv}\n"
 
 
 def test_substrate_data_file_is_read_by_validate(tmp_path, capsys):
