@@ -164,7 +164,10 @@ def cmd_restart(a):
     try:
         cfg, _ = load_config(cfgp)
     except ConfigError as exc:
-        return config_error(exc)
+        missing = _missing_plugins(run)
+        for m in missing:
+            say(f"error: {run}: cannot restart: {m}", err=True)
+        return EXIT_CONFIG if missing else config_error(exc)
     from mpi4py import MPI
 
     from cellmig.core.checkpoint import CheckpointError, inspect
@@ -196,6 +199,31 @@ def cmd_restart(a):
     return _execute(cfg, run, a.quiet, t_end=until, restart_from=ck)
 
 
+def _missing_plugins(run) -> list[str]:
+    """The types a run used (run.json -> types) that this installation cannot provide,
+    each with the package and version that supplied it."""
+    from cellmig import registries
+    regs = {"model.reduction": registries.REDUCTIONS, "model.material": registries.MATERIALS,
+            "model.traction": registries.TRACTIONS, "model.flow_rule": registries.FLOW_RULES,
+            "model.substrate": registries.SUBSTRATES, "output.writer": registries.WRITERS}
+    try:
+        types = json.load(open(os.path.join(run, "run.json"))).get("types") or {}
+    except (OSError, ValueError):
+        return []
+    out = []
+    for sec, o in sorted(types.items()):
+        reg = regs.get(sec)
+        if reg is None or o.get("type") in reg:
+            continue
+        if o.get("package"):
+            out.append(f"{sec} type {o['type']!r} came from the package {o['package']} {o.get('version')}, which is "
+                       f"not installed (pip install '{o['package']}=={o.get('version')}')")
+        else:
+            out.append(f"{sec} type {o['type']!r} came from the module {o.get('module')}, which is not importable "
+                       "here (put it on PYTHONPATH)")
+    return out
+
+
 def _note_warning(run, msg):
     """Add a warning to a run folder's run.json (and its log) without changing its status."""
     import datetime as dt
@@ -221,14 +249,36 @@ def _valid_time(text):
         return False
 
 
+def _is_sweep(d):
+    return os.path.exists(os.path.join(d, "summary.csv")) and not os.path.exists(os.path.join(d, "history.csv"))
+
+
 def cmd_plot(a):
-    from cellmig.plotting import plot_run
-    if not os.path.isdir(a.run_dir) or not os.path.exists(os.path.join(a.run_dir, "history.csv")):
-        say(f"error: {a.run_dir}: not a run folder (no history.csv)", err=True)
-        return EXIT_CONFIG
+    from cellmig.plotting import plot_compare, plot_run, run_labels, sweep_points
+    for d in a.run_dir:
+        if not os.path.isdir(d) or not (os.path.exists(os.path.join(d, "history.csv")) or _is_sweep(d)):
+            say(f"error: {d}: not a run folder (no history.csv) nor a sweep folder (no summary.csv)", err=True)
+            return EXIT_CONFIG
+    if not a.compare:
+        if len(a.run_dir) > 1 or _is_sweep(a.run_dir[0]):
+            say("error: several folders or a sweep folder: use --compare to overlay them", err=True)
+            return EXIT_CONFIG
+        if _rank() == 0:
+            for p in plot_run(a.run_dir[0]):
+                say(p)
+        return 0
+    points = []
+    for d in a.run_dir:
+        if _is_sweep(d):
+            points += sweep_points(d)
+    runs = [d for d in a.run_dir if not _is_sweep(d)]
+    points += list(zip(run_labels(runs), runs)) if runs else []
+    out = a.output or (os.path.join(a.run_dir[0], "compare.png") if len(a.run_dir) == 1 else "compare.png")
     if _rank() == 0:
-        for p in plot_run(a.run_dir):
-            print(p)
+        plot_compare(points, out)
+        say(out)
+        for label, d in points:
+            say(f"  {label}: {d}")
     return 0
 
 
@@ -337,8 +387,10 @@ def cmd_sweep(a):
             rows.append([name] + [v for _, v in pt] + [vals[c] if c in vals else s.get(c) for c in SUMMARY_COLUMNS])
             _write_summary(base, keys, rows)
     if comm.Get_rank() == 0:
-        from cellmig.plotting import plot_sweep
-        plot_sweep(base, [(r[0], os.path.join(base, r[0])) for r in rows])
+        from cellmig.plotting import plot_sweep, sweep_points
+        points = sweep_points(base)
+        if plot_sweep(base, points):
+            say(f"[sweep] profiles.png: {', '.join(label for label, _ in points)}")
         say(f"[sweep] summary: {os.path.join(base, 'summary.csv')}")
     return 1 if status_any_failed else 0
 
@@ -355,6 +407,13 @@ def _write_summary(base, keys, rows):
 
 def cmd_check(a):
     from cellmig.checking import check_type
+    from cellmig.config import ConfigError, import_plugins
+    from cellmig.registries import load_builtins
+    load_builtins()
+    try:
+        import_plugins(a.plugin, {}, "--plugin")
+    except ConfigError as exc:
+        return config_error(exc)
     ok, report = check_type(a.type, dims=a.dim)
     say(report)
     return 0 if ok else 1
@@ -392,8 +451,13 @@ def build_parser():
     sw.add_argument("-o", "--output", help="sweep folder (default runs/<config>-sweep)")
     sw.set_defaults(fn=cmd_sweep)
 
-    pt = sub.add_parser("plot", help="figures of an existing run folder")
-    pt.add_argument("run_dir")
+    pt = sub.add_parser("plot", help="figures of an existing run folder, or several runs (or a sweep) compared")
+    pt.add_argument("run_dir", nargs="+", help="a run folder; with --compare: run folders and/or sweep folders")
+    pt.add_argument("--compare", action="store_true",
+                    help="overlay the runs' expansion curves and final profiles, labelled with what differs "
+                         "(a sweep folder: with its swept values)")
+    pt.add_argument("-o", "--output", help="with --compare: the PNG to write (default compare.png, inside a "
+                                           "sweep folder given alone)")
     pt.set_defaults(fn=cmd_plot)
 
     rs = sub.add_parser("restart", help="continue a run from its last checkpoint")
@@ -404,6 +468,8 @@ def build_parser():
 
     ck = sub.add_parser("check", help="check the tangents of a registered type's terms")
     ck.add_argument("type", help="a registered type name, e.g. neo_hookean")
+    ck.add_argument("--plugin", action="append", default=[], metavar="MODULE",
+                    help="import MODULE first (as a config's plugins: list does), e.g. for a type it registers")
     ck.add_argument("--dim", type=int, action="append", help="dimensions to check (default 1 2 3)")
     ck.set_defaults(fn=cmd_check)
     return p

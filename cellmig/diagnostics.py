@@ -23,23 +23,57 @@ def contact_measure(parts, s, dim):
     return parts.reduction.contact(F)[0]
 
 
+def _extreme(comm, values, positions, op):
+    """(value, position) of the largest (op=max) or smallest value over all ranks; the
+    position is that of the quadrature point where it is (the lowest rank's on a tie)."""
+    dim = positions.shape[-1]
+    if values.size:
+        k = int(values.argmax() if op is max else values.argmin())
+        mine = (float(values.reshape(-1)[k]), positions.reshape(-1, dim)[k].tolist())
+    else:
+        mine = (-np.inf if op is max else np.inf, [np.nan] * dim)
+    allv = comm.allgather(mine)
+    return op(allv, key=lambda vp: vp[0])
+
+
+def _with_position(out, name, vp, dim):
+    out[name] = vp[0]
+    for k, ax in enumerate("xyz"[:dim] if dim > 1 else "x"):
+        out[f"{name}_{ax}"] = vp[1][k]
+
+
 def summary(sim, U: np.ndarray, s=None) -> dict:
-    """x_min, x_max, x_centroid, sigma_xx_max (and the contact area) for the local array U;
-    s: its quadrature state, if the caller has it already."""
+    """Extents along x (and y in 2D/3D), centroids over the current contact measure, the
+    contact area, and the extremes of σ_xx and of the propulsive traction |f̃(E_s) p| at
+    quadrature points with their current positions, for the local array U; s: its
+    quadrature state, if the caller has it already."""
     lay, comm, dim = sim.layout, sim.mesh.comm, sim.mesh.dim
+    # every local quantity first, the reductions after: an error in a plugin's law on one
+    # rank is raised before this rank enters any collective call (no rank left waiting)
     idx, X, _ = lay.field_slices_of_local("u")
-    x = X[:, 0] + U[idx[:, 0]]
-    lo = comm.allreduce(float(x.min()) if len(x) else np.inf, op=MPI.MIN)
-    hi = comm.allreduce(float(x.max()) if len(x) else -np.inf, op=MPI.MAX)
     a = sim.problem.assembler
     s = a.state(0.0, U, None) if s is None else s
     m = contact_measure(sim.parts, s, dim)
-    xq = s.X[..., 0] + s.values["u"][..., 0]
-    num = comm.allreduce(float((xq * m * a.wdet).sum()))
+    xq = s.X + s.values["u"]
+    # σ where the momentum term is integrated, at the committed internal variables
+    sig, _, _, xs_sig = mechanics.cauchy_at_points(sim, U)
+    sxx = sig[..., 0, 0]
+    f = sim.parts.traction.value(sim.parts.substrate.value(xq))
+    traction = np.abs(f) * np.linalg.norm(s.values["p"], axis=-1)
+    axes = "xy"[:min(dim, 2)]
+    xs = [X[:, k] + U[idx[:, k]] for k in range(len(axes))]
+    out = {}
+    for k, ax in enumerate(axes):
+        out[f"{ax}_min"] = comm.allreduce(float(xs[k].min()) if len(xs[k]) else np.inf, op=MPI.MIN)
+        out[f"{ax}_max"] = comm.allreduce(float(xs[k].max()) if len(xs[k]) else -np.inf, op=MPI.MAX)
     den = comm.allreduce(float((m * a.wdet).sum()))
-    sxx = mechanics.cauchy_at_points(sim, U)[0][..., 0, 0]     # the committed material state
-    smax = comm.allreduce(float(sxx.max()) if sxx.size else -np.inf, op=MPI.MAX)
-    return {"x_min": lo, "x_max": hi, "x_centroid": num / den, "sigma_xx_max": smax, "area": den}
+    for k, ax in enumerate(axes):
+        out[f"{ax}_centroid"] = comm.allreduce(float((xq[..., k] * m * a.wdet).sum())) / den
+    out["area"] = den
+    _with_position(out, "sigma_xx_max", _extreme(comm, sxx, xs_sig, max), dim)
+    _with_position(out, "sigma_xx_min", _extreme(comm, sxx, xs_sig, min), dim)
+    _with_position(out, "propulsive_traction_max", _extreme(comm, traction, xq, max), dim)
+    return out
 
 
 def midline_points(sim, n: int = 201) -> np.ndarray:

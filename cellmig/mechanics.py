@@ -30,7 +30,8 @@ def momentum_term(sim):
 
 
 def cauchy_at_points(sim, U: np.ndarray):
-    """(σ (nc, nq, d, d) or 3×3 for the solid, rule) at the momentum term's quadrature points."""
+    """(σ (nc, nq, d, d) or 3×3 for the solid, F, rule, current positions x (nc, nq, d)) at
+    the momentum term's quadrature points."""
     a = sim.problem.assembler
     term = momentum_term(sim)
     rule = a.rule_of(term)
@@ -43,7 +44,7 @@ def cauchy_at_points(sim, U: np.ndarray):
         sig = red.cauchy(mat, F, s.values["Pi"][..., 0], hist or None)
     else:
         sig = red.cauchy(mat, F, hist or None)
-    return sig, F, rule
+    return sig, F, rule, s.X + s.values["u"]
 
 
 def _cell_average(q, w):
@@ -62,7 +63,7 @@ def _full3(sig):
 
 
 def cell_arrays(sim, U: np.ndarray) -> dict:
-    sig, F, rule = cauchy_at_points(sim, U)
+    sig, F, rule, _ = cauchy_at_points(sim, U)
     red = sim.parts.reduction
     sc = _cell_average(sig, rule.wdet)
     J = np.linalg.det(F) if F.shape[-1] > 1 else F[..., 0, 0]

@@ -26,12 +26,28 @@ from cellmig.model import (build_mesh, build_parts, check_substrate_finite, cond
                            free_boundary, terms_for)
 
 HISTORY_COLUMNS = ["step", "t", "dt", "newton_its", "x_min", "x_max", "x_centroid", "sigma_xx_max",
-                   "disp_left", "disp_right", "area"]
+                   "disp_left", "disp_right", "area", "y_min", "y_max", "y_centroid",
+                   "sigma_xx_max_x", "sigma_xx_max_y", "sigma_xx_min", "sigma_xx_min_x", "sigma_xx_min_y",
+                   "propulsive_traction_max", "propulsive_traction_max_x", "propulsive_traction_max_y"]
 PROFILE_COLUMNS = ["x", "X", "sigma_xx", "p_x", "u_x"]
 
 
 class Interrupted(RuntimeError):
     pass
+
+
+def _timed_output(method):
+    """Adds the seconds a method takes to the simulation's output_seconds (run.json)."""
+    import functools
+
+    @functools.wraps(method)
+    def wrapper(self, *a, **kw):
+        t0 = time.perf_counter()
+        try:
+            return method(self, *a, **kw)
+        finally:
+            self.output_seconds = getattr(self, "output_seconds", 0.0) + time.perf_counter() - t0
+    return wrapper
 
 
 class Simulation:
@@ -210,14 +226,27 @@ class Simulation:
 
         self._interrupted = False
         self._failure = None
+        self.krylov_iterations_before = getattr(self, "krylov_iterations", 0)
+        collective_end = False
         try:
             info = ts.run(self.X, monitor, stops)
+            collective_end = True
         except StepFailure as exc:
+            collective_end = True          # every rank fails the same step
             raise StepFailure(f"{exc} (after step {self.step})") from None
         finally:
-            self._keep_integrator_state(ts)
-            self.integrator = None
-            ts.destroy()
+            # what PETSc actually used, read from its objects before they go (run.json)
+            from cellmig.provenance import solver_info
+            self.solver_info = solver_info(ts.ts)
+            self.krylov_iterations = self.krylov_iterations_before + int(ts.ts.getKSPIterations())
+            self.dt_min = ts.dt_min
+            # keeping the integrator's state and destroying the TS are collective (vectors;
+            # MUMPS ends its instance on every rank): after an error on one rank only, the
+            # others are waiting elsewhere and the run is about to be aborted, so leave them
+            if collective_end or self.comm.Get_size() == 1:
+                self._keep_integrator_state(ts)
+                self.integrator = None
+                ts.destroy()
         info["wall"] = time.perf_counter() - start
         info["steps_taken"] = self.step - step0
         if self._failure:
@@ -248,6 +277,7 @@ class Simulation:
             self._hist_writer.writerow(HISTORY_COLUMNS)
             self._hist.flush()
 
+    @_timed_output
     def _record(self, step, dt, its, U, state=None):
         s = self.summary(U, state)
         if self.rank == 0:
@@ -257,6 +287,7 @@ class Simulation:
             self._hist.flush()
         self.last_summary = s
 
+    @_timed_output
     def _write_fields(self, U=None):
         U = self.local_state() if U is None else U
         if not (self.mechanics and self._writer_takes_extras):
@@ -266,6 +297,7 @@ class Simulation:
         self.series.write(self.step, self.t, U, extra_point=mechanics.point_arrays(self, U, self.series),
                           extra_cell=mechanics.cell_arrays(self, U))
 
+    @_timed_output
     def write_profile(self, n: int = 201):
         if not self.mechanics:
             return None
@@ -291,6 +323,7 @@ class Simulation:
             return integ.export_state()
         return self._integrator_state
 
+    @_timed_output
     def checkpoint(self) -> str | None:
         """Write checkpoints/last.h5 (last.npz where PETSc has no HDF5; cellmig.core.checkpoint): the solution, the previous
         solutions and step state of the integrator (a restart continues the same step

@@ -241,8 +241,8 @@ def test_sweep_with_no_values_is_an_error(tmp_path, param):
 
 def test_gamma_on_a_uniform_substrate_is_a_warning_not_a_silent_no_op(tmp_path):
     d = tmp_path / "r"
-    r = cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=2 min",
-                "--set", "model.flow_rule.gamma=0.01 um/(MPa*s)", check=True)
+    cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=2 min",
+            "--set", "model.flow_rule.gamma=0.01 um/(MPa*s)", check=True)
     info = json.loads((d / "run.json").read_text())
     w = [x for x in info["warnings"] if "gamma" in x]
     assert len(w) == 1 and "uniform" in w[0] and "no effect" in w[0], info["warnings"]
@@ -370,3 +370,44 @@ def test_restart_from_a_bad_checkpoint_says_which_file_and_what(tmp_path):
         assert "Traceback" not in r.stderr + r.stdout and len(r.stderr.strip().splitlines()) == 1, (name, r.stderr)
     # the untouched run still restarts
     cellmig("restart", str(good), "--until", "20 min", "-q", check=True)
+
+
+def test_plot_compare_overlays_runs_labelled_by_what_differs(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d, mu in ((a, "2.5 kPa"), (b, "5 kPa")):
+        cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=10 min", "--set", f"model.material.mu={mu}",
+                check=True)
+    out = tmp_path / "cmp.png"
+    r = cellmig("plot", "--compare", str(a), str(b), "-o", str(out), check=True)
+    assert out.exists() and out.stat().st_size > 10000
+    assert "model.material.mu = 2.5 kPa" in r.stdout and "model.material.mu = 5 kPa" in r.stdout, r.stdout
+    r = cellmig("plot", "--compare", str(a), str(tmp_path / "nothing"))
+    assert r.returncode == 2 and "not a run folder" in r.stderr
+
+
+def test_plot_compare_of_a_sweep_uses_the_swept_values(tmp_path):
+    base = tmp_path / "S"
+    r = cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(base), *TINY,
+                "--set", "time.end=10 min", "--param", "model.traction.xi=2 Pa,4 Pa", check=True)
+    assert "profiles.png: xi = 2 Pa, xi = 4 Pa" in r.stdout, r.stdout
+    r = cellmig("plot", "--compare", str(base), check=True)
+    assert (base / "compare.png").exists()
+    assert "xi = 2 Pa" in r.stdout and "xi = 4 Pa" in r.stdout
+
+
+def test_sweep_reruns_a_point_when_a_plugin_module_changed(tmp_path):
+    lab = tmp_path / "mylab.py"
+    src = ("from cellmig.materials.neohookean import NeoHookean\nfrom cellmig.registries import MATERIALS\n\n"
+           "@MATERIALS.register('my_nh', source='mylab')\nclass MyNH(NeoHookean):\n    '''neo-Hookean'''\n")
+    lab.write_text(src)
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("plugins: [mylab]\ndomain: {type: interval, cells: 20}\nmodel:\n  material: {type: my_nh}\n"
+                   "time: {end: 2 min}\noutput: {fields: false, figures: false}\n")
+    env = dict(ENV, PYTHONPATH=str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    args = CELLMIG + ["sweep", str(cfg), "-o", str(tmp_path / "S"), "--param", "model.material.mu=2 kPa"]
+    run = lambda: subprocess.run(args, capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
+    assert run().returncode == 0
+    assert "completed earlier" in run().stdout
+    lab.write_text(src + "# a changed law\n")
+    r = run()
+    assert "rerun: model.material from mylab (file sha256 " in r.stdout, r.stdout

@@ -93,7 +93,7 @@ def test_a_jacobian_domain_error_on_one_rank_is_handled_alike_on_all(comm):
                 raise DomainError("inverted element on rank 1 only (test)")
             return orig(*args)
         a.jacobian_values = bomb
-        info = sim.run()
+        sim.run()
         assert abs(sim.t - 1800.0) < 1e-9 and len(set(comm.allgather(sim.t))) == 1
         assert sim.problem.jacobian_domain_errors == (2 if fault else 0)      # counted on every rank
         out.append(sim.summary())
