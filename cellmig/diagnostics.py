@@ -23,17 +23,27 @@ def contact_measure(parts, s, dim):
     return parts.reduction.contact(F)[0]
 
 
-def _extreme(comm, values, positions, op):
-    """(value, position) of the largest (op=max) or smallest value over all ranks; the
-    position is that of the quadrature point where it is (the lowest rank's on a tie)."""
+def _extreme(comm, values, positions, op, rtol: float = 1e-9):
+    """(value, position) of the largest (op=max) or smallest value over all ranks, with the
+    position of the quadrature point where it is. Values within rtol of the extreme count as
+    ties (a symmetric monolayer has its extremes at mirror points, equal to round-off) and the
+    lexicographically smallest position among them wins: the answer does not depend on the
+    partition or the number of ranks."""
     dim = positions.shape[-1]
-    if values.size:
-        k = int(values.argmax() if op is max else values.argmin())
-        mine = (float(values.reshape(-1)[k]), positions.reshape(-1, dim)[k].tolist())
-    else:
-        mine = (-np.inf if op is max else np.inf, [np.nan] * dim)
-    allv = comm.allgather(mine)
-    return op(allv, key=lambda vp: vp[0])
+    v = values.reshape(-1)
+    x = positions.reshape(-1, dim)
+    big = op is max
+    mine = float(v.max() if big else v.min()) if v.size else (-np.inf if big else np.inf)
+    best = comm.allreduce(mine, op=MPI.MAX if big else MPI.MIN)
+    cand = (float("inf"),) * dim
+    if v.size and np.isfinite(best):
+        tie = np.abs(v - best) <= rtol * max(abs(best), 1e-300)
+        if tie.any():
+            xs = x[tie]
+            k = np.lexsort(xs.T[::-1])[0]
+            cand = tuple(float(c) for c in xs[k])
+    pos = min(comm.allgather(cand))
+    return best, [c if np.isfinite(c) else np.nan for c in pos]
 
 
 def _with_position(out, name, vp, dim):

@@ -42,7 +42,10 @@ def test_reported_stress_of_a_held_maxwell_stretch_follows_its_closed_form():
     red = Strip()
     # p diffuses beside (no propulsion): the mechanics is the held stretch alone
     prob = Problem(lay, [Momentum(red, law, h0)] + DiffusionDurotaxis(kappa=0.3).terms(Uniform(E=20.0)))
-    sim = SimpleNamespace(problem=prob, mesh=mesh, layout=lay, parts=SimpleNamespace(reduction=red, material=law, h0=h0))
+    from cellmig.physics.traction_laws import LinearStiffness
+    sim = SimpleNamespace(problem=prob, mesh=mesh, layout=lay,
+                          parts=SimpleNamespace(reduction=red, material=law, h0=h0, traction=LinearStiffness(),
+                                                substrate=Uniform(E=20.0)))
     X = prob.create_global()
     reported, prof = [], []
 

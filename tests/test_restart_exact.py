@@ -191,7 +191,9 @@ def test_restart_on_another_number_of_ranks(tmp_path, ranks):
     _, ha = _history(full / "history.csv")
     _, hb = _history(part / "history.csv")
     assert ha.shape == hb.shape
-    assert (np.abs(ha - hb) / np.maximum(np.abs(ha), 1.0)).max() <= 1e-10
+    assert np.array_equal(np.isnan(ha), np.isnan(hb))          # y columns are nan in 1D
+    ok = ~np.isnan(ha)
+    assert (np.abs(ha - hb)[ok] / np.maximum(np.abs(ha), 1.0)[ok]).max() <= 1e-10
     _, pa = _history(full / "profile.csv")
     _, pb = _history(part / "profile.csv")
     assert (np.abs(pa - pb) / np.maximum(np.abs(pa).max(axis=0), 1e-30)).max() <= 1e-10
