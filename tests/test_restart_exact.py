@@ -136,8 +136,10 @@ def test_restart_on_two_ranks_to_1e_12(tmp_path_factory, comm, name):
         _, rows_a = _history(os.path.join(full, "history.csv"))
         _, rows_b = _history(os.path.join(part, "history.csv"))
         assert rows_a.shape == rows_b.shape
+        assert np.array_equal(np.isnan(rows_a), np.isnan(rows_b))      # y columns are nan in 1D
+        ok = ~np.isnan(rows_a)
         scale = np.maximum(np.abs(rows_a), 1.0)
-        assert (np.abs(rows_a - rows_b) / scale).max() <= 1e-12
+        assert (np.abs(rows_a - rows_b)[ok] / scale[ok]).max() <= 1e-12
     for f in fa:
         a, b = fa[f][1], fb[f][1]
         assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(a).max()), f
