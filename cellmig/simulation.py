@@ -238,7 +238,7 @@ class Simulation:
             # what PETSc actually used, read from its objects before they go (run.json)
             from cellmig.provenance import solver_info
             self.solver_info = solver_info(ts.ts)
-            self.krylov_iterations = self.krylov_iterations_before + int(ts.ts.getKSPIterations())
+            self.krylov_iterations = self.krylov_iterations_before + int(ts.stepper.getKSPIterations())
             self.dt_min = ts.dt_min
             # keeping the integrator's state and destroying the TS are collective (vectors;
             # MUMPS ends its instance on every rank): after an error on one rank only, the

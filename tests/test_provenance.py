@@ -20,6 +20,16 @@ def cellmig(*args, mpi=False, env=ENV):
     return r
 
 
+def test_krylov_iterations_are_counted_for_cellmigs_bdf_stepper_too(tmp_path):
+    """BDF steps with cellmig's BDFStepper (the TS is not stepped): its linear solves count."""
+    d = tmp_path / "r"
+    cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=10 min", "--set", "time.method=bdf")
+    info = json.loads((d / "run.json").read_text())
+    assert info["solver"]["ts_type"] == "bdf"
+    # preonly: one per Newton iteration, of accepted and rejected solves alike
+    assert info["krylov_iterations"] >= info["newton_iterations"] > 0
+
+
 def test_run_json_names_solver_mesh_code_and_time(tmp_path):
     d = tmp_path / "r"
     cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=10 min")

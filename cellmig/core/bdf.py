@@ -96,6 +96,7 @@ class BDFStepper:
         self.reason = 0
         self.rejections = 0
         self.snes_failures = 0
+        self.ksp_iterations = 0
         self.X = None
         # the TSAdapt options a PETSc user would give, read under the TS's prefix
         o = PETSc.Options(ts.getOptionsPrefix() or "")
@@ -142,6 +143,9 @@ class BDFStepper:
     def getSNESFailures(self):
         return self.snes_failures
 
+    def getKSPIterations(self):
+        return self.ksp_iterations
+
     def destroy(self):
         for v in [self._V0, self._Xdot, self._F, self._Y] + self.vecs:
             v.destroy()
@@ -167,6 +171,7 @@ class BDFStepper:
         self.ts.setTime(t - dt_stage)
         self.ts.setTimeStep(dt_stage)
         self.snes.solve(None, Y)
+        self.ksp_iterations += self.snes.getLinearSolveIterations()
         if self.snes.getConvergedReason() < 0:
             self.snes_failures += 1
             return False
