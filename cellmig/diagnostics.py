@@ -66,7 +66,7 @@ def summary(sim, U: np.ndarray, s=None) -> dict:
     m = contact_measure(sim.parts, s, dim)
     xq = s.X + s.values["u"]
     # σ where the momentum term is integrated, at the committed internal variables
-    sig, _, _, xs_sig = mechanics.cauchy_at_points(sim, U)
+    sig, _, _, xs_sig = mechanics.cauchy_at_points(sim, U, s)
     sxx = sig[..., 0, 0]
     f = sim.parts.traction.value(sim.parts.substrate.value(xq))
     traction = np.abs(f) * np.linalg.norm(s.values["p"], axis=-1)

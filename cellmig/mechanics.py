@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from cellmig.physics.tensors import det_inv
 from cellmig.physics.terms import Momentum
 
 
@@ -29,13 +30,14 @@ def momentum_term(sim):
     return None
 
 
-def cauchy_at_points(sim, U: np.ndarray):
+def cauchy_at_points(sim, U: np.ndarray, main_state=None):
     """(σ (nc, nq, d, d) or 3×3 for the solid, F, rule, current positions x (nc, nq, d)) at
-    the momentum term's quadrature points."""
+    the momentum term's quadrature points. main_state: U's state on the main rule, if the
+    caller has it (reused when the momentum term is integrated there, as for P2)."""
     a = sim.problem.assembler
     term = momentum_term(sim)
     rule = a.rule_of(term)
-    s = a.state(0.0, U, None, rule)
+    s = main_state if main_state is not None and rule is a.main else a.state(0.0, U, None, rule)
     dim = sim.mesh.dim
     F = s.grads["u"] + np.eye(dim)
     red, mat = sim.parts.reduction, sim.parts.material
@@ -66,7 +68,7 @@ def cell_arrays(sim, U: np.ndarray) -> dict:
     sig, F, rule, _ = cauchy_at_points(sim, U)
     red = sim.parts.reduction
     sc = _cell_average(sig, rule.wdet)
-    J = np.linalg.det(F) if F.shape[-1] > 1 else F[..., 0, 0]
+    J = det_inv(F)[0]
     out = {"sigma [kPa]": _full3(sc).reshape(len(sc), 9), "sigma_xx [kPa]": sc[:, 0, 0],
            "J [-]": _cell_average(J, rule.wdet)}
     if hasattr(red, "height"):
