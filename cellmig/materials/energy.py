@@ -123,12 +123,19 @@ class EnergyLaw(MaterialLaw):
         n = F.shape[0]
         hist = {k: (np.asarray(history[k], float).reshape((n,) + tuple(s)) if history and k in history
                     else np.zeros((n,) + tuple(s))) for k, s in self.internal_variables.items()}
+        if n and not hist:
+            # derivatives that never met a point's data (Ψ linear in C: the neo-Hookean spring)
+            # are the same everywhere: one S (or P) and one A for the whole batch
+            first = slice(0, min(self.chunk, n))
+            Pc, Ac, _, spread = self._evaluate_chunk(F[first], tangent, {}, dt)
+            if spread is not None:
+                return MaterialResponse(spread(F), np.broadcast_to(Ac, (n, 3, 3, 3, 3)) if tangent else None, {})
         P = np.empty((n, 3, 3))
         A = np.empty((n, 3, 3, 3, 3)) if tangent else None
         new = {k: np.empty_like(v) for k, v in hist.items()}
         for s in range(0, n, self.chunk):
             sl = slice(s, min(s + self.chunk, n))
-            Pc, Ac, Nc = self._evaluate_chunk(F[sl], tangent, {k: v[sl] for k, v in hist.items()}, dt)
+            Pc, Ac, Nc, _ = self._evaluate_chunk(F[sl], tangent, {k: v[sl] for k, v in hist.items()}, dt)
             P[sl] = Pc
             if tangent:
                 A[sl] = Ac
@@ -192,29 +199,35 @@ class EnergyLaw(MaterialLaw):
             raise TypeError(f"{type(self).__name__}.psi must return a tensortrax tensor of its argument")
         new_hist = {k: _batch(tr.f(v) if isinstance(v, tr.Tensor) else v, tuple(hist[k].shape[1:]), n)
                     for k, v in new.items()}
-        g = tr.δ(W)
+        g, h = tr.δ(W), tr.Δδ(W) if tangent else None
+        # batch-constant: the variations kept their trailing axis of 1 (or are structural zeros)
+        # (in C, a batch-constant S also needs a vanishing Hessian: 4 Mᵀ H M varies with F)
+        constant = n > 1 and all(not isinstance(d, np.ndarray) or d.shape[-1] == 1 for d in (g, h)) \
+            and not (sym and isinstance(h, np.ndarray))
+        m = 1 if constant else n
         nvar = 6 if sym else 9
-        g = np.zeros((nvar, n)) if not isinstance(g, np.ndarray) else _batch(g, (nvar,), n).T
+        g = np.zeros((m, nvar)) if not isinstance(g, np.ndarray) else _batch(g, (nvar,), m)
         if sym:
-            S = np.empty((n, 3, 3))
-            S[:, _IU[0], _IU[1]] = 2.0 * g.T
-            S[:, _IU[1], _IU[0]] = 2.0 * g.T
+            S = np.empty((m, 3, 3))
+            S[:, _IU[0], _IU[1]] = 2.0 * g
+            S[:, _IU[1], _IU[0]] = 2.0 * g
             P = F @ S
+            spread = (lambda Fa: (Fa.reshape(-1, 3) @ S[0]).reshape(Fa.shape)) if constant else None   # one GEMM
         else:
-            P = g.T.reshape(n, 3, 3)
+            P = np.broadcast_to(g.reshape(m, 3, 3), (n, 3, 3))
+            spread = (lambda Fa: np.broadcast_to(g.reshape(1, 3, 3), Fa.shape).copy()) if constant else None
         if not tangent:
-            return P, None, new_hist
-        h = tr.Δδ(W)
+            return P, None, new_hist, spread
         if sym:
-            A = np.zeros((n, 9, 9))
+            A = np.zeros((m, 9, 9))
             if isinstance(h, np.ndarray):             # else a structural zero: Ψ linear in C
-                H = _batch(h, (6, 6), n)
-                M = _voigt_map(F)
+                H = _batch(h, (6, 6), m)
+                M = _voigt_map(F[:m] if constant else F)
                 A += 4.0 * (np.swapaxes(M, 1, 2) @ (H @ M))
-            A = A.reshape(n, 3, 3, 3, 3)
+            A = A.reshape(m, 3, 3, 3, 3)
             for i in range(3):
                 A[:, i, :, i, :] += S
         else:
-            A = (np.zeros((n, 3, 3, 3, 3)) if not isinstance(h, np.ndarray)
-                 else _batch(h, (3, 3, 3, 3), n).copy())
-        return P, A, new_hist
+            A = (np.zeros((m, 3, 3, 3, 3)) if not isinstance(h, np.ndarray)
+                 else _batch(h, (3, 3, 3, 3), m).copy())
+        return P, A, new_hist, spread
