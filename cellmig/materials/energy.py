@@ -83,9 +83,10 @@ def _voigt_map(F: np.ndarray) -> np.ndarray:
 
 
 def _batch(a, shape: tuple, n: int) -> np.ndarray:
-    """A result of tensortrax, shape (*shape, [1…,] n or 1), as (n, *shape)."""
+    """A result of tensortrax as (n, *shape): its leading axes are the tensor's (any of size 1
+    broadcast), the trailing ones the dual axes (size 1 by now) and the batch (n, or 1)."""
     a = np.asarray(a)
-    a = a.reshape(shape + (a.size // max(int(np.prod(shape, dtype=int)), 1),))   # the dual axes are 1
+    a = a.reshape(a.shape[:len(shape)] + (-1,))
     return np.moveaxis(np.broadcast_to(a, shape + (n,)), -1, 0)
 
 
@@ -205,8 +206,8 @@ class EnergyLaw(MaterialLaw):
         constant = n > 1 and all(not isinstance(d, np.ndarray) or d.shape[-1] == 1 for d in (g, h)) \
             and not (sym and isinstance(h, np.ndarray))
         m = 1 if constant else n
-        nvar = 6 if sym else 9
-        g = np.zeros((m, nvar)) if not isinstance(g, np.ndarray) else _batch(g, (nvar,), m)
+        gshape = (6,) if sym else (3, 3)
+        g = np.zeros((m,) + gshape) if not isinstance(g, np.ndarray) else _batch(g, gshape, m)
         if sym:
             S = np.empty((m, 3, 3))
             S[:, _IU[0], _IU[1]] = 2.0 * g
@@ -214,8 +215,8 @@ class EnergyLaw(MaterialLaw):
             P = F @ S
             spread = (lambda Fa: (Fa.reshape(-1, 3) @ S[0]).reshape(Fa.shape)) if constant else None   # one GEMM
         else:
-            P = np.broadcast_to(g.reshape(m, 3, 3), (n, 3, 3))
-            spread = (lambda Fa: np.broadcast_to(g.reshape(1, 3, 3), Fa.shape).copy()) if constant else None
+            P = np.broadcast_to(g, (n, 3, 3))
+            spread = (lambda Fa: np.broadcast_to(g, Fa.shape).copy()) if constant else None
         if not tangent:
             return P, None, new_hist, spread
         if sym:
