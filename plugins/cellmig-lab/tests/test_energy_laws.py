@@ -114,3 +114,25 @@ def test_a_free_active_strip_contracts_to_its_closed_form():
     TimeIntegrator(prob, TimeSettings(t_end=3000.0, dt=150.0)).run(X)   # slowest mode: τ = ζL²/(π² h0 4μ) ≈ 70 s
     x, u = lay.owned_node_values("u", prob.local_solution(X, 3000.0))
     assert np.abs(u[:, 0] - (lam - 1.0) * x[:, 0]).max() < 1e-8 * 100.0 * (1 - lam)
+
+
+def test_a_run_with_the_maxwell_twin_is_the_hand_written_run():
+    """The strip scene of configs/maxwell_strip.yaml for 20 min with either law: the same
+    summary to round-off (Newton sees the same residuals and tangents)."""
+    import os
+
+    from cellmig.config import load_config
+    from cellmig.simulation import Simulation
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = {}
+    for law in ("maxwell_neo_hookean", "maxwell_psi"):
+        cfg, _ = load_config(os.path.join(here, "configs", "maxwell_strip.yaml"),
+                             ["time.end=20 min", f"model.material.type={law}", "output.fields=false",
+                              "output.figures=false"])
+        sim = Simulation(cfg, None)
+        sim.run()
+        out[law] = sim.summary()
+        sim.destroy()
+    a, b = out["maxwell_neo_hookean"], out["maxwell_psi"]
+    for k in ("x_max", "x_min", "sigma_xx_max"):
+        assert abs(a[k] - b[k]) <= 1e-12 * max(abs(a[k]), 1.0), (k, a[k], b[k])

@@ -17,7 +17,7 @@ SCENES = sorted(f for f in os.listdir(os.path.join(HERE, "configs")) if f.endswi
 ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMPI_MCA_rmaps_base_oversubscribe="1")
 
 
-@pytest.mark.parametrize("name", ["maxwell_neo_hookean", "relaxation", "saturating"])
+@pytest.mark.parametrize("name", ["maxwell_neo_hookean", "active_tension", "relaxation", "saturating"])
 def test_tangents(name):
     report = assert_type_tangents(name)
     assert report.count("ok") >= 12
@@ -26,6 +26,7 @@ def test_tangents(name):
 def test_types_come_from_this_package():
     from cellmig.registries import FLOW_RULES, MATERIALS, TRACTIONS
     assert MATERIALS.entry("maxwell_neo_hookean").source == "cellmig-lab"
+    assert MATERIALS.entry("active_tension").source == "cellmig-lab"
     assert FLOW_RULES.entry("relaxation").source == "cellmig-lab"
     assert TRACTIONS.entry("saturating").source == "cellmig-lab"
 
