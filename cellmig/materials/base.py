@@ -12,7 +12,12 @@ What comes next in the paper fits without changing this interface:
   step and checkpoints write. With dt = 0 the internal variables must not evolve: that is
   how outputs (σ in history.csv, profile.csv, the VTK series) get the stress of the
   committed state;
-- active laws add a stress through `active_stress(F, history)` (default none).
+- active laws are laws like the others: an active tension is a term of the energy
+  (e.g. T_a times the basal area ratio; docs/plugins.md), no separate interface.
+
+A law may also be given by its energy alone: `cellmig.materials.energy.EnergyLaw` derives P
+and A (and the consistent tangent through an internal-variable update) by automatic
+differentiation; docs/plugins.md leads with that route.
 """
 from __future__ import annotations
 
