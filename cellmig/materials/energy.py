@@ -124,19 +124,16 @@ class EnergyLaw(MaterialLaw):
         n = F.shape[0]
         hist = {k: (np.asarray(history[k], float).reshape((n,) + tuple(s)) if history and k in history
                     else np.zeros((n,) + tuple(s))) for k, s in self.internal_variables.items()}
-        if n and not hist:
-            # derivatives that never met a point's data (Ψ linear in C: the neo-Hookean spring)
-            # are the same everywhere: one S (or P) and one A for the whole batch
-            first = slice(0, min(self.chunk, n))
-            Pc, Ac, _, spread = self._evaluate_chunk(F[first], tangent, {}, dt)
-            if spread is not None:
-                return MaterialResponse(spread(F), np.broadcast_to(Ac, (n, 3, 3, 3, 3)) if tangent else None, {})
         P = np.empty((n, 3, 3))
         A = np.empty((n, 3, 3, 3, 3)) if tangent else None
         new = {k: np.empty_like(v) for k, v in hist.items()}
         for s in range(0, n, self.chunk):
             sl = slice(s, min(s + self.chunk, n))
-            Pc, Ac, Nc, _ = self._evaluate_chunk(F[sl], tangent, {k: v[sl] for k, v in hist.items()}, dt)
+            Pc, Ac, Nc, spread = self._evaluate_chunk(F[sl], tangent, {k: v[sl] for k, v in hist.items()}, dt)
+            if s == 0 and spread is not None and not hist:
+                # derivatives that never met a point's data (Ψ linear in C: the neo-Hookean
+                # spring) are the same everywhere: one S (or P) and one A for the whole batch
+                return MaterialResponse(spread(F), np.broadcast_to(Ac, (n, 3, 3, 3, 3)) if tangent else None, {})
             P[sl] = Pc
             if tangent:
                 A[sl] = Ac
