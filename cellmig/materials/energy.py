@@ -43,10 +43,12 @@ compares both routes on the 3D slab (docs/plugins.md has the numbers).
 Why tensortrax (FElupe's AD library): pure Python on numpy only (no compiled code, ~0.4 MB
 installed), batches on trailing axes like our (cells × points) arrays, hyper-dual numbers
 give P and the full Hessian in one forward pass without tracing or compilation, and
-float64 by default. jax would also do (jacfwd(grad) under vmap), but it is a ~100 MB
-compiled dependency, needs `jax_enable_x64` set process-wide for float64, and compiles
-again for every new batch shape (quadrature rules, ranks, probes); autograd is
-reverse-mode only, so a Hessian costs 9 passes.
+float64 by default; its one dependency is numpy, so the risk is small (and the code here
+uses its public API, bar the structural zero, which has a dense fallback). jax would also
+do (jacfwd(grad) under vmap), but its jaxlib wheel is a compiled ~100 MB dependency, float64
+needs `jax_enable_x64` set for the whole process, and it compiles again for every new
+batch shape (quadrature rules, ranks, probes); autograd builds a Hessian from one reverse
+pass per component and is in maintenance mode.
 """
 from __future__ import annotations
 
@@ -67,7 +69,6 @@ except ImportError:                       # older/newer tensortrax: dense zeros 
     ZERO = None
 
 _IU = np.triu_indices(3)                  # Voigt order of the 6 varied entries of C: 00 01 02 11 12 22
-_I3 = np.eye(3)
 
 
 def _voigt_map(F: np.ndarray) -> np.ndarray:
@@ -142,7 +143,7 @@ class EnergyLaw(MaterialLaw):
         return MaterialResponse(P, A, new)
 
     def energy(self, F, history=None):
-        """Ψ at F (n, 3, 3) with the committed internal variables `history` (n,)."""
+        """Ψ at F (n, 3, 3) with the committed internal variables `history` ({name: (n, *shape)})."""
         F = np.asarray(F, dtype=float)
         n = F.shape[0]
         X = np.einsum("nki,nkj->ijn", F, F) if self.variable == "C" else np.moveaxis(F, 0, -1)
