@@ -1,0 +1,145 @@
+"""The fitted quantities of a state (the history.csv columns) and their derivatives.
+
+Values are computed exactly as cellmig.diagnostics.summary computes them (a test checks
+that they equal history.csv). For a derivative the location of an extreme is frozen where it
+is in the unperturbed state — the edge node of x_min / x_max, the quadrature point of
+σ_xx,max — and the directional derivative dg/dU·s is taken on the frozen quantity with a
+five-point stencil in ε along s. That is exact for the extents (linear in U) and has a
+truncation error O((ε|s|)^4) ≈ 1e-13 for the centroid and σ_xx (ε|s|∞ = 1e-3 μm of
+displacement). Every function is collective: every rank calls it, every rank gets the same
+numbers.
+"""
+from __future__ import annotations
+
+import numpy as np
+from mpi4py import MPI
+
+from cellmig import diagnostics, mechanics
+
+CURVE_COLUMNS = {"x_min": "um", "x_max": "um", "x_centroid": "um", "sigma_xx_max": "kPa"}
+STENCIL = ((-2.0, 1.0 / 12), (-1.0, -8.0 / 12), (1.0, 8.0 / 12), (2.0, -1.0 / 12))   # f'(0) ≈ Σ w f(c ε)/ε
+STEP = 1e-3     # ε |s|∞: the size of the state perturbation of a directional derivative
+
+
+def _pick(comm, value: float, pos, index, big: bool, rtol: float = 1e-9):
+    """The extreme over all ranks with diagnostics' tie rule (values within rtol: the smallest
+    position wins, then the lowest rank): (rank, index) of the winner."""
+    cands = comm.allgather((value, tuple(pos), comm.Get_rank(), index))
+    vals = [c[0] for c in cands if c[3] is not None]
+    best = max(vals) if big else min(vals)
+    ties = [c for c in cands if c[3] is not None and abs(c[0] - best) <= rtol * max(abs(best), 1e-300)]
+    c = min(ties, key=lambda c: (c[1], c[2]))
+    return c[2], c[3]
+
+
+class Observer:
+    """The history.csv columns `columns` of a Simulation's local states."""
+
+    def __init__(self, sim, columns):
+        unknown = [c for c in columns if c not in CURVE_COLUMNS]
+        if unknown:
+            raise ValueError(f"unknown observable(s) {unknown}; known: {', '.join(CURVE_COLUMNS)}")
+        if not sim.mechanics:
+            raise ValueError("a fit needs the mechanics on (model.mechanics: true): the observables are extents "
+                             "and stresses")
+        self.sim, self.columns = sim, list(columns)
+        self.comm = sim.mesh.comm
+        self.idx, self.Xn, _ = sim.layout.field_slices_of_local("u")
+
+    # -- raw local quantities ---------------------------------------------------------------
+    def _edge_x(self, U):
+        return self.Xn[:, 0] + U[self.idx[:, 0]]
+
+    def _sigma(self, U):
+        sig, _, _, xs = mechanics.cauchy_at_points(self.sim, U)
+        return sig[..., 0, 0], xs
+
+    def _centroid_parts(self, U):
+        sim = self.sim
+        a = sim.problem.assembler
+        s = a.state(0.0, U, None)
+        m = diagnostics.contact_measure(sim.parts, s, sim.mesh.dim)
+        xq = s.X[..., 0] + s.values["u"][..., 0]
+        return np.array([float((xq * m * a.wdet).sum()), float((m * a.wdet).sum())])
+
+    # -- the extremes' locations -------------------------------------------------------------
+    def locate(self, U) -> dict:
+        """Where each extreme is now: column -> (owner rank, local index)."""
+        where = {}
+        for col in self.columns:
+            if col in ("x_min", "x_max"):
+                x = self._edge_x(U)
+                big = col == "x_max"
+                if len(x):
+                    i = int(np.argmax(x) if big else np.argmin(x))
+                    # the smallest position among local ties, as diagnostics does
+                    tie = np.flatnonzero(np.abs(x - x[i]) <= 1e-9 * max(abs(x[i]), 1e-300))
+                    i = int(tie[np.lexsort(self.Xn[tie].T[::-1])[0]]) if len(tie) > 1 else i
+                    where[col] = _pick(self.comm, float(x[i]), self.Xn[i] + U[self.idx[i]], i, big)
+                else:
+                    where[col] = _pick(self.comm, -np.inf if big else np.inf, (np.inf,), None, big)
+            elif col == "sigma_xx_max":
+                sxx, xs = self._sigma(U)
+                v = sxx.reshape(-1)
+                if v.size:
+                    best = v.max()
+                    tie = np.flatnonzero(np.abs(v - best) <= 1e-9 * max(abs(best), 1e-300))
+                    P = xs.reshape(len(v), -1)[tie]
+                    i = int(tie[np.lexsort(P.T[::-1])[0]])
+                    where[col] = _pick(self.comm, float(v[i]), P[np.flatnonzero(tie == i)[0]], i, True)
+                else:
+                    where[col] = _pick(self.comm, -np.inf, (np.inf,), None, True)
+        return where
+
+    # -- values at frozen locations ----------------------------------------------------------
+    def values(self, U, where: dict) -> np.ndarray:
+        """The columns of state U with the extremes taken at `where` (collective)."""
+        rank = self.comm.Get_rank()
+        out = np.zeros(len(self.columns))
+        cent = None
+        for k, col in enumerate(self.columns):
+            if col in ("x_min", "x_max"):
+                r, i = where[col]
+                out[k] = float(self._edge_x(U)[i]) if r == rank else 0.0
+            elif col == "sigma_xx_max":
+                r, i = where[col]
+                out[k] = float(self._sigma(U)[0].reshape(-1)[i]) if r == rank else 0.0
+            elif col == "x_centroid":
+                cent = k
+        tot = np.zeros_like(out)
+        self.comm.Allreduce(out, tot, op=MPI.SUM)
+        if cent is not None:
+            nd = np.zeros(2)
+            self.comm.Allreduce(self._centroid_parts(U), nd, op=MPI.SUM)
+            tot[cent] = nd[0] / nd[1]
+        return tot
+
+    def derivative(self, U, S: np.ndarray, where: dict) -> np.ndarray:
+        """dg/dU · S for each local direction S[:, j]: (ncolumns, ndirections)."""
+        out = np.zeros((len(self.columns), S.shape[1]))
+        for j in range(S.shape[1]):
+            s = S[:, j]
+            norm = self.comm.allreduce(float(np.abs(s).max()) if s.size else 0.0, op=MPI.MAX)
+            if norm == 0.0:
+                continue
+            eps = STEP / norm
+            for c, w in STENCIL:
+                out[:, j] += w * self.values(U + c * eps * s, where)
+            out[:, j] /= eps
+        return out
+
+    def explicit(self, U, where: dict, variants) -> np.ndarray:
+        """∂g/∂θ at fixed U for parameters that enter the stress directly (the material's):
+        variants[j] = [(parts at θ + c h, weight / h) for the stencil], or None."""
+        out = np.zeros((len(self.columns), len(variants)))
+        keep = self.sim.parts
+        try:
+            for j, var in enumerate(variants):
+                if var is None:
+                    continue
+                for parts, w in var:
+                    self.sim.parts = parts
+                    out[:, j] += w * self.values(U, where)
+        finally:
+            self.sim.parts = keep
+        return out
