@@ -1,4 +1,4 @@
-"""The `cellmig` command: run, validate, schema, plugins, sweep, plot, restart, check.
+"""The `cellmig` command: run, validate, schema, plugins, sweep, plot, restart, check, fit.
 
 Config errors are found before any mesh or PETSc object exists and end with exit status 2
 and one line `file:line: path: what was expected` (no traceback). Under mpiexec only rank
@@ -472,6 +472,9 @@ def build_parser():
                     help="import MODULE first (as a config's plugins: list does), e.g. for a type it registers")
     ck.add_argument("--dim", type=int, action="append", help="dimensions to check (default 1 2 3)")
     ck.set_defaults(fn=cmd_check)
+
+    from cellmig.fit.command import add_parser as add_fit_parser
+    add_fit_parser(sub)
     return p
 
 

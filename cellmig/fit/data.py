@@ -1,0 +1,169 @@
+"""The observations of a fit: a CSV file with a header.
+
+Columns are named as in history.csv — `t` (s) and any of `x_min`, `x_max`, `x_centroid` (μm),
+`sigma_xx_max` (kPa) — each optionally with `<column>_sd`, the standard deviation of each
+value. A unit in brackets after a name (`t [h]`, `x_max [mm]`, `sigma_xx_max [Pa]`) is
+converted with cellmig's unit parser; without one the column is in the internal unit. An
+empty cell is a value not observed at that time; lines starting with `#` are comments.
+Every error names the file and the line and ends the command with exit status 2.
+"""
+from __future__ import annotations
+
+import csv
+import difflib
+import math
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cellmig.config.units import UnitError, to_internal
+
+from .observables import CURVE_COLUMNS
+
+_HEADER = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*(?:\[([^\]]*)\])?\s*$")
+
+
+class DataError(ValueError):
+    def __init__(self, path, line, message):
+        self.path, self.line, self.message = path, line, message
+        super().__init__(f"{path}:{line}: {message}" if line else f"{path}: {message}")
+
+
+@dataclass
+class Observations:
+    path: str
+    times: np.ndarray                 # (ntimes,) s, strictly increasing
+    columns: list                     # the observed history columns
+    values: np.ndarray                # (ntimes, ncolumns), NaN where not observed
+    sd: np.ndarray                    # (ntimes, ncolumns), NaN where not given
+    lines: np.ndarray                 # (ntimes,) line numbers, for messages
+    units: dict = field(default_factory=dict)   # column -> unit the file gave (for the figure)
+
+    @property
+    def mask(self) -> np.ndarray:
+        return ~np.isnan(self.values)
+
+    @property
+    def count(self) -> int:
+        return int(self.mask.sum())
+
+    def has_sd(self, col) -> bool:
+        k = self.columns.index(col)
+        return bool((~np.isnan(self.sd[self.mask[:, k], k])).all())
+
+
+def _factor(path, line, name, unit, internal):
+    """Multiplier from the header's unit to the internal one."""
+    if not unit:
+        return 1.0
+    try:
+        return to_internal(f"1 {unit}", internal)
+    except UnitError as exc:
+        raise DataError(path, line, f"column {name!r}: unit [{unit}]: {exc}") from None
+
+
+def read(path: str, t_end: float | None = None) -> Observations:
+    try:
+        text = open(path, encoding="utf-8").read()
+    except FileNotFoundError:
+        raise DataError(path, None, "no such data file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataError(path, None, f"cannot read: {exc}") from None
+    rows = [(i + 1, r) for i, r in enumerate(csv.reader(text.splitlines()))
+            if r and not (len(r) == 1 and not r[0].strip()) and not r[0].lstrip().startswith("#")]
+    if not rows:
+        raise DataError(path, None, "empty: expected a header line such as `t [h],x_max [um],x_max_sd [um]`")
+    hline, header = rows[0]
+    known = {"t": "s", **CURVE_COLUMNS, **{f"{c}_sd": u for c, u in CURVE_COLUMNS.items()}}
+    names, factors, units = [], [], {}
+    for cell in header:
+        m = _HEADER.match(cell)
+        if not m:
+            raise DataError(path, hline, f"column {cell!r}: expected a name with an optional unit, e.g. `t [h]`")
+        name, unit = m.group(1), (m.group(2) or "").strip()
+        if name in ("x", "sigma_xx"):
+            raise DataError(path, hline, f"column {name!r}: profiles (t, x, sigma_xx) are not fitted yet; "
+                                         f"fit the curves {', '.join(CURVE_COLUMNS)}")
+        if name not in known:
+            close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
+            hint = f"; did you mean {close[0]!r}?" if close else f"; known: {', '.join(known)}"
+            raise DataError(path, hline, f"unknown column {name!r}{hint}")
+        if name in names:
+            raise DataError(path, hline, f"column {name!r} appears twice")
+        names.append(name)
+        factors.append(_factor(path, hline, name, unit, known[name]))
+        if unit:
+            units[name] = unit
+    if "t" not in names:
+        raise DataError(path, hline, "no column `t` (the observation times, e.g. `t [h]`)")
+    cols = [n for n in names if n in CURVE_COLUMNS]
+    if not cols:
+        raise DataError(path, hline, f"no observed column; expected one of {', '.join(CURVE_COLUMNS)}")
+    for n in names:
+        if n.endswith("_sd") and n[:-3] not in names:
+            raise DataError(path, hline, f"column {n!r} without the column {n[:-3]!r} it belongs to")
+    ti = names.index("t")
+    times, vals, sds, lines = [], [], [], []
+    for line, r in rows[1:]:
+        if len(r) != len(names):
+            raise DataError(path, line, f"{len(r)} values, but the header has {len(names)} columns")
+        nums = []
+        for name, cell, f in zip(names, r, factors):
+            cell = cell.strip()
+            if cell == "" and name != "t":
+                nums.append(math.nan)      # not observed at this time
+                continue
+            try:
+                v = float(cell)
+            except ValueError:
+                raise DataError(path, line, f"column {name!r}: {cell!r} is not a number") from None
+            if not math.isfinite(v):
+                raise DataError(path, line, f"column {name!r}: {cell!r} is not a finite number "
+                                            "(leave the cell empty for a value not observed)")
+            nums.append(v * f)
+        t = nums[ti]
+        if times and t <= times[-1]:
+            raise DataError(path, line, f"t = {r[ti].strip()} is not after the previous time: times must increase")
+        if t < 0 or (t_end is not None and t > t_end * (1 + 1e-12)):
+            raise DataError(path, line, f"t = {r[ti].strip()} is outside the run [0, {t_end:g}] s")
+        v = [nums[names.index(c)] for c in cols]
+        s = [nums[names.index(c + "_sd")] if c + "_sd" in names else math.nan for c in cols]
+        for c, vi, si in zip(cols, v, s):
+            if not math.isnan(si) and si <= 0:
+                raise DataError(path, line, f"column {c}_sd: a standard deviation must be positive")
+            if math.isnan(vi) and not math.isnan(si):
+                raise DataError(path, line, f"column {c}_sd given without a value of {c}")
+            if not math.isnan(vi) and c + "_sd" in names and math.isnan(si):
+                raise DataError(path, line, f"column {c}_sd is empty where {c} has a value")
+        times.append(t)
+        vals.append(v)
+        sds.append(s)
+        lines.append(line)
+    if not times:
+        raise DataError(path, hline, "no data rows after the header")
+    obs = Observations(path, np.array(times), cols, np.array(vals, float), np.array(sds, float),
+                       np.array(lines), units)
+    if obs.count == 0:
+        raise DataError(path, hline, "every value is empty: nothing to fit")
+    return obs
+
+
+def write(path: str, times, columns, values, sd=None, time_unit: str = "s"):
+    """A data file in the format `read` takes (synthetic data, tests, the Fig. 5 config)."""
+    f = to_internal(f"1 {time_unit}", "s")
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        head = [f"t [{time_unit}]"]
+        for c in columns:
+            head.append(f"{c} [{CURVE_COLUMNS[c]}]")
+            if sd is not None:
+                head.append(f"{c}_sd [{CURVE_COLUMNS[c]}]")
+        w.writerow(head)
+        for i, t in enumerate(times):
+            row = [repr(float(t) / f)]
+            for k in range(len(columns)):
+                row.append(repr(float(values[i][k])))
+                if sd is not None:
+                    row.append(repr(float(sd[i][k])))
+            w.writerow(row)
