@@ -3,7 +3,7 @@
 #   cellmig fit configs/fig5_match_xi.yaml --data configs/fig5_gamma_edge.csv --free model.traction.xi -o runs/fig5
 # configs/fig5_gamma_edge.csv is x_max at 8 h of configs/gradient_i.yaml (gamma = 0.01 um/(MPa s))
 # at this resolution, with a nominal 1 um standard deviation (docs/fitting.md shows how it was
-# made). The answer: xi = 6.15 Pa (docs/fitting.md), inside the paper's xi range of Fig. 5.
+# made). The answer: xi = 2.888 Pa (+- 0.058 Pa for the 1 um; docs/fitting.md), inside the range of sweep_xi.yaml.
 # Same open choices as gradient_i/gradient_ii: E_s = 20 kPa at the centre, the 57.5 kPa/mm
 # gradient linear and unbounded. The start value 8 Pa is hypothesis (ii)'s.
 name: Fig. 5 matching, xi for the 8 h edge displacement of gamma = 0.01 um/(MPa s)
