@@ -177,7 +177,7 @@ def test_adaptive_and_other_schemes_are_refused():
 def test_cli_fit(tmp_path):
     """The command end to end: fit.json, the figure, the best run's folder; and exit 2 with
     file:line for bad data."""
-    sets = ["domain.cells=12", "time.end=1 h", "time.dt=600 s"]
+    sets = ["domain.cells=12", "time.end=1 h", "time.dt=600 s", "output.fields=false", "output.figures=false"]
     cfg = _cfg("configs/gradient_i.yaml", sets)
     times = np.arange(1, 7) * 600.0
     vals = _synthetic(cfg, [], [], times, ["x_min", "x_max"], np.array([0.1, 0.1]), 7)
@@ -203,3 +203,19 @@ def test_cli_fit(tmp_path):
     r = subprocess.run(base + sargs + ["--data", str(bad), "--free", "model.flow_rule.gamma"],
                        capture_output=True, text=True, env=env, timeout=120)
     assert r.returncode == 2 and f"{bad}:3: t = 0.25 is not after the previous time" in r.stderr, r.stderr
+
+
+def test_fit_recovery_benchmark_quick(tmp_path):
+    """benchmarks/fit_recovery.py --quick cannot rot; the cost of a one-parameter fit stays
+    within 15 model-run equivalents (the full benchmark: 8.1 at the paper's resolution)."""
+    out = tmp_path / "fit.json"
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "fit_recovery.py"), "--quick", "--seeds", "1",
+                        "--cases", "gamma", "--out", str(out)], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    res = json.load(open(out))
+    g = res["recovery"]["gamma"]["parameters"]["model.flow_rule.gamma"]
+    assert g["within_2se"] >= 1 and abs(g["mean"] - 1e-5) < 3 * g["mean_stderr"]
+    c = res["cost"]
+    assert c["model_runs"] <= 10 and c["sensitivity_solves"] == c["model_runs"] * 24
+    assert c["run_equivalents"] <= 15, c
