@@ -219,3 +219,16 @@ def test_fit_recovery_benchmark_quick(tmp_path):
     c = res["cost"]
     assert c["model_runs"] <= 10 and c["sensitivity_solves"] == c["model_runs"] * 24
     assert c["run_equivalents"] <= 15, c
+
+
+@pytest.mark.mpi
+def test_sensitivities_on_two_ranks_match_one(comm):
+    """The sensitivities are collective: on 2 ranks they equal a one-rank run's (every rank
+    also runs the scene alone on COMM_SELF for the reference)."""
+    from mpi4py import MPI
+    cfg = _cfg("configs/gradient_i.yaml", STRIP)
+    times = [600.0, 1234.0, 3600.0]
+    v, d, _ = run_with_sensitivities(cfg, KEYS, THETA, times, COLS, scales=THETA, comm=comm)
+    v1, d1, _ = run_with_sensitivities(cfg, KEYS, THETA, times, COLS, scales=THETA, comm=MPI.COMM_SELF)
+    assert np.allclose(v, v1, rtol=1e-8, atol=1e-9)
+    assert np.allclose(d, d1, rtol=1e-6, atol=1e-9 * np.abs(d1).max())
