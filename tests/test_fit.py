@@ -232,3 +232,24 @@ def test_sensitivities_on_two_ranks_match_one(comm):
     v1, d1, _ = run_with_sensitivities(cfg, KEYS, THETA, times, COLS, scales=THETA, comm=MPI.COMM_SELF)
     assert np.allclose(v, v1, rtol=1e-8, atol=1e-9)
     assert np.allclose(d, d1, rtol=1e-6, atol=1e-9 * np.abs(d1).max())
+
+
+def test_assembler_matrices_made_twice_are_the_same():
+    """petsc4py's setPreallocationCOOLocal maps the index arrays it is given to global indices
+    in place: a second Assembler.create_matrix() (the fit's extra matrices) was wrong before
+    create_matrix passed copies."""
+    from petsc4py import PETSc
+
+    from cellmig.simulation import Simulation
+    sim = Simulation(_cfg("configs/gradient_i.yaml", ["domain.cells=4"]), None)
+    a = sim.problem.assembler
+    U = sim.local_state() + 0.01
+    v = a.jacobian_values(0.0, U, 0 * U, 1.0)
+    mats = [sim.problem.J, a.create_matrix(), a.create_matrix()]
+    for M in mats:
+        M.setValuesCOO(v, addv=PETSc.InsertMode.INSERT_VALUES)
+        M.assemble()
+    assert (mats[1] - mats[0]).norm() == 0.0 and (mats[2] - mats[0]).norm() == 0.0
+    for M in mats[1:]:
+        M.destroy()
+    sim.destroy()

@@ -123,7 +123,9 @@ class Assembler:
         A.setSizes(((lay.nowned, lay.nglobal), (lay.nowned, lay.nglobal)))
         A.setType(PETSc.Mat.Type.AIJ)
         A.setLGMap(lay.lgmap, lay.lgmap)
-        A.setPreallocationCOOLocal(self.coo_rows, self.coo_cols)
+        # copies: petsc4py maps the arrays it is given to global indices in place, and a second
+        # matrix from the mapped ones would be wrong
+        A.setPreallocationCOOLocal(self.coo_rows.copy(), self.coo_cols.copy())
         A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
         return A
 

@@ -132,7 +132,7 @@ class SensitivityRun:
         S = [prob.create_global() for _ in self.keys]
         rhs = prob.create_global()
         dR = prob.create_global()
-        # (a.create_matrix() a second time gives a wrong matrix here; a duplicate keeps the COO map)
+        # a duplicate of the step's matrix: same layout and COO map
         Mrate = prob.J.duplicate()
         Xprev = sim.X.copy()
         Xdot = sim.X.duplicate()
