@@ -31,8 +31,8 @@ def cmd_fit(a) -> int:
     if comm.Get_rank() == 0:
         os.makedirs(out, exist_ok=True)
     comm.Barrier()
-    say(f"cellmig fit {cfg['name']!r}: {', '.join(keys)} to {obs.count} values of "
-        f"{', '.join(obs.columns)} in {a.data} -> {out}")
+    what = ", ".join(obs.columns) + (f"sigma_xx at {len(obs.profile_x)} positions" if len(obs.profile_x) else "")
+    say(f"cellmig fit {cfg['name']!r}: {', '.join(keys)} to {obs.count} values of {what} in {a.data} -> {out}")
     record = fit(cfg, free, obs, comm=comm, log=say, max_evaluations=a.max_runs)
     plain = cost_in_runs(cfg, record, obs, comm)
     record["plain_run_seconds"] = plain

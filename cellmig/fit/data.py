@@ -2,7 +2,8 @@
 
 Columns are named as in history.csv — `t` (s) and any of `x_min`, `x_max`, `x_centroid` (μm),
 `sigma_xx_max` (kPa) — each optionally with `<column>_sd`, the standard deviation of each
-value. A unit in brackets after a name (`t [h]`, `x_max [mm]`, `sigma_xx_max [Pa]`) is
+value; or, for stress profiles along a strip, `t, x, sigma_xx[, sigma_xx_sd]` (x the current
+position in μm, rows ordered by t and by x within a time). A unit in brackets after a name (`t [h]`, `x_max [mm]`, `sigma_xx_max [Pa]`) is
 converted with cellmig's unit parser; without one the column is in the internal unit. An
 empty cell is a value not observed at that time; lines starting with `#` are comments.
 Every error names the file and the line and ends the command with exit status 2.
@@ -39,6 +40,12 @@ class Observations:
     sd: np.ndarray                    # (ntimes, ncolumns), NaN where not given
     lines: np.ndarray                 # (ntimes,) line numbers, for messages
     units: dict = field(default_factory=dict)   # column -> unit the file gave (for the figure)
+    profile_x: np.ndarray = field(default_factory=lambda: np.zeros(0))   # σ_xx profile positions (μm)
+
+    @property
+    def names(self) -> list:
+        """A name per value column: the history columns, then `sigma_xx(x=...)` per profile position."""
+        return list(self.columns) + [f"sigma_xx(x={x:.6g})" for x in self.profile_x]
 
     @property
     def mask(self) -> np.ndarray:
@@ -75,16 +82,14 @@ def read(path: str, t_end: float | None = None) -> Observations:
     if not rows:
         raise DataError(path, None, "empty: expected a header line such as `t [h],x_max [um],x_max_sd [um]`")
     hline, header = rows[0]
-    known = {"t": "s", **CURVE_COLUMNS, **{f"{c}_sd": u for c, u in CURVE_COLUMNS.items()}}
+    known = {"t": "s", **CURVE_COLUMNS, **{f"{c}_sd": u for c, u in CURVE_COLUMNS.items()},
+             **PROFILE_COLUMNS}
     names, factors, units = [], [], {}
     for cell in header:
         m = _HEADER.match(cell)
         if not m:
             raise DataError(path, hline, f"column {cell!r}: expected a name with an optional unit, e.g. `t [h]`")
         name, unit = m.group(1), (m.group(2) or "").strip()
-        if name in ("x", "sigma_xx"):
-            raise DataError(path, hline, f"column {name!r}: profiles (t, x, sigma_xx) are not fitted yet; "
-                                         f"fit the curves {', '.join(CURVE_COLUMNS)}")
         if name not in known:
             close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
             hint = f"; did you mean {close[0]!r}?" if close else f"; known: {', '.join(known)}"
@@ -97,6 +102,8 @@ def read(path: str, t_end: float | None = None) -> Observations:
             units[name] = unit
     if "t" not in names:
         raise DataError(path, hline, "no column `t` (the observation times, e.g. `t [h]`)")
+    if any(n in PROFILE_COLUMNS for n in names):
+        return _read_profiles(path, hline, rows, names, factors, units, t_end)
     cols = [n for n in names if n in CURVE_COLUMNS]
     if not cols:
         raise DataError(path, hline, f"no observed column; expected one of {', '.join(CURVE_COLUMNS)}")
@@ -147,6 +154,71 @@ def read(path: str, t_end: float | None = None) -> Observations:
     if obs.count == 0:
         raise DataError(path, hline, "every value is empty: nothing to fit")
     return obs
+
+
+PROFILE_COLUMNS = {"x": "um", "sigma_xx": "kPa", "sigma_xx_sd": "kPa"}
+
+
+def _read_profiles(path, hline, rows, names, factors, units, t_end) -> Observations:
+    """`t, x, sigma_xx[, sigma_xx_sd]`: σ_xx at current positions x along the strip, at given
+    times (rows of one time together, x increasing within it)."""
+    other = [n for n in names if n not in PROFILE_COLUMNS and n != "t"]
+    if other:
+        raise DataError(path, hline, f"a profile file (t, x, sigma_xx) cannot also have {', '.join(other)}: "
+                                     "give the history columns in a file of their own")
+    for n in ("x", "sigma_xx"):
+        if n not in names:
+            raise DataError(path, hline, f"a profile file needs the columns t, x and sigma_xx (no {n!r})")
+    col = {n: names.index(n) for n in names}
+    recs = []
+    last = None
+    for line, r in rows[1:]:
+        if len(r) != len(names):
+            raise DataError(path, line, f"{len(r)} values, but the header has {len(names)} columns")
+        v = {}
+        for n, cell, f in zip(names, r, factors):
+            cell = cell.strip()
+            try:
+                x = float(cell)
+            except ValueError:
+                raise DataError(path, line, f"column {n!r}: {cell!r} is not a number") from None
+            if not math.isfinite(x):
+                raise DataError(path, line, f"column {n!r}: {cell!r} is not a finite number")
+            v[n] = x * f
+        t, x = v["t"], v["x"]
+        if last is not None and (t < last[0] or (t == last[0] and x <= last[1])):
+            raise DataError(path, line, f"t = {r[col['t']].strip()}, x = {r[col['x']].strip()}: rows must be "
+                                        "ordered by t, and by increasing x within a time")
+        if t < 0 or (t_end is not None and t > t_end * (1 + 1e-12)):
+            raise DataError(path, line, f"t = {r[col['t']].strip()} is outside the run [0, {t_end:g}] s")
+        if "sigma_xx_sd" in v and v["sigma_xx_sd"] <= 0:
+            raise DataError(path, line, "column sigma_xx_sd: a standard deviation must be positive")
+        recs.append((t, x, v["sigma_xx"], v.get("sigma_xx_sd", math.nan), line))
+        last = (t, x)
+    if not recs:
+        raise DataError(path, hline, "no data rows after the header")
+    times = np.unique([r[0] for r in recs])
+    xs = np.unique([r[1] for r in recs])
+    vals = np.full((len(times), len(xs)), np.nan)
+    sds = np.full_like(vals, np.nan)
+    lines = np.zeros(len(times), int)
+    for t, x, s, sd, line in recs:
+        i, k = np.searchsorted(times, t), np.searchsorted(xs, x)
+        vals[i, k], sds[i, k] = s, sd
+        lines[i] = lines[i] or line
+    return Observations(path, times, [], vals, sds, lines, units, xs)
+
+
+def write_profiles(path: str, times, xs, values, sd=None, time_unit: str = "s"):
+    """A profile data file (`t, x, sigma_xx[, sigma_xx_sd]`): values[i][k] at times[i], xs[i][k]."""
+    f = to_internal(f"1 {time_unit}", "s")
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow([f"t [{time_unit}]", "x [um]", "sigma_xx [kPa]"] + (["sigma_xx_sd [kPa]"] if sd is not None else []))
+        for i, t in enumerate(times):
+            for k, x in enumerate(xs[i]):
+                w.writerow([repr(float(t) / f), repr(float(x)), repr(float(values[i][k]))]
+                           + ([repr(float(sd[i][k]))] if sd is not None else []))
 
 
 def write(path: str, times, columns, values, sd=None, time_unit: str = "s"):

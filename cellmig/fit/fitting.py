@@ -42,7 +42,7 @@ class Evaluator:
         self.scales = [p.scale for p in free]
         self.mask = obs.mask
         sd = obs.sd.copy()
-        self.absolute = all(obs.has_sd(c) for c in obs.columns)
+        self.absolute = bool(not np.isnan(obs.sd[obs.mask]).any())
         sd[np.isnan(sd)] = 1.0
         self.sd = sd
         self.data = obs.values
@@ -64,7 +64,7 @@ class Evaluator:
         from cellmig.core.timestepping import StepFailure
         try:
             vals, ders, info = run_with_sensitivities(self.cfg, self.keys, th, self.obs.times, self.obs.columns,
-                                                      self.scales, self.comm)
+                                                      self.scales, self.comm, self.obs.profile_x)
         except StepFailure as exc:
             # a trial point where the model fails: a huge residual, so the trust region shrinks
             self.failed += 1
@@ -147,6 +147,14 @@ def fit(cfg, free, obs, comm=None, log=None, max_evaluations: int = 40) -> dict:
     for p, t in zip(free, th):
         if np.isclose(t, p.lower, rtol=1e-6, atol=0) or np.isclose(t, p.upper, rtol=1e-6, atol=0):
             warnings.append(f"{p.key} = {t:.6g} is at a bound: its standard error is not meaningful")
+    model = extra["values"]
+    at_data = []
+    for i, k in zip(*np.nonzero(obs.mask)):
+        row = {"t": float(obs.times[i]), "column": obs.names[k], "data": float(obs.values[i, k]),
+               "model": float(model[i, k])}
+        if not np.isnan(obs.sd[i, k]):
+            row["sd"] = float(obs.sd[i, k])
+        at_data.append(row)
     params = {}
     for k, (p, t) in enumerate(zip(free, th)):
         params[p.key] = {"value": float(t), "stderr": float(se[k]), "unit": p.unit, "start": p.start,
@@ -163,6 +171,7 @@ def fit(cfg, free, obs, comm=None, log=None, max_evaluations: int = 40) -> dict:
                       "message": str(res.message), "success": bool(res.success), "nfev": int(res.nfev),
                       "njev": int(res.njev) if res.njev is not None else None},
         "seconds": wall, "warnings": warnings,
+        "model_at_data": at_data,
     }
 
 
@@ -171,7 +180,8 @@ def cost_in_runs(cfg, record, obs, comm=None) -> float:
     keys = record["order"]
     vals = [record["parameters"][k]["value"] for k in keys]
     t0 = time.perf_counter()
-    run_with_sensitivities(with_values(cfg, keys, vals), [], [], obs.times, obs.columns, comm=comm)
+    run_with_sensitivities(with_values(cfg, keys, vals), [], [], obs.times, obs.columns, comm=comm,
+                           profile_x=obs.profile_x)
     return time.perf_counter() - t0
 
 
@@ -189,8 +199,26 @@ def figure(path, obs, history_csv, record):
     import csv
     rows = list(csv.DictReader(open(history_csv)))
     t = np.array([float(r["t"]) for r in rows]) / 3600.0
-    n = len(obs.columns)
-    fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 3.6), squeeze=False)
+    n = len(obs.columns) + (1 if len(obs.profile_x) else 0)
+    fig, axes = plt.subplots(1, n, figsize=(4.6 * n if obs.columns else 7.0, 3.6 if obs.columns else 4.2),
+                             squeeze=False)
+    if len(obs.profile_x):
+        ax = axes[0, n - 1]
+        nc = len(obs.columns)
+        by_t = {}
+        for r in record["model_at_data"]:
+            if r["column"].startswith("sigma_xx("):
+                by_t.setdefault(r["t"], []).append(r)
+        for i, (tt, rs) in enumerate(sorted(by_t.items())):
+            x = [obs.profile_x[obs.names.index(r["column"]) - nc] for r in rs]
+            c = f"C{i % 10}"
+            ax.plot(x, [r["model"] for r in rs], "-", color=c, label=f"{tt / 3600:g} h")
+            ax.errorbar(x, [r["data"] for r in rs], yerr=[r.get("sd", 0.0) for r in rs], fmt="o", ms=3, color=c,
+                        capsize=2)
+        ax.set_xlabel("x [um] (current)")
+        ax.set_ylabel("sigma_xx [kPa]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, title="lines: model, dots: data", title_fontsize=8)
     units = {"x_min": "um", "x_max": "um", "x_centroid": "um", "sigma_xx_max": "kPa"}
     for k, col in enumerate(obs.columns):
         ax = axes[0, k]
@@ -205,7 +233,10 @@ def figure(path, obs, history_csv, record):
         ax.grid(alpha=0.3)
     txt = "\n".join(f"{key.split('.')[-1]} = {v['value']:.4g} ± {v['stderr']:.2g} {v['unit'] or ''}"
                     for key, v in record["parameters"].items())
-    axes[0, 0].legend(loc="best", fontsize=8, title=txt, title_fontsize=8)
+    if obs.columns:
+        axes[0, 0].legend(loc="best", fontsize=8, title=txt, title_fontsize=8)
+    else:
+        axes[0, 0].set_title(txt, fontsize=8)
     fig.suptitle(f"cellmig fit: chi2 = {record['chi2']:.4g}, dof = {record['dof']}", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

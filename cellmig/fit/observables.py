@@ -6,7 +6,10 @@ is in the unperturbed state — the edge node of x_min / x_max, the quadrature p
 σ_xx,max — and the directional derivative dg/dU·s is taken on the frozen quantity with a
 five-point stencil in ε along s. That is exact for the extents (linear in U) and has a
 truncation error O((ε|s|)^4) ≈ 1e-13 for the centroid and σ_xx (ε|s|∞ = 1e-3 μm of
-displacement). Every function is collective: every rank calls it, every rank gets the same
+displacement). A σ_xx profile at given current positions x is the linear interpolant between
+the cell-average σ_xx at the two cell centres (current positions) that bracket x (the
+bracket frozen for the derivative): P1 stress is constant per cell, and the interpolant is
+what keeps the value smooth while cells move past x. Every function is collective: every rank calls it, every rank gets the same
 numbers.
 """
 from __future__ import annotations
@@ -35,7 +38,9 @@ def _pick(comm, value: float, pos, index, big: bool, rtol: float = 1e-9):
 class Observer:
     """The history.csv columns `columns` of a Simulation's local states."""
 
-    def __init__(self, sim, columns):
+    def __init__(self, sim, columns, profile_x=None):
+        """`profile_x`: current positions (μm) where σ_xx along the strip is observed; their
+        values follow the columns' in every output."""
         unknown = [c for c in columns if c not in CURVE_COLUMNS]
         if unknown:
             raise ValueError(f"unknown observable(s) {unknown}; known: {', '.join(CURVE_COLUMNS)}")
@@ -45,6 +50,10 @@ class Observer:
         self.sim, self.columns = sim, list(columns)
         self.comm = sim.mesh.comm
         self.idx, self.Xn, _ = sim.layout.field_slices_of_local("u")
+        self.profile_x = np.zeros(0) if profile_x is None else np.asarray(profile_x, float)
+        if len(self.profile_x) and sim.mesh.dim != 1:
+            raise ValueError("σ_xx profiles are fitted on strips (1D) only so far; fit the history columns")
+        self.size = len(self.columns) + len(self.profile_x)
 
     # -- raw local quantities ---------------------------------------------------------------
     def _edge_x(self, U):
@@ -61,6 +70,33 @@ class Observer:
         m = diagnostics.contact_measure(sim.parts, s, sim.mesh.dim)
         xq = s.X[..., 0] + s.values["u"][..., 0]
         return np.array([float((xq * m * a.wdet).sum()), float((m * a.wdet).sum())])
+
+    def _cell_profile(self, U):
+        """(current cell centres, cell-average σ_xx) of every cell, sorted along x, on every rank."""
+        sig, _, rule, xs = mechanics.cauchy_at_points(self.sim, U)
+        w = rule.wdet / rule.wdet.sum(axis=1, keepdims=True)
+        xc = (xs[..., 0] * w).sum(axis=1)
+        sc = (sig[..., 0, 0] * w).sum(axis=1)
+        Xc = (rule.Xq[..., 0] * w).sum(axis=1)          # reference centres: the same cell on every rank
+        allx = np.concatenate(self.comm.allgather(Xc))
+        X, first = np.unique(allx, return_index=True)
+        xc = np.concatenate(self.comm.allgather(xc))[first]
+        sc = np.concatenate(self.comm.allgather(sc))[first]
+        return xc, sc
+
+    def _profile(self, U, brackets):
+        """σ_xx at profile_x: linear between the two cell centres that bracket each point
+        (`brackets`: index of the left one, frozen for derivatives; the end pairs extrapolate)."""
+        xc, sc = self._cell_profile(U)
+        k = brackets
+        w = (self.profile_x - xc[k]) / (xc[k + 1] - xc[k])
+        return (1 - w) * sc[k] + w * sc[k + 1]
+
+    def _brackets(self, U):
+        xc, _ = self._cell_profile(U)
+        if len(xc) < 2:
+            raise ValueError("a σ_xx profile needs at least two cells")
+        return np.clip(np.searchsorted(xc, self.profile_x) - 1, 0, len(xc) - 2)
 
     # -- the extremes' locations -------------------------------------------------------------
     def locate(self, U) -> dict:
@@ -89,6 +125,8 @@ class Observer:
                     where[col] = _pick(self.comm, float(v[i]), P[np.flatnonzero(tie == i)[0]], i, True)
                 else:
                     where[col] = _pick(self.comm, -np.inf, (np.inf,), None, True)
+        if len(self.profile_x):
+            where["profile"] = self._brackets(U)
         return where
 
     # -- values at frozen locations ----------------------------------------------------------
@@ -112,11 +150,13 @@ class Observer:
             nd = np.zeros(2)
             self.comm.Allreduce(self._centroid_parts(U), nd, op=MPI.SUM)
             tot[cent] = nd[0] / nd[1]
+        if len(self.profile_x):
+            tot = np.concatenate([tot, self._profile(U, where["profile"])])
         return tot
 
     def derivative(self, U, S: np.ndarray, where: dict) -> np.ndarray:
         """dg/dU · S for each local direction S[:, j]: (ncolumns, ndirections)."""
-        out = np.zeros((len(self.columns), S.shape[1]))
+        out = np.zeros((self.size, S.shape[1]))
         for j in range(S.shape[1]):
             s = S[:, j]
             norm = self.comm.allreduce(float(np.abs(s).max()) if s.size else 0.0, op=MPI.MAX)
@@ -131,7 +171,7 @@ class Observer:
     def explicit(self, U, where: dict, variants) -> np.ndarray:
         """∂g/∂θ at fixed U for parameters that enter the stress directly (the material's):
         variants[j] = [(parts at θ + c h, weight / h) for the stencil], or None."""
-        out = np.zeros((len(self.columns), len(variants)))
+        out = np.zeros((self.size, len(variants)))
         keep = self.sim.parts
         try:
             for j, var in enumerate(variants):

@@ -87,7 +87,7 @@ class SensitivityRun:
     """A Simulation stepped with the sensitivities of `keys` and the observations of `columns`
     sampled at `times` (linear interpolation between the steps around each time)."""
 
-    def __init__(self, cfg: dict, keys, scales, times, columns, comm=MPI.COMM_WORLD):
+    def __init__(self, cfg: dict, keys, scales, times, columns, comm=MPI.COMM_WORLD, profile_x=None):
         from cellmig.simulation import Simulation
         check_differentiable(cfg)
         self.cfg, self.keys, self.comm = cfg, list(keys), comm
@@ -101,8 +101,8 @@ class SensitivityRun:
         if any(t.internal_variables for t in a.terms):
             raise NotDifferentiable("the material has internal variables (a viscoelastic law): their "
                                     "sensitivities are not carried yet; fit an elastic scene")
-        self.obs = Observer(sim, columns)
-        self.nobs, self.npar = len(columns), len(self.keys)
+        self.obs = Observer(sim, columns, profile_x)
+        self.nobs, self.npar = self.obs.size, len(self.keys)
         region = FREE_BOUNDARY if sim.mesh.dm.hasLabel(FREE_BOUNDARY) else None
         dim = sim.mesh.dim
         # the scene's terms at θ_j + c h_j: ∂R/∂θ_j from their residuals
@@ -241,19 +241,20 @@ class SensitivityRun:
         self.sim.destroy()
 
 
-def run_with_sensitivities(cfg: dict, keys, values, times, columns, scales=None, comm=None):
+def run_with_sensitivities(cfg: dict, keys, values, times, columns, scales=None, comm=None, profile_x=None):
     """Observations at `times` and their derivatives w.r.t. the parameters `keys` (set to
-    `values`, internal units) of a run of `cfg`. Picklable in, plain arrays out."""
+    `values`, internal units) of a run of `cfg`: the history `columns`, then σ_xx at the
+    current positions `profile_x` (strips). Picklable in, plain arrays out."""
     comm = comm or MPI.COMM_WORLD
     c = with_values(cfg, keys, values)
-    r = SensitivityRun(c, keys, scales, times, columns, comm)
+    r = SensitivityRun(c, keys, scales, times, columns, comm, profile_x)
     try:
         return r.run()
     finally:
         r.destroy()
 
 
-def run_observations(cfg: dict, keys, values, times, columns, comm=None):
+def run_observations(cfg: dict, keys, values, times, columns, comm=None, profile_x=None):
     """The observations alone (no sensitivities): one plain run."""
-    return run_with_sensitivities(cfg, [], [], times, columns, comm=comm)[0] if not keys else \
-        run_with_sensitivities(with_values(cfg, keys, values), [], [], times, columns, comm=comm)[0]
+    return run_with_sensitivities(with_values(cfg, keys, values), [], [], times, columns, comm=comm,
+                                  profile_x=profile_x)[0]
