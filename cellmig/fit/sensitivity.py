@@ -57,8 +57,6 @@ def check_differentiable(cfg: dict) -> None:
                                 "parameters (the accepted step sizes change discontinuously), so their gradients "
                                 "are not defined; fit with fixed steps (--set time.adaptive=false) and a dt that "
                                 "resolves the run")
-    if cfg["model"]["reduction"]["type"] == "solid":
-        pass   # the mixed solid is differentiated as the others (Π is one more field)
 
 
 def _parameter_step(theta: float, scale: float) -> float:
