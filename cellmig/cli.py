@@ -113,14 +113,22 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
     ignore_sigpipe()
     comm = MPI.COMM_WORLD
     folder = RunFolder(folder_path, comm, quiet=quiet)
+    chosen = None
     try:
+        if restart_from is None:
+            from cellmig import accuracy
+            chosen = accuracy.choose_for_run(cfg, comm)
+            if chosen:
+                cfg = chosen.cfg
         text = resolved_yaml(cfg)
         fp = fingerprint(cfg, text) if comm.Get_rank() == 0 else None
         folder.open(argv or sys.argv, text, restart=restart_from is not None, fingerprint=fp)
         folder.log(f"cellmig {cfg['name']!r} -> {folder.path}")
+        for m in chosen.messages if chosen else ():
+            folder.log(m)
         factory = lambda: Simulation(cfg, folder.path, comm, quiet=True, log=lambda m: folder.log(m))
         return execute(factory, folder, float(t_end if t_end is not None else cfg["time"]["end"]), cfg,
-                       restart_from=restart_from)
+                       restart_from=restart_from, chosen=chosen)
     except PermissionError as exc:
         say(f"error: {exc}", err=True)
         return 1
@@ -147,7 +155,8 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
 
 
 def cmd_run(a):
-    cfg, _ = _load(a.config, a.set)
+    sets = list(a.set) + ([f"accuracy.target={a.accuracy}"] if a.accuracy is not None else [])
+    cfg, _ = _load(a.config, sets)
     return _execute(cfg, _run_folder(cfg, a.config, a.output), a.quiet)
 
 
@@ -430,6 +439,9 @@ def build_parser():
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. --set model.material.mu='5 kPa'")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress display")
+    r.add_argument("--accuracy", metavar="TARGET",
+                   help="requested relative error of what the run reports, e.g. 1e-4 (= --set accuracy.target=...): "
+                        "cellmig chooses what the config leaves open and reports the error it estimates")
     r.set_defaults(fn=cmd_run)
 
     v = sub.add_parser("validate", help="check a config without running it")

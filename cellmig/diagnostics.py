@@ -102,9 +102,10 @@ def midline_points(sim, n: int = 201) -> np.ndarray:
     return P
 
 
-def profile(sim, U: np.ndarray, n: int = 201):
-    """Rows (x, X, sigma_xx, p_x, u_x) along the midline, on rank 0 (None elsewhere)."""
-    P = midline_points(sim, n)
+def profile(sim, U: np.ndarray, n: int = 201, points: np.ndarray | None = None):
+    """Rows (x, X, sigma_xx, p_x, u_x) along the midline (or at the reference `points`), on
+    rank 0 (None elsewhere)."""
+    P = midline_points(sim, n) if points is None else points
     probe = Probe(sim.layout, P)
     u, gu = probe.evaluate(U, "u")
     p, _ = probe.evaluate(U, "p")

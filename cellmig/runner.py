@@ -278,8 +278,10 @@ def die_everywhere(comm, folder: RunFolder | None, exc: BaseException):
         comm.Abort(1)
 
 
-def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_from: str | None = None) -> int:
-    """Run a Simulation to t_end in `folder`; returns the exit status."""
+def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_from: str | None = None,
+            chosen=None) -> int:
+    """Run a Simulation to t_end in `folder`; returns the exit status. `chosen`: the
+    discretisation accuracy.choose_for_run picked, with its error estimate."""
     from cellmig.core.timestepping import StepFailure
     from cellmig.plotting import plot_run
     from cellmig.simulation import Interrupted
@@ -353,11 +355,13 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         sim.close()
         petsc_log()
         figs = plot_run(folder.path) if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else []
+        from cellmig import accuracy
+        error = accuracy.report_for_run(cfg, comm, t_end, sim, chosen, folder.log)
         seg = segment(info)
         provenance_after()
         folder.finish("completed", None, segment=seg, summary=getattr(sim, "last_summary", {}), warnings=sim.warnings,
                       petsc_options=getattr(sim, "petsc_options", {}),
-                      figures=[os.path.basename(f) for f in figs])
+                      figures=[os.path.basename(f) for f in figs], error_estimate=error)
         return 0
     except Interrupted:
         sim.checkpoint()

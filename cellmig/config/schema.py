@@ -121,6 +121,17 @@ SCHEMA = {
         "snes_max_it": Param("snes_max_it", None, 25, kind="int", minimum=1, maximum=10000, doc="Newton iterations per step"),
         "petsc_options": Param("petsc_options", None, {}, kind="dict", doc="any PETSc options, e.g. {ksp_type: gmres}"),
     },
+    "accuracy": {
+        "target": Param("target", None, None, minimum=0.0, exclusive_minimum=True, maximum=0.5,
+                        doc="requested relative error of what the run reports (edges, centroid, sigma_xx max, final profile): "
+                            "cellmig chooses the degree, cells and time step the config does not give (the default scene: 1e-3)"),
+        "estimate": Param("estimate", None, None, kind="bool",
+                          doc="estimate the error of the reported quantities by companion runs on coarsened "
+                              "discretisations (run.json -> error_estimate); default: on for 1D scenes and "
+                              "whenever a target is given"),
+        "samples": Param("samples", None, 8, kind="int", minimum=2, maximum=1000,
+                         doc="report times k*end/samples at which the series are compared"),
+    },
     "output": {
         "every": Param("every", None, 20, kind="int", minimum=1, maximum=10**9, doc="write fields every N steps (and the last)"),
         "fields": Param("fields", None, True, kind="bool", doc="write the field series"),

@@ -1,0 +1,405 @@
+"""The error of what a run reports, estimated; and the discretisation that meets a target.
+
+What a run reports over time (history.csv) and at the end (profile.csv) is compared with
+runs of the same scene on coarsened discretisations: the mesh coarsened by 2 and 4 (same
+time steps) and the time step coarsened by 2 and 4 (same mesh). From each triple the
+observed order p follows, and Richardson's estimate of the main run's error,
+
+    e ≈ |Q₁ − Q₂| / (2ᵖ − 1),      p = log₂(|Q₂ − Q₄| / |Q₁ − Q₂|),
+
+separately for space and for time, per reported quantity. The observed order is used
+rather than the scheme's nominal one because the scenes do not show the nominal order:
+fixed-step BDF2 converges like dt^1.5 at 8 h (measured on gradient_i.yaml), the price of
+the polarisation jump at the leading edges at t = 0, whose boundary layer grows like
+√(κ t). Why companion runs and not a residual estimator: the quantities users read (edge
+positions, σ_xx max, the final profile) are functionals whose error a residual estimator
+bounds only up to unknown constants, while the observed-order extrapolation gives the
+number itself and checks its own premise (the ratio of differences, reported as the
+observed order). Its cost, in 1D, is 1.5 main runs (the companions are coarser); the
+estimates are returned with the companions' wall time so that the cost is visible.
+
+Relative errors: edges and centroid against the largest edge displacement of the run,
+σ_xx max against its largest magnitude, the final profiles (σ_xx and u_x along the
+midline) as a root mean square over the profile's points against their largest
+magnitude (σ_xx of a P1 run jumps at cell faces: a maximum over points would measure
+where the sample points fall, not the error).
+
+`choose` picks the cheapest discretisation that meets a target: P2, BDF2 at a fixed step
+(fixed steps make the runs reproducible and the Richardson premise hold), refined from
+a coarse start by the measured orders with the error split between space and time where
+the cost N·S of N unknowns and S steps is least (e_h : e_t = q : p).
+"""
+from __future__ import annotations
+
+import copy
+import math
+import time
+
+import numpy as np
+
+SERIES = ("disp_left", "disp_right", "centroid", "sigma_xx_max")
+PROFILES = ("profile_sigma_xx", "profile_u_x")
+QUANTITIES = SERIES + PROFILES
+DEFAULT_SCENE_TARGET = 1e-3  # `cellmig run` without a config
+DEFAULT_SAMPLES = 8          # report times k·t_end/8 (hourly over the paper's 8 h)
+ROUNDOFF = 1e-11             # relative differences below this are round-off, not error
+
+
+# -- one run, sampled ------------------------------------------------------------------
+def sample(cfg: dict, comm, samples: int = DEFAULT_SAMPLES, profile_points: int = 201) -> dict:
+    """Run the scene without outputs; the reported quantities at the report times and the
+    final midline profile (on every rank: gathered from rank 0)."""
+    from cellmig.simulation import Simulation
+    cfg = copy.deepcopy(cfg)
+    t_end = float(cfg["time"]["end"])
+    marks = [t_end * k / samples for k in range(1, samples + 1)]
+    sim = Simulation(cfg, None, comm)
+    lo, hi = sim.reference_box
+    c0 = 0.5 * (lo[0] + hi[0])
+    rows = []
+
+    def on_step(s, step, t, dt, its):
+        if any(abs(t - m) <= 1e-9 * t_end for m in marks):
+            sm = s.summary()
+            rows.append([t, sm["x_min"] - lo[0], sm["x_max"] - hi[0], sm["x_centroid"] - c0, sm["sigma_xx_max"]])
+    t0 = time.perf_counter()
+    try:
+        info = sim.run(on_step=on_step, stops=marks[:-1])
+        from cellmig import diagnostics
+        prof = diagnostics.profile(sim, sim.local_state(), points=comparison_points(sim, profile_points))
+        prof = comm.bcast(None if prof is None else np.asarray(prof), root=0)
+    finally:
+        wall = time.perf_counter() - t0
+        dofs = sim.layout.nglobal
+        sim.destroy()
+    r = np.asarray(rows, float)
+    out = {"t": r[:, 0], "wall": wall, "unknowns": dofs, "steps": info["steps"]}
+    for k, name in enumerate(SERIES):
+        out[name] = r[:, k + 1]
+    out["profile_X"] = prof[:, 1]
+    out["profile_sigma_xx"] = prof[:, 2]
+    out["profile_u_x"] = prof[:, 4]
+    return out
+
+
+def comparison_points(sim, n: int) -> np.ndarray:
+    """Midline points at which every mesh of a comparison is sampled alike: an irrational
+    offset keeps them off the nodes and faces of every mesh (σ_xx of P1 jumps there)."""
+    P = diagnostics_midline(sim, n)
+    lo, hi = sim.reference_box
+    phi = (3.0 - math.sqrt(5.0)) / 2.0
+    P[:, 0] = lo[0] + (hi[0] - lo[0]) * (np.arange(n) + phi) / n
+    return P
+
+
+def diagnostics_midline(sim, n):
+    from cellmig import diagnostics
+    if sim.mesh.dim == 1:
+        return np.zeros((n, 1))
+    return diagnostics.midline_points(sim, n)
+
+
+def scales(run: dict) -> dict:
+    """What each quantity's error is relative to (see the module's docstring)."""
+    disp = max(float(np.max(np.abs(run["disp_left"]))), float(np.max(np.abs(run["disp_right"]))))
+    out = {"disp_left": disp, "disp_right": disp, "centroid": disp,
+           "sigma_xx_max": float(np.max(np.abs(run["sigma_xx_max"]))),
+           "profile_sigma_xx": float(np.max(np.abs(run["profile_sigma_xx"]))),
+           "profile_u_x": float(np.max(np.abs(run["profile_u_x"])))}
+    return {k: (v if v > 0 else 1.0) for k, v in out.items()}
+
+
+def difference(a: dict, b: dict, scale: dict) -> dict:
+    """Relative differences of two sampled runs, per quantity: the largest over the report
+    times for series, the root mean square over the midline points for profiles."""
+    out = {}
+    n = min(len(a["t"]), len(b["t"]))
+    if n == 0 or not np.allclose(a["t"][:n], b["t"][:n], rtol=1e-9, atol=1e-9):
+        raise ValueError("the runs were not sampled at the same times")
+    for q in SERIES:
+        out[q] = float(np.max(np.abs(a[q][:n] - b[q][:n]))) / scale[q]
+    if not np.allclose(a["profile_X"], b["profile_X"], rtol=0, atol=1e-9 * max(1.0, np.max(np.abs(a["profile_X"])))):
+        raise ValueError("the profiles were not taken at the same points")
+    for q in PROFILES:
+        out[q] = float(np.sqrt(np.mean((a[q] - b[q]) ** 2))) / scale[q]
+    return out
+
+
+def richardson(d12: float, d24: float, p_min: float, p_max: float) -> tuple[float, float, bool]:
+    """(estimated error of the finest, observed order, asymptotic?) from the differences of
+    the finest and the next (d12) and of the next two (d24), each coarsened by 2."""
+    if d12 <= ROUNDOFF:
+        return d12, float("nan"), True
+    ratio = d24 / d12
+    if not np.isfinite(ratio) or ratio <= 2.0 ** p_min:
+        # not (yet) converging at the rate of a consistent scheme: the honest estimate is
+        # the difference itself scaled by the slowest order we accept
+        p = p_min
+        return d12 / (2.0 ** p - 1.0), math.log2(ratio) if ratio > 0 else float("nan"), False
+    p = min(math.log2(ratio), p_max)
+    return d12 / (2.0 ** p - 1.0), math.log2(ratio), True
+
+
+# -- companions: the same scene, coarser -------------------------------------------------
+def coarsened_space(cfg: dict, factor: int) -> dict | None:
+    """The config on a mesh coarser by `factor` per axis; None when it cannot be coarsened
+    (a mesh read from a file, an axis with fewer cells than the factor)."""
+    out = copy.deepcopy(cfg)
+    dom = out["domain"]
+    if "cell_size" in dom and dom.get("type") not in ("interval", "rectangle", "box"):
+        dom["cell_size"] = float(dom["cell_size"]) * factor
+        return out
+    cells = dom.get("cells")
+    if cells is None:
+        return None
+    if isinstance(cells, list):
+        # axes with one cell carry no variation (a strip as a rectangle): left as they are
+        if any(c > 1 and c % factor for c in cells) or all(c <= 1 for c in cells):
+            return None
+        dom["cells"] = [c // factor if c > 1 else c for c in cells]
+    else:
+        if cells % factor or cells // factor < 2:
+            return None
+        dom["cells"] = cells // factor
+    return out
+
+
+def coarsened_time(cfg: dict, factor: int) -> dict:
+    out = copy.deepcopy(cfg)
+    t = out["time"]
+    if t.get("adaptive"):
+        # a looser tolerance: the adaptive runs' global error follows the tolerance
+        t["rtol"] = float(t["rtol"]) * factor
+        t["atol"] = float(t["atol"]) * factor
+    t["dt"] = float(t["dt"]) * factor
+    return out
+
+
+def nominal_orders(cfg: dict) -> tuple[float, float]:
+    """The largest orders the extrapolation accepts: space degree + 2 (superconvergent nodal
+    values), time the scheme's order + 1."""
+    deg = int(cfg.get("discretisation", {}).get("degree", 1))
+    t = cfg["time"]
+    q = {"beuler": 1, "bdf": int(t.get("order", 2)), "cn": 2, "theta": 2 if float(t.get("theta", 0.5)) == 0.5 else 1}
+    return deg + 2.0, q.get(t.get("method", "beuler"), 1) + 1.0
+
+
+def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_SAMPLES) -> dict:
+    """The estimated relative error of each reported quantity of the run `cfg` (`main`:
+    that run, sampled, if already made), split into space and time parts."""
+    t0 = time.perf_counter()
+    main = main or sample(cfg, comm, samples)
+    sc = scales(main)
+    p_max, q_max = nominal_orders(cfg)
+    result = {"quantities": {}, "space_order": {}, "time_order": {}, "asymptotic": {}}
+    parts = {}
+    notes = []
+    for part, make, o_max in (("space", coarsened_space, p_max), ("time", coarsened_time, q_max)):
+        c2, c4 = make(cfg, 2), make(cfg, 4)
+        if c2 is None or c4 is None:
+            notes.append(f"the {part} error is not estimated: the discretisation cannot be coarsened twice by 2")
+            parts[part] = None
+            continue
+        r2, r4 = sample(c2, comm, samples), sample(c4, comm, samples)
+        d12, d24 = difference(main, r2, sc), difference(r2, r4, sc)
+        parts[part] = {q: richardson(d12[q], d24[q], 0.5, o_max) for q in QUANTITIES}
+    for q in QUANTITIES:
+        e_h = parts["space"][q][0] if parts["space"] else float("nan")
+        e_t = parts["time"][q][0] if parts["time"] else float("nan")
+        result["quantities"][q] = {"space": e_h, "time": e_t,
+                                   "total": float(np.nansum([e_h, e_t])) if not (np.isnan(e_h) and np.isnan(e_t)) else float("nan")}
+        result["space_order"][q] = parts["space"][q][1] if parts["space"] else float("nan")
+        result["time_order"][q] = parts["time"][q][1] if parts["time"] else float("nan")
+        result["asymptotic"][q] = bool((parts["space"] is None or parts["space"][q][2])
+                                       and (parts["time"] is None or parts["time"][q][2]))
+    tot = [v["total"] for v in result["quantities"].values() if np.isfinite(v["total"])]
+    result["largest"] = max(tot) if tot else float("nan")
+    result["space"] = max((v["space"] for v in result["quantities"].values() if np.isfinite(v["space"])), default=float("nan"))
+    result["time"] = max((v["time"] for v in result["quantities"].values() if np.isfinite(v["time"])), default=float("nan"))
+    result["notes"] = notes
+    result["main_wall_seconds"] = main["wall"]
+    result["estimate_wall_seconds"] = time.perf_counter() - t0 - (0 if main is None else 0)
+    return result, main
+
+
+# -- choosing a discretisation ----------------------------------------------------------
+CHOSEN_KEYS = ("discretisation.degree", "domain.cells", "domain.cell_size", "time.method", "time.order",
+               "time.dt", "time.adaptive")
+
+
+def _divides(t_sample: float, dt: float) -> float:
+    """The largest step ≤ dt that divides the report interval into a multiple of 4 steps
+    (the steps land on the report times, and so do the time companions' 2 dt and 4 dt)."""
+    m = 4 * max(1, math.ceil(t_sample / dt / 4 - 1e-9))
+    return t_sample / m
+
+
+def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SAMPLES,
+           log=None, max_rounds: int = 6) -> tuple[dict, dict, list]:
+    """The cheapest discretisation of `cfg` that meets `target` (largest estimated relative
+    error of the reported quantities), keeping every key in `given` as the user wrote it.
+    Returns (config, its estimate, the rounds tried)."""
+    cfg = copy.deepcopy(cfg)
+    t_end = float(cfg["time"]["end"])
+    interval = t_end / samples
+    dom, disc, tc = cfg["domain"], cfg.setdefault("discretisation", {}), cfg["time"]
+    if "discretisation.degree" not in given:
+        disc["degree"] = 2
+    if "time.method" not in given:
+        tc["method"], tc["order"] = "bdf", 2
+    if "time.adaptive" not in given:
+        tc["adaptive"] = False
+    free_mesh = "domain.cells" not in given and "domain.cell_size" not in given and dom.get("type") == "interval"
+    if free_mesh:
+        # a coarse start: 20 µm cells, a multiple of 4 (the estimate coarsens by 4)
+        dom["cells"] = max(8, 4 * round(float(dom.get("length", 500.0)) / 80.0))
+    free_dt = "time.dt" not in given
+    if free_dt:
+        tc["dt"] = _divides(interval, interval / 6.0)
+    rounds = []
+    est = None
+    for k in range(max_rounds):
+        est, _ = estimate(cfg, comm, samples=samples)
+        rounds.append({"cells": copy.deepcopy(dom.get("cells")), "dt": tc["dt"], "degree": disc.get("degree"),
+                       "space": est["space"], "time": est["time"], "largest": est["largest"],
+                       "seconds": est["estimate_wall_seconds"]})
+        if log:
+            log(f"accuracy: round {k + 1}: cells {dom.get('cells')}, dt {tc['dt']:.4g} s: estimated error "
+                f"{est['largest']:.2e} (space {est['space']:.2e}, time {est['time']:.2e}), target {target:.1e}")
+        if est["largest"] <= target:
+            break
+        p = _order(est, "space", 1.0, nominal_orders(cfg)[0])
+        q = _order(est, "time", 0.5, nominal_orders(cfg)[1])
+        # the split of the error budget where N·S is least: e_h / e_t = q / p
+        e_h_goal, e_t_goal = target * q / (p + q), target * p / (p + q)
+        changed = False
+        if free_mesh and np.isfinite(est["space"]) and est["space"] > e_h_goal:
+            grow = (est["space"] / (0.8 * e_h_goal)) ** (1.0 / p)
+            dom["cells"] = 4 * math.ceil(dom["cells"] * min(grow, 8.0) / 4.0)
+            changed = True
+        if free_dt and np.isfinite(est["time"]) and est["time"] > e_t_goal:
+            shrink = (est["time"] / (0.8 * e_t_goal)) ** (1.0 / q)
+            tc["dt"] = _divides(interval, tc["dt"] / min(shrink, 8.0))
+            changed = True
+        if not changed:
+            break          # what is left to refine was given by the user
+    return cfg, est, rounds
+
+
+def _order(est: dict, part: str, lo: float, hi: float) -> float:
+    """The observed order of the quantity with the largest error of that part: the one the
+    refinement must bring down (clamped to [lo, hi])."""
+    q = est["quantities"]
+    worst = max(q, key=lambda k: np.nan_to_num(q[k][part], nan=-1.0))
+    v = est[part + "_order"][worst]
+    return float(min(max(v, lo), hi)) if np.isfinite(v) else lo
+
+
+def given_keys(data: dict) -> set:
+    """The discretisation keys a user wrote (in the file or with --set)."""
+    out = set()
+    for key in CHOSEN_KEYS:
+        sec, name = key.split(".")
+        if isinstance(data.get(sec), dict) and name in data[sec]:
+            out.add(key)
+    return out
+
+
+LABELS = {"disp_left": "left edge", "disp_right": "right edge", "centroid": "centroid",
+          "sigma_xx_max": "sigma_xx max", "profile_sigma_xx": "final sigma_xx profile", "profile_u_x": "final u_x profile"}
+
+
+def record(est: dict, target: float | None, rounds: list | None = None) -> dict:
+    """What run.json keeps of an estimate (plain floats; NaN as None)."""
+    def f(x):
+        return None if x is None or not np.isfinite(x) else float(x)
+    out = {"target": target, "largest": f(est["largest"]), "space": f(est["space"]), "time": f(est["time"]),
+           "meets_target": None if target is None or not np.isfinite(est["largest"]) else bool(est["largest"] <= target),
+           "quantities": {q: {k: f(v) for k, v in e.items()} for q, e in est["quantities"].items()},
+           "space_order": {q: f(v) for q, v in est["space_order"].items()},
+           "time_order": {q: f(v) for q, v in est["time_order"].items()},
+           "asymptotic": est["asymptotic"], "notes": est["notes"],
+           "seconds": round(est["estimate_wall_seconds"], 3),
+           "method": "Richardson extrapolation with observed orders from companion runs (mesh and step coarsened by 2 and 4)"}
+    if rounds is not None:
+        out["rounds"] = rounds
+    return out
+
+
+def summary_line(est: dict) -> str:
+    q = est["quantities"]
+    edges = max(q["disp_left"]["total"], q["disp_right"]["total"])
+    return (f"estimated relative error: edges {edges:.1e}, centroid {q['centroid']['total']:.1e}, "
+            f"sigma_xx max {q['sigma_xx_max']['total']:.1e}, final profile "
+            f"{max(q['profile_sigma_xx']['total'], q['profile_u_x']['total']):.1e} "
+            f"(largest {est['largest']:.1e}: space {est['space']:.1e}, time {est['time']:.1e})")
+
+
+def warnings_of(est: dict, target: float | None) -> list[str]:
+    out = []
+    if target is not None and np.isfinite(est["largest"]) and est["largest"] > target:
+        worst = max(est["quantities"], key=lambda k: np.nan_to_num(est["quantities"][k]["total"]))
+        out.append(f"the estimated error {est['largest']:.2e} ({LABELS[worst]}) exceeds the target {target:.1e}"
+                   + ("" if est.get("free") else ": the discretisation the config gives cannot meet it"))
+    bad = [LABELS[k] for k, v in est["asymptotic"].items() if not v]
+    if bad:
+        out.append("the error estimate of " + ", ".join(bad) + " is outside the asymptotic range (the coarsened "
+                   "runs do not converge at a consistent rate): it is a rough bound, refine to trust it")
+    return out
+
+
+# -- the run command's use -------------------------------------------------------------
+class Chosen:
+    """A discretisation chosen for a target, its estimate and what was said on the way."""
+    def __init__(self, cfg, est, rounds, messages, t_end):
+        self.cfg, self.est, self.rounds, self.messages, self.t_end = cfg, est, rounds, messages, t_end
+
+
+def _wanted(cfg: dict) -> tuple[float | None, bool]:
+    acc = cfg.get("accuracy") or {}
+    target = acc.get("target")
+    est = acc.get("estimate")
+    if est is None:
+        est = target is not None or cfg.get("_dim") == 1
+    return target, bool(est) and cfg["model"].get("mechanics", True)
+
+
+def choose_for_run(cfg: dict, comm) -> Chosen | None:
+    """For `cellmig run`: the discretisation meeting accuracy.target (None without a target)."""
+    target, _ = _wanted(cfg)
+    if target is None or not cfg["model"].get("mechanics", True):
+        return None
+    given = set(cfg.get("_given", ()))
+    msgs = []
+    if given:
+        msgs.append("accuracy: keeping what the config gives: " + ", ".join(sorted(given)))
+    out, est, rounds = choose(cfg, comm, target, given, int(cfg["accuracy"].get("samples", DEFAULT_SAMPLES)),
+                              log=msgs.append)
+    d, t = out["domain"], out["time"]
+    step = "adaptive" if t.get("adaptive") else f"dt = {t['dt']:.4g} s"
+    scheme = t["method"] + (str(t.get("order", 2)) if t["method"] == "bdf" else "")
+    msgs.append(f"accuracy: chose P{out['discretisation']['degree']}, {d.get('cells', d.get('cell_size'))} cells, "
+                f"{scheme}, {step}")
+    out["_given"] = sorted(given | set(CHOSEN_KEYS))
+    return Chosen(out, est, rounds, msgs, float(out["time"]["end"]))
+
+
+def report_for_run(cfg: dict, comm, t_end: float, sim, chosen: Chosen | None, log) -> dict | None:
+    """After a completed run: its error estimate (from the choice when it was made for this
+    very run, else by companion runs now), logged in one line and kept for run.json."""
+    target, wanted = _wanted(cfg)
+    if not wanted:
+        return None
+    if chosen is not None and abs(chosen.t_end - t_end) <= 1e-9 * t_end:
+        est, rounds = chosen.est, chosen.rounds
+        est["free"] = True
+    else:
+        c = copy.deepcopy(cfg)
+        c["time"]["end"] = t_end
+        est, _ = estimate(c, comm, samples=int(cfg["accuracy"].get("samples", DEFAULT_SAMPLES)))
+        rounds = None
+    log(summary_line(est))
+    for w in warnings_of(est, target):
+        sim.warnings.append(w)
+        log("warning: " + w)
+    return record(est, target, rounds)
