@@ -137,7 +137,8 @@ def richardson(d12: float, d24: float, p_min: float, p_max: float) -> tuple[floa
         p = p_min
         return d12 / (2.0 ** p - 1.0), math.log2(ratio) if ratio > 0 else float("nan"), False
     p = min(math.log2(ratio), p_max)
-    return d12 / (2.0 ** p - 1.0), math.log2(ratio), True
+    # a ratio far above the scheme's order: the coarsest companion is pre-asymptotic
+    return d12 / (2.0 ** p - 1.0), math.log2(ratio), math.log2(ratio) <= p_max + 1.0
 
 
 # -- companions: the same scene, coarser -------------------------------------------------
@@ -175,13 +176,20 @@ def coarsened_time(cfg: dict, factor: int) -> dict:
     return out
 
 
-def nominal_orders(cfg: dict) -> tuple[float, float]:
-    """The largest orders the extrapolation accepts: space degree + 2 (superconvergent nodal
-    values), time the scheme's order + 1."""
+STRESSES = ("sigma_xx_max", "profile_sigma_xx")
+
+
+def nominal_orders(cfg: dict) -> tuple[dict, float]:
+    """The largest orders the extrapolation accepts, the schemes' own: in space degree + 1
+    for displacements and degree for stresses (a gradient; σ_xx max, a maximum over
+    points, converges irregularly and is bounded by the same order), in time the scheme's
+    order. Observed orders above them come from pre-asymptotic coarse companions and
+    would make the estimate optimistic (measured: σ_xx max on a 6-cell companion)."""
     deg = int(cfg.get("discretisation", {}).get("degree", 1))
     t = cfg["time"]
     q = {"beuler": 1, "bdf": int(t.get("order", 2)), "cn": 2, "theta": 2 if float(t.get("theta", 0.5)) == 0.5 else 1}
-    return deg + 2.0, q.get(t.get("method", "beuler"), 1) + 1.0
+    return ({k: float(deg if k in STRESSES else deg + 1) for k in QUANTITIES},
+            float(q.get(t.get("method", "beuler"), 1)))
 
 
 def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_SAMPLES) -> dict:
@@ -194,7 +202,7 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     result = {"quantities": {}, "space_order": {}, "time_order": {}, "asymptotic": {}}
     parts = {}
     notes = []
-    for part, make, o_max in (("space", coarsened_space, p_max), ("time", coarsened_time, q_max)):
+    for part, make, o_max in (("space", coarsened_space, p_max), ("time", coarsened_time, dict.fromkeys(QUANTITIES, q_max))):
         c2, c4 = make(cfg, 2), make(cfg, 4)
         if c2 is None or c4 is None:
             notes.append(f"the {part} error is not estimated: the discretisation cannot be coarsened twice by 2")
@@ -202,7 +210,7 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
             continue
         r2, r4 = sample(c2, comm, samples), sample(c4, comm, samples)
         d12, d24 = difference(main, r2, sc), difference(r2, r4, sc)
-        parts[part] = {q: richardson(d12[q], d24[q], 0.5, o_max) for q in QUANTITIES}
+        parts[part] = {q: richardson(d12[q], d24[q], 0.5, o_max[q]) for q in QUANTITIES}
     for q in QUANTITIES:
         e_h = parts["space"][q][0] if parts["space"] else float("nan")
         e_t = parts["time"][q][0] if parts["time"] else float("nan")
@@ -251,8 +259,9 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
         tc["adaptive"] = False
     free_mesh = "domain.cells" not in given and "domain.cell_size" not in given and dom.get("type") == "interval"
     if free_mesh:
-        # a coarse start: 20 µm cells, a multiple of 4 (the estimate coarsens by 4)
-        dom["cells"] = max(8, 4 * round(float(dom.get("length", 500.0)) / 80.0))
+        # a coarse start, a multiple of 4 (the estimate coarsens by 4) whose coarsest
+        # companion still has 8 cells
+        dom["cells"] = max(32, 4 * round(float(dom.get("length", 500.0)) / 60.0))
     free_dt = "time.dt" not in given
     if free_dt:
         tc["dt"] = _divides(interval, interval / 6.0)
@@ -268,7 +277,7 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
                 f"{est['largest']:.2e} (space {est['space']:.2e}, time {est['time']:.2e}), target {target:.1e}")
         if est["largest"] <= target:
             break
-        p = _order(est, "space", 1.0, nominal_orders(cfg)[0])
+        p = _order(est, "space", 1.0, max(nominal_orders(cfg)[0].values()))
         q = _order(est, "time", 0.5, nominal_orders(cfg)[1])
         # the split of the error budget where N·S is least: e_h / e_t = q / p
         e_h_goal, e_t_goal = target * q / (p + q), target * p / (p + q)
@@ -341,7 +350,9 @@ def warnings_of(est: dict, target: float | None) -> list[str]:
         worst = max(est["quantities"], key=lambda k: np.nan_to_num(est["quantities"][k]["total"]))
         out.append(f"the estimated error {est['largest']:.2e} ({LABELS[worst]}) exceeds the target {target:.1e}"
                    + ("" if est.get("free") else ": the discretisation the config gives cannot meet it"))
-    bad = [LABELS[k] for k, v in est["asymptotic"].items() if not v]
+    # an estimate far below the target need not be sharp: no warning for it
+    bad = [LABELS[k] for k, v in est["asymptotic"].items()
+           if not v and (target is None or not est["quantities"][k]["total"] < 0.1 * target)]
     if bad:
         out.append("the error estimate of " + ", ".join(bad) + " is outside the asymptotic range (the coarsened "
                    "runs do not converge at a consistent rate): it is a rough bound, refine to trust it")
