@@ -40,7 +40,6 @@ import numpy as np
 SERIES = ("disp_left", "disp_right", "centroid", "sigma_xx_max")
 PROFILES = ("profile_sigma_xx", "profile_u_x")
 QUANTITIES = SERIES + PROFILES
-DEFAULT_SCENE_TARGET = 1e-3  # `cellmig run` without a config
 DEFAULT_SAMPLES = 8          # report times k·t_end/8 (hourly over the paper's 8 h)
 ROUNDOFF = 1e-11             # relative differences below this are round-off, not error
 

@@ -73,10 +73,8 @@ def load_config(path: str | None, sets=()) -> tuple[dict, str]:
         _set_path(data, k, v, lines)
     import_plugins(data.get("plugins") if isinstance(data.get("plugins"), list) else [], lines, filename)
     cfg = resolve(data, lines, filename, base)
-    from cellmig.accuracy import DEFAULT_SCENE_TARGET, given_keys
+    from cellmig.accuracy import given_keys
     cfg["_given"] = sorted(given_keys(data))     # the discretisation the user wrote wins over accuracy
-    if path is None and "target" not in (data.get("accuracy") or {}):
-        cfg["accuracy"]["target"] = DEFAULT_SCENE_TARGET
     return cfg, text
 
 
