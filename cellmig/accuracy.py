@@ -152,15 +152,17 @@ def coarsened_space(cfg: dict, factor: int) -> dict | None:
     cells = dom.get("cells")
     if cells is None:
         return None
+    # a count that does not divide is rounded (250 → 125 → 62): the ratio of cell sizes is
+    # then not exactly 2, an error of < 1 % in the estimate for ≥ 50 cells
     if isinstance(cells, list):
         # axes with one cell carry no variation (a strip as a rectangle): left as they are
-        if any(c > 1 and c % factor for c in cells) or all(c <= 1 for c in cells):
+        if all(c <= 1 for c in cells) or any(1 < c < 2 * factor for c in cells):
             return None
-        dom["cells"] = [c // factor if c > 1 else c for c in cells]
+        dom["cells"] = [round(c / factor) if c > 1 else c for c in cells]
     else:
-        if cells % factor or cells // factor < 2:
+        if cells < 2 * factor:
             return None
-        dom["cells"] = cells // factor
+        dom["cells"] = round(cells / factor)
     return out
 
 

@@ -38,7 +38,8 @@ def test_richardson_says_when_it_is_outside_the_asymptotic_range():
 def test_companions_coarsen_what_can_be_coarsened():
     cfg, _ = load_config(None, ["domain.cells=48", "time.dt=150 s"])
     assert accuracy.coarsened_space(cfg, 4)["domain"]["cells"] == 12
-    assert accuracy.coarsened_space(cfg, 5) is None                     # 48 cells do not divide by 5
+    assert accuracy.coarsened_space(cfg, 5)["domain"]["cells"] == 10       # rounded
+    assert accuracy.coarsened_space({"domain": {"type": "interval", "cells": 6}}, 4) is None   # too few
     assert accuracy.coarsened_time(cfg, 2)["time"]["dt"] == 300.0
     assert accuracy.coarsened_space({"domain": {"type": "rectangle", "cells": [40, 1]}}, 2)["domain"]["cells"] == [20, 1]
 
