@@ -94,3 +94,14 @@ def test_a_fixed_discretisation_that_misses_the_target_is_a_warning(tmp_path):
     info = json.loads((d / "run.json").read_text())
     assert info["error_estimate"]["meets_target"] is False
     assert any("exceeds the target" in w for w in info["warnings"])
+
+
+@pytest.mark.mpi
+def test_the_estimate_on_two_ranks_is_the_serial_one(comm):
+    cfg, _ = load_config(None, QUIET + ["time.end=1 h", "domain.cells=32", "discretisation.degree=2",
+                                        "time.method=bdf", "time.dt=112.5 s"])
+    par, _ = accuracy.estimate(cfg, comm)
+    ser, _ = accuracy.estimate(cfg, MPI.COMM_SELF)
+    for q in accuracy.QUANTITIES:
+        for part in ("space", "time"):
+            assert par["quantities"][q][part] == pytest.approx(ser["quantities"][q][part], rel=1e-6, abs=1e-13), (q, part)
