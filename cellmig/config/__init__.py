@@ -73,6 +73,8 @@ def load_config(path: str | None, sets=()) -> tuple[dict, str]:
         _set_path(data, k, v, lines)
     import_plugins(data.get("plugins") if isinstance(data.get("plugins"), list) else [], lines, filename)
     cfg = resolve(data, lines, filename, base)
+    from cellmig.accuracy import given_keys
+    cfg["_given"] = sorted(given_keys(data))     # the discretisation the user wrote wins over accuracy
     return cfg, text
 
 
