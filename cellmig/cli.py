@@ -7,10 +7,8 @@ and one line `file:line: path: what was expected` (no traceback). Under mpiexec 
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import os
-import re
 import sys
 
 EXIT_CONFIG = 2
@@ -103,15 +101,14 @@ def _run_folder(cfg, config_path, out):
 
 
 def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
-    from mpi4py import MPI
-
     from cellmig.config import resolved_yaml
     from cellmig.core.checkpoint import CheckpointError
+    from cellmig.ensemble import own_comm
     from cellmig.provenance import fingerprint
     from cellmig.runner import RunFolder, die_everywhere, execute, ignore_sigpipe
     from cellmig.simulation import Simulation
     ignore_sigpipe()
-    comm = MPI.COMM_WORLD
+    comm = own_comm()    # COMM_WORLD, but one process alone in an ensemble's worker
     folder = RunFolder(folder_path, comm, quiet=quiet)
     try:
         text = resolved_yaml(cfg)
@@ -282,127 +279,9 @@ def cmd_plot(a):
     return 0
 
 
-def _slug(s):
-    return re.sub(r"[^A-Za-z0-9_.=+-]+", "_", s)
-
-
-def _sweep_axes(params):
-    """[(key, [values])] from --param KEY=V1,V2,...; an axis without values is an error."""
-    axes = []
-    for item in params:
-        key, eq, vals = item.partition("=")
-        values = [v.strip() for v in vals.split(",") if v.strip()]
-        if not eq or not key.strip():
-            raise ValueError(f"--param {item!r}: expected KEY=V1,V2,...")
-        if not values:
-            raise ValueError(f"--param {item!r}: no values given for {key.strip()} (expected KEY=V1,V2,...)")
-        if key.strip() in [k for k, _ in axes]:
-            raise ValueError(f"--param {key.strip()}: given twice (put all its values in one --param)")
-        axes.append((key.strip(), values))
-    return axes
-
-
-def point_status(d, cfg) -> tuple[bool, str]:
-    """(up to date, what to say) for a sweep point's folder: it is up to date only when it
-    completed with this very resolved config, cellmig version and plugin versions."""
-    import yaml
-
-    from cellmig.config import resolved_yaml, with_units
-    from cellmig.provenance import config_changes, fingerprint, fingerprint_changes
-    try:
-        info = json.load(open(os.path.join(d, "run.json")))
-    except FileNotFoundError:
-        return False, "running"
-    except (OSError, ValueError):
-        return False, "rerun: its run.json is unreadable"
-    if info.get("status") != "completed":
-        return False, f"rerun: the earlier run is {info.get('status')}"
-    old = info.get("fingerprint")
-    if not old:
-        return False, "rerun: no record of the config and versions it ran with"
-    text = resolved_yaml(cfg)
-    new = fingerprint(cfg, text)
-    why = fingerprint_changes(old, new)
-    if old.get("config_sha256") != new["config_sha256"]:
-        try:
-            before = yaml.safe_load(open(os.path.join(d, "config.resolved.yaml")))
-            diff = config_changes(before, yaml.safe_load(yaml.safe_dump(with_units(cfg))))
-        except (OSError, yaml.YAMLError):
-            diff = []
-        why.insert(0, f"the config changed ({'; '.join(diff) if diff else 'config.resolved.yaml is missing'})")
-    if why:
-        return False, "rerun: " + ", ".join(why)
-    return True, "completed earlier with the same config and versions, skipped"
-
-
-SUMMARY_COLUMNS = ["status", "t", "t_end", "x_min", "x_max", "x_centroid", "y_min", "y_max", "y_centroid",
-                   "sigma_xx_max", "wall_seconds", "warnings", "reason"]
-
-
 def cmd_sweep(a):
-    from cellmig.config import ConfigError, load_config
-    from mpi4py import MPI
-    try:
-        axes = _sweep_axes(a.param)
-    except ValueError as exc:
-        say(f"error: {exc}", err=True)
-        return EXIT_CONFIG
-    points = list(itertools.product(*[[(k, v) for v in vs] for k, vs in axes]))
-    # validate every point before running any
-    cfgs = []
-    for pt in points:
-        sets = list(a.set) + [f"{k}={v}" for k, v in pt]
-        try:
-            cfg, _ = load_config(a.config, sets)
-        except ConfigError as exc:
-            return config_error(exc)
-        cfgs.append(cfg)
-    base = a.output or os.path.join("runs", os.path.splitext(os.path.basename(a.config))[0] + "-sweep")
-    comm = MPI.COMM_WORLD
-    if comm.Get_rank() == 0:
-        os.makedirs(base, exist_ok=True)
-    comm.Barrier()
-    keys = [k for k, _ in axes]
-    rows = []
-    status_any_failed = False
-    for pt, cfg in zip(points, cfgs):
-        name = "_".join(_slug(f"{k.split('.')[-1]}={v}") for k, v in pt)
-        d = os.path.join(base, name)
-        done, why = point_status(d, cfg) if comm.Get_rank() == 0 else (None, None)
-        done, why = comm.bcast((done, why), root=0)
-        say(f"[sweep] {name}: {why}")
-        code = 0 if done else _execute(cfg, d, True)
-        info = {}
-        if comm.Get_rank() == 0:
-            try:
-                info = json.load(open(os.path.join(d, "run.json")))
-            except (OSError, ValueError):
-                info = {"status": "failed", "reason": "no run.json"}
-        status_any_failed |= code != 0
-        if comm.Get_rank() == 0:
-            s = info.get("summary") or {}
-            vals = {"status": info.get("status"), "t": info.get("t"), "t_end": cfg["time"]["end"],
-                    "wall_seconds": info.get("wall_seconds"), "reason": info.get("reason") or "",
-                    "warnings": " | ".join(info.get("warnings") or [])}
-            rows.append([name] + [v for _, v in pt] + [vals[c] if c in vals else s.get(c) for c in SUMMARY_COLUMNS])
-            _write_summary(base, keys, rows)
-    if comm.Get_rank() == 0:
-        from cellmig.plotting import plot_sweep, sweep_points
-        points = sweep_points(base)
-        if plot_sweep(base, points):
-            say(f"[sweep] profiles.png: {', '.join(label for label, _ in points)}")
-        say(f"[sweep] summary: {os.path.join(base, 'summary.csv')}")
-    return 1 if status_any_failed else 0
-
-
-def _write_summary(base, keys, rows):
-    import csv
-    tmp = os.path.join(base, "summary.csv.tmp")
-    with open(tmp, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["point"] + keys + SUMMARY_COLUMNS)
-        w.writerows(rows)
-    os.replace(tmp, os.path.join(base, "summary.csv"))
+    from cellmig.sweep import cmd_sweep as sweep
+    return sweep(a)
 
 
 def cmd_check(a):
@@ -449,6 +328,9 @@ def build_parser():
     sw.add_argument("--param", action="append", required=True, metavar="KEY=V1,V2,...")
     sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     sw.add_argument("-o", "--output", help="sweep folder (default runs/<config>-sweep)")
+    sw.add_argument("-j", "--jobs", type=int, default=None, metavar="N",
+                    help="run N points at once in local worker processes (0: one per core); under "
+                         "`mpiexec -n K python -m mpi4py.futures -m cellmig sweep` on its K-1 workers instead")
     sw.set_defaults(fn=cmd_sweep)
 
     pt = sub.add_parser("plot", help="figures of an existing run folder, or several runs (or a sweep) compared")
@@ -483,8 +365,9 @@ def main(argv=None):
     # go to PETSc before it starts, as in any PETSc application; the rest is cellmig's
     from cellmig.core import options as petsc_options
     argv, petsc_tokens = petsc_options.split_command_line(argv)
+    from cellmig.ensemble import petsc_comm
     try:
-        petsc_options.init(petsc_tokens)
+        petsc_options.init(petsc_tokens, comm=petsc_comm())
     except ValueError as exc:
         say(f"error: {exc}", err=True)
         sys.exit(EXIT_CONFIG)

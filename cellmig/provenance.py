@@ -187,13 +187,14 @@ def start_event_log() -> None:
     PETSc.Log.begin()
 
 
-def event_seconds() -> dict:
-    """Seconds so far in PETSc's events (collective: the maximum over ranks)."""
+def event_seconds(comm=None) -> dict:
+    """Seconds so far in PETSc's events (collective over `comm`, the run's, default
+    MPI.COMM_WORLD: the maximum over its ranks)."""
     import numpy as np
     from mpi4py import MPI
     from petsc4py import PETSc
     vals = np.array([sum(PETSc.Log.Event(e).getPerfInfo()["time"] for e in evs) for evs in TIMED_EVENTS.values()])
-    MPI.COMM_WORLD.Allreduce(MPI.IN_PLACE, vals, op=MPI.MAX)
+    (comm or MPI.COMM_WORLD).Allreduce(MPI.IN_PLACE, vals, op=MPI.MAX)
     return dict(zip(TIMED_EVENTS, vals.tolist()))
 
 

@@ -287,7 +287,7 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     from cellmig import provenance
     comm = folder.comm
     provenance.start_event_log()
-    events0 = provenance.event_seconds()
+    events0 = provenance.event_seconds(comm)
     sim = sim_factory()
     for w in sim.warnings:
         folder.log("warning: " + w)
@@ -310,7 +310,7 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
 
     def segment(info=None):
         """This segment's counts and measured times (collective: PETSc's event times)."""
-        ev = provenance.event_seconds()
+        ev = provenance.event_seconds(comm)
         timing = {k: round(ev[k] - events0[k], 6) for k in ev}
         timing["output_seconds"] = round(getattr(sim, "output_seconds", 0.0), 6)
         if info is not None:

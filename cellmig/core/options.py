@@ -25,6 +25,8 @@ import sys
 _written: dict[str, set[str]] = {}
 # keys that came from the command line (see `init`), kept so that `release` never drops them
 _user: set[str] = set()
+# the command line's PETSc options as given to `init`
+_tokens: list[str] = []
 
 _PETSC_FLAG = re.compile(r"^-[A-Za-z][A-Za-z0-9_]+$")
 
@@ -96,10 +98,11 @@ CONFIG_OWNED = {"ts_time_step": "time.dt", "ts_dt": "time.dt", "ts_max_time": "t
                 "ts_final_time": "time.end", "ts_max_steps": "time.end", "ts_init_time": "time.end"}
 
 
-def init(petsc_tokens: list[str]) -> dict[str, str]:
+def init(petsc_tokens: list[str], comm=None) -> dict[str, str]:
     """Hand the command line's PETSc options to PETSc: before PETSc is imported through
     petsc4py.init (so that `-log_view`, `-malloc_debug` … work as they do in C), else into the
-    database directly. Returns them as a dict."""
+    database directly. Returns them as a dict. `comm`: what PETSc is initialised on (its
+    PETSC_COMM_WORLD; default MPI.COMM_WORLD), if it is not initialised yet."""
     opts = parse(petsc_tokens)
     for k in opts:
         if k in CONFIG_OWNED:
@@ -107,7 +110,7 @@ def init(petsc_tokens: list[str]) -> dict[str, str]:
                              f"--set {CONFIG_OWNED[k]}=VALUE (with its unit), or cellmig restart --until")
     if "petsc4py.PETSc" not in sys.modules:
         import petsc4py
-        petsc4py.init([sys.argv[0] if sys.argv else "cellmig"] + list(petsc_tokens))
+        petsc4py.init([sys.argv[0] if sys.argv else "cellmig"] + list(petsc_tokens), comm=comm)
     from petsc4py import PETSc
     db = PETSc.Options()
     for k, v in opts.items():
@@ -115,7 +118,13 @@ def init(petsc_tokens: list[str]) -> dict[str, str]:
     if "log_view" in opts and not PETSc.Log.isActive():
         PETSc.Log.begin()
     _user.update(opts)
+    _tokens[:] = list(petsc_tokens)
     return opts
+
+
+def command_line_tokens() -> list[str]:
+    """The PETSc options given to `init` (the command line's), as given: for worker processes."""
+    return list(_tokens)
 
 
 def user_options() -> set[str]:
