@@ -104,7 +104,7 @@ def cmd_sweep(a):
     except ValueError as exc:
         say(f"error: {exc}", err=True)
         return EXIT_CONFIG
-    if a.jobs is not None and a.jobs < 0:
+    if (getattr(a, "jobs", None) or 0) < 0:
         say(f"error: -j {a.jobs}: expected a number of worker processes (0: one per core)", err=True)
         return EXIT_CONFIG
     jobs = _jobs(a)
