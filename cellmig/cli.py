@@ -14,7 +14,18 @@ import sys
 EXIT_CONFIG = 2
 
 
+# set by MPI launchers to the process's rank (before MPI is initialised)
+_RANK_VARS = ("OMPI_COMM_WORLD_RANK", "PMI_RANK", "PMIX_RANK", "SLURM_PROCID")
+
+
 def _rank():
+    """This process's rank in MPI.COMM_WORLD, without initialising MPI for it (a command that
+    needs no MPI, such as `validate`, starts faster): the launcher's variable until MPI is up."""
+    if "mpi4py.MPI" not in sys.modules:
+        for v in _RANK_VARS:
+            if os.environ.get(v, "").isdigit():
+                return int(os.environ[v])
+        return 0
     try:
         from mpi4py import MPI
         return MPI.COMM_WORLD.Get_rank()
@@ -165,11 +176,10 @@ def cmd_restart(a):
         for m in missing:
             say(f"error: {run}: cannot restart: {m}", err=True)
         return EXIT_CONFIG if missing else config_error(exc)
-    from mpi4py import MPI
-
     from cellmig.core.checkpoint import CheckpointError, inspect
+    from cellmig.ensemble import own_comm
     try:
-        record = inspect(ck, MPI.COMM_WORLD)   # a truncated or foreign file: one line, before any mesh exists
+        record = inspect(ck, own_comm())   # a truncated or foreign file: one line, before any mesh exists
     except CheckpointError as exc:
         say(f"error: {exc}", err=True)
         return EXIT_CONFIG
@@ -357,6 +367,10 @@ def build_parser():
     return p
 
 
+# commands that never touch PETSc: they start without it (and without MPI)
+WITHOUT_PETSC = ("validate", "schema", "plugins", "plot")
+
+
 def main(argv=None):
     os.environ.setdefault("OMPI_ALLOW_RUN_AS_ROOT", "1")
     os.environ.setdefault("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
@@ -365,13 +379,14 @@ def main(argv=None):
     # go to PETSc before it starts, as in any PETSc application; the rest is cellmig's
     from cellmig.core import options as petsc_options
     argv, petsc_tokens = petsc_options.split_command_line(argv)
-    from cellmig.ensemble import petsc_comm
-    try:
-        petsc_options.init(petsc_tokens, comm=petsc_comm())
-    except ValueError as exc:
-        say(f"error: {exc}", err=True)
-        sys.exit(EXIT_CONFIG)
     args = build_parser().parse_args(argv)
+    if petsc_tokens or args.command not in WITHOUT_PETSC:
+        from cellmig.ensemble import petsc_comm
+        try:
+            petsc_options.init(petsc_tokens, comm=petsc_comm())
+        except ValueError as exc:
+            say(f"error: {exc}", err=True)
+            sys.exit(EXIT_CONFIG)
     try:
         code = args.fn(args)
     except SystemExit as exc:

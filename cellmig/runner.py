@@ -8,6 +8,7 @@ run.json and the log by that rank, then MPI_Abort ends every rank at once.
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import json
 import os
 import signal
@@ -25,7 +26,10 @@ def _now():
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
+@functools.lru_cache(maxsize=1)
 def git_revision() -> str | None:
+    """The revision of the cellmig source this process imported (once per process: two git
+    calls for every point of a sweep otherwise)."""
     here = os.path.dirname(os.path.abspath(cellmig.__file__))
     try:
         out = subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
@@ -57,8 +61,8 @@ def mpi_library() -> str:
 
 
 # what a run writes into its folder (run.log is appended to, never removed)
-OUTPUTS = ("fields.pvd", "fields", "history.csv", "profile.csv", "checkpoints", "expansion.png", "profile.png",
-           "shape.png", "run.json")
+OUTPUTS = ("fields.pvd", "fields", "history.csv", "profile.csv", "final_state.npz", "checkpoints", "expansion.png",
+           "profile.png", "monolayer.png", "shape.png", "run.json")
 
 
 def clear_outputs(path: str, old_info: dict | None = None) -> None:
@@ -284,7 +288,7 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     from cellmig.plotting import plot_run
     from cellmig.simulation import Interrupted
 
-    from cellmig import provenance
+    from cellmig import final_state, provenance
     comm = folder.comm
     provenance.start_event_log()
     events0 = provenance.event_seconds(comm)
@@ -305,8 +309,11 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     wall0 = time.perf_counter()
     received = {"sig": None}
 
+    outlines = final_state.Outlines(sim, t_end)
+
     def on_step(s, step, t, dt, its):
         folder.progress(t, t_end, dt, its, step, time.perf_counter() - wall0)
+        outlines.take(s)
 
     def segment(info=None):
         """This segment's counts and measured times (collective: PETSc's event times)."""
@@ -349,6 +356,7 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     try:
         info = sim.run(t_end, on_step=on_step)
         sim.write_profile(int(cfg["output"].get("profile_points", 201)))
+        final_state.write(sim, folder.path, outlines)
         sim.checkpoint()
         sim.close()
         petsc_log()

@@ -27,9 +27,14 @@ class UnitError(ValueError):
 
 @lru_cache(maxsize=1)
 def registry():
+    """pint's registry, its parsed definitions cached on disk by pint (~/.cache/pint): parsing
+    them takes 0.5 s of every command, reading the cache 0.04 s. Without a usable cache
+    folder (read-only, damaged) the definitions are parsed as before."""
     import pint
-    ureg = pint.UnitRegistry()
-    return ureg
+    try:
+        return pint.UnitRegistry(cache_folder=":auto:")
+    except Exception:
+        return pint.UnitRegistry()
 
 
 def dimension_name(unit: str) -> str:

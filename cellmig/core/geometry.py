@@ -7,7 +7,6 @@ conditions such as "p = outward normal on the leading edges" on any mesh.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .mesh import Mesh
 
@@ -64,6 +63,7 @@ def region_normals(mesh: Mesh, region: str):
     xu = np.zeros((len(uniq), dim))
     xu[inv] = allx
     nsum /= np.linalg.norm(nsum, axis=1, keepdims=True)
+    from scipy.spatial import cKDTree   # 0.3 s to import: only where needed
     tree = cKDTree(xu)
 
     def normal_at(x, t=0.0):

@@ -7,7 +7,6 @@ that holds a point wins, so every point is reported once).
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .fields import FieldLayout
 
@@ -25,6 +24,7 @@ class Probe:
         if len(Xv):
             cent = Xv.mean(axis=1)
             k = min(16, len(Xv))
+            from scipy.spatial import cKDTree   # 0.3 s to import: only where needed
             _, cand = cKDTree(cent).query(P, k=k)
             cand = np.asarray(cand).reshape(len(P), k)
             J = np.transpose(Xv[:, 1:] - Xv[:, :1], (0, 2, 1))
