@@ -9,11 +9,12 @@ rewritten atomically after every step, so a run killed half way still opens.
 from __future__ import annotations
 
 import os
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
-from .fields import FieldLayout
+if TYPE_CHECKING:   # an annotation only: importing this module (the writer's registration) needs no PETSc
+    from .fields import FieldLayout
 
 _VTK_CELL = {(1, 1): 3, (2, 1): 5, (3, 1): 10, (1, 2): 21, (2, 2): 22, (3, 2): 24}
 

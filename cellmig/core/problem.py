@@ -18,11 +18,7 @@ from petsc4py import PETSc
 from . import options as petsc_options
 from .assembler import Assembler
 from .fields import FieldLayout
-from .terms import Term
-
-
-class DomainError(ArithmeticError):
-    """A state outside the domain of a term (e.g. det F ≤ 0)."""
+from .terms import DomainError, Term  # noqa: F401  (DomainError: raised by terms, named here too)
 
 
 def has_external_package(name: str) -> bool:

@@ -30,6 +30,11 @@ import numpy as np
 BLOCKS = ("g0", "g1", "g2", "g3")
 
 
+
+class DomainError(ArithmeticError):
+    """A state outside the domain of a term (e.g. det F ≤ 0). Defined here, beside Term and
+    without PETSc, so that the physics (and `cellmig validate`) import without PETSc."""
+
 @dataclass
 class QuadState:
     """Everything a term may read at the quadrature points of a batch of cells."""

@@ -19,8 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cellmig.core.problem import DomainError
-from cellmig.core.terms import Contribution, QuadState, Term
+from cellmig.core.terms import Contribution, DomainError, QuadState, Term
 
 from .tensors import cofactor_derivative, det_inv
 

@@ -1,0 +1,102 @@
+"""Figures a user looks at (σ_max(t), cell-value profiles, no drawn round-off, the 2D map) and
+commands that start without PETSc."""
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+QUIET = ["--set", "output.fields=false", "-q"]
+
+
+def cellmig(*args):
+    r = subprocess.run([sys.executable, "-m", "cellmig", *args], capture_output=True, text=True, env=ENV, cwd=ROOT,
+                       timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return r
+
+
+@pytest.fixture(scope="module")
+def strip_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("strip") / "r"
+    cellmig("run", "-o", str(d), "--set", "domain.cells=20", "--set", "time.end=20 min", *QUIET)
+    return d
+
+
+def _rows(p):
+    with open(p, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.mark.parametrize("args", [["validate", "configs/homogeneous.yaml"], ["schema"], ["plugins"], ["plot", None]])
+def test_commands_that_need_no_petsc_start_without_it(args, strip_run):
+    args = [str(strip_run) if a is None else a for a in args]
+    code = ("import atexit, sys\n"
+            "atexit.register(lambda: print('LOADED', 'petsc4py.PETSc' in sys.modules, 'mpi4py.MPI' in sys.modules, "
+            "file=sys.stderr))\n"
+            "from cellmig.cli import main\nmain(sys.argv[1:])\n")
+    r = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "LOADED False False" in r.stderr, r.stderr
+
+
+def test_round_off_is_not_drawn_as_a_signal():
+    from cellmig.plotting import MIN_SPAN, _figure, clamp_span
+    fig, ((ax, bx),) = _figure(1, 2)
+    ax.plot([0, 1, 2], [3e-14, -3e-14, 1e-14])
+    clamp_span(ax, [3e-14, -3e-14, 1e-14], MIN_SPAN["um"])
+    lo, hi = ax.get_ylim()
+    assert hi - lo == pytest.approx(1.0) and lo < -3e-14 and hi > 3e-14
+    bx.plot([0, 1], [0.0, 50.0])                    # a real signal keeps its own limits
+    clamp_span(bx, [0.0, 50.0], MIN_SPAN["um"])
+    assert bx.get_ylim()[1] - bx.get_ylim()[0] > 50.0
+
+
+def test_1d_stress_profile_is_the_cells_values(strip_run):
+    """final_state.npz holds every cell's σ; the figure's profile is those values at the
+    cells' current centres, and each node of profile.csv carries one of its cells' values."""
+    from cellmig.plotting import cell_profile
+    with np.load(strip_run / "final_state.npz") as z:
+        fs = {k: z[k] for k in z.files}
+    assert fs["X"].shape == (20, 2, 1) and fs["sigma"].shape == (20, 3, 3)
+    xc, sc = cell_profile(fs)
+    prof = _rows(strip_run / "profile.csv")
+    xn = np.array([float(r["x"]) for r in prof])
+    sn = np.array([float(r["sigma_xx"]) for r in prof])
+    assert len(xc) == 20 and np.all((xc > xn[:-1]) & (xc < xn[1:]))      # one value per cell, at its centre
+    assert np.all(np.diff(xc) > 0) and sc.max() > 0.1
+    left, right = np.r_[sc[0], sc], np.r_[sc, sc[-1]]                     # the cells each node touches
+    assert np.all(np.isclose(sn, left, rtol=1e-12, atol=0) | np.isclose(sn, right, rtol=1e-12, atol=0))
+    info = json.loads((strip_run / "run.json").read_text())
+    assert info["figures"] == ["expansion.png", "profile.png"]            # no map for a 1D run
+    assert (strip_run / "expansion.png").stat().st_size > 10000
+
+
+def test_2d_run_has_the_monolayer_map_with_outlines_over_time(tmp_path):
+    from cellmig.final_state import OUTLINES
+    d = tmp_path / "m"
+    nx, ny = 12, 2
+    cellmig("run", "configs/membrane_strip.yaml", "-o", str(d), "--set", f"domain.cells=[{nx}, {ny}]",
+            "--set", "time.end=30 min", *QUIET)
+    info = json.loads((d / "run.json").read_text())
+    assert "monolayer.png" in info["figures"] and (d / "monolayer.png").stat().st_size > 10000
+    with np.load(d / "final_state.npz") as z:
+        fs = {k: z[k] for k in z.files}
+    t, segs = fs["outline_t"], fs["outline_x"]
+    assert len(t) == OUTLINES + 1 and t[0] == 0.0 and t[-1] == pytest.approx(1800.0)
+    assert segs.shape[1] == 2 * (nx + ny)                                 # the rectangle's boundary edges
+    X = fs["X"].reshape(-1, 2)
+    lo, hi = X.min(axis=0), X.max(axis=0)
+    p0 = segs[0].reshape(-1, 2)                                           # at t = 0: the reference outline
+    on_side = np.isclose(p0[:, 0], lo[0]) | np.isclose(p0[:, 0], hi[0]) | np.isclose(p0[:, 1], lo[1]) | \
+        np.isclose(p0[:, 1], hi[1])
+    assert on_side.all()
+    last = segs[-1].reshape(-1, 2)                                        # the final outline: the spread monolayer
+    assert last[:, 0].max() > hi[0] + 1.0 and last[:, 0].min() < lo[0] - 1.0
+    hist = _rows(d / "history.csv")
+    assert last[:, 0].max() == pytest.approx(float(hist[-1]["x_max"]), rel=1e-9)
