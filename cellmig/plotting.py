@@ -275,3 +275,64 @@ def plot_sweep(sweep_dir: str, points: list[tuple[str, str]]) -> str | None:
     _label(ax, "x [μm]", "σ_xx [kPa]", "final stress along the midline")
     ax.legend(fontsize=7)
     return _save(fig, os.path.join(sweep_dir, "profiles.png"))
+
+
+# -- figures drawn by a helper process ----------------------------------------------------
+# Importing matplotlib takes ≈ 0.7 s, a third of a short run's whole process. A single run on
+# one process starts a helper that imports it on the other core while the run computes; at
+# the end the helper draws (the run waits for it: the PNGs exist when `cellmig run` returns).
+# Sweeps and ensemble workers draw in their own process (matplotlib imported once for all
+# their points), and so does anything when the helper fails.
+IN_PROCESS = False
+
+
+class FigureHelper:
+    def __init__(self):
+        import subprocess
+        import sys
+        pkg_parent = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        env = dict(os.environ, PYTHONPATH=pkg_parent + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        self.proc = subprocess.Popen([sys.executable, "-c", "from cellmig.plotting import _serve; _serve()"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+
+    @staticmethod
+    def wanted(comm_size: int) -> bool:
+        import sys
+
+        from cellmig import ensemble
+        return comm_size == 1 and not IN_PROCESS and not ensemble.in_worker() and "matplotlib" not in sys.modules
+
+    def plot(self, run_dir: str) -> list[str]:
+        import json
+        try:
+            self.proc.stdin.write(os.path.abspath(run_dir) + "\n")
+            self.proc.stdin.flush()
+            line = self.proc.stdout.readline()
+            self.proc.wait(timeout=60)
+            return list(json.loads(line))
+        except Exception:          # the helper died or said nothing: draw here
+            self.close()
+            return plot_run(run_dir)
+
+    def close(self):
+        try:
+            if self.proc.poll() is None:
+                self.proc.stdin.close()
+                self.proc.wait(timeout=10)
+        except Exception:
+            self.proc.kill()
+
+
+def _serve():
+    """The helper: import what drawing needs, then draw the run folder named on stdin."""
+    import json
+    import signal
+    import sys
+    signal.signal(signal.SIGINT, signal.SIG_IGN)     # Ctrl-C is the run's to handle; EOF ends us
+    import numpy  # noqa: F401
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
+    from matplotlib.collections import LineCollection, PolyCollection  # noqa: F401
+    from matplotlib.figure import Figure  # noqa: F401
+    line = sys.stdin.readline().strip()
+    if line:
+        print(json.dumps(plot_run(line)), flush=True)

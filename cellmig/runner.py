@@ -310,6 +310,9 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     received = {"sig": None}
 
     outlines = final_state.Outlines(sim, t_end)
+    from cellmig.plotting import FigureHelper
+    helper = (FigureHelper() if cfg["output"].get("figures", True) and comm.Get_rank() == 0
+              and FigureHelper.wanted(comm.Get_size()) else None)
 
     def on_step(s, step, t, dt, its):
         folder.progress(t, t_end, dt, its, step, time.perf_counter() - wall0)
@@ -360,7 +363,8 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         sim.checkpoint()
         sim.close()
         petsc_log()
-        figs = plot_run(folder.path) if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else []
+        figs = ((helper.plot(folder.path) if helper else plot_run(folder.path))
+                if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else [])
         seg = segment(info)
         provenance_after()
         folder.finish("completed", None, segment=seg, summary=getattr(sim, "last_summary", {}), warnings=sim.warnings,
@@ -387,6 +391,8 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
             sys.stderr.write(f"cellmig: run failed: {exc}\n")
         return 1
     finally:
+        if helper is not None:
+            helper.close()
         for sig, h in old.items():
             signal.signal(sig, h)
         folder.close()
