@@ -8,6 +8,7 @@ run.json and the log by that rank, then MPI_Abort ends every rank at once.
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import json
 import os
 import signal
@@ -25,7 +26,10 @@ def _now():
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
+@functools.lru_cache(maxsize=1)
 def git_revision() -> str | None:
+    """The revision of the cellmig source this process imported (once per process: two git
+    calls for every point of a sweep otherwise)."""
     here = os.path.dirname(os.path.abspath(cellmig.__file__))
     try:
         out = subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
@@ -57,8 +61,8 @@ def mpi_library() -> str:
 
 
 # what a run writes into its folder (run.log is appended to, never removed)
-OUTPUTS = ("fields.pvd", "fields", "history.csv", "profile.csv", "checkpoints", "expansion.png", "profile.png",
-           "shape.png", "run.json")
+OUTPUTS = ("fields.pvd", "fields", "history.csv", "profile.csv", "final_state.npz", "checkpoints", "expansion.png",
+           "profile.png", "monolayer.png", "shape.png", "run.json")
 
 
 def clear_outputs(path: str, old_info: dict | None = None) -> None:
@@ -286,10 +290,10 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     from cellmig.plotting import plot_run
     from cellmig.simulation import Interrupted
 
-    from cellmig import provenance
+    from cellmig import final_state, provenance
     comm = folder.comm
     provenance.start_event_log()
-    events0 = provenance.event_seconds()
+    events0 = provenance.event_seconds(comm)
     sim = sim_factory()
     for w in sim.warnings:
         folder.log("warning: " + w)
@@ -307,12 +311,18 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     wall0 = time.perf_counter()
     received = {"sig": None}
 
+    outlines = final_state.Outlines(sim, t_end)
+    from cellmig.plotting import FigureHelper
+    helper = (FigureHelper() if cfg["output"].get("figures", True) and comm.Get_rank() == 0
+              and FigureHelper.wanted(comm.Get_size()) else None)
+
     def on_step(s, step, t, dt, its):
         folder.progress(t, t_end, dt, its, step, time.perf_counter() - wall0)
+        outlines.take(s)
 
     def segment(info=None):
         """This segment's counts and measured times (collective: PETSc's event times)."""
-        ev = provenance.event_seconds()
+        ev = provenance.event_seconds(comm)
         timing = {k: round(ev[k] - events0[k], 6) for k in ev}
         timing["output_seconds"] = round(getattr(sim, "output_seconds", 0.0), 6)
         if info is not None:
@@ -351,12 +361,14 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     try:
         info = sim.run(t_end, on_step=on_step)
         sim.write_profile(int(cfg["output"].get("profile_points", 201)))
+        final_state.write(sim, folder.path, outlines)
         sim.checkpoint()
         sim.close()
         petsc_log()
-        figs = plot_run(folder.path) if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else []
         from cellmig import accuracy
         error = accuracy.report_for_run(cfg, comm, t_end, sim, chosen, folder.log)
+        figs = ((helper.plot(folder.path) if helper else plot_run(folder.path))
+                if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else [])
         seg = segment(info)
         provenance_after()
         folder.finish("completed", None, segment=seg, summary=getattr(sim, "last_summary", {}), warnings=sim.warnings,
@@ -383,6 +395,8 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
             sys.stderr.write(f"cellmig: run failed: {exc}\n")
         return 1
     finally:
+        if helper is not None:
+            helper.close()
         for sig, h in old.items():
             signal.signal(sig, h)
         folder.close()
