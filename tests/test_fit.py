@@ -295,3 +295,36 @@ def test_recovers_xi_from_stress_profiles(tmp_path):
     bad.write_text("t [h],x [um],sigma_xx [kPa]\n1,10,1.0\n1,5,1.1\n")
     with pytest.raises(data.DataError, match=f"{bad}:3: .*by increasing x within a time"):
         data.read(str(bad), 28800.0)
+
+
+def test_fit_starts_and_gradient_check_run_on_workers_and_match_serial(tmp_path):
+    """--starts 3 --check-gradient -j 2: the independent evaluations (3 fits from spread
+    starts, 2 central-difference runs) on 2 local worker processes give the serial result;
+    the gradient check agrees with the sensitivities to 1e-5 and the best start is kept."""
+    sets = ["domain.cells=12", "time.end=1 h", "time.dt=600 s", "output.fields=false", "output.figures=false",
+            "solver.snes_rtol=1e-13", "solver.snes_atol=1e-13"]
+    cfg = _cfg("configs/gradient_i.yaml", sets)
+    times = np.arange(1, 7) * 600.0
+    vals = _synthetic(cfg, [], [], times, ["x_min", "x_max"], np.array([0.1, 0.1]), 7)
+    d = tmp_path / "d.csv"
+    data.write(str(d), times, ["x_min", "x_max"], vals, np.full_like(vals, 0.1), time_unit="h")
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    base = [sys.executable, "-m", "cellmig.cli", "fit", os.path.join(ROOT, "configs/gradient_i.yaml")]
+    args = sum((["--set", s] for s in sets), []) + [
+        "--data", str(d), "--free", "model.flow_rule.gamma=1e-7 um/(kPa*s)..1e-3 um/(kPa*s)",
+        "--starts", "3", "--check-gradient"]
+    recs = []
+    for jobs in ("1", "2"):
+        out = tmp_path / f"fit{jobs}"
+        r = subprocess.run(base + args + ["-j", jobs, "-o", str(out)], capture_output=True, text=True, env=env,
+                           timeout=300)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        recs.append(json.load(open(out / "fit.json")))
+    ser, par = recs
+    assert len(ser["starts"]) == 3 and ser["starts"] == par["starts"]
+    g = ser["parameters"]["model.flow_rule.gamma"]
+    assert g["value"] == par["parameters"]["model.flow_rule.gamma"]["value"]
+    assert ser["chi2"] == min(s["chi2"] for s in ser["starts"])
+    assert len({f'{list(s["start"].values())[0]:.10g}' for s in ser["starts"]}) == 3     # spread starts
+    assert ser["gradient_check"]["ok"] and ser["gradient_check"]["largest"] <= 1e-5
+    assert ser["gradient_check"]["largest"] == pytest.approx(par["gradient_check"]["largest"], rel=1e-6, abs=1e-12)

@@ -32,7 +32,36 @@ def cmd_fit(a) -> int:
     comm.Barrier()
     what = ", ".join(obs.columns) + (f"sigma_xx at {len(obs.profile_x)} positions" if len(obs.profile_x) else "")
     say(f"cellmig fit {cfg['name']!r}: {', '.join(keys)} to {obs.count} values of {what} in {a.data} -> {out}")
-    record = fit(cfg, free, obs, comm=comm, log=say, max_evaluations=a.max_runs)
+    jobs = a.jobs if a.jobs else 1
+    if jobs == 0:
+        from cellmig.ensemble import usable_cores
+        jobs = usable_cores()
+    from cellmig import ensemble
+    if ensemble.executor_kind(jobs) == "processes" and comm.Get_size() > 1:
+        say(f"error: -j {jobs} under mpiexec with {comm.Get_size()} ranks: use `mpiexec -n K python -m "
+            "mpi4py.futures -m cellmig fit ...` to spread a fit's independent runs over ranks", err=True)
+        return EXIT_CONFIG
+    from cellmig.sweep import _petsc_tokens
+    petsc = _petsc_tokens()
+    if a.starts > 1:
+        from .independent import multi_start
+        say(f"  {a.starts} starts, on {ensemble.executor_kind(jobs)}")
+        record, table = multi_start(cfg, free, obs, a.starts, jobs, a.max_runs, petsc)
+        record["starts"] = table
+        for row in table:
+            say("  start " + ", ".join(f"{k.split('.')[-1]} = {v:.4g}" for k, v in row["start"].items()) + ": "
+                + (f"chi2 = {row['chi2']:.6g} ({row['runs']} runs)" if "chi2" in row else f"failed: {row['error']}"))
+    else:
+        record = fit(cfg, free, obs, comm=comm, log=say, max_evaluations=a.max_runs)
+    if a.check_gradient:
+        from .independent import gradient_check
+        theta = [record["parameters"][k]["value"] for k in keys]
+        record["gradient_check"] = gc = gradient_check(cfg, free, obs, theta, jobs, comm, petsc)
+        if gc.get("ok"):
+            say(f"  gradient check at the fit: sensitivities vs central differences of whole runs, largest relative "
+                f"difference {gc['largest']:.2e} ({gc['runs']} runs)")
+        else:
+            say(f"warning: the gradient check failed: {gc.get('error')}", err=True)
     plain = cost_in_runs(cfg, record, obs, comm)
     record["plain_run_seconds"] = plain
     record["cost_run_equivalents"] = record["seconds"] / plain if plain > 0 else None
@@ -68,6 +97,12 @@ def add_parser(sub):
                    help="a parameter to fit, e.g. model.flow_rule.gamma or model.traction.xi=\"1 Pa..20 Pa\"")
     f.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     f.add_argument("-o", "--output", help="fit folder (default runs/<config>-fit)")
-    f.add_argument("--max-runs", type=int, default=40, help="at most this many model runs (default 40)")
+    f.add_argument("--max-runs", type=int, default=40, help="at most this many model runs (default 40; per start)")
+    f.add_argument("--starts", type=int, default=1, metavar="K",
+                   help="fit from K starting points (the given start and K-1 spread over the bounds), keep the best")
+    f.add_argument("--check-gradient", action="store_true",
+                   help="compare the sensitivities at the fit with central differences of whole runs (2 runs per parameter)")
+    f.add_argument("-j", "--jobs", type=int, default=None, metavar="N",
+                   help="run the independent evaluations (starts, gradient check) on N local processes (0: one per core)")
     f.set_defaults(fn=cmd_fit)
     return f

@@ -106,11 +106,12 @@ def covariance(Jt: np.ndarray, scales) -> tuple[np.ndarray, bool, float]:
     return D[:, None] * C * D[None, :], singular, rcond
 
 
-def fit(cfg, free, obs, comm=None, log=None, max_evaluations: int = 40) -> dict:
-    """Fit; returns the fit.json record (without the best run)."""
+def fit(cfg, free, obs, comm=None, log=None, max_evaluations: int = 40, x0=None) -> dict:
+    """Fit from x0 (the optimiser's variables; default: the parameters' starts); returns the
+    fit.json record (without the best run)."""
     from scipy.optimize import least_squares
     ev = Evaluator(cfg, free, obs, comm, log)
-    x0 = np.array([p.to_x(p.start) for p in free])
+    x0 = np.array([p.to_x(p.start) for p in free]) if x0 is None else np.asarray(x0, float)
     lo, hi = zip(*(p.x_bounds() for p in free))
     t0 = time.perf_counter()
     res = least_squares(ev.fun, x0, jac=ev.jac, bounds=(np.array(lo), np.array(hi)), method="trf",
