@@ -44,8 +44,9 @@ def terms_of(name: str, dims=(1, 2, 3), switched: list | None = None):
     cls = reg.get(name)
     switched = [] if switched is None else switched
     out = []
+    from cellmig.config.schema import DEFAULT_REDUCTION
     for dim in dims:
-        red = {1: "strip", 2: "membrane", 3: "solid"}[dim]
+        red = DEFAULT_REDUCTION[dim]
         if kind == "reductions" and getattr(cls, "dim", dim) != dim:
             continue
         cfg, _ = load_config(None)
@@ -67,6 +68,15 @@ def terms_of(name: str, dims=(1, 2, 3), switched: list | None = None):
     return out
 
 
+def reduction_for(name: str, dim: int):
+    """The reduction the check of `name` uses in `dim` dimensions: `name` itself if it is
+    one, else the default reduction of that dimension."""
+    from cellmig.config.schema import DEFAULT_REDUCTION
+    from cellmig.registries import REDUCTIONS
+    kind, _ = _find(name)
+    return REDUCTIONS.get(name if kind == "reductions" else DEFAULT_REDUCTION[dim])()
+
+
 def check_type(name: str, dims=None, seed: int = 0, rtol: float = 1e-5):
     """(ok, report text) for all terms of a registered type."""
     dims = dims or (1, 2, 3)
@@ -80,10 +90,9 @@ def check_type(name: str, dims=None, seed: int = 0, rtol: float = 1e-5):
     if switched:
         lines.append("switched on for the check (0 by default, which leaves their terms out): " + ", ".join(switched))
     for dim, term in pairs:
-        fields = {"u": dim, "p": dim}
-        if dim == 3:
-            fields["Pi"] = 1
-        s = random_state(fields, dim, rng, X_scale=100.0)
+        red = reduction_for(name, dim)
+        fields = {f.name: f.ncomp for f in red.fields(1)}
+        s = red.admissible_state(random_state(fields, dim, rng, X_scale=100.0))
         s.dt = 1800.0      # steps comparable to relaxation times, so rate-dependent tangents count
         for k, shape in getattr(term, "internal_variables", {}).items():
             h = 0.05 * rng.standard_normal(s.shape + tuple(shape))

@@ -12,15 +12,11 @@ from cellmig import mechanics
 from cellmig.core.probe import Probe
 
 
-def _F(s, dim):
-    return s.grads["u"] + np.eye(dim)
-
-
-def contact_measure(parts, s, dim):
-    F = _F(s, dim)
-    if parts.reduction.mixed:
-        return np.linalg.det(F)            # volume measure for the slab
-    return parts.reduction.contact(F)[0]
+def contact_measure(parts, s):
+    """The measure (per reference measure of the mesh) the summary's area and centroids are
+    taken over: the reduction's current/reference ratio times its reference weight."""
+    red = parts.reduction
+    return red.measure_at(s) * red.weight(s.X)
 
 
 def _extreme(comm, values, positions, op, rtol: float = 1e-9):
@@ -48,7 +44,7 @@ def _extreme(comm, values, positions, op, rtol: float = 1e-9):
 
 def _with_position(out, name, vp, dim):
     out[name] = vp[0]
-    for k, ax in enumerate("xyz"[:dim] if dim > 1 else "x"):
+    for k, ax in enumerate("xyz"[:dim]):
         out[f"{name}_{ax}"] = vp[1][k]
 
 
@@ -63,15 +59,17 @@ def summary(sim, U: np.ndarray, s=None) -> dict:
     idx, X, _ = lay.field_slices_of_local("u")
     a = sim.problem.assembler
     s = a.state(0.0, U, None) if s is None else s
-    m = contact_measure(sim.parts, s, dim)
-    xq = s.X + s.values["u"]
+    red = sim.parts.reduction
+    m = contact_measure(sim.parts, s)
+    xq = red.positions(s.X, s.values["u"])
     # σ where the momentum term is integrated, at the committed internal variables
     sig, _, _, xs_sig = mechanics.cauchy_at_points(sim, U, s)
     sxx = sig[..., 0, 0]
     f = sim.parts.traction.value(sim.parts.substrate.value(xq))
     traction = np.abs(f) * np.linalg.norm(s.values["p"], axis=-1)
-    axes = "xy"[:min(dim, 2)]
-    xs = [X[:, k] + U[idx[:, k]] for k in range(len(axes))]
+    axes = red.summary_axes
+    xn = red.positions(X, U[idx])
+    xs = [xn[:, k] for k in range(len(axes))]
     out = {}
     for k, ax in enumerate(axes):
         out[f"{ax}_min"] = comm.allreduce(float(xs[k].min()) if len(xs[k]) else np.inf, op=MPI.MIN)
@@ -87,31 +85,20 @@ def summary(sim, U: np.ndarray, s=None) -> dict:
 
 
 def midline_points(sim, n: int = 201) -> np.ndarray:
-    """Reference points along x through the middle of the domain (1D: the nodes)."""
-    lo, hi = sim.mesh.bounding_box()
-    if sim.mesh.dim == 1:
-        idx, X, _ = sim.layout.field_slices_of_local("u")
-        allx = np.unique(np.concatenate(sim.mesh.comm.allgather(X[:, 0])))
-        return allx[:, None]
-    mid = 0.5 * (lo + hi)
-    if sim.mesh.dim == 3:
-        mid[2] = lo[2] + 0.5 * (hi[2] - lo[2])
-    xs = np.linspace(lo[0], hi[0], n)
-    P = np.tile(mid, (n, 1))
-    P[:, 0] = xs
-    return P
+    """Reference points of the profile (the reduction's: along x through the middle of the
+    domain; a 1D mesh's nodes)."""
+    return sim.parts.reduction.profile_points(sim.mesh, sim.layout, n)
 
 
 def profile(sim, U: np.ndarray, n: int = 201):
     """Rows (x, X, sigma_xx, p_x, u_x) along the midline, on rank 0 (None elsewhere)."""
     P = midline_points(sim, n)
     probe = Probe(sim.layout, P)
-    u, gu = probe.evaluate(U, "u")
-    p, _ = probe.evaluate(U, "p")
-    pi = probe.evaluate(U, "Pi")[0] if sim.parts.reduction.mixed else None
-    F = gu + np.eye(sim.mesh.dim) if gu is not None else None
-    sxx = mechanics.sigma_xx_at(sim, U, probe, F, pi[:, 0] if pi is not None else None)
+    probed = {f.name: probe.evaluate(U, f.name) for f in sim.layout.fields}
+    u, p = probed["u"][0], probed["p"][0]
+    sxx = mechanics.sigma_xx_at(sim, U, probe, probed)
     if sim.mesh.comm.Get_rank() != 0:
         return None
     keep = ~np.isnan(u[:, 0])
-    return np.column_stack([P[keep, 0] + u[keep, 0], P[keep, 0], sxx[keep], p[keep, 0], u[keep, 0]])
+    x = sim.parts.reduction.positions(P, u)
+    return np.column_stack([x[keep, 0], P[keep, 0], sxx[keep], p[keep, 0], u[keep, 0]])

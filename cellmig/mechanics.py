@@ -17,9 +17,10 @@ Arrays written to the field series (names carry their units; docs/outputs.md):
 """
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 
-from cellmig.physics.tensors import det_inv
 from cellmig.physics.terms import Momentum
 
 
@@ -31,22 +32,17 @@ def momentum_term(sim):
 
 
 def cauchy_at_points(sim, U: np.ndarray, main_state=None):
-    """(σ (nc, nq, d, d) or 3×3 for the solid, F, rule, current positions x (nc, nq, d)) at
+    """(σ (nc, nq, k, k) (the reduction's stress_at), the quadrature state, rule, current positions x (nc, nq, d)) at
     the momentum term's quadrature points. main_state: U's state on the main rule, if the
     caller has it (reused when the momentum term is integrated there, as for P2)."""
     a = sim.problem.assembler
     term = momentum_term(sim)
     rule = a.rule_of(term)
     s = main_state if main_state is not None and rule is a.main else a.state(0.0, U, None, rule)
-    dim = sim.mesh.dim
-    F = s.grads["u"] + np.eye(dim)
     red, mat = sim.parts.reduction, sim.parts.material
     hist = {k: a.history[k] for k in term.internal_variables if k in a.history}
-    if red.mixed:
-        sig = red.cauchy(mat, F, s.values["Pi"][..., 0], hist or None)
-    else:
-        sig = red.cauchy(mat, F, hist or None)
-    return sig, F, rule, s.X + s.values["u"]
+    sig = red.stress_at(mat, s, hist or None)
+    return sig, s, rule, red.positions(s.X, s.values["u"])
 
 
 def _cell_average(q, w):
@@ -65,14 +61,14 @@ def _full3(sig):
 
 
 def cell_arrays(sim, U: np.ndarray) -> dict:
-    sig, F, rule, _ = cauchy_at_points(sim, U)
+    sig, s, rule, _ = cauchy_at_points(sim, U)
     red = sim.parts.reduction
     sc = _cell_average(sig, rule.wdet)
-    J = det_inv(F)[0]
     out = {"sigma [kPa]": _full3(sc).reshape(len(sc), 9), "sigma_xx [kPa]": sc[:, 0, 0],
-           "J [-]": _cell_average(J, rule.wdet)}
-    if hasattr(red, "height"):
-        out["height [um]"] = _cell_average(red.height(F, sim.parts.h0), rule.wdet)
+           "J [-]": _cell_average(red.measure_at(s), rule.wdet)}
+    h = red.height_at(s, sim.parts.h0)
+    if h is not None:
+        out["height [um]"] = _cell_average(h, rule.wdet)
     return out
 
 
@@ -80,19 +76,21 @@ def point_arrays(sim, U: np.ndarray, series) -> dict:
     """Traction and E_s at the output points of a VTK series (its `point_values`)."""
     dim = sim.mesh.dim
     u = series.point_values(U, "u")
-    x = series.xyz[:, :dim] + u
+    x = sim.parts.reduction.positions(series.xyz[:, :dim], u)
     sub, law = sim.parts.substrate, sim.parts.traction
     E = np.broadcast_to(sub.value(x), (len(x),)).astype(float)
     p = series.point_values(U, "p")
     v = series.point_values(sim.problem.committed_rates, "u")
     T = law.value(E)[:, None] * p - law.zeta * v
-    if dim == 3:
-        T[:, 2] = 0.0                           # the substrate pulls in its plane only
+    k = sim.parts.reduction.substrate_plane
+    if k is not None:
+        T[:, k:] = 0.0                          # the substrate pulls in its plane only
     return {"traction [kPa]": T, "E_s [kPa]": E}
 
 
-def sigma_xx_at(sim, U: np.ndarray, probe, F_at_points: np.ndarray | None, Pi_at_points=None):
-    """σ_xx at a probe's points, on rank 0: F from the probe, the internal variables of the
+def sigma_xx_at(sim, U: np.ndarray, probe, probed: dict):
+    """σ_xx at a probe's points, on rank 0: the fields from the probe (probed: {field:
+    (values, gradients)} as Probe.evaluate returns them), the internal variables of the
     nearest quadrature point of the momentum rule in the cell that holds the point. Cell
     values for P1 (F and the internal variables are constant per cell)."""
     a = sim.problem.assembler
@@ -120,12 +118,13 @@ def sigma_xx_at(sim, U: np.ndarray, probe, F_at_points: np.ndarray | None, Pi_at
                     H[i] = loc[k]
             hist[k] = H
     red, mat = sim.parts.reduction, sim.parts.material
-    ok = ~np.isnan(F_at_points).any(axis=(1, 2))
-    Fs = np.where(ok[:, None, None], F_at_points, np.eye(F_at_points.shape[-1]))
-    if red.mixed:
-        sig = red.cauchy(mat, Fs, np.nan_to_num(Pi_at_points), hist)
-    else:
-        sig = red.cauchy(mat, Fs, hist)
+    # points the probe did not find (NaN) are evaluated at rest (u, its gradient, Π = 0) and reported NaN
+    ok = np.ones(len(probe.points), bool)
+    for v, g in probed.values():
+        ok &= ~np.isnan(v).any(axis=1) & ~np.isnan(g).any(axis=(1, 2))
+    pts = SimpleNamespace(X=probe.points, values={k: np.nan_to_num(v) for k, (v, g) in probed.items()},
+                          grads={k: np.nan_to_num(g) for k, (v, g) in probed.items()})
+    sig = red.stress_at(mat, pts, hist)
     out = sig[:, 0, 0]
     out[~ok] = np.nan
     return out

@@ -13,9 +13,6 @@ from dataclasses import dataclass
 
 from cellmig.core import gmsh_io
 from cellmig.core import mesh as meshes
-from cellmig.core.fields import DirichletBC, Field
-from cellmig.core.geometry import region_normals
-from cellmig.physics.terms import Friction, Momentum, Propulsion
 from cellmig.registries import FLOW_RULES, MATERIALS, REDUCTIONS, SUBSTRATES, TRACTIONS, load_builtins
 
 load_builtins()
@@ -79,10 +76,8 @@ def build_parts(model: dict) -> ModelParts:
 
 
 def fields_for(parts: ModelParts, dim: int, degree: int, pressure_degree: int | None = None):
-    fs = [Field("u", dim, degree), Field("p", dim, degree)]
-    if parts.reduction.mixed:
-        fs.append(Field("Pi", 1, pressure_degree or getattr(parts.reduction, "pressure_degree", 1)))
-    return fs
+    """The reduction's fields (u, p; Π for the solid); `dim` is the mesh's (the reduction's own)."""
+    return parts.reduction.fields(degree, pressure_degree)
 
 
 def regions_of(dom: dict, key: str) -> list:
@@ -121,39 +116,29 @@ def check_substrate_finite(mesh, substrate):
         raise ValueError(msgs[0])
 
 
+def region_axis(dom: dict, region: str, symmetry: bool = False):
+    """The normal of a boundary region as (axis, sign) where the domain knows it: the axis
+    planes of the structured shapes (interval, rectangle, box); symmetry planes are named
+    by their normal axis on every shape. None: the normal is taken from the mesh. (Domain
+    knowledge, kept here until domains declare their regions themselves.)"""
+    if region not in _NORMAL_AXIS or not (symmetry or dom["type"] in ("interval", "rectangle", "box")):
+        return None
+    return _NORMAL_AXIS[region], (-1.0 if region in ("left", "bottom", "front") else 1.0)
+
+
 def conditions(mesh, dom: dict, parts: ModelParts):
-    """Dirichlet conditions: p = outward normal on leading edges; u·n = p·n = 0 on
-    symmetry planes; the slab's base stays on the substrate (u_z = 0) and p has no
-    out-of-plane part (p_z = 0 on top and base)."""
+    """Dirichlet conditions of the reduction (Reduction.conditions): p = outward normal on
+    leading edges; u·n = p·n = 0 on symmetry planes; its own (the slab's base stays on the
+    substrate, u_z = 0, and p has no out-of-plane part, p_z = 0 on top and base)."""
     check_regions(mesh, dom)
-    dim = mesh.dim
-    bcs = []
-    for region in regions_of(dom, "leading_edges"):
-        if dim == 1:
-            sign = -1.0 if region == "left" else 1.0
-            bcs.append(DirichletBC("p", region, sign))
-        elif region in _NORMAL_AXIS and dom["type"] in ("rectangle", "box"):
-            sign = -1.0 if region in ("left", "bottom", "front") else 1.0
-            for k in range(dim):
-                bcs.append(DirichletBC("p", region, sign if k == _NORMAL_AXIS[region] else 0.0, components=[k]))
-        else:
-            normal = region_normals(mesh, region)
-            bcs.append(DirichletBC("p", region, normal))
-    for region in regions_of(dom, "symmetry"):
-        k = _NORMAL_AXIS[region]
-        bcs.append(DirichletBC("u", region, 0.0, components=[k]))
-        bcs.append(DirichletBC("p", region, 0.0, components=[k]))
-    if dim == 3:
-        bcs.append(DirichletBC("u", "bottom", 0.0, components=[2]))
-        for region in ("bottom", "top"):
-            bcs.append(DirichletBC("p", region, 0.0, components=[2]))
-    return bcs
+    return parts.reduction.conditions(mesh, regions_of(dom, "leading_edges"), regions_of(dom, "symmetry"),
+                          lambda region, symmetry=False: region_axis(dom, region, symmetry))
 
 
 FREE_BOUNDARY = "free boundary"
 
 
-def free_boundary(mesh, dom: dict) -> str | None:
+def free_boundary(mesh, dom: dict, reduction) -> str | None:
     """Mark the boundary faces where p is free — neither a leading edge (p = n) nor a plane
     with p·n = 0 (symmetry planes; the slab's top and base, p_z = 0) — in a label of that
     name; None if there are none on any rank. Terms integrated by parts put their boundary
@@ -165,9 +150,7 @@ def free_boundary(mesh, dom: dict) -> str | None:
     import numpy as np
     from petsc4py import PETSc
     dm = mesh.dm
-    excluded = regions_of(dom, "leading_edges") + regions_of(dom, "symmetry")
-    if mesh.dim == 3:
-        excluded += ["bottom", "top"]
+    excluded = regions_of(dom, "leading_edges") + regions_of(dom, "symmetry") + reduction.constrained_regions()
     tmp = "boundary faces (all)"
     dm.markBoundaryFaces(tmp, 1)
     allf = (np.asarray(dm.getStratumIS(tmp, 1).getIndices(), dtype=np.int64)
@@ -185,27 +168,8 @@ def free_boundary(mesh, dom: dict) -> str | None:
     return FREE_BOUNDARY
 
 
-def terms_for(parts: ModelParts, dim: int, mechanics: bool = True, free_region: str | None = None):
-    """The scene's terms; `free_region` (see free_boundary) receives the boundary integrals
-    of terms integrated by parts (their `boundary_term(region)`)."""
-    red = parts.reduction
-    out = []
-    if mechanics:
-        in_plane = 2 if dim == 3 else None
-        out.append(Momentum(red, parts.material, parts.h0))
-        if getattr(red, "loading", "thickness") == "basal":
-            # the traction acts on the basal face only: per current basal area, |cof F e_z| per
-            # reference area (contact measure with h0 = 1), integrated over the region `bottom`
-            fr = Friction(red, parts.traction.zeta, 1.0, in_plane=in_plane)
-            pr = Propulsion(red, parts.traction, parts.substrate, 1.0)
-            fr.region = pr.region = "bottom"
-            out += [fr, pr]
-        else:
-            out += [Friction(red, parts.traction.zeta, parts.h0, in_plane=in_plane),
-                    Propulsion(red, parts.traction, parts.substrate, parts.h0)]
-    measure = red.flow_measure if (mechanics and red.mixed) else None
-    flow = parts.flow.terms(parts.substrate, "u" if mechanics else None, "p", measure)
-    out += flow
-    if free_region:
-        out += [t.boundary_term(free_region) for t in flow if hasattr(t, "boundary_term")]
-    return out
+def terms_for(parts: ModelParts, dim: int | None = None, mechanics: bool = True, free_region: str | None = None):
+    """The scene's terms (Reduction.terms); `free_region` (see free_boundary) receives the
+    boundary integrals of terms integrated by parts (their `boundary_term(region)`). `dim`
+    is not used (the reduction knows its own): kept for callers that pass it."""
+    return parts.reduction.terms(parts, mechanics, free_region)

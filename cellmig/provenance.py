@@ -234,7 +234,7 @@ def resolved_defaults(sim, dt_min: float | None) -> dict:
     a = sim.problem.assembler
     out = {"discretisation.quadrature_degree": int(a.qdeg),
            "quadrature_degree_per_term": {type(t).__name__: int(rule.degree) for rule, ts in a.groups for t in ts}}
-    if sim.parts.reduction.mixed and "Pi" in sim.layout.index:
+    if "Pi" in sim.layout.index:
         out["discretisation.pressure_degree"] = int(sim.layout.fields[sim.layout.index["Pi"]].degree)
     if dt_min is not None:
         out["time.dt_min"] = with_unit(float(dt_min), "s")

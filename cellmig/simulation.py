@@ -75,7 +75,7 @@ class Simulation:
             fields = [f for f in fields if f.name == "p"]
         bcs = [bc for bc in conditions(self.mesh, dom, self.parts) if any(f.name == bc.field for f in fields)]
         self.layout = FieldLayout(self.mesh, fields, bcs)
-        terms = terms_for(self.parts, dim, self.mechanics, free_boundary(self.mesh, dom))
+        terms = terms_for(self.parts, dim, self.mechanics, free_boundary(self.mesh, dom, self.parts.reduction))
         self.problem = Problem(self.layout, terms, disc.get("quadrature_degree"))
         self.X = self.problem.create_global()
         self._initial_state()
@@ -90,15 +90,18 @@ class Simulation:
         self.warnings += scene_warnings.at_start(self)
 
     def _initial_state(self):
-        """u = 0, p = 0 inside (the edge values come from the conditions), and for the solid
-        the pressure that makes the rest state stress-free, Π0 = ∂Ψ/∂F(I)_zz (μ for
-        neo-Hookean): a consistent initial value of the algebraic variable."""
-        if not (self.mechanics and self.parts.reduction.mixed):
+        """u = 0, p = 0 inside (the edge values come from the conditions), and the
+        reduction's constant initial values (Reduction.initial_values: for the solid the
+        pressure that makes the rest state stress-free, Π0 = ∂Ψ/∂F(I)_zz, μ for
+        neo-Hookean: a consistent initial value of the algebraic variable)."""
+        init = self.parts.reduction.initial_values(self.parts.material) if self.mechanics else {}
+        init = {k: v for k, v in init.items() if k in self.layout.index}
+        if not init:
             return
-        Pi0 = float(self.parts.material.stress(np.eye(3)[None])[0, 2, 2])
         U = np.zeros(self.layout.nlocal)
-        idx, _, _ = self.layout.field_slices_of_local("Pi")
-        U[idx] = Pi0
+        for name, value in init.items():
+            idx, _, _ = self.layout.field_slices_of_local(name)
+            U[idx] = value
         lv = self.problem.dm.createLocalVec()
         lv.setArray(U)
         self.problem.dm.localToGlobal(lv, self.X, addv=PETSc.InsertMode.INSERT)
@@ -130,10 +133,8 @@ class Simulation:
         if method == "cn" or (method == "theta" and float(tcfg.get("theta", 0.5)) < 1.0):
             self.warnings.append("Crank-Nicolson / theta < 1 does not damp the jump of p at the leading edges at "
                                  "t = 0: expect oscillations near the edges (backward Euler and BDF damp them)")
-        red = self.parts.reduction
-        if self.mechanics and red.mixed and deg == 1 and self.layout.fields[self.layout.index["Pi"]].degree == 1:
-            self.warnings.append("P1-P1 for the incompressible solid violates the inf-sup condition: the pressure "
-                                 "will show spurious (checkerboard) modes; use degree 2 (Taylor-Hood P2-P1)")
+        if self.mechanics:
+            self.warnings += self.parts.reduction.discretisation_warnings({f.name: f.degree for f in self.layout.fields})
 
     def _check_substrate(self, s):
         """Warn once per kind when the monolayer leaves the substrate's physical range or its data."""

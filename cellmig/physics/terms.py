@@ -22,7 +22,7 @@ import numpy as np
 from cellmig.core.problem import DomainError
 from cellmig.core.terms import Contribution, QuadState, Term
 
-from .tensors import cofactor_derivative, det_inv
+from .tensors import det_inv
 
 
 def _kinematics(s: QuadState, u: str | None):
@@ -42,67 +42,48 @@ def _position(s: QuadState, u: str | None):
     return s.X + s.values[u] if u is not None and u in s.values else s.X
 
 
+def deformation_gradient(pts, u: str = "u"):
+    """F = I + ∇_X u at point states (anything with `grads`: a QuadState, probed values)."""
+    G = pts.grads[u]
+    return G + np.eye(G.shape[-1])
+
+
 class Momentum(Term):
-    """Hyperelastic stress divergence under a reduction (with Π for the solid)."""
+    """Hyperelastic stress divergence under a reduction: the reduction says which fields it
+    tests and couples (u; u and Π for the solid) and evaluates the pointwise stress
+    (Reduction.momentum), this term checks the kinematics and keeps the material's
+    internal variables."""
 
     def __init__(self, reduction, material, h0: float, u: str = "u", pressure: str = "Pi"):
         self.red, self.mat, self.h0 = reduction, material, float(h0)
         self.u, self.pi = u, pressure
-        self.tests = (u, pressure) if reduction.mixed else (u,)
+        self.tests = tuple(reduction.momentum_fields(u, pressure))
         self.trials = self.tests
         self.internal_variables = dict(getattr(material, "internal_variables", {}))
 
     def quadrature_degree(self, field_degrees):
-        """P1 displacement on affine cells: F is constant per cell, so the stress term is
-        too (and linear in a P1 Π): one point integrates it exactly."""
-        if field_degrees.get(self.u) == 1 and (not self.red.mixed or field_degrees.get(self.pi) == 1):
-            return 1
-        return None
+        """The reduction's (Reduction.momentum_quadrature_degree)."""
+        return self.red.momentum_quadrature_degree({f: field_degrees.get(f) for f in self.tests})
 
     def couplings(self):
-        if self.red.mixed:
-            return {(self.u, self.u), (self.u, self.pi), (self.pi, self.u)}
-        return {(self.u, self.u)}
+        return set(self.red.momentum_couplings(self.u, self.pi))
 
     def evaluate(self, s: QuadState, jacobian: bool) -> Contribution:
-        out = Contribution()
-        F, J, Finv = _kinematics(s, self.u)
+        kin = _kinematics(s, self.u)
+        J = kin[1]
         if J.size and not (J > 0).all():
             # an element turned inside out: outside the domain of the law. The residual
             # becomes NaN, SNES fails, and TS cuts the step (or the line search backtracks).
             raise DomainError(f"det F <= 0 at {(J <= 0).sum()} quadrature point(s) (min {J.min():.3g})")
         hist = {k: s.history[k] for k in self.internal_variables if k in s.history}
-        if not self.red.mixed:
-            P, A, new = self.red.response(self.mat, F, jacobian, hist, s.dt)
-            out.add("f1", self.u, self.h0 * P)
-            if jacobian:
-                out.add_g(self.u, self.u, "g3", self.h0 * A)
-            out.state.update(new)
-            return out
-        nc, nq = s.shape
-        res = self.mat.evaluate(F.reshape(-1, 3, 3), jacobian, hist, s.dt)
-        P = res.P.reshape(F.shape)
-        Pi = s.values[self.pi][..., 0]
-        FinvT = np.swapaxes(Finv, -1, -2)
-        cof = J[..., None, None] * FinvT
-        out.add("f1", self.u, P - Pi[..., None, None] * cof)
-        out.add("f0", self.pi, -(J - 1.0)[..., None])
-        if jacobian:
-            A = res.A.reshape(F.shape + (3, 3))
-            out.add_g(self.u, self.u, "g3", A - Pi[..., None, None, None, None] * cofactor_derivative(J, FinvT))
-            out.add_g(self.u, self.pi, "g2", -cof[..., None])
-            out.add_g(self.pi, self.u, "g1", -cof[:, :, None])
-        out.state.update({k: v.reshape((nc, nq) + v.shape[1:]) for k, v in res.new_history.items()})
-        return out
+        return self.red.momentum(self.mat, s, kin, jacobian, hist, self.h0, self.u, self.pi)
 
 
 class _Contact:
     """The contact measure m(F) of the reduction (and its F-derivative)."""
 
     def _measure(self, s, F):
-        if self.red.mixed:
-            return s.cached(("contact", id(self.red), self.h0), lambda: self.red.contact(F, self.h0))
-        return s.cached(("contact", id(self.red)), lambda: self.red.contact(F))
+        return s.cached(("contact", id(self.red), self.h0), lambda: self.red.contact(F, self.h0))
 
 
 class Friction(Term, _Contact):
