@@ -18,7 +18,7 @@ test: setup
 	$(MAKE) test-serial test-mpi
 
 test-serial:
-	$(PYTEST) -q tests plugins/cellmig-lab/tests
+	$(PYTEST) -q tests plugins/cellmig-lab/tests plugins/cellmig-axisym/tests
 
 test-mpi:
 	$(MPIEXEC) -n 2 $(PY) -m mpi4py -m pytest -p no:cacheprovider --color=no -q -m mpi tests
