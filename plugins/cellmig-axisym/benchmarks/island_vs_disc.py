@@ -6,10 +6,10 @@ row at R = 0; the disc's σ_xx at its midline point (0, 0), = σ_rr there by sym
 the wall time of each run (run.json). Every run is a `cellmig run` of the plugin's configs
 with the cell size (and end time) set on the command line.
 
-    python island_vs_disc.py [--quick] [--disc 10,5] [--island 2,1] [--out DIR]
+    python island_vs_disc.py [--quick] [--disc 10,5] [--island 2,1] [--out DIR] [--lock FILE]
 
 --quick: 1 h, island at 4 μm, disc at 20 μm (a minute). Needs cellmig-axisym installed.
-Run it inside the CPU lock of the machine if it is shared (flock /tmp/cellmig-cpu.lock ...).
+On a shared machine: --lock /tmp/cellmig-cpu.lock (each run in the lock, not the whole study).
 """
 from __future__ import annotations
 
@@ -24,8 +24,8 @@ HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = os.path.join(HERE, "configs")
 
 
-def run(config: str, out: str, cell: float, end_h: float) -> dict:
-    cmd = [sys.executable, "-m", "cellmig.cli", "run", os.path.join(CONFIGS, config), "-o", out, "-q",
+def run(config: str, out: str, cell: float, end_h: float, lock: str | None = None) -> dict:
+    cmd = (["flock", lock] if lock else []) + [sys.executable, "-m", "cellmig.cli", "run", os.path.join(CONFIGS, config), "-o", out, "-q",
            "--set", f"domain.cell_size={cell} um", "--set", f"time.end={end_h} h", "--set", "output.fields=false"]
     subprocess.run(cmd, check=True)
     rows = list(csv.DictReader(open(os.path.join(out, "history.csv"))))
@@ -42,6 +42,7 @@ def main(argv=None):
     ap.add_argument("--disc", default=None, help="disc cell sizes in um, comma separated (default 10,5)")
     ap.add_argument("--island", default=None, help="island cell sizes in um (default 2,1)")
     ap.add_argument("--out", default="runs/island_vs_disc")
+    ap.add_argument("--lock", default=None, help="run each run under `flock LOCK` (a shared machine)")
     a = ap.parse_args(argv)
     end = 1.0 if a.quick else 8.0
     times = [1.0] if a.quick else [1.0, 4.0, 8.0]
@@ -50,7 +51,7 @@ def main(argv=None):
     res = {}
     for kind, cfg, cells in (("island", "island_homogeneous.yaml", islands), ("disc", "disc_homogeneous.yaml", discs)):
         for c in cells:
-            res[(kind, c)] = run(cfg, os.path.join(a.out, f"{kind}_{c:g}um"), c, end)
+            res[(kind, c)] = run(cfg, os.path.join(a.out, f"{kind}_{c:g}um"), c, end, a.lock)
     print(f"{'run':16s} {'wall [s]':>9s} " + " ".join(f"{'r_edge ' + f'{t:g}h':>12s}" for t in times)
           + f" {'sigma_c [kPa]':>14s}")
     for (kind, c), r in res.items():
