@@ -132,7 +132,7 @@ def conditions(mesh, dom: dict, parts: ModelParts):
     substrate, u_z = 0, and p has no out-of-plane part, p_z = 0 on top and base)."""
     check_regions(mesh, dom)
     return parts.reduction.conditions(mesh, regions_of(dom, "leading_edges"), regions_of(dom, "symmetry"),
-                          lambda region, symmetry=False: region_axis(dom, region, symmetry))
+                                      lambda region, symmetry=False: region_axis(dom, region, symmetry))
 
 
 FREE_BOUNDARY = "free boundary"
