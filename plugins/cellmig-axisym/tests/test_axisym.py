@@ -88,3 +88,29 @@ def test_rejects_a_flow_rule_it_has_no_radial_form_of():
     parts.flow = Other(kappa=0.3, gamma=0.0)
     with pytest.raises(ValueError, match="diffusion_durotaxis flow rule only"):
         parts.reduction.terms(parts)
+
+
+def test_installs_from_its_folder_and_runs(tmp_path):
+    """pip installs the package from this folder (into a fresh target, ahead of any installed
+    copy); cellmig then finds the reduction by its entry point, checks it and runs a scene."""
+    import subprocess
+    import sys
+    target = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
+                    "--target", str(target), HERE], check=True, capture_output=True)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(target)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
+
+    def cellmig(*args):
+        return subprocess.run([sys.executable, "-m", "cellmig.cli", *args], env=env, capture_output=True, text=True,
+                              cwd=tmp_path)
+    where = subprocess.run([sys.executable, "-c", "import cellmig_axisym; print(cellmig_axisym.__file__)"],
+                           env=env, capture_output=True, text=True, cwd=tmp_path).stdout
+    assert where.startswith(str(target))
+    check = cellmig("check", "axisymmetric")
+    assert check.returncode == 0 and check.stdout.count("ok ") == 6, check.stdout + check.stderr
+    out = tmp_path / "run"
+    run = cellmig("run", ISLAND, "-o", str(out), "-q", "--set", "time.end=30 min", "--set", "domain.cell_size=10 um",
+                  "--set", "output.fields=false", "--set", "output.figures=false")
+    assert run.returncode == 0, run.stderr
+    rows = (out / "history.csv").read_text().splitlines()
+    assert len(rows) == 1 + 7 and float(rows[-1].split(",")[5]) > 255.0     # header, steps 0–6; x_max moved out
