@@ -84,18 +84,14 @@ def sample(cfg: dict, comm, samples: int = DEFAULT_SAMPLES, profile_points: int 
 def comparison_points(sim, n: int) -> np.ndarray:
     """Midline points at which every mesh of a comparison is sampled alike: an irrational
     offset keeps them off the nodes and faces of every mesh (σ_xx of P1 jumps there)."""
-    P = diagnostics_midline(sim, n)
+    from cellmig.physics.reductions import Reduction
+    # the base class's midline (a reduction may sample its profile elsewhere, the strip at
+    # its nodes), with x moved off every mesh's nodes
+    P = Reduction.profile_points(sim.parts.reduction, sim.mesh, sim.layout, n)
     lo, hi = sim.reference_box
     phi = (3.0 - math.sqrt(5.0)) / 2.0
     P[:, 0] = lo[0] + (hi[0] - lo[0]) * (np.arange(n) + phi) / n
     return P
-
-
-def diagnostics_midline(sim, n):
-    from cellmig import diagnostics
-    if sim.mesh.dim == 1:
-        return np.zeros((n, 1))
-    return diagnostics.midline_points(sim, n)
 
 
 def scales(run: dict) -> dict:

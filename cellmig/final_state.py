@@ -50,7 +50,7 @@ class Outlines:
     step (collective; it gathers only at the times it keeps)."""
 
     def __init__(self, sim, t_end: float):
-        self.active = sim.mesh.dim == 2 and wanted(sim)
+        self.active = sim.mesh.dim == len(sim.parts.reduction.summary_axes) > 1 and wanted(sim)   # a plane mesh (membrane)
         self.t, self.x = [], []
         if not self.active:
             return

@@ -51,7 +51,7 @@ class Observer:
         self.comm = sim.mesh.comm
         self.idx, self.Xn, _ = sim.layout.field_slices_of_local("u")
         self.profile_x = np.zeros(0) if profile_x is None else np.asarray(profile_x, float)
-        if len(self.profile_x) and sim.mesh.dim != 1:
+        if len(self.profile_x) and sim.parts.reduction.summary_axes != "x":
             raise ValueError("σ_xx profiles are fitted on strips (1D) only so far; fit the history columns")
         self.size = len(self.columns) + len(self.profile_x)
 
@@ -67,7 +67,7 @@ class Observer:
         sim = self.sim
         a = sim.problem.assembler
         s = a.state(0.0, U, None)
-        m = diagnostics.contact_measure(sim.parts, s, sim.mesh.dim)
+        m = diagnostics.contact_measure(sim.parts, s)
         xq = s.X[..., 0] + s.values["u"][..., 0]
         return np.array([float((xq * m * a.wdet).sum()), float((m * a.wdet).sum())])
 

@@ -118,9 +118,10 @@ class SensitivityRun:
                 parts_w.append((parts, w / h))
             self.variants.append(asm)
             self.explicit.append(parts_w if key.startswith("model.material.") else None)
-        if cfg["model"]["reduction"]["type"] == "solid" and any(k.startswith("model.material.") for k in self.keys):
-            raise NotDifferentiable("the solid's initial pressure depends on the material: fitting material "
-                                    "parameters of the mixed solid is not supported yet")
+        if sim.parts.reduction.initial_values(sim.parts.material) and any(k.startswith("model.material.") for k in self.keys):
+            # s(0) = ∂U0/∂θ ≠ 0 (the solid's Π0 = μ): not carried yet
+            raise NotDifferentiable("the reduction's initial values depend on the material (the solid's initial "
+                                    "pressure): fitting material parameters of this reduction is not supported yet")
         self.counts = {"model_runs": 0, "sensitivity_solves": 0, "fresh_factorisations": 0}
 
     def run(self):

@@ -41,8 +41,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cellmig.core.fields import DirichletBC, Field
-from cellmig.core.geometry import region_normals
+from cellmig.core.fieldspec import DirichletBC, Field
 from cellmig.core.registry import Param
 from cellmig.registries import REDUCTIONS
 
@@ -82,6 +81,7 @@ class Reduction:
         a region: its normal as (axis, sign) where it is an axis plane (of a structured
         shape; with symmetry=True, a symmetry plane named by its axis), else None (the
         normal is then computed from the mesh)."""
+        from cellmig.core.geometry import region_normals     # PETSc: only when a scene is built
         bcs = []
         for region in leading:
             ax = region_axis(region)
