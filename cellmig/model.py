@@ -11,21 +11,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 
-from cellmig.core import gmsh_io
-from cellmig.core import mesh as meshes
 from cellmig.core.fields import DirichletBC, Field
 from cellmig.core.geometry import region_normals
+from cellmig.domains import domain_of
 from cellmig.physics.terms import Friction, Momentum, Propulsion
 from cellmig.registries import FLOW_RULES, MATERIALS, REDUCTIONS, SUBSTRATES, TRACTIONS, load_builtins
 
 load_builtins()
-
-DOMAIN_DIM = {"interval": 1, "rectangle": 2, "box": 3, "disc": 2, "rounded_rectangle": 2, "gmsh": None}
-DEFAULT_LEADING = {"interval": ["left", "right"], "rectangle": ["left", "right"], "box": ["left", "right"],
-                   "disc": ["edge"], "rounded_rectangle": ["edge"]}
-DEFAULT_SYMMETRY = {"rectangle": ["bottom", "top"], "box": ["front", "back"]}
-# symmetry planes of the structured domains: the normal component of each
-_NORMAL_AXIS = {"left": 0, "right": 0, "bottom": 1, "top": 1, "front": 1, "back": 1}
 
 
 def make(registry, spec: dict):
@@ -35,26 +27,8 @@ def make(registry, spec: dict):
 
 
 def build_mesh(comm, dom: dict):
-    t = dom["type"]
-    L = dom.get("length", 500.0)
-    if t == "interval":
-        return meshes.interval(comm, int(dom["cells"]), -L / 2, L / 2)
-    if t == "rectangle":
-        W = dom["width"]
-        nx, ny = dom["cells"]
-        return meshes.rectangle(comm, int(nx), int(ny), (-L / 2, -W / 2), (L / 2, W / 2))
-    if t == "box":
-        W, H = dom["width"], dom["height"]
-        nx, ny, nz = dom["cells"]
-        return meshes.box(comm, int(nx), int(ny), int(nz), (-L / 2, -W / 2, 0.0), (L / 2, W / 2, H))
-    if t == "disc":
-        return gmsh_io.load(comm, gmsh_io.disc(dom["radius"]), 2, size=dom["cell_size"])
-    if t == "rounded_rectangle":
-        return gmsh_io.load(comm, gmsh_io.rounded_rectangle(L, dom["width"], dom["corner_radius"]), 2,
-                            size=dom["cell_size"])
-    if t == "gmsh":
-        return gmsh_io.load(comm, dom["file"], int(dom["dim"]), size=dom.get("cell_size"))
-    raise ValueError(f"unknown domain type {t!r}")
+    """The mesh of a resolved domain section: its registered type builds it."""
+    return domain_of(dom).build_mesh(comm)
 
 
 @dataclass
@@ -89,7 +63,7 @@ def regions_of(dom: dict, key: str) -> list:
     """The leading edges / symmetry planes of a domain: as given (an empty list means none),
     else the shape's default."""
     given = dom.get(key)
-    default = (DEFAULT_LEADING if key == "leading_edges" else DEFAULT_SYMMETRY).get(dom["type"], [])
+    default = getattr(domain_of(dom), key)
     return list(default if given is None else given)
 
 
@@ -101,6 +75,15 @@ def check_regions(mesh, dom: dict):
             if region not in have:
                 raise ValueError(f"domain.{key}: the mesh has no boundary region {region!r}; "
                                  f"it has {', '.join(sorted(have)) or 'none'}")
+
+
+def symmetry_axis(domain, region: str) -> int:
+    """The axis normal to a symmetry plane of the domain (a straight side it declares)."""
+    k = domain.symmetry_axis(region)
+    if k is None:
+        raise ValueError(f"domain.symmetry: {region!r} is no straight side of a {domain.type_name} "
+                         "(symmetry planes must be)")
+    return k
 
 
 def check_substrate_finite(mesh, substrate):
@@ -127,20 +110,21 @@ def conditions(mesh, dom: dict, parts: ModelParts):
     out-of-plane part (p_z = 0 on top and base)."""
     check_regions(mesh, dom)
     dim = mesh.dim
+    domain = domain_of(dom)
     bcs = []
     for region in regions_of(dom, "leading_edges"):
-        if dim == 1:
-            sign = -1.0 if region == "left" else 1.0
-            bcs.append(DirichletBC("p", region, sign))
-        elif region in _NORMAL_AXIS and dom["type"] in ("rectangle", "box"):
-            sign = -1.0 if region in ("left", "bottom", "front") else 1.0
+        side = domain.sides.get(region)      # a straight side: its normal exactly, per component
+        if side is not None and dim == 1:
+            bcs.append(DirichletBC("p", region, side[1]))
+        elif side is not None:
+            axis, sign = side
             for k in range(dim):
-                bcs.append(DirichletBC("p", region, sign if k == _NORMAL_AXIS[region] else 0.0, components=[k]))
+                bcs.append(DirichletBC("p", region, sign if k == axis else 0.0, components=[k]))
         else:
             normal = region_normals(mesh, region)
             bcs.append(DirichletBC("p", region, normal))
     for region in regions_of(dom, "symmetry"):
-        k = _NORMAL_AXIS[region]
+        k = symmetry_axis(domain, region)
         bcs.append(DirichletBC("u", region, 0.0, components=[k]))
         bcs.append(DirichletBC("p", region, 0.0, components=[k]))
     if dim == 3:

@@ -198,7 +198,7 @@ def event_seconds() -> dict:
 
 
 # -- the mesh --------------------------------------------------------------------------
-def mesh_info(sim, domain_type: str) -> dict:
+def mesh_info(sim) -> dict:
     """Cells, nodal dofs per field (Dirichlet-constrained included), unknowns of the system,
     shortest and longest cell edge (μm), and what made the mesh. Collective."""
     import numpy as np
@@ -216,14 +216,7 @@ def mesh_info(sim, domain_type: str) -> dict:
     h = np.linalg.norm(X[:, e[:, 1]] - X[:, e[:, 0]], axis=2) if len(X) else np.zeros((0, 1))
     hmin = comm.allreduce(float(h.min()) if h.size else np.inf, op=MPI.MIN)
     hmax = comm.allreduce(float(h.max()) if h.size else 0.0, op=MPI.MAX)
-    if domain_type in ("interval", "rectangle", "box"):
-        gen = "cellmig (structured)"
-    else:
-        try:
-            import gmsh
-            gen = f"gmsh {gmsh.__version__}"
-        except ImportError:  # pragma: no cover - a .msh read without the gmsh module
-            gen = "gmsh (version unknown: module not importable)"
+    gen = sim.domain.generator                 # what built the mesh: the domain type says
     return {"cells": mesh.global_num_cells(), "dofs": dofs, "unknowns": int(lay.nglobal),
             "h_min": hmin, "h_max": hmax, "generator": gen}
 

@@ -5,7 +5,9 @@ Third-party packages add types with, in their pyproject.toml:
     [project.entry-points."cellmig.materials"]
     my_law = "my_pkg.laws:MyLaw"
 """
-from cellmig.core.registry import Registry
+import os
+
+from cellmig.core.registry import Registry, set_plugin_sources
 
 MATERIALS = Registry("material", "cellmig.materials")
 REDUCTIONS = Registry("reduction", "cellmig.reductions")
@@ -13,27 +15,25 @@ TRACTIONS = Registry("traction law", "cellmig.tractions")
 FLOW_RULES = Registry("flow rule", "cellmig.flow_rules")
 SUBSTRATES = Registry("substrate", "cellmig.substrates")
 WRITERS = Registry("output writer", "cellmig.writers")
-
-# Types of third-party packages this cellmig knows of: when one is asked for but its package
-# is not installed, the error can say which package to install.
-KNOWN_PROVIDERS = {
-    "maxwell_neo_hookean": "cellmig-lab (pip install ./plugins/cellmig-lab)",
-    "relaxation": "cellmig-lab (pip install ./plugins/cellmig-lab)",
-    "saturating": "cellmig-lab (pip install ./plugins/cellmig-lab)",
-}
+DOMAINS = Registry("domain", "cellmig.domains")
 
 ALL = {"materials": MATERIALS, "reductions": REDUCTIONS, "tractions": TRACTIONS,
-       "flow_rules": FLOW_RULES, "substrates": SUBSTRATES, "writers": WRITERS}
+       "flow_rules": FLOW_RULES, "substrates": SUBSTRATES, "writers": WRITERS, "domains": DOMAINS}
 
-
-for _reg in ALL.values():
-    _reg.known_providers = KNOWN_PROVIDERS
+# A type asked for but not installed: the error names the package whose metadata (its
+# pyproject.toml's entry points) declares it, found among the plugin sources next to this
+# cellmig (plugins/ of a checkout) or in CELLMIG_PLUGIN_PATH. cellmig itself names none.
+PLUGIN_SOURCES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "plugins")
 
 
 def load_builtins() -> None:
-    """Import the built-in physics so that their decorators register them."""
+    """Import the built-in physics and shapes so that their decorators register them."""
     import cellmig.materials  # noqa: F401
     import cellmig.physics  # noqa: F401
+    import cellmig.domains  # noqa: F401
     if "vtk" not in WRITERS._entries:
         from cellmig.core.output import VTKSeries
         WRITERS.register("vtk")(VTKSeries)
+
+
+set_plugin_sources([PLUGIN_SOURCES])

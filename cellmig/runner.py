@@ -294,7 +294,7 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     if restart_from:
         sim.restore(restart_from)
         folder.log(f"restarted from {restart_from} at t = {sim.t:g} s (step {sim.step})")
-    mesh = provenance.mesh_info(sim, cfg["domain"]["type"])
+    mesh = provenance.mesh_info(sim)
     if comm.Get_rank() == 0:
         # earlier segments' warnings first; the same list object, so run.json shows every warning so far
         sim.warnings[:0] = [w for w in (folder.info.get("warnings") or []) if w not in sim.warnings]
@@ -337,7 +337,7 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
             os.kill(os.getpid(), signum)
             return
         received["sig"] = signum
-        sim._stop = True
+        sim.request_stop()
     for sig in old:
         signal.signal(sig, note)
     from cellmig.core.options import write_log_view

@@ -1,35 +1,28 @@
-"""One run of a scene: set-up, time stepping, and everything a run folder holds.
+"""One run of a scene: the façade over set-up, time stepping, recording and checkpoints.
 
-The path of a run (DESIGN.md): resolved config → mesh → fields and conditions → terms →
-Problem → TS; after each accepted step a history row (appended, flushed), fields every
-`output.every` steps (.pvd rewritten each time), a checkpoint every
-`output.checkpoint_every` steps, and at the end the midline profile and the figures.
-Every rank makes the same collective calls in the same order; only rank 0 writes the
-CSV/JSON files and prints.
+The path of a run (docs/architecture.md): resolved config → Scene (mesh, fields,
+conditions, terms, Problem; cellmig.scene) → TimeIntegrator (cellmig.core.timestepping);
+after each accepted step a history row (appended, flushed), fields every `output.every`
+steps (.pvd rewritten each time; cellmig.recorder), a checkpoint every
+`output.checkpoint_every` steps (cellmig.checkpointing), and at the end the midline
+profile. Every rank makes the same collective calls in the same order; only rank 0 writes
+the CSV/JSON files and prints.
 """
 from __future__ import annotations
 
-import csv
+import functools
 import os
 import time
 
 import numpy as np
 from mpi4py import MPI
-from petsc4py import PETSc
 
 from cellmig import diagnostics
+from cellmig.checkpointing import Checkpointer
 from cellmig.core import checkpoint
-from cellmig.core.fields import FieldLayout
-from cellmig.core.problem import Problem
 from cellmig.core.timestepping import StepFailure, TimeIntegrator, TimeSettings
-from cellmig.model import (build_mesh, build_parts, check_substrate_finite, conditions, fields_for,
-                           free_boundary, terms_for)
-
-HISTORY_COLUMNS = ["step", "t", "dt", "newton_its", "x_min", "x_max", "x_centroid", "sigma_xx_max",
-                   "disp_left", "disp_right", "area", "y_min", "y_max", "y_centroid",
-                   "sigma_xx_max_x", "sigma_xx_max_y", "sigma_xx_min", "sigma_xx_min_x", "sigma_xx_min_y",
-                   "propulsive_traction_max", "propulsive_traction_max_x", "propulsive_traction_max_y"]
-PROFILE_COLUMNS = ["x", "X", "sigma_xx", "p_x", "u_x"]
+from cellmig.recorder import HISTORY_COLUMNS, PROFILE_COLUMNS, Recorder  # noqa: F401  (re-exported)
+from cellmig.scene import Scene
 
 
 class Interrupted(RuntimeError):
@@ -38,15 +31,13 @@ class Interrupted(RuntimeError):
 
 def _timed_output(method):
     """Adds the seconds a method takes to the simulation's output_seconds (run.json)."""
-    import functools
-
     @functools.wraps(method)
     def wrapper(self, *a, **kw):
         t0 = time.perf_counter()
         try:
             return method(self, *a, **kw)
         finally:
-            self.output_seconds = getattr(self, "output_seconds", 0.0) + time.perf_counter() - t0
+            self.output_seconds += time.perf_counter() - t0
     return wrapper
 
 
@@ -59,50 +50,23 @@ class Simulation:
         self.outdir = outdir
         self.quiet = quiet
         self._log = log
-        dom, model, disc = cfg["domain"], cfg["model"], cfg.get("discretisation", {})
-        pcomm = PETSc.Comm(comm)
-        self.mesh = build_mesh(pcomm, dom)
-        self.reference_box = self.mesh.bounding_box()   # the undeformed extent, for edge displacements
-        self.parts = build_parts(model)
-        check_substrate_finite(self.mesh, self.parts.substrate)
-        dim = self.mesh.dim
-        if self.parts.reduction.dim != dim:
-            raise ValueError(f"reduction {model['reduction']['type']!r} is {self.parts.reduction.dim}D "
-                             f"but the domain is {dim}D")
-        self.mechanics = model.get("mechanics", True)
-        fields = fields_for(self.parts, dim, int(disc.get("degree", 1)), disc.get("pressure_degree"))
-        if not self.mechanics:
-            fields = [f for f in fields if f.name == "p"]
-        bcs = [bc for bc in conditions(self.mesh, dom, self.parts) if any(f.name == bc.field for f in fields)]
-        self.layout = FieldLayout(self.mesh, fields, bcs)
-        terms = terms_for(self.parts, dim, self.mechanics, free_boundary(self.mesh, dom))
-        self.problem = Problem(self.layout, terms, disc.get("quadrature_degree"))
-        self.X = self.problem.create_global()
-        self._initial_state()
+        self.scene = Scene(cfg, comm)
+        sc = self.scene
+        # the scene's parts, under the names diagnostics, outputs and warnings read
+        self.domain, self.mesh, self.reference_box = sc.domain, sc.mesh, sc.reference_box
+        self.parts, self.mechanics, self.layout, self.problem = sc.parts, sc.mechanics, sc.layout, sc.problem
+        self.X = sc.initial_solution()
         self.t, self.step = 0.0, 0
-        self._integrator_state = None      # kept between runs and from a checkpoint
-        self.integrator = None
-        self.series = None
+        self.recorder = Recorder(outdir, comm, self.layout, cfg.get("output", {})) if outdir else None
+        self.checkpoints = Checkpointer(self.problem, comm)
+        self.output_seconds = 0.0
+        self.krylov_iterations = 0
+        self.last_summary = {}
         self._stop = False
-        self.warnings = []
-        self._check_resolution()
+        self._warned: set = set()
+        self.warnings = sc.resolution_warnings(cfg["time"])   # the runner logs them
         from cellmig import scene_warnings
         self.warnings += scene_warnings.at_start(self)
-
-    def _initial_state(self):
-        """u = 0, p = 0 inside (the edge values come from the conditions), and for the solid
-        the pressure that makes the rest state stress-free, Π0 = ∂Ψ/∂F(I)_zz (μ for
-        neo-Hookean): a consistent initial value of the algebraic variable."""
-        if not (self.mechanics and self.parts.reduction.mixed):
-            return
-        Pi0 = float(self.parts.material.stress(np.eye(3)[None])[0, 2, 2])
-        U = np.zeros(self.layout.nlocal)
-        idx, _, _ = self.layout.field_slices_of_local("Pi")
-        U[idx] = Pi0
-        lv = self.problem.dm.createLocalVec()
-        lv.setArray(U)
-        self.problem.dm.localToGlobal(lv, self.X, addv=PETSc.InsertMode.INSERT)
-        lv.destroy()
 
     # -- messages ------------------------------------------------------------------------
     def log(self, msg: str) -> None:
@@ -112,38 +76,18 @@ class Simulation:
             elif not self.quiet:
                 print(msg, flush=True)
 
-    def _check_resolution(self):
-        """Warn where the mesh cannot resolve the polarisation boundary layer √(κ t)."""
-        tcfg = self.cfg["time"]
-        kappa = self.parts.flow.kappa if hasattr(self.parts.flow, "kappa") else None
-        if kappa is None:
-            return
-        h = self.mesh.max_cell_size()
-        t_first = float(tcfg["dt"])
-        ell = np.sqrt(kappa * t_first)
-        deg = int(self.cfg.get("discretisation", {}).get("degree", 1))
-        if h / deg > ell:
-            w = (f"cell size {h:.3g} um (P{deg}) exceeds the polarisation boundary layer sqrt(kappa*dt) = "
-                 f"{ell:.3g} um of the first step: early edge values are under-resolved")
-            self.warnings.append(w)   # the runner logs them
-        method = tcfg.get("method", "beuler")
-        if method == "cn" or (method == "theta" and float(tcfg.get("theta", 0.5)) < 1.0):
-            self.warnings.append("Crank-Nicolson / theta < 1 does not damp the jump of p at the leading edges at "
-                                 "t = 0: expect oscillations near the edges (backward Euler and BDF damp them)")
-        red = self.parts.reduction
-        if self.mechanics and red.mixed and deg == 1 and self.layout.fields[self.layout.index["Pi"]].degree == 1:
-            self.warnings.append("P1-P1 for the incompressible solid violates the inf-sup condition: the pressure "
-                                 "will show spurious (checkerboard) modes; use degree 2 (Taylor-Hood P2-P1)")
-
     def _check_substrate(self, s):
         """Warn once per kind when the monolayer leaves the substrate's physical range or its data."""
         if not self.mechanics:
             return
         from cellmig import scene_warnings
-        self._warned = getattr(self, "_warned", set())
         for w in scene_warnings.during_run(self, s, self._warned):
             self.warnings.append(w)
             self.log("warning: " + w)
+
+    def request_stop(self) -> None:
+        """Stop after the step in progress (a signal handler's call): the run raises Interrupted."""
+        self._stop = True
 
     # -- state ---------------------------------------------------------------------------
     def local_state(self) -> np.ndarray:
@@ -158,6 +102,11 @@ class Simulation:
         s["disp_left"] = s["x_min"] - lo[0]
         s["disp_right"] = s["x_max"] - hi[0]
         return s
+
+    @property
+    def series(self):
+        """The field series writer (None before the first run or without outputs)."""
+        return self.recorder.series if self.recorder else None
 
     # -- run -----------------------------------------------------------------------------
     def time_settings(self, t_end: float) -> TimeSettings:
@@ -179,18 +128,18 @@ class Simulation:
         ocfg = self.cfg.get("output", {})
         every = int(ocfg.get("every", 10))
         ck_every = int(ocfg.get("checkpoint_every", 0) or 0)
-        write = self.outdir is not None
-        if write and self.series is None and ocfg.get("fields", True):
-            self.series = self._writer()
-        if write and self.step == 0:
-            self._history_open(fresh=True)
+        rec = self.recorder
+        if rec is not None:
+            rec.open_series()
+        if rec is not None and self.step == 0:
+            rec.open_history(fresh=True)
             self._record(0, 0.0, 0, self.local_state())
-            if self.series:
+            if rec.series:
                 self._write_fields()
         ts = TimeIntegrator(self.problem, self.time_settings(t_end))
-        if self._integrator_state is not None:
-            ts.import_state(self._integrator_state)    # continue the step history (a restart)
-        self.integrator = ts
+        if self.checkpoints.kept is not None:
+            ts.import_state(self.checkpoints.kept)    # continue the step history (a restart)
+        self.checkpoints.live = ts
         self.petsc_options = ts.options_in_force     # for run.json: what PETSc was told, and by whom
         start = time.perf_counter()
         step0 = self.step
@@ -208,12 +157,12 @@ class Simulation:
                 # stop at this step; the failure is reported once the integrator returns
                 self._failure = f"NaN or inf in the state at step {self.step} (t = {t:.6g} s)"
                 return True
-            state = self.problem.assembler.state(t, U, None) if self.mechanics else None
+            state = self.problem.quadrature_state(t, U) if self.mechanics else None
             self._check_substrate(state)
-            if write:
+            if rec is not None:
                 self._record(self.step, dt, its, U, state)
                 last = abs(t - t_end) <= 1e-9 * max(1.0, abs(t_end))
-                if self.series and (self.step % every == 0 or last):
+                if rec.series and (self.step % every == 0 or last):
                     self._write_fields(U)
                 if ck_every and self.step % ck_every == 0:
                     self.checkpoint()
@@ -226,7 +175,7 @@ class Simulation:
 
         self._interrupted = False
         self._failure = None
-        self.krylov_iterations_before = getattr(self, "krylov_iterations", 0)
+        krylov_before = self.krylov_iterations
         collective_end = False
         try:
             info = ts.run(self.X, monitor, stops)
@@ -238,14 +187,14 @@ class Simulation:
             # what PETSc actually used, read from its objects before they go (run.json)
             from cellmig.provenance import solver_info
             self.solver_info = solver_info(ts.ts)
-            self.krylov_iterations = self.krylov_iterations_before + int(ts.stepper.getKSPIterations())
+            self.krylov_iterations = krylov_before + int(ts.stepper.getKSPIterations())
             self.dt_min = ts.dt_min
             # keeping the integrator's state and destroying the TS are collective (vectors;
             # MUMPS ends its instance on every rank): after an error on one rank only, the
             # others are waiting elsewhere and the run is about to be aborted, so leave them
             if collective_end or self.comm.Get_size() == 1:
-                self._keep_integrator_state(ts)
-                self.integrator = None
+                self.checkpoints.keep(ts)
+                self.checkpoints.live = None
                 ts.destroy()
         info["wall"] = time.perf_counter() - start
         info["steps_taken"] = self.step - step0
@@ -256,166 +205,63 @@ class Simulation:
         return info
 
     # -- outputs -------------------------------------------------------------------------
-    def _writer(self):
-        from cellmig.registries import WRITERS, load_builtins
-        load_builtins()
-        writer = WRITERS.get(self.cfg.get("output", {}).get("writer", "vtk"))(self.outdir, self.layout)
-        # the stress, traction, E_s, J and height arrays go to writers that take extra arrays
-        import inspect
-        params = inspect.signature(writer.write).parameters
-        self._writer_takes_extras = "extra_point" in params and "extra_cell" in params and hasattr(writer, "point_values")
-        return writer
-
-    def _history_open(self, fresh: bool):
-        if self.rank != 0:
-            return
-        path = os.path.join(self.outdir, "history.csv")
-        new = fresh or not os.path.exists(path)
-        self._hist = open(path, "w" if new else "a", newline="")
-        self._hist_writer = csv.writer(self._hist)
-        if new:
-            self._hist_writer.writerow(HISTORY_COLUMNS)
-            self._hist.flush()
-
     @_timed_output
     def _record(self, step, dt, its, U, state=None):
         s = self.summary(U, state)
-        if self.rank == 0:
-            row = {"step": step, "t": self.t, "dt": dt, "newton_its": its, **s}
-            self._hist_writer.writerow([repr(float(row.get(c, np.nan))) if c not in ("step", "newton_its")
-                                        else int(row.get(c, 0)) for c in HISTORY_COLUMNS])
-            self._hist.flush()
+        self.recorder.add_row({"step": step, "t": self.t, "dt": dt, "newton_its": its, **s})
         self.last_summary = s
 
     @_timed_output
     def _write_fields(self, U=None):
         U = self.local_state() if U is None else U
-        if not (self.mechanics and self._writer_takes_extras):
-            self.series.write(self.step, self.t, U)
-            return
-        from cellmig import mechanics
-        self.series.write(self.step, self.t, U, extra_point=mechanics.point_arrays(self, U, self.series),
-                          extra_cell=mechanics.cell_arrays(self, U))
+        extras = None
+        if self.mechanics:
+            from cellmig import mechanics
+
+            def extras(series):
+                return mechanics.point_arrays(self, U, series), mechanics.cell_arrays(self, U)
+        self.recorder.write_fields(self.step, self.t, U, extras)
 
     @_timed_output
     def write_profile(self, n: int = 201):
         if not self.mechanics:
             return None
         rows = diagnostics.profile(self, self.local_state(), n)
-        if self.rank == 0 and self.outdir:
-            with open(os.path.join(self.outdir, "profile.csv"), "w", newline="") as fh:
-                w = csv.writer(fh)
-                w.writerow(PROFILE_COLUMNS)
-                for r in rows:
-                    w.writerow([repr(float(v)) for v in r])
+        if self.recorder is not None:
+            self.recorder.write_profile(rows)
         return rows
 
     def close(self):
-        if self.rank == 0 and getattr(self, "_hist", None):
-            self._hist.close()
-            self._hist = None
+        if self.recorder is not None:
+            self.recorder.close()
 
     # -- checkpoints ---------------------------------------------------------------------
-    def _integrator_snapshot(self) -> dict | None:
-        """The integrator's state now: live while running, else the one kept after the last run."""
-        integ = getattr(self, "integrator", None)
-        if integ is not None:
-            return integ.export_state()
-        return self._integrator_state
-
     @_timed_output
     def checkpoint(self) -> str | None:
-        """Write checkpoints/last.h5 (last.npz where PETSc has no HDF5; cellmig.core.checkpoint): the solution, the previous
-        solutions and step state of the integrator (a restart continues the same step
-        sequence), internal variables at quadrature points, t, step and the output series."""
-        st = self._integrator_snapshot()
-        vectors = {"solution": self.local_state()}
-        integ_meta = None
-        if st is not None:
-            integ_meta = {k: v for k, v in st.items() if k != "vectors"}
-            for i, (ti, v) in enumerate(zip(st.get("times", []), st["vectors"])):
-                vectors[f"history{i}"] = self.problem.local_solution(v, ti)
-        a = self.problem.assembler
-        cent = self._cell_keys()
-        meta = {"t": self.t, "step": self.step, "series": self.series.entries if self.series else [],
-                "integrator": integ_meta}
+        """Write checkpoints/last.h5 (last.npz where PETSc has no HDF5): see cellmig.checkpointing."""
         path = checkpoint.default_path(os.path.join(self.outdir, "checkpoints")) if self.outdir else None
-        path = self.comm.bcast(path, root=0)
-        return checkpoint.write(path, self.comm, self.layout, vectors, dict(a.history), cent, meta)
+        series = self.recorder.series_entries() if self.recorder else []
+        return self.checkpoints.write(path, self.local_state(), self.t, self.step, series)
 
     def restore(self, path: str):
         """Continue from a checkpoint (collective). Raises checkpoint.CheckpointError, on every
         rank, if the file is unreadable or does not fit this scene."""
-        a = self.problem.assembler
-        cent = self._cell_keys()
-        meta, vectors, cells = checkpoint.read(path, self.comm, self.layout, cent,
-                                               {k: v.shape for k, v in a.history.items()})
-        for k, v in cells.items():
-            a.history[k] = v
-        self._to_global(vectors["solution"], self.X)
+        def integrator_for(record):
+            self.t, self.step = float(record["t"]), int(record["step"])
+            return TimeIntegrator(self.problem, self.time_settings(float(self.cfg["time"]["end"])))
+        meta = self.checkpoints.read(path, self.X, integrator_for)
         self.t, self.step = float(meta["t"]), int(meta["step"])
-        st = meta.get("integrator")
-        if st is not None:
-            vecs = []
-            for i in range(len(st.get("times", []))):
-                v = self.problem.create_global()
-                self._to_global(vectors[f"history{i}"], v)
-                vecs.append(v)
-            self._drop_integrator_state()
-            self._integrator_state = {**st, "vectors": vecs}
-            # the scheme must be the one this config steps with (collective, before any step)
-            probe = TimeIntegrator(self.problem, self.time_settings(float(self.cfg["time"]["end"])))
-            try:
-                probe.import_state(self._integrator_state)
-            except ValueError as exc:
-                raise checkpoint.CheckpointError(f"checkpoint {path}: {exc}") from None
-            finally:
-                probe.destroy()
-        if self.outdir and self.cfg.get("output", {}).get("fields", True):
-            self.series = self._writer()
-            self.series.restore_entries([tuple(e) for e in meta["series"] if e[0] <= self.t + 1e-12])
-        if self.outdir:
-            self._history_open(fresh=False)
-            self._truncate_history()
+        if self.recorder is not None:
+            self.recorder.restore_series(meta["series"], self.t)
+            self.recorder.open_history(fresh=False)
+            self.recorder.truncate_history(self.step)
 
-    def _cell_keys(self) -> np.ndarray:
-        """Cell centroids, the same bits on every partition: the keys of internal variables."""
-        from cellmig.core.checkpoint_h5 import canonical_centroids
-        return canonical_centroids(self.mesh.cell_vertex_coords())
-
-    def _to_global(self, U: np.ndarray, X: PETSc.Vec) -> None:
-        lv = self.problem.dm.createLocalVec()
-        lv.setArray(U)
-        self.problem.dm.localToGlobal(lv, X, addv=PETSc.InsertMode.INSERT)
-        lv.destroy()
-
-    def _keep_integrator_state(self, integ: TimeIntegrator) -> None:
-        """Copy the state out of an integrator about to be destroyed (a later run continues it)."""
-        st = integ.export_state()
-        self._drop_integrator_state()
-        self._integrator_state = {**st, "vectors": [v.copy() for v in st["vectors"]]}
-
-    def _drop_integrator_state(self) -> None:
-        st = getattr(self, "_integrator_state", None)
-        for v in (st or {}).get("vectors", []):
-            v.destroy()
-        self._integrator_state = None
-
-    def _truncate_history(self):
-        """Drop history rows after the checkpoint (a run killed after its last checkpoint)."""
-        if self.rank != 0:
-            return
-        path = os.path.join(self.outdir, "history.csv")
-        self._hist.close()
-        rows = list(csv.reader(open(path)))
-        keep = [rows[0]] + [r for r in rows[1:] if int(r[0]) <= self.step]
-        with open(path, "w", newline="") as fh:
-            csv.writer(fh).writerows(keep)
-        self._hist = open(path, "a", newline="")
-        self._hist_writer = csv.writer(self._hist)
+    def forget_integrator_state(self) -> None:
+        """Start the next run afresh (order 1 for BDF), as without a previous run."""
+        self.checkpoints.forget()
 
     def destroy(self):
         self.close()
-        self._drop_integrator_state()
+        self.checkpoints.forget()
         self.X.destroy()
         self.problem.destroy()

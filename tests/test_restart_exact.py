@@ -158,7 +158,7 @@ def test_bdf_restart_used_to_restart_the_history(tmp_path, comm):
     _run(cfg, str(tmp_path / "part"), stop_after=13)
     sim = Simulation(cfg, str(tmp_path / "part"))
     sim.restore(find(str(tmp_path / "part" / "checkpoints")))
-    sim._drop_integrator_state()           # forget the history: a fresh start at order 1
+    sim.forget_integrator_state()          # forget the previous steps: a fresh start at order 1
     sim.run()
     fb, _ = _fields(sim)
     sim.close()

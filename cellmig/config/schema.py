@@ -14,7 +14,8 @@ import difflib
 import os
 
 from cellmig.core.registry import Param, UnknownType
-from cellmig.registries import FLOW_RULES, MATERIALS, REDUCTIONS, SUBSTRATES, TRACTIONS
+from cellmig.domains import domain_of
+from cellmig.registries import DOMAINS, FLOW_RULES, MATERIALS, REDUCTIONS, SUBSTRATES, TRACTIONS
 
 from .units import UnitError, to_internal, with_unit
 
@@ -41,25 +42,17 @@ class ConfigErrors(ConfigError):
 
 
 class Typed:
-    """A sub-section picked by `type:` from a registry."""
-    def __init__(self, registry, default_type, doc=""):
+    """A sub-section picked by `type:` from a registry; `common`: parameters every type of
+    the section takes besides its own (a domain's leading edges and symmetry planes)."""
+    def __init__(self, registry, default_type, doc="", common=None):
         self.registry, self.default_type, self.doc = registry, default_type, doc
+        self.common = dict(common or {})
+
+    def params_of(self, cls) -> list:
+        return list(cls.params) + list(self.common.values())
 
 
-DOMAIN_TYPES = ("interval", "rectangle", "box", "disc", "rounded_rectangle", "gmsh")
-DOMAIN_KEYS = {
-    "interval": {"length", "cells"},
-    "rectangle": {"length", "width", "cells"},
-    "box": {"length", "width", "height", "cells"},
-    "disc": {"radius", "cell_size"},
-    "rounded_rectangle": {"length", "width", "corner_radius", "cell_size"},
-    "gmsh": {"file", "dim", "cell_size"},
-}
-DOMAIN_DIMS = {"interval": 1, "rectangle": 2, "box": 3, "disc": 2, "rounded_rectangle": 2}
 DEFAULT_REDUCTION = {1: "strip", 2: "membrane", 3: "solid"}
-REGIONS = {"interval": {"left", "right"}, "rectangle": {"left", "right", "bottom", "top"},
-           "box": {"left", "right", "front", "back", "bottom", "top"}, "disc": {"edge"},
-           "rounded_rectangle": {"edge"}}
 POS = dict(minimum=0.0, exclusive_minimum=True)
 
 SCHEMA = {
@@ -67,22 +60,12 @@ SCHEMA = {
     "description": Param("description", None, "", kind="str", doc="free text"),
     "plugins": Param("plugins", None, [], kind="list",
                      doc="modules to import before the run (each may register new types)"),
-    "domain": {
-        "type": Param("type", None, "interval", kind="str", choices=DOMAIN_TYPES, doc="shape of the monolayer"),
-        "length": Param("length", "um", 500.0, doc="initial extent along x (centred at x = 0)", **POS),
-        "width": Param("width", "um", 50.0, doc="extent along y", **POS),
-        "height": Param("height", "um", 6.0, doc="thickness of a 3D slab (z from 0)", **POS),
-        "radius": Param("radius", "um", 250.0, doc="disc radius", **POS),
-        "corner_radius": Param("corner_radius", "um", 50.0, doc="rounded-rectangle corner radius", **POS),
-        "cell_size": Param("cell_size", "um", 10.0, doc="target element size for gmsh meshes", **POS),
-        "cells": Param("cells", None, 250, kind="cells", doc="cells along each axis (int, or a list per axis)"),
-        "file": Param("file", None, None, kind="path", doc="a gmsh .geo or .msh file"),
-        "dim": Param("dim", None, 2, kind="int", choices=(1, 2, 3), doc="dimension of a gmsh mesh"),
+    "domain": Typed(DOMAINS, "interval", "shape of the monolayer (a registered domain type)", common={
         "leading_edges": Param("leading_edges", None, None, kind="list",
                                doc="boundary regions where p = outward normal (default by shape)"),
         "symmetry": Param("symmetry", None, None, kind="list",
-                          doc="boundary regions with u·n = p·n = 0 (default: the long sides of a rectangle; [] for none)"),
-    },
+                          doc="boundary regions with u·n = p·n = 0 (default by shape, e.g. the long sides of a rectangle; [] for none)"),
+    }),
     "model": {
         "reduction": Typed(REDUCTIONS, None, "kinematic reduction (default by domain dimension)"),
         "material": Typed(MATERIALS, "neo_hookean", "material law of the cell continuum"),
@@ -270,7 +253,7 @@ class Resolver:
         """A section without `type:` whose keys belong to another type: say that type: is
         missing (and which type takes these keys), not that E0 might be E."""
         fits = sorted((n for n in spec.registry.names() if n != tname
-                       and set(unknown) <= {p.name for p in spec.registry.get(n).params}),
+                       and set(unknown) <= {p.name for p in spec.params_of(spec.registry.get(n))}),
                       key=lambda n: len(spec.registry.get(n).params))    # the closest fit first
         if not fits:
             return None
@@ -297,7 +280,7 @@ class Resolver:
             cls = spec.registry.get(tname)
         except UnknownType as exc:
             raise self.error(f"{path}.type", str(exc)) from None
-        params = {p.name: p for p in cls.params}
+        params = {p.name: p for p in spec.params_of(cls)}
         unknown = [k for k in data if k != "type" and k not in params]
         if unknown and "type" not in data:
             err = self.missing_type(spec, path, tname, unknown)
@@ -346,58 +329,51 @@ def resolve(data: dict, lines: dict, filename: str, base_dir: str) -> dict:
 
 
 def _check_domain(r: Resolver, cfg: dict, data: dict):
+    """The domain type's own checks across its parameters, and the regions the config names
+    against the ones the type declares."""
     dom = cfg["domain"]
-    if dom["type"] is None:
+    if dom is None:
         return
-    raw = data.get("domain") if isinstance(data.get("domain"), dict) else {}
-    given = set(raw) - {"type", "leading_edges", "symmetry"}
-    allowed = DOMAIN_KEYS[dom["type"]]
-    for k in sorted(given - allowed):
-        r.record(r.error(f"domain.{k}", f"not used by domain type {dom['type']!r} (it takes {', '.join(sorted(allowed))})"))
-    dom = cfg["domain"] = {k: v for k, v in dom.items() if k in allowed | {"type", "leading_edges", "symmetry"}}
+    cls = DOMAINS.get(dom["type"])
+    for key, message in cls.check(dom):
+        if not r.failed(f"domain.{key}"):
+            r.record(r.error(f"domain.{key}", message))
+    known = cls.regions
+    if known is None:
+        return
     for key in ("leading_edges", "symmetry"):
         for i, region in enumerate(dom.get(key) or []):
-            known = REGIONS.get(dom["type"])
-            if known is not None and region not in known:
+            if region not in known:
                 close = difflib.get_close_matches(region, sorted(known), n=1)
                 hint = f"; did you mean {close[0]!r}?" if close else ""
                 r.record(r.error(f"domain.{key}.{i}", f"a {dom['type']} has no boundary region {region!r} "
                                  f"(it has {', '.join(sorted(known))}){hint}"))
-            elif key == "symmetry" and region == "edge":
-                r.record(r.error(f"domain.{key}.{i}", "symmetry planes must be straight sides of a rectangle or box"))
-    if dom["type"] == "gmsh" and not dom.get("file") and not r.failed("domain.file"):
-        r.record(r.error("domain.file", "a gmsh domain needs a .geo or .msh file"))
-    dim = DOMAIN_DIMS.get(dom["type"]) or dom.get("dim")
-    cells = dom.get("cells")
-    if dom["type"] in ("interval", "rectangle", "box") and cells is not None:
-        n = 1 if not isinstance(cells, list) else len(cells)
-        if isinstance(cells, int):
-            cells = [cells] * dim if dim > 1 else cells
-        elif n != dim:
-            r.record(r.error("domain.cells", f"expected {dim} numbers of cells for a {dom['type']}, got {n}"))
-        if dim == 1 and isinstance(cells, list):
-            cells = cells[0]
-        dom["cells"] = cells
+            elif key == "symmetry" and region not in cls.sides:
+                straight = ", ".join(cls.sides) or "none"
+                r.record(r.error(f"domain.{key}.{i}", f"symmetry planes must be straight sides "
+                                 f"(a {dom['type']}'s: {straight})"))
 
 
 def _check_model(r: Resolver, cfg: dict, data: dict):
     dom = cfg["domain"]
-    if dom["type"] is None or r.failed("domain.dim"):
+    if dom is None or r.failed("domain.dim"):
         return None
-    dim = DOMAIN_DIMS.get(dom["type"]) or dom["dim"]
+    domain = domain_of(dom)
+    dim = domain.dim
+    tp = domain.thickness
     m = cfg["model"]
-    if dom["type"] == "box" and not r.failed("domain.height", "model.height"):
+    if tp and not r.failed(f"domain.{tp}", "model.height"):
         # one thickness: the slab's height is the monolayer's h0 (the solid's h0 scales its
         # contact measure); either key may give it, both must then agree
-        given_dom = "height" in (data.get("domain") or {})
+        given_dom = tp in (data.get("domain") or {})
         given_model = "height" in (data.get("model") or {})
-        if given_dom and given_model and not math.isclose(dom["height"], m["height"], rel_tol=1e-12):
-            r.record(r.error("model.height", f"{m['height']:g} um differs from domain.height ({dom['height']:g} um): "
-                             "a box's height is the monolayer's initial height h0; give one of them"))
+        if given_dom and given_model and not math.isclose(dom[tp], m["height"], rel_tol=1e-12):
+            r.record(r.error("model.height", f"{m['height']:g} um differs from domain.{tp} ({dom[tp]:g} um): "
+                             f"a {dom['type']}'s {tp} is the monolayer's initial height h0; give one of them"))
         elif given_dom:
-            m["height"] = dom["height"]
+            m["height"] = dom[tp]
         else:
-            dom["height"] = m["height"]
+            dom[tp] = m["height"]
     if m["reduction"] is None and not r.failed("model.reduction"):
         raw = data.get("model") if isinstance(data.get("model"), dict) else {}
         m["reduction"] = r.attempt(r.typed, SCHEMA["model"]["reduction"], raw.get("reduction"),
@@ -430,30 +406,9 @@ def _build_parts(r: Resolver, cfg: dict):
 
 
 def domain_sample_points(dom: dict):
-    """Points (n, d) in μm covering the reference domain of an analytic shape (its sides
-    included), or None for a gmsh file (its extent is known only once meshed)."""
-    import numpy as np
-    t = dom["type"]
-    if t == "gmsh":
-        return None
-    L = dom.get("length", 0.0)
-    if t == "interval":
-        return np.linspace(-L / 2, L / 2, 201)[:, None]
-    if t == "disc":
-        R = dom["radius"]
-        r, a = np.meshgrid(np.linspace(0.0, R, 21), np.linspace(0.0, 2 * np.pi, 64, endpoint=False))
-        return np.column_stack([(r * np.cos(a)).ravel(), (r * np.sin(a)).ravel()])
-    W = dom["width"]
-    n = 41 if t != "box" else 21
-    axes = [np.linspace(-L / 2, L / 2, n), np.linspace(-W / 2, W / 2, n)]
-    if t == "box":
-        axes.append(np.linspace(0.0, dom["height"], 11))
-    pts = np.column_stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")])
-    if t == "rounded_rectangle":   # leave out the corners beyond the arcs
-        rc = min(dom["corner_radius"], L / 2, W / 2)
-        c = np.clip(np.abs(pts), 0.0, [L / 2 - rc, W / 2 - rc])
-        pts = pts[np.linalg.norm(np.abs(pts) - c, axis=1) <= rc * (1 + 1e-12)]
-    return pts
+    """Points (n, d) in μm covering the reference domain (its sides included), or None where
+    the extent is known only once meshed (a mesh file): the domain type's `sample_points`."""
+    return domain_of(dom).sample_points()
 
 
 def check_formulas_on_domain(r: Resolver, model: dict, dom: dict):
@@ -492,7 +447,7 @@ def with_units(cfg: dict) -> dict:
                     continue
                 cls = spec.registry.get(v["type"])
                 out[k] = {"type": v["type"], **{p.name: with_unit(v[p.name], p.unit) if p.kind == "float"
-                                                and v[p.name] is not None else v[p.name] for p in cls.params}}
+                                                and v[p.name] is not None else v[p.name] for p in spec.params_of(cls)}}
             else:
                 out[k] = with_unit(v, spec.unit) if spec.kind == "float" and v is not None else v
         return out
@@ -533,7 +488,7 @@ def json_schema() -> dict:
         for name in spec.registry.names():
             cls = spec.registry.get(name)
             props = {"type": {"const": name}}
-            props.update({p.name: param(p) for p in cls.params})
+            props.update({p.name: param(p) for p in spec.params_of(cls)})
             req = ["type"] + [p.name for p in cls.params if p.required]
             variants.append({"type": "object", "title": name, "description": (cls.__doc__ or "").strip(),
                              "properties": props, "required": req, "additionalProperties": False})

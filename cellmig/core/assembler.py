@@ -270,8 +270,18 @@ class Assembler:
         for k, v in self.trial_state.items():
             self.history[k] = v.copy()
 
-    def integrate(self, fn, U: np.ndarray) -> np.ndarray:
-        """∫ fn(QuadState) dX over the local cells (main rule); fn returns (nc, nq, ...)."""
-        s = self.state(0.0, U, None)
-        v = fn(s)
-        return np.einsum("cq...,cq->...", v, self.wdet)
+    def set_time_step(self, dt: float) -> None:
+        """The step the next evaluations belong to (rate-dependent laws read it as `s.dt`)."""
+        self.dt = float(dt)
+
+    def internal_variables(self) -> dict[str, np.ndarray]:
+        """The committed internal variables at quadrature points (name → (nc, nq, ...)), a copy."""
+        return {k: v.copy() for k, v in self.history.items()}
+
+    def set_internal_variables(self, values: dict[str, np.ndarray]) -> None:
+        """Replace committed internal variables (a restart); every name must be one of this
+        assembler's, with its shape."""
+        for k, v in values.items():
+            if k not in self.history or np.shape(v) != self.history[k].shape:
+                raise ValueError(f"internal variable {k!r} of shape {np.shape(v)} does not fit this scene")
+            self.history[k] = np.array(v, dtype=float, copy=True)

@@ -99,6 +99,23 @@ class Problem:
     def local_solution(self, X: PETSc.Vec, t: float) -> np.ndarray:
         return self.to_local(X, t)[0].copy()
 
+    def set_global(self, X: PETSc.Vec, U: np.ndarray) -> None:
+        """Write a local array (ghosts included) into the global vector X (owned entries)."""
+        lv = self.dm.createLocalVec()
+        lv.setArray(U)
+        self.dm.localToGlobal(lv, X, addv=PETSc.InsertMode.INSERT)
+        lv.destroy()
+
+    def quadrature_state(self, t: float, U: np.ndarray):
+        """The fields, gradients and committed internal variables at the main rule's points."""
+        return self.assembler.state(t, U, None)
+
+    def internal_variables(self) -> dict[str, np.ndarray]:
+        return self.assembler.internal_variables()
+
+    def set_internal_variables(self, values: dict[str, np.ndarray]) -> None:
+        self.assembler.set_internal_variables(values)
+
     def create_global(self) -> PETSc.Vec:
         X = self.dm.createGlobalVec()
         X.set(0.0)
@@ -171,7 +188,7 @@ class Problem:
 
     def ifunction(self, ts, t, X, Xdot, F):
         try:
-            self.assembler.dt = ts.getTimeStep()
+            self.assembler.set_time_step(ts.getTimeStep())
             self._residual_into(t, X, Xdot, F)
         except BaseException as exc:
             self.callback_error = exc

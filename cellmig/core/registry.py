@@ -70,7 +70,6 @@ class Registry:
         self._loaded = False
         self.errors: dict[str, str] = {}       # entry-point name -> error
         self.providers: dict[str, str] = {}    # entry-point name -> distribution
-        self.known_providers: dict[str, str] = {}  # type -> package, for types not installed
 
     def register(self, name: str, source: str = "built-in"):
         def deco(cls):
@@ -123,9 +122,10 @@ class Registry:
         if name in self.errors:
             raise UnknownType(self, name, f"{self.kind} type {name!r} is provided by "
                               f"{self.providers.get(name)}, which failed to load: {self.errors[name]}")
-        if name in self.known_providers:
+        source = uninstalled_provider(self.group, name)
+        if source is not None:
             raise UnknownType(self, name, f"{self.kind} type {name!r} is provided by the package "
-                              f"{self.known_providers[name]}, which is not installed")
+                              f"{source}, which is not installed")
         import difflib
         close = difflib.get_close_matches(name, list(self._entries), n=1)
         hint = f"unknown {self.kind} type {name!r}"
@@ -146,6 +146,45 @@ class Registry:
         out = []
         for n in self.names():
             e = self._entries[n]
-            out.append({"type": n, "source": e.source, "doc": (e.cls.__doc__ or "").strip().split("\n")[0],
-                        "params": [p.describe() for p in e.cls.params]})
+            d = {"type": n, "source": e.source, "doc": (e.cls.__doc__ or "").strip().split("\n")[0],
+                 "params": [p.describe() for p in e.cls.params]}
+            if hasattr(e.cls, "describe_type"):      # what a kind declares besides parameters
+                d.update(e.cls.describe_type())
+            out.append(d)
         return out
+
+
+# -- packages not installed, named by their own metadata ---------------------------------
+_plugin_sources: list[str] = []
+
+
+def set_plugin_sources(dirs) -> None:
+    """Folders holding plugin packages' sources (one sub-folder with a pyproject.toml each)."""
+    _plugin_sources[:] = list(dirs)
+
+
+def uninstalled_provider(group: str, name: str) -> str | None:
+    """'package (pip install FOLDER)' for the plugin source whose pyproject.toml declares
+    `name` in the entry-point `group`; None if none does. Searched: CELLMIG_PLUGIN_PATH
+    (os.pathsep-separated), then the folders of set_plugin_sources."""
+    import os
+    import tomllib
+    dirs = [d for d in os.environ.get("CELLMIG_PLUGIN_PATH", "").split(os.pathsep) if d] + _plugin_sources
+    for base in dirs:
+        if not os.path.isdir(base):
+            continue
+        for sub in sorted(os.listdir(base)):
+            path = os.path.join(base, sub, "pyproject.toml")
+            if not os.path.isfile(path):
+                continue
+            try:
+                with open(path, "rb") as fh:
+                    project = tomllib.load(fh).get("project", {})
+            except (OSError, tomllib.TOMLDecodeError):
+                continue
+            if name in project.get("entry-points", {}).get(group, {}):
+                folder = os.path.relpath(os.path.join(base, sub))
+                folder = folder if not folder.startswith("..") else os.path.join(base, sub)
+                return f"{project.get('name', sub)} (pip install ./{folder})" if not os.path.isabs(folder) \
+                    else f"{project.get('name', sub)} (pip install {folder})"
+    return None

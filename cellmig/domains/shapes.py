@@ -1,0 +1,90 @@
+"""Shapes meshed by gmsh: a disc, a rounded rectangle, and any .geo/.msh file."""
+from __future__ import annotations
+
+import numpy as np
+
+from cellmig.core.registry import Param
+from cellmig.registries import DOMAINS
+
+from .base import Domain, length
+from .structured import grid
+
+CELL_SIZE = length("cell_size", 10.0, "target element size for gmsh meshes")
+
+
+class Meshed(Domain):
+    @property
+    def generator(self):
+        try:
+            import gmsh
+            return f"gmsh {gmsh.__version__}"
+        except ImportError:  # pragma: no cover - a .msh read without the gmsh module
+            return "gmsh (version unknown: module not importable)"
+
+
+@DOMAINS.register("disc")
+class Disc(Meshed):
+    """A disc centred at the origin; p = outward normal all round its edge."""
+    params = (length("radius", 250.0, "disc radius"), CELL_SIZE)
+    dim = 2
+    regions = ("edge",)
+    leading_edges = ("edge",)
+
+    def build_mesh(self, comm):
+        from cellmig.core import gmsh_io
+        return gmsh_io.load(comm, gmsh_io.disc(self.radius), 2, size=self.cell_size)
+
+    def sample_points(self):
+        R = self.radius
+        r, a = np.meshgrid(np.linspace(0.0, R, 21), np.linspace(0.0, 2 * np.pi, 64, endpoint=False))
+        return np.column_stack([(r * np.cos(a)).ravel(), (r * np.sin(a)).ravel()])
+
+
+@DOMAINS.register("rounded_rectangle")
+class RoundedRectangle(Meshed):
+    """A rectangle with rounded corners, centred at the origin; its whole edge leads."""
+    params = (length("length", 500.0, "initial extent along x (centred at x = 0)"),
+              length("width", 50.0, "extent along y"),
+              length("corner_radius", 50.0, "rounded-rectangle corner radius"), CELL_SIZE)
+    dim = 2
+    regions = ("edge",)
+    leading_edges = ("edge",)
+
+    def build_mesh(self, comm):
+        from cellmig.core import gmsh_io
+        return gmsh_io.load(comm, gmsh_io.rounded_rectangle(self.length, self.width, self.corner_radius), 2,
+                            size=self.cell_size)
+
+    def sample_points(self):
+        L, W = self.length, self.width
+        pts = grid((L, W), 41)
+        rc = min(self.corner_radius, L / 2, W / 2)   # leave out the corners beyond the arcs
+        c = np.clip(np.abs(pts), 0.0, [L / 2 - rc, W / 2 - rc])
+        return pts[np.linalg.norm(np.abs(pts) - c, axis=1) <= rc * (1 + 1e-12)]
+
+
+# a mesh file's symmetry planes are named by the axis of their normal
+FILE_SYMMETRY_AXES = {"left": 0, "right": 0, "bottom": 1, "top": 1, "front": 1, "back": 1}
+
+
+@DOMAINS.register("gmsh")
+class GmshFile(Meshed):
+    """A gmsh .geo or .msh file; its physical groups of facets are the boundary regions
+    (symmetry planes are named by their normal: left/right for x, bottom/top/front/back for y)."""
+    params = (CELL_SIZE, Param("file", None, None, kind="path", doc="a gmsh .geo or .msh file"),
+              Param("dim", None, 2, kind="int", choices=(1, 2, 3), doc="dimension of a gmsh mesh"))
+
+    def __init__(self, **values):
+        super().__init__(**values)
+        self.dim = int(self.dim)
+
+    @classmethod
+    def check(cls, values):
+        return [] if values.get("file") else [("file", "a gmsh domain needs a .geo or .msh file")]
+
+    def symmetry_axis(self, region):
+        return FILE_SYMMETRY_AXES.get(region)
+
+    def build_mesh(self, comm):
+        from cellmig.core import gmsh_io
+        return gmsh_io.load(comm, self.file, self.dim, size=self.cell_size)

@@ -1,0 +1,77 @@
+"""The set-up of a scene: from a resolved config to the discrete problem and its initial state.
+
+domain type → mesh; registered parts (reduction, material, traction, flow rule,
+substrate); the fields the reduction needs, the scene's conditions and terms (cellmig.model);
+the Problem; and the initial solution. Collective: every rank builds the same scene.
+"""
+from __future__ import annotations
+
+import numpy as np
+from petsc4py import PETSc
+
+from cellmig.core.fields import FieldLayout
+from cellmig.core.problem import Problem
+from cellmig.domains import domain_of
+from cellmig.model import build_parts, check_substrate_finite, conditions, fields_for, free_boundary, terms_for
+
+
+class Scene:
+    """The discrete problem of one config: `domain`, `mesh`, `reference_box` (the undeformed
+    extent), `parts`, `mechanics`, `layout`, `problem`."""
+
+    def __init__(self, cfg: dict, comm):
+        dom, model, disc = cfg["domain"], cfg["model"], cfg.get("discretisation", {})
+        self.cfg = cfg
+        self.domain = domain_of(dom)
+        self.mesh = self.domain.build_mesh(PETSc.Comm(comm))
+        self.reference_box = self.mesh.bounding_box()   # the undeformed extent, for edge displacements
+        self.parts = build_parts(model)
+        check_substrate_finite(self.mesh, self.parts.substrate)
+        dim = self.mesh.dim
+        if self.parts.reduction.dim != dim:
+            raise ValueError(f"reduction {model['reduction']['type']!r} is {self.parts.reduction.dim}D "
+                             f"but the domain is {dim}D")
+        self.mechanics = model.get("mechanics", True)
+        self.degree = int(disc.get("degree", 1))
+        fields = fields_for(self.parts, dim, self.degree, disc.get("pressure_degree"))
+        if not self.mechanics:
+            fields = [f for f in fields if f.name == "p"]
+        bcs = [bc for bc in conditions(self.mesh, dom, self.parts) if any(f.name == bc.field for f in fields)]
+        self.layout = FieldLayout(self.mesh, fields, bcs)
+        terms = terms_for(self.parts, dim, self.mechanics, free_boundary(self.mesh, dom))
+        self.problem = Problem(self.layout, terms, disc.get("quadrature_degree"))
+
+    def initial_solution(self) -> PETSc.Vec:
+        """u = 0, p = 0 inside (the edge values come from the conditions), and for the solid
+        the pressure that makes the rest state stress-free, Π0 = ∂Ψ/∂F(I)_zz (μ for
+        neo-Hookean): a consistent initial value of the algebraic variable."""
+        X = self.problem.create_global()
+        if self.mechanics and self.parts.reduction.mixed:
+            Pi0 = float(self.parts.material.stress(np.eye(3)[None])[0, 2, 2])
+            U = np.zeros(self.layout.nlocal)
+            idx, _, _ = self.layout.field_slices_of_local("Pi")
+            U[idx] = Pi0
+            self.problem.set_global(X, U)
+        return X
+
+    def resolution_warnings(self, tcfg: dict) -> list[str]:
+        """Settings the mesh or the time scheme cannot honour, known before the first step."""
+        out = []
+        kappa = getattr(self.parts.flow, "kappa", None)
+        if kappa is None:
+            return out
+        h = self.mesh.max_cell_size()
+        ell = np.sqrt(kappa * float(tcfg["dt"]))
+        deg = self.degree
+        if h / deg > ell:
+            out.append(f"cell size {h:.3g} um (P{deg}) exceeds the polarisation boundary layer sqrt(kappa*dt) = "
+                       f"{ell:.3g} um of the first step: early edge values are under-resolved")
+        method = tcfg.get("method", "beuler")
+        if method == "cn" or (method == "theta" and float(tcfg.get("theta", 0.5)) < 1.0):
+            out.append("Crank-Nicolson / theta < 1 does not damp the jump of p at the leading edges at "
+                       "t = 0: expect oscillations near the edges (backward Euler and BDF damp them)")
+        if (self.mechanics and self.parts.reduction.mixed and deg == 1
+                and self.layout.fields[self.layout.index["Pi"]].degree == 1):
+            out.append("P1-P1 for the incompressible solid violates the inf-sup condition: the pressure "
+                       "will show spurious (checkerboard) modes; use degree 2 (Taylor-Hood P2-P1)")
+        return out
