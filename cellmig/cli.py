@@ -81,6 +81,10 @@ def cmd_plugins(a):
         lines.append(f"{kind} (entry points: {reg.group})")
         for d in out[kind]:
             lines.append(f"  {d['type']:<22} [{d['source']}]  {d['doc']}")
+            facts = {k: v for k, v in d.items() if k not in ("type", "source", "doc", "params")}
+            if facts:      # what a kind declares besides parameters (a domain's dimension, regions)
+                lines.append("      " + "; ".join(f"{k}: {', '.join(v) if isinstance(v, list) else v}"
+                                                  for k, v in facts.items()))
             for p in d["params"]:
                 bits = [f"default {p['default']!r}" if "default" in p else "required"]
                 if p.get("unit"):

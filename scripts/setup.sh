@@ -4,7 +4,7 @@
 #   - builds PETSc and petsc4py 3.26.1 from the PyPI sources against them, once per
 #     configure line: the wheels are kept in .wheels/<hash of the options>/ (git-ignored),
 #     because pip's own wheel cache does not key on PETSC_CONFIGURE_OPTIONS
-#   - creates .venv with cellmig (editable), its plugin package and the test tools
+#   - creates .venv with cellmig (editable), its plugin packages (plugins/*) and the test tools
 # A second run on the same machine reuses everything and takes well under a minute.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -68,7 +68,9 @@ mkdir -p "$SHARED" && cp -n "$WHEELS"/*.whl "$SHARED"/ 2>/dev/null || true
 # --- cellmig and the rest ----------------------------------------------------------
 log "installing cellmig and its dependencies"
 $VPIP install -q -e ".[test]"
-if [ -f plugins/cellmig-lab/pyproject.toml ]; then
-  $VPIP install -q -e plugins/cellmig-lab
-fi
+for plugin in plugins/*/; do      # every plugin package of the project (cellmig-lab, cellmig-shapes, ...)
+  if [ -f "$plugin/pyproject.toml" ]; then
+    $VPIP install -q -e "$plugin"
+  fi
+done
 .venv/bin/python -c "from petsc4py import PETSc; import mpi4py, cellmig; print('[setup] ok: PETSc', '.'.join(map(str, PETSc.Sys.getVersion())), 'cellmig', cellmig.__version__)"

@@ -22,6 +22,27 @@ def _row(p: Param) -> str:
 HEAD = "| key | kind | unit | default | range | meaning |\n|---|---|---|---|---|---|"
 
 
+def _typed_section(key: str, spec: Typed) -> list[str]:
+    """A section picked by `type:` as a whole: the keys every type takes, then each built-in
+    type's own parameters and what it declares (dimension, regions, defaults)."""
+    out = [f"## `{key}`", "", spec.doc, "", HEAD,
+           f"| `type` | str | | `{spec.default_type}` | {', '.join(spec.registry.names())} | registered type |"]
+    out += [_row(p) for p in spec.common.values()] + [""]
+    for name in spec.registry.names():
+        e = spec.registry.entry(name)
+        if e.source != "built-in":
+            continue
+        out += [f"### `{key}` type `{name}`", "", (e.cls.__doc__ or "").strip().split("\n")[0], ""]
+        if hasattr(e.cls, "describe_type"):
+            facts = e.cls.describe_type()
+            def text(v):
+                return (", ".join(v) or "none") if isinstance(v, list) else str(v)
+            out += ["; ".join(f"{k.replace('_', ' ')}: {text(v)}" for k, v in facts.items()) + ".", ""]
+        if e.cls.params:
+            out += [HEAD] + [_row(q) for q in e.cls.params] + [""]
+    return out
+
+
 def markdown() -> str:
     from cellmig.registries import load_builtins
     load_builtins()
@@ -31,6 +52,9 @@ def markdown() -> str:
            "Typed sections pick a registered type with `type:`; `cellmig plugins` lists the types installed now.", ""]
     for key, spec in SCHEMA.items():
         if isinstance(spec, Param):
+            continue
+        if isinstance(spec, Typed):      # a section that is itself typed (the domain)
+            out += _typed_section(key, spec)
             continue
         out += [f"## `{key}`", "", HEAD]
         typed = []

@@ -1,0 +1,1 @@
+"""cellmig-shapes: domain types for cellmig, registered through the `cellmig.domains` entry points."""

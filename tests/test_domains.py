@@ -1,0 +1,193 @@
+"""Domains are registered types: the built-in shapes declare what the schema and the scene
+builder need, and a third-party shape (plugins/cellmig-shapes: a wound, two sheets either side
+of a gap) installs from its folder, is listed, validated and run like a built-in one."""
+import ast
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from cellmig.config import load_config
+from cellmig.config.schema import ConfigError
+from cellmig.registries import DOMAINS, load_builtins
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SHAPES = os.path.join(ROOT, "plugins", "cellmig-shapes")
+ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+BUILTIN = ("interval", "rectangle", "box", "disc", "rounded_rectangle", "gmsh")
+
+
+def cellmig(env, *args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "cellmig.cli", *args], capture_output=True, text=True,
+                          env=env, cwd=cwd, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def shapes_env(tmp_path_factory):
+    """cellmig-shapes installed from its folder into a target of its own (the shared venv untouched)."""
+    target = tmp_path_factory.mktemp("site")
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
+                    "--target", str(target), SHAPES], check=True, capture_output=True)
+    for leftover in ("build", "cellmig_shapes.egg-info"):     # pip's in-tree build products
+        subprocess.run(["rm", "-rf", os.path.join(SHAPES, leftover)], check=True)
+    path = os.pathsep.join(p for p in (ROOT, str(target), os.environ.get("PYTHONPATH")) if p)
+    return dict(ENV, PYTHONPATH=path)
+
+
+def test_builtin_shapes_declare_what_the_schema_needs():
+    load_builtins()
+    assert set(BUILTIN) <= set(DOMAINS.names())
+    rect = DOMAINS.get("rectangle")
+    assert rect.dim == 2 and rect.regions == ("left", "right", "bottom", "top")
+    assert rect.leading_edges == ("left", "right") and rect.symmetry == ("bottom", "top")
+    assert rect.sides["top"] == (1, 1.0) and DOMAINS.get("box").sides["bottom"] == (2, -1.0)
+    assert {p.name: p.unit for p in DOMAINS.get("disc").params} == {"radius": "um", "cell_size": "um"}
+    assert DOMAINS.get("gmsh").dim is None and DOMAINS.get("gmsh").regions is None
+
+
+def test_a_shapes_regions_and_parameters_are_checked_from_its_declaration(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("domain: {type: disc, radius: 100 um, symmetry: [edge]}\n")
+    with pytest.raises(ConfigError, match=r"domain.symmetry.0: symmetry planes must be straight sides \(a disc's: none\)"):
+        load_config(str(cfg), [])
+    cfg.write_text("domain: {type: disc, radius: 100 um, width: 5 um}\n")
+    with pytest.raises(ConfigError, match=r"domain.width: unknown key"):
+        load_config(str(cfg), [])
+    cfg.write_text("domain: {type: box, cells: [10, 2]}\n")
+    with pytest.raises(ConfigError, match="expected 3 numbers of cells for a box, got 2"):
+        load_config(str(cfg), [])
+    c, _ = load_config(None, ["domain.type=rectangle", "domain.cells=8"])
+    assert c["domain"]["cells"] == [8, 8] and "radius" not in c["domain"]
+
+
+def _names_from_cellmig(tree):
+    """Names a module binds to cellmig objects (its imports from cellmig)."""
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "cellmig":
+            out |= {a.asname or a.name for a in node.names}
+        elif isinstance(node, ast.Import):
+            out |= {(a.asname or a.name).split(".")[0] for a in node.names if a.name.split(".")[0] == "cellmig"}
+    return out
+
+
+def test_plugins_use_no_private_cellmig_name():
+    bad = []
+    for dirpath, _, files in os.walk(os.path.join(ROOT, "plugins")):
+        for f in files:
+            if not f.endswith(".py"):
+                continue
+            path = os.path.join(dirpath, f)
+            tree = ast.parse(open(path).read())
+            mine = _names_from_cellmig(tree)
+            for node in ast.walk(tree):
+                if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "cellmig":
+                    parts = node.module.split(".") + [a.name for a in node.names]
+                    bad += [f"{path}:{node.lineno} {p}" for p in parts if p.startswith("_")]
+                elif isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
+                    root = node.value
+                    while isinstance(root, ast.Attribute):
+                        root = root.value
+                    if isinstance(root, ast.Name) and root.id in mine:
+                        bad.append(f"{path}:{node.lineno} {root.id}...{node.attr}")
+    assert not bad, bad
+
+
+def _entry_point_names():
+    import tomllib
+    out = set()
+    for d in os.listdir(os.path.join(ROOT, "plugins")):
+        p = os.path.join(ROOT, "plugins", d, "pyproject.toml")
+        if os.path.exists(p):
+            for group in tomllib.load(open(p, "rb")).get("project", {}).get("entry-points", {}).values():
+                out |= set(group)
+    return out
+
+
+def test_no_branch_on_a_shape_name_and_no_plugin_type_name_outside_its_module():
+    """No `dom["type"] == "box"`, `in ("interval", ...)` or {"disc": ...} outside cellmig/domains,
+    and no plugin's type name anywhere in cellmig."""
+    plugin_names = _entry_point_names()
+    assert "wound" in plugin_names and "maxwell_neo_hookean" in plugin_names
+    bad = []
+    for dirpath, _, files in os.walk(os.path.join(ROOT, "cellmig")):
+        for f in files:
+            if not f.endswith(".py"):
+                continue
+            path = os.path.join(dirpath, f)
+            inside_domains = os.path.join("cellmig", "domains") in path
+            for node in ast.walk(ast.parse(open(path).read())):
+                if isinstance(node, ast.Constant) and node.value in plugin_names:
+                    bad.append(f"{path}:{node.lineno} plugin type {node.value!r}")
+                if inside_domains:
+                    continue
+                consts = []
+                if isinstance(node, ast.Compare):
+                    for c in node.comparators:
+                        consts += [c] if isinstance(c, ast.Constant) else list(getattr(c, "elts", []))
+                elif isinstance(node, ast.Dict):
+                    consts += [k for k in node.keys if isinstance(k, ast.Constant)]
+                bad += [f"{path}:{node.lineno} shape {c.value!r}" for c in consts
+                        if isinstance(c, ast.Constant) and c.value in BUILTIN]
+    assert not bad, bad
+
+
+def test_an_uninstalled_plugin_type_is_named_by_the_plugins_own_metadata(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("domain: {type: wound}\n")
+    r = cellmig(ENV, "validate", str(cfg))
+    assert r.returncode == 2
+    assert ("domain.type: domain type 'wound' is provided by the package cellmig-shapes "
+            "(pip install ./plugins/cellmig-shapes), which is not installed") in r.stderr, r.stderr
+
+
+STRIP = """name: strip
+domain: {type: interval, length: 300 um, cells: 300}
+model: {substrate: {type: uniform, E: 20 kPa}}
+time: {end: 1 h, dt: 60 s}
+output: {fields: false, figures: false}
+"""
+WOUND = """name: wound, every edge leading
+domain: {type: wound, length: 800 um, gap: 200 um, width: 20 um, cell_size: 10 um, leading_edges: [wound, outer]}
+model: {reduction: {type: membrane}, substrate: {type: uniform, E: 20 kPa}}
+time: {end: 1 h, dt: 60 s}
+output: {fields: false, figures: false}
+"""
+
+
+def _last(folder):
+    with open(os.path.join(folder, "history.csv")) as fh:
+        return {k: float(v) for k, v in list(csv.DictReader(fh))[-1].items()}
+
+
+def test_the_wound_plugin_installs_is_listed_validated_and_runs_as_two_strips(shapes_env, tmp_path):
+    r = cellmig(shapes_env, "plugins", "--json")
+    assert r.returncode == 0, r.stderr
+    wound = next(d for d in json.loads(r.stdout)["domains"] if d["type"] == "wound")
+    assert wound["source"] == "cellmig-shapes" and wound["dim"] == 2
+    assert wound["regions"] == ["wound", "outer", "bottom", "top"] and wound["leading_edges"] == ["wound"]
+    schema = json.loads(cellmig(shapes_env, "schema").stdout)
+    assert "wound" in [v["title"] for v in schema["properties"]["domain"]["oneOf"]]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("domain: {type: wound, length: 100 um, gap: 200 um, symmetry: [outer]}\n")
+    r = cellmig(shapes_env, "validate", str(bad))
+    assert r.returncode == 2
+    assert "domain.gap: the gap (200 um) must be narrower than the length (100 um)" in r.stderr, r.stderr
+    assert "domain.symmetry.0: symmetry planes must be straight sides (a wound's: bottom, top)" in r.stderr
+    # each sheet (300 um, both ends leading, symmetry on its long sides) spreads as a 300 um strip:
+    # its far end moves as the strip's edge (P1 on 10 um triangles vs 1 um intervals: 0.7 % apart)
+    (tmp_path / "w.yaml").write_text(WOUND)
+    (tmp_path / "s.yaml").write_text(STRIP)
+    for name in ("w", "s"):
+        r = cellmig(shapes_env, "run", "-q", "-o", str(tmp_path / name), str(tmp_path / f"{name}.yaml"))
+        assert r.returncode == 0, r.stderr
+    w, s = _last(tmp_path / "w"), _last(tmp_path / "s")
+    assert s["disp_right"] == pytest.approx(23.17, rel=2e-3)
+    assert w["disp_right"] == pytest.approx(s["disp_right"], rel=0.02)
+    assert w["disp_left"] == pytest.approx(-s["disp_right"], rel=0.02)
+    assert w["x_centroid"] == pytest.approx(0.0, abs=0.05)         # the two sheets mirror each other
+    info = json.load(open(tmp_path / "w" / "run.json"))
+    assert info["mesh"]["generator"].endswith("(cellmig-shapes wound)")
