@@ -20,3 +20,16 @@ def test_plugin_docs_list_every_formula_function():
     section = text[text.index("**Formulas.**"):text.index("## 2.")]
     listed = set(re.findall(r"`(\w+)`", section))
     assert set(FUNCTIONS) | set(CONSTANTS) <= listed, sorted(set(FUNCTIONS) | set(CONSTANTS) - listed)
+
+
+def test_architecture_examples_run():
+    """docs/architecture.md: every python block, in order, in a fresh interpreter (the
+    examples register types; the last block runs a scene made of them)."""
+    import re
+    import subprocess
+    import sys
+    with open(os.path.join(ROOT, "docs", "architecture.md")) as fh:
+        blocks = re.findall(r"```python\n(.*?)```", fh.read(), flags=re.S)
+    assert len(blocks) >= 7
+    r = subprocess.run([sys.executable, "-c", "\n".join(blocks)], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 0, r.stderr

@@ -136,12 +136,21 @@ def test_no_branch_on_a_shape_name_and_no_plugin_type_name_outside_its_module():
 
 
 def test_an_uninstalled_plugin_type_is_named_by_the_plugins_own_metadata(tmp_path):
+    """cellmig names no plugin type: the package comes from the pyproject.toml of a plugin
+    source (plugins/ of the checkout, or CELLMIG_PLUGIN_PATH) that declares the entry point."""
+    src = tmp_path / "sources" / "ridge-shapes"
+    src.mkdir(parents=True)
+    (src / "pyproject.toml").write_text('[project]\nname = "ridge-shapes"\n'
+                                        '[project.entry-points."cellmig.domains"]\nridge = "ridge:Ridge"\n')
     cfg = tmp_path / "c.yaml"
-    cfg.write_text("domain: {type: wound}\n")
-    r = cellmig(ENV, "validate", str(cfg))
+    cfg.write_text("domain: {type: ridge}\n")
+    r = cellmig(dict(ENV, CELLMIG_PLUGIN_PATH=str(tmp_path / "sources")), "validate", str(cfg))
     assert r.returncode == 2
-    assert ("domain.type: domain type 'wound' is provided by the package cellmig-shapes "
-            "(pip install ./plugins/cellmig-shapes), which is not installed") in r.stderr, r.stderr
+    assert (f"c.yaml:1: domain.type: domain type 'ridge' is provided by the package ridge-shapes "
+            f"(pip install {src}), which is not installed") in r.stderr, r.stderr
+    cfg.write_text("domain: {type: ridge}\nmodel: {material: {type: no_such_law}}\n")
+    r = cellmig(ENV, "validate", str(cfg))          # without the source: an unknown type, no package named
+    assert "unknown domain type 'ridge'" in r.stderr and "provided by" not in r.stderr, r.stderr
 
 
 STRIP = """name: strip
