@@ -209,7 +209,8 @@ def _missing_plugins(run) -> list[str]:
     from cellmig import registries
     regs = {"model.reduction": registries.REDUCTIONS, "model.material": registries.MATERIALS,
             "model.traction": registries.TRACTIONS, "model.flow_rule": registries.FLOW_RULES,
-            "model.substrate": registries.SUBSTRATES, "output.writer": registries.WRITERS}
+            "model.substrate": registries.SUBSTRATES, "output.writer": registries.WRITERS,
+            "domain": registries.DOMAINS}
     try:
         types = json.load(open(os.path.join(run, "run.json"))).get("types") or {}
     except (OSError, ValueError):

@@ -84,6 +84,11 @@ def type_origins(cfg: dict) -> dict:
             continue
         e = reg.entry(spec["type"])
         out[sec] = {"type": spec["type"], **origin_of(e.cls, e.source)}
+    dom = cfg.get("domain") or {}
+    if dom.get("type"):                      # a plugin's shape names its package too
+        from cellmig.registries import DOMAINS
+        e = DOMAINS.entry(dom["type"])
+        out["domain"] = {"type": dom["type"], **origin_of(e.cls, e.source)}
     writer = (cfg.get("output") or {}).get("writer")
     if writer:
         e = WRITERS.entry(writer)

@@ -200,3 +200,4 @@ def test_the_wound_plugin_installs_is_listed_validated_and_runs_as_two_strips(sh
     assert w["x_centroid"] == pytest.approx(0.0, abs=0.05)         # the two sheets mirror each other
     info = json.load(open(tmp_path / "w" / "run.json"))
     assert info["mesh"]["generator"].endswith("(cellmig-shapes wound)")
+    assert info["types"]["domain"]["type"] == "wound" and info["types"]["domain"]["package"] == "cellmig-shapes"
