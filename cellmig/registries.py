@@ -31,7 +31,7 @@ def load_builtins() -> None:
     import cellmig.materials  # noqa: F401
     import cellmig.physics  # noqa: F401
     import cellmig.domains  # noqa: F401
-    if "vtk" not in WRITERS._entries:
+    if not WRITERS.is_registered("vtk"):
         from cellmig.core.output import VTKSeries
         WRITERS.register("vtk")(VTKSeries)
 

@@ -96,6 +96,21 @@ def test_plugins_use_no_private_cellmig_name():
     assert not bad, bad
 
 
+def test_no_module_reads_another_objects_private_attributes():
+    """Modules talk through public names (the recorder, checkpoints and diagnostics through
+    Problem/Assembler methods): `x._name` only on self or cls."""
+    bad = []
+    for dirpath, _, files in os.walk(os.path.join(ROOT, "cellmig")):
+        for f in files:
+            if f.endswith(".py"):
+                path = os.path.join(dirpath, f)
+                for n in ast.walk(ast.parse(open(path).read())):
+                    if (isinstance(n, ast.Attribute) and n.attr.startswith("_") and not n.attr.startswith("__")
+                            and not (isinstance(n.value, ast.Name) and n.value.id in ("self", "cls"))):
+                        bad.append(f"{os.path.relpath(path, ROOT)}:{n.lineno} {ast.unparse(n)}")
+    assert not bad, bad
+
+
 def _entry_point_names():
     import tomllib
     out = set()

@@ -110,6 +110,10 @@ class Registry:
                 warnings.warn(f"cellmig: {self.kind} plugin {ep.name!r} from {dist} failed to load: {exc}",
                               RuntimeWarning, stacklevel=2)
 
+    def is_registered(self, name: str) -> bool:
+        """Registered already (entry points not consulted)."""
+        return name in self._entries
+
     def names(self) -> list[str]:
         self.load_entry_points()
         return sorted(self._entries)
