@@ -41,7 +41,8 @@ def _keys(schema, prefix=""):
 
 
 KEYS = _keys(SCHEMA) + ["model.material.mu", "model.material.type", "model.substrate.type", "model.substrate.E",
-                        "model.traction.xi", "model.flow_rule.gamma", "domain.cells", "nonsense", "model.x.y"]
+                        "model.traction.xi", "model.flow_rule.gamma", "domain.cells", "nonsense", "model.x.y",
+                        "domain.type", "domain.length", "domain.radius", "domain.symmetry", "domain.leading_edges"]
 UNITS = ["kPa", "Pa", "um", "mm", "s", "h", "um^2/s", "kPa*s/um", "um/(MPa*s)", "kPa/mm", "furlong", "", "%", "1/0"]
 scalars = st.one_of(
     st.none(), st.booleans(), st.integers(-10**30, 10**30),
