@@ -195,6 +195,8 @@ def test_the_wound_plugin_installs_is_listed_validated_and_runs_as_two_strips(sh
     assert wound["regions"] == ["wound", "outer", "bottom", "top"] and wound["leading_edges"] == ["wound"]
     schema = json.loads(cellmig(shapes_env, "schema").stdout)
     assert "wound" in [v["title"] for v in schema["properties"]["domain"]["oneOf"]]
+    r = cellmig(shapes_env, "validate", os.path.join(SHAPES, "configs", "wound.yaml"))
+    assert r.returncode == 0, r.stderr
     bad = tmp_path / "bad.yaml"
     bad.write_text("domain: {type: wound, length: 100 um, gap: 200 um, symmetry: [outer]}\n")
     r = cellmig(shapes_env, "validate", str(bad))
