@@ -90,6 +90,10 @@ def cmd_plugins(a):
         lines.append(f"{kind} (entry points: {reg.group})")
         for d in out[kind]:
             lines.append(f"  {d['type']:<22} [{d['source']}]  {d['doc']}")
+            facts = {k: v for k, v in d.items() if k not in ("type", "source", "doc", "params")}
+            if facts:      # what a kind declares besides parameters (a domain's dimension, regions)
+                lines.append("      " + "; ".join(f"{k}: {', '.join(v) if isinstance(v, list) else v}"
+                                                  for k, v in facts.items()))
             for p in d["params"]:
                 bits = [f"default {p['default']!r}" if "default" in p else "required"]
                 if p.get("unit"):
@@ -221,7 +225,8 @@ def _missing_plugins(run) -> list[str]:
     from cellmig import registries
     regs = {"model.reduction": registries.REDUCTIONS, "model.material": registries.MATERIALS,
             "model.traction": registries.TRACTIONS, "model.flow_rule": registries.FLOW_RULES,
-            "model.substrate": registries.SUBSTRATES, "output.writer": registries.WRITERS}
+            "model.substrate": registries.SUBSTRATES, "output.writer": registries.WRITERS,
+            "domain": registries.DOMAINS}
     try:
         types = json.load(open(os.path.join(run, "run.json"))).get("types") or {}
     except (OSError, ValueError):

@@ -11,18 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 
-from cellmig.core import gmsh_io
-from cellmig.core import mesh as meshes
+from cellmig.domains import domain_of
 from cellmig.registries import FLOW_RULES, MATERIALS, REDUCTIONS, SUBSTRATES, TRACTIONS, load_builtins
 
 load_builtins()
-
-DOMAIN_DIM = {"interval": 1, "rectangle": 2, "box": 3, "disc": 2, "rounded_rectangle": 2, "gmsh": None}
-DEFAULT_LEADING = {"interval": ["left", "right"], "rectangle": ["left", "right"], "box": ["left", "right"],
-                   "disc": ["edge"], "rounded_rectangle": ["edge"]}
-DEFAULT_SYMMETRY = {"rectangle": ["bottom", "top"], "box": ["front", "back"]}
-# symmetry planes of the structured domains: the normal component of each
-_NORMAL_AXIS = {"left": 0, "right": 0, "bottom": 1, "top": 1, "front": 1, "back": 1}
 
 
 def make(registry, spec: dict):
@@ -32,26 +24,8 @@ def make(registry, spec: dict):
 
 
 def build_mesh(comm, dom: dict):
-    t = dom["type"]
-    L = dom.get("length", 500.0)
-    if t == "interval":
-        return meshes.interval(comm, int(dom["cells"]), -L / 2, L / 2)
-    if t == "rectangle":
-        W = dom["width"]
-        nx, ny = dom["cells"]
-        return meshes.rectangle(comm, int(nx), int(ny), (-L / 2, -W / 2), (L / 2, W / 2))
-    if t == "box":
-        W, H = dom["width"], dom["height"]
-        nx, ny, nz = dom["cells"]
-        return meshes.box(comm, int(nx), int(ny), int(nz), (-L / 2, -W / 2, 0.0), (L / 2, W / 2, H))
-    if t == "disc":
-        return gmsh_io.load(comm, gmsh_io.disc(dom["radius"]), 2, size=dom["cell_size"])
-    if t == "rounded_rectangle":
-        return gmsh_io.load(comm, gmsh_io.rounded_rectangle(L, dom["width"], dom["corner_radius"]), 2,
-                            size=dom["cell_size"])
-    if t == "gmsh":
-        return gmsh_io.load(comm, dom["file"], int(dom["dim"]), size=dom.get("cell_size"))
-    raise ValueError(f"unknown domain type {t!r}")
+    """The mesh of a resolved domain section: its registered type builds it."""
+    return domain_of(dom).build_mesh(comm)
 
 
 @dataclass
@@ -84,7 +58,7 @@ def regions_of(dom: dict, key: str) -> list:
     """The leading edges / symmetry planes of a domain: as given (an empty list means none),
     else the shape's default."""
     given = dom.get(key)
-    default = (DEFAULT_LEADING if key == "leading_edges" else DEFAULT_SYMMETRY).get(dom["type"], [])
+    default = getattr(domain_of(dom), key)
     return list(default if given is None else given)
 
 
@@ -96,6 +70,15 @@ def check_regions(mesh, dom: dict):
             if region not in have:
                 raise ValueError(f"domain.{key}: the mesh has no boundary region {region!r}; "
                                  f"it has {', '.join(sorted(have)) or 'none'}")
+
+
+def symmetry_axis(domain, region: str) -> int:
+    """The axis normal to a symmetry plane of the domain (a straight side it declares)."""
+    k = domain.symmetry_axis(region)
+    if k is None:
+        raise ValueError(f"domain.symmetry: {region!r} is no straight side of a {domain.type_name} "
+                         "(symmetry planes must be)")
+    return k
 
 
 def check_substrate_finite(mesh, substrate):
@@ -117,13 +100,13 @@ def check_substrate_finite(mesh, substrate):
 
 
 def region_axis(dom: dict, region: str, symmetry: bool = False):
-    """The normal of a boundary region as (axis, sign) where the domain knows it: the axis
-    planes of the structured shapes (interval, rectangle, box); symmetry planes are named
-    by their normal axis on every shape. None: the normal is taken from the mesh. (Domain
-    knowledge, kept here until domains declare their regions themselves.)"""
-    if region not in _NORMAL_AXIS or not (symmetry or dom["type"] in ("interval", "rectangle", "box")):
-        return None
-    return _NORMAL_AXIS[region], (-1.0 if region in ("left", "bottom", "front") else 1.0)
+    """The outward normal of a boundary region as (axis, sign) where the domain declares it
+    (its straight, axis-aligned `sides`); None: the normal is taken from the mesh. A
+    symmetry plane must be such a side (symmetry_axis says so otherwise)."""
+    domain = domain_of(dom)
+    if symmetry:
+        return symmetry_axis(domain, region), 1.0
+    return domain.sides.get(region)
 
 
 def conditions(mesh, dom: dict, parts: ModelParts):
