@@ -138,11 +138,12 @@ def richardson(d12: float, d24: float, p_min: float, p_max: float) -> tuple[floa
 
 # -- companions: the same scene, coarser -------------------------------------------------
 def coarsened_space(cfg: dict, factor: int) -> dict | None:
-    """The config on a mesh coarser by `factor` per axis; None when it cannot be coarsened
-    (a mesh read from a file, an axis with fewer cells than the factor)."""
+    """The config on a mesh coarser by `factor` per axis (structured shapes: their `cells`;
+    generated meshes: their `cell_size`); None when it cannot be coarsened (a mesh read
+    from a file, an axis with fewer than 2 × factor cells)."""
     out = copy.deepcopy(cfg)
     dom = out["domain"]
-    if "cell_size" in dom and dom.get("type") not in ("interval", "rectangle", "box"):
+    if dom.get("cells") is None and dom.get("cell_size") is not None:    # a generated (gmsh) mesh
         dom["cell_size"] = float(dom["cell_size"]) * factor
         return out
     cells = dom.get("cells")
@@ -254,7 +255,8 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
         tc["method"], tc["order"] = "bdf", 2
     if "time.adaptive" not in given:
         tc["adaptive"] = False
-    free_mesh = "domain.cells" not in given and "domain.cell_size" not in given and dom.get("type") == "interval"
+    # the mesh is chosen where it is one count of cells along a line (an interval)
+    free_mesh = "domain.cells" not in given and isinstance(dom.get("cells"), int)
     if free_mesh:
         # a coarse start, a multiple of 4 (the estimate coarsens by 4) whose coarsest
         # companion still has 8 cells
@@ -368,7 +370,11 @@ def _wanted(cfg: dict) -> tuple[float | None, bool]:
     target = acc.get("target")
     est = acc.get("estimate")
     if est is None:
-        est = target is not None or cfg.get("_dim") == 1
+        # by default where the companion runs are cheap: reductions reported along one
+        # axis (the strip); elsewhere on request or with a target
+        from cellmig.registries import REDUCTIONS
+        red = REDUCTIONS.get(cfg["model"]["reduction"]["type"])
+        est = target is not None or len(getattr(red, "summary_axes", "xy")) == 1
     return target, bool(est) and cfg["model"].get("mechanics", True)
 
 

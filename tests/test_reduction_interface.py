@@ -39,15 +39,15 @@ def test_no_branch_on_a_builtin_reduction_name_outside_its_module():
 
 def test_no_mixed_or_dimension_branches_outside_the_reductions():
     """`.mixed` is gone; users of the reductions (everything but the generic core, which is
-    dimension-generic FE code, and the config schema's domain cell counts) have no branch on
-    the dimension."""
+    dimension-generic FE code, the config schema and the domains, whose cell counts per axis
+    are their geometry) have no branch on the dimension."""
     mixed = re.compile(r"\.mixed\b")
     dim = re.compile(r"\bdim\b\s*(==|!=|>=|<=|>|<)\s*\d|\d\s*(==|!=)\s*\w*\.?dim\b")
     hits = []
     for p, text in _sources(PKG, skip=("physics/reductions.py",)):
         rel = os.path.relpath(p, PKG)
         for i, ln in _code_lines(text):
-            if mixed.search(ln) or (dim.search(ln) and not rel.startswith(("core", "config"))):
+            if mixed.search(ln) or (dim.search(ln) and not rel.startswith(("core", "config", "domains"))):
                 hits.append(f"cellmig/{rel}:{i}: {ln.strip()}")
     assert not hits, "\n".join(hits)
 

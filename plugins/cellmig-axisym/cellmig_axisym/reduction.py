@@ -21,8 +21,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from cellmig.core.fields import DirichletBC
-from cellmig.core.problem import DomainError
+from cellmig.core.fieldspec import DirichletBC
+from cellmig.core.terms import DomainError
 from cellmig.core.registry import Param
 from cellmig.core.terms import Contribution
 from cellmig.physics.flow_rules import DiffusionDurotaxis
