@@ -365,11 +365,11 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         sim.checkpoint()
         sim.close()
         petsc_log()
+        seg = segment(info)     # the run's own counts and times; the estimate's are in error_estimate
         from cellmig import accuracy
         error = accuracy.report_for_run(cfg, comm, t_end, sim, chosen, folder.log)
         figs = ((helper.plot(folder.path) if helper else plot_run(folder.path))
                 if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else [])
-        seg = segment(info)
         provenance_after()
         folder.finish("completed", None, segment=seg, summary=getattr(sim, "last_summary", {}), warnings=sim.warnings,
                       petsc_options=getattr(sim, "petsc_options", {}),
