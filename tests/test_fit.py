@@ -174,17 +174,26 @@ def test_adaptive_and_other_schemes_are_refused():
         check_differentiable(_cfg("configs/gradient_i.yaml", ["time.method=bdf"]))
 
 
-def test_cli_fit(tmp_path):
-    """The command end to end: fit.json, the figure, the best run's folder; and exit 2 with
-    file:line for bad data."""
-    sets = ["domain.cells=12", "time.end=1 h", "time.dt=600 s", "output.fields=false", "output.figures=false"]
+CLI_ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+CLI_FIT = [sys.executable, "-m", "cellmig.cli", "fit", os.path.join(ROOT, "configs/gradient_i.yaml")]
+
+
+def _edge_data(tmp_path, sets):
+    """Synthetic edge data (x_min, x_max every 10 min for 1 h, sd 0.1 um) of gradient_i with `sets`."""
     cfg = _cfg("configs/gradient_i.yaml", sets)
     times = np.arange(1, 7) * 600.0
     vals = _synthetic(cfg, [], [], times, ["x_min", "x_max"], np.array([0.1, 0.1]), 7)
     d = tmp_path / "d.csv"
     data.write(str(d), times, ["x_min", "x_max"], vals, np.full_like(vals, 0.1), time_unit="h")
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
-    base = [sys.executable, "-m", "cellmig.cli", "fit", os.path.join(ROOT, "configs/gradient_i.yaml")]
+    return d
+
+
+def test_cli_fit(tmp_path):
+    """The command end to end: fit.json, the figure, the best run's folder; and exit 2 with
+    file:line for bad data."""
+    sets = ["domain.cells=12", "time.end=1 h", "time.dt=600 s", "output.fields=false", "output.figures=false"]
+    d = _edge_data(tmp_path, sets)
+    env, base = CLI_ENV, CLI_FIT
     sargs = sum((["--set", s] for s in sets), [])
     out = tmp_path / "fit"
     r = subprocess.run(base + sargs + ["--set", "model.flow_rule.gamma=2e-5 um/(kPa*s)", "--data", str(d),
@@ -303,13 +312,8 @@ def test_fit_starts_and_gradient_check_run_on_workers_and_match_serial(tmp_path)
     the gradient check agrees with the sensitivities to 1e-5 and the best start is kept."""
     sets = ["domain.cells=12", "time.end=1 h", "time.dt=600 s", "output.fields=false", "output.figures=false",
             "solver.snes_rtol=1e-13", "solver.snes_atol=1e-13"]
-    cfg = _cfg("configs/gradient_i.yaml", sets)
-    times = np.arange(1, 7) * 600.0
-    vals = _synthetic(cfg, [], [], times, ["x_min", "x_max"], np.array([0.1, 0.1]), 7)
-    d = tmp_path / "d.csv"
-    data.write(str(d), times, ["x_min", "x_max"], vals, np.full_like(vals, 0.1), time_unit="h")
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
-    base = [sys.executable, "-m", "cellmig.cli", "fit", os.path.join(ROOT, "configs/gradient_i.yaml")]
+    d = _edge_data(tmp_path, sets)
+    env, base = CLI_ENV, CLI_FIT
     args = sum((["--set", s] for s in sets), []) + [
         "--data", str(d), "--free", "model.flow_rule.gamma=1e-7 um/(kPa*s)..1e-3 um/(kPa*s)",
         "--starts", "3", "--check-gradient"]
