@@ -49,9 +49,10 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "accuracy_on_request.json"))
+    ap.add_argument("--scenes", nargs="*", help=f"a subset of {', '.join(SCENES)}")
     a = ap.parse_args()
     comm = MPI.COMM_SELF
-    scenes = ["gradient_i"] if a.quick else list(SCENES)
+    scenes = a.scenes or (["gradient_i"] if a.quick else list(SCENES))
     targets = [1e-2, 1e-3] if a.quick else [1e-2, 1e-3, 1e-4, 1e-5]
     end = "2 h" if a.quick else "8 h"
     rows = []
