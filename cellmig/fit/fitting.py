@@ -145,7 +145,9 @@ def fit(cfg, free, obs, comm=None, log=None, max_evaluations: int = 40, x0=None)
         warnings.append("some columns have no _sd: their values weigh 1 in internal units (um, kPa) and the "
                         "covariance is scaled by chi2/dof")
     for p, t in zip(free, th):
-        if np.isclose(t, p.lower, rtol=1e-6, atol=0) or np.isclose(t, p.upper, rtol=1e-6, atol=0):
+        # atol: a bound of 0 is reached only approximately (log scaling never gets there)
+        near = 1e-6 * p.scale
+        if np.isclose(t, p.lower, rtol=1e-6, atol=near) or np.isclose(t, p.upper, rtol=1e-6, atol=near):
             warnings.append(f"{p.key} = {t:.6g} is at a bound: its standard error is not meaningful")
     model = extra["values"]
     at_data = []
