@@ -194,7 +194,7 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     """The estimated relative error of each reported quantity of the run `cfg` (`main`:
     that run, sampled, if already made), split into space and time parts."""
     t0 = time.perf_counter()
-    main = main or sample(cfg, comm, samples)
+    main = sample(cfg, comm, samples) if main is None else main
     sc = scales(main)
     p_max, q_max = nominal_orders(cfg)
     result = {"quantities": {}, "space_order": {}, "time_order": {}, "asymptotic": {}}
@@ -206,7 +206,13 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
             notes.append(f"the {part} error is not estimated: the discretisation cannot be coarsened twice by 2")
             parts[part] = None
             continue
-        r2, r4 = sample(c2, comm, samples), sample(c4, comm, samples)
+        from cellmig.core.timestepping import StepFailure
+        try:
+            r2, r4 = sample(c2, comm, samples), sample(c4, comm, samples)
+        except StepFailure as exc:       # collective: every rank fails the same companion step
+            notes.append(f"the {part} error is not estimated: a coarsened companion run failed ({exc})")
+            parts[part] = None
+            continue
         d12, d24 = difference(main, r2, sc), difference(r2, r4, sc)
         parts[part] = {q: richardson(d12[q], d24[q], 0.5, o_max[q]) for q in QUANTITIES}
     for q in QUANTITIES:
@@ -224,7 +230,7 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     result["time"] = max((v["time"] for v in result["quantities"].values() if np.isfinite(v["time"])), default=float("nan"))
     result["notes"] = notes
     result["main_wall_seconds"] = main["wall"]
-    result["estimate_wall_seconds"] = time.perf_counter() - t0 - (0 if main is None else 0)
+    result["estimate_wall_seconds"] = time.perf_counter() - t0
     return result, main
 
 
@@ -344,7 +350,7 @@ def summary_line(est: dict) -> str:
 
 
 def warnings_of(est: dict, target: float | None) -> list[str]:
-    out = []
+    out = list(est["notes"])          # a part not estimated, and why
     if target is not None and np.isfinite(est["largest"]) and est["largest"] > target:
         worst = max(est["quantities"], key=lambda k: np.nan_to_num(est["quantities"][k]["total"]))
         out.append(f"the estimated error {est['largest']:.2e} ({LABELS[worst]}) exceeds the target {target:.1e}"

@@ -87,6 +87,18 @@ def own_comm():
     return MPI.COMM_SELF if _in_worker or _futures_root() else MPI.COMM_WORLD
 
 
+def prepare_point(cfg: dict):
+    """What a point's function calls first: in a worker, the config's plugin modules are
+    imported (their types must be registered in that process too); returns the
+    communicator the point's run spans (own_comm)."""
+    if _in_worker:
+        from cellmig.config import import_plugins
+        from cellmig.registries import load_builtins
+        load_builtins()
+        import_plugins(cfg.get("plugins") or [], {}, "plugins")
+    return own_comm()
+
+
 def petsc_comm():
     """The communicator PETSc is to be initialised on in this process (see own_comm);
     None: PETSc's default, MPI.COMM_WORLD."""

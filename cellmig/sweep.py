@@ -82,11 +82,7 @@ def run_point(task) -> int:
     registered there too) and the run spans this process alone (ensemble.own_comm)."""
     cfg, folder, argv = task
     from cellmig import ensemble
-    if ensemble.in_worker():
-        from cellmig.config import import_plugins
-        from cellmig.registries import load_builtins
-        load_builtins()
-        import_plugins(cfg.get("plugins") or [], {}, "plugins")
+    ensemble.prepare_point(cfg)
     return _execute(cfg, folder, True, argv=argv)
 
 

@@ -18,28 +18,23 @@ import numpy as np
 RELATIVE_STEP = 1e-4      # central differences: truncation ~h², round-off ~ Newton tol / h
 
 
-def _in_worker_setup(cfg):
-    from cellmig import ensemble
-    if ensemble.in_worker():
-        from cellmig.config import import_plugins
-        from cellmig.registries import load_builtins
-        load_builtins()
-        import_plugins(cfg.get("plugins") or [], {}, "plugins")
-    return ensemble.own_comm()
+def _prepare(cfg):
+    from cellmig.ensemble import prepare_point
+    return prepare_point(cfg)
 
 
 def _observe(task):
     """Observations of one plain run: (cfg, keys, values, times, columns, profile_x)."""
     cfg, keys, values, times, columns, profile_x = task
     from .sensitivity import run_observations
-    return run_observations(cfg, keys, values, times, columns, comm=_in_worker_setup(cfg), profile_x=profile_x)
+    return run_observations(cfg, keys, values, times, columns, comm=_prepare(cfg), profile_x=profile_x)
 
 
 def _fit_from(task):
     """One least-squares fit from x0: (cfg, free, obs, x0, max_evaluations) -> its record."""
     cfg, free, obs, x0, max_evaluations = task
     from .fitting import fit
-    return fit(cfg, free, obs, comm=_in_worker_setup(cfg), max_evaluations=max_evaluations, x0=x0)
+    return fit(cfg, free, obs, comm=_prepare(cfg), max_evaluations=max_evaluations, x0=x0)
 
 
 def gradient_check(cfg, free, obs, theta, jobs: int = 1, comm=None, petsc_options=()) -> dict:
