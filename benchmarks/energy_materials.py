@@ -7,7 +7,7 @@ perturbed state (random displacement, a step of 10 min, random committed Maxwell
 for each pair — cellmig's neo_hookean against neo_hookean_psi, cellmig-lab's
 maxwell_neo_hookean against maxwell_psi (cellmig_lab/psi_twins.py) — it times
 
-    material   law.evaluate(F, tangent=True, history, dt) on every quadrature point of the
+    material   law.evaluate(F, tangent=True, internal, dt) on every quadrature point of the
                momentum term (what one Jacobian asks of the law)
     jacobian   the full Jacobian assembly (all terms, element matrices, setValuesCOO, assemble)
     residual   the full residual assembly
@@ -60,14 +60,14 @@ def measure(material: str, cells, repeat: int, seed: int = 0, dt: float = 600.0)
     Xd = X.duplicate()
     Xd.setArray(0.01 * rng.standard_normal(X.getLocalSize()))
     a.dt = dt
-    for k in list(a.history):
-        h = 0.05 * rng.standard_normal(a.history[k].shape)
-        a.history[k] = 0.5 * (h + np.swapaxes(h, -1, -2))
+    for k in list(a.internal):
+        h = 0.05 * rng.standard_normal(a.internal[k].shape)
+        a.internal[k] = 0.5 * (h + np.swapaxes(h, -1, -2))
     term = momentum_term(sim)
     U = prob.local_solution(X, 0.0)
     s = a.state(0.0, U, None, a.rule_of(term))
     F = (s.grads["u"] + np.eye(3)).reshape(-1, 3, 3)
-    hist = {k: a.history[k] for k in term.internal_variables}
+    hist = {k: a.internal[k] for k in term.internal_variables}
     law = sim.parts.material
     law.evaluate(F, True, hist, dt)                                  # warm-up (imports, caches)
     t_mat = _median_time(lambda: law.evaluate(F, True, hist, dt), repeat)

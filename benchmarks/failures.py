@@ -29,7 +29,7 @@ def crank_nicolson(quick):
         tv = []
 
         def on_step(s, step, t, dt, its):
-            x, p = s.layout.owned_node_values("p", s.local_state())
+            x, p = s.layout.owned_node_values("p", s.local_solution())
             order = np.argsort(x[:, 0])
             tv.append(_tv_excess(p[order, 0]))
         sim.run(on_step=on_step)
@@ -101,7 +101,7 @@ def mixed_pairs(quick):
                               "output.fields=false"])
         sim = Simulation(cfg, None, MPI.COMM_SELF)
         sim.run()
-        x, pi = sim.layout.owned_node_values("Pi", sim.local_state())
+        x, pi = sim.layout.owned_node_values("Pi", sim.local_solution())
         # bottom-front row of pressure nodes along x: neighbour-to-neighbour second differences
         row = (np.abs(x[:, 1] - x[:, 1].min()) < 1e-9) & (np.abs(x[:, 2]) < 1e-9)
         order = np.argsort(x[row, 0])

@@ -98,7 +98,7 @@ def check_type(name: str, dims=None, seed: int = 0, rtol: float = 1e-5):
             h = 0.05 * rng.standard_normal(s.shape + tuple(shape))
             if len(shape) == 2 and shape[0] == shape[1]:
                 h = 0.5 * (h + np.swapaxes(h, -1, -2))        # symmetric tensors stay symmetric
-            s.history[k] = h
+            s.internal[k] = h
         try:
             reports = check_term(term, s, rtol=rtol)
         except UndeclaredCoupling as exc:

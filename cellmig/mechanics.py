@@ -40,8 +40,8 @@ def cauchy_at_points(sim, U: np.ndarray, main_state=None):
     rule = a.rule_of(term)
     s = main_state if main_state is not None and rule is a.main else a.state(0.0, U, None, rule)
     red, mat = sim.parts.reduction, sim.parts.material
-    hist = {k: a.history[k] for k in term.internal_variables if k in a.history}
-    sig = red.stress_at(mat, s, hist or None)
+    internal = {k: a.internal[k] for k in term.internal_variables if k in a.internal}
+    sig = red.stress_at(mat, s, internal or None)
     return sig, s, rule, red.positions(s.X, s.values["u"])
 
 
@@ -96,27 +96,27 @@ def sigma_xx_at(sim, U: np.ndarray, probe, probed: dict):
     a = sim.problem.assembler
     term = momentum_term(sim)
     rule = a.rule_of(term)
-    names = [k for k in term.internal_variables if k in a.history]
+    names = [k for k in term.internal_variables if k in a.internal]
     idx = np.flatnonzero(probe.mine)
     local = {}
     if names and len(idx):
         c = probe.cell[idx]
         d2 = ((rule.Xq[c] - probe.points[idx][:, None, :]) ** 2).sum(axis=-1)
         q = d2.argmin(axis=1)
-        local = {k: a.history[k][c, q] for k in names}
+        local = {k: a.internal[k][c, q] for k in names}
     parts = sim.mesh.comm.gather((idx, local), root=0)
     if sim.mesh.comm.Get_rank() != 0:
         return None
-    hist = None
+    internal = None
     if names:
-        hist = {}
+        internal = {}
         for k in names:
-            shape = a.history[k].shape[2:]
+            shape = a.internal[k].shape[2:]
             H = np.zeros((len(probe.points),) + shape)
             for i, loc in parts:
                 if len(i):
                     H[i] = loc[k]
-            hist[k] = H
+            internal[k] = H
     red, mat = sim.parts.reduction, sim.parts.material
     # points the probe did not find (NaN) are evaluated at rest (u, its gradient, Π = 0) and reported NaN
     ok = np.ones(len(probe.points), bool)
@@ -124,7 +124,7 @@ def sigma_xx_at(sim, U: np.ndarray, probe, probed: dict):
         ok &= ~np.isnan(v).any(axis=1) & ~np.isnan(g).any(axis=(1, 2))
     pts = SimpleNamespace(X=probe.points, values={k: np.nan_to_num(v) for k, (v, g) in probed.items()},
                           grads={k: np.nan_to_num(g) for k, (v, g) in probed.items()})
-    sig = red.stress_at(mat, pts, hist)
+    sig = red.stress_at(mat, pts, internal)
     out = sig[:, 0, 0]
     out[~ok] = np.nan
     return out

@@ -89,12 +89,15 @@ class Simulation:
         """Stop after the step in progress (a signal handler's call): the run raises Interrupted."""
         self._stop = True
 
-    # -- state ---------------------------------------------------------------------------
-    def local_state(self) -> np.ndarray:
+    # -- solution ------------------------------------------------------------------------
+    def local_solution(self) -> np.ndarray:
+        """The solution now, as a local array (ghosts included)."""
         return self.problem.local_solution(self.X, self.t)
 
+    local_state = local_solution     # its former name
+
     def summary(self, U=None, state=None) -> dict:
-        U = self.local_state() if U is None else U
+        U = self.local_solution() if U is None else U
         if not self.mechanics:
             return {}
         s = diagnostics.summary(self, U, state)
@@ -140,12 +143,12 @@ class Simulation:
             rec.open_series()
         if rec is not None and self.step == 0:
             rec.open_history(fresh=True)
-            self._record(0, 0.0, 0, self.local_state())
+            self._record(0, 0.0, 0, self.local_solution())
             if rec.series:
                 self._write_fields()
         ts = TimeIntegrator(self.problem, self.time_settings(t_end))
         if self.checkpoints.kept is not None:
-            ts.import_state(self.checkpoints.kept)    # continue the step history (a restart)
+            ts.import_state(self.checkpoints.kept)    # continue the previous steps (a restart)
         self.checkpoints.live = ts
         self.petsc_options = ts.options_in_force     # for run.json: what PETSc was told, and by whom
         start = time.perf_counter()
@@ -157,12 +160,12 @@ class Simulation:
                 return False
             self.step = step0 + step
             self.t = t
-            U = self.local_state()
+            U = self.local_solution()
             flags = np.zeros(2)
             self.comm.Allreduce(np.array([float(self._stop), float(not np.isfinite(U).all())]), flags, op=MPI.MAX)
             if flags[1]:
                 # stop at this step; the failure is reported once the integrator returns
-                self._failure = f"NaN or inf in the state at step {self.step} (t = {t:.6g} s)"
+                self._failure = f"NaN or inf in the solution at step {self.step} (t = {t:.6g} s)"
                 return True
             state = self.problem.quadrature_state(t, U) if self.mechanics else None
             self._check_substrate(state)
@@ -220,7 +223,7 @@ class Simulation:
 
     @_timed_output
     def _write_fields(self, U=None):
-        U = self.local_state() if U is None else U
+        U = self.local_solution() if U is None else U
         extras = None
         if self.mechanics:
             from cellmig import mechanics
@@ -233,7 +236,7 @@ class Simulation:
     def write_profile(self, n: int = 201):
         if not self.mechanics:
             return None
-        rows = diagnostics.profile(self, self.local_state(), n)
+        rows = diagnostics.profile(self, self.local_solution(), n)
         if self.recorder is not None:
             self.recorder.write_profile(rows)
         return rows
@@ -248,7 +251,7 @@ class Simulation:
         """Write checkpoints/last.h5 (last.npz where PETSc has no HDF5): see cellmig.checkpointing."""
         path = checkpoint.default_path(os.path.join(self.outdir, "checkpoints")) if self.outdir else None
         series = self.recorder.series_entries() if self.recorder else []
-        return self.checkpoints.write(path, self.local_state(), self.t, self.step, series)
+        return self.checkpoints.write(path, self.local_solution(), self.t, self.step, series)
 
     def restore(self, path: str):
         """Continue from a checkpoint (collective). Raises checkpoint.CheckpointError, on every

@@ -67,7 +67,7 @@ def test_a_domain_error_on_one_rank_only_cuts_the_step_on_all(comm):
     assert one_rank_only, every
     assert info["rejected"] > 0
     assert abs(sim.t - 8 * 3600) < 1e-6
-    s = pb.assembler.state(sim.t, sim.local_state(), None)
+    s = pb.assembler.state(sim.t, sim.local_solution(), None)
     assert (1 + s.grads["u"][..., 0, 0] > 0).all()         # the accepted state is not inside out
 
 

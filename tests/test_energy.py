@@ -128,9 +128,9 @@ def test_internal_variables_consistent_tangent_and_the_committed_state():
         r = law.evaluate(F, True, {"q": q0}, dt)
         P, A, q1 = relaxing_closed_form(F, q0, dt)
         assert rel(r.P, P) < 1e-12 and rel(r.A, A) < 1e-12
-        assert np.abs(r.new_history["q"] - q1).max() < 1e-14
-    assert np.array_equal(law.evaluate(F, False, {"q": q0}, 0.0).new_history["q"], q0)
-    r = law.evaluate(F, True, None, 30.0)                    # no history yet: the variables start at 0
+        assert np.abs(r.new_internal["q"] - q1).max() < 1e-14
+    assert np.array_equal(law.evaluate(F, False, {"q": q0}, 0.0).new_internal["q"], q0)
+    r = law.evaluate(F, True, None, 30.0)                    # no internal variables yet: the variables start at 0
     assert rel(r.P, relaxing_closed_form(F, 0.0 * q0, 30.0)[0]) < 1e-12
 
 
@@ -143,12 +143,12 @@ def test_chunks_structural_zeros_and_empty_batches(monkeypatch):
     law.chunk = 7                                            # 8 chunks, the last one short
     parts = law.evaluate(F, True, {"q": q0}, 30.0)
     assert np.array_equal(whole.P, parts.P) and np.array_equal(whole.A, parts.A)
-    assert np.array_equal(whole.new_history["q"], parts.new_history["q"])
+    assert np.array_equal(whole.new_internal["q"], parts.new_internal["q"])
     monkeypatch.setattr(energy, "ZERO", None)                # dense zeros instead: same numbers
     dense = Relaxing().evaluate(F, True, {"q": q0}, 30.0)
     assert rel(dense.A, whole.A) < 1e-15 and rel(dense.P, whole.P) < 1e-15
     e = Relaxing().evaluate(np.zeros((0, 3, 3)), True, {"q": np.zeros(0)}, 30.0)
-    assert e.P.shape == (0, 3, 3) and e.A.shape == (0, 3, 3, 3, 3) and e.new_history["q"].shape == (0,)
+    assert e.P.shape == (0, 3, 3) and e.A.shape == (0, 3, 3, 3, 3) and e.new_internal["q"].shape == (0,)
 
 
 @pytest.mark.parametrize("red", [Strip(), Membrane()])

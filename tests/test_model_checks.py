@@ -47,7 +47,7 @@ def _p_only(gamma="0 um/(MPa*s)", substrate="uniform"):
 def test_polarisation_series_solution():
     sim = _p_only()
     sim.run()
-    x, p = sim.layout.owned_node_values("p", sim.local_state())
+    x, p = sim.layout.owned_node_values("p", sim.local_solution())
     x = x[:, 0]
     n = np.arange(1, 4000)[:, None]
     series = x / L + (2 * (-1.0) ** n / (n * np.pi) * np.sin(n * np.pi * x / L)
@@ -174,11 +174,11 @@ def test_momentum_identity_every_step(config):
     c = cfg(os.path.join(CONFIGS, config), **{"time.end": '"2 h"'})
     sim = Simulation(c, None)
     a = sim.problem.assembler
-    prev = {"U": sim.local_state()}
+    prev = {"U": sim.local_solution()}
     worst = []
 
     def on_step(s, step, t, dt, its):
-        U = s.local_state()
+        U = s.local_solution()
         Ud = (U - prev["U"]) / dt                     # backward Euler's rate
         st = a.state(t, U, Ud)
         lam = 1 + st.grads["u"][..., 0, 0]

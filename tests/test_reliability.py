@@ -278,7 +278,7 @@ def test_inverted_element_in_a_newton_iterate_cuts_the_step():
     sim.problem._residual_into = counting
     info = sim.run()
     assert info["rejected"] > 0 and hits["domain"] > 0         # NaN residuals met, steps cut
-    s = a.state(sim.t, sim.local_state(), None)
+    s = a.state(sim.t, sim.local_solution(), None)
     assert (1 + s.grads["u"][..., 0, 0] > 0).all()              # and the result is not inside out
 
 
@@ -416,7 +416,7 @@ def test_bitwise_reproducible_on_one_rank():
         cfg, _ = load_config(os.path.join(ROOT, "configs", "gradient_ii_gamma.yaml"), ["time.end=2 h", "output.fields=false"])
         sim = Simulation(cfg, None)
         sim.run()
-        out.append(sim.local_state().copy())
+        out.append(sim.local_solution().copy())
     assert np.array_equal(out[0], out[1])
 
 

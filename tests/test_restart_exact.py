@@ -39,7 +39,7 @@ def _history(path):
 
 def _fields(sim):
     """Every field at the owned nodes, keyed by rounded coordinates, gathered (comparable across partitions)."""
-    U = sim.local_state()
+    U = sim.local_solution()
     out = {}
     for f in sim.layout.fields:
         xy, v = sim.layout.owned_node_values(f.name, U)
@@ -48,16 +48,16 @@ def _fields(sim):
         v = np.vstack([b for _, b in g])
         order = np.lexsort(xy.T[::-1])
         out[f.name] = (xy[order], v[order])
-    hist = {}
+    internal = {}
     a = sim.problem.assembler
     cent = a.Xq.mean(axis=1)
-    for k, v in a.history.items():
+    for k, v in a.internal.items():
         g = sim.comm.allgather((cent, v))
         c = np.vstack([x for x, _ in g])
         vv = np.concatenate([y for _, y in g])
         order = np.lexsort(c.T[::-1])
-        hist[k] = vv[order]
-    return out, hist
+        internal[k] = vv[order]
+    return out, internal
 
 
 def _run(cfg, outdir, stop_after=None, restart=False):

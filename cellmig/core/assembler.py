@@ -90,11 +90,11 @@ class Assembler:
         # the main rule's tables, for diagnostics and output
         self.quad, self.Xq, self.wdet = self.main.quad, self.main.Xq, self.main.wdet
         self.phi, self.dphi = self.main.phi, self.main.dphi
-        self.history: dict[str, np.ndarray] = {}
+        self.internal: dict[str, np.ndarray] = {}
         for rule, ts in self.groups:
             for term in ts:
-                self.history.update(term.initial_state((self.nc, len(rule.quad.weights))))
-        self.trial_state: dict[str, np.ndarray] = {}
+                self.internal.update(term.initial_internal((self.nc, len(rule.quad.weights))))
+        self.trial_internal: dict[str, np.ndarray] = {}
         self._setup_coo()
         self.dt = 0.0
 
@@ -148,7 +148,7 @@ class Assembler:
             else:
                 rates[f.name] = np.zeros_like(vals[f.name])
         return QuadState(t=t, X=rule.Xq, values=vals, grads=grads, rates=rates, dt=self.dt,
-                         history=self.history)
+                         internal=self.internal)
 
     @staticmethod
     def contributions(s: QuadState, terms, jacobian: bool) -> Contribution:
@@ -163,11 +163,11 @@ class Assembler:
     def residual(self, t: float, U: np.ndarray, Udot: np.ndarray | None) -> np.ndarray:
         """Local residual array (ghost rows included, to be summed by localToGlobal)."""
         out = np.zeros(self.layout.nlocal)
-        self.trial_state = {}
+        self.trial_internal = {}
         for rule, terms in self.groups:
             s = self.state(t, U, Udot, rule)
             c = self.contributions(s, terms, jacobian=False)
-            self.trial_state.update(c.state)
+            self.trial_internal.update(c.internal)
             w = rule.wdet
             nq = len(rule.quad.weights)
             for f in self.layout.fields:
@@ -184,7 +184,7 @@ class Assembler:
                     R += np.matmul(dbq, f1.transpose(0, 1, 3, 2).reshape(self.nc, nq * s.dim, f.ncomp))
                 out += np.bincount(self.layout.cell_dofs[name].ravel(), weights=R.ravel(), minlength=self.layout.nlocal)
         for frule, terms in self.facet_groups:
-            s = frule.state(self.layout, t, U, Udot, self.dt, self.history)
+            s = frule.state(self.layout, t, U, Udot, self.dt, self.internal)
             frule.residual(self.layout, self.contributions(s, terms, jacobian=False), out)
         return out
 
@@ -254,7 +254,7 @@ class Assembler:
                     for arr in arrs:
                         K += self._block(rule, blk, arr * w.reshape(w.shape + (1,) * (arr.ndim - 2)), a, b, nk, nl)
         for frule, terms in self.facet_groups:
-            s = frule.state(self.layout, t, U, Udot, self.dt, self.history)
+            s = frule.state(self.layout, t, U, Udot, self.dt, self.internal)
             frule.add_jacobian(self.layout, self.contributions(s, terms, jacobian=True), shift, Ks)
         vals = [Ks[p].reshape(-1) for p in self.pairs]
         return np.concatenate(vals) if vals else np.zeros(0)
@@ -269,8 +269,8 @@ class Assembler:
     # -- internal variables --------------------------------------------------------------
     def commit(self) -> None:
         """Accept the internal variables of the last residual evaluation (after a step)."""
-        for k, v in self.trial_state.items():
-            self.history[k] = v.copy()
+        for k, v in self.trial_internal.items():
+            self.internal[k] = v.copy()
 
     def set_time_step(self, dt: float) -> None:
         """The step the next evaluations belong to (rate-dependent laws read it as `s.dt`)."""
@@ -278,12 +278,12 @@ class Assembler:
 
     def internal_variables(self) -> dict[str, np.ndarray]:
         """The committed internal variables at quadrature points (name → (nc, nq, ...)), a copy."""
-        return {k: v.copy() for k, v in self.history.items()}
+        return {k: v.copy() for k, v in self.internal.items()}
 
     def set_internal_variables(self, values: dict[str, np.ndarray]) -> None:
         """Replace committed internal variables (a restart); every name must be one of this
         assembler's, with its shape."""
         for k, v in values.items():
-            if k not in self.history or np.shape(v) != self.history[k].shape:
+            if k not in self.internal or np.shape(v) != self.internal[k].shape:
                 raise ValueError(f"internal variable {k!r} of shape {np.shape(v)} does not fit this scene")
-            self.history[k] = np.array(v, dtype=float, copy=True)
+            self.internal[k] = np.array(v, dtype=float, copy=True)

@@ -1,6 +1,6 @@
 """Variable-step BDF (orders 1–6) owned by cellmig, with PETSc's SNES doing the solves.
 
-Why not PETSc's TSBDF: a restart must continue with the same step history as the
+Why not PETSc's TSBDF: a restart must continue with the same previous steps as the
 uninterrupted run, and TSBDF keeps its previous solutions, their times and its order
 counter in private storage that petsc4py (3.26.1) cannot read or set — a TSBDF that is
 created anew restarts at order 1 with a half step. petsc4py also has no TSAdapt object, so
@@ -70,7 +70,7 @@ def lagrange_derivatives(t: float, T) -> list[float]:
 
 
 class BDFStepper:
-    """One BDF step at a time on problem's callbacks; history of order + 1 solutions."""
+    """One BDF step at a time on problem's callbacks; the previous order + 1 solutions."""
 
     scheme = "cellmig-bdf"
 
@@ -89,7 +89,7 @@ class BDFStepper:
         self.comm = problem.dm.getComm().tompi4py()
         self.t, self.h = float(t_start), float(dt)
         self.k = 0                  # the order of the last step (TSBDF's k)
-        self.restart = True         # the next step starts the history afresh
+        self.restart = True         # the next step starts afresh (no previous solutions)
         self.h_cache = 0.0          # TSAdapt's next_h_cache: the step before a landing cut
         self.times: list[float] = []       # newest first: t_n, t_{n-1}, ...
         self.vecs: list[PETSc.Vec] = []
@@ -247,7 +247,7 @@ class BDFStepper:
             ok = True
             if self.restart:
                 # TSBDF's start: a backward-Euler half step gives the second node
-                self._set_history([t0], [X])
+                self._set_previous([t0], [X])
                 self.k = 1
                 th = t0 + h / 2
                 X.copy(Y)
@@ -282,11 +282,11 @@ class BDFStepper:
                 self.reason = TS_DIVERGED_STEP_REJECTED
                 return
 
-    # -- history ------------------------------------------------------------------------------
+    # -- previous solutions------------------------------------------------------------------------
     def _keep(self) -> int:
         return self.order + 1
 
-    def _set_history(self, times, vecs):
+    def _set_previous(self, times, vecs):
         for v in self.vecs:
             v.destroy()
         self.times = [float(t) for t in times]
@@ -308,7 +308,7 @@ class BDFStepper:
 
     # -- state for checkpoints ----------------------------------------------------------------
     def export_state(self) -> dict:
-        """Scalars and the history vectors (newest first; the first is the solution)."""
+        """Scalars and the previous solutions (newest first; the first is the solution)."""
         return {"scheme": self.scheme, "order": self.order, "adaptive": self.adaptive, "t": self.t,
                 "dt": self.h, "k": self.k, "restart": self.restart, "h_cache": self.h_cache,
                 "times": list(self.times), "vectors": list(self.vecs)}
@@ -321,4 +321,4 @@ class BDFStepper:
         self.t, self.h = float(state["t"]), float(state["dt"])
         self.k, self.restart = int(state["k"]), bool(state["restart"])
         self.h_cache = float(state["h_cache"])
-        self._set_history(state["times"], state["vectors"])
+        self._set_previous(state["times"], state["vectors"])

@@ -90,7 +90,7 @@ class FacetRule:
                 dphi[sel] = np.einsum("qbr,nri->nqbi", dref, Jinv[self.cells[sel]])
             self.phi[f.name], self.dphi[f.name] = phi, dphi
 
-    def state(self, layout, t, U, Udot, dt, history):
+    def state(self, layout, t, U, Udot, dt, internal):
         vals, grads, rates = {}, {}, {}
         for f in layout.fields:
             dofs = layout.cell_dofs[f.name][self.cells]
@@ -100,7 +100,7 @@ class FacetRule:
             grads[f.name] = np.einsum("nqbd,nbk->nqkd", self.dphi[f.name], Ue)
             rates[f.name] = (np.einsum("nqb,nbk->nqk", self.phi[f.name], Udot[dofs].reshape(len(self.cells), nb, f.ncomp))
                              if Udot is not None else np.zeros_like(vals[f.name]))
-        s = QuadState(t=t, X=self.Xq, values=vals, grads=grads, rates=rates, dt=dt, history=history)
+        s = QuadState(t=t, X=self.Xq, values=vals, grads=grads, rates=rates, dt=dt, internal=internal)
         s.normal = self.normal
         return s
 

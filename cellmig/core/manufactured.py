@@ -31,7 +31,7 @@ class ManufacturedSource(Term):
         vals = {n: np.asarray(v(X, t), float) for n, (v, g, r) in self.exact.items()}
         grads = {n: np.asarray(g(X, t), float) for n, (v, g, r) in self.exact.items()}
         rates = {n: np.asarray(r(X, t), float) for n, (v, g, r) in self.exact.items()}
-        return QuadState(t=t, X=X, values=vals, grads=grads, rates=rates, dt=like.dt, history=like.history)
+        return QuadState(t=t, X=X, values=vals, grads=grads, rates=rates, dt=like.dt, internal=like.internal)
 
     def _f(self, s):
         c = Contribution()

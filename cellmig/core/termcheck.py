@@ -47,7 +47,7 @@ def _copy(s: QuadState) -> QuadState:
     out = QuadState(t=s.t, X=s.X, values={k: v.copy() for k, v in s.values.items()},
                     grads={k: v.copy() for k, v in s.grads.items()},
                     rates={k: v.copy() for k, v in s.rates.items()}, dt=s.dt,
-                    history=s.history)   # a fresh cache: perturbed states share nothing
+                    internal=s.internal)   # a fresh cache: perturbed states share nothing
     if hasattr(s, "normal"):                      # a face state: the reference outward normal
         out.normal = s.normal
     return out

@@ -44,7 +44,7 @@ class QuadState:
     grads: dict[str, np.ndarray]        # (nc, nq, nk, dim) gradient w.r.t. X
     rates: dict[str, np.ndarray]        # (nc, nq, nk)
     dt: float = 0.0                     # the step being taken (0 outside time stepping)
-    history: dict[str, np.ndarray] = field(default_factory=dict)  # committed internal variables
+    internal: dict[str, np.ndarray] = field(default_factory=dict)  # committed internal variables
     cache: dict = field(default_factory=dict)   # quantities several terms share (F, J, F⁻¹, …)
 
     def cached(self, key, fn):
@@ -68,7 +68,7 @@ class Contribution:
     f1: dict[str, np.ndarray] = field(default_factory=dict)
     g: dict[tuple[str, str], dict[str, np.ndarray]] = field(default_factory=dict)
     gt: dict[tuple[str, str], dict[str, np.ndarray]] = field(default_factory=dict)
-    state: dict[str, np.ndarray] = field(default_factory=dict)   # trial internal variables
+    internal: dict[str, np.ndarray] = field(default_factory=dict)   # trial internal variables
 
     def add(self, kind: str, name: str, arr: np.ndarray) -> None:
         store = getattr(self, kind)
@@ -93,7 +93,7 @@ class Contribution:
             for (a, b), blocks in src.items():
                 for blk, v in blocks.items():
                     self.add_g(a, b, blk, v, rate=rate)
-        self.state.update(other.state)
+        self.internal.update(other.internal)
 
 
 def is_compact(block: str, arr: np.ndarray) -> bool:
@@ -158,7 +158,7 @@ class Term:
     def evaluate(self, s: QuadState, jacobian: bool) -> Contribution:  # pragma: no cover
         raise NotImplementedError
 
-    def initial_state(self, shape: tuple[int, int]) -> dict[str, np.ndarray]:
+    def initial_internal(self, shape: tuple[int, int]) -> dict[str, np.ndarray]:
         return {k: np.zeros(shape + tuple(v)) for k, v in self.internal_variables.items()}
 
     def describe(self) -> dict[str, Any]:

@@ -113,7 +113,7 @@ class SensitivityRun:
                 cj = with_values(cfg, [key], [th + c * h])
                 parts = build_parts(cj["model"])
                 A = Assembler(sim.layout, terms_for(parts, dim, sim.mechanics, region), a.qdeg)
-                A.history = a.history
+                A.internal = a.internal
                 asm.append((A, w / h))
                 parts_w.append((parts, w / h))
             self.variants.append(asm)

@@ -7,8 +7,8 @@ the chain rule.
 
 What comes next in the paper fits without changing this interface:
 - viscoelastic laws declare `internal_variables` (name -> shape per quadrature point)
-  and read the committed values from `history` with the step `dt`; `evaluate` returns
-  the trial values in `new_history`, which the assembler commits after each accepted
+  and read the committed values from `internal` with the step `dt`; `evaluate` returns
+  the trial values in `new_internal`, which the assembler commits after each accepted
   step and checkpoints write. With dt = 0 the internal variables must not evolve: that is
   how outputs (σ in history.csv, profile.csv, the VTK series) get the stress of the
   committed state;
@@ -30,7 +30,7 @@ import numpy as np
 class MaterialResponse:
     P: np.ndarray                     # (n, 3, 3)
     A: np.ndarray | None              # (n, 3, 3, 3, 3) or None when not asked for
-    new_history: dict = field(default_factory=dict)
+    new_internal: dict = field(default_factory=dict)
 
 
 class MaterialLaw:
@@ -47,6 +47,6 @@ class MaterialLaw:
     def tangent(self, F: np.ndarray) -> np.ndarray:  # pragma: no cover
         raise NotImplementedError
 
-    def evaluate(self, F: np.ndarray, tangent: bool, history: dict | None = None, dt: float = 0.0) -> MaterialResponse:
+    def evaluate(self, F: np.ndarray, tangent: bool, internal: dict | None = None, dt: float = 0.0) -> MaterialResponse:
         """P (and A) at F; laws with internal variables override this."""
         return MaterialResponse(self.stress(F), self.tangent(F) if tangent else None)

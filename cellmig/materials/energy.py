@@ -19,7 +19,7 @@ so only its 6 upper entries are varied: the Hessian is 6 × 6 per point rather t
 and its push-forward to A is one batched (9×6)(6×6)(6×9) product. A law that is not
 naturally written in C sets `variable = "F"` and writes `psi(F, iv)` (9 × 9 Hessian,
 slower). Every reduction (strip, membrane, solid) uses such a law unchanged: it calls
-`evaluate(F (n, 3, 3), tangent, history, dt)` like for a hand-written law.
+`evaluate(F (n, 3, 3), tangent, internal, dt)` like for a hand-written law.
 
 Internal variables ξ (viscoelastic branches, remodelling): declare
 `internal_variables = {name: shape}` and write the update of a step as a function of the
@@ -117,21 +117,21 @@ class EnergyLaw(MaterialLaw):
         return iv
 
     # --- what cellmig calls --------------------------------------------------------------
-    def evaluate(self, F, tangent, history=None, dt=0.0):
+    def evaluate(self, F, tangent, internal=None, dt=0.0):
         if tr is None:
             raise ImportError(f"{type(self).__name__} is written as an energy and needs tensortrax: "
                               "pip install tensortrax (or cellmig[energy])")
         F = np.asarray(F, dtype=float)
         n = F.shape[0]
-        hist = {k: (np.asarray(history[k], float).reshape((n,) + tuple(s)) if history and k in history
-                    else np.zeros((n,) + tuple(s))) for k, s in self.internal_variables.items()}
+        committed = {k: (np.asarray(internal[k], float).reshape((n,) + tuple(s)) if internal and k in internal
+                     else np.zeros((n,) + tuple(s))) for k, s in self.internal_variables.items()}
         P = np.empty((n, 3, 3))
         A = np.empty((n, 3, 3, 3, 3)) if tangent else None
-        new = {k: np.empty_like(v) for k, v in hist.items()}
+        new = {k: np.empty_like(v) for k, v in committed.items()}
         for s in range(0, n, self.chunk):
             sl = slice(s, min(s + self.chunk, n))
-            Pc, Ac, Nc, spread = self._evaluate_chunk(F[sl], tangent, {k: v[sl] for k, v in hist.items()}, dt)
-            if s == 0 and spread is not None and not hist:
+            Pc, Ac, Nc, spread = self._evaluate_chunk(F[sl], tangent, {k: v[sl] for k, v in committed.items()}, dt)
+            if s == 0 and spread is not None and not committed:
                 # derivatives that never met a point's data (Ψ linear in C: the neo-Hookean
                 # spring) are the same everywhere: one S (or P) and one A for the whole batch
                 return MaterialResponse(spread(F), np.broadcast_to(Ac, (n, 3, 3, 3, 3)) if tangent else None, {})
@@ -142,13 +142,13 @@ class EnergyLaw(MaterialLaw):
                 new[k][sl] = v
         return MaterialResponse(P, A, new)
 
-    def energy(self, F, history=None):
-        """Ψ at F (n, 3, 3) with the committed internal variables `history` ({name: (n, *shape)})."""
+    def energy(self, F, internal=None):
+        """Ψ at F (n, 3, 3) with the committed internal variables `internal` ({name: (n, *shape)})."""
         F = np.asarray(F, dtype=float)
         n = F.shape[0]
         X = np.einsum("nki,nkj->ijn", F, F) if self.variable == "C" else np.moveaxis(F, 0, -1)
         T = tr.Tensor(x=X, ntrax=1)
-        iv = {k: self._constant(np.asarray(history[k], float) if history and k in history
+        iv = {k: self._constant(np.asarray(internal[k], float) if internal and k in internal
                                 else np.zeros((n,) + tuple(s)), T)
               for k, s in self.internal_variables.items()}
         return _batch(tr.f(self.psi(T, iv)), (), n)
@@ -174,7 +174,7 @@ class EnergyLaw(MaterialLaw):
             raise TypeError("evolve must return tensors computed from its arguments (or iv's own)")
         return tr.Tensor(x=tr.f(x), δx=ZERO, Δx=tr.Δ(x), Δδx=ZERO, ntrax=x.ntrax)
 
-    def _evaluate_chunk(self, F, tangent, hist, dt):
+    def _evaluate_chunk(self, F, tangent, internal, dt):
         n = F.shape[0]
         sym = self.variable == "C"
         if sym:
@@ -186,17 +186,17 @@ class EnergyLaw(MaterialLaw):
             raise ValueError(f"variable must be 'C' or 'F', not {self.variable!r}")
         T.init(gradient=not tangent, hessian=tangent, sym=sym)
         X = from_triu_1d(T) if sym else T
-        iv = {k: self._constant(v, X) for k, v in hist.items()}
+        iv = {k: self._constant(v, X) for k, v in internal.items()}
         new = iv
-        if hist and dt > 0.0:
+        if internal and dt > 0.0:
             new = self.evolve(X, iv, dt)
-            missing = set(hist) - set(new)
+            missing = set(internal) - set(new)
             if missing:
                 raise KeyError(f"{type(self).__name__}.evolve returned no {sorted(missing)}")
         W = self.psi(X, {k: self._frozen(v) for k, v in new.items()})
         if not isinstance(W, tr.Tensor):
             raise TypeError(f"{type(self).__name__}.psi must return a tensortrax tensor of its argument")
-        new_hist = {k: _batch(tr.f(v) if isinstance(v, tr.Tensor) else v, tuple(hist[k].shape[1:]), n)
+        new_internal = {k: _batch(tr.f(v) if isinstance(v, tr.Tensor) else v, tuple(internal[k].shape[1:]), n)
                     for k, v in new.items()}
         g, h = tr.δ(W), tr.Δδ(W) if tangent else None
         # batch-constant: the variations kept their trailing axis of 1 (or are structural zeros)
@@ -216,7 +216,7 @@ class EnergyLaw(MaterialLaw):
             P = np.broadcast_to(g, (n, 3, 3))
             spread = (lambda Fa: np.broadcast_to(g, Fa.shape).copy()) if constant else None
         if not tangent:
-            return P, None, new_hist, spread
+            return P, None, new_internal, spread
         if sym:
             A = np.zeros((m, 9, 9))
             if isinstance(h, np.ndarray):             # else a structural zero: Ψ linear in C
@@ -229,4 +229,4 @@ class EnergyLaw(MaterialLaw):
         else:
             A = (np.zeros((m, 3, 3, 3, 3)) if not isinstance(h, np.ndarray)
                  else _batch(h, (3, 3, 3, 3), m).copy())
-        return P, A, new_hist, spread
+        return P, A, new_internal, spread

@@ -169,18 +169,18 @@ class Reduction:
         Π): one point integrates it exactly."""
         return 1 if all(d == 1 for d in degrees.values()) else None
 
-    def momentum(self, material, s, kin, jacobian: bool, history: dict, h0: float, u: str,
+    def momentum(self, material, s, kin, jacobian: bool, internal: dict, h0: float, u: str,
                  pressure: str) -> Contribution:  # pragma: no cover - interface
         """The momentum term's pointwise residual (and Jacobian blocks) at the quadrature
         state s, with kin = (F, J, F⁻¹) and the material's committed internal variables
-        `history`; the new internal variables go into the contribution's `state`."""
+        `internal`; the new internal variables go into the contribution's `state`."""
         raise NotImplementedError
 
     # -- diagnostics ---------------------------------------------------------------------
-    def stress_at(self, material, pts, history=None):  # pragma: no cover - interface
+    def stress_at(self, material, pts, internal=None):  # pragma: no cover - interface
         """Cauchy stress (…, k, k) at point states (see the module docstring) at the
-        committed internal variables `history`; component [0, 0] is the profile's and the
-        history's σ_xx (σ_rr of a radial reduction)."""
+        committed internal variables `internal`; component [0, 0] is the profile's and the
+        internal's σ_xx (σ_rr of a radial reduction)."""
         raise NotImplementedError
 
     def measure_at(self, pts):
@@ -243,12 +243,12 @@ class PlaneStress(Reduction):
                    + FinvT[..., :, None, None, :] * Finv[..., None, :, :, None]) * Jinv[..., None, None]
         return F3, J, FinvT, D22, H22
 
-    def response(self, material, Fr: np.ndarray, tangent: bool, history=None, dt=0.0):
+    def response(self, material, Fr: np.ndarray, tangent: bool, internal=None, dt=0.0):
         """Reduced first Piola stress P_r (.., d, d) and tangent A_r (.., d, d, d, d)."""
         d = self.dim
         shp = Fr.shape[:-2]
         F3, J, FinvT, D22, H22 = self.embed(Fr, second=tangent)
-        res = material.evaluate(F3.reshape(-1, 3, 3), tangent, history, dt)
+        res = material.evaluate(F3.reshape(-1, 3, 3), tangent, internal, dt)
         P3 = res.P.reshape(shp + (3, 3))
         P33 = P3[..., 2, 2, None, None]
         Pr = P3[..., :d, :d] + P33 * D22
@@ -262,26 +262,26 @@ class PlaneStress(Reduction):
             Dk = D22[..., None, None, :, :]
             Di = D22[..., :, :, None, None]
             Ar = a + b[..., :, :, None, None] * Dk + Di * c[..., None, None, :, :] + e * Di * Dk + P33[..., None, None] * H22
-        return Pr, Ar, {k: v.reshape(shp + v.shape[1:]) for k, v in res.new_history.items()}
+        return Pr, Ar, {k: v.reshape(shp + v.shape[1:]) for k, v in res.new_internal.items()}
 
-    def momentum(self, material, s, kin, jacobian, history, h0, u, pressure):
+    def momentum(self, material, s, kin, jacobian, internal, h0, u, pressure):
         """∫ h0 P_r(F_r) : ∇φ."""
         out = Contribution()
-        P, A, new = self.response(material, kin[0], jacobian, history, s.dt)
+        P, A, new = self.response(material, kin[0], jacobian, internal, s.dt)
         out.add("f1", u, h0 * P)
         if jacobian:
             out.add_g(u, u, "g3", h0 * A)
-        out.state.update(new)
+        out.internal.update(new)
         return out
 
-    def cauchy(self, material, Fr, history=None):
+    def cauchy(self, material, Fr, internal=None):
         """In-plane Cauchy stress σ = P_r F_rᵀ (σ_zz = 0, J = 1 built in) at the committed
-        internal variables `history` (a zero step: they do not evolve)."""
-        Pr, _, _ = self.response(material, Fr, False, history, 0.0)
+        internal variables `internal` (a zero step: they do not evolve)."""
+        Pr, _, _ = self.response(material, Fr, False, internal, 0.0)
         return np.einsum("...ik,...jk->...ij", Pr, Fr)
 
-    def stress_at(self, material, pts, history=None):
-        return self.cauchy(material, deformation_gradient(pts), history)
+    def stress_at(self, material, pts, internal=None):
+        return self.cauchy(material, deformation_gradient(pts), internal)
 
     def height(self, Fr, h0):
         """Current monolayer height h = h0 λ_z = h0 / det F_r."""
@@ -369,12 +369,12 @@ class Solid(Reduction):
     def momentum_couplings(self, u, pressure):
         return {(u, u), (u, pressure), (pressure, u)}
 
-    def momentum(self, material, s, kin, jacobian, history, h0, u, pressure):
+    def momentum(self, material, s, kin, jacobian, internal, h0, u, pressure):
         """∫ (P(F) − Π cof F) : ∇φ − q (J − 1)."""
         out = Contribution()
         F, J, Finv = kin
         nc, nq = s.shape
-        res = material.evaluate(F.reshape(-1, 3, 3), jacobian, history, s.dt)
+        res = material.evaluate(F.reshape(-1, 3, 3), jacobian, internal, s.dt)
         P = res.P.reshape(F.shape)
         Pi = s.values[pressure][..., 0]
         FinvT = np.swapaxes(Finv, -1, -2)
@@ -386,17 +386,17 @@ class Solid(Reduction):
             out.add_g(u, u, "g3", A - Pi[..., None, None, None, None] * cofactor_derivative(J, FinvT))
             out.add_g(u, pressure, "g2", -cof[..., None])
             out.add_g(pressure, u, "g1", -cof[:, :, None])
-        out.state.update({k: v.reshape((nc, nq) + v.shape[1:]) for k, v in res.new_history.items()})
+        out.internal.update({k: v.reshape((nc, nq) + v.shape[1:]) for k, v in res.new_internal.items()})
         return out
 
-    def cauchy(self, material, F, Pi, history=None):
-        """σ = J⁻¹ P Fᵀ − Π I at the committed internal variables `history` (a zero step)."""
+    def cauchy(self, material, F, Pi, internal=None):
+        """σ = J⁻¹ P Fᵀ − Π I at the committed internal variables `internal` (a zero step)."""
         J, Finv = det_inv(F)
-        P = material.evaluate(F.reshape(-1, 3, 3), False, history, 0.0).P.reshape(F.shape)
+        P = material.evaluate(F.reshape(-1, 3, 3), False, internal, 0.0).P.reshape(F.shape)
         return np.einsum("...ik,...jk->...ij", P, F) / J[..., None, None] - Pi[..., None, None] * np.eye(3)
 
-    def stress_at(self, material, pts, history=None):
-        return self.cauchy(material, deformation_gradient(pts), pts.values["Pi"][..., 0], history)
+    def stress_at(self, material, pts, internal=None):
+        return self.cauchy(material, deformation_gradient(pts), pts.values["Pi"][..., 0], internal)
 
     def flow_measure(self, F):
         """The current contact-area density |cof F e_z| (per unit reference volume × h0)."""

@@ -74,8 +74,8 @@ class Momentum(Term):
             # an element turned inside out: outside the domain of the law. The residual
             # becomes NaN, SNES fails, and TS cuts the step (or the line search backtracks).
             raise DomainError(f"det F <= 0 at {(J <= 0).sum()} quadrature point(s) (min {J.min():.3g})")
-        hist = {k: s.history[k] for k in self.internal_variables if k in s.history}
-        return self.red.momentum(self.mat, s, kin, jacobian, hist, self.h0, self.u, self.pi)
+        internal = {k: s.internal[k] for k in self.internal_variables if k in s.internal}
+        return self.red.momentum(self.mat, s, kin, jacobian, internal, self.h0, self.u, self.pi)
 
 
 class _Contact:

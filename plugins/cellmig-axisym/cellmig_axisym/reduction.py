@@ -92,13 +92,13 @@ class Axisymmetric(Reduction):
         Fr[..., 1, 1] = lt
         return Fr
 
-    def momentum(self, material, s, kin, jacobian, history, h0, u, pressure):
+    def momentum(self, material, s, kin, jacobian, internal, h0, u, pressure):
         """∫ h0 (P_rr δλ_r + P_θθ δλ_θ) 2πR dR with δλ_r = φ', δλ_θ = φ/R:
         f1 = 2πR h0 P_rr, f0 = 2π h0 P_θθ (P = the membrane's reduced Piola stress)."""
         R, uu, lr, lt = stretches(s, u)
         if lt.size and not (lt > 0).all():
             raise DomainError(f"lambda_theta <= 0 at {(lt <= 0).sum()} quadrature point(s)")
-        P, A, new = self.sheet.response(material, self._sheet_F(lr, lt), jacobian, history, s.dt)
+        P, A, new = self.sheet.response(material, self._sheet_F(lr, lt), jacobian, internal, s.dt)
         w = TWO_PI * h0
         out = Contribution()
         out.add("f1", u, (w * R * P[..., 0, 0])[..., None, None])
@@ -109,7 +109,7 @@ class Axisymmetric(Reduction):
             out.add_g(u, u, "g2", (w * A[..., 0, 0, 1, 1])[e[:-1]])       # ∂λ_θ/∂u = 1/R
             out.add_g(u, u, "g1", (w * A[..., 1, 1, 0, 0])[e[:-1]])
             out.add_g(u, u, "g0", (w * A[..., 1, 1, 1, 1] / R)[e[:-2]])
-        out.state.update(new)
+        out.internal.update(new)
         return out
 
     def admissible_state(self, s):
@@ -119,10 +119,10 @@ class Axisymmetric(Reduction):
         return s
 
     # -- diagnostics ---------------------------------------------------------------------
-    def stress_at(self, material, pts, history=None):
+    def stress_at(self, material, pts, internal=None):
         """diag(σ_rr, σ_θθ) (σ_zz = 0); at R = 0, λ_θ = λ_r (regularity)."""
         _, _, lr, lt = stretches(pts, "u")
-        return self.sheet.cauchy(material, self._sheet_F(lr, lt), history)
+        return self.sheet.cauchy(material, self._sheet_F(lr, lt), internal)
 
     def measure_at(self, pts):
         """The area ratio λ_r λ_θ."""

@@ -10,7 +10,7 @@ consistent tangent are closed-form:
     P = μ F + μ_v F B,   B = A_{n+1}⁻¹
     ∂P_iJ/∂F_kL = μ δ_ik δ_JL + μ_v δ_ik B_JL − μ_v c [(FB)_iL (FB)_kJ + (F B Fᵀ)_ik B_LJ],  c = a/(1+a)
 
-The history holds A − I (zero initially); it is committed after each accepted step and
+The internal variable holds A − I (zero initially); it is committed after each accepted step and
 written to checkpoints by cellmig.
 """
 from __future__ import annotations
@@ -37,15 +37,15 @@ class MaxwellNeoHookean(MaterialLaw):
     def __init__(self, mu=2.5, mu_v=2.5, tau=3600.0):
         self.mu, self.mu_v, self.tau = float(mu), float(mu_v), float(tau)
 
-    def _metric(self, F, history, dt):
+    def _metric(self, F, internal, dt):
         n = F.shape[0]
-        A_old = np.eye(3) + (history["visc_A"].reshape(n, 3, 3) if history and "visc_A" in history else 0.0)
+        A_old = np.eye(3) + (internal["visc_A"].reshape(n, 3, 3) if internal and "visc_A" in internal else 0.0)
         a = dt / self.tau
         C = np.einsum("nki,nkj->nij", F, F)
         return (A_old + a * C) / (1.0 + a), a / (1.0 + a)
 
-    def evaluate(self, F, tangent, history=None, dt=0.0):
-        A, c = self._metric(F, history, dt)
+    def evaluate(self, F, tangent, internal=None, dt=0.0):
+        A, c = self._metric(F, internal, dt)
         B = np.linalg.inv(A)
         FB = F @ B
         P = self.mu * F + self.mu_v * FB

@@ -34,12 +34,12 @@ def test_twins_are_the_hand_written_laws(spread):
     rng = np.random.default_rng(7)
     F = random_F(rng, 400, spread)
     h = 0.1 * rng.standard_normal((400, 3, 3))
-    hist = {"visc_A": 0.5 * (h + np.swapaxes(h, 1, 2))}
+    internal = {"visc_A": 0.5 * (h + np.swapaxes(h, 1, 2))}
     for dt in (0.0, 30.0, 1e4):
-        a = MaxwellPsi(mu=2.5, mu_v=4.0, tau=100.0).evaluate(F, True, hist, dt)
-        b = MaxwellNeoHookean(2.5, 4.0, 100.0).evaluate(F, True, hist, dt)
+        a = MaxwellPsi(mu=2.5, mu_v=4.0, tau=100.0).evaluate(F, True, internal, dt)
+        b = MaxwellNeoHookean(2.5, 4.0, 100.0).evaluate(F, True, internal, dt)
         assert rel(a.P, b.P) < 1e-12 and rel(a.A, b.A) < 1e-12
-        assert np.abs(a.new_history["visc_A"] - b.new_history["visc_A"]).max() < 1e-14
+        assert np.abs(a.new_internal["visc_A"] - b.new_internal["visc_A"]).max() < 1e-14
     a, b = NeoHookeanPsi(mu=2.5).evaluate(F, True), NeoHookean(2.5).evaluate(F, True)
     assert rel(a.P, b.P) < 1e-12 and rel(a.A, b.A) < 1e-12
 
@@ -62,7 +62,7 @@ def test_a_tangent_without_the_update_fails_the_checker():
     rng = np.random.default_rng(0)
     s = random_state({"u": 1}, 1, rng)
     s.dt = 1800.0
-    s.history["visc_A"] = np.zeros(s.shape + (3, 3))
+    s.internal["visc_A"] = np.zeros(s.shape + (3, 3))
     bad = [r for r in check_term(Momentum(Strip(), Detached(mu=2.5, mu_v=2.5, tau=3600.0), 6.0), s) if not r.ok]
     assert bad, "the checker did not see the missing update derivative"
     ok = check_term(Momentum(Strip(), MaxwellPsi(mu=2.5, mu_v=2.5, tau=3600.0), 6.0), s)

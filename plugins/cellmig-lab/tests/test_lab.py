@@ -50,12 +50,12 @@ def test_maxwell_stress_relaxes_under_a_held_stretch():
     lam, tau, dt, mu, mu_v = 1.4, 100.0, 1.0, 2.5, 4.0
     law = MaxwellNeoHookean(mu, mu_v, tau)
     F = np.diag([lam, 1.0, 1.0 / lam])[None]
-    hist = {"visc_A": np.zeros((1, 3, 3))}
+    internal = {"visc_A": np.zeros((1, 3, 3))}
     a_xx, p_xx = [], []
     for n in range(1, 501):
-        r = law.evaluate(F, False, hist, dt)
-        hist = r.new_history
-        a_xx.append(1 + hist["visc_A"][0, 0, 0])
+        r = law.evaluate(F, False, internal, dt)
+        internal = r.new_internal
+        a_xx.append(1 + internal["visc_A"][0, 0, 0])
         p_xx.append(r.P[0, 0, 0])
     n = np.arange(1, 501)
     C = lam ** 2
