@@ -63,7 +63,7 @@ def summary(sim, U: np.ndarray, s=None) -> dict:
     m = contact_measure(sim.parts, s)
     xq = red.positions(s.X, s.values["u"])
     # σ where the momentum term is integrated, at the committed internal variables
-    sig, _, _, xs_sig = mechanics.cauchy_at_points(sim, U, s)
+    sig, _, xs_sig = mechanics.cauchy_at_points(sim, U, s)
     sxx = sig[..., 0, 0]
     f = sim.parts.traction.value(sim.parts.substrate.value(xq))
     traction = np.abs(f) * np.linalg.norm(s.values["p"], axis=-1)
@@ -74,9 +74,9 @@ def summary(sim, U: np.ndarray, s=None) -> dict:
     for k, ax in enumerate(axes):
         out[f"{ax}_min"] = comm.allreduce(float(xs[k].min()) if len(xs[k]) else np.inf, op=MPI.MIN)
         out[f"{ax}_max"] = comm.allreduce(float(xs[k].max()) if len(xs[k]) else -np.inf, op=MPI.MAX)
-    den = comm.allreduce(float((m * a.wdet).sum()))
+    den = comm.allreduce(float((m * s.weights).sum()))
     for k, ax in enumerate(axes):
-        out[f"{ax}_centroid"] = comm.allreduce(float((xq[..., k] * m * a.wdet).sum())) / den
+        out[f"{ax}_centroid"] = comm.allreduce(float((xq[..., k] * m * s.weights).sum())) / den
     out["area"] = den
     _with_position(out, "sigma_xx_max", _extreme(comm, sxx, xs_sig, max), dim)
     _with_position(out, "sigma_xx_min", _extreme(comm, sxx, xs_sig, min), dim)

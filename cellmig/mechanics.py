@@ -32,17 +32,16 @@ def momentum_term(sim):
 
 
 def cauchy_at_points(sim, U: np.ndarray, main_state=None):
-    """(σ (nc, nq, k, k) (the reduction's stress_at), the quadrature state, rule, current positions x (nc, nq, d)) at
+    """(σ (nc, nq, k, k) (the reduction's stress_at), the quadrature state, current positions x (nc, nq, d)) at
     the momentum term's quadrature points. main_state: U's state on the main rule, if the
     caller has it (reused when the momentum term is integrated there, as for P2)."""
     a = sim.problem.assembler
     term = momentum_term(sim)
-    rule = a.rule_of(term)
-    s = main_state if main_state is not None and rule is a.main else a.state(0.0, U, None, rule)
+    s = a.state_for(term, 0.0, U, None, main_state)
     red, mat = sim.parts.reduction, sim.parts.material
-    internal = {k: a.internal[k] for k in term.internal_variables if k in a.internal}
+    internal = {k: s.internal[k] for k in term.internal_variables if k in s.internal}
     sig = red.stress_at(mat, s, internal or None)
-    return sig, s, rule, red.positions(s.X, s.values["u"])
+    return sig, s, red.positions(s.X, s.values["u"])
 
 
 def _cell_average(q, w):
@@ -61,14 +60,14 @@ def _full3(sig):
 
 
 def cell_arrays(sim, U: np.ndarray) -> dict:
-    sig, s, rule, _ = cauchy_at_points(sim, U)
+    sig, s, _ = cauchy_at_points(sim, U)
     red = sim.parts.reduction
-    sc = _cell_average(sig, rule.wdet)
+    sc = _cell_average(sig, s.weights)
     out = {"sigma [kPa]": _full3(sc).reshape(len(sc), 9), "sigma_xx [kPa]": sc[:, 0, 0],
-           "J [-]": _cell_average(red.measure_at(s), rule.wdet)}
+           "J [-]": _cell_average(red.measure_at(s), s.weights)}
     h = red.height_at(s, sim.parts.h0)
     if h is not None:
-        out["height [um]"] = _cell_average(h, rule.wdet)
+        out["height [um]"] = _cell_average(h, s.weights)
     return out
 
 
@@ -95,15 +94,16 @@ def sigma_xx_at(sim, U: np.ndarray, probe, probed: dict):
     values for P1 (F and the internal variables are constant per cell)."""
     a = sim.problem.assembler
     term = momentum_term(sim)
-    rule = a.rule_of(term)
-    names = [k for k in term.internal_variables if k in a.internal]
+    committed = a.internal_variables()
+    names = [k for k in term.internal_variables if k in committed]
     idx = np.flatnonzero(probe.mine)
     local = {}
     if names and len(idx):
         c = probe.cell[idx]
-        d2 = ((rule.Xq[c] - probe.points[idx][:, None, :]) ** 2).sum(axis=-1)
+        Xq, _ = a.quadrature_points(term)
+        d2 = ((Xq[c] - probe.points[idx][:, None, :]) ** 2).sum(axis=-1)
         q = d2.argmin(axis=1)
-        local = {k: a.internal[k][c, q] for k in names}
+        local = {k: committed[k][c, q] for k in names}
     parts = sim.mesh.comm.gather((idx, local), root=0)
     if sim.mesh.comm.Get_rank() != 0:
         return None
@@ -111,7 +111,7 @@ def sigma_xx_at(sim, U: np.ndarray, probe, probed: dict):
     if names:
         internal = {}
         for k in names:
-            shape = a.internal[k].shape[2:]
+            shape = committed[k].shape[2:]
             H = np.zeros((len(probe.points),) + shape)
             for i, loc in parts:
                 if len(i):

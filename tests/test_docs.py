@@ -30,6 +30,6 @@ def test_architecture_examples_run():
     import sys
     with open(os.path.join(ROOT, "docs", "architecture.md")) as fh:
         blocks = re.findall(r"```python\n(.*?)```", fh.read(), flags=re.S)
-    assert len(blocks) >= 7
+    assert len(blocks) >= 10
     r = subprocess.run([sys.executable, "-c", "\n".join(blocks)], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert r.returncode == 0, r.stderr

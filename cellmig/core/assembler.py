@@ -148,7 +148,7 @@ class Assembler:
             else:
                 rates[f.name] = np.zeros_like(vals[f.name])
         return QuadState(t=t, X=rule.Xq, values=vals, grads=grads, rates=rates, dt=self.dt,
-                         internal=self.internal)
+                         internal=self.internal, weights=rule.wdet)
 
     @staticmethod
     def contributions(s: QuadState, terms, jacobian: bool) -> Contribution:
@@ -265,6 +265,19 @@ class Assembler:
             if any(t is term for t in terms):
                 return rule
         raise KeyError(f"{type(term).__name__} is not a cell term of this assembler")
+
+    def state_for(self, term: Term, t: float, U: np.ndarray, Udot: np.ndarray | None,
+                  main_state: QuadState | None = None) -> QuadState:
+        """The quadrature state on the rule a term is evaluated on; main_state, U's state on the
+        main rule if the caller has it, is reused when the term is integrated there."""
+        rule = self.rule_of(term)
+        return main_state if main_state is not None and rule is self.main else self.state(t, U, Udot, rule)
+
+    def quadrature_points(self, term: Term) -> tuple[np.ndarray, np.ndarray]:
+        """(X (nc, nq, dim), weights (nc, nq)) of the rule a term is evaluated on: where its
+        internal variables live, and the weights × |det J| that integrate over the cells."""
+        rule = self.rule_of(term)
+        return rule.Xq, rule.wdet
 
     # -- internal variables --------------------------------------------------------------
     def commit(self) -> None:

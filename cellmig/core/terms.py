@@ -45,6 +45,7 @@ class QuadState:
     rates: dict[str, np.ndarray]        # (nc, nq, nk)
     dt: float = 0.0                     # the step being taken (0 outside time stepping)
     internal: dict[str, np.ndarray] = field(default_factory=dict)  # committed internal variables
+    weights: np.ndarray | None = None   # (nc, nq) quadrature weight × |det J|: ∫ f dX ≈ Σ f·weights
     cache: dict = field(default_factory=dict)   # quantities several terms share (F, J, F⁻¹, …)
 
     def cached(self, key, fn):

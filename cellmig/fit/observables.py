@@ -60,7 +60,7 @@ class Observer:
         return self.Xn[:, 0] + U[self.idx[:, 0]]
 
     def _sigma(self, U):
-        sig, _, _, xs = mechanics.cauchy_at_points(self.sim, U)
+        sig, _, xs = mechanics.cauchy_at_points(self.sim, U)
         return sig[..., 0, 0], xs
 
     def _centroid_parts(self, U):
@@ -69,15 +69,15 @@ class Observer:
         s = a.state(0.0, U, None)
         m = diagnostics.contact_measure(sim.parts, s)
         xq = s.X[..., 0] + s.values["u"][..., 0]
-        return np.array([float((xq * m * a.wdet).sum()), float((m * a.wdet).sum())])
+        return np.array([float((xq * m * s.weights).sum()), float((m * s.weights).sum())])
 
     def _cell_profile(self, U):
         """(current cell centres, cell-average σ_xx) of every cell, sorted along x, on every rank."""
-        sig, _, rule, xs = mechanics.cauchy_at_points(self.sim, U)
-        w = rule.wdet / rule.wdet.sum(axis=1, keepdims=True)
+        sig, s, xs = mechanics.cauchy_at_points(self.sim, U)
+        w = s.weights / s.weights.sum(axis=1, keepdims=True)
         xc = (xs[..., 0] * w).sum(axis=1)
         sc = (sig[..., 0, 0] * w).sum(axis=1)
-        Xc = (rule.Xq[..., 0] * w).sum(axis=1)          # reference centres: the same cell on every rank
+        Xc = (s.X[..., 0] * w).sum(axis=1)          # reference centres: the same cell on every rank
         allx = np.concatenate(self.comm.allgather(Xc))
         X, first = np.unique(allx, return_index=True)
         xc = np.concatenate(self.comm.allgather(xc))[first]

@@ -113,7 +113,7 @@ class SensitivityRun:
                 cj = with_values(cfg, [key], [th + c * h])
                 parts = build_parts(cj["model"])
                 A = Assembler(sim.layout, terms_for(parts, dim, sim.mechanics, region), a.qdeg)
-                A.internal = a.internal
+                A.set_internal_variables(a.internal_variables())
                 asm.append((A, w / h))
                 parts_w.append((parts, w / h))
             self.variants.append(asm)
@@ -167,7 +167,7 @@ class SensitivityRun:
             Xdot.scale(1.0 / dt)
             U, Ud = prob.to_local(X, t, Xdot)
             U, Ud = U.copy(), Ud.copy()
-            a.dt = dt
+            a.set_time_step(dt)
             # (1/dt) ∂R/∂U̇ at the converged state: the rate blocks of the assembler
             v1 = a.jacobian_values(t, U, Ud, 1.0 / dt)
             v0 = a.jacobian_values(t, U, Ud, 0.0)
@@ -180,7 +180,7 @@ class SensitivityRun:
             for j in range(self.npar):
                 Rj = np.zeros(prob.layout.nlocal)
                 for A, w in self.variants[j]:
-                    A.dt = dt
+                    A.set_time_step(dt)
                     Rj += w * A.residual(t, U, Ud)
                 _to_global_add(prob, Rj, dR)
                 Mrate.mult(S[j], rhs)

@@ -173,7 +173,7 @@ class Reduction:
                  pressure: str) -> Contribution:  # pragma: no cover - interface
         """The momentum term's pointwise residual (and Jacobian blocks) at the quadrature
         state s, with kin = (F, J, F⁻¹) and the material's committed internal variables
-        `internal`; the new internal variables go into the contribution's `state`."""
+        `internal`; the new internal variables go into the contribution's `internal`."""
         raise NotImplementedError
 
     # -- diagnostics ---------------------------------------------------------------------
