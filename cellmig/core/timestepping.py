@@ -92,6 +92,11 @@ class TimeIntegrator:
         self.opts = opts
         self.stepper = self._make_stepper()
 
+    def linear_solver(self) -> PETSc.KSP:
+        """The KSP of the steps' Newton iterations, holding the last step's operator (the
+        fit's sensitivities back-substitute with it)."""
+        return self.ts.getSNES().getKSP()
+
     def _make_stepper(self):
         """BDF (any order, fixed or adaptive) and adaptive backward Euler (= BDF1) are
         stepped by cellmig's BDFStepper, whose whole state can be checkpointed (see

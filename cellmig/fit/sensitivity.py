@@ -173,7 +173,7 @@ class SensitivityRun:
             v0 = a.jacobian_values(t, U, Ud, 0.0)
             Mrate.setValuesCOO(v1 - v0, addv=PETSc.InsertMode.INSERT_VALUES)
             Mrate.assemble()
-            ksp = sim.integrator.ts.getSNES().getKSP()
+            ksp = sim.integrator.linear_solver()
             if its == 0:
                 # no Newton iteration: the step's KSP holds an older step's matrix
                 ksp = self._fresh_ksp(own_ksp, v1)
