@@ -65,7 +65,7 @@ def sample(cfg: dict, comm, samples: int = DEFAULT_SAMPLES, profile_points: int 
     try:
         info = sim.run(on_step=on_step, stops=marks[:-1])
         from cellmig import diagnostics
-        prof = diagnostics.profile(sim, sim.local_state(), points=comparison_points(sim, profile_points))
+        prof = diagnostics.profile(sim, sim.local_solution(), points=comparison_points(sim, profile_points))
         prof = comm.bcast(None if prof is None else np.asarray(prof), root=0)
     finally:
         wall = time.perf_counter() - t0

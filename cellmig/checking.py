@@ -20,6 +20,10 @@ def _find(name):
     load_builtins()
     hits = [(kind, reg) for kind, reg in ALL.items() if kind in DEFAULTS and name in reg]
     if not hits:
+        other = [kind for kind, reg in ALL.items() if name in reg]
+        if other:
+            raise KeyError(f"{name!r} is one of the {other[0]}: it has no terms to check (`cellmig check` "
+                           f"compares the tangents of {', '.join(sorted(DEFAULTS))})")
         raise KeyError(f"no registered type {name!r} (see `cellmig plugins`)")
     return hits[0]
 

@@ -63,7 +63,7 @@ class Outlines:
         self._keep(sim, t0)
 
     def _keep(self, sim, t):
-        xv = _gather(sim.comm, _current_vertices(sim, sim.local_state()))
+        xv = _gather(sim.comm, _current_vertices(sim, sim.local_solution()))
         if xv is not None:
             flat = xv.reshape(-1, 2)
             self.t.append(t)
@@ -98,7 +98,7 @@ def write(sim, folder: str, outlines: Outlines | None = None) -> str | None:
     if not wanted(sim):
         return None
     from cellmig import mechanics
-    U = sim.local_state()
+    U = sim.local_solution()
     sig = mechanics.cell_arrays(sim, U)["sigma [kPa]"].reshape(-1, 3, 3)
     comm = sim.comm
     out = {"X": _gather(comm, sim.mesh.cell_vertex_coords()), "x": _gather(comm, _current_vertices(sim, U)),

@@ -94,7 +94,6 @@ class Simulation:
         """The solution now, as a local array (ghosts included)."""
         return self.problem.local_solution(self.X, self.t)
 
-    local_state = local_solution     # its former name
 
     def summary(self, U=None, state=None) -> dict:
         U = self.local_solution() if U is None else U

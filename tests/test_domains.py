@@ -28,11 +28,13 @@ def cellmig(env, *args, cwd=ROOT):
 @pytest.fixture(scope="module")
 def shapes_env(tmp_path_factory):
     """cellmig-shapes installed from its folder into a target of its own (the shared venv untouched)."""
+    import shutil
     target = tmp_path_factory.mktemp("site")
+    # built from a copy of the folder: pip's build products (build/, *.egg-info) stay out of the checkout
+    src = tmp_path_factory.mktemp("src") / "cellmig-shapes"
+    shutil.copytree(SHAPES, src, ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
-                    "--target", str(target), SHAPES], check=True, capture_output=True)
-    for leftover in ("build", "cellmig_shapes.egg-info"):     # pip's in-tree build products
-        subprocess.run(["rm", "-rf", os.path.join(SHAPES, leftover)], check=True)
+                    "--target", str(target), str(src)], check=True, capture_output=True)
     path = os.pathsep.join(p for p in (ROOT, str(target), os.environ.get("PYTHONPATH")) if p)
     return dict(ENV, PYTHONPATH=path)
 

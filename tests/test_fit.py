@@ -68,7 +68,7 @@ def test_observables_are_history_columns():
     for path, sets in (("configs/gradient_i.yaml", STRIP), ("configs/membrane_strip.yaml", MEMBRANE)):
         sim = Simulation(_cfg(path, sets), None)
         sim.run(t_end=900.0)
-        U = sim.local_state()
+        U = sim.local_solution()
         obs = Observer(sim, COLS)
         got = obs.values(U, obs.locate(U))
         want = sim.summary(U)
@@ -254,7 +254,7 @@ def test_assembler_matrices_made_twice_are_the_same():
     from cellmig.simulation import Simulation
     sim = Simulation(_cfg("configs/gradient_i.yaml", ["domain.cells=4"]), None)
     a = sim.problem.assembler
-    U = sim.local_state() + 0.01
+    U = sim.local_solution() + 0.01
     v = a.jacobian_values(0.0, U, 0 * U, 1.0)
     mats = [sim.problem.J, a.create_matrix(), a.create_matrix()]
     for M in mats:

@@ -116,3 +116,20 @@ def test_a_reduction_outside_cellmig_changes_the_scene_without_editing_it():
     assert any(b.field == "u" and b.region == "left" for b in bcs)
     s = sim.summary()
     assert s["area"] == pytest.approx(2.0 * 500.0, rel=1e-12)
+
+
+def test_a_reduction_refuses_a_parameter_it_does_not_have():
+    """A misspelt keyword is an error, not the default silently (like domains and energy laws)."""
+    from cellmig.physics.reductions import Solid
+    assert Solid(loading="basal").loading == "basal"
+    with pytest.raises(TypeError, match="loadng"):
+        Solid(loadng="basal")
+
+
+def test_check_names_the_kind_of_a_type_without_terms():
+    """`cellmig check disc`: a domain is registered but has no tangents to check; say so."""
+    from cellmig.checking import reduction_for
+    with pytest.raises(KeyError, match="'disc' is one of the domains"):
+        reduction_for("disc", 2)
+    with pytest.raises(KeyError, match="no registered type 'no_such_type'"):
+        reduction_for("no_such_type", 2)

@@ -393,7 +393,10 @@ def _rss_mb():
 def test_twenty_thousand_steps_with_flat_memory(tmp_path):
     from cellmig.config import load_config
     from cellmig.simulation import Simulation
-    cfg, _ = load_config(None, ["time.dt=10 s", "time.end=200000 s", "output.every=2000", "output.checkpoint_every=5000"])
+    # a coarse strip: every step runs the same code as a fine one (callbacks, recorder,
+    # checkpoints) at a fraction of the assembly cost
+    cfg, _ = load_config(None, ["domain.cells=20", "time.dt=10 s", "time.end=200000 s", "output.every=2000",
+                                "output.checkpoint_every=5000", "accuracy.estimate=false"])
     sim = Simulation(cfg, str(tmp_path))
     samples = {}
 

@@ -4,7 +4,7 @@ Methods: backward Euler (the paper's scheme, default), BDF of order 2–6, θ-me
 (Crank–Nicolson = θ ½). Fixed steps or adaptive (`-ts_adapt_type basic` with atol/rtol).
 Fixed-step backward Euler and the θ-methods step with PETSc's TS (their state is (t, X));
 BDF and adaptive backward Euler with cellmig's BDFStepper (bdf.py), a transcription of
-TSBDF + TSAdapt basic whose history can be exported into a checkpoint, which TSBDF's
+TSBDF + TSAdapt basic whose previous steps can be exported into a checkpoint, which TSBDF's
 cannot through petsc4py; `export_state` / `import_state` carry it across a restart.
 A failed Newton solve cuts the step (×¼ by PETSc) instead of ending the run; with fixed
 steps the nominal step is restored after a successful cut step, and a step that still

@@ -52,7 +52,8 @@ class Observer:
         self.idx, self.Xn, _ = sim.layout.field_slices_of_local("u")
         self.profile_x = np.zeros(0) if profile_x is None else np.asarray(profile_x, float)
         if len(self.profile_x) and sim.parts.reduction.summary_axes != "x":
-            raise ValueError("σ_xx profiles are fitted on strips (1D) only so far; fit the history columns")
+            raise ValueError("σ_xx profiles are fitted for reductions reported along x alone (the strip, the axisymmetric "
+                             "island) only so far; fit the history columns")
         self.size = len(self.columns) + len(self.profile_x)
 
     # -- raw local quantities ---------------------------------------------------------------

@@ -155,7 +155,7 @@ class SensitivityRun:
                 vals[i] = (1 - w) * g0 + w * g1
                 ders[i] = (1 - w) * dg0 + w * dg1
 
-        U0 = sim.local_state()
+        U0 = sim.local_solution()
         g, dg = observe(U0, np.zeros((len(U0), self.npar)))
         at0 = np.flatnonzero(self.times <= 1e-9 * dt_nominal)
         vals[at0], ders[at0] = g, dg

@@ -63,6 +63,9 @@ class Reduction:
     params = ()           # its parameters (validParams): a tuple of cellmig.core.registry.Param
 
     def __init__(self, **kw):
+        unknown = set(kw) - {p.name for p in self.params}
+        if unknown:
+            raise TypeError(f"{type(self).__name__} has no parameter(s) {', '.join(sorted(unknown))}")
         for p in self.params:
             setattr(self, p.name, kw.get(p.name, p.default))
 

@@ -6,7 +6,12 @@ row at R = 0; the disc's σ_xx at its midline point (0, 0), = σ_rr there by sym
 the wall time of each run (run.json). Every run is a `cellmig run` of the plugin's configs
 with the cell size (and end time) set on the command line.
 
-    python island_vs_disc.py [--quick] [--disc 10,5] [--island 2,1] [--out DIR] [--lock FILE]
+    python island_vs_disc.py [--quick] [--disc 10,5] [--island 2,1] [--out DIR] [--lock FILE] [--json FILE]
+
+The issue's bars (finest island against finest disc): edge radius within 0.5 % at 1, 4 and
+8 h, σ_rr at the centre within 1 %; the script exits 1 when either is missed and writes the
+numbers, the bars and the cost ratio to --json (default: results.json beside it for a full
+run, none for --quick).
 
 --quick: 1 h, island at 4 μm, disc at 20 μm (a minute). Needs cellmig-axisym installed.
 On a shared machine: --lock /tmp/cellmig-cpu.lock (each run in the lock, not the whole study).
@@ -22,6 +27,7 @@ import sys
 
 HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = os.path.join(HERE, "configs")
+EDGE_BAR, CENTRE_BAR = 0.005, 0.01      # relative: the issue's agreement
 
 
 def run(config: str, out: str, cell: float, end_h: float, lock: str | None = None) -> dict:
@@ -43,6 +49,7 @@ def main(argv=None):
     ap.add_argument("--island", default=None, help="island cell sizes in um (default 2,1)")
     ap.add_argument("--out", default="runs/island_vs_disc")
     ap.add_argument("--lock", default=None, help="run each run under `flock LOCK` (a shared machine)")
+    ap.add_argument("--json", default=None, help="where to write the results (default: results.json here, full runs)")
     a = ap.parse_args(argv)
     end = 1.0 if a.quick else 8.0
     times = [1.0] if a.quick else [1.0, 4.0, 8.0]
@@ -68,8 +75,19 @@ def main(argv=None):
     print(f"sigma_rr at the centre: island {ref_i['sigma_centre']:.5f}, disc {ref_d['sigma_centre']:.5f} kPa, "
           f"relative difference {100 * ds:.3f} %")
     print(f"cost: island {ref_i['wall']:.2f} s, disc {ref_d['wall']:.2f} s (ratio {ref_d['wall'] / ref_i['wall']:.1f})")
-    return worst, ds
+    ok = worst <= EDGE_BAR and ds <= CENTRE_BAR
+    print(f"bars: edge radius <= {100 * EDGE_BAR:g} %, sigma_rr(0) <= {100 * CENTRE_BAR:g} %: {'met' if ok else 'MISSED'}")
+    path = a.json or (None if a.quick else os.path.join(os.path.dirname(os.path.abspath(__file__)), "results.json"))
+    if path:
+        out = {"runs": [{"kind": k, "cell_um": c, "wall_s": r["wall"], "edge_um": {f"{t:g} h": r["edge"][t] for t in times},
+                         "sigma_centre_kPa": r["sigma_centre"]} for (k, c), r in res.items()],
+               "edge_rel_diff": {f"{t:g} h": abs(ref_i["edge"][t] / ref_d["edge"][t] - 1.0) for t in times},
+               "sigma_centre_rel_diff": ds, "cost_ratio": ref_d["wall"] / ref_i["wall"],
+               "bars": {"edge": EDGE_BAR, "sigma_centre": CENTRE_BAR}, "met": ok}
+        with open(path, "w") as fh:
+            json.dump(out, fh, indent=1)
+    return worst, ds, ok
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(0 if main()[2] else 1)
