@@ -1,9 +1,9 @@
-"""Figures from a run folder (history.csv, profile.csv, final_state.npz): PNGs like the paper's.
+"""Figures from a run folder (history.csv, profile.csv, final_cells.npz): PNGs like the paper's.
 
     expansion.png   edge displacements, net migration (centroid) and σ_xx max against time
                     (the paper's Fig. 2b/4b)
     profile.png     the final σ_xx along the midline as the discretisation has it (the cell
-                    values at the cells' centres, from final_state.npz) and the polarisation
+                    values at the cells' centres, from final_cells.npz) and the polarisation
     monolayer.png   2D runs: the final deformed monolayer coloured by σ_xx, p as arrows,
                     and its outline at several times
 
@@ -65,8 +65,8 @@ def _label(ax, xlabel, ylabel, title):
     ax.set_title(title, fontsize=10)
 
 
-def _final_state(run_dir):
-    p = os.path.join(run_dir, "final_state.npz")
+def _final_cells(run_dir):
+    p = os.path.join(run_dir, "final_cells.npz")
     if not os.path.exists(p):
         return None
     import numpy as np
@@ -85,7 +85,7 @@ def plot_run(run_dir: str) -> list[str]:
         if h and h.get("t"):
             out.append(plot_expansion(h, os.path.join(run_dir, "expansion.png")))
     prof = os.path.join(run_dir, "profile.csv")
-    fs = _final_state(run_dir)
+    fs = _final_cells(run_dir)
     if os.path.exists(prof):
         pr = _read(prof)
         if pr and pr.get("x"):
@@ -115,7 +115,7 @@ def plot_expansion(h, path):
 
 def cell_profile(fs):
     """(x, σ_xx) of the cells the midline crosses, at their current centres, sorted by x
-    (1D: every cell). From final_state.npz's cell values: what the discretisation holds."""
+    (1D: every cell). From final_cells.npz's cell values: what the discretisation holds."""
     import numpy as np
     X, x, sig = fs["X"], fs["x"], fs["sigma"][:, 0, 0]
     d = X.shape[-1]
@@ -148,7 +148,7 @@ def plot_profile(pr, fs, path):
 
 def plot_monolayer(fs, path, max_arrows=400):
     """The final deformed monolayer coloured by σ_xx, p as arrows at (a subset of) the
-    vertices, and the outline at the times of final_state.npz."""
+    vertices, and the outline at the times of final_cells.npz."""
     import numpy as np
     from matplotlib.collections import LineCollection, PolyCollection
     x, sig, p = fs["x"], fs["sigma"][:, 0, 0], fs["p"]
@@ -218,8 +218,8 @@ def run_labels(dirs: list[str]) -> list[str]:
 
 
 def _profile_curve(d):
-    """(x, σ_xx) of a run's final profile: cell values where final_state.npz has them."""
-    fs = _final_state(d)
+    """(x, σ_xx) of a run's final profile: cell values where final_cells.npz has them."""
+    fs = _final_cells(d)
     if fs is not None:
         return cell_profile(fs)
     prof = os.path.join(d, "profile.csv")

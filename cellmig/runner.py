@@ -61,7 +61,7 @@ def mpi_library() -> str:
 
 
 # what a run writes into its folder (run.log is appended to, never removed)
-OUTPUTS = ("fields.pvd", "fields", "history.csv", "profile.csv", "final_state.npz", "checkpoints", "expansion.png",
+OUTPUTS = ("fields.pvd", "fields", "history.csv", "profile.csv", "final_cells.npz", "checkpoints", "expansion.png",
            "profile.png", "monolayer.png", "shape.png", "run.json")
 
 
@@ -290,7 +290,7 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     from cellmig.plotting import plot_run
     from cellmig.simulation import Interrupted
 
-    from cellmig import final_state, provenance
+    from cellmig import final_cells, provenance
     comm = folder.comm
     provenance.start_event_log()
     events0 = provenance.event_seconds(comm)
@@ -311,7 +311,7 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     wall0 = time.perf_counter()
     received = {"sig": None}
 
-    outlines = final_state.Outlines(sim, t_end)
+    outlines = final_cells.Outlines(sim, t_end)
     from cellmig.plotting import FigureHelper
     helper = (FigureHelper() if cfg["output"].get("figures", True) and comm.Get_rank() == 0
               and FigureHelper.wanted(comm.Get_size()) else None)
@@ -361,7 +361,7 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     try:
         info = sim.run(t_end, on_step=on_step)
         sim.write_profile(int(cfg["output"].get("profile_points", 201)))
-        final_state.write(sim, folder.path, outlines)
+        final_cells.write(sim, folder.path, outlines)
         sim.checkpoint()
         sim.close()
         petsc_log()

@@ -58,10 +58,10 @@ def test_round_off_is_not_drawn_as_a_signal():
 
 
 def test_1d_stress_profile_is_the_cells_values(strip_run):
-    """final_state.npz holds every cell's σ; the figure's profile is those values at the
+    """final_cells.npz holds every cell's σ; the figure's profile is those values at the
     cells' current centres, and each node of profile.csv carries one of its cells' values."""
     from cellmig.plotting import cell_profile
-    with np.load(strip_run / "final_state.npz") as z:
+    with np.load(strip_run / "final_cells.npz") as z:
         fs = {k: z[k] for k in z.files}
     assert fs["X"].shape == (20, 2, 1) and fs["sigma"].shape == (20, 3, 3)
     xc, sc = cell_profile(fs)
@@ -78,14 +78,14 @@ def test_1d_stress_profile_is_the_cells_values(strip_run):
 
 
 def test_2d_run_has_the_monolayer_map_with_outlines_over_time(tmp_path):
-    from cellmig.final_state import OUTLINES
+    from cellmig.final_cells import OUTLINES
     d = tmp_path / "m"
     nx, ny = 12, 2
     cellmig("run", "configs/membrane_strip.yaml", "-o", str(d), "--set", f"domain.cells=[{nx}, {ny}]",
             "--set", "time.end=30 min", *QUIET)
     info = json.loads((d / "run.json").read_text())
     assert "monolayer.png" in info["figures"] and (d / "monolayer.png").stat().st_size > 10000
-    with np.load(d / "final_state.npz") as z:
+    with np.load(d / "final_cells.npz") as z:
         fs = {k: z[k] for k in z.files}
     t, segs = fs["outline_t"], fs["outline_x"]
     assert len(t) == OUTLINES + 1 and t[0] == 0.0 and t[-1] == pytest.approx(1800.0)

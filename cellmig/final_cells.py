@@ -1,4 +1,4 @@
-"""What the figures of a run need beyond history.csv and profile.csv: `final_state.npz`.
+"""What the figures of a run need beyond history.csv and profile.csv: `final_cells.npz`.
 
 Written by rank 0 at the end of a run (collective: every rank hands over its cells):
 
@@ -94,7 +94,7 @@ def boundary_edges(X: np.ndarray) -> np.ndarray:
 
 
 def write(sim, folder: str, outlines: Outlines | None = None) -> str | None:
-    """final_state.npz in `folder` (collective; rank 0 writes). None when left out."""
+    """final_cells.npz in `folder` (collective; rank 0 writes). None when left out."""
     if not wanted(sim):
         return None
     from cellmig import mechanics
@@ -109,7 +109,7 @@ def write(sim, folder: str, outlines: Outlines | None = None) -> str | None:
     if outlines is not None and outlines.active and outlines.t:
         out["outline_t"] = np.array(outlines.t)
         out["outline_x"] = np.array(outlines.x)
-    path = os.path.join(folder, "final_state.npz")
+    path = os.path.join(folder, "final_cells.npz")
     tmp = path + ".tmp.npz"
     np.savez(tmp, **out)
     os.replace(tmp, path)
