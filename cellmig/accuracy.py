@@ -40,44 +40,64 @@ import numpy as np
 SERIES = ("disp_left", "disp_right", "centroid", "sigma_xx_max")
 PROFILES = ("profile_sigma_xx", "profile_u_x")
 QUANTITIES = SERIES + PROFILES
+DEFAULT_SCENE_TARGET = 1e-3  # the accuracy of `cellmig run` without a config (docs/accuracy.md)
 DEFAULT_SAMPLES = 8          # report times k·t_end/8 (hourly over the paper's 8 h)
 ROUNDOFF = 1e-11             # relative differences below this are round-off, not error
 
 
 # -- one run, sampled ------------------------------------------------------------------
+class RunSampler:
+    """The reported quantities of a run at the report times k·t_end/samples and its final
+    midline profile, taken from the run as it steps (an on_step hook): the run with outputs
+    is then also the estimate's main run, which needs no second time. `result` is None
+    when the run's steps did not land on every report time (a step that does not divide
+    the report interval, a restarted run): the estimate then samples a run of its own."""
+    def __init__(self, sim, t_end: float, samples: int = DEFAULT_SAMPLES):
+        self.t_end = float(t_end)
+        self.marks = [self.t_end * k / samples for k in range(1, samples + 1)]
+        self.rows = []
+        self.fresh = sim.step == 0
+        lo, hi = sim.reference_box
+        self.lo, self.hi, self.c0 = lo[0], hi[0], 0.5 * (lo[0] + hi[0])
+
+    def take(self, s, step, t, *_):
+        if self.fresh and any(abs(t - m) <= 1e-9 * self.t_end for m in self.marks):
+            sm = s.summary()
+            self.rows.append([t, sm["x_min"] - self.lo, sm["x_max"] - self.hi, sm["x_centroid"] - self.c0,
+                              sm["sigma_xx_max"]])
+
+    def result(self, sim, comm, wall: float, steps: int, profile_points: int = 201) -> dict | None:
+        if not self.fresh or len(self.rows) != len(self.marks):
+            return None
+        from cellmig import diagnostics
+        prof = diagnostics.profile(sim, sim.local_solution(), points=comparison_points(sim, profile_points))
+        prof = comm.bcast(None if prof is None else np.asarray(prof), root=0)
+        r = np.asarray(self.rows, float)
+        out = {"t": r[:, 0], "wall": wall, "unknowns": sim.layout.nglobal, "steps": steps}
+        for k, name in enumerate(SERIES):
+            out[name] = r[:, k + 1]
+        out["profile_X"] = prof[:, 1]
+        out["profile_sigma_xx"] = prof[:, 2]
+        out["profile_u_x"] = prof[:, 4]
+        return out
+
+
 def sample(cfg: dict, comm, samples: int = DEFAULT_SAMPLES, profile_points: int = 201) -> dict:
     """Run the scene without outputs; the reported quantities at the report times and the
     final midline profile (on every rank: gathered from rank 0)."""
     from cellmig.simulation import Simulation
     cfg = copy.deepcopy(cfg)
     t_end = float(cfg["time"]["end"])
-    marks = [t_end * k / samples for k in range(1, samples + 1)]
     sim = Simulation(cfg, None, comm)
-    lo, hi = sim.reference_box
-    c0 = 0.5 * (lo[0] + hi[0])
-    rows = []
-
-    def on_step(s, step, t, dt, its):
-        if any(abs(t - m) <= 1e-9 * t_end for m in marks):
-            sm = s.summary()
-            rows.append([t, sm["x_min"] - lo[0], sm["x_max"] - hi[0], sm["x_centroid"] - c0, sm["sigma_xx_max"]])
+    taker = RunSampler(sim, t_end, samples)
     t0 = time.perf_counter()
     try:
-        info = sim.run(on_step=on_step, stops=marks[:-1])
-        from cellmig import diagnostics
-        prof = diagnostics.profile(sim, sim.local_state(), points=comparison_points(sim, profile_points))
-        prof = comm.bcast(None if prof is None else np.asarray(prof), root=0)
+        info = sim.run(on_step=taker.take, stops=taker.marks[:-1])
+        out = taker.result(sim, comm, 0.0, info["steps"], profile_points)
     finally:
         wall = time.perf_counter() - t0
-        dofs = sim.layout.nglobal
         sim.destroy()
-    r = np.asarray(rows, float)
-    out = {"t": r[:, 0], "wall": wall, "unknowns": dofs, "steps": info["steps"]}
-    for k, name in enumerate(SERIES):
-        out[name] = r[:, k + 1]
-    out["profile_X"] = prof[:, 1]
-    out["profile_sigma_xx"] = prof[:, 2]
-    out["profile_u_x"] = prof[:, 4]
+    out["wall"] = wall
     return out
 
 
@@ -190,9 +210,20 @@ def nominal_orders(cfg: dict) -> tuple[dict, float]:
             float(q.get(t.get("method", "beuler"), 1)))
 
 
+SPACE_AT_STEP = 4    # the space companions step at 4 dt (see estimate)
+
+
 def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_SAMPLES) -> dict:
     """The estimated relative error of each reported quantity of the run `cfg` (`main`:
-    that run, sampled, if already made), split into space and time parts."""
+    that run, sampled, if already made), split into space and time parts.
+
+    Time: the run and its companions at 2 dt and 4 dt (same mesh). Space: the companion at
+    4 dt and two more at 4 dt on the mesh coarsened by 2 and 4. With an error of the form
+    A hᵖ + B dtᑫ (+ higher-order cross terms), the differences between meshes are the
+    same at 4 dt as at dt, and there the space companions take a quarter of the steps: in
+    1D, where the cost of a step is mostly its fixed overhead, the estimate then costs
+    1.25 runs instead of 2.75 (checked against converged references in
+    tests/test_accuracy.py and benchmarks/accuracy_on_request.py)."""
     t0 = time.perf_counter()
     main = sample(cfg, comm, samples) if main is None else main
     sc = scales(main)
@@ -200,20 +231,31 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     result = {"quantities": {}, "space_order": {}, "time_order": {}, "asymptotic": {}}
     parts = {}
     notes = []
-    for part, make, o_max in (("space", coarsened_space, p_max), ("time", coarsened_time, dict.fromkeys(QUANTITIES, q_max))):
-        c2, c4 = make(cfg, 2), make(cfg, 4)
-        if c2 is None or c4 is None:
+    from cellmig.core.timestepping import StepFailure
+    runs = {}
+
+    def run(c):
+        key = repr((c["domain"].get("cells"), c["domain"].get("cell_size"), c["time"]["dt"], c["time"].get("rtol")))
+        if key not in runs:
+            runs[key] = sample(c, comm, samples)
+        return runs[key]
+    # time first: its coarsest companion is the finest of the space triple
+    t2, t4 = coarsened_time(cfg, 2), coarsened_time(cfg, 4)
+    base = t4
+    for part, triple, o_max in (("time", (None, t2, t4), dict.fromkeys(QUANTITIES, q_max)),
+                                ("space", (base, coarsened_space(base, 2), coarsened_space(base, 4)), p_max)):
+        if any(c is None for c in triple[1:]):
             notes.append(f"the {part} error is not estimated: the discretisation cannot be coarsened twice by 2")
             parts[part] = None
             continue
-        from cellmig.core.timestepping import StepFailure
         try:
-            r2, r4 = sample(c2, comm, samples), sample(c4, comm, samples)
+            q1 = main if triple[0] is None else run(triple[0])
+            q2, q4 = run(triple[1]), run(triple[2])
         except StepFailure as exc:       # collective: every rank fails the same companion step
             notes.append(f"the {part} error is not estimated: a coarsened companion run failed ({exc})")
             parts[part] = None
             continue
-        d12, d24 = difference(main, r2, sc), difference(r2, r4, sc)
+        d12, d24 = difference(q1, q2, sc), difference(q2, q4, sc)
         parts[part] = {q: richardson(d12[q], d24[q], 0.5, o_max[q]) for q in QUANTITIES}
     for q in QUANTITIES:
         e_h = parts["space"][q][0] if parts["space"] else float("nan")
@@ -236,7 +278,7 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
 
 # -- choosing a discretisation ----------------------------------------------------------
 CHOSEN_KEYS = ("discretisation.degree", "domain.cells", "domain.cell_size", "time.method", "time.order",
-               "time.dt", "time.adaptive")
+               "time.dt", "time.adaptive", "time.grading", "time.grading_span")
 
 
 def _divides(t_sample: float, dt: float) -> float:
@@ -246,11 +288,47 @@ def _divides(t_sample: float, dt: float) -> float:
     return t_sample / m
 
 
+# A-priori error constants, measured (estimates, not true errors) on the paper's strips
+# with the chosen scheme (P2, BDF3, graded start γ = 2): e_h ≈ C_H (h/L)², e_t ≈ C_T (dt/I)³
+# (h cell size, L the strip's length, dt the step, I the report interval). They pick the
+# first discretisation tried; every later one follows the estimates of the scene itself.
+C_H, C_T = 0.6, 0.06
+STEP_OVERHEAD_UNKNOWNS = 2400    # a step's fixed cost in unknowns' worth (1D, this machine: 2.9 ms + 1.2 µs/unknown)
+SAFETY = 0.7                     # the first try aims at 0.7 of the target, later ones at 0.8 of it
+
+
+def _cheapest(target, e_h, p, e_t, q, cells, dt, free_mesh, free_dt, interval, t_end, unknowns_per_cell):
+    """The (cells, dt) of least cost (unknowns + overhead) × steps whose modelled error
+    e_h (cells₀/cells)ᵖ + e_t (dt/dt₀)ᑫ is ≤ target (the current one where nothing fits)."""
+    best = None
+    ns = sorted({4 * max(4, round(cells * 2 ** (k / 4.0) / 4)) for k in range(-16, 25)}) if free_mesh else [cells]
+    # a graded start needs ≥ 8 graded steps in the 4 dt companion (BDF3 fails a start of 4
+    # graded steps on the strip: steps 225, 675, 1125 s): dt ≤ interval / 16
+    ks = sorted({_divides(interval, interval / (16 * 2 ** (k / 4.0))) for k in range(0, 33)}) if free_dt else [dt]
+    for n in ns:
+        eh = e_h * (cells / n) ** p
+        if eh >= target:
+            continue
+        for h in ks:
+            if eh + e_t * (h / dt) ** q > target:
+                continue
+            cost = (n * unknowns_per_cell + STEP_OVERHEAD_UNKNOWNS) * (t_end / h)
+            if best is None or cost < best[0]:
+                best = (cost, n, h)
+    return (cells, dt) if best is None else best[1:]
+
+
 def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SAMPLES,
            log=None, max_rounds: int = 6) -> tuple[dict, dict, list]:
     """The cheapest discretisation of `cfg` that meets `target` (largest estimated relative
     error of the reported quantities), keeping every key in `given` as the user wrote it.
-    Returns (config, its estimate, the rounds tried)."""
+    Returns (config, its estimate, the rounds tried).
+
+    The scheme: P2 and fixed-step BDF3 with a graded start (γ = 2 over the first report
+    interval): the jump of p at the leading edges at t = 0 costs uniform steps their order
+    (BDF2 converges like dt^1.5 there); graded, BDF3 keeps order 3 (measured on the strip:
+    edge error 9e-6 with 144 steps where uniform BDF2 has 1.5e-4 with 128). BDF4 fails
+    its first graded steps (not zero-stable at those step ratios)."""
     cfg = copy.deepcopy(cfg)
     t_end = float(cfg["time"]["end"])
     interval = t_end / samples
@@ -258,22 +336,34 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
     if "discretisation.degree" not in given:
         disc["degree"] = 2
     if "time.method" not in given:
-        tc["method"], tc["order"] = "bdf", 2
+        tc["method"] = "bdf"
+        if "time.order" not in given:
+            tc["order"] = 3
     if "time.adaptive" not in given:
         tc["adaptive"] = False
+    if "time.grading" not in given and not tc.get("adaptive"):
+        tc["grading"] = 2.0
+        if "time.grading_span" not in given:
+            tc["grading_span"] = interval
     # the mesh is chosen where it is one count of cells along a line (an interval)
     free_mesh = "domain.cells" not in given and isinstance(dom.get("cells"), int)
-    if free_mesh:
-        # a coarse start, a multiple of 4 (the estimate coarsens by 4) whose coarsest
-        # companion still has 8 cells
-        dom["cells"] = max(32, 4 * round(float(dom.get("length", 500.0)) / 60.0))
     free_dt = "time.dt" not in given
+    length = float(dom.get("length", 500.0))
+    # a-priori start: the cheapest discretisation the measured constants say meets half the target
+    p0, q0 = 2.0, float(nominal_orders(cfg)[1])
+    cells0 = dom["cells"] if not free_mesh else 16
+    dt0 = tc["dt"] if not free_dt else _divides(interval, interval / 16)
+    e_h0 = C_H * (length / cells0 / length) ** p0
+    e_t0 = C_T * (dt0 / interval) ** q0
+    n, h = _cheapest(SAFETY * target, e_h0, p0, e_t0, q0, cells0, dt0, free_mesh, free_dt, interval, t_end, 4)
+    if free_mesh:
+        dom["cells"] = n
     if free_dt:
-        tc["dt"] = _divides(interval, interval / 6.0)
+        tc["dt"] = h
     rounds = []
     est = None
     for k in range(max_rounds):
-        est, _ = estimate(cfg, comm, samples=samples)
+        est, main = estimate(cfg, comm, samples=samples)
         rounds.append({"cells": copy.deepcopy(dom.get("cells")), "dt": tc["dt"], "degree": disc.get("degree"),
                        "space": est["space"], "time": est["time"], "largest": est["largest"],
                        "seconds": est["estimate_wall_seconds"]})
@@ -282,21 +372,28 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
                 f"{est['largest']:.2e} (space {est['space']:.2e}, time {est['time']:.2e}), target {target:.1e}")
         if est["largest"] <= target:
             break
+        if not (free_mesh or free_dt):
+            break          # what is left to refine was given by the user
         p = _order(est, "space", 1.0, max(nominal_orders(cfg)[0].values()))
         q = _order(est, "time", 0.5, nominal_orders(cfg)[1])
-        # the split of the error budget where N·S is least: e_h / e_t = q / p
-        e_h_goal, e_t_goal = target * q / (p + q), target * p / (p + q)
-        changed = False
-        if free_mesh and np.isfinite(est["space"]) and est["space"] > e_h_goal:
-            grow = (est["space"] / (0.8 * e_h_goal)) ** (1.0 / p)
-            dom["cells"] = 4 * math.ceil(dom["cells"] * min(grow, 8.0) / 4.0)
-            changed = True
-        if free_dt and np.isfinite(est["time"]) and est["time"] > e_t_goal:
-            shrink = (est["time"] / (0.8 * e_t_goal)) ** (1.0 / q)
-            tc["dt"] = _divides(interval, tc["dt"] / min(shrink, 8.0))
-            changed = True
-        if not changed:
-            break          # what is left to refine was given by the user
+        e_h = est["space"] if np.isfinite(est["space"]) else 0.0
+        e_t = est["time"] if np.isfinite(est["time"]) else 0.0
+        cells = dom.get("cells")
+        n, h = _cheapest(0.8 * target, e_h, p, e_t, q, cells, tc["dt"], free_mesh, free_dt, interval, t_end,
+                         main["unknowns"] / cells if free_mesh else 4)
+        # never coarser than what missed the target
+        n = max(n, cells) if free_mesh else cells
+        h = min(h, tc["dt"]) if free_dt else tc["dt"]
+        if (n, h) == (cells, tc["dt"]):
+            # the model sees nothing to gain: refine what carries the larger error
+            if free_mesh and (e_h >= e_t or not free_dt):
+                n = 4 * math.ceil(cells * 1.5 / 4)
+            elif free_dt:
+                h = _divides(interval, tc["dt"] / 1.5)
+        if free_mesh:
+            dom["cells"] = n
+        if free_dt:
+            tc["dt"] = h
     return cfg, est, rounds
 
 
@@ -384,6 +481,11 @@ def _wanted(cfg: dict) -> tuple[float | None, bool]:
     return target, bool(est) and cfg["model"].get("mechanics", True)
 
 
+def wanted(cfg: dict) -> bool:
+    """Whether a run of `cfg` gets its error estimated."""
+    return _wanted(cfg)[1]
+
+
 def choose_for_run(cfg: dict, comm) -> Chosen | None:
     """For `cellmig run`: the discretisation meeting accuracy.target (None without a target)."""
     target, _ = _wanted(cfg)
@@ -404,9 +506,10 @@ def choose_for_run(cfg: dict, comm) -> Chosen | None:
     return Chosen(out, est, rounds, msgs, float(out["time"]["end"]))
 
 
-def report_for_run(cfg: dict, comm, t_end: float, sim, chosen: Chosen | None, log) -> dict | None:
+def report_for_run(cfg: dict, comm, t_end: float, sim, chosen: Chosen | None, log, main: dict | None = None) -> dict | None:
     """After a completed run: its error estimate (from the choice when it was made for this
-    very run, else by companion runs now), logged in one line and kept for run.json."""
+    very run, else by companion runs now; `main`: the run itself, sampled by a RunSampler),
+    logged in one line and kept for run.json."""
     target, wanted = _wanted(cfg)
     if not wanted:
         return None
@@ -416,7 +519,7 @@ def report_for_run(cfg: dict, comm, t_end: float, sim, chosen: Chosen | None, lo
     else:
         c = copy.deepcopy(cfg)
         c["time"]["end"] = t_end
-        est, _ = estimate(c, comm, samples=int(cfg["accuracy"].get("samples", DEFAULT_SAMPLES)))
+        est, _ = estimate(c, comm, main=main, samples=int(cfg["accuracy"].get("samples", DEFAULT_SAMPLES)))
         rounds = None
     log(summary_line(est))
     for w in warnings_of(est, target):

@@ -316,9 +316,16 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     helper = (FigureHelper() if cfg["output"].get("figures", True) and comm.Get_rank() == 0
               and FigureHelper.wanted(comm.Get_size()) else None)
 
+    from cellmig import accuracy
+    # the run's own reported quantities at the report times: the error estimate's main run
+    sampler = accuracy.RunSampler(sim, t_end, int(cfg["accuracy"].get("samples") or accuracy.DEFAULT_SAMPLES)) \
+        if accuracy.wanted(cfg) and chosen is None else None
+
     def on_step(s, step, t, dt, its):
         folder.progress(t, t_end, dt, its, step, time.perf_counter() - wall0)
         outlines.take(s)
+        if sampler is not None:
+            sampler.take(s, step, t)
 
     def segment(info=None):
         """This segment's counts and measured times (collective: PETSc's event times)."""
@@ -366,8 +373,8 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         sim.close()
         petsc_log()
         seg = segment(info)     # the run's own counts and times; the estimate's are in error_estimate
-        from cellmig import accuracy
-        error = accuracy.report_for_run(cfg, comm, t_end, sim, chosen, folder.log)
+        main = sampler.result(sim, comm, info["wall"], info["steps"]) if sampler is not None else None
+        error = accuracy.report_for_run(cfg, comm, t_end, sim, chosen, folder.log, main=main)
         figs = ((helper.plot(folder.path) if helper else plot_run(folder.path))
                 if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else [])
         provenance_after()

@@ -29,6 +29,20 @@ class Interrupted(RuntimeError):
     pass
 
 
+def graded_start(tc: dict, t_from: float, t_end: float) -> list[float]:
+    """The step times of a graded start (time.grading > 1, fixed steps): t_k = span·(k/m)^γ,
+    m = round(γ·span/dt), so that the last graded step is about dt. After a jump at t = 0
+    (the polarisation at the leading edges) uniform steps lose the scheme's order; graded
+    ones keep it (measured on the strip: BDF3 at order 3). Halving m (dt × 2) keeps every
+    second time: the coarsened companions of the error estimate are nested."""
+    g = float(tc.get("grading", 1.0) or 1.0)
+    if g <= 1.0 or tc.get("adaptive"):
+        return []
+    span = float(tc.get("grading_span") or float(tc["end"]) / 8.0)
+    m = max(1, round(g * span / float(tc["dt"])))
+    return [x for x in (span * (k / m) ** g for k in range(1, m)) if t_from < x < t_end]
+
+
 def _timed_output(method):
     """Adds the seconds a method takes to the simulation's output_seconds (run.json)."""
     @functools.wraps(method)
@@ -146,6 +160,7 @@ class Simulation:
             self._record(0, 0.0, 0, self.local_solution())
             if rec.series:
                 self._write_fields()
+        stops = list(stops) + graded_start(self.cfg["time"], self.t, t_end)
         ts = TimeIntegrator(self.problem, self.time_settings(t_end))
         if self.checkpoints.kept is not None:
             ts.import_state(self.checkpoints.kept)    # continue the previous steps (a restart)

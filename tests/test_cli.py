@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# the paper's scheme: what `cellmig run` without a config ran before it asked for an accuracy
+PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
 BAD = os.path.join(ROOT, "tests", "bad_configs")
 CELLMIG = [sys.executable, "-m", "cellmig.cli"]
 ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMPI_MCA_rmaps_base_oversubscribe="1")
@@ -93,7 +95,7 @@ def _rows(path):
 
 def test_run_writes_a_complete_folder(tmp_path):
     d = tmp_path / "run"
-    cellmig("run", "-o", str(d), "--quiet", *SHORT, check=True)
+    cellmig("run", PAPER, "-o", str(d), "--quiet", *SHORT, check=True)
     for f in ("fields.pvd", "history.csv", "profile.csv", "run.json", "config.resolved.yaml", "run.log",
               "expansion.png", "profile.png", "checkpoints/last.h5"):
         assert (d / f).exists(), f
@@ -104,7 +106,7 @@ def test_run_writes_a_complete_folder(tmp_path):
     # the resolved config is itself a valid config that gives the same run
     from cellmig.config import load_config
     a, _ = load_config(str(d / "config.resolved.yaml"))
-    b, _ = load_config(None, SHORT[1::2])
+    b, _ = load_config(PAPER, SHORT[1::2])
     # which discretisation keys the user wrote differs (the resolved file writes them all)
     a.pop("_given"), b.pop("_given")
     assert a == b
@@ -114,8 +116,8 @@ def test_run_writes_a_complete_folder(tmp_path):
 
 def test_restart_gives_the_uninterrupted_result(tmp_path):
     full, part = tmp_path / "full", tmp_path / "part"
-    cellmig("run", "-o", str(full), "-q", "--set", "time.end=2 h", "--set", "output.checkpoint_every=60", check=True)
-    cellmig("run", "-o", str(part), "-q", "--set", "time.end=1 h", check=True)
+    cellmig("run", PAPER, "-o", str(full), "-q", "--set", "time.end=2 h", "--set", "output.checkpoint_every=60", check=True)
+    cellmig("run", PAPER, "-o", str(part), "-q", "--set", "time.end=1 h", check=True)
     cellmig("restart", str(part), "--until", "2 h", "-q", check=True)
     a, b = _rows(full / "profile.csv"), _rows(part / "profile.csv")
     ua = np.array([float(r["u_x"]) for r in a])
@@ -129,7 +131,7 @@ def test_restart_gives_the_uninterrupted_result(tmp_path):
 def test_sigterm_leaves_checkpoint_pvd_and_status_interrupted(tmp_path):
     from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
     d = tmp_path / "run"
-    p = subprocess.Popen(CELLMIG + ["run", "-o", str(d), "-q", "--set", "time.end=200 h", "--set", "output.every=5"],
+    p = subprocess.Popen(CELLMIG + ["run", PAPER, "-o", str(d), "-q", "--set", "time.end=200 h", "--set", "output.every=5"],
                          cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 60
     while time.time() < deadline:
@@ -196,7 +198,7 @@ def test_restart_on_two_ranks(tmp_path):
 
 def test_error_on_one_rank_ends_all_ranks_promptly(tmp_path):
     t0 = time.time()
-    r = cellmig("run", "-o", str(tmp_path / "r"), "-q", "--set", "time.end=1 h", "--set",
+    r = cellmig("run", PAPER, "-o", str(tmp_path / "r"), "-q", "--set", "time.end=1 h", "--set",
                 "solver.petsc_options={pc_type: no_such_pc}", mpi=True, timeout=120)
     assert r.returncode != 0
     assert time.time() - t0 < 60
@@ -243,7 +245,7 @@ def test_sweep_with_no_values_is_an_error(tmp_path, param):
 
 def test_gamma_on_a_uniform_substrate_is_a_warning_not_a_silent_no_op(tmp_path):
     d = tmp_path / "r"
-    cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=2 min",
+    cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=2 min",
             "--set", "model.flow_rule.gamma=0.01 um/(MPa*s)", check=True)
     info = json.loads((d / "run.json").read_text())
     w = [x for x in info["warnings"] if "gamma" in x]
@@ -274,7 +276,7 @@ def test_substrate_leaving_its_physical_range_is_in_summary_csv(tmp_path):
 
 def test_restart_until_not_after_the_checkpoint_warns_and_records_it(tmp_path):
     d = tmp_path / "r"
-    cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=20 min", check=True)
+    cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=20 min", check=True)
     hist = (d / "history.csv").read_text()
     r = cellmig("restart", str(d), "--until", "10 min", "-q")
     assert r.returncode == 0
@@ -288,7 +290,7 @@ def test_restart_until_not_after_the_checkpoint_warns_and_records_it(tmp_path):
 def test_progress_to_a_pipe_has_no_carriage_returns_or_ansi_codes(tmp_path):
     """Under mpiexec the ranks' stdout is a pseudo-terminal even when mpiexec's is a pipe."""
     for mpi in (False, True):
-        r = cellmig("run", "-o", str(tmp_path / f"r{mpi}"), *TINY, "--set", "time.end=10 min", mpi=mpi, check=True)
+        r = cellmig("run", PAPER, "-o", str(tmp_path / f"r{mpi}"), *TINY, "--set", "time.end=10 min", mpi=mpi, check=True)
         assert "\r" not in r.stdout and "\x1b" not in r.stdout, repr(r.stdout[:300])
         assert "status: completed" in r.stdout
 
@@ -296,7 +298,7 @@ def test_progress_to_a_pipe_has_no_carriage_returns_or_ansi_codes(tmp_path):
 def test_progress_on_a_terminal_is_one_updating_line(tmp_path):
     import pty
     master, slave = pty.openpty()
-    p = subprocess.Popen(CELLMIG + ["run", "-o", str(tmp_path / "r"), *TINY, "--set", "time.end=10 min"],
+    p = subprocess.Popen(CELLMIG + ["run", PAPER, "-o", str(tmp_path / "r"), *TINY, "--set", "time.end=10 min"],
                          cwd=ROOT, env=ENV, stdout=slave, stderr=subprocess.DEVNULL)
     os.close(slave)
     out = b""
@@ -314,7 +316,7 @@ def test_progress_on_a_terminal_is_one_updating_line(tmp_path):
 
 def test_a_closed_stdout_pipe_does_not_leave_the_run_running(tmp_path):
     d = tmp_path / "r"
-    p = subprocess.Popen(CELLMIG + ["run", "-o", str(d), *TINY, "--set", "time.end=2 h"], cwd=ROOT, env=ENV,
+    p = subprocess.Popen(CELLMIG + ["run", PAPER, "-o", str(d), *TINY, "--set", "time.end=2 h"], cwd=ROOT, env=ENV,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     first = p.stdout.readline()                    # like `cellmig run | head -1`
     assert b"cellmig" in first
@@ -332,11 +334,11 @@ def test_restart_from_a_bad_checkpoint_says_which_file_and_what(tmp_path):
     """Truncated, foreign, garbage or other-mesh checkpoints: one line naming the file, exit 2."""
     import shutil
     good = tmp_path / "good"
-    cellmig("run", "-o", str(good), "-q", "--set", "time.end=10 min", "--set", "output.figures=false", check=True)
+    cellmig("run", PAPER, "-o", str(good), "-q", "--set", "time.end=10 min", "--set", "output.figures=false", check=True)
     ck = good / "checkpoints" / "last.h5"
     blob = ck.read_bytes()
     other = tmp_path / "other"
-    cellmig("run", "-o", str(other), "-q", "--set", "time.end=10 min", "--set", "domain.cells=40",
+    cellmig("run", PAPER, "-o", str(other), "-q", "--set", "time.end=10 min", "--set", "domain.cells=40",
             "--set", "output.figures=false", check=True)
 
     def damaged(name, write):
@@ -377,7 +379,7 @@ def test_restart_from_a_bad_checkpoint_says_which_file_and_what(tmp_path):
 def test_plot_compare_overlays_runs_labelled_by_what_differs(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     for d, mu in ((a, "2.5 kPa"), (b, "5 kPa")):
-        cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=10 min", "--set", f"model.material.mu={mu}",
+        cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=10 min", "--set", f"model.material.mu={mu}",
                 check=True)
     out = tmp_path / "cmp.png"
     r = cellmig("plot", "--compare", str(a), str(b), "-o", str(out), check=True)

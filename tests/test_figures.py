@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# the paper's scheme: what `cellmig run` without a config ran before it asked for an accuracy
+PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
 ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
 QUIET = ["--set", "output.fields=false", "-q"]
 
@@ -24,7 +26,7 @@ def cellmig(*args):
 @pytest.fixture(scope="module")
 def strip_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("strip") / "r"
-    cellmig("run", "-o", str(d), "--set", "domain.cells=20", "--set", "time.end=20 min", *QUIET)
+    cellmig("run", PAPER, "-o", str(d), "--set", "domain.cells=20", "--set", "time.end=20 min", *QUIET)
     return d
 
 

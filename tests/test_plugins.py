@@ -9,6 +9,8 @@ import textwrap
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# the paper's scheme: what `cellmig run` without a config ran before it asked for an accuracy
+PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
 ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
 
 
@@ -37,7 +39,7 @@ def test_broken_plugin_is_reported_and_the_rest_works(tmp_path):
     assert r.returncode == 0
     assert "broken_law" in r.stdout and "FAILED to load from broken-lab" in r.stdout
     assert "neo_hookean" in r.stdout
-    r = cellmig(env, "run", "-q", "-o", str(tmp_path / "ok"), "--set", "time.end=10 min")
+    r = cellmig(env, "run", PAPER, "-q", "-o", str(tmp_path / "ok"), "--set", "time.end=10 min")
     assert r.returncode == 0, r.stderr                          # a run that does not ask for it goes on
     cfg = tmp_path / "c.yaml"
     cfg.write_text("model:\n  material: {type: broken_law}\n")
@@ -91,7 +93,7 @@ def test_without_the_lab_package_cellmig_works_and_names_it(tmp_path):
     pip = [sys.executable, "-m", "pip", "-q"]
     subprocess.run(pip + ["uninstall", "-y", "cellmig-lab"], check=True, capture_output=True)
     try:
-        r = cellmig(ENV, "run", "-q", "-o", str(tmp_path / "run"), "--set", "time.end=10 min")
+        r = cellmig(ENV, "run", PAPER, "-q", "-o", str(tmp_path / "run"), "--set", "time.end=10 min")
         assert r.returncode == 0, r.stderr
         r = cellmig(ENV, "validate", os.path.join(ROOT, "plugins", "cellmig-lab", "configs", "maxwell_strip.yaml"))
         assert r.returncode == 2

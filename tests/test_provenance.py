@@ -9,6 +9,8 @@ import pytest
 from test_plugins import fake_distribution
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# the paper's scheme: what `cellmig run` without a config ran before it asked for an accuracy
+PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
 ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMPI_MCA_rmaps_base_oversubscribe="1")
 TINY = ["--set", "domain.cells=50", "--set", "output.figures=false", "--set", "output.every=5"]
 
@@ -23,7 +25,7 @@ def cellmig(*args, mpi=False, env=ENV):
 def test_krylov_iterations_are_counted_for_cellmigs_bdf_stepper_too(tmp_path):
     """BDF steps with cellmig's BDFStepper (the TS is not stepped): its linear solves count."""
     d = tmp_path / "r"
-    cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=10 min", "--set", "time.method=bdf")
+    cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=10 min", "--set", "time.method=bdf")
     info = json.loads((d / "run.json").read_text())
     assert info["solver"]["ts_type"] == "bdf"
     # preonly: one per Newton iteration, of accepted and rejected solves alike
@@ -32,7 +34,7 @@ def test_krylov_iterations_are_counted_for_cellmigs_bdf_stepper_too(tmp_path):
 
 def test_run_json_names_solver_mesh_code_and_time(tmp_path):
     d = tmp_path / "r"
-    cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=10 min")
+    cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=10 min")
     info = json.loads((d / "run.json").read_text())
     # the solver as PETSc set it up: a 200-unknown strip on 1 rank is PETSc's own LU
     assert info["solver"]["ksp_type"] == "preonly" and info["solver"]["pc_type"] == "lu"
@@ -71,7 +73,7 @@ def test_two_ranks_record_mumps_and_the_gmsh_version(tmp_path):
 
 def test_a_restart_adds_a_segment(tmp_path):
     d = tmp_path / "r"
-    cellmig("run", "-o", str(d), "-q", *TINY, "--set", "time.end=10 min")
+    cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=10 min")
     first = json.loads((d / "run.json").read_text())
     cellmig("restart", str(d), "--until", "20 min", "-q")
     info = json.loads((d / "run.json").read_text())

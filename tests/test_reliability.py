@@ -20,6 +20,8 @@ from cellmig.config.yamlio import YAMLError, load
 from cellmig.core.expr import Expression, UnsafeExpression
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# the paper's scheme: what `cellmig run` without a config ran before it asked for an accuracy
+PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
 ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMPI_MCA_rmaps_base_oversubscribe="1")
 CELLMIG = [sys.executable, "-m", "cellmig.cli"]
 
@@ -301,13 +303,13 @@ def test_nan_in_the_model_stops_the_run_as_failed(tmp_path):
 def test_unwritable_output_is_reported_before_the_run(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
-    r = cellmig("run", "-o", str(blocker / "run"), "-q")
+    r = cellmig("run", PAPER, "-o", str(blocker / "run"), "-q")
     assert r.returncode == 1 and "cannot write to the run folder" in r.stderr and "Traceback" not in r.stderr
 
 
 def test_sigint_checkpoints_and_marks_interrupted(tmp_path):
     d = tmp_path / "run"
-    p = subprocess.Popen(CELLMIG + ["run", "-o", str(d), "-q", "--set", "time.end=500 h"], cwd=ROOT, env=ENV,
+    p = subprocess.Popen(CELLMIG + ["run", PAPER, "-o", str(d), "-q", "--set", "time.end=500 h"], cwd=ROOT, env=ENV,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 60
     while time.time() < deadline and not ((d / "history.csv").exists()
@@ -442,7 +444,7 @@ def test_full_disk_stops_cleanly_with_data_intact(tmp_path):
     if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=300k", "tmpfs", str(mnt)], capture_output=True).returncode:
         pytest.skip("cannot mount a small tmpfs here (needs root)")
     try:
-        r = cellmig("run", "-o", str(mnt / "run"), "-q", "--set", "output.every=1")
+        r = cellmig("run", PAPER, "-o", str(mnt / "run"), "-q", "--set", "output.every=1")
         assert r.returncode == 1 and "No space left on device" in r.stderr and "Traceback" not in r.stderr
         import xml.etree.ElementTree as ET
         from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader

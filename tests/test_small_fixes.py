@@ -9,11 +9,13 @@ import pytest
 from cellmig.config import ConfigError, load_config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# the paper's scheme: what `cellmig run` without a config ran before it asked for an accuracy
+PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
 
 
 def test_run_json_mpi_string_is_the_library_version_without_nul(tmp_path):
     from mpi4py import MPI
-    r = subprocess.run([sys.executable, "-m", "cellmig.cli", "run", "-o", str(tmp_path / "r"), "-q",
+    r = subprocess.run([sys.executable, "-m", "cellmig.cli", "run", PAPER, "-o", str(tmp_path / "r"), "-q",
                         "--set", "time.end=10 min", "--set", "output.figures=false"],
                        capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.returncode == 0, r.stderr

@@ -73,7 +73,11 @@ def load_config(path: str | None, sets=()) -> tuple[dict, str]:
         _set_path(data, k, v, lines)
     import_plugins(data.get("plugins") if isinstance(data.get("plugins"), list) else [], lines, filename)
     cfg = resolve(data, lines, filename, base)
-    from cellmig.accuracy import given_keys
+    from cellmig.accuracy import DEFAULT_SCENE_TARGET, given_keys
+    if path is None and "target" not in (data.get("accuracy") or {}):
+        # the default scene asks for an accuracy (docs/accuracy.md); the paper's scheme is
+        # configs/homogeneous_paper_scheme.yaml, `--set accuracy.target=null` the schema's defaults
+        cfg["accuracy"]["target"] = DEFAULT_SCENE_TARGET
     cfg["_given"] = sorted(given_keys(data))     # the discretisation the user wrote wins over accuracy
     return cfg, text
 

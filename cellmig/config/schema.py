@@ -95,6 +95,11 @@ SCHEMA = {
         "rtol": Param("rtol", None, 1e-4, doc="relative local error tolerance", **POS),
         "dt_min": Param("dt_min", "s", None, doc="smallest step after cut-backs (default dt·1e-6; run.json → resolved_defaults has the value used)", **POS),
         "dt_max": Param("dt_max", "s", None, doc="largest adaptive step", **POS),
+        "grading": Param("grading", None, 1.0, minimum=1.0, maximum=4.0,
+                         doc="fixed steps graded towards t = 0: the first grading_span is stepped at "
+                             "t_k = span*(k/m)^grading, m = round(grading*span/dt), so that the last graded step is "
+                             "about dt (1: uniform steps; the polarisation jumps at t = 0)"),
+        "grading_span": Param("grading_span", "s", None, doc="the graded start (default: end/8)", **POS),
     },
     "solver": {
         "line_search": Param("line_search", None, "bt", kind="str", choices=("bt", "basic", "l2", "cp"),
