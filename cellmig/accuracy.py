@@ -213,7 +213,8 @@ def nominal_orders(cfg: dict) -> tuple[dict, float]:
 SPACE_AT_STEP = 4    # the space companions step at 4 dt (see estimate)
 
 
-def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_SAMPLES) -> dict:
+def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_SAMPLES,
+             runs: dict | None = None, predict: bool = False) -> dict:
     """The estimated relative error of each reported quantity of the run `cfg` (`main`:
     that run, sampled, if already made), split into space and time parts.
 
@@ -223,16 +224,22 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     same at 4 dt as at dt, and there the space companions take a quarter of the steps: in
     1D, where the cost of a step is mostly its fixed overhead, the estimate then costs
     1.25 runs instead of 2.75 (checked against converged references in
-    tests/test_accuracy.py and benchmarks/accuracy_on_request.py)."""
+    tests/test_accuracy.py and benchmarks/accuracy_on_request.py).
+
+    `runs`: companions already run (a dict this fills, keyed by discretisation), so that
+    the estimate after a chosen run reuses the choice's. `predict`: without the main run:
+    the space part is the same (it does not need it), the time part is predicted from the
+    2 dt and 4 dt companions, |Q₂ − Q₄| / ((2^q − 1) 2^q) with q = min(2, the scheme's
+    order), larger than the extrapolation with the scheme's own order where that holds."""
     t0 = time.perf_counter()
-    main = sample(cfg, comm, samples) if main is None else main
-    sc = scales(main)
+    runs = {} if runs is None else runs
+    if main is None and not predict:
+        main = sample(cfg, comm, samples)
     p_max, q_max = nominal_orders(cfg)
     result = {"quantities": {}, "space_order": {}, "time_order": {}, "asymptotic": {}}
     parts = {}
     notes = []
     from cellmig.core.timestepping import StepFailure
-    runs = {}
 
     def run(c):
         key = repr((c["domain"].get("cells"), c["domain"].get("cell_size"), c["time"]["dt"], c["time"].get("rtol")))
@@ -249,12 +256,20 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
             parts[part] = None
             continue
         try:
-            q1 = main if triple[0] is None else run(triple[0])
             q2, q4 = run(triple[1]), run(triple[2])
+            q1 = main if triple[0] is None else run(triple[0])
         except StepFailure as exc:       # collective: every rank fails the same companion step
             notes.append(f"the {part} error is not estimated: a coarsened companion run failed ({exc})")
             parts[part] = None
             continue
+        if q1 is None:                   # predicted: the time part without the main run
+            sc = scales(q2)
+            d24 = difference(q2, q4, sc)
+            parts[part] = {q: (d24[q] / ((2.0 ** min(2.0, o_max[q]) - 1.0) * 2.0 ** min(2.0, o_max[q])),
+                               float("nan"), True) for q in QUANTITIES}
+            continue
+        # every part relative to the run's own magnitudes (predicted: the 2 dt companion's)
+        sc = scales(main) if main is not None else scales(run(t2))
         d12, d24 = difference(q1, q2, sc), difference(q2, q4, sc)
         parts[part] = {q: richardson(d12[q], d24[q], 0.5, o_max[q]) for q in QUANTITIES}
     for q in QUANTITIES:
@@ -271,7 +286,7 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     result["space"] = max((v["space"] for v in result["quantities"].values() if np.isfinite(v["space"])), default=float("nan"))
     result["time"] = max((v["time"] for v in result["quantities"].values() if np.isfinite(v["time"])), default=float("nan"))
     result["notes"] = notes
-    result["main_wall_seconds"] = main["wall"]
+    result["main_wall_seconds"] = main["wall"] if main is not None else float("nan")
     result["estimate_wall_seconds"] = time.perf_counter() - t0
     return result, main
 
@@ -319,10 +334,14 @@ def _cheapest(target, e_h, p, e_t, q, cells, dt, free_mesh, free_dt, interval, t
 
 
 def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SAMPLES,
-           log=None, max_rounds: int = 6) -> tuple[dict, dict, list]:
+           log=None, max_rounds: int = 6, runs: dict | None = None, final: bool = True) -> tuple[dict, dict, list]:
     """The cheapest discretisation of `cfg` that meets `target` (largest estimated relative
     error of the reported quantities), keeping every key in `given` as the user wrote it.
     Returns (config, its estimate, the rounds tried).
+
+    The rounds run the companions only and predict the time part (see `estimate`); the
+    main run is made once, at the end: here (`final`), or by the caller as the run with
+    outputs, whose estimate then reuses the companions in `runs`.
 
     The scheme: P2 and fixed-step BDF3 with a graded start (γ = 2 over the first report
     interval): the jump of p at the leading edges at t = 0 costs uniform steps their order
@@ -362,8 +381,9 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
         tc["dt"] = h
     rounds = []
     est = None
+    runs = {} if runs is None else runs
     for k in range(max_rounds):
-        est, main = estimate(cfg, comm, samples=samples)
+        est, main = estimate(cfg, comm, samples=samples, runs=runs, predict=True)
         rounds.append({"cells": copy.deepcopy(dom.get("cells")), "dt": tc["dt"], "degree": disc.get("degree"),
                        "space": est["space"], "time": est["time"], "largest": est["largest"],
                        "seconds": est["estimate_wall_seconds"]})
@@ -379,8 +399,7 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
         e_h = est["space"] if np.isfinite(est["space"]) else 0.0
         e_t = est["time"] if np.isfinite(est["time"]) else 0.0
         cells = dom.get("cells")
-        n, h = _cheapest(0.8 * target, e_h, p, e_t, q, cells, tc["dt"], free_mesh, free_dt, interval, t_end,
-                         main["unknowns"] / cells if free_mesh else 4)
+        n, h = _cheapest(0.8 * target, e_h, p, e_t, q, cells, tc["dt"], free_mesh, free_dt, interval, t_end, 4)
         # never coarser than what missed the target
         n = max(n, cells) if free_mesh else cells
         h = min(h, tc["dt"]) if free_dt else tc["dt"]
@@ -394,6 +413,8 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
             dom["cells"] = n
         if free_dt:
             tc["dt"] = h
+    if final:
+        est, _ = estimate(cfg, comm, samples=samples, runs=runs)
     return cfg, est, rounds
 
 
@@ -464,8 +485,9 @@ def warnings_of(est: dict, target: float | None) -> list[str]:
 # -- the run command's use -------------------------------------------------------------
 class Chosen:
     """A discretisation chosen for a target, its estimate and what was said on the way."""
-    def __init__(self, cfg, est, rounds, messages, t_end):
+    def __init__(self, cfg, est, rounds, messages, t_end, runs=None):
         self.cfg, self.est, self.rounds, self.messages, self.t_end = cfg, est, rounds, messages, t_end
+        self.runs = {} if runs is None else runs     # the companions run: the estimate after the run reuses them
 
 
 def _wanted(cfg: dict) -> tuple[float | None, bool]:
@@ -495,15 +517,17 @@ def choose_for_run(cfg: dict, comm) -> Chosen | None:
     msgs = []
     if given:
         msgs.append("accuracy: keeping what the config gives: " + ", ".join(sorted(given)))
+    runs = {}
+    # the main run is the run with outputs: made once, after the choice
     out, est, rounds = choose(cfg, comm, target, given, int(cfg["accuracy"].get("samples", DEFAULT_SAMPLES)),
-                              log=msgs.append)
+                              log=msgs.append, runs=runs, final=False)
     d, t = out["domain"], out["time"]
     step = "adaptive" if t.get("adaptive") else f"dt = {t['dt']:.4g} s"
     scheme = t["method"] + (str(t.get("order", 2)) if t["method"] == "bdf" else "")
     msgs.append(f"accuracy: chose P{out['discretisation']['degree']}, {d.get('cells', d.get('cell_size'))} cells, "
                 f"{scheme}, {step}")
     out["_given"] = sorted(given | set(CHOSEN_KEYS))
-    return Chosen(out, est, rounds, msgs, float(out["time"]["end"]))
+    return Chosen(out, est, rounds, msgs, float(out["time"]["end"]), runs)
 
 
 def report_for_run(cfg: dict, comm, t_end: float, sim, chosen: Chosen | None, log, main: dict | None = None) -> dict | None:
@@ -513,8 +537,11 @@ def report_for_run(cfg: dict, comm, t_end: float, sim, chosen: Chosen | None, lo
     target, wanted = _wanted(cfg)
     if not wanted:
         return None
+    samples = int(cfg["accuracy"].get("samples") or DEFAULT_SAMPLES)
     if chosen is not None and abs(chosen.t_end - t_end) <= 1e-9 * t_end:
-        est, rounds = chosen.est, chosen.rounds
+        # the companions of the choice, and the run itself as the main run
+        est, _ = estimate(chosen.cfg, comm, main=main, samples=samples, runs=chosen.runs)
+        rounds = chosen.rounds
         est["free"] = True
     else:
         c = copy.deepcopy(cfg)

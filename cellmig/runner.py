@@ -319,7 +319,7 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     from cellmig import accuracy
     # the run's own reported quantities at the report times: the error estimate's main run
     sampler = accuracy.RunSampler(sim, t_end, int(cfg["accuracy"].get("samples") or accuracy.DEFAULT_SAMPLES)) \
-        if accuracy.wanted(cfg) and chosen is None else None
+        if accuracy.wanted(cfg) else None
 
     def on_step(s, step, t, dt, its):
         folder.progress(t, t_end, dt, its, step, time.perf_counter() - wall0)

@@ -40,7 +40,8 @@ def graded_start(tc: dict, t_from: float, t_end: float) -> list[float]:
         return []
     span = float(tc.get("grading_span") or float(tc["end"]) / 8.0)
     m = max(1, round(g * span / float(tc["dt"])))
-    return [x for x in (span * (k / m) ** g for k in range(1, m)) if t_from < x < t_end]
+    # span itself too: the uniform steps after it start there
+    return [x for x in (span * (k / m) ** g for k in range(1, m + 1)) if t_from < x < t_end]
 
 
 def _timed_output(method):

@@ -23,10 +23,20 @@ class Probe:
         self.xi = np.zeros_like(P)
         if len(Xv):
             cent = Xv.mean(axis=1)
-            k = min(16, len(Xv))
-            from scipy.spatial import cKDTree   # 0.3 s to import: only where needed
-            _, cand = cKDTree(cent).query(P, k=k)
-            cand = np.asarray(cand).reshape(len(P), k)
+            if m.dim == 1:
+                # intervals: the cell whose left end is the last at or below x, and its
+                # neighbours (a point on a shared vertex); no k-d tree (scipy.spatial takes
+                # 0.7 s to import, a third of a short run)
+                order = np.argsort(Xv[:, :, 0].min(axis=1))
+                left = Xv[order, :, 0].min(axis=1)
+                i = np.clip(np.searchsorted(left, P[:, 0], side="right") - 1, 0, len(order) - 1)
+                cand = order[np.clip(np.stack([i, i - 1, i + 1], axis=1), 0, len(order) - 1)]
+                k = 3
+            else:
+                k = min(16, len(Xv))
+                from scipy.spatial import cKDTree   # 0.3–0.7 s to import: only where needed
+                _, cand = cKDTree(cent).query(P, k=k)
+                cand = np.asarray(cand).reshape(len(P), k)
             J = np.transpose(Xv[:, 1:] - Xv[:, :1], (0, 2, 1))
             Jinv = np.linalg.inv(J)
             for j in range(k):
@@ -63,10 +73,9 @@ class Probe:
             dofs = lay.cell_dofs[field][c]
             nb = dofs.shape[1] // f.ncomp
             Ue = U[dofs].reshape(len(idx), nb, f.ncomp)
-            for j, (ci, x) in enumerate(zip(c, self.xi[idx])):   # a few hundred probe points
-                phi, dref = el.tabulate(x[None, :])
-                vals[j] = phi[0] @ Ue[j]
-                grads[j] = Ue[j].T @ (dref[0] @ self.Jinv[ci])
+            phi, dref = el.tabulate(self.xi[idx])               # (n, nb), (n, nb, d)
+            vals[:] = np.einsum("nb,nbk->nk", phi, Ue)
+            grads[:] = np.einsum("nbk,nbd->nkd", Ue, np.einsum("nbe,ned->nbd", dref, self.Jinv[c]))
         parts = self.comm.gather((idx, vals, grads), root=0)
         if self.comm.Get_rank() != 0:
             return None, None
