@@ -229,8 +229,8 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     `runs`: companions already run (a dict this fills, keyed by discretisation), so that
     the estimate after a chosen run reuses the choice's. `predict`: without the main run:
     the space part is the same (it does not need it), the time part is predicted from the
-    2 dt and 4 dt companions, |Q₂ − Q₄| / ((2^q − 1) 2^q) with q = min(2, the scheme's
-    order), larger than the extrapolation with the scheme's own order where that holds."""
+    2 dt and 4 dt companions, |Q₂ − Q₄| / ((2^q − 1) 2^q) with q the scheme's order (what
+    the choice aims at; the estimate after the run measures the order)."""
     t0 = time.perf_counter()
     runs = {} if runs is None else runs
     if main is None and not predict:
@@ -265,8 +265,8 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
         if q1 is None:                   # predicted: the time part without the main run
             sc = scales(q2)
             d24 = difference(q2, q4, sc)
-            parts[part] = {q: (d24[q] / ((2.0 ** min(2.0, o_max[q]) - 1.0) * 2.0 ** min(2.0, o_max[q])),
-                               float("nan"), True) for q in QUANTITIES}
+            parts[part] = {q: (d24[q] / ((2.0 ** o_max[q] - 1.0) * 2.0 ** o_max[q]), o_max[q], True)
+                           for q in QUANTITIES}
             continue
         # every part relative to the run's own magnitudes (predicted: the 2 dt companion's)
         sc = scales(main) if main is not None else scales(run(t2))
