@@ -248,9 +248,10 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
         return runs[key]
     # time first: its coarsest companion is the finest of the space triple
     t2, t4 = coarsened_time(cfg, 2), coarsened_time(cfg, 4)
-    base = t4
+    base = {1: cfg, 2: t2, 4: t4}[SPACE_AT_STEP]
     for part, triple, o_max in (("time", (None, t2, t4), dict.fromkeys(QUANTITIES, q_max)),
-                                ("space", (base, coarsened_space(base, 2), coarsened_space(base, 4)), p_max)):
+                                ("space", (None if base is cfg else base, coarsened_space(base, 2),
+                                           coarsened_space(base, 4)), p_max)):
         if any(c is None for c in triple[1:]):
             notes.append(f"the {part} error is not estimated: the discretisation cannot be coarsened twice by 2")
             parts[part] = None
