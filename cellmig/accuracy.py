@@ -313,14 +313,20 @@ STEP_OVERHEAD_UNKNOWNS = 2400    # a step's fixed cost in unknowns' worth (1D, t
 SAFETY = 0.7                     # the first try aims at 0.7 of the target, later ones at 0.8 of it
 
 
-def _cheapest(target, e_h, p, e_t, q, cells, dt, free_mesh, free_dt, interval, t_end, unknowns_per_cell):
+def grading_span(dt: float, interval: float) -> float:
+    """The graded start: whole report intervals, long enough that the 4 dt companion still
+    takes ≥ 8 graded steps (γ = 2: span ≥ 16 dt). BDF3 fails a start of 4 graded steps on
+    the strip (steps 225, 675, 1125 s: the third fails at every cut); 6 and 8 pass."""
+    return interval * max(1, math.ceil(16.0 * dt / interval - 1e-9))
+
+
+def _cheapest(target, e_h, p, e_t, q, cells, dt, free_mesh, free_dt, interval, t_end, unknowns_per_cell,
+              graded=True):
     """The (cells, dt) of least cost (unknowns + overhead) × steps whose modelled error
     e_h (cells₀/cells)ᵖ + e_t (dt/dt₀)ᑫ is ≤ target (the current one where nothing fits)."""
     best = None
     ns = sorted({4 * max(4, round(cells * 2 ** (k / 4.0) / 4)) for k in range(-16, 25)}) if free_mesh else [cells]
-    # a graded start needs ≥ 8 graded steps in the 4 dt companion (BDF3 fails a start of 4
-    # graded steps on the strip: steps 225, 675, 1125 s): dt ≤ interval / 16
-    ks = sorted({_divides(interval, interval / (16 * 2 ** (k / 4.0))) for k in range(0, 33)}) if free_dt else [dt]
+    ks = sorted({_divides(interval, interval / (4 * 2 ** (k / 4.0))) for k in range(0, 41)}) if free_dt else [dt]
     for n in ns:
         eh = e_h * (cells / n) ** p
         if eh >= target:
@@ -328,7 +334,8 @@ def _cheapest(target, e_h, p, e_t, q, cells, dt, free_mesh, free_dt, interval, t
         for h in ks:
             if eh + e_t * (h / dt) ** q > target:
                 continue
-            cost = (n * unknowns_per_cell + STEP_OVERHEAD_UNKNOWNS) * (t_end / h)
+            steps = t_end / h + (grading_span(h, interval) / h if graded else 0.0)
+            cost = (n * unknowns_per_cell + STEP_OVERHEAD_UNKNOWNS) * steps
             if best is None or cost < best[0]:
                 best = (cost, n, h)
     return (cells, dt) if best is None else best[1:]
@@ -363,8 +370,6 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
         tc["adaptive"] = False
     if "time.grading" not in given and not tc.get("adaptive"):
         tc["grading"] = 2.0
-        if "time.grading_span" not in given:
-            tc["grading_span"] = interval
     # the mesh is chosen where it is one count of cells along a line (an interval)
     free_mesh = "domain.cells" not in given and isinstance(dom.get("cells"), int)
     free_dt = "time.dt" not in given
@@ -373,13 +378,16 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
     p0, q0 = 2.0, float(nominal_orders(cfg)[1])
     cells0 = dom["cells"] if not free_mesh else 16
     dt0 = tc["dt"] if not free_dt else _divides(interval, interval / 16)
+    graded = float(tc.get("grading", 1.0) or 1.0) > 1.0 and "time.grading_span" not in given
     e_h0 = C_H * (length / cells0 / length) ** p0
     e_t0 = C_T * (dt0 / interval) ** q0
-    n, h = _cheapest(SAFETY * target, e_h0, p0, e_t0, q0, cells0, dt0, free_mesh, free_dt, interval, t_end, 4)
+    n, h = _cheapest(SAFETY * target, e_h0, p0, e_t0, q0, cells0, dt0, free_mesh, free_dt, interval, t_end, 4, graded)
     if free_mesh:
         dom["cells"] = n
     if free_dt:
         tc["dt"] = h
+    if graded:
+        tc["grading_span"] = grading_span(tc["dt"], interval)
     rounds = []
     est = None
     runs = {} if runs is None else runs
@@ -400,7 +408,7 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
         e_h = est["space"] if np.isfinite(est["space"]) else 0.0
         e_t = est["time"] if np.isfinite(est["time"]) else 0.0
         cells = dom.get("cells")
-        n, h = _cheapest(0.8 * target, e_h, p, e_t, q, cells, tc["dt"], free_mesh, free_dt, interval, t_end, 4)
+        n, h = _cheapest(0.8 * target, e_h, p, e_t, q, cells, tc["dt"], free_mesh, free_dt, interval, t_end, 4, graded)
         # never coarser than what missed the target
         n = max(n, cells) if free_mesh else cells
         h = min(h, tc["dt"]) if free_dt else tc["dt"]
@@ -414,6 +422,8 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
             dom["cells"] = n
         if free_dt:
             tc["dt"] = h
+        if graded:
+            tc["grading_span"] = grading_span(tc["dt"], interval)
     if final:
         est, _ = estimate(cfg, comm, samples=samples, runs=runs)
     return cfg, est, rounds
