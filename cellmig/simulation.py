@@ -29,19 +29,23 @@ class Interrupted(RuntimeError):
     pass
 
 
-def graded_start(tc: dict, t_from: float, t_end: float) -> list[float]:
+def graded_start(tc: dict, t_from: float, t_end: float, samples: int = 8) -> list[float]:
     """The step times of a graded start (time.grading > 1, fixed steps): t_k = span·(k/m)^γ,
     m = round(γ·span/dt), so that the last graded step is about dt. After a jump at t = 0
     (the polarisation at the leading edges) uniform steps lose the scheme's order; graded
     ones keep it (measured on the strip: BDF3 at order 3). Halving m (dt × 2) keeps every
-    second time: the coarsened companions of the error estimate are nested."""
+    second time: the coarsened companions of the error estimate are nested. The report times
+    k·end/samples inside the span are steps too (the estimate samples there), so that a run
+    with outputs steps as its companions do."""
     g = float(tc.get("grading", 1.0) or 1.0)
     if g <= 1.0 or tc.get("adaptive"):
         return []
     span = float(tc.get("grading_span") or float(tc["end"]) / 8.0)
     m = max(1, round(g * span / float(tc["dt"])))
     # span itself too: the uniform steps after it start there
-    return [x for x in (span * (k / m) ** g for k in range(1, m + 1)) if t_from < x < t_end]
+    end = float(tc["end"])
+    marks = [end * k / samples for k in range(1, samples) if end * k / samples < span]
+    return [x for x in [span * (k / m) ** g for k in range(1, m + 1)] + marks if t_from < x < t_end]
 
 
 def _timed_output(method):
@@ -161,7 +165,8 @@ class Simulation:
             self._record(0, 0.0, 0, self.local_solution())
             if rec.series:
                 self._write_fields()
-        stops = list(stops) + graded_start(self.cfg["time"], self.t, t_end)
+        stops = list(stops) + graded_start(self.cfg["time"], self.t, t_end,
+                                           int((self.cfg.get("accuracy") or {}).get("samples") or 8))
         ts = TimeIntegrator(self.problem, self.time_settings(t_end))
         if self.checkpoints.kept is not None:
             ts.import_state(self.checkpoints.kept)    # continue the previous steps (a restart)

@@ -57,7 +57,7 @@ def test_the_paper_config_gives_the_former_default_run_bit_for_bit(tmp_path):
 
 def test_cellmig_run_without_a_config_meets_the_default_accuracy(tmp_path):
     d = tmp_path / "r"
-    r = cellmig("run", "-o", str(d), "--set", "time.end=2 h", *QUIET)
+    r = cellmig("run", "-o", str(d), *QUIET)        # the whole default scene, 8 h (≈ 3 s)
     assert r.returncode == 0, r.stderr
     e = json.loads((d / "run.json").read_text())["error_estimate"]
     assert e["target"] == 1e-3 and e["meets_target"] is True and 1e-6 < e["largest"] <= 1e-3
