@@ -10,14 +10,12 @@ import numpy as np
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# the paper's scheme: what `cellmig run` without a config ran before it asked for an accuracy
-PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
 ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
 
 
 def run(tmp_path, *args):
     d = tmp_path / "r"
-    r = subprocess.run([sys.executable, "-m", "cellmig.cli", "run", PAPER, "-o", str(d), "-q", "--set", "output.fields=false",
+    r = subprocess.run([sys.executable, "-m", "cellmig.cli", "run", "-o", str(d), "-q", "--set", "accuracy.target=null", "--set", "output.fields=false",
                         "--set", "output.figures=false", *args], capture_output=True, text=True, env=ENV, cwd=ROOT,
                        timeout=300)
     assert r.returncode == 0, r.stderr
