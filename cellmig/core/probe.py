@@ -11,6 +11,23 @@ import numpy as np
 from .fields import FieldLayout
 
 
+def _interval_candidates(Xv: np.ndarray, P: np.ndarray, tol: float):
+    """1D cells holding the points, found by sorting instead of a k-d tree (scipy.spatial
+    takes 0.3–0.7 s to import: a companion run of the error estimate is shorter): one cell
+    per point, or None when a point lies on a vertex, where two cells hold it and the k-d
+    tree's choice (the nearest centroid, ties in its own order) is kept for identical output."""
+    lo, hi = Xv[:, :, 0].min(axis=1), Xv[:, :, 0].max(axis=1)
+    order = np.argsort(lo)
+    left = lo[order]
+    x = P[:, 0]
+    i = np.clip(np.searchsorted(left, x, side="right") - 1, 0, len(order) - 1)
+    c = order[i]
+    size = hi[c] - lo[c]
+    if np.any(np.abs(x - lo[c]) <= tol * size) or np.any(np.abs(x - hi[c]) <= tol * size):
+        return None
+    return c[:, None]
+
+
 class Probe:
     def __init__(self, layout: FieldLayout, points: np.ndarray, tol: float = 1e-9):
         self.layout = layout
@@ -23,18 +40,12 @@ class Probe:
         self.xi = np.zeros_like(P)
         if len(Xv):
             cent = Xv.mean(axis=1)
-            if m.dim == 1:
-                # intervals: the cell whose left end is the last at or below x, and its
-                # neighbours (a point on a shared vertex); no k-d tree (scipy.spatial takes
-                # 0.7 s to import, a third of a short run)
-                order = np.argsort(Xv[:, :, 0].min(axis=1))
-                left = Xv[order, :, 0].min(axis=1)
-                i = np.clip(np.searchsorted(left, P[:, 0], side="right") - 1, 0, len(order) - 1)
-                cand = order[np.clip(np.stack([i, i - 1, i + 1], axis=1), 0, len(order) - 1)]
-                k = 3
+            cand = _interval_candidates(Xv, P, tol) if m.dim == 1 else None
+            if cand is not None:
+                k = cand.shape[1]
             else:
                 k = min(16, len(Xv))
-                from scipy.spatial import cKDTree   # 0.3–0.7 s to import: only where needed
+                from scipy.spatial import cKDTree   # 0.3 s to import: only where needed
                 _, cand = cKDTree(cent).query(P, k=k)
                 cand = np.asarray(cand).reshape(len(P), k)
             J = np.transpose(Xv[:, 1:] - Xv[:, :1], (0, 2, 1))
@@ -73,9 +84,10 @@ class Probe:
             dofs = lay.cell_dofs[field][c]
             nb = dofs.shape[1] // f.ncomp
             Ue = U[dofs].reshape(len(idx), nb, f.ncomp)
-            phi, dref = el.tabulate(self.xi[idx])               # (n, nb), (n, nb, d)
-            vals[:] = np.einsum("nb,nbk->nk", phi, Ue)
-            grads[:] = np.einsum("nbk,nbd->nkd", Ue, np.einsum("nbe,ned->nbd", dref, self.Jinv[c]))
+            for j, (ci, x) in enumerate(zip(c, self.xi[idx])):   # a few hundred probe points
+                phi, dref = el.tabulate(x[None, :])
+                vals[j] = phi[0] @ Ue[j]
+                grads[j] = Ue[j].T @ (dref[0] @ self.Jinv[ci])
         parts = self.comm.gather((idx, vals, grads), root=0)
         if self.comm.Get_rank() != 0:
             return None, None
