@@ -15,7 +15,7 @@ ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIR
 
 def run(tmp_path, *args):
     d = tmp_path / "r"
-    r = subprocess.run([sys.executable, "-m", "cellmig.cli", "run", "-o", str(d), "-q", "--set", "output.fields=false",
+    r = subprocess.run([sys.executable, "-m", "cellmig.cli", "run", "-o", str(d), "-q", "--set", "accuracy.target=null", "--set", "output.fields=false",
                         "--set", "output.figures=false", *args], capture_output=True, text=True, env=ENV, cwd=ROOT,
                        timeout=300)
     assert r.returncode == 0, r.stderr

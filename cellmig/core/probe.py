@@ -11,6 +11,23 @@ import numpy as np
 from .fields import FieldLayout
 
 
+def _interval_candidates(Xv: np.ndarray, P: np.ndarray, tol: float):
+    """1D cells holding the points, found by sorting instead of a k-d tree (scipy.spatial
+    takes 0.3–0.7 s to import: a companion run of the error estimate is shorter): one cell
+    per point, or None when a point lies on a vertex, where two cells hold it and the k-d
+    tree's choice (the nearest centroid, ties in its own order) is kept for identical output."""
+    lo, hi = Xv[:, :, 0].min(axis=1), Xv[:, :, 0].max(axis=1)
+    order = np.argsort(lo)
+    left = lo[order]
+    x = P[:, 0]
+    i = np.clip(np.searchsorted(left, x, side="right") - 1, 0, len(order) - 1)
+    c = order[i]
+    size = hi[c] - lo[c]
+    if np.any(np.abs(x - lo[c]) <= tol * size) or np.any(np.abs(x - hi[c]) <= tol * size):
+        return None
+    return c[:, None]
+
+
 class Probe:
     def __init__(self, layout: FieldLayout, points: np.ndarray, tol: float = 1e-9):
         self.layout = layout
@@ -23,10 +40,14 @@ class Probe:
         self.xi = np.zeros_like(P)
         if len(Xv):
             cent = Xv.mean(axis=1)
-            k = min(16, len(Xv))
-            from scipy.spatial import cKDTree   # 0.3 s to import: only where needed
-            _, cand = cKDTree(cent).query(P, k=k)
-            cand = np.asarray(cand).reshape(len(P), k)
+            cand = _interval_candidates(Xv, P, tol) if m.dim == 1 else None
+            if cand is not None:
+                k = cand.shape[1]
+            else:
+                k = min(16, len(Xv))
+                from scipy.spatial import cKDTree   # 0.3 s to import: only where needed
+                _, cand = cKDTree(cent).query(P, k=k)
+                cand = np.asarray(cand).reshape(len(P), k)
             J = np.transpose(Xv[:, 1:] - Xv[:, :1], (0, 2, 1))
             Jinv = np.linalg.inv(J)
             for j in range(k):
