@@ -1,0 +1,161 @@
+"""The default `cellmig run` against the independent numpy P1 + backward-Euler peer, side by
+side, at the same 8 h edge error (issue 12: cellmig ≤ 0.5× the peer, at an error ≤ 1e-3).
+
+    python benchmarks/default_run.py            # ≥ 5 alternating repeats, 8 h (a few minutes)
+    python benchmarks/default_run.py --quick    # the machinery in seconds (1 h scene, 1 repeat)
+
+1. The default run as a user starts it: `python -m cellmig run -o DIR` (no config, figures
+   and every file included), a whole process, from the tree this script lives in.
+2. Its 8 h edge error: the discretisation it chose (its config.resolved.yaml) is run again
+   in process with hourly samples and compared with a converged reference (P2, BDF2,
+   800 cells, dt 5 s; the error definition of benchmarks/workprecision.py).
+3. The peer (benchmarks/peers.py, written from MODEL.md, no cellmig) over a grid of (cells,
+   dt) in process; its cheapest run whose error is ≤ the default run's is the one timed.
+4. Both as whole processes (the peer: `python benchmarks/peers.py p1be --cells N --dt S
+   --out DIR`, writing its edge trajectory and final profile), alternating, under the CPU
+   lock one run at a time when CELLMIG_CPU_LOCK is set; medians; the ratio.
+Writes benchmarks/results/default_run.json (--out) and prints a table.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, HERE)
+
+import peers  # noqa: E402
+from common import edge_error, run_scene  # noqa: E402
+from cpu_lock import held  # noqa: E402
+
+BAR = 0.5            # the issue's bar: cellmig's whole process ≤ 0.5× the peer's
+ERROR_BAR = 1e-3
+
+
+def peer_params_match(cfg) -> list[str]:
+    """The peer solves the homogeneous strip with peers.py's constants: say where the default
+    scene differs (then the comparison would be of two different scenes)."""
+    m, d = cfg["model"], cfg["domain"]
+    want = {("domain", "type"): (d["type"], "interval"), ("domain", "length"): (d["length"], 500.0),
+            ("reduction",): (m["reduction"]["type"], "strip"), ("material",): (m["material"]["type"], "neo_hookean"),
+            ("mu",): (m["material"]["mu"], peers.MU), ("height",): (m["height"], peers.H0),
+            ("zeta",): (m["traction"]["zeta"], peers.ZETA), ("f_ref",): (m["traction"]["f_ref"], peers.FREF),
+            ("xi",): (m["traction"]["xi"], 0.0), ("kappa",): (m["flow_rule"]["kappa"], peers.KAPPA),
+            ("gamma",): (m["flow_rule"]["gamma"], 0.0), ("substrate",): (m["substrate"]["type"], "uniform")}
+    bad = []
+    for k, (have, should) in want.items():
+        if (have != should) if isinstance(should, str) else abs(float(have) - should) > 1e-12 * max(1.0, abs(should)):
+            bad.append(f"{'.'.join(k)}: default scene {have!r}, peer {should!r}")
+    return bad
+
+
+def whole(cmd, cwd, env):
+    t0 = time.perf_counter()
+    with held():
+        p = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{p.stdout[-2000:]}{p.stderr[-2000:]}")
+    return wall, p.stdout
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="1 h scene, small grid, 1 repeat: the machinery only")
+    ap.add_argument("--repeats", type=int, default=None, help="alternating whole-process repeats (default 5)")
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args(argv)
+    repeats = a.repeats or (1 if a.quick else 5)
+    out = a.out or os.path.join(HERE, "results", "default_run_quick.json" if a.quick else "default_run.json")
+    end_h = 1.0 if a.quick else 8.0
+    scene_sets = [f"time.end={end_h:g} h"] if a.quick else []
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    from cellmig.config import load_config
+    cfg, _ = load_config(None, scene_sets)
+    mismatch = peer_params_match(cfg)
+    if mismatch:
+        raise SystemExit("the default scene is not the peer's scene: " + "; ".join(mismatch))
+    t_end = float(cfg["time"]["end"])
+    log = lambda m: print(f"[default_run] {m}", flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        cell_cmd = lambda k: [sys.executable, "-m", "cellmig", "run", "-o", os.path.join(tmp, f"cellmig{k}")] + \
+            [x for s in scene_sets for x in ("--set", s)]
+        peer_cmd = lambda k, n, dt: [sys.executable, os.path.join(HERE, "peers.py"), "p1be", "--cells", str(n),
+                                     "--dt", f"{dt:g}", "--end", f"{end_h:g}", "--out", os.path.join(tmp, f"peer{k}")]
+        log("the default run, once, to see what it chose")
+        first_wall, first_out = whole(cell_cmd("first"), tmp, env)
+        run_dir = os.path.join(tmp, "cellmigfirst")
+        info = json.load(open(os.path.join(run_dir, "run.json")))
+        resolved = os.path.join(tmp, "default.resolved.yaml")
+        os.replace(os.path.join(run_dir, "config.resolved.yaml"), resolved)
+        rcfg, _ = load_config(resolved)
+        chosen = {"degree": rcfg["discretisation"]["degree"], "cells": rcfg["domain"]["cells"],
+                  "method": rcfg["time"]["method"], "dt": rcfg["time"]["dt"], "adaptive": rcfg["time"]["adaptive"]}
+        log(f"reference (P2, BDF2{', quick' if a.quick else ''})")
+        nref, dtref = (200, 15) if a.quick else (800, 5)
+        with held():
+            ref = run_scene(resolved, ["discretisation.degree=2", "time.method=bdf", "time.adaptive=false",
+                                       f"domain.cells={nref}", f"time.dt={dtref} s"])
+        with held():
+            again = run_scene(resolved, [])
+        err_cellmig = edge_error(again, ref)
+        log(f"the default run chose {chosen}: edge error {err_cellmig:.2e} (in-process run {again['wall']:.3f} s)")
+        log("the peer over a grid of (cells, dt)")
+        cells = [25, 50, 100] if a.quick else [50, 75, 100, 150, 200, 300, 400]
+        dts = [600, 300, 120, 60] if a.quick else [600, 300, 240, 120, 60, 30, 20, 15, 10, 7.5, 5]
+        grid = []
+        for n in cells:
+            for dt in dts:
+                if t_end / dt * (4e-4 + 2e-6 * n) * 1.6 > 6.0:
+                    continue
+                with held():
+                    r = peers.p1be_strip(n, dt, t_end=t_end)
+                grid.append({"cells": n, "dt": dt, "wall": r["wall"], "edge_error": edge_error(r, ref)})
+        ok = [g for g in grid if g["edge_error"] <= err_cellmig]
+        if not ok:
+            raise SystemExit(f"no peer run in the grid reaches the default run's error {err_cellmig:.2e}")
+        pick = min(ok, key=lambda g: g["wall"])
+        log(f"the peer at ≤ {err_cellmig:.2e}: {pick['cells']} cells, dt {pick['dt']:g} s, error "
+            f"{pick['edge_error']:.2e}, {pick['wall']:.3f} s in process")
+        tc, tp = [], []
+        for k in range(repeats):
+            tc.append(whole(cell_cmd(k), tmp, env)[0])
+            tp.append(whole(peer_cmd(k, pick["cells"], pick["dt"]), tmp, env)[0])
+            log(f"repeat {k + 1}/{repeats}: cellmig {tc[-1]:.3f} s, peer {tp[-1]:.3f} s")
+        files = sorted(os.listdir(os.path.join(tmp, "cellmig0")))
+    mc, mp = statistics.median(tc), statistics.median(tp)
+    res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick, "end_h": end_h, "repeats": repeats,
+           "cellmig": {"command": "python -m cellmig run -o DIR" + (f" --set time.end={end_h:g}h" if a.quick else ""),
+                       "chosen": chosen, "edge_error": err_cellmig,
+                       "estimated_error": (info.get("error_estimate") or {}).get("largest"),
+                       "walls": tc, "median": mc, "timing": info.get("timing"), "files": files,
+                       "in_process_run": again["wall"]},
+           "peer": {"command": f"python benchmarks/peers.py p1be --cells {pick['cells']} --dt {pick['dt']:g}",
+                    "cells": pick["cells"], "dt": pick["dt"], "edge_error": pick["edge_error"], "walls": tp,
+                    "median": mp, "in_process": pick["wall"], "grid": grid},
+           "reference": {"cells": nref, "dt": dtref, "degree": 2, "method": "bdf2"},
+           "ratio_cellmig_over_peer": mc / mp, "bar": BAR,
+           "meets_bar": bool(mc / mp <= BAR and err_cellmig <= ERROR_BAR)}
+    print(f"\n{'':10s} {'discretisation':34s} {'8 h edge error' if not a.quick else 'edge error':>14s} "
+          f"{'median s':>9s}  runs")
+    print(f"{'cellmig':10s} {str(chosen['degree']) + ' ' + str(chosen['cells']) + ' cells ' + chosen['method'] + ' dt ' + format(chosen['dt'], 'g'):34s} "
+          f"{err_cellmig:14.2e} {mc:9.3f}  " + " ".join(f"{x:.2f}" for x in tc))
+    print(f"{'peer':10s} {'P1 ' + str(pick['cells']) + ' cells beuler dt ' + format(pick['dt'], 'g'):34s} "
+          f"{pick['edge_error']:14.2e} {mp:9.3f}  " + " ".join(f"{x:.2f}" for x in tp))
+    print(f"cellmig / peer = {mc / mp:.2f} (bar ≤ {BAR}, error ≤ {ERROR_BAR:g}): "
+          f"{'met' if res['meets_bar'] else 'NOT met'}")
+    os.makedirs(os.path.dirname(out), exist_ok=True)
+    with open(out, "w") as fh:
+        json.dump(res, fh, indent=1, default=float)
+    return res
+
+
+if __name__ == "__main__":
+    main()
