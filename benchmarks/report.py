@@ -33,17 +33,11 @@ def markdown(res: dict, figdir: str) -> str:
             L.append(f"| {tgt} | {s['best'] or 'not reached'} | {_f(s['best_wall'])} | "
                      f"{s['paper'] or 'not reached'} | {_f(s['paper_wall'])} | {_f(s['speedup'], '{:.1f}×')}{mark} |")
         L.append("")
-    L += ["## Peers in the same run", "",
-          "(a) the strip by finite differences and `scipy.integrate.solve_ivp` (BDF with the band "
-          "sparsity of the Jacobian given), the way a modeller writes it without a framework; matched "
-          "against the cheapest of our runs reaching the same edge error:", "",
-          "| FD cells | rtol | wall s | edge error | our cheapest at ≤ that error | our wall s | FD / ours |",
-          "|---|---|---|---|---|---|---|"]
-    for r in res["peer_fd"]:
-        L.append(f"| {r['fd_cells']} | {r['rtol']:g} | {r['wall']:.3f} | {r['edge_error']:.2e} | "
-                 f"{r['ours_best'] or '—'} | {_f(r['ours_wall'])} | {_f(r['ratio_fd_over_ours'], '{:.1f}×')} |")
+        import workprecision
+        L += workprecision.markdown_peers(wp)
     sk = res["peer_skfem"]
-    L += ["", f"(b) 2D: scikit-fem assembling the same membrane residual and Jacobian (neo-Hookean plane "
+    L += ["## Peers in the same run", "", "The strip's peers (numpy P1 + backward Euler, FD + solve_ivp) are in the "
+          "homogeneous strip's section above, at their best over grids.", "", f"2D: scikit-fem assembling the same membrane residual and Jacobian (neo-Hookean plane "
           f"stress + friction, hand-written forms) on the same {sk['ours']['dofs']}-unknown mesh: scikit-fem "
           f"{sk['skfem']['residual_s'] + sk['skfem']['jacobian_s']:.3f} s, cellmig "
           f"{sk['ours']['residual_s'] + sk['ours']['jacobian_s']:.3f} s per residual + Jacobian: "

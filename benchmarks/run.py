@@ -23,7 +23,7 @@ import failures  # noqa: E402
 import peers  # noqa: E402
 import scaling  # noqa: E402
 import workprecision  # noqa: E402
-from common import edge_error, run_scene  # noqa: E402  (run_scene: the chain)
+from common import run_scene  # noqa: E402  (the chain)
 
 
 def _clean(o):
@@ -36,20 +36,6 @@ def _clean(o):
     if isinstance(o, (np.floating, np.integer)):
         return o.item()
     return o
-
-
-def peer_fd(wp_rows, ref_run, quick):
-    """FD + solve_ivp at several tolerances; matched against our runs of the same error."""
-    out = []
-    for n, rtol in ([(100, 1e-4), (200, 1e-6)] if quick else [(100, 1e-4), (200, 1e-5), (400, 1e-6), (800, 1e-7), (1600, 1e-8)]):
-        r = peers.fd_strip(n, rtol)
-        err = edge_error(r, ref_run)
-        ours = [x for x in wp_rows if x["edge_error"] <= err]
-        best = min(ours, key=lambda x: x["wall"]) if ours else None
-        out.append({"fd_cells": n, "rtol": rtol, "wall": r["wall"], "nfev": r["nfev"], "edge_error": err,
-                    "ours_best": best and best["label"], "ours_wall": best and best["wall"],
-                    "ratio_fd_over_ours": (r["wall"] / best["wall"]) if best else None})
-    return out
 
 
 def chain(quick):
@@ -91,13 +77,15 @@ def main(argv=None):
     step("work-precision")
     res["workprecision"] = []
     for scene, two_d in (("homogeneous.yaml", False), ("gradient_i.yaml", False), ("membrane_strip.yaml", True)):
-        wp = workprecision.study(scene, a.quick, two_d)
-        wp["speedups"] = workprecision.speedups(wp["rows"])
+        if scene == "homogeneous.yaml":   # with the strip's peers at their best and the accuracy-driven runs
+            wp = workprecision.homogeneous_with_peers(a.quick, step)
+        else:
+            wp = workprecision.study(scene, a.quick, two_d)
+            wp["speedups"] = workprecision.speedups(wp["rows"])
         res["workprecision"].append(wp)
     workprecision.plot(res["workprecision"], os.path.join(a.out, "workprecision.png"))
-
-    step("peer (a): finite differences + solve_ivp")
-    res["peer_fd"] = peer_fd(res["workprecision"][0]["rows"], res["workprecision"][0]["_ref_run"], a.quick)
+    res["peer_fd"] = {"fd_method": res["workprecision"][0]["fd_method"],
+                      "tables": res["workprecision"][0]["peer_tables"]}
     for wp in res["workprecision"]:
         wp.pop("_ref_run")
 

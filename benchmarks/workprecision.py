@@ -340,11 +340,60 @@ def homogeneous_with_peers(quick: bool, log=print):
     wp["fd_methods"] = meth
     wp["fd_method"] = best
     log("accuracy-driven runs")
-    wp["accuracy"] = accuracy_driven(ref, wp["rows"], quick)
+    wp["accuracy"] = accuracy_driven(ref, wp["rows"], quick, repeats=1 if quick else 3)
     ours = wp["rows"] + [{"label": f"--accuracy {r['target']:g} (chosen run)", "wall": r["run_wall"],
                           "edge_error": r["achieved_edge_error"]} for r in wp["accuracy"]]
     wp["peer_tables"] = {"p1be": peer_table(p1, ours), "fd": peer_table(fd, ours)}
     return wp
+
+
+def _g(x, fmt="{:.3g}"):
+    return "—" if x is None else fmt.format(x)
+
+
+def markdown_peers(wp) -> list[str]:
+    """Markdown of the peers at their best and of the accuracy-driven runs (homogeneous strip)."""
+    L = []
+    if wp.get("accuracy"):
+        L += ["#### Accuracy on request: `cellmig run --accuracy T`", "",
+              "The default scene (the homogeneous strip) with a requested accuracy T, as a whole process "
+              "(imports, the choice of the discretisation, the run, its error estimate; fields and figures off), "
+              "median of repeats; the chosen discretisation is run again in process for its true edge error "
+              "and the wall of the run alone. Beside it the cheapest hand-picked configuration above at "
+              "≤ that error, its run alone and as a whole process (`cellmig run --set ...`, estimate off):", "",
+              "| T | chosen | achieved error | estimated | run s | whole process s | cheapest hand-picked | "
+              "its run s | its whole process s | run ratio | whole-process ratio |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in wp["accuracy"]:
+            c = r["chosen"]
+            ch = f"P{c['degree']} n={c['cells']} {c['method']} " + ("adaptive" if c["adaptive"] else f"dt={c['dt']:g}s")
+            L.append(f"| {r['target']:g} | {ch} | {r['achieved_edge_error']:.2e} | {r['estimated_edge_error']:.2e} | "
+                     f"{r['run_wall']:.3f} | {r['whole_process']:.2f} | {r['hand'] or 'none reaches it'} | "
+                     f"{_g(r['hand_run_wall'])} | {_g(r['hand_whole_process'])} | {_g(r['ratio_run'], '{:.2f}×')} | "
+                     f"{_g(r['ratio_whole_process'], '{:.2f}×')} |")
+        L.append("")
+    if wp.get("peers"):
+        p1, fd = wp["peers"]["p1be"], wp["peers"]["fd"]
+        L += ["#### Peers at their best, in the same run", "",
+              f"(a) numpy P1 + backward Euler (benchmarks/peers.py `p1be_strip`: vectorised, own Newton with the "
+              f"analytic Jacobian, banded LU), {len(p1)} runs over (cells, dt); "
+              f"(b) finite differences + `solve_ivp` (`fd_strip`: analytic banded Jacobian, atol per variable), "
+              f"{len(fd)} runs over (cells, rtol, atol) with {wp['fd_method']}, the fastest of:", "",
+              "| method | cells | rtol | wall s | nfev | njev | edge error |", "|---|---|---|---|---|---|---|"]
+        for r in wp["fd_methods"]:
+            L.append(f"| {r['method']} | {r['cells']} | {r['rtol']:g} | {r['wall']:.3f} | {r['nfev']} | {r['njev']} | "
+                     f"{r['edge_error']:.2e} |")
+        L += ["", "At each error level the peer's cheapest run against cellmig's cheapest (hand-picked or the "
+              "run an accuracy request chose), time integration in process for both:", "",
+              "| error ≤ | peer | cheapest peer run | its error | wall s | cellmig's cheapest | its error | wall s | "
+              "peer / cellmig |", "|---|---|---|---|---|---|---|---|---|"]
+        for name, title in (("p1be", "numpy P1 BE"), ("fd", f"FD + {wp['fd_method']}")):
+            for r in wp["peer_tables"][name]:
+                L.append(f"| {r['level']:g} | {title} | {r['peer'] or 'not reached'} | {_g(r['peer_error'], '{:.2e}')} | "
+                         f"{_g(r['peer_wall'])} | {r['ours'] or 'not reached'} | {_g(r['ours_error'], '{:.2e}')} | "
+                         f"{_g(r['ours_wall'])} | {_g(r['peer_over_ours'], '{:.2f}×')} |")
+        L.append("")
+    return L
 
 
 def _clean(o):
@@ -377,6 +426,8 @@ def main(argv=None):
     plot([wp], os.path.join(a.out, stem + ".png"))
     with open(os.path.join(a.out, stem + ".json"), "w") as fh:
         json.dump(_clean(res), fh, indent=1)
+    with open(os.path.join(a.out, stem + ".md"), "w") as fh:
+        fh.write("\n".join(markdown_peers(wp)) + "\n")
     for name, tab in wp["peer_tables"].items():
         for r in tab:
             log(f"{name} at ≤{r['level']:g}: peer {r['peer']} {r['peer_wall']} s; ours {r['ours']} {r['ours_wall']} s; "

@@ -50,3 +50,75 @@ def test_checkpoint_memory_quick(tmp_path):
             assert row["reset_ok"]                      # the peaks are per phase, not since start-up
             assert 50 < row["running_mb"] < 4000
         assert x["max_checkpoint_ratio"] < 1.5 and x["max_restore_ratio"] < 1.5, x
+
+
+def _peers():
+    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+    import peers
+    return peers
+
+
+def _unpack(ab, band):
+    import numpy as np
+    m = ab.shape[1]
+    A = np.zeros((m, m))
+    for r in range(ab.shape[0]):
+        j = np.arange(m)
+        i = j + r - band
+        ok = (i >= 0) & (i < m)
+        A[i[ok], j[ok]] = ab[r, ok]
+    return A
+
+
+def test_peer_jacobians_are_the_derivatives():
+    """The peers' analytic banded Jacobians (numpy P1/BE step, FD right-hand side) equal
+    central differences of their residuals, also with a stiffness gradient, ξ and γ."""
+    import numpy as np
+    peers = _peers()
+    rng = np.random.default_rng(3)
+    for kw in ({}, {"xi": 0.008, "grad": 0.0575, "gamma": 1e-5}):
+        y = np.tile([10.0, 0.3], 7) * rng.standard_normal(14)
+        y[1], y[-1] = -1.0, 1.0
+        p1, fd = peers.P1Strip(6, **kw), peers.FDStrip(6, **kw)
+        yo = p1.initial()
+        R = lambda z: p1.residual_jacobian(z, yo, 30.0)[0]
+        jobs = ((_unpack(p1.residual_jacobian(y, yo, 30.0)[1], peers.BAND), R, True),
+                (_unpack(fd.jac_packed(0.0, y), peers.BAND), lambda z: fd.rhs(0.0, z), False))
+        for A, f, dirichlet in jobs:
+            J = np.column_stack([(f(y + e) - f(y - e)) / 2e-6 for e in 1e-6 * np.eye(14)])
+            if dirichlet:            # p prescribed at the edges: identity rows
+                J[[1, -1]] = 0.0
+                J[1, 1] = J[-1, -1] = 1.0
+            assert np.abs(A - J).max() <= 1e-7 * np.abs(A).max()
+        assert np.abs(fd.jac_sparse(0.0, y).toarray() - _unpack(fd.jac_packed(0.0, y), peers.BAND)).max() == 0.0
+
+
+def test_numpy_peer_is_cellmig_discretisation():
+    """The independent numpy P1 + backward-Euler peer (no cellmig inside) and cellmig's P1 BE
+    on the same mesh and steps give the same edge trajectory to solver tolerance: the same
+    model (MODEL.md) discretised the same way; and its σ_xx vanishes at the free edges' cells
+    only to O(h) while being positive inside (tension)."""
+    import numpy as np
+    peers = _peers()
+    from common import run_scene
+    r = peers.p1be_strip(40, 600.0, t_end=3 * 3600.0, newton_rtol=1e-10)
+    c = run_scene("homogeneous.yaml", ["domain.cells=40", "time.dt=600 s", "time.end=3 h"])
+    assert np.allclose(r["times"], c["times"])
+    for k in ("disp_left", "disp_right"):
+        assert np.abs(r[k][1:] - c[k][1:]).max() <= 1e-8 * np.abs(c[k][1:]).max()
+    assert r["disp_right"][-1] > 50 and abs(r["disp_left"][-1] + r["disp_right"][-1]) < 1e-8   # symmetric spread
+    assert (r["profile"][:, 2] > 0).all()
+
+
+def test_default_run_quick(tmp_path):
+    """benchmarks/default_run.py --quick: the default run and the numpy peer side by side."""
+    out = tmp_path / "default_run.json"
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "default_run.py"), "--quick", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    res = json.load(open(out))
+    assert res["quick"] and res["repeats"] == 1
+    assert res["peer"]["edge_error"] <= res["cellmig"]["edge_error"]       # the peer is timed at ≤ our error
+    assert res["cellmig"]["median"] > 0 and res["peer"]["median"] > 0
+    assert abs(res["ratio_cellmig_over_peer"] - res["cellmig"]["median"] / res["peer"]["median"]) < 1e-12
+    assert "history.csv" in res["cellmig"]["files"]
