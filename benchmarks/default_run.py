@@ -66,11 +66,46 @@ def whole(cmd, cwd, env):
     return wall, p.stdout
 
 
+HEADING = "## The default run against an independent numpy solver"
+
+
+def markdown(res) -> str:
+    c, p = res["cellmig"], res["peer"]
+    ch = c["chosen"]
+    L = [HEADING, "",
+         f"`python benchmarks/default_run.py` ({res['date']}): the default `cellmig run` (no config: the homogeneous "
+         "strip, 8 h; a whole process with every file and both figures) against the independent numpy P1 + "
+         "backward-Euler peer (`python benchmarks/peers.py p1be`, a whole process writing its edge trajectory and "
+         "final profile, no figure) at its cheapest (cells, dt) of a grid reaching the default run's 8 h edge "
+         f"error; {res['repeats']} alternating repeats, medians.", "",
+         "| | discretisation | 8 h edge error | median s | runs s |", "|---|---|---|---|---|",
+         f"| `cellmig run` | P{ch['degree']}, {ch['cells']} cells, {ch['method']}, "
+         + ("adaptive" if ch["adaptive"] else f"dt {ch['dt']:g} s")
+         + f" | {c['edge_error']:.2e} | {c['median']:.3f} | " + ", ".join(f"{x:.2f}" for x in c["walls"]) + " |",
+         f"| numpy P1 BE peer | P1, {p['cells']} cells, beuler, dt {p['dt']:g} s | {p['edge_error']:.2e} | "
+         f"{p['median']:.3f} | " + ", ".join(f"{x:.2f}" for x in p["walls"]) + " |", "",
+         f"cellmig / peer = **{res['ratio_cellmig_over_peer']:.2f}** (the issue's bar: ≤ {res['bar']} at an error ≤ "
+         f"{ERROR_BAR:g}: {'met' if res['meets_bar'] else 'not met'}). The peer's time integration alone: "
+         f"{p['in_process']:.3f} s; the default run's, run again in process: {c['in_process_run']:.3f} s.", ""]
+    return "\n".join(L)
+
+
+def splice_doc(doc, text, before="## Cost against size"):
+    lines = open(doc).read().split("\n")
+    if HEADING in lines:
+        i = lines.index(HEADING)
+        j = next((k for k in range(i + 1, len(lines)) if lines[k].startswith("## ")), len(lines))
+    else:
+        i = j = lines.index(before)
+    open(doc, "w").write("\n".join(lines[:i] + text.rstrip("\n").split("\n") + [""] + lines[j:]))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="1 h scene, small grid, 1 repeat: the machinery only")
     ap.add_argument("--repeats", type=int, default=None, help="alternating whole-process repeats (default 5)")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--doc", help="splice the result into this markdown file (docs/accuracy-vs-speed.md)")
     a = ap.parse_args(argv)
     repeats = a.repeats or (1 if a.quick else 5)
     out = a.out or os.path.join(HERE, "results", "default_run_quick.json" if a.quick else "default_run.json")
@@ -154,6 +189,8 @@ def main(argv=None):
     os.makedirs(os.path.dirname(out), exist_ok=True)
     with open(out, "w") as fh:
         json.dump(res, fh, indent=1, default=float)
+    if a.doc:
+        splice_doc(a.doc, markdown(res))
     return res
 
 

@@ -18,23 +18,9 @@ def markdown(res: dict, figdir: str) -> str:
           "`BDFStepper` (cellmig/core/bdf.py), a transcription of PETSc's TSBDF + TSAdapt basic whose "
           "history can be checkpointed: it takes TSBDF's steps (tests/test_core_bdf.py).", "",
           f"![work-precision]({figdir}/workprecision.png)", ""]
+    import workprecision
     for wp in res["workprecision"]:
-        ref = wp["reference"]
-        L += [f"### {wp['scene']}", "",
-              f"Reference: P2, {ref['cells']} cells, BDF2, dt = {ref['dt']} s; estimated error {ref['estimated_error']:.1e}.", "",
-              "| configuration | unknowns | steps | wall s | edge error | σ_xx profile error |", "|---|---|---|---|---|---|"]
-        for r in wp["rows"]:
-            L.append(f"| {r['label']} ({r['kind']}) | {r['dofs']} | {r['steps']} | {r['wall']:.3f} | "
-                     f"{r['edge_error']:.2e} | {r['profile_error']:.2e} |")
-        L += ["", "| target error | cheapest of all | wall s | cheapest paper scheme | wall s | speed-up |",
-              "|---|---|---|---|---|---|"]
-        for tgt, s in wp["speedups"].items():
-            mark = " (≥, extrapolated)" if s.get("extrapolated") else ""
-            L.append(f"| {tgt} | {s['best'] or 'not reached'} | {_f(s['best_wall'])} | "
-                     f"{s['paper'] or 'not reached'} | {_f(s['paper_wall'])} | {_f(s['speedup'], '{:.1f}×')}{mark} |")
-        L.append("")
-        import workprecision
-        L += workprecision.markdown_peers(wp)
+        L += workprecision.markdown_scene(wp)
     sk = res["peer_skfem"]
     L += ["## Peers in the same run", "", "The strip's peers (numpy P1 + backward Euler, FD + solve_ivp) are in the "
           "homogeneous strip's section above, at their best over grids.", "", f"2D: scikit-fem assembling the same membrane residual and Jacobian (neo-Hookean plane "

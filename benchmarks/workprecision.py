@@ -236,9 +236,8 @@ def accuracy_driven(ref, hand_rows, quick: bool, repeats: int = 3):
                     hand_walls.append(_cli(["-o", os.path.join(tmp, f"hand{k}"), "--set", "accuracy.estimate=false"]
                                            + sets + QUIET_OUT, tmp, env))
             est = info.get("error_estimate") or {}
-            import yaml
-            with open(resolved) as fh:
-                doc = yaml.safe_load(fh)
+            from cellmig.config import load_config
+            doc, _ = load_config(resolved)                         # internal units
             cfg = {"degree": doc["discretisation"]["degree"], "cells": doc["domain"]["cells"],
                    "method": doc["time"]["method"], "dt": doc["time"]["dt"], "adaptive": doc["time"]["adaptive"]}
             edges_est = max(est.get("quantities", {}).get(q, {}).get("total", float("nan"))
@@ -351,6 +350,35 @@ def _g(x, fmt="{:.3g}"):
     return "—" if x is None else fmt.format(x)
 
 
+def markdown_scene(wp) -> list[str]:
+    """One scene's section of docs/accuracy-vs-speed.md: its configurations, the speed-ups
+    over the paper's scheme, and (homogeneous strip) the accuracy-driven runs and the peers."""
+    ref = wp["reference"]
+    L = [f"### {wp['scene']}", "",
+         f"Reference: P2, {ref['cells']} cells, BDF2, dt = {ref['dt']} s; estimated error {ref['estimated_error']:.1e}.", "",
+         "| configuration | unknowns | steps | wall s | edge error | σ_xx profile error |", "|---|---|---|---|---|---|"]
+    for r in wp["rows"]:
+        L.append(f"| {r['label']} ({r['kind']}) | {r['dofs']} | {r['steps']} | {r['wall']:.3f} | "
+                 f"{r['edge_error']:.2e} | {r['profile_error']:.2e} |")
+    L += ["", "| target error | cheapest of all | wall s | cheapest paper scheme | wall s | speed-up |",
+          "|---|---|---|---|---|---|"]
+    for tgt, s in wp["speedups"].items():
+        mark = " (≥, extrapolated)" if s.get("extrapolated") else ""
+        L.append(f"| {tgt} | {s['best'] or 'not reached'} | {_g(s['best_wall'])} | "
+                 f"{s['paper'] or 'not reached'} | {_g(s['paper_wall'])} | {_g(s['speedup'], '{:.1f}×')}{mark} |")
+    L.append("")
+    return L + markdown_peers(wp)
+
+
+def splice(doc: str, start: str, stop: str, text: str):
+    """Replace the part of a markdown file from the line `start` up to (not including) the line
+    `stop` (a heading; the end of the file when absent) by text."""
+    lines = open(doc).read().split("\n")
+    i = lines.index(start)
+    j = next((k for k in range(i + 1, len(lines)) if lines[k] == stop), len(lines))
+    open(doc, "w").write("\n".join(lines[:i] + text.rstrip("\n").split("\n") + [""] + lines[j:]))
+
+
 def markdown_peers(wp) -> list[str]:
     """Markdown of the peers at their best and of the accuracy-driven runs (homogeneous strip)."""
     L = []
@@ -413,6 +441,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=os.path.join(HERE, "results"))
+    ap.add_argument("--doc", help="splice the homogeneous strip's section into this markdown file "
+                                  "(docs/accuracy-vs-speed.md)")
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
     t0 = time.perf_counter()
@@ -423,11 +453,19 @@ def main(argv=None):
     res = {"date": time.strftime("%Y-%m-%d %H:%M"), "machine": f"{platform.node()} ({os.cpu_count()} cores)",
            "quick": a.quick, "wall_total_s": time.perf_counter() - t0, "workprecision": [wp]}
     stem = "workprecision_quick" if a.quick else "workprecision"
-    plot([wp], os.path.join(a.out, stem + ".png"))
+    # the other scenes' panels from the last full runner's results (benchmarks/run.py), when there
+    saved = os.path.join(HERE, "results", "accuracy.json")
+    others = []
+    if not a.quick and os.path.exists(saved):
+        others = [w for w in json.load(open(saved)).get("workprecision", []) if w["scene"] != "homogeneous.yaml"]
+    plot([wp] + others, os.path.join(a.out, stem + ".png"))
     with open(os.path.join(a.out, stem + ".json"), "w") as fh:
         json.dump(_clean(res), fh, indent=1)
+    md = "\n".join(markdown_scene(wp)) + "\n"
     with open(os.path.join(a.out, stem + ".md"), "w") as fh:
-        fh.write("\n".join(markdown_peers(wp)) + "\n")
+        fh.write(md)
+    if a.doc:
+        splice(a.doc, "### homogeneous.yaml", "### gradient_i.yaml", md)
     for name, tab in wp["peer_tables"].items():
         for r in tab:
             log(f"{name} at ≤{r['level']:g}: peer {r['peer']} {r['peer_wall']} s; ours {r['ours']} {r['ours_wall']} s; "
