@@ -83,9 +83,12 @@ def markdown(res) -> str:
          + ("adaptive" if ch["adaptive"] else f"dt {ch['dt']:g} s")
          + f" | {c['edge_error']:.2e} | {c['median']:.3f} | " + ", ".join(f"{x:.2f}" for x in c["walls"]) + " |",
          f"| numpy P1 BE peer | P1, {p['cells']} cells, beuler, dt {p['dt']:g} s | {p['edge_error']:.2e} | "
-         f"{p['median']:.3f} | " + ", ".join(f"{x:.2f}" for x in p["walls"]) + " |", "",
+         f"{p['median']:.3f} | " + ", ".join(f"{x:.2f}" for x in p["walls"]) + " |",
+         f"| the peer with a figure (`--figures`: edges over time, final σ_xx) | the same | {p['edge_error']:.2e} | "
+         f"{p['with_figure']['median']:.3f} | " + ", ".join(f"{x:.2f}" for x in p["with_figure"]["walls"]) + " |", "",
          f"cellmig / peer = **{res['ratio_cellmig_over_peer']:.2f}** (the issue's bar: ≤ {res['bar']} at an error ≤ "
-         f"{ERROR_BAR:g}: {'met' if res['meets_bar'] else 'not met'}). The peer's time integration alone: "
+         f"{ERROR_BAR:g}: {'met' if res['meets_bar'] else 'not met'}); against the peer with a figure "
+         f"{c['median'] / p['with_figure']['median']:.2f}. The peer's time integration alone: "
          f"{p['in_process']:.3f} s; the default run's, run again in process: {c['in_process_run']:.3f} s.", ""]
     return "\n".join(L)
 
@@ -159,11 +162,13 @@ def main(argv=None):
         pick = min(ok, key=lambda g: g["wall"])
         log(f"the peer at ≤ {err_cellmig:.2e}: {pick['cells']} cells, dt {pick['dt']:g} s, error "
             f"{pick['edge_error']:.2e}, {pick['wall']:.3f} s in process")
-        tc, tp = [], []
+        tc, tp, tpf = [], [], []
         for k in range(repeats):
             tc.append(whole(cell_cmd(k), tmp, env)[0])
             tp.append(whole(peer_cmd(k, pick["cells"], pick["dt"]), tmp, env)[0])
-            log(f"repeat {k + 1}/{repeats}: cellmig {tc[-1]:.3f} s, peer {tp[-1]:.3f} s")
+            tpf.append(whole(peer_cmd(f"f{k}", pick["cells"], pick["dt"]) + ["--figures"], tmp, env)[0])
+            log(f"repeat {k + 1}/{repeats}: cellmig {tc[-1]:.3f} s, peer {tp[-1]:.3f} s, peer with a figure "
+                f"{tpf[-1]:.3f} s")
         files = sorted(os.listdir(os.path.join(tmp, "cellmig0")))
     mc, mp = statistics.median(tc), statistics.median(tp)
     res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick, "end_h": end_h, "repeats": repeats,
@@ -174,7 +179,8 @@ def main(argv=None):
                        "in_process_run": again["wall"]},
            "peer": {"command": f"python benchmarks/peers.py p1be --cells {pick['cells']} --dt {pick['dt']:g}",
                     "cells": pick["cells"], "dt": pick["dt"], "edge_error": pick["edge_error"], "walls": tp,
-                    "median": mp, "in_process": pick["wall"], "grid": grid},
+                    "median": mp, "in_process": pick["wall"], "grid": grid,
+                    "with_figure": {"walls": tpf, "median": statistics.median(tpf)}},
            "reference": {"cells": nref, "dt": dtref, "degree": 2, "method": "bdf2"},
            "ratio_cellmig_over_peer": mc / mp, "bar": BAR,
            "meets_bar": bool(mc / mp <= BAR and err_cellmig <= ERROR_BAR)}

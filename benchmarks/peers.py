@@ -195,6 +195,7 @@ def p1be_main(argv=None):
     ap.add_argument("--dt", type=float, default=60.0, help="time step [s]")
     ap.add_argument("--end", type=float, default=8.0, help="end time [h]")
     ap.add_argument("--out", default="p1be_out")
+    ap.add_argument("--figures", action="store_true", help="also the edges over time and the final σ_xx (PNG)")
     a = ap.parse_args(argv)
     r = p1be_strip(a.cells, a.dt, t_end=a.end * HOUR)
     os.makedirs(a.out, exist_ok=True)
@@ -202,6 +203,20 @@ def p1be_main(argv=None):
                delimiter=",", header="t_h,disp_left_um,disp_right_um", comments="")
     np.savetxt(os.path.join(a.out, "profile.csv"), r["profile"], delimiter=",", header="x_um,u_um,sigma_xx_kPa",
                comments="")
+    if a.figures:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.6))
+        ax1.plot(r["times"] / HOUR, r["disp_right"], "o-", label="right edge")
+        ax1.plot(r["times"] / HOUR, -r["disp_left"], "s--", label="left edge (mirrored)")
+        ax1.set(xlabel="t [h]", ylabel="edge displacement [μm]")
+        ax1.legend()
+        ax2.plot(r["profile"][:, 0], r["profile"][:, 2], ".-", ms=3)
+        ax2.set(xlabel="x [μm]", ylabel="σ_xx [kPa] (cell values)")
+        fig.tight_layout()
+        fig.savefig(os.path.join(a.out, "peer.png"), dpi=100)
+        plt.close(fig)
     print(f"p1be: {a.cells} cells, dt {a.dt:g} s, {r['steps']} steps, {r['newton']} Newton iterations, "
           f"{r['wall']:.3f} s; right edge {r['disp_right'][-1]:.4f} um")
     return r

@@ -215,7 +215,7 @@ def accuracy_driven(ref, hand_rows, quick: bool, repeats: int = 3):
     alternating with the cheapest hand-picked configuration at the achieved error (as a whole
     process too, on the same scene, its discretisation given, no estimate)."""
     env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    targets = [1e-2, 1e-3] if quick else [1e-2, 1e-3, 1e-4, 1e-5]
+    targets = [1e-2] if quick else [1e-2, 1e-3, 1e-4, 1e-5]
     rows = []
     for T in targets:
         with tempfile.TemporaryDirectory() as tmp:
