@@ -57,10 +57,10 @@ def peer_params_match(cfg) -> list[str]:
 
 
 def whole(cmd, cwd, env):
-    t0 = time.perf_counter()
-    with held():
+    with held():                     # the clock starts once the lock is held
+        t0 = time.perf_counter()
         p = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
+        wall = time.perf_counter() - t0
     if p.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{p.stdout[-2000:]}{p.stderr[-2000:]}")
     return wall, p.stdout

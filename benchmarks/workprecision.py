@@ -197,11 +197,11 @@ def fd_grid(ref, quick: bool, method: str = "LSODA", budget: float = 20.0):
 
 
 def _cli(args, cwd, env):
-    t0 = time.perf_counter()
-    with held():
+    with held():                     # the clock starts once the lock is held
+        t0 = time.perf_counter()
         p = subprocess.run([sys.executable, "-m", "cellmig", "run", "-q"] + args, cwd=cwd, env=env,
                            capture_output=True, text=True)
-    wall = time.perf_counter() - t0
+        wall = time.perf_counter() - t0
     if p.returncode != 0:
         raise RuntimeError(f"cellmig run {' '.join(args)} failed:\n{p.stdout[-2000:]}{p.stderr[-2000:]}")
     return wall
@@ -382,6 +382,11 @@ def splice(doc: str, start: str, stop: str, text: str):
 def markdown_peers(wp) -> list[str]:
     """Markdown of the peers at their best and of the accuracy-driven runs (homogeneous strip)."""
     L = []
+
+    def _at(T):
+        h = cheapest_at(wp["rows"], T)
+        return f"{h['label']}: {h['wall']:.3f}" if h else "none"
+
     if wp.get("accuracy"):
         L += ["#### Accuracy on request: `cellmig run --accuracy T`", "",
               "The default scene (the homogeneous strip) with a requested accuracy T, as a whole process "
@@ -390,16 +395,17 @@ def markdown_peers(wp) -> list[str]:
               "and the wall of the run alone. Beside it the cheapest hand-picked configuration above at "
               "≤ that error, its run alone and as a whole process (`cellmig run --set ...`, estimate off):", "",
               "| T | chosen | achieved error | estimated | run s | whole process s | cheapest hand-picked | "
-              "its run s | its whole process s | run ratio | whole-process ratio |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
+              "its run s | its whole process s | run ratio | whole-process ratio | cheapest hand-picked at ≤ T, run s |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in wp["accuracy"]:
             c = r["chosen"]
             ch = f"P{c['degree']} n={c['cells']} {c['method']} " + ("adaptive" if c["adaptive"] else f"dt={c['dt']:g}s")
             L.append(f"| {r['target']:g} | {ch} | {r['achieved_edge_error']:.2e} | {r['estimated_edge_error']:.2e} | "
                      f"{r['run_wall']:.3f} | {r['whole_process']:.2f} | {r['hand'] or 'none reaches it'} | "
                      f"{_g(r['hand_run_wall'])} | {_g(r['hand_whole_process'])} | {_g(r['ratio_run'], '{:.2f}×')} | "
-                     f"{_g(r['ratio_whole_process'], '{:.2f}×')} |")
-        L.append("")
+                     f"{_g(r['ratio_whole_process'], '{:.2f}×')} | {_at(r['target'])} |")
+        L += ["", "(ratios: the accuracy-driven run over the cheapest hand-picked one at its achieved error; the "
+              "last column is the cheapest hand-picked configuration that meets the target itself.)", ""]
     if wp.get("peers"):
         p1, fd = wp["peers"]["p1be"], wp["peers"]["fd"]
         L += ["#### Peers at their best, in the same run", "",
