@@ -276,11 +276,11 @@ def plot(results, path):
     import matplotlib.pyplot as plt
     acc = [res for res in results if res.get("accuracy")]
     ncol = len(results) + len(acc)
-    fig, axes = plt.subplots(1, ncol, figsize=(6.2 * ncol, 4.8), squeeze=False)
+    fig, axes = plt.subplots(1, ncol, figsize=(6.2 * ncol, 6.4), squeeze=False)
     for ax, res in zip(axes[0], results):
         kinds = sorted({r["kind"] for r in res["rows"]})
         for k, mk in zip(kinds, "osd^v"):
-            rr = [r for r in res["rows"] if r["kind"] == k]
+            rr = sorted((r for r in res["rows"] if r["kind"] == k), key=lambda r: r["wall"])
             ax.loglog([r["wall"] for r in rr], [r["edge_error"] for r in rr], mk + "-", label=k)
         for (name, rows), col in zip((res.get("peers") or {}).items(), ("tab:purple", "tab:brown")):
             ok = [r for r in rows if np.isfinite(r["edge_error"])]
@@ -301,7 +301,7 @@ def plot(results, path):
         ax.set_xlabel("wall time [s]")
         ax.set_ylabel("max relative error of edge displacements (hourly, 8 h)")
         ax.set_title(res["scene"])
-        ax.legend(fontsize=6.5)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2)
     for ax, res in zip(axes[0][len(results):], acc):
         a = res["accuracy"]
         T = np.array([r["target"] for r in a])
@@ -317,8 +317,8 @@ def plot(results, path):
         ax.set_xlabel("requested accuracy T (cellmig run --accuracy T)")
         ax.set_ylabel("relative edge error")
         ax.set_title(f"{res['scene']}: accuracy on request")
-        ax.legend(fontsize=7, loc="upper left")
-        ax2.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.3, -0.13))
+        ax2.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.8, -0.13))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -463,7 +463,9 @@ def main(argv=None):
     saved = os.path.join(HERE, "results", "accuracy.json")
     others = []
     if not a.quick and os.path.exists(saved):
-        others = [w for w in json.load(open(saved)).get("workprecision", []) if w["scene"] != "homogeneous.yaml"]
+        full = json.load(open(saved))
+        others = [dict(w, scene=f"{w['scene']} (benchmarks/run.py, {full.get('date', '?')})")
+                  for w in full.get("workprecision", []) if w["scene"] != "homogeneous.yaml"]
     plot([wp] + others, os.path.join(a.out, stem + ".png"))
     with open(os.path.join(a.out, stem + ".json"), "w") as fh:
         json.dump(_clean(res), fh, indent=1)
