@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -132,7 +133,7 @@ def main(argv=None):
         run_dir = os.path.join(tmp, "cellmigfirst")
         info = json.load(open(os.path.join(run_dir, "run.json")))
         resolved = os.path.join(tmp, "default.resolved.yaml")
-        os.replace(os.path.join(run_dir, "config.resolved.yaml"), resolved)
+        shutil.copy(os.path.join(run_dir, "config.resolved.yaml"), resolved)
         rcfg, _ = load_config(resolved)
         chosen = {"degree": rcfg["discretisation"]["degree"], "cells": rcfg["domain"]["cells"],
                   "method": rcfg["time"]["method"], "dt": rcfg["time"]["dt"], "adaptive": rcfg["time"]["adaptive"]}
@@ -162,14 +163,15 @@ def main(argv=None):
         pick = min(ok, key=lambda g: g["wall"])
         log(f"the peer at ≤ {err_cellmig:.2e}: {pick['cells']} cells, dt {pick['dt']:g} s, error "
             f"{pick['edge_error']:.2e}, {pick['wall']:.3f} s in process")
-        tc, tp, tpf = [], [], []
+        tc, tp, tpf = [first_wall], [], []          # the first run is the first repeat
         for k in range(repeats):
-            tc.append(whole(cell_cmd(k), tmp, env)[0])
+            if k:
+                tc.append(whole(cell_cmd(k), tmp, env)[0])
             tp.append(whole(peer_cmd(k, pick["cells"], pick["dt"]), tmp, env)[0])
             tpf.append(whole(peer_cmd(f"f{k}", pick["cells"], pick["dt"]) + ["--figures"], tmp, env)[0])
             log(f"repeat {k + 1}/{repeats}: cellmig {tc[-1]:.3f} s, peer {tp[-1]:.3f} s, peer with a figure "
                 f"{tpf[-1]:.3f} s")
-        files = sorted(os.listdir(os.path.join(tmp, "cellmig0")))
+        files = sorted(os.listdir(run_dir))
     mc, mp = statistics.median(tc), statistics.median(tp)
     res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick, "end_h": end_h, "repeats": repeats,
            "cellmig": {"command": "python -m cellmig run -o DIR" + (f" --set time.end={end_h:g}h" if a.quick else ""),

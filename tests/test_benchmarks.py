@@ -110,6 +110,7 @@ def test_numpy_peer_is_cellmig_discretisation():
     assert (r["profile"][:, 2] > 0).all()
 
 
+@pytest.mark.slow
 def test_default_run_quick(tmp_path):
     """benchmarks/default_run.py --quick: the default run and the numpy peer side by side."""
     out = tmp_path / "default_run.json"
