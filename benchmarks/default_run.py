@@ -110,14 +110,12 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=None, help="alternating whole-process repeats (default 5)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--doc", help="splice the result into this markdown file (docs/accuracy-vs-speed.md)")
-    ap.add_argument("--tree", default=ROOT, help="the cellmig source tree whose `cellmig run` is timed (default: "
-                    "this one; the in-process re-run for the error uses this one's code)")
     a = ap.parse_args(argv)
     repeats = a.repeats or (1 if a.quick else 5)
     out = a.out or os.path.join(HERE, "results", "default_run_quick.json" if a.quick else "default_run.json")
     end_h = 1.0 if a.quick else 8.0
     scene_sets = [f"time.end={end_h:g} h"] if a.quick else []
-    env = dict(os.environ, PYTHONPATH=os.path.abspath(a.tree) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
     from cellmig.config import load_config
     cfg, _ = load_config(None, scene_sets)
     mismatch = peer_params_match(cfg)
@@ -175,7 +173,7 @@ def main(argv=None):
                 f"{tpf[-1]:.3f} s")
         files = sorted(os.listdir(run_dir))
     mc, mp = statistics.median(tc), statistics.median(tp)
-    res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick, "tree": os.path.abspath(a.tree), "end_h": end_h, "repeats": repeats,
+    res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick, "end_h": end_h, "repeats": repeats,
            "cellmig": {"command": "python -m cellmig run -o DIR" + (f" --set time.end={end_h:g}h" if a.quick else ""),
                        "chosen": chosen, "edge_error": err_cellmig,
                        "estimated_error": (info.get("error_estimate") or {}).get("largest"),
