@@ -88,7 +88,9 @@ def markdown(res) -> str:
          f"| the peer with a figure (`--figures`: edges over time, final σ_xx) | the same | {p['edge_error']:.2e} | "
          f"{p['with_figure']['median']:.3f} | " + ", ".join(f"{x:.2f}" for x in p["with_figure"]["walls"]) + " |", "",
          f"cellmig / peer = **{res['ratio_cellmig_over_peer']:.2f}** (the issue's bar: ≤ {res['bar']} at an error ≤ "
-         f"{ERROR_BAR:g}: {'met' if res['meets_bar'] else 'not met'}); against the peer with a figure "
+         f"{ERROR_BAR:g}: {'met' if res['meets_bar'] else 'not met'}"
+         + ("" if p.get("reaches_cellmig_error", True) else "; no peer run of the grid reached the default run's "
+            "error, the peer row is its most accurate one") + "); against the peer with a figure "
          f"{c['median'] / p['with_figure']['median']:.2f}. The peer's time integration alone: "
          f"{p['in_process']:.3f} s; the default run's, run again in process: {c['in_process_run']:.3f} s.", ""]
     return "\n".join(L)
@@ -148,7 +150,7 @@ def main(argv=None):
         log(f"the default run chose {chosen}: edge error {err_cellmig:.2e} (in-process run {again['wall']:.3f} s)")
         log("the peer over a grid of (cells, dt)")
         cells = [25, 50, 100] if a.quick else [50, 75, 100, 150, 200, 300, 400]
-        dts = [600, 300, 120, 60] if a.quick else [600, 300, 240, 120, 60, 30, 20, 15, 10, 7.5, 5]
+        dts = [600, 300, 120, 60, 30] if a.quick else [600, 300, 240, 120, 60, 30, 20, 15, 10, 7.5, 5]
         grid = []
         for n in cells:
             for dt in dts:
@@ -158,9 +160,12 @@ def main(argv=None):
                     r = peers.p1be_strip(n, dt, t_end=t_end)
                 grid.append({"cells": n, "dt": dt, "wall": r["wall"], "edge_error": edge_error(r, ref)})
         ok = [g for g in grid if g["edge_error"] <= err_cellmig]
-        if not ok:
-            raise SystemExit(f"no peer run in the grid reaches the default run's error {err_cellmig:.2e}")
-        pick = min(ok, key=lambda g: g["wall"])
+        reaches = bool(ok)
+        if reaches:
+            pick = min(ok, key=lambda g: g["wall"])
+        else:   # said in the result, not hidden: the peer is then timed at its most accurate grid run
+            pick = min(grid, key=lambda g: g["edge_error"])
+            log(f"no peer run of the grid reaches {err_cellmig:.2e}: timing its most accurate one instead")
         log(f"the peer at ≤ {err_cellmig:.2e}: {pick['cells']} cells, dt {pick['dt']:g} s, error "
             f"{pick['edge_error']:.2e}, {pick['wall']:.3f} s in process")
         tc, tp, tpf = [first_wall], [], []          # the first run is the first repeat
@@ -181,11 +186,11 @@ def main(argv=None):
                        "in_process_run": again["wall"]},
            "peer": {"command": f"python benchmarks/peers.py p1be --cells {pick['cells']} --dt {pick['dt']:g}",
                     "cells": pick["cells"], "dt": pick["dt"], "edge_error": pick["edge_error"], "walls": tp,
-                    "median": mp, "in_process": pick["wall"], "grid": grid,
+                    "median": mp, "in_process": pick["wall"], "grid": grid, "reaches_cellmig_error": reaches,
                     "with_figure": {"walls": tpf, "median": statistics.median(tpf)}},
            "reference": {"cells": nref, "dt": dtref, "degree": 2, "method": "bdf2"},
            "ratio_cellmig_over_peer": mc / mp, "bar": BAR,
-           "meets_bar": bool(mc / mp <= BAR and err_cellmig <= ERROR_BAR)}
+           "meets_bar": bool(mc / mp <= BAR and err_cellmig <= ERROR_BAR and reaches)}
     print(f"\n{'':10s} {'discretisation':34s} {'8 h edge error' if not a.quick else 'edge error':>14s} "
           f"{'median s':>9s}  runs")
     print(f"{'cellmig':10s} {str(chosen['degree']) + ' ' + str(chosen['cells']) + ' cells ' + chosen['method'] + ' dt ' + format(chosen['dt'], 'g'):34s} "

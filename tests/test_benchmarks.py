@@ -119,7 +119,10 @@ def test_default_run_quick(tmp_path):
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     res = json.load(open(out))
     assert res["quick"] and res["repeats"] == 1
-    assert res["peer"]["edge_error"] <= res["cellmig"]["edge_error"]       # the peer is timed at ≤ our error
+    if res["peer"]["reaches_cellmig_error"]:                               # the peer is timed at ≤ our error
+        assert res["peer"]["edge_error"] <= res["cellmig"]["edge_error"]
+    else:                                                                  # or says it could not be
+        assert not res["meets_bar"] and res["peer"]["edge_error"] == min(g["edge_error"] for g in res["peer"]["grid"])
     assert res["cellmig"]["median"] > 0 and res["peer"]["median"] > 0
     assert abs(res["ratio_cellmig_over_peer"] - res["cellmig"]["median"] / res["peer"]["median"]) < 1e-12
     assert "history.csv" in res["cellmig"]["files"]
