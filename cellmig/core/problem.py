@@ -16,37 +16,20 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import options as petsc_options
+from . import solvers
 from .assembler import Assembler
 from .fields import FieldLayout
 from .terms import DomainError, Term  # noqa: F401  (DomainError: raised by terms, named here too)
 
 
-def has_external_package(name: str) -> bool:
-    try:
-        return bool(PETSc.Sys.hasExternalPackage(name))
-    except AttributeError:  # very old petsc4py
-        return False
+# the linear solver's choice lives in core/solvers.py; these names are kept for their users
+has_external_package = solvers.has_external_package
 
 
 def default_solver_options(comm_size: int, ndofs: int = 0, saddle: bool = False) -> dict[str, str]:
-    """A direct solve: MUMPS where it exists (in parallel; in serial beyond a few thousand
-    dofs, where its fill-reducing orderings beat PETSc's own LU several times over; and
-    for saddle-point systems, whose zero diagonal block PETSc's LU cannot pivot through);
-    PETSc's LU for small serial systems, where MUMPS's set-up costs more."""
-    opts = {"ksp_type": "preonly", "pc_type": "lu"}
-    if comm_size == 1 and (ndofs > 5000 or saddle) and has_external_package("mumps"):
-        opts["pc_factor_mat_solver_type"] = "mumps"
-    elif comm_size == 1 and saddle:
-        raise RuntimeError("a saddle-point system (e.g. the mixed u–Π solid) needs a pivoting direct solver: "
-                           "this PETSc has no MUMPS; build PETSc with MUMPS or give solver.petsc_options "
-                           "(e.g. pc_type: fieldsplit, pc_fieldsplit_type: schur)")
-    if comm_size > 1:
-        if has_external_package("mumps"):
-            opts["pc_factor_mat_solver_type"] = "mumps"
-        else:  # a petsc4py built without MUMPS: an iterative fallback that always exists
-            opts = {"ksp_type": "gmres", "pc_type": "bjacobi", "sub_pc_type": "lu",
-                    "ksp_rtol": "1e-12", "ksp_max_it": "2000"}
-    return opts
+    """The default linear solver's PETSc options for a system of `ndofs` unknowns
+    (core/solvers.py: direct up to a measured size, block-preconditioned Krylov above)."""
+    return solvers.choose(comm_size, ndofs, saddle)[1]
 
 
 class Problem:
@@ -76,9 +59,31 @@ class Problem:
         pairs = set(self.assembler.pairs)
         # a field without a diagonal block (a Lagrange multiplier such as Π) makes a saddle point
         self.saddle = any((f.name, f.name) not in pairs for f in layout.fields)
+        self._solver_objects = []
+
+    # scale of the Schur complement's preconditioner (−1/μ × the pressure mass matrix): the
+    # scene sets it from the material (Problem knows no material); −1 otherwise
+    schur_scale = -1.0
+
+    def solver_choice(self) -> tuple[str, dict]:
+        """("direct" | "iterative", its PETSc options): the default for this system's size
+        (core/solvers.py); `solver.petsc_options` and the command line win over it."""
+        return solvers.choose(self.mesh.comm.Get_size(), self.layout.nglobal, self.saddle)
 
     def solver_options(self) -> dict:
-        return default_solver_options(self.mesh.comm.Get_size(), self.layout.nglobal, self.saddle)
+        return self.solver_choice()[1]
+
+    def direct_solver_options(self) -> dict:
+        """A direct solve whatever the size (for back-substitutions that reuse a factor)."""
+        return solvers.direct_options(self.mesh.comm.Get_size(), self.layout.nglobal, self.saddle)
+
+    def configure_solver(self, ksp: PETSc.KSP, prefix: str):
+        """After set-from-options: the splits, near-nullspace and Schur matrix of the default
+        fieldsplit (core/solvers.py), if that is the PC in force. Kept until destroy."""
+        keep = solvers.configure(ksp, self.layout, self.saddle, self.schur_scale, prefix)
+        if keep is not None:
+            self._solver_objects.append(keep)
+        return keep
 
     # -- local views ---------------------------------------------------------------------
     def to_local(self, X: PETSc.Vec, t: float, Xdot: PETSc.Vec | None = None):
@@ -217,6 +222,7 @@ class Problem:
         snes.setFunction(lambda s, Xv, Fv: self._residual_into(t, Xv, zero, Fv), F)
         snes.setJacobian(lambda s, Xv, A, P: self._jacobian_into(t, Xv, zero, 0.0, P), self.J, self.J)
         snes.setFromOptions()
+        self.configure_solver(snes.getKSP(), self.prefix + "steady_")
         snes.solve(None, X)
         self.last_newton_its = snes.getIterationNumber()
         snes.destroy()
@@ -228,3 +234,6 @@ class Problem:
     def destroy(self):
         for obj in (self.J, self._Ul, self._Udl, self._Fl):
             obj.destroy()
+        for keep in self._solver_objects:
+            keep.destroy()
+        self._solver_objects = []

@@ -87,6 +87,9 @@ class TimeIntegrator:
         reject = max(1, int(math.ceil(math.log(s.dt / self.dt_min) / math.log(4.0))) + 1)
         ts.setMaxStepRejections(reject)
         ts.setFromOptions()
+        # the default fieldsplit's index sets, near-nullspace, Schur matrix (core/solvers.py)
+        problem.configure_solver(ts.getSNES().getKSP(), self.prefix)
+        self.solver_choice = problem.solver_choice()[0]
         self.max_reject = PETSc.Options().getInt(self.prefix + "ts_max_step_rejections", reject)   # for BDFStepper
         self.ts = ts
         self.opts = opts

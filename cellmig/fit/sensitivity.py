@@ -225,7 +225,7 @@ class SensitivityRun:
             ksp.setType("preonly")
             pc = ksp.getPC()
             pc.setType("lu")
-            opts = prob.solver_options()
+            opts = prob.direct_solver_options()
             if "pc_factor_mat_solver_type" in opts:
                 pc.setFactorSolverType(opts["pc_factor_mat_solver_type"])
             holder[0] = (ksp, M)

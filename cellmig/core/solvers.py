@@ -1,0 +1,295 @@
+"""The linear solver of a Newton step: direct for small systems, block-preconditioned Krylov
+for large ones, chosen by size (measured: benchmarks/scaling.py, docs/accuracy-vs-speed.md).
+
+- below `direct_max_dofs` unknowns: LU (MUMPS where it exists; PETSc's own for small serial
+  systems without a saddle point);
+- above, a system without a saddle point (the membrane, the strip: fields u, p):
+  GMRES + multiplicative fieldsplit u | p, GAMG on each block, the u block with the rigid-body
+  modes as GAMG's near-nullspace;
+- above, a saddle point (the solid: u, p, Π): FGMRES + Schur fieldsplit {u, p} | Π, the
+  {u, p} block by the same u | p fieldsplit, the Schur complement preconditioned by the
+  pressure mass matrix scaled by −1/μ (`schur_scale`).
+
+The options are PETSc options (a dict) and go through core/options.py like every default:
+`solver.petsc_options` in a config and the command line win over them. The splits themselves
+(index sets, near-nullspace, mass matrix) are objects, not options: `configure` attaches them
+after set-from-options, and only where the PC in force is a fieldsplit with no splits the user
+defined (`pc_fieldsplit_*_fields` options), so a user's own fieldsplit is left alone.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+from petsc4py import PETSc
+
+# Above this many global unknowns the default is iterative (measured, see module docstring).
+# CELLMIG_DIRECT_MAX_DOFS overrides it (tests: a small threshold instead of a big mesh).
+DIRECT_MAX_DOFS = {"plain": 200_000, "saddle": 60_000}
+
+
+def direct_max_dofs(saddle: bool) -> int:
+    env = os.environ.get("CELLMIG_DIRECT_MAX_DOFS")
+    if env:
+        return int(float(env))
+    return DIRECT_MAX_DOFS["saddle" if saddle else "plain"]
+
+
+def has_external_package(name: str) -> bool:
+    try:
+        return bool(PETSc.Sys.hasExternalPackage(name))
+    except AttributeError:  # very old petsc4py
+        return False
+
+
+def direct_options(comm_size: int, ndofs: int, saddle: bool) -> dict[str, str]:
+    """A direct solve: MUMPS where it exists (in parallel; in serial beyond a few thousand
+    dofs, where its fill-reducing orderings beat PETSc's own LU several times over; and
+    for saddle-point systems, whose zero diagonal block PETSc's LU cannot pivot through);
+    PETSc's LU for small serial systems, where MUMPS's set-up costs more."""
+    opts = {"ksp_type": "preonly", "pc_type": "lu"}
+    if comm_size == 1 and (ndofs > 5000 or saddle) and has_external_package("mumps"):
+        opts["pc_factor_mat_solver_type"] = "mumps"
+    elif comm_size == 1 and saddle:
+        raise RuntimeError("a saddle-point system (e.g. the mixed u–Π solid) needs a pivoting direct solver: "
+                           "this PETSc has no MUMPS; build PETSc with MUMPS or give solver.petsc_options "
+                           "(e.g. pc_type: fieldsplit, pc_fieldsplit_type: schur)")
+    if comm_size > 1:
+        if has_external_package("mumps"):
+            opts["pc_factor_mat_solver_type"] = "mumps"
+        else:  # a petsc4py built without MUMPS: an iterative fallback that always exists
+            opts = {"ksp_type": "gmres", "pc_type": "bjacobi", "sub_pc_type": "lu",
+                    "ksp_rtol": "1e-12", "ksp_max_it": "2000"}
+    return opts
+
+
+# GAMG on one block: smoothed aggregation, Chebyshev/Jacobi smoothing (PETSc's defaults),
+# one V-cycle per application
+_GAMG = {"ksp_type": "preonly", "pc_type": "gamg", "pc_gamg_threshold": "0.01",
+         "mg_levels_ksp_max_it": "2"}
+
+
+def _prefixed(prefix: str, opts: dict) -> dict:
+    return {prefix + k: v for k, v in opts.items()}
+
+
+def iterative_options(saddle: bool) -> dict[str, str]:
+    """Block-preconditioned Krylov (module docstring). The relative tolerance is tight
+    (1e-9): Newton's own tolerances (1e-10) are absolute and relative to the residual, and
+    a looser linear solve costs more Newton iterations than it saves Krylov ones (measured)."""
+    inner = {"pc_type": "fieldsplit", "pc_fieldsplit_type": "multiplicative"}
+    inner.update(_prefixed("fieldsplit_u_", _GAMG))
+    inner.update(_prefixed("fieldsplit_p_", _GAMG))
+    if not saddle:
+        opts = {"ksp_type": "gmres", "ksp_gmres_restart": "100", "ksp_rtol": "1e-9", "ksp_atol": "1e-14",
+                "ksp_max_it": "1000"}
+        opts.update(inner)
+        return opts
+    opts = {"ksp_type": "fgmres", "ksp_gmres_restart": "100", "ksp_rtol": "1e-9", "ksp_atol": "1e-14",
+            "ksp_max_it": "1000", "pc_type": "fieldsplit", "pc_fieldsplit_type": "schur",
+            "pc_fieldsplit_schur_fact_type": "full", "pc_fieldsplit_schur_precondition": "user",
+            "fieldsplit_up_ksp_type": "preonly", "fieldsplit_Pi_ksp_type": "preonly",
+            "fieldsplit_Pi_pc_type": "jacobi"}
+    opts.update(_prefixed("fieldsplit_up_", inner))
+    return opts
+
+
+def choose(comm_size: int, ndofs: int, saddle: bool) -> tuple[str, dict[str, str]]:
+    """("direct" | "iterative", the PETSc options of that choice) for a system of `ndofs`
+    global unknowns."""
+    if ndofs <= direct_max_dofs(saddle):
+        return "direct", direct_options(comm_size, ndofs, saddle)
+    return "iterative", iterative_options(saddle)
+
+
+# -- the objects behind the options ------------------------------------------------------
+def rigid_body_modes(layout, field: str = "u") -> list[PETSc.Vec]:
+    """The rigid-body motions of a vector field (2D: 2 translations + 1 rotation; 3D: 3 + 3)
+    as global vectors of the whole system (zero on the other fields, constrained dofs left
+    out), about the centroid of the nodes so that the vectors are well scaled."""
+    dm = layout.dm if hasattr(layout, "dm") else layout.mesh.dm
+    idx, xy, _pts = layout.field_slices_of_local(field)       # (n, ncomp) local dofs, (n, dim) coords
+    dim = xy.shape[1]
+    ncomp = idx.shape[1]
+    x = xy - xy.mean(axis=0) if len(xy) else xy
+    scale = float(np.abs(x).max()) if len(x) else 1.0
+    scale = layout.mesh.comm.allreduce(scale, op=_mpi_max())
+    x = x / (scale or 1.0)
+    modes = []
+    for k in range(ncomp):
+        m = np.zeros((len(idx), ncomp))
+        m[:, k] = 1.0
+        modes.append(m)
+    if dim == 2 and ncomp == 2:
+        modes.append(np.stack([-x[:, 1], x[:, 0]], axis=1))
+    elif dim == 3 and ncomp == 3:
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            m = np.zeros((len(idx), 3))
+            m[:, a], m[:, b] = -x[:, b], x[:, a]
+            modes.append(m)
+    out = []
+    lv = dm.createLocalVec()
+    for m in modes:
+        la = lv.getArray()
+        la[:] = 0.0
+        la[idx.ravel()] = m.ravel()
+        g = dm.createGlobalVec()
+        g.set(0.0)
+        dm.localToGlobal(lv, g, addv=PETSc.InsertMode.INSERT)
+        out.append(g)
+    lv.destroy()
+    return out
+
+
+def _mpi_max():
+    from mpi4py import MPI
+    return MPI.MAX
+
+
+def _orthonormal(vecs: list[PETSc.Vec]) -> list[PETSc.Vec]:
+    """Modified Gram–Schmidt (MatNullSpace wants orthonormal vectors); drops dependent ones
+    (a mode that the constraints remove, e.g. u_y on symmetry sides)."""
+    out = []
+    for v in vecs:
+        for q in out:
+            v.axpy(-v.dot(q), q)
+        n = v.norm()
+        if n > 1e-10 * np.sqrt(max(v.getSize(), 1)):
+            v.scale(1.0 / n)
+            out.append(v)
+        else:
+            v.destroy()
+    return out
+
+
+def near_nullspace(vecs: list[PETSc.Vec], comm) -> PETSc.NullSpace:
+    return PETSc.NullSpace().create(constant=False, vectors=_orthonormal(vecs), comm=comm)
+
+
+def _field_is(layout, names) -> PETSc.IS:
+    """The global indices (owned) of the given fields, sorted."""
+    dm = layout.mesh.dm
+    fnames, ises, dms = dm.createFieldDecomposition()
+    by = dict(zip(fnames, ises))
+    parts = [by[n].getIndices() for n in names]
+    idx = np.sort(np.concatenate(parts)).astype(PETSc.IntType)
+    for i in ises:
+        i.destroy()
+    for d in dms or ():
+        if d is not None:
+            d.destroy()
+    return PETSc.IS().createGeneral(idx, comm=layout.mesh.comm)
+
+
+def _sub_is(outer: PETSc.IS, inner: PETSc.IS) -> PETSc.IS:
+    """`inner` (global indices, a subset of `outer`) as positions in `outer`'s numbering
+    (the sub-matrix's global numbering: rank by rank in order)."""
+    comm = outer.getComm().tompi4py()
+    o = outer.getIndices()
+    start = comm.exscan(len(o)) or 0
+    pos = np.searchsorted(o, inner.getIndices())
+    return PETSc.IS().createGeneral((pos + start).astype(PETSc.IntType), comm=comm)
+
+
+def _user_defined_splits(pc_prefix: str) -> bool:
+    db = PETSc.Options()
+    return any(k.startswith(pc_prefix + "pc_fieldsplit_") and k.endswith(("_fields", "_fields_col"))
+               for k in db.getAll())
+
+
+def pressure_mass(layout, field: str, is_field: PETSc.IS, scale: float) -> PETSc.Mat:
+    """scale × the mass matrix of a scalar P1 field (tetrahedra or triangles), on that field's
+    own global numbering (the Schur complement's): assembled into a system-sized matrix that
+    holds only the field's block, then extracted."""
+    m = layout.mesh
+    comm = m.comm
+    if layout.fields[layout.index[field]].degree != 1:
+        raise NotImplementedError("the pressure mass matrix is built for a P1 pressure")
+    dofs = layout.cell_dofs[field]                       # (nc, d+1) local dofs
+    X = m.vertex_coords[m.cell_vertices - m.vStart]      # (nc, d+1, d)
+    d = m.dim
+    vol = np.abs(np.linalg.det(X[:, 1:, :] - X[:, :1, :])) / (2.0 if d == 2 else 6.0)
+    nb = d + 1
+    local = (np.ones((nb, nb)) + np.eye(nb)) / ((nb + 1) * nb)   # ∫ φi φj dx / |K| = (1+δij)/((d+1)(d+2))
+    vals = (scale * vol[:, None, None] * local[None]).ravel()
+    I = np.repeat(dofs, nb, axis=1).ravel().astype(PETSc.IntType)
+    J = np.tile(dofs, (1, nb)).ravel().astype(PETSc.IntType)
+    dm = m.dm
+    g = dm.createGlobalVec()
+    n = g.getLocalSize()
+    g.destroy()
+    full = PETSc.Mat().create(comm=comm)
+    full.setSizes(((n, None), (n, None)))
+    full.setType("aij")
+    full.setLGMap(layout.lgmap, layout.lgmap)
+    full.setPreallocationCOOLocal(I, J)                  # constrained dofs map negative: dropped
+    full.setValuesCOO(vals, addv=PETSc.InsertMode.ADD_VALUES)
+    full.assemble()
+    M = full.createSubMatrix(is_field, is_field)
+    full.destroy()
+    return M
+
+
+class Splits:
+    """The index sets, near-nullspace and Schur preconditioning matrix of the default
+    fieldsplit, kept alive for the solver's life (PETSc holds references, the Python side
+    must not drop them first)."""
+
+    def __init__(self):
+        self.objects = []
+
+    def destroy(self):
+        for o in self.objects:
+            try:
+                o.destroy()
+            except Exception:
+                pass
+        self.objects = []
+
+
+def configure(ksp: PETSc.KSP, layout, saddle: bool, schur_scale: float = 1.0, prefix: str = "") -> Splits | None:
+    """After setFromOptions: give the default fieldsplit its splits (module docstring).
+    Does nothing unless the PC in force is fieldsplit over this layout's fields u, p (and Π),
+    with no user-defined splits."""
+    pc = ksp.getPC()
+    if pc.getType() != "fieldsplit" or _user_defined_splits(prefix):
+        return None
+    names = [f.name for f in layout.fields]
+    if not ({"u", "p"} <= set(names)):
+        return None
+    comm = layout.mesh.comm
+    keep = Splits()
+    is_u = _field_is(layout, ["u"])
+    is_p = _field_is(layout, ["p"])
+    modes = rigid_body_modes(layout, "u")
+    modes_u = []
+    for g in modes:
+        sub = g.getSubVector(is_u)
+        c = sub.copy()
+        g.restoreSubVector(is_u, sub)
+        g.destroy()
+        modes_u.append(c)
+    ns = near_nullspace(modes_u, comm)
+    keep.objects += [is_u, is_p, ns] + modes_u
+    db = PETSc.Options()
+    schur = db.getString(prefix + "pc_fieldsplit_type", "") == "schur"
+    if saddle and "Pi" in names and schur and len(names) == 3:
+        is_up = _field_is(layout, ["u", "p"])
+        is_pi = _field_is(layout, ["Pi"])
+        su, sp = _sub_is(is_up, is_u), _sub_is(is_up, is_p)
+        su.compose("nearnullspace", ns)
+        pc.setFieldSplitIS(("up", is_up), ("Pi", is_pi))
+        Mp = pressure_mass(layout, "Pi", is_pi, schur_scale)
+        pc.setFieldSplitSchurPreType(PETSc.PC.FieldSplitSchurPreType.USER, Mp)
+        keep.objects += [is_up, is_pi, su, sp, Mp]
+        # the {u, p} block is itself a u | p fieldsplit (its KSP exists once the split is set)
+        ipc = pc.getFieldSplitSubKSP()[0].getPC()
+        if db.getString(prefix + "fieldsplit_up_pc_type", "") == "fieldsplit":
+            ipc.setType("fieldsplit")
+            ipc.setFieldSplitIS(("u", su), ("p", sp))
+        return keep
+    if len(names) == 2:
+        is_u.compose("nearnullspace", ns)
+        pc.setFieldSplitIS(("u", is_u), ("p", is_p))
+        return keep
+    return None
