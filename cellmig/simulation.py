@@ -197,6 +197,7 @@ class Simulation:
             # what PETSc actually used, read from its objects before they go (run.json)
             from cellmig.provenance import solver_info
             self.solver_info = solver_info(ts.ts)
+            self.solver_info["choice"] = ts.solver_record     # direct or iterative by size (core/solvers.py)
             self.krylov_iterations = krylov_before + int(ts.stepper.getKSPIterations())
             self.dt_min = ts.dt_min
             # keeping the integrator's state and destroying the TS are collective (vectors;

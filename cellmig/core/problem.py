@@ -73,6 +73,14 @@ class Problem:
     def solver_options(self) -> dict:
         return self.solver_choice()[1]
 
+    def solver_record(self, replaced: bool) -> dict:
+        """For run.json: the size rule's choice, and whether options of the config or the
+        command line (ksp_type, pc_type) replaced it (the solver actually used is listed
+        beside it, read from PETSc's objects)."""
+        return {"default": self.solver_choice()[0], "unknowns": int(self.layout.nglobal),
+                "direct_max_dofs": solvers.direct_max_dofs(self.saddle), "saddle_point": bool(self.saddle),
+                "default_replaced": bool(replaced)}
+
     def direct_solver_options(self) -> dict:
         """A direct solve whatever the size (for back-substitutions that reuse a factor)."""
         return solvers.direct_options(self.mesh.comm.Get_size(), self.layout.nglobal, self.saddle)

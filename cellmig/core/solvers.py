@@ -87,7 +87,7 @@ def iterative_options(saddle: bool) -> dict[str, str]:
         return opts
     opts = {"ksp_type": "fgmres", "ksp_gmres_restart": "100", "ksp_rtol": "1e-9", "ksp_atol": "1e-14",
             "ksp_max_it": "1000", "pc_type": "fieldsplit", "pc_fieldsplit_type": "schur",
-            "pc_fieldsplit_schur_fact_type": "full", "pc_fieldsplit_schur_precondition": "user",
+            "pc_fieldsplit_schur_fact_type": "lower", "pc_fieldsplit_schur_precondition": "user",
             "fieldsplit_up_ksp_type": "preonly", "fieldsplit_Pi_ksp_type": "preonly",
             "fieldsplit_Pi_pc_type": "jacobi"}
     opts.update(_prefixed("fieldsplit_up_", inner))
@@ -279,11 +279,17 @@ def configure(ksp: PETSc.KSP, layout, saddle: bool, schur_scale: float = 1.0, pr
         su, sp = _sub_is(is_up, is_u), _sub_is(is_up, is_p)
         su.compose("nearnullspace", ns)
         pc.setFieldSplitIS(("up", is_up), ("Pi", is_pi))
-        Mp = pressure_mass(layout, "Pi", is_pi, schur_scale)
-        pc.setFieldSplitSchurPreType(PETSc.PC.FieldSplitSchurPreType.USER, Mp)
-        keep.objects += [is_up, is_pi, su, sp, Mp]
+        keep.objects += [is_up, is_pi, su, sp]
+        if db.getString(prefix + "pc_fieldsplit_schur_precondition", "") == "user":
+            Mp = pressure_mass(layout, "Pi", is_pi, schur_scale)
+            pc.setFieldSplitSchurPreType(PETSc.PC.FieldSplitSchurPreType.USER, Mp)
+            keep.objects.append(Mp)
         # the {u, p} block is itself a u | p fieldsplit (its KSP exists once the split is set)
+        # (PCFieldSplitGetSubKSP of a Schur split refuses before set-up; its generic form
+        # lists the splits' KSPs, which exist as soon as the splits do)
+        pc.setFieldSplitType(PETSc.PC.CompositeType.ADDITIVE)
         ipc = pc.getFieldSplitSubKSP()[0].getPC()
+        pc.setFieldSplitType(PETSc.PC.CompositeType.SCHUR)
         if db.getString(prefix + "fieldsplit_up_pc_type", "") == "fieldsplit":
             ipc.setType("fieldsplit")
             ipc.setFieldSplitIS(("u", su), ("p", sp))

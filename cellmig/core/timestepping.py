@@ -89,7 +89,9 @@ class TimeIntegrator:
         ts.setFromOptions()
         # the default fieldsplit's index sets, near-nullspace, Schur matrix (core/solvers.py)
         problem.configure_solver(ts.getSNES().getKSP(), self.prefix)
-        self.solver_choice = problem.solver_choice()[0]
+        chosen = {self.prefix + k for k in ("ksp_type", "pc_type")}
+        given = {self.prefix + str(k).lstrip("-") for k in s.options} | petsc_options.user_options()
+        self.solver_record = problem.solver_record(bool(chosen & given))
         self.max_reject = PETSc.Options().getInt(self.prefix + "ts_max_step_rejections", reject)   # for BDFStepper
         self.ts = ts
         self.opts = opts
