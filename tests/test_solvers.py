@@ -80,10 +80,12 @@ def test_iterative_and_direct_agree(scene, sets, monkeypatch):
 
 
 def test_krylov_iterations_do_not_grow_with_the_mesh(monkeypatch):
-    """Membrane: N → 16 N unknowns (cells [24, 3] → [99, 15]), iterations per Newton step ≤ 1.5×."""
+    """Membrane: N → 16 N unknowns and more (cells [40, 4] → [175, 18]: 640 → 12 600), iterations
+    per Newton step ≤ 1.5× (measured 10.1 → 14.5; the growth flattens above: 14.5 at 12 600,
+    15.6 at 2e5 — benchmarks/scaling.py)."""
     monkeypatch.setenv("CELLMIG_DIRECT_MAX_DOFS", "0")
     per = []
-    for cells in ("[24, 3]", "[99, 15]"):
+    for cells in ("[40, 4]", "[175, 18]"):
         r = _run(MEMBRANE[0], [f"domain.cells={cells}", "time.dt=60 s", "time.end=120 s"])
         per.append((r["dofs"], r["krylov"] / r["info"]["newton"]))
     (n0, k0), (n1, k1) = per

@@ -77,6 +77,10 @@ def iterative_options(saddle: bool) -> dict[str, str]:
     """Block-preconditioned Krylov (module docstring). The relative tolerance is tight
     (1e-9): Newton's own tolerances (1e-10) are absolute and relative to the residual, and
     a looser linear solve costs more Newton iterations than it saves Krylov ones (measured)."""
+    # the Jacobian is rebuilt every second Newton iteration, across steps too: assembly is
+    # most of a large step's cost, and the lagged Newton needs ~10 % more iterations
+    # (measured: membrane, 1e4 unknowns, 10 steps: 0.46 → 0.36 s per step)
+    lag = {"snes_lag_jacobian": "2", "snes_lag_jacobian_persists": "true"}
     inner = {"pc_type": "fieldsplit", "pc_fieldsplit_type": "multiplicative"}
     inner.update(_prefixed("fieldsplit_u_", _GAMG))
     inner.update(_prefixed("fieldsplit_p_", _GAMG))
@@ -84,6 +88,7 @@ def iterative_options(saddle: bool) -> dict[str, str]:
         opts = {"ksp_type": "gmres", "ksp_gmres_restart": "100", "ksp_rtol": "1e-9", "ksp_atol": "1e-14",
                 "ksp_max_it": "1000"}
         opts.update(inner)
+        opts.update(lag)
         return opts
     opts = {"ksp_type": "fgmres", "ksp_gmres_restart": "100", "ksp_rtol": "1e-9", "ksp_atol": "1e-14",
             "ksp_max_it": "1000", "pc_type": "fieldsplit", "pc_fieldsplit_type": "schur",
@@ -91,6 +96,7 @@ def iterative_options(saddle: bool) -> dict[str, str]:
             "fieldsplit_up_ksp_type": "preonly", "fieldsplit_Pi_ksp_type": "preonly",
             "fieldsplit_Pi_pc_type": "jacobi"}
     opts.update(_prefixed("fieldsplit_up_", inner))
+    opts.update(lag)
     return opts
 
 
