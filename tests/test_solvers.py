@@ -47,8 +47,10 @@ def test_the_choice_switches_at_the_threshold(monkeypatch):
     assert solvers.choose(1, 1001, False)[1]["pc_type"] == "fieldsplit"
     assert solvers.choose(1, 1001, True)[1]["pc_fieldsplit_type"] == "schur"
     monkeypatch.delenv("CELLMIG_DIRECT_MAX_DOFS")
-    # the measured defaults: the saddle point switches earlier than the membrane
-    assert solvers.direct_max_dofs(True) < solvers.direct_max_dofs(False)
+    # the measured defaults: in parallel the membrane switches earlier than in serial
+    assert solvers.direct_max_dofs(False, 2) < solvers.direct_max_dofs(False, 1)
+    assert solvers.choose(2, solvers.direct_max_dofs(False, 2) + 1, False)[0] == "iterative"
+    assert solvers.choose(1, solvers.direct_max_dofs(False, 2) + 1, False)[0] == "direct"
 
 
 def test_run_records_the_choice_and_the_config_overrides_it(monkeypatch):

@@ -78,7 +78,7 @@ class Problem:
         command line (ksp_type, pc_type) replaced it (the solver actually used is listed
         beside it, read from PETSc's objects)."""
         return {"default": self.solver_choice()[0], "unknowns": int(self.layout.nglobal),
-                "direct_max_dofs": solvers.direct_max_dofs(self.saddle), "saddle_point": bool(self.saddle),
+                "direct_max_dofs": solvers.direct_max_dofs(self.saddle, self.mesh.comm.Get_size()), "saddle_point": bool(self.saddle),
                 "default_replaced": bool(replaced)}
 
     def direct_solver_options(self) -> dict:

@@ -23,16 +23,21 @@ import os
 import numpy as np
 from petsc4py import PETSc
 
-# Above this many global unknowns the default is iterative (measured, see module docstring).
+# Above this many global unknowns the default is iterative (benchmarks/scaling.py, measured on
+# this 2-core machine, docs/solvers.md). Membrane, per step: on 2 ranks the iterative solve is
+# already 7 % faster at 4e4 unknowns and 11 % at 1.6e5; on 1 rank MUMPS is 5 % faster at 1.6e5
+# and its factor costs about the iterative solve at ~5e5. The saddle point (solid): Schur +
+# GAMG needs ~270 Krylov iterations per Newton step on the thin slab (6x slower than MUMPS at
+# 3.5e4), so MUMPS stays until its memory runs out (9.5 GB at 1.5e5 unknowns).
 # CELLMIG_DIRECT_MAX_DOFS overrides it (tests: a small threshold instead of a big mesh).
-DIRECT_MAX_DOFS = {"plain": 200_000, "saddle": 60_000}
+DIRECT_MAX_DOFS = {("plain", 1): 500_000, ("plain", 2): 50_000, ("saddle", 1): 200_000, ("saddle", 2): 200_000}
 
 
-def direct_max_dofs(saddle: bool) -> int:
+def direct_max_dofs(saddle: bool, comm_size: int = 1) -> int:
     env = os.environ.get("CELLMIG_DIRECT_MAX_DOFS")
     if env:
         return int(float(env))
-    return DIRECT_MAX_DOFS["saddle" if saddle else "plain"]
+    return DIRECT_MAX_DOFS[("saddle" if saddle else "plain", 1 if comm_size == 1 else 2)]
 
 
 def has_external_package(name: str) -> bool:
@@ -103,7 +108,7 @@ def iterative_options(saddle: bool) -> dict[str, str]:
 def choose(comm_size: int, ndofs: int, saddle: bool) -> tuple[str, dict[str, str]]:
     """("direct" | "iterative", the PETSc options of that choice) for a system of `ndofs`
     global unknowns."""
-    if ndofs <= direct_max_dofs(saddle):
+    if ndofs <= direct_max_dofs(saddle, comm_size):
         return "direct", direct_options(comm_size, ndofs, saddle)
     return "iterative", iterative_options(saddle)
 
