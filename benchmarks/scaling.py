@@ -2,14 +2,14 @@
 per Newton step and peak memory against unknowns, for the membrane and the slab, direct
 (MUMPS) against iterative (core/solvers.py), on 1 and 2 ranks.
 
-    python benchmarks/scaling.py [--quick] [--scenes membrane,slab] [--out DIR]
+    python benchmarks/scaling.py [--quick] [--scenes membrane,slab] [--solvers direct,iterative] [--lock] [--out DIR]
     python benchmarks/scaling.py --worker SCENE CELLS STEPS DT SOLVER   (one JSON line; run
         under mpiexec for 2 ranks; SOLVER = default | direct | iterative)
 
 Writes DIR/scaling.json (rows + summary: log–log slopes, iterations N → 16 N, memory per
 unknown, 2-rank speed-up) and DIR/scaling.png. The membrane's cells keep the strip's 500 × 20 µm
-and grow in both directions (aspect ~1); the slab's grow in x, y, z. Every run holds the
-shared CPU lock (flock /tmp/cellmig-cpu.lock) when one exists.
+and grow in both directions (aspect ~1); the slab's grow in x, y, z. With --lock every case
+holds the shared CPU lock (flock /tmp/cellmig-cpu.lock).
 """
 from __future__ import annotations
 
@@ -26,9 +26,11 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 LOCK = "/tmp/cellmig-cpu.lock"
 # (scene, cells, steps, dt [s]) per mode
 SIZES = {
-    "full": {"membrane_strip.yaml": (["[250, 10]", "[500, 20]", "[1000, 40]", "[2000, 80]", "[2500, 100]"], 2, 60),
+    "full": {"homogeneous.yaml": (["250", "1000", "4000", "16000"], 5, 60),
+             "membrane_strip.yaml": (["[250, 10]", "[500, 20]", "[1000, 40]", "[2000, 80]", "[2500, 100]"], 2, 60),
              "slab_strip.yaml": (["[20, 2, 2]", "[40, 4, 4]", "[60, 5, 5]"], 1, 600)},
-    "quick": {"membrane_strip.yaml": (["[50, 2]", "[100, 4]", "[200, 8]"], 2, 60),
+    "quick": {"homogeneous.yaml": (["250", "2000"], 5, 60),
+              "membrane_strip.yaml": (["[50, 2]", "[100, 4]", "[200, 8]"], 2, 60),
               "slab_strip.yaml": (["[10, 1, 1]", "[20, 2, 2]"], 1, 600)},
 }
 SOLVER_ENV = {"default": None, "direct": "1e12", "iterative": "0"}
@@ -73,13 +75,13 @@ def worker(scene, cells, steps, dt, solver):
                           "disp_right": float(s.get("disp_right", np.nan))}))
 
 
-def _one(scene, cells, steps, dt, ranks, solver, timeout=1800):
+def _one(scene, cells, steps, dt, ranks, solver, timeout=1800, lock=False):
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
                OMPI_MCA_rmaps_base_oversubscribe="1",
                PYTHONPATH=os.path.dirname(HERE) + os.pathsep + HERE)
     cmd = ([] if ranks == 1 else ["mpiexec", "-n", str(ranks)]) + [
         sys.executable, os.path.join(HERE, "scaling.py"), "--worker", scene, cells, str(steps), str(dt), solver]
-    if os.path.exists(LOCK):
+    if lock and os.path.exists(LOCK):      # never from inside a locked caller (run.py under the lead's lock)
         cmd = ["flock", LOCK] + cmd
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
     if r.returncode != 0:
@@ -87,7 +89,9 @@ def _one(scene, cells, steps, dt, ranks, solver, timeout=1800):
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def measure(mode: str, scenes=None, solvers=("direct", "iterative"), ranks=(1, 2), log=print):
+def measure(mode: str, scenes=None, solvers=("default",), ranks=(1, 2), log=None, lock=False):
+    """Rows of one JSON each. benchmarks/run.py calls measure(mode): every scene, the default
+    solver, 1 and 2 ranks."""
     rows = []
     for scene, (sizes, steps, dt) in SIZES[mode].items():
         if scenes and not any(s in scene for s in scenes):
@@ -95,8 +99,9 @@ def measure(mode: str, scenes=None, solvers=("direct", "iterative"), ranks=(1, 2
         for cells in sizes:
             for solver in solvers:
                 for n in ranks:
-                    row = _one(scene, cells, steps, dt, n, solver)
-                    log(json.dumps(row)[:300])
+                    row = _one(scene, cells, steps, dt, n, solver, lock=lock)
+                    if log:
+                        log(json.dumps(row)[:300])
                     rows.append(row)
     return rows
 
@@ -120,7 +125,7 @@ def summarise(rows):
                 key = f"{scene} {solver} {n} rank"
                 big = max(rr, key=lambda r: r["dofs"])
                 small = min(rr, key=lambda r: r["dofs"])
-                out[key] = {"slope_per_step": _fit(rr, "per_step"), "slope_linear": _fit(rr, "linear_per_newton"),
+                out[key] = {"slope": _fit(rr, "per_step") if len(rr) > 1 else float("nan"), "slope_linear": _fit(rr, "linear_per_newton"),
                             "largest_dofs": big["dofs"], "peak_MB_largest": big["peak_MB_total"],
                             "bytes_per_unknown_largest": big["peak_MB_total"] * 2**20 / big["dofs"],
                             "krylov_per_newton": {str(r["dofs"]): round(r["krylov_per_newton"], 2) for r in rr},
@@ -177,9 +182,10 @@ if __name__ == "__main__":
     ap.add_argument("--solvers", default="direct,iterative")
     ap.add_argument("--ranks", default="1,2")
     ap.add_argument("--out", default=os.path.join(HERE, "results"))
+    ap.add_argument("--lock", action="store_true", help=f"run each case under flock {LOCK}")
     a = ap.parse_args()
     rows = measure("quick" if a.quick else "full", a.scenes.split(","), a.solvers.split(","),
-                   tuple(int(x) for x in a.ranks.split(",")))
+                   tuple(int(x) for x in a.ranks.split(",")), log=print, lock=a.lock)
     os.makedirs(a.out, exist_ok=True)
     res = {"mode": "quick" if a.quick else "full", "rows": rows, "summary": summarise(rows)}
     with open(os.path.join(a.out, "scaling.json"), "w") as f:
