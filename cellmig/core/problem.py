@@ -68,7 +68,8 @@ class Problem:
     def solver_choice(self) -> tuple[str, dict]:
         """("direct" | "iterative", its PETSc options): the default for this system's size
         (core/solvers.py); `solver.petsc_options` and the command line win over it."""
-        return solvers.choose(self.mesh.comm.Get_size(), self.layout.nglobal, self.saddle)
+        return solvers.choose(self.mesh.comm.Get_size(), self.layout.nglobal, self.saddle,
+                              [f.name for f in self.layout.fields])
 
     def solver_options(self) -> dict:
         return self.solver_choice()[1]

@@ -105,11 +105,15 @@ def iterative_options(saddle: bool) -> dict[str, str]:
     return opts
 
 
-def choose(comm_size: int, ndofs: int, saddle: bool) -> tuple[str, dict[str, str]]:
+def choose(comm_size: int, ndofs: int, saddle: bool, fields=("u", "p")) -> tuple[str, dict[str, str]]:
     """("direct" | "iterative", the PETSc options of that choice) for a system of `ndofs`
-    global unknowns."""
+    global unknowns of the named fields (a system without both u and p — polarisation alone —
+    is one scalar-like block: GMRES + GAMG)."""
     if ndofs <= direct_max_dofs(saddle, comm_size):
         return "direct", direct_options(comm_size, ndofs, saddle)
+    if not {"u", "p"} <= set(fields):
+        return "iterative", {"ksp_type": "gmres", "ksp_rtol": "1e-9", "ksp_atol": "1e-14", "ksp_max_it": "1000",
+                             "pc_type": "gamg"}
     return "iterative", iterative_options(saddle)
 
 
