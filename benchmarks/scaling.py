@@ -3,11 +3,13 @@ per Newton step and peak memory against unknowns, for the membrane and the slab,
 (MUMPS) against iterative (core/solvers.py), on 1 and 2 ranks.
 
     python benchmarks/scaling.py [--quick] [--scenes membrane,slab] [--solvers direct,iterative] [--lock] [--out DIR]
+    python benchmarks/scaling.py --rows ROWS.jsonl           (summary and chart of rows measured before)
     python benchmarks/scaling.py --worker SCENE CELLS STEPS DT SOLVER   (one JSON line; run
         under mpiexec for 2 ranks; SOLVER = default | direct | iterative)
 
 Writes DIR/scaling.json (rows + summary: log–log slopes, iterations N → 16 N, memory per
-unknown, 2-rank speed-up) and DIR/scaling.png. The membrane's cells keep the strip's 500 × 20 µm
+unknown, 2-rank speed-up) and DIR/scaling_solvers.png (benchmarks/run.py, which calls
+measure(mode) for the default solver, draws scaling.png). The membrane's cells keep the strip's 500 × 20 µm
 and grow in both directions (aspect ~1); the slab's grow in x, y, z. With --lock every case
 holds the shared CPU lock (flock /tmp/cellmig-cpu.lock).
 """
@@ -120,12 +122,12 @@ def summarise(rows):
         for solver in sorted({r["solver"] for r in ok}):
             for n in sorted({r["ranks"] for r in ok}):
                 rr = [r for r in ok if r["scene"] == scene and r["solver"] == solver and r["ranks"] == n]
-                if not rr:
+                if len(rr) < 2:      # a slope needs two sizes (the rows keep the single ones)
                     continue
                 key = f"{scene} {solver} {n} rank"
                 big = max(rr, key=lambda r: r["dofs"])
                 small = min(rr, key=lambda r: r["dofs"])
-                out[key] = {"slope": _fit(rr, "per_step") if len(rr) > 1 else float("nan"), "slope_linear": _fit(rr, "linear_per_newton"),
+                out[key] = {"slope": _fit(rr, "per_step"), "slope_linear": _fit(rr, "linear_per_newton"),
                             "largest_dofs": big["dofs"], "peak_MB_largest": big["peak_MB_total"],
                             "bytes_per_unknown_largest": big["peak_MB_total"] * 2**20 / big["dofs"],
                             "krylov_per_newton": {str(r["dofs"]): round(r["krylov_per_newton"], 2) for r in rr},
@@ -183,12 +185,16 @@ if __name__ == "__main__":
     ap.add_argument("--ranks", default="1,2")
     ap.add_argument("--out", default=os.path.join(HERE, "results"))
     ap.add_argument("--lock", action="store_true", help=f"run each case under flock {LOCK}")
+    ap.add_argument("--rows", help="summarise these rows (JSON lines of --worker output) instead of measuring")
     a = ap.parse_args()
-    rows = measure("quick" if a.quick else "full", a.scenes.split(","), a.solvers.split(","),
-                   tuple(int(x) for x in a.ranks.split(",")), log=print, lock=a.lock)
+    if a.rows:
+        rows = [json.loads(line) for line in open(a.rows) if line.strip()]
+    else:
+        rows = measure("quick" if a.quick else "full", a.scenes.split(","), a.solvers.split(","),
+                       tuple(int(x) for x in a.ranks.split(",")), log=print, lock=a.lock)
     os.makedirs(a.out, exist_ok=True)
     res = {"mode": "quick" if a.quick else "full", "rows": rows, "summary": summarise(rows)}
     with open(os.path.join(a.out, "scaling.json"), "w") as f:
         json.dump(res, f, indent=1)
-    plot(rows, os.path.join(a.out, "scaling.png"))
+    plot(rows, os.path.join(a.out, "scaling_solvers.png"))   # scaling.png is run.py's (default solver)
     print(json.dumps(res["summary"], indent=1))
