@@ -61,8 +61,8 @@ class Problem:
         self.saddle = any((f.name, f.name) not in pairs for f in layout.fields)
         self._solver_objects = []
 
-    # scale of the Schur complement's preconditioner (−1/μ × the pressure mass matrix): the
-    # scene sets it from the material (Problem knows no material); −1 otherwise
+    # scale of the Schur complement's preconditioner (× the pressure mass matrix): negative,
+    # like −B A⁻¹ Bᵀ; Problem knows no material, so not −1/μ (core/solvers.py)
     schur_scale = -1.0
 
     def solver_choice(self) -> tuple[str, dict]:

@@ -8,7 +8,8 @@ for large ones, chosen by size (measured: benchmarks/scaling.py, docs/accuracy-v
   modes as GAMG's near-nullspace;
 - above, a saddle point (the solid: u, p, Π): FGMRES + Schur fieldsplit {u, p} | Π, the
   {u, p} block by the same u | p fieldsplit, the Schur complement preconditioned by the
-  pressure mass matrix scaled by −1/μ (`schur_scale`).
+  pressure mass matrix times `schur_scale` (−1 by default: the Schur complement −B A⁻¹ Bᵀ is
+  negative; its magnitude, ~1/μ, is left to FGMRES).
 
 The options are PETSc options (a dict) and go through core/options.py like every default:
 `solver.petsc_options` in a config and the command line win over them. The splits themselves
