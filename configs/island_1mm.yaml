@@ -3,8 +3,10 @@
 # hypothesis (i) (gamma > 0, xi = 0), 8 h. p = outward normal all round the edge; the mesh
 # resolves the polarisation boundary layer at the edge: its thinnest width is that of the
 # first step, sqrt(kappa dt) = sqrt(0.3 um^2/s * 300 s) = 9.5 um, against a cell size of 6 um.
-# About 1.1e5 unknowns: above the direct solver's measured threshold on 2 ranks the default
-# is the iterative one (docs/accuracy-vs-speed.md, "Solver choice").
+# 1.0e5 unknowns: above the direct solver's measured threshold on 2 ranks, so the default there
+# is the iterative one (docs/solvers.md). Measured: 2 ranks, 217 s wall for the 8 h (96 steps,
+# 3.9 Newton and 11 Krylov iterations per step); benchmarks/island_1mm.py, results in
+# benchmarks/results/island_1mm.json.
 name: 1 mm island on a clipped gradient, hypothesis (i)
 domain: {type: disc, radius: 500 um, cell_size: 6 um}
 model:
