@@ -87,6 +87,11 @@ class TimeIntegrator:
         reject = max(1, int(math.ceil(math.log(s.dt / self.dt_min) / math.log(4.0))) + 1)
         ts.setMaxStepRejections(reject)
         ts.setFromOptions()
+        # the default fieldsplit's index sets, near-nullspace, Schur matrix (core/solvers.py)
+        problem.configure_solver(ts.getSNES().getKSP(), self.prefix)
+        chosen = {self.prefix + k for k in ("ksp_type", "pc_type")}
+        given = {self.prefix + str(k).lstrip("-") for k in s.options} | petsc_options.user_options()
+        self.solver_record = problem.solver_record(bool(chosen & given))
         self.max_reject = PETSc.Options().getInt(self.prefix + "ts_max_step_rejections", reject)   # for BDFStepper
         self.ts = ts
         self.opts = opts
