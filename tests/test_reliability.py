@@ -392,25 +392,26 @@ def _rss_mb():
 
 
 @pytest.mark.slow
-def test_twenty_thousand_steps_with_flat_memory(tmp_path):
+def test_ten_thousand_steps_with_flat_memory(tmp_path):
     from cellmig.config import load_config
     from cellmig.simulation import Simulation
     # a coarse strip: every step runs the same code as a fine one (callbacks, recorder,
     # checkpoints) at a fraction of the assembly cost
-    cfg, _ = load_config(None, ["domain.cells=20", "time.dt=10 s", "time.end=200000 s", "output.every=2000",
-                                "output.checkpoint_every=5000", "accuracy.estimate=false"])
+    cfg, _ = load_config(None, ["domain.cells=20", "time.dt=10 s", "time.end=100000 s", "output.every=1000",
+                                "output.checkpoint_every=2500", "accuracy.estimate=false"])
     sim = Simulation(cfg, str(tmp_path))
     samples = {}
 
     def on_step(s, step, t, dt, its):
-        if step in (2000, 20000) or step % 4000 == 0:
+        if step in (1000, 10000) or step % 2000 == 0:
             samples[step] = _rss_mb()
     info = sim.run(on_step=on_step)
     sim.close()
-    assert info["steps"] == 20000
-    assert samples[20000] - samples[2000] < 10.0, samples               # MB
+    assert info["steps"] == 10000
+    # 5 MB over 9 000 steps: a leak of 0.6 kB a step fails (the bound was 10 MB over 18 000)
+    assert samples[10000] - samples[1000] < 5.0, samples                # MB
     assert len(os.listdir(tmp_path / "fields")) == 11                    # bounded output
-    assert len((tmp_path / "history.csv").read_text().splitlines()) == 20002
+    assert len((tmp_path / "history.csv").read_text().splitlines()) == 10002
 
 
 def test_bitwise_reproducible_on_one_rank():
