@@ -129,11 +129,14 @@ def coarse_boundary_layer(quick):
     """A mesh coarser than √(κ t) early in the run: the edge positions at 1 h, and the warning."""
     from cellmig.config import load_config
     from cellmig.simulation import Simulation
-    ref = run_scene("homogeneous.yaml", ["domain.cells=1000", "time.dt=5 s", "time.end=1 h"], sample_every=600.0)
+    # quick (the test suite's): a coarser reference and two meshes, the same table
+    dt = "10 s" if quick else "5 s"
+    ref = run_scene("homogeneous.yaml", [f"domain.cells={400 if quick else 1000}", f"time.dt={dt}", "time.end=1 h"],
+                    sample_every=600.0)
     out = []
-    for n in (25, 50, 100, 250):
-        r = run_scene("homogeneous.yaml", [f"domain.cells={n}", "time.dt=5 s", "time.end=1 h"], sample_every=600.0)
-        cfg, _ = load_config(os.path.join(CONFIGS, "homogeneous.yaml"), [f"domain.cells={n}", "time.dt=5 s"])
+    for n in ((25, 100) if quick else (25, 50, 100, 250)):
+        r = run_scene("homogeneous.yaml", [f"domain.cells={n}", f"time.dt={dt}", "time.end=1 h"], sample_every=600.0)
+        cfg, _ = load_config(os.path.join(CONFIGS, "homogeneous.yaml"), [f"domain.cells={n}", f"time.dt={dt}"])
         w = Simulation(cfg, None, MPI.COMM_SELF).warnings
         out.append({"cells": n, "h_um": 500.0 / n, "layer_10min_um": float(np.sqrt(0.3 * 600)),
                     "edge_error": edge_error(r, ref), "warned": bool(w)})
