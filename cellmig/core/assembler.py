@@ -15,8 +15,15 @@ from petsc4py import PETSc
 
 from .elements import quadrature
 from .fields import FieldLayout
-from .terms import Contribution, QuadState, Term, check_declared
+from .terms import Contribution, Factored, QuadState, Term, check_declared
 
+
+
+def _at_points(phi: np.ndarray, Ue: np.ndarray) -> np.ndarray:
+    """Σ_b φ_qb U_cbk: (nc, nq, k), as one GEMM over all cells (einsum is 5× slower here)."""
+    nc, nb, k = Ue.shape
+    out = phi @ Ue.transpose(1, 0, 2).reshape(nb, nc * k)
+    return out.reshape(len(phi), nc, k).transpose(1, 0, 2)
 
 
 class _Rule:
@@ -31,8 +38,10 @@ class _Rule:
         for f in layout.fields:
             phi, dref = layout.elements[f.name].tabulate(q.points)
             self.phi[f.name] = phi
-            self.dphi[f.name] = np.einsum("qbr,cri->cqbi", dref, Jinv, optimize=True)
+            # contiguous: batched matmuls over (cells, points) with it are 5× slower otherwise
+            self.dphi[f.name] = np.ascontiguousarray(np.einsum("qbr,cri->cqbi", dref, Jinv, optimize=True))
         self._dl: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self.kron_cache: dict = {}   # element matrices of factored parts that do not vary (Assembler._kron)
 
     def grad_layouts(self, name):
         """dphi as (c, q·d, b) and (c, b, q·d): the two matmul layouts (built lazily, cached)."""
@@ -97,6 +106,7 @@ class Assembler:
         self.trial_internal: dict[str, np.ndarray] = {}
         self._setup_coo()
         self.dt = 0.0
+        self._factor_memo: dict = {}
 
     # -- sparsity ------------------------------------------------------------------------
     def couplings(self) -> list[tuple[str, str]]:
@@ -140,11 +150,11 @@ class Assembler:
             nb = dofs.shape[1] // f.ncomp
             Ue = U[dofs].reshape(self.nc, nb, f.ncomp)
             phi = rule.phi[f.name]
-            vals[f.name] = np.einsum("qb,cbk->cqk", phi, Ue)
+            vals[f.name] = _at_points(phi, Ue)
             dqb, _ = rule.grad_layouts(f.name)
             grads[f.name] = np.matmul(dqb, Ue).reshape(self.nc, nq, d, f.ncomp).transpose(0, 1, 3, 2)
             if Udot is not None:
-                rates[f.name] = np.einsum("qb,cbk->cqk", phi, Udot[dofs].reshape(self.nc, nb, f.ncomp))
+                rates[f.name] = _at_points(phi, Udot[dofs].reshape(self.nc, nb, f.ncomp))
             else:
                 rates[f.name] = np.zeros_like(vals[f.name])
         return QuadState(t=t, X=rule.Xq, values=vals, grads=grads, rates=rates, dt=self.dt,
@@ -176,8 +186,9 @@ class Assembler:
                     continue
                 nb = rule.phi[name].shape[1]
                 R = np.zeros((self.nc, nb, f.ncomp))
-                if name in c.f0:
-                    R += np.einsum("cqk,qb->cbk", c.f0[name] * w[:, :, None], rule.phi[name])
+                if name in c.f0:   # Σ_q φ_qb (w f0)_cqk, one GEMM over all cells
+                    f0w = (c.f0[name] * w[:, :, None]).transpose(1, 0, 2).reshape(nq, -1)
+                    R += (rule.phi[name].T @ f0w).reshape(nb, self.nc, f.ncomp).transpose(1, 0, 2)
                 if name in c.f1:
                     f1 = np.broadcast_to(c.f1[name], (self.nc, nq, f.ncomp, s.dim)) * w[:, :, None, None]
                     _, dbq = rule.grad_layouts(name)
@@ -232,32 +243,145 @@ class Assembler:
         K = np.matmul(rule.grad_layouts(a)[1], T)
         return K.reshape(nc, na, nk, nl, nb).transpose(0, 1, 2, 4, 3)
 
+    def _factored(self, rule: _Rule, items, a: str, b: str, K: np.ndarray) -> None:
+        """Add the element matrices of a pair's factored blocks [(Factored, scale)] to K
+        (c, nb_a, nk, nb_b, nl).
+
+        outer parts (g1, g2, g3): K_bkcl = Σ_q w s T_bk T'_cl, with the test factor T (the
+        basis value or gradient times a) and the trial factor T' (times b). Parts that share
+        their trial factor (e.g. every term's ∂m/∂F) add their test factors first; the
+        groups are stacked over the points: one batched matmul of (na·nk × Σ nq) by
+        (Σ nq × nb·nl) for all of them. swap parts: the same with a and b exchanged between
+        the sides, then the components transposed. kron parts: see _kron.
+        """
+        nc, nq = rule.wdet.shape
+        na, nb = rule.phi[a].shape[1], rule.phi[b].shape[1]
+        nk, nl = K.shape[2], K.shape[4]
+        w = rule.wdet
+        da, db = rule.dphi[a], rule.dphi[b]
+        pa, pb = rule.phi[a], rule.phi[b]
+
+        memo = self._factor_memo
+
+        def grad_times(dphi, f):          # Σ_d ∇φ_b,d f_kd: (c, q, nb, k), once per (basis, factor)
+            key = (id(dphi), id(f))
+            if key not in memo:
+                memo[key] = (np.matmul(dphi, np.swapaxes(f, -1, -2)), f)   # f kept: its id stays unique
+            return memo[key][0]
+
+        groups: dict = {}                 # (kind, trial side, id(trial factor)) -> [Σ w s T, T']
+        order: list = []
+        for F, scale in items:
+            for kind, sc, fa, fb in F.parts:
+                ws = scale * w if sc is None else (scale * w) * sc
+                if kind == "kron":
+                    self._kron(rule, a, b, fa, fb, sc, ws, scale, K)
+                    continue
+                if kind == "swap":        # g3[k,d,l,e] = a[k,e] b[l,d]: test ∇φ·b_l, trial ∇φ·a_k
+                    key, test, trial = ("swap", "grad", id(fa)), (da, fb), (db, fa)
+                elif F.block == "g1":     # a[k] b[l,e]: test value, trial gradient
+                    key, test, trial = ("outer", "grad", id(fb)), (pa, fa), (db, fb)
+                elif F.block == "g2":     # a[k,d] b[l]: test gradient, trial value
+                    key, test, trial = ("outer", "value", id(fb)), (da, fa), (pb, fb)
+                else:                     # a[k,d] b[l,e]
+                    key, test, trial = ("outer", "grad", id(fb)), (da, fa), (db, fb)
+                T = (pa[None, :, :, None] * test[1][..., None, :] if test[0] is pa
+                     else grad_times(*test))
+                if key in groups:
+                    groups[key][0].append((T, ws))
+                    continue
+                Tp = (pb[None, :, :, None] * trial[1][..., None, :] if trial[0] is pb
+                      else grad_times(*trial))
+                groups[key] = [[(T, ws)], Tp]
+                order.append(key)
+        for kind in ("outer", "swap"):
+            keys = [k for k in order if k[0] == kind]
+            if not keys:
+                continue
+            nt, nr = groups[keys[0]][0][0][0].shape[-1], groups[keys[0]][1].shape[-1]
+            L = np.empty((nc, len(keys) * nq, na, nt))
+            R = np.empty((nc, len(keys) * nq, nb, nr))
+            for i, k in enumerate(keys):
+                tests, Tp = groups[k]
+                Lv = L[:, i * nq:(i + 1) * nq]
+                np.multiply(tests[0][0], tests[0][1][..., None, None], out=Lv)
+                for T, ws in tests[1:]:
+                    Lv += T * ws[..., None, None]
+                R[:, i * nq:(i + 1) * nq] = Tp
+            M = np.matmul(L.reshape(nc, -1, na * nt).transpose(0, 2, 1), R.reshape(nc, -1, nb * nr))
+            if kind == "outer":
+                K += M.reshape(nc, na, nk, nb, nl)
+            else:
+                K += M.reshape(nc, na, nl, nb, nk).transpose(0, 1, 4, 3, 2)
+        for F, scale in items:
+            if F.rest is not None:
+                rest = F.rest * (scale * w).reshape(w.shape + (1,) * (F.rest.ndim - 2))
+                K += self._block(rule, F.block, rest, a, b, nk, nl)
+
+    def _kron(self, rule, a, b, A, B, sc, ws, scale, K):
+        """K_bkcl += Σ_q ws A_kl (∇φ_b · B ∇φ_c) (see _factored)."""
+        nc, nq = ws.shape
+        na, nb = rule.phi[a].shape[1], rule.phi[b].shape[1]
+        nk, nl = K.shape[2], K.shape[4]
+        constant = sc is None and np.ndim(A) == 2 and np.ndim(B) == 2
+        if np.ndim(A) == 2:                 # A the same at every point: Σ_q ws ∇φ·B∇φ once
+            key = ("kron", a, b, np.asarray(B, float).tobytes())
+            S = rule.kron_cache.get(key) if constant else None
+            if S is None:
+                T = np.matmul(rule.dphi[b], np.swapaxes(B, -1, -2))            # (c, q, nb, d)
+                Tw = T * (rule.wdet if constant else ws)[..., None, None]
+                _, dbq = rule.grad_layouts(a)                                   # (c, na, q·d)
+                S = np.matmul(dbq, Tw.transpose(0, 1, 3, 2).reshape(nc, -1, nb))  # (c, na, nb)
+                if constant:
+                    rule.kron_cache[key] = S
+            f = scale if constant else 1.0
+            A = np.asarray(A, float)
+            for k, l in zip(*np.nonzero(A)):
+                K[:, :, k, :, l] += (f * A[k, l]) * S
+            return
+        T = np.matmul(rule.dphi[b], np.swapaxes(B, -1, -2))                    # (c, q, nb, d)
+        Sq = np.matmul(rule.dphi[a], np.swapaxes(T, -1, -2))                    # (c, q, na, nb)
+        Aw = (np.broadcast_to(A, (nc, nq, nk, nl)) * ws[..., None, None]).reshape(nc, nq, nk * nl)
+        M = np.matmul(Sq.reshape(nc, nq, na * nb).transpose(0, 2, 1), Aw)       # (c, na·nb, nk·nl)
+        K += M.reshape(nc, na, nb, nk, nl).transpose(0, 1, 3, 2, 4)
+
     def jacobian_values(self, t: float, U: np.ndarray, Udot: np.ndarray | None, shift: float) -> np.ndarray:
         lay = self.layout
-        Ks = {}
+        # the pairs' element matrices are views into the one array that goes to setValuesCOO
+        sizes, shapes = [], []
         for a, b in self.pairs:
             nk = lay.fields[lay.index[a]].ncomp
             nl = lay.fields[lay.index[b]].ncomp
-            Ks[(a, b)] = np.zeros((self.nc, self.phi[a].shape[1], nk, self.phi[b].shape[1], nl))
+            shapes.append((self.nc, self.phi[a].shape[1], nk, self.phi[b].shape[1], nl))
+            sizes.append(int(np.prod(shapes[-1])))
+        vals = np.zeros(sum(sizes))
+        Ks, off = {}, 0
+        for p, shp, n in zip(self.pairs, shapes, sizes):
+            Ks[p] = vals[off:off + n].reshape(shp)
+            off += n
         for rule, terms in self.groups:
             s = self.state(t, U, Udot, rule)
             c = self.contributions(s, terms, jacobian=True)
             w = rule.wdet
+            self._factor_memo = {}        # ∇φ·f of the factored blocks, shared by the pairs
             for (a, b), K in Ks.items():
                 nk, nl = K.shape[2], K.shape[4]
-                blocks = {}
-                for blk, arr in c.g.get((a, b), {}).items():
-                    blocks[blk] = [arr]
-                for blk, arr in c.gt.get((a, b), {}).items():
-                    blocks.setdefault(blk, []).append(shift * arr)
-                for blk, arrs in blocks.items():
-                    for arr in arrs:
-                        K += self._block(rule, blk, arr * w.reshape(w.shape + (1,) * (arr.ndim - 2)), a, b, nk, nl)
+                items = [(blk, arr, 1.0) for blk, arr in c.g.get((a, b), {}).items()]
+                items += [(blk, arr, shift) for blk, arr in c.gt.get((a, b), {}).items()]
+                factored = [(arr, scale) for _, arr, scale in items if isinstance(arr, Factored)]
+                if factored:
+                    self._factored(rule, factored, a, b, K)
+                for blk, arr, scale in items:
+                    if isinstance(arr, Factored):
+                        continue
+                    if scale != 1.0:
+                        arr = scale * arr
+                    K += self._block(rule, blk, arr * w.reshape(w.shape + (1,) * (arr.ndim - 2)), a, b, nk, nl)
+        self._factor_memo = {}
         for frule, terms in self.facet_groups:
             s = frule.state(self.layout, t, U, Udot, self.dt, self.internal)
             frule.add_jacobian(self.layout, self.contributions(s, terms, jacobian=True), shift, Ks)
-        vals = [Ks[p].reshape(-1) for p in self.pairs]
-        return np.concatenate(vals) if vals else np.zeros(0)
+        return vals
 
     def rule_of(self, term: Term) -> _Rule:
         """The quadrature rule a term is evaluated on (its internal variables live there)."""

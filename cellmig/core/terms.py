@@ -17,6 +17,12 @@ so that the residual is Σ ∫ f0·v + f1:∇v and the Jacobian is ∂F/∂U + s
 Two compact forms save most of the work where a block is the same for every component
 (mass, friction, isotropic diffusion): g0 of shape (nc, nq) means s δ_kl, and g3 of shape
 (nc, nq, d, d) means δ_kl G_de.
+A third form, `Factored`, keeps a g1, g2 or g3 block as a sum of products of small
+per-point factors (a ⊗ b, its transpose-swapped twin, a Kronecker product): hyperelastic
+and diffusion tangents have that structure, and the assembler turns each part into an
+element matrix with one batched matmul over the points instead of forming the dense
+(nc, nq, 3, 3, 3, 3) array (and caches the element matrix of a part that is the same at
+every point, e.g. μ ∇φ·∇φ). A term that returns plain arrays works as before.
 Because everything is pointwise, `cellmig.core.termcheck` can verify every g-block of
 every term against finite differences of its f's.
 """
@@ -80,10 +86,10 @@ class Contribution:
             store[block] = arr
             return
         old = store[block]
-        if old.ndim != arr.ndim:   # one compact, one full: add in the full form
-            nk = (old if old.ndim > arr.ndim else arr).shape[2]
-            old, arr = expand_compact(block, old, nk), expand_compact(block, arr, nk)
-        store[block] = old + arr
+        if isinstance(old, Factored) or isinstance(arr, Factored):
+            store[block] = (old if isinstance(old, Factored) else Factored(block, rest=old)) + arr
+            return
+        store[block] = add_plain(block, old, arr)
 
     def merge(self, other: "Contribution") -> None:
         for kind in ("f0", "f1"):
@@ -96,17 +102,99 @@ class Contribution:
         self.internal.update(other.internal)
 
 
+def add_plain(block: str, old: np.ndarray, arr: np.ndarray) -> np.ndarray:
+    """The sum of two plain blocks; one compact and one full add in the full form."""
+    if old.ndim != arr.ndim:
+        nk = (old if old.ndim > arr.ndim else arr).shape[2]
+        old, arr = expand_compact(block, old, nk), expand_compact(block, arr, nk)
+    return old + arr
+
+
 def is_compact(block: str, arr: np.ndarray) -> bool:
-    return (block == "g0" and arr.ndim == 2) or (block == "g3" and arr.ndim == 4)
+    return not isinstance(arr, Factored) and ((block == "g0" and arr.ndim == 2) or (block == "g3" and arr.ndim == 4))
 
 
 def expand_compact(block: str, arr: np.ndarray, nk: int) -> np.ndarray:
-    """The full form of a compact block (a full block is returned as it is)."""
+    """The full form of a compact or factored block (a full block is returned as it is)."""
+    if isinstance(arr, Factored):
+        return arr.dense(nk)
     if not is_compact(block, arr):
         return arr
     if block == "g0":
         return arr[..., None, None] * np.eye(nk)
     return np.einsum("kl,cqde->cqkdle", np.eye(nk), arr)
+
+
+# the dense form of each part, (…, a-axes), (…, b-axes) -> the block's axes
+_DENSE = {("g1", "outer"): "...k,...le->...kle",      # g1[k,l,e] = a[k] b[l,e]
+          ("g2", "outer"): "...kd,...l->...kdl",      # g2[k,d,l] = a[k,d] b[l]
+          ("g3", "outer"): "...kd,...le->...kdle",    # g3[k,d,l,e] = a[k,d] b[l,e]
+          ("g3", "swap"): "...ke,...ld->...kdle",     # g3[k,d,l,e] = a[k,e] b[l,d]
+          ("g3", "kron"): "...kl,...de->...kdle"}     # g3[k,d,l,e] = a[k,l] b[d,e]
+
+
+class Factored:
+    """A g1, g2 or g3 block as Σ s·(a ∘ b) over parts, plus an optional plain `rest`.
+
+    Each part is (kind, s, a, b) with s a per-point scalar (nc, nq) or None (1), and the
+    factors a, b of shape (nc, nq, ·) or without the two leading axes (the same at every
+    point). Kinds (test component k, test gradient d, trial component l, trial gradient e):
+
+        outer  g1[k,l,e] = s a[k] b[l,e]     g2[k,d,l] = s a[k,d] b[l]     g3[k,d,l,e] = s a[k,d] b[l,e]
+        swap   g3[k,d,l,e] = s a[k,e] b[l,d]
+        kron   g3[k,d,l,e] = s a[k,l] b[d,e]        (δ_kl G_de, the compact form, is kron(I, G))
+
+    E.g. the pressure part of the mixed solid's tangent, −Π ∂cof F/∂F = −Π/J (cof ⊗ cof −
+    cof ⊠ cof), is one outer and one swap part: 2 × 18 numbers a point instead of 81.
+    `dense()` gives the plain block (the term checker compares that); `+` adds parts or a
+    plain array; `x * block` scales by a number or a per-point (nc, nq) array.
+    """
+
+    def __init__(self, block: str, parts=(), rest=None):
+        if block not in ("g1", "g2", "g3"):
+            raise ValueError(f"a factored block is g1, g2 or g3, not {block!r}")
+        self.block, self.parts, self.rest = block, list(parts), rest
+
+    def add(self, kind: str, a, b, s=None) -> "Factored":
+        if (self.block, kind) not in _DENSE:
+            raise ValueError(f"no {kind!r} part for a {self.block} block")
+        self.parts.append((kind, s, a, b))
+        return self
+
+    def __add__(self, other):
+        out = Factored(self.block, self.parts, self.rest)
+        if isinstance(other, Factored):
+            out.parts += other.parts
+            other = other.rest
+        if other is not None:
+            out.rest = other if out.rest is None else add_plain(self.block, out.rest, other)
+        return out
+
+    __radd__ = __add__
+
+    def __mul__(self, x):
+        x = np.asarray(x, float)
+        parts = [(k, x if s is None else s * x, a, b) for k, s, a, b in self.parts]
+        rest = None if self.rest is None else self.rest * (x if x.ndim == 0 else
+                                                          x.reshape(x.shape + (1,) * (self.rest.ndim - 2)))
+        return Factored(self.block, parts, rest)
+
+    __rmul__ = __mul__
+
+    def dense(self, nk: int | None = None) -> np.ndarray:
+        """The plain (full) block; nk: the test field's components (for a compact `rest`)."""
+        total = None
+        for kind, s, a, b in self.parts:
+            d = np.einsum(_DENSE[(self.block, kind)], a, b)
+            if s is not None:
+                d = s.reshape(s.shape + (1,) * (d.ndim - s.ndim)) * d
+            total = d if total is None else total + d
+        if self.rest is not None:
+            r = self.rest
+            if is_compact(self.block, r):
+                r = expand_compact(self.block, r, nk if nk is not None else r.shape[-1])
+            total = r if total is None else total + r
+        return total
 
 
 class UndeclaredCoupling(ValueError):

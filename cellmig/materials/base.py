@@ -31,6 +31,10 @@ class MaterialResponse:
     P: np.ndarray                     # (n, 3, 3)
     A: np.ndarray | None              # (n, 3, 3, 3, 3) or None when not asked for
     new_internal: dict = field(default_factory=dict)
+    # optional: G with A_iJkL = δ_ik G_JL, (3, 3) if the same at every point else (n, 3, 3),
+    # for a law that knows its tangent has that form (neo-Hookean: μ I); the solid then
+    # assembles it as a scaled Laplacian (and once only where it does not vary). A stays valid.
+    A_compact: np.ndarray | None = None
 
 
 class MaterialLaw:

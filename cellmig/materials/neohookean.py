@@ -10,7 +10,7 @@ import numpy as np
 from cellmig.core.registry import Param
 from cellmig.registries import MATERIALS
 
-from .base import MaterialLaw
+from .base import MaterialLaw, MaterialResponse
 
 _I4 = np.einsum("ik,jl->ijkl", np.eye(3), np.eye(3))
 
@@ -33,3 +33,9 @@ class NeoHookean(MaterialLaw):
 
     def tangent(self, F):
         return np.broadcast_to(self.mu * _I4, F.shape[:1] + (3, 3, 3, 3))
+
+    def evaluate(self, F, tangent, internal=None, dt=0.0):
+        """P = μF; A = μ δ_ik δ_JL, also as its compact form δ_ik G_JL with G = μ I."""
+        if not tangent:
+            return MaterialResponse(self.stress(F), None)
+        return MaterialResponse(self.stress(F), self.tangent(F), A_compact=self.mu * np.eye(3))

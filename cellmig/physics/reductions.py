@@ -45,8 +45,10 @@ from cellmig.core.fieldspec import DirichletBC, Field
 from cellmig.core.registry import Param
 from cellmig.registries import REDUCTIONS
 
-from .tensors import cofactor_derivative, det_inv
-from .terms import Contribution, Friction, Momentum, Propulsion, deformation_gradient
+from .tensors import det_inv
+from .terms import Contribution, Factored, Friction, Momentum, Propulsion, deformation_gradient
+
+_I3 = np.eye(3)
 
 
 class Reduction:
@@ -152,6 +154,10 @@ class Reduction:
         friction and propulsion terms (h0: the layer's height, for a reduction whose
         reference measure is a volume)."""
         raise NotImplementedError
+
+    def contact_value(self, F, h0=None):
+        """m(F) alone, for residuals (a reduction may compute it without the derivative)."""
+        return self.contact(F, h0)[0]
 
     # what Momentum (cellmig.physics.terms) evaluates
     def momentum_fields(self, u: str, pressure: str) -> tuple:
@@ -325,6 +331,10 @@ class Solid(Reduction):
               doc="traction spread through the thickness as a body force, or on the basal face only"),
     )
 
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.flow_measure = _ContactDensity(self)
+
     def fields(self, degree, pressure_degree=None):
         """u, p and the pressure Π (degree: the config's, else the reduction's pressure_degree)."""
         return super().fields(degree) + [Field("Pi", 1, pressure_degree or self.pressure_degree)]
@@ -382,8 +392,20 @@ class Solid(Reduction):
         out.add("f1", u, P - Pi[..., None, None] * cof)
         out.add("f0", pressure, -(J - 1.0)[..., None])
         if jacobian:
-            A = res.A.reshape(F.shape + (3, 3))
-            out.add_g(u, u, "g3", A - Pi[..., None, None, None, None] * cofactor_derivative(J, FinvT))
+            # A − Π ∂cof/∂F, ∂cof_iJ/∂F_aB = (cof_iJ cof_aB − cof_iB cof_aJ)/J: the pressure part
+            # as an outer and a swapped product of cof (18 numbers a point, not 81); the law's
+            # A as δ_ik G_JL where it says so (A_compact: neo-Hookean μ I, the same everywhere,
+            # whose element matrix the assembler computes once), else as it is
+            g3 = Factored("g3")
+            G = getattr(res, "A_compact", None)
+            if G is not None:
+                G = np.asarray(G, float)
+                g3.add("kron", _I3, G if G.ndim == 2 else G.reshape(F.shape))
+            else:
+                g3.rest = res.A.reshape(F.shape + (3, 3))
+            sp = Pi / J
+            g3.add("outer", cof, cof, -sp).add("swap", cof, cof, sp)
+            out.add_g(u, u, "g3", g3)
             out.add_g(u, pressure, "g2", -cof[..., None])
             out.add_g(pressure, u, "g1", -cof[:, :, None])
         out.internal.update({k: v.reshape((nc, nq) + v.shape[1:]) for k, v in res.new_internal.items()})
@@ -398,10 +420,6 @@ class Solid(Reduction):
     def stress_at(self, material, pts, internal=None):
         return self.cauchy(material, deformation_gradient(pts), pts.values["Pi"][..., 0], internal)
 
-    def flow_measure(self, F):
-        """The current contact-area density |cof F e_z| (per unit reference volume × h0)."""
-        m, dm = self.contact(F, 1.0)
-        return m, dm
 
     def contact(self, F, h0, normal=(0.0, 0.0, 1.0)):
         """|cof(F) N| / h0 and its derivative in F."""
@@ -415,3 +433,27 @@ class Solid(Reduction):
         chat = c / nrm[..., None]
         dm = (nrm[..., None, None] * cof - c[..., :, None] * np.einsum("...i,...iB->...B", chat, cof)[..., None, :])
         return nrm / h0, dm / (h0 * J)[..., None, None]
+
+    def contact_value(self, F, h0, normal=(0.0, 0.0, 1.0)):
+        """|cof(F) N| / h0 alone (a residual): the same numbers as contact's, without ∂m/∂F."""
+        N = np.asarray(normal, float)
+        J, Finv = det_inv(F)
+        if N[0] == 0.0 and N[1] == 0.0 and N[2] == 1.0:
+            c = J[..., None] * Finv[..., 2, :]                     # cof(F) e_z, the column alone
+        else:
+            c = (J[..., None, None] * np.swapaxes(Finv, -1, -2)) @ N
+        return np.sqrt((c * c).sum(axis=-1)) / h0
+
+
+class _ContactDensity:
+    """The solid's flow measure: the current contact-area density |cof F e_z| (per unit
+    reference volume × h0), F -> (m, ∂m/∂F), with value(F) -> m alone for residuals."""
+
+    def __init__(self, solid):
+        self.solid = solid
+
+    def __call__(self, F):
+        return self.solid.contact(F, 1.0)
+
+    def value(self, F):
+        return self.solid.contact_value(F, 1.0)

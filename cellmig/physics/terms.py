@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cellmig.core.terms import Contribution, DomainError, QuadState, Term
+from cellmig.core.terms import Contribution, DomainError, Factored, QuadState, Term
 
 from .tensors import det_inv
 
@@ -81,8 +81,13 @@ class Momentum(Term):
 class _Contact:
     """The contact measure m(F) of the reduction (and its F-derivative)."""
 
-    def _measure(self, s, F):
-        return s.cached(("contact", id(self.red), self.h0), lambda: self.red.contact(F, self.h0))
+    def _measure(self, s, F, jacobian: bool = True):
+        """(m, ∂m/∂F), shared by the terms of a state; a residual gets (m, None) from the
+        reduction's contact_value where the derivative has not been computed anyway."""
+        key = ("contact", id(self.red), self.h0)
+        if jacobian or key in s.cache:
+            return s.cached(key, lambda: self.red.contact(F, self.h0))
+        return s.cached(("contact value",) + key[1:], lambda: (self.red.contact_value(F, self.h0), None))
 
 
 class Friction(Term, _Contact):
@@ -97,7 +102,7 @@ class Friction(Term, _Contact):
     def evaluate(self, s, jacobian):
         out = Contribution()
         F = _kinematics(s, self.u)[0]
-        m, dm = self._measure(s, F)
+        m, dm = self._measure(s, F, jacobian)
         d = s.dim
         mask = np.ones(d)
         if self.in_plane is not None:
@@ -109,7 +114,7 @@ class Friction(Term, _Contact):
                 out.add_g(self.u, self.u, "g0", self.zeta * m, rate=True)
             else:
                 out.add_g(self.u, self.u, "g0", self.zeta * m[..., None, None] * np.diag(mask), rate=True)
-            out.add_g(self.u, self.u, "g1", self.zeta * np.einsum("cqi,cqkl->cqikl", ud, dm))
+            out.add_g(self.u, self.u, "g1", Factored("g1").add("outer", self.zeta * ud, dm))   # ζ u̇_i ∂m/∂F_kl
         return out
 
 
@@ -135,13 +140,13 @@ class Propulsion(Term, _Contact):
     def evaluate(self, s, jacobian):
         out = Contribution()
         F = _kinematics(s, self.u)[0]
-        m, dm = self._measure(s, F)
+        m, dm = self._measure(s, F, jacobian)
         p = s.values[self.p]
         f, df = self._ftilde(s)
         out.add("f0", self.u, -(m * f)[..., None] * p)
         if jacobian:
             out.add_g(self.u, self.p, "g0", -(m * f))
-            out.add_g(self.u, self.u, "g1", -np.einsum("cqi,cqkl->cqikl", f[..., None] * p, dm))
+            out.add_g(self.u, self.u, "g1", Factored("g1").add("outer", -(f[..., None] * p), dm))
             if df is not None:
                 out.add_g(self.u, self.u, "g0", -m[..., None, None] * np.einsum("cqi,cqk->cqik", p, df))
         return out
@@ -164,13 +169,19 @@ class FlowTerm(Term):
         self.tests = (p,)
         self.trials = tuple(x for x in ((p if reads_p else None), u) if x)
 
-    def measure_at(self, s):
-        """F, J, F⁻¹, m and ∂m/∂F at the points (shared by all terms of the state)."""
+    def measure_at(self, s, jacobian: bool = True):
+        """F, J, F⁻¹, m and ∂m/∂F at the points (shared by all terms of the state); with
+        jacobian=False ∂m/∂F may be None (not computed for a residual: the measure J, or a
+        measure with a `value(F)` method, such as the solid's contact density)."""
         F, J, Finv = _kinematics(s, self.u)
-        if self.measure is None:
-            m = s.cached(("flow_measure", None), lambda: (J, J[..., None, None] * np.swapaxes(Finv, -1, -2)))
+        key = ("flow_measure", self.measure)
+        if not jacobian and key not in s.cache and (self.measure is None or hasattr(self.measure, "value")):
+            m = (J, None) if self.measure is None else \
+                s.cached(("flow_measure value", self.measure), lambda: (self.measure.value(F), None))
+        elif self.measure is None:
+            m = s.cached(key, lambda: (J, J[..., None, None] * np.swapaxes(Finv, -1, -2)))
         else:
-            m = s.cached(("flow_measure", self.measure), lambda: self.measure(F))
+            m = s.cached(key, lambda: self.measure(F))
         return F, J, Finv, m[0], m[1]
 
 
@@ -179,13 +190,13 @@ class PolarisationRate(FlowTerm):
 
     def evaluate(self, s, jacobian):
         out = Contribution()
-        F, J, Finv, m, dm = self.measure_at(s)
+        F, J, Finv, m, dm = self.measure_at(s, jacobian)
         pd = s.rates[self.p]
         out.add("f0", self.p, m[..., None] * pd)
         if jacobian:
             out.add_g(self.p, self.p, "g0", m, rate=True)
             if self.u:
-                out.add_g(self.p, self.u, "g1", np.einsum("cqi,cqkl->cqikl", pd, dm))
+                out.add_g(self.p, self.u, "g1", Factored("g1").add("outer", pd, dm))     # ṗ_i ∂m/∂F_kl
         return out
 
 
@@ -198,7 +209,7 @@ class PolarisationDiffusion(FlowTerm):
 
     def evaluate(self, s, jacobian):
         out = Contribution()
-        F, J, Finv, m, dm = self.measure_at(s)
+        F, J, Finv, m, dm = self.measure_at(s, jacobian)
         Cinv = np.einsum("...Mj,...Kj->...MK", Finv, Finv)
         G = s.grads[self.p]                                        # (c, q, i, M)
         k = self.kappa
@@ -207,11 +218,14 @@ class PolarisationDiffusion(FlowTerm):
         if jacobian:
             out.add_g(self.p, self.p, "g3", k * m[..., None, None] * Cinv)   # compact: δ_il κ m C⁻¹_KM
             if self.u:
-                t1 = np.einsum("cqiK,cqkl->cqiKkl", GC, dm)
-                # ∂C⁻¹_MK/∂F_kl = −F⁻¹_Mk C⁻¹_lK − C⁻¹_Ml F⁻¹_Kk
-                GF = np.einsum("cqiM,cqMk->cqik", G, Finv)
-                t2 = -np.einsum("cqik,cqlK->cqiKkl", GF, Cinv) - np.einsum("cqil,cqKk->cqiKkl", GC, Finv)
-                out.add_g(self.p, self.u, "g3", k * (t1 + m[..., None, None, None, None] * t2))
+                # κ ∂(m ∇p C⁻¹)_iK/∂F_kl = κ (∇p C⁻¹)_iK ∂m/∂F_kl + κ m ∇p_iM ∂C⁻¹_MK/∂F_kl, with
+                # ∂C⁻¹_MK/∂F_kl = −F⁻¹_Mk C⁻¹_lK − C⁻¹_Ml F⁻¹_Kk: an outer, a Kronecker and a
+                # swapped product of 3×3 factors (never the 81 entries a point)
+                GF = np.matmul(G, Finv)                                    # (∇p F⁻¹)_ik
+                km = -k * m
+                out.add_g(self.p, self.u, "g3", Factored("g3").add("outer", k * GC, dm)
+                          .add("kron", GF, np.swapaxes(Cinv, -1, -2), km)
+                          .add("swap", GC, np.swapaxes(Finv, -1, -2), km))
         return out
 
 
@@ -224,7 +238,7 @@ class Durotaxis(FlowTerm):
 
     def evaluate(self, s, jacobian):
         out = Contribution()
-        F, J, Finv, m, dm = self.measure_at(s)
+        F, J, Finv, m, dm = self.measure_at(s, jacobian)
         x = _position(s, self.u)
         E = self.sub.value(x)
         FinvT = np.swapaxes(Finv, -1, -2)
@@ -232,11 +246,10 @@ class Durotaxis(FlowTerm):
         out.add("f1", self.p, self.gamma * E[..., None, None] * mFinvT)
         if jacobian and self.u:
             dE = self.sub.gradient_at(x)
-            out.add_g(self.p, self.u, "g2", self.gamma * np.einsum("cqiK,cql->cqiKl", mFinvT, dE))
-            # ∂(m F⁻¹_Ki)/∂F_kl = ∂m/∂F_kl F⁻¹_Ki − m F⁻¹_Kk F⁻¹_li
-            d3 = (np.einsum("cqkl,cqKi->cqiKkl", dm, Finv)
-                  - m[..., None, None, None, None] * np.einsum("cqKk,cqli->cqiKkl", Finv, Finv))
-            out.add_g(self.p, self.u, "g3", self.gamma * E[..., None, None, None, None] * d3)
+            out.add_g(self.p, self.u, "g2", Factored("g2").add("outer", self.gamma * mFinvT, dE))
+            # ∂(m F⁻¹_Ki)/∂F_kl = ∂m/∂F_kl F⁻¹_Ki − m F⁻¹_Kk F⁻¹_li: an outer and a swapped product
+            gE = self.gamma * E
+            out.add_g(self.p, self.u, "g3", Factored("g3").add("outer", FinvT, dm, gE).add("swap", FinvT, FinvT, -gE * m))
         return out
 
     def boundary_term(self, region: str):
@@ -264,7 +277,7 @@ class DurotaxisBoundary(FlowTerm):
 
     def evaluate(self, s, jacobian):
         out = Contribution()
-        F, J, Finv, m, dm = self.measure_at(s)
+        F, J, Finv, m, dm = self.measure_at(s, jacobian)
         N = s.normal                                                 # (c, q, K) reference outward normal
         x = _position(s, self.u)
         E = self.sub.value(x)
