@@ -42,6 +42,22 @@ class _Rule:
             self.dphi[f.name] = np.ascontiguousarray(np.einsum("qbr,cri->cqbi", dref, Jinv, optimize=True))
         self._dl: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self.kron_cache: dict = {}   # element matrices of factored parts that do not vary (Assembler._kron)
+        self._chunks: dict = {}
+
+    def chunk(self, cells: slice) -> "_Rule":
+        """The rule on a block of consecutive cells (views of the tables; cached)."""
+        key = (cells.start, cells.stop)
+        if key == (0, len(self.wdet)):
+            return self
+        if key not in self._chunks:
+            v = object.__new__(_Rule)
+            v.degree, v.quad = self.degree, self.quad
+            v.Xq, v.wdet, v.phi = self.Xq[cells], self.wdet[cells], self.phi
+            v.dphi = {k: d[cells] for k, d in self.dphi.items()}
+            v._dl = {k: (a[cells], b[cells]) for k, (a, b) in ((k, self.grad_layouts(k)) for k in self.dphi)}
+            v.kron_cache, v._chunks = {}, {}
+            self._chunks[key] = v
+        return self._chunks[key]
 
     def grad_layouts(self, name):
         """dphi as (c, q·d, b) and (c, b, q·d): the two matmul layouts (built lazily, cached)."""
@@ -140,25 +156,40 @@ class Assembler:
         return A
 
     # -- interpolation -------------------------------------------------------------------
-    def state(self, t: float, U: np.ndarray, Udot: np.ndarray | None, rule: _Rule | None = None) -> QuadState:
+    def state(self, t: float, U: np.ndarray, Udot: np.ndarray | None, rule: _Rule | None = None,
+              cells: slice | None = None) -> QuadState:
+        """The fields at the points of `rule` (of the block of cells `cells`: then `rule` is
+        already that block's, see _Rule.chunk)."""
         rule = rule or self.main
+        cells = cells or slice(0, self.nc)
         vals, grads, rates = {}, {}, {}
         lay = self.layout
         nq, d = len(rule.quad.weights), lay.mesh.dim
+        nc = rule.wdet.shape[0]
         for f in lay.fields:
-            dofs = lay.cell_dofs[f.name]
+            dofs = lay.cell_dofs[f.name][cells]
             nb = dofs.shape[1] // f.ncomp
-            Ue = U[dofs].reshape(self.nc, nb, f.ncomp)
+            Ue = U[dofs].reshape(nc, nb, f.ncomp)
             phi = rule.phi[f.name]
             vals[f.name] = _at_points(phi, Ue)
             dqb, _ = rule.grad_layouts(f.name)
-            grads[f.name] = np.matmul(dqb, Ue).reshape(self.nc, nq, d, f.ncomp).transpose(0, 1, 3, 2)
+            grads[f.name] = np.matmul(dqb, Ue).reshape(nc, nq, d, f.ncomp).transpose(0, 1, 3, 2)
             if Udot is not None:
-                rates[f.name] = _at_points(phi, Udot[dofs].reshape(self.nc, nb, f.ncomp))
+                rates[f.name] = _at_points(phi, Udot[dofs].reshape(nc, nb, f.ncomp))
             else:
                 rates[f.name] = np.zeros_like(vals[f.name])
+        internal = self.internal if nc == self.nc else {k: v[cells] for k, v in self.internal.items()}
         return QuadState(t=t, X=rule.Xq, values=vals, grads=grads, rates=rates, dt=self.dt,
-                         internal=self.internal)
+                         internal=internal)
+
+    #: cells per block of the residual and Jacobian: the (cells × points) temporaries of a
+    #: block stay in cache (measured on the 3D slab at [80, 6, 6]: blocks of 512–2048 cells assemble
+    #: the Jacobian in 2.45–2.5 s, one block of 17 280 cells in 3.25 s; the peak is that of a block)
+    chunk_cells = 1024
+
+    def _blocks(self):
+        n = max(int(self.chunk_cells), 1)
+        return [slice(i, min(i + n, self.nc)) for i in range(0, max(self.nc, 1), n)]
 
     @staticmethod
     def contributions(s: QuadState, terms, jacobian: bool) -> Contribution:
@@ -174,26 +205,33 @@ class Assembler:
         """Local residual array (ghost rows included, to be summed by localToGlobal)."""
         out = np.zeros(self.layout.nlocal)
         self.trial_internal = {}
-        for rule, terms in self.groups:
-            s = self.state(t, U, Udot, rule)
-            c = self.contributions(s, terms, jacobian=False)
-            self.trial_internal.update(c.internal)
-            w = rule.wdet
-            nq = len(rule.quad.weights)
-            for f in self.layout.fields:
-                name = f.name
-                if name not in c.f0 and name not in c.f1:
-                    continue
-                nb = rule.phi[name].shape[1]
-                R = np.zeros((self.nc, nb, f.ncomp))
-                if name in c.f0:   # Σ_q φ_qb (w f0)_cqk, one GEMM over all cells
-                    f0w = (c.f0[name] * w[:, :, None]).transpose(1, 0, 2).reshape(nq, -1)
-                    R += (rule.phi[name].T @ f0w).reshape(nb, self.nc, f.ncomp).transpose(1, 0, 2)
-                if name in c.f1:
-                    f1 = np.broadcast_to(c.f1[name], (self.nc, nq, f.ncomp, s.dim)) * w[:, :, None, None]
-                    _, dbq = rule.grad_layouts(name)
-                    R += np.matmul(dbq, f1.transpose(0, 1, 3, 2).reshape(self.nc, nq * s.dim, f.ncomp))
-                out += np.bincount(self.layout.cell_dofs[name].ravel(), weights=R.ravel(), minlength=self.layout.nlocal)
+        for full, terms in self.groups:
+            for cells in self._blocks():
+                rule = full.chunk(cells)
+                nc = rule.wdet.shape[0]
+                s = self.state(t, U, Udot, rule, cells)
+                c = self.contributions(s, terms, jacobian=False)
+                for k, v in c.internal.items():
+                    if k not in self.trial_internal:
+                        self.trial_internal[k] = np.empty((self.nc,) + v.shape[1:])
+                    self.trial_internal[k][cells] = v
+                w = rule.wdet
+                nq = len(rule.quad.weights)
+                for f in self.layout.fields:
+                    name = f.name
+                    if name not in c.f0 and name not in c.f1:
+                        continue
+                    nb = rule.phi[name].shape[1]
+                    R = np.zeros((nc, nb, f.ncomp))
+                    if name in c.f0:   # Σ_q φ_qb (w f0)_cqk, one GEMM over the block's cells
+                        f0w = (c.f0[name] * w[:, :, None]).transpose(1, 0, 2).reshape(nq, -1)
+                        R += (rule.phi[name].T @ f0w).reshape(nb, nc, f.ncomp).transpose(1, 0, 2)
+                    if name in c.f1:
+                        f1 = np.broadcast_to(c.f1[name], (nc, nq, f.ncomp, s.dim)) * w[:, :, None, None]
+                        _, dbq = rule.grad_layouts(name)
+                        R += np.matmul(dbq, f1.transpose(0, 1, 3, 2).reshape(nc, nq * s.dim, f.ncomp))
+                    out += np.bincount(self.layout.cell_dofs[name][cells].ravel(), weights=R.ravel(),
+                                       minlength=self.layout.nlocal)
         for frule, terms in self.facet_groups:
             s = frule.state(self.layout, t, U, Udot, self.dt, self.internal)
             frule.residual(self.layout, self.contributions(s, terms, jacobian=False), out)
@@ -206,7 +244,7 @@ class Assembler:
         Compact forms (same number of components on both sides): g0 of shape (c, q) is
         s δ_kl; g3 of shape (c, q, d, d) is δ_kl G_de. They cost a fraction of the full ones.
         """
-        nc, nq, d = self.nc, len(rule.quad.weights), self.layout.mesh.dim
+        nc, nq, d = rule.wdet.shape[0], len(rule.quad.weights), self.layout.mesh.dim
         pa, pb = rule.phi[a], rule.phi[b]
         na, nb = pa.shape[1], pb.shape[1]
         compact = (blk == "g0" and arr.ndim == 2) or (blk == "g3" and arr.ndim == 4)
@@ -359,24 +397,27 @@ class Assembler:
         for p, shp, n in zip(self.pairs, shapes, sizes):
             Ks[p] = vals[off:off + n].reshape(shp)
             off += n
-        for rule, terms in self.groups:
-            s = self.state(t, U, Udot, rule)
-            c = self.contributions(s, terms, jacobian=True)
-            w = rule.wdet
-            self._factor_memo = {}        # ∇φ·f of the factored blocks, shared by the pairs
-            for (a, b), K in Ks.items():
-                nk, nl = K.shape[2], K.shape[4]
-                items = [(blk, arr, 1.0) for blk, arr in c.g.get((a, b), {}).items()]
-                items += [(blk, arr, shift) for blk, arr in c.gt.get((a, b), {}).items()]
-                factored = [(arr, scale) for _, arr, scale in items if isinstance(arr, Factored)]
-                if factored:
-                    self._factored(rule, factored, a, b, K)
-                for blk, arr, scale in items:
-                    if isinstance(arr, Factored):
-                        continue
-                    if scale != 1.0:
-                        arr = scale * arr
-                    K += self._block(rule, blk, arr * w.reshape(w.shape + (1,) * (arr.ndim - 2)), a, b, nk, nl)
+        for full, terms in self.groups:
+            for cells in self._blocks():
+                rule = full.chunk(cells)
+                s = self.state(t, U, Udot, rule, cells)
+                c = self.contributions(s, terms, jacobian=True)
+                w = rule.wdet
+                self._factor_memo = {}        # ∇φ·f of the factored blocks, shared by the pairs
+                for (a, b), Kall in Ks.items():
+                    K = Kall[cells]
+                    nk, nl = K.shape[2], K.shape[4]
+                    items = [(blk, arr, 1.0) for blk, arr in c.g.get((a, b), {}).items()]
+                    items += [(blk, arr, shift) for blk, arr in c.gt.get((a, b), {}).items()]
+                    factored = [(arr, scale) for _, arr, scale in items if isinstance(arr, Factored)]
+                    if factored:
+                        self._factored(rule, factored, a, b, K)
+                    for blk, arr, scale in items:
+                        if isinstance(arr, Factored):
+                            continue
+                        if scale != 1.0:
+                            arr = scale * arr
+                        K += self._block(rule, blk, arr * w.reshape(w.shape + (1,) * (arr.ndim - 2)), a, b, nk, nl)
         self._factor_memo = {}
         for frule, terms in self.facet_groups:
             s = frule.state(self.layout, t, U, Udot, self.dt, self.internal)

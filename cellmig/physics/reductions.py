@@ -431,7 +431,7 @@ class Solid(Reduction):
         # ∂c_i/∂F_aB = (c_i cof_aB − cof_iB c_a)/J, contracted with ĉ = c/|c| in closed form
         # (the full ∂cof/∂F, 81 entries a point, is never formed)
         chat = c / nrm[..., None]
-        dm = (nrm[..., None, None] * cof - c[..., :, None] * np.einsum("...i,...iB->...B", chat, cof)[..., None, :])
+        dm = (nrm[..., None, None] * cof - c[..., :, None] * np.matmul(chat[..., None, :], cof))
         return nrm / h0, dm / (h0 * J)[..., None, None]
 
     def contact_value(self, F, h0, normal=(0.0, 0.0, 1.0)):
