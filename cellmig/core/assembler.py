@@ -8,6 +8,8 @@ is then one `setValuesCOO` call.
 """
 from __future__ import annotations
 
+import copy
+
 from typing import Sequence
 
 import numpy as np
@@ -50,14 +52,18 @@ class _Rule:
         if key == (0, len(self.wdet)):
             return self
         if key not in self._chunks:
-            v = object.__new__(_Rule)
-            v.degree, v.quad = self.degree, self.quad
-            v.Xq, v.wdet, v.phi = self.Xq[cells], self.wdet[cells], self.phi
-            v.dphi = {k: d[cells] for k, d in self.dphi.items()}
-            v._dl = {k: (a[cells], b[cells]) for k, (a, b) in ((k, self.grad_layouts(k)) for k in self.dphi)}
-            v.kron_cache, v._chunks = {}, {}
-            self._chunks[key] = v
+            layouts = {k: self.grad_layouts(k) for k in self.dphi}
+            self._chunks[key] = copy.copy(self).restricted_to(cells, layouts)
         return self._chunks[key]
+
+    def restricted_to(self, cells: slice, layouts: dict) -> "_Rule":
+        """This (shallow) copy made the rule of the block `cells`: the per-cell tables become
+        views, the basis tables stay shared; layouts: the full rule's grad_layouts."""
+        self.Xq, self.wdet = self.Xq[cells], self.wdet[cells]
+        self.dphi = {k: d[cells] for k, d in self.dphi.items()}
+        self._dl = {k: (a[cells], b[cells]) for k, (a, b) in layouts.items()}
+        self.kron_cache, self._chunks = {}, {}
+        return self
 
     def grad_layouts(self, name):
         """dphi as (c, q·d, b) and (c, b, q·d): the two matmul layouts (built lazily, cached)."""
