@@ -50,13 +50,24 @@ def exact_solution(dim):
         def mk(fn, shape_tail):
             def f(Xa, tt):
                 args = [Xa[..., k] for k in range(dim)]
-                arr = np.array(np.broadcast_arrays(*[np.asarray(a, float) for a in np.array(fn(args, tt), dtype=object).ravel()]))
+                # the lambdified leaves (arrays at the points, or constants), broadcast together;
+                # not through an object array, which would box every point's value
+                arr = np.array(np.broadcast_arrays(*[np.asarray(a, float) for a in _leaves(fn(args, tt))]))
                 return np.moveaxis(arr.reshape(shape_tail + Xa.shape[:-1]), list(range(len(shape_tail))),
                                    list(range(-len(shape_tail), 0)))
             return f
         k = len(comps)
         out[name] = (mk(vfn, (k,)), mk(gfn, (k, dim)), mk(rfn, (k,)))
     return out
+
+
+def _leaves(v):
+    """The leaves of the nested lists a lambdified matrix returns, in order."""
+    if isinstance(v, (list, tuple)):
+        for x in v:
+            yield from _leaves(x)
+    else:
+        yield v
 
 
 def build(dim, n, degree):
