@@ -18,7 +18,6 @@ and checks that the pair gives the same P and A (max relative difference). Media
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -28,6 +27,9 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
+sys.path.insert(0, HERE)
+
+from results_io import store_result  # noqa: E402
 
 PAIRS = (("neo_hookean", "neo_hookean_psi"), ("maxwell_neo_hookean", "maxwell_psi"))
 
@@ -113,16 +115,7 @@ def main(argv=None):
         print(f"{'ratio psi/hand':>22} {r['material_ratio']:>11.2f} {r['jacobian_ratio']:>11.2f} {r['residual_ratio']:>11.2f}")
     result = {"cells": list(cells), "repeat": repeat, "rows": rows, "machine": platform.node(),
               "date": time.strftime("%Y-%m-%d %H:%M")}
-    store = {}
-    if os.path.exists(a.out):
-        try:
-            store = json.load(open(a.out))
-        except ValueError:
-            store = {}
-    store["quick" if a.quick else "full"] = result
-    os.makedirs(os.path.dirname(a.out), exist_ok=True)
-    with open(a.out, "w") as fh:
-        json.dump(store, fh, indent=2)
+    store_result(a.out, "quick" if a.quick else "full", result)
     return result
 
 

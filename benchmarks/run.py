@@ -14,7 +14,6 @@ import platform
 import sys
 import time
 
-import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
@@ -24,18 +23,9 @@ import peers  # noqa: E402
 import scaling  # noqa: E402
 import workprecision  # noqa: E402
 from common import run_scene  # noqa: E402  (the chain)
+from results_io import plain  # noqa: E402
 
 
-def _clean(o):
-    if isinstance(o, dict):
-        return {str(k): _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _clean(o.tolist())
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    return o
 
 
 def chain(quick):
@@ -109,7 +99,7 @@ def main(argv=None):
                        ("crank_nicolson", "explicit_diffusion", "newton_line_search", "mixed_pairs", "runaway",
                         "coarse_boundary_layer")}
     res["wall_total_s"] = time.perf_counter() - t0
-    res = _clean(res)
+    res = plain(res)
     name = "accuracy_quick.json" if a.quick else "accuracy.json"
     with open(os.path.join(a.out, name), "w") as fh:
         json.dump(res, fh, indent=1)

@@ -40,6 +40,9 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
+sys.path.insert(0, HERE)
+
+from results_io import store_result  # noqa: E402
 
 FELUPE = "felupe==11.3.0"
 PEER_VENV = os.path.expanduser("~/.cache/cellmig/peer-venvs/felupe")
@@ -256,16 +259,7 @@ def main(argv=None):
         print(f"[run 40,4,4] {r['steps']} steps, {r['newton']} Newton: {r['per_step_s']:.2f} s/step (was "
               f"{BASELINE['run_40,4,4']['per_step_s']:.2f}); assembly {r['assembly_s']:.2f} s, "
               f"factorisation {r['factorisation_s']:.2f} s, solve {r['linear_solve_s']:.2f} s", flush=True)
-    store = {}
-    if os.path.exists(a.out):
-        try:
-            store = json.load(open(a.out))
-        except ValueError:
-            store = {}
-    store["quick" if a.quick else "full"] = result
-    os.makedirs(os.path.dirname(a.out), exist_ok=True)
-    with open(a.out, "w") as fh:
-        json.dump(store, fh, indent=2)
+    store_result(a.out, "quick" if a.quick else "full", result)
     png = a.png or (None if a.quick else os.path.join(os.path.dirname(a.out), "slab_kernels.png"))
     if png:
         chart(rows, png)

@@ -32,6 +32,7 @@ import numpy as np
 
 from common import edge_error, profile_error, run_scene
 from cpu_lock import held
+from results_io import plain
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -430,16 +431,6 @@ def markdown_peers(wp) -> list[str]:
     return L
 
 
-def _clean(o):
-    if isinstance(o, dict):
-        return {str(k): _clean(v) for k, v in o.items() if not str(k).startswith("_")}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _clean(o.tolist())
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    return o
 
 
 def main(argv=None):
@@ -468,7 +459,7 @@ def main(argv=None):
                   for w in full.get("workprecision", []) if w["scene"] != "homogeneous.yaml"]
     plot([wp] + others, os.path.join(a.out, stem + ".png"))
     with open(os.path.join(a.out, stem + ".json"), "w") as fh:
-        json.dump(_clean(res), fh, indent=1)
+        json.dump(plain(res, drop_private=True), fh, indent=1)
     md = "\n".join(markdown_scene(wp)) + "\n"
     with open(os.path.join(a.out, stem + ".md"), "w") as fh:
         fh.write(md)
