@@ -29,18 +29,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 
-from results_io import store_result  # noqa: E402
+from results_io import median_time, store_result  # noqa: E402
 
 PAIRS = (("neo_hookean", "neo_hookean_psi"), ("maxwell_neo_hookean", "maxwell_psi"))
-
-
-def _median_time(fn, repeat):
-    ts = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
 
 
 def measure(material: str, cells, repeat: int, seed: int = 0, dt: float = 600.0):
@@ -72,13 +63,13 @@ def measure(material: str, cells, repeat: int, seed: int = 0, dt: float = 600.0)
     hist = {k: a.internal[k] for k in term.internal_variables}
     law = sim.parts.material
     law.evaluate(F, True, hist, dt)                                  # warm-up (imports, caches)
-    t_mat = _median_time(lambda: law.evaluate(F, True, hist, dt), repeat)
+    t_mat = median_time(lambda: law.evaluate(F, True, hist, dt), repeat)
     res = law.evaluate(F, True, hist, dt)
     R = X.duplicate()
     prob._residual_into(0.0, X, Xd, R)
     prob._jacobian_into(0.0, X, Xd, 10.0, prob.J)
-    t_res = _median_time(lambda: prob._residual_into(0.0, X, Xd, R), repeat)
-    t_jac = _median_time(lambda: prob._jacobian_into(0.0, X, Xd, 10.0, prob.J), repeat)
+    t_res = median_time(lambda: prob._residual_into(0.0, X, Xd, R), repeat)
+    t_jac = median_time(lambda: prob._jacobian_into(0.0, X, Xd, 10.0, prob.J), repeat)
     out = {"material": material, "points": int(F.shape[0]), "dofs": int(sim.layout.nglobal),
            "material_s": t_mat, "jacobian_s": t_jac, "residual_s": t_res}
     sim.destroy()

@@ -24,6 +24,17 @@ def plain(o, drop_private: bool = False):
     return o
 
 
+def median_time(fn, repeat: int) -> float:
+    """Median wall time of `repeat` calls of fn() (machines are shared and noisy)."""
+    import time
+    ts = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
 def store_result(path: str, key: str, result: dict) -> None:
     """result under `key` ("quick" or "full") in the JSON file `path`, its other keys kept."""
     store = {}

@@ -42,7 +42,7 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 sys.path.insert(0, HERE)
 
-from results_io import store_result  # noqa: E402
+from results_io import median_time, store_result  # noqa: E402
 
 FELUPE = "felupe==11.3.0"
 PEER_VENV = os.path.expanduser("~/.cache/cellmig/peer-venvs/felupe")
@@ -61,15 +61,6 @@ BASELINE = {
     "issue": {"40,4,4": {"residual_s": 0.75, "jacobian_s": 3.2, "per_step_s": 27.6},
               "80,6,6": {"residual_s": 3.6, "jacobian_s": 14.1}},
 }
-
-
-def _median_time(fn, repeat):
-    ts = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
 
 
 def ours(cells, repeat, seed=0):
@@ -94,8 +85,8 @@ def ours(cells, repeat, seed=0):
     prob._jacobian_into(0.0, X, Xd, 10.0, prob.J)
     out = {"cells": list(cells), "tets": int(a.nc), "dofs": int(sim.layout.nglobal), "setup_s": setup,
            "points": int(len(a.main.quad.weights)),
-           "residual_s": _median_time(lambda: prob._residual_into(0.0, X, Xd, R), repeat),
-           "jacobian_s": _median_time(lambda: prob._jacobian_into(0.0, X, Xd, 10.0, prob.J), repeat)}
+           "residual_s": median_time(lambda: prob._residual_into(0.0, X, Xd, R), repeat),
+           "jacobian_s": median_time(lambda: prob._jacobian_into(0.0, X, Xd, 10.0, prob.J), repeat)}
     sim.destroy()
     return out
 
