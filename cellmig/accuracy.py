@@ -381,13 +381,17 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
     graded = float(tc.get("grading", 1.0) or 1.0) > 1.0 and "time.grading_span" not in given
     e_h0 = C_H * (length / cells0 / length) ** p0
     e_t0 = C_T * (dt0 / interval) ** q0
-    n, h = _cheapest(SAFETY * target, e_h0, p0, e_t0, q0, cells0, dt0, free_mesh, free_dt, interval, t_end, 4, graded)
-    if free_mesh:
-        dom["cells"] = n
-    if free_dt:
-        tc["dt"] = h
-    if graded:
-        tc["grading_span"] = grading_span(tc["dt"], interval)
+
+    def take(n, h):
+        """The chosen cells and step into the config (what it left free), and the graded span."""
+        if free_mesh:
+            dom["cells"] = n
+        if free_dt:
+            tc["dt"] = h
+        if graded:
+            tc["grading_span"] = grading_span(tc["dt"], interval)
+
+    take(*_cheapest(SAFETY * target, e_h0, p0, e_t0, q0, cells0, dt0, free_mesh, free_dt, interval, t_end, 4, graded))
     rounds = []
     est = None
     runs = {} if runs is None else runs
@@ -418,12 +422,7 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
                 n = 4 * math.ceil(cells * 1.5 / 4)
             elif free_dt:
                 h = _divides(interval, tc["dt"] / 1.5)
-        if free_mesh:
-            dom["cells"] = n
-        if free_dt:
-            tc["dt"] = h
-        if graded:
-            tc["grading_span"] = grading_span(tc["dt"], interval)
+        take(n, h)
     if final:
         est, _ = estimate(cfg, comm, samples=samples, runs=runs)
     return cfg, est, rounds
