@@ -76,25 +76,29 @@ def _names_from_cellmig(tree):
     return out
 
 
+def _python_files(top):
+    """Every .py file under ROOT/top."""
+    for dirpath, _, files in os.walk(os.path.join(ROOT, top)):
+        for f in files:
+            if f.endswith(".py"):
+                yield os.path.join(dirpath, f)
+
+
 def test_plugins_use_no_private_cellmig_name():
     bad = []
-    for dirpath, _, files in os.walk(os.path.join(ROOT, "plugins")):
-        for f in files:
-            if not f.endswith(".py"):
-                continue
-            path = os.path.join(dirpath, f)
-            tree = ast.parse(open(path).read())
-            mine = _names_from_cellmig(tree)
-            for node in ast.walk(tree):
-                if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "cellmig":
-                    parts = node.module.split(".") + [a.name for a in node.names]
-                    bad += [f"{path}:{node.lineno} {p}" for p in parts if p.startswith("_")]
-                elif isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
-                    root = node.value
-                    while isinstance(root, ast.Attribute):
-                        root = root.value
-                    if isinstance(root, ast.Name) and root.id in mine:
-                        bad.append(f"{path}:{node.lineno} {root.id}...{node.attr}")
+    for path in _python_files("plugins"):
+        tree = ast.parse(open(path).read())
+        mine = _names_from_cellmig(tree)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "cellmig":
+                parts = node.module.split(".") + [a.name for a in node.names]
+                bad += [f"{path}:{node.lineno} {p}" for p in parts if p.startswith("_")]
+            elif isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
+                root = node.value
+                while isinstance(root, ast.Attribute):
+                    root = root.value
+                if isinstance(root, ast.Name) and root.id in mine:
+                    bad.append(f"{path}:{node.lineno} {root.id}...{node.attr}")
     assert not bad, bad
 
 
@@ -102,14 +106,11 @@ def test_no_module_reads_another_objects_private_attributes():
     """Modules talk through public names (the recorder, checkpoints and diagnostics through
     Problem/Assembler methods): `x._name` only on self or cls."""
     bad = []
-    for dirpath, _, files in os.walk(os.path.join(ROOT, "cellmig")):
-        for f in files:
-            if f.endswith(".py"):
-                path = os.path.join(dirpath, f)
-                for n in ast.walk(ast.parse(open(path).read())):
-                    if (isinstance(n, ast.Attribute) and n.attr.startswith("_") and not n.attr.startswith("__")
-                            and not (isinstance(n.value, ast.Name) and n.value.id in ("self", "cls"))):
-                        bad.append(f"{os.path.relpath(path, ROOT)}:{n.lineno} {ast.unparse(n)}")
+    for path in _python_files("cellmig"):
+        for n in ast.walk(ast.parse(open(path).read())):
+            if (isinstance(n, ast.Attribute) and n.attr.startswith("_") and not n.attr.startswith("__")
+                    and not (isinstance(n.value, ast.Name) and n.value.id in ("self", "cls"))):
+                bad.append(f"{os.path.relpath(path, ROOT)}:{n.lineno} {ast.unparse(n)}")
     assert not bad, bad
 
 
@@ -130,25 +131,21 @@ def test_no_branch_on_a_shape_name_and_no_plugin_type_name_outside_its_module():
     plugin_names = _entry_point_names()
     assert "wound" in plugin_names and "maxwell_neo_hookean" in plugin_names
     bad = []
-    for dirpath, _, files in os.walk(os.path.join(ROOT, "cellmig")):
-        for f in files:
-            if not f.endswith(".py"):
+    for path in _python_files("cellmig"):
+        inside_domains = os.path.join("cellmig", "domains") in path
+        for node in ast.walk(ast.parse(open(path).read())):
+            if isinstance(node, ast.Constant) and node.value in plugin_names:
+                bad.append(f"{path}:{node.lineno} plugin type {node.value!r}")
+            if inside_domains:
                 continue
-            path = os.path.join(dirpath, f)
-            inside_domains = os.path.join("cellmig", "domains") in path
-            for node in ast.walk(ast.parse(open(path).read())):
-                if isinstance(node, ast.Constant) and node.value in plugin_names:
-                    bad.append(f"{path}:{node.lineno} plugin type {node.value!r}")
-                if inside_domains:
-                    continue
-                consts = []
-                if isinstance(node, ast.Compare):
-                    for c in node.comparators:
-                        consts += [c] if isinstance(c, ast.Constant) else list(getattr(c, "elts", []))
-                elif isinstance(node, ast.Dict):
-                    consts += [k for k in node.keys if isinstance(k, ast.Constant)]
-                bad += [f"{path}:{node.lineno} shape {c.value!r}" for c in consts
-                        if isinstance(c, ast.Constant) and c.value in BUILTIN]
+            consts = []
+            if isinstance(node, ast.Compare):
+                for c in node.comparators:
+                    consts += [c] if isinstance(c, ast.Constant) else list(getattr(c, "elts", []))
+            elif isinstance(node, ast.Dict):
+                consts += [k for k in node.keys if isinstance(k, ast.Constant)]
+            bad += [f"{path}:{node.lineno} shape {c.value!r}" for c in consts
+                    if isinstance(c, ast.Constant) and c.value in BUILTIN]
     assert not bad, bad
 
 
