@@ -391,9 +391,30 @@ def build_parser():
 WITHOUT_PETSC = ("validate", "schema", "plugins", "plot")
 
 
+# Open MPI's start-up as a singleton (a run without mpiexec): by default it initialises UCX
+# (pml and osc) and contacts a daemon, 0.35–0.55 s of a 1D run's whole process (measured,
+# Open MPI 4.1.4); the shared-memory ob1 pml, no UCX one-sided component and an isolated
+# singleton start in 0.04–0.07 s. One process needs none of what is skipped (a singleton
+# would need the daemon only to spawn processes; cellmig's local workers are started by
+# ProcessPoolExecutor, not MPI_Comm_spawn). Under mpiexec, and where the user set them,
+# nothing is changed.
+SINGLETON_MPI = {"OMPI_MCA_ess_singleton_isolated": "1", "OMPI_MCA_pml": "ob1", "OMPI_MCA_osc": "^ucx"}
+LAUNCHED = ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE", "HYDRA_CONTROL_FD")
+
+
+def quick_singleton_mpi(environ=os.environ) -> bool:
+    """Set SINGLETON_MPI (as defaults) when this process will start MPI alone; True if it did."""
+    if "mpi4py.MPI" in sys.modules or any(k in environ for k in LAUNCHED):
+        return False
+    for k, v in SINGLETON_MPI.items():
+        environ.setdefault(k, v)
+    return True
+
+
 def main(argv=None):
     os.environ.setdefault("OMPI_ALLOW_RUN_AS_ROOT", "1")
     os.environ.setdefault("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+    quick_singleton_mpi()
     argv = sys.argv[1:] if argv is None else list(argv)
     # PETSc's own options (-snes_monitor, -ksp_type gmres, -log_view, or anything after --)
     # go to PETSc before it starts, as in any PETSc application; the rest is cellmig's

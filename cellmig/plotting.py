@@ -42,7 +42,8 @@ def _figure(nrows, ncols, width=4.6, height=3.6, right_in=0.25):
 
 def _save(fig, path):
     tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=100)
+    # zlib level 1: ~10 ms less per figure than the default level 6 (measured), files ~1.2× larger
+    fig.savefig(tmp, dpi=100, pil_kwargs={"compress_level": 1})
     os.replace(tmp, path)
     return path
 
@@ -62,7 +63,9 @@ def clamp_span(ax, values, min_span):
 def _label(ax, xlabel, ylabel, title):
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.set_title(title, fontsize=10)
+    # a fixed title position: matplotlib's automatic one measures every tick label's box
+    # first (a quarter of the drawing time of expansion.png)
+    ax.set_title(title, fontsize=10, y=1.0, pad=6.0)
 
 
 def _final_cells(run_dir):

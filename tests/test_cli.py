@@ -415,3 +415,20 @@ def test_sweep_reruns_a_point_when_a_plugin_module_changed(tmp_path):
     lab.write_text(src + "# a changed law\n")
     r = run()
     assert "rerun: model.material from mylab (file sha256 " in r.stdout, r.stdout
+
+
+def test_a_run_without_mpiexec_starts_mpi_as_a_quick_singleton_and_leaves_launched_ones_alone():
+    """The `cellmig` command sets Open MPI's quick-singleton parameters (no UCX, no daemon)
+    only in a process that starts MPI alone and only where the user did not set them; MPI
+    then works (a one-process COMM_WORLD, a collective)."""
+    code = ("import os, sys; import cellmig.cli as c; "
+            "e = dict(OMPI_COMM_WORLD_SIZE='2'); print(c.quick_singleton_mpi(e), sorted(e)); "
+            "u = dict(OMPI_MCA_pml='ucx'); c.quick_singleton_mpi(u); print(u['OMPI_MCA_pml']); "
+            "print(c.quick_singleton_mpi()); from mpi4py import MPI; "
+            "print(MPI.COMM_WORLD.Get_size(), MPI.COMM_WORLD.allreduce(3), os.environ['OMPI_MCA_pml']); "
+            "print(c.quick_singleton_mpi())")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_MCA_pml", "OMPI_MCA_osc", "OMPI_MCA_ess",
+                                                                      "OMPI_COMM_WORLD", "PMIX_", "PMI_"))}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split("\n")[:5] == ["False ['OMPI_COMM_WORLD_SIZE']", "ucx", "True", "1 3 ob1", "False"]

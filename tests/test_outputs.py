@@ -162,3 +162,52 @@ def test_one_and_two_ranks_write_the_same_arrays(tmp_path):
     for name in a[2]:
         va, vb = a[2][name], b[2][name][k]
         assert np.abs(va - vb).max() <= 1e-8 * max(np.abs(va).max(), 1.0), name
+
+
+def test_vtu_writer_round_trips_through_vtk_and_meshio_in_several_zlib_blocks(tmp_path):
+    """cellmig writes .vtu itself (no vtk import): the file must read back exactly with
+    vtk's own reader and with meshio, also for arrays longer than one 32 KiB zlib block."""
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+    from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
+
+    from cellmig.core.output import _BLOCK, _write_vtu
+    rng = np.random.default_rng(3)
+    n = 5000                                  # 5000 × 3 × 8 B = 120 kB: four blocks
+    assert n * 3 * 8 > 3 * _BLOCK
+    xyz = rng.normal(size=(n, 3))
+    conn = np.column_stack([np.arange(n - 1), np.arange(1, n)])
+    u = rng.normal(size=(n, 3))
+    s = rng.normal(size=n - 1)
+    path = str(tmp_path / "a.vtu")
+    _write_vtu(path, xyz, conn, 3, [("u", u), ("E_s [kPa]", u[:, 0].copy())], [("sigma_xx [kPa]", s)])
+    r = vtkXMLUnstructuredGridReader()
+    r.SetFileName(path)
+    r.Update()
+    g = r.GetOutput()
+    assert (g.GetNumberOfPoints(), g.GetNumberOfCells(), g.GetCellType(0)) == (n, n - 1, 3)
+    assert np.array_equal(vtk_to_numpy(g.GetPoints().GetData()), xyz)
+    assert np.array_equal(vtk_to_numpy(g.GetPointData().GetArray("u")), u)
+    assert np.array_equal(vtk_to_numpy(g.GetPointData().GetArray("E_s [kPa]")), u[:, 0])
+    assert np.array_equal(vtk_to_numpy(g.GetCellData().GetArray("sigma_xx [kPa]")), s)
+    assert np.array_equal(vtk_to_numpy(g.GetCells().GetConnectivityArray()), conn.ravel())
+    import meshio
+    m = meshio.read(path)
+    assert np.array_equal(m.points, xyz) and np.array_equal(m.cells[0].data, conn)
+    assert np.array_equal(m.point_data["u"], u)
+
+
+def test_probe_on_a_node_takes_the_nearer_cell_and_the_left_one_on_a_tie():
+    """A node of a 1D mesh lies in two cells: the profile's σ_xx there (a cell value) is
+    the nearer centre's cell's, the left cell's where both are as near (a uniform mesh),
+    the only cell's at the ends — always, not as a k-d tree happens to order its ties."""
+    from cellmig.core.probe import _interval_candidates
+    x = np.array([0.0, 1.0, 2.0, 3.0, 3.5, 4.0])   # cells 0..4; cell 3 is half as long
+    Xv = np.stack([x[:-1], x[1:]], axis=1)[:, :, None]
+    perm = np.array([3, 0, 4, 1, 2])                 # cells in any order
+    Xp = Xv[perm]
+    P = np.array([[0.0], [1.0], [2.0], [3.0], [3.5], [4.0], [2.5]])
+    cand = _interval_candidates(Xp, P, 1e-9)
+    first = perm[cand[:, 0]]
+    # node 1, 2: tie → left cell; node 3 (cells 2 | 3, 3 shorter): cell 3; node 3.5 (3 | 4): cell 3
+    assert first.tolist() == [0, 0, 1, 3, 3, 4, 2]
+    assert perm[cand[:, 1]].tolist() == [0, 1, 2, 2, 4, 4, 2]

@@ -34,6 +34,82 @@ def _atomic_write(path: str, text: str) -> None:
         raise
 
 
+def _vtk_components(arr) -> np.ndarray:
+    """Float64 values as VTK shows them: scalars 1D, vectors of 2 padded to 3 components."""
+    arr = np.asarray(arr, dtype=np.float64)
+    if arr.ndim == 2 and 1 < arr.shape[1] < 3:
+        arr = np.hstack([arr, np.zeros((len(arr), 3 - arr.shape[1]))])
+    if arr.ndim == 2 and arr.shape[1] == 1:
+        arr = arr[:, 0]
+    return np.ascontiguousarray(arr)
+
+
+_BLOCK = 1 << 15      # bytes per zlib block, as vtkZLibDataCompressor writes them
+
+
+def _compressed(data: bytes) -> bytes:
+    """One array of VTK's appended data: the UInt64 header (blocks, block size, last block's
+    size, each block's compressed size), then the zlib-compressed blocks."""
+    import zlib
+    blocks = [zlib.compress(data[i:i + _BLOCK], 1) for i in range(0, len(data), _BLOCK)] or [zlib.compress(b"", 1)]
+    last = len(data) - (len(blocks) - 1) * _BLOCK
+    head = np.array([len(blocks), _BLOCK, last] + [len(b) for b in blocks], dtype="<u8").tobytes()
+    return head + b"".join(blocks)
+
+
+def _write_vtu(path: str, xyz: np.ndarray, conn: np.ndarray, cell_type: int, point: list, cell: list) -> None:
+    """A VTK XML unstructured grid (.vtu), appended raw zlib-compressed data: what vtk's
+    vtkXMLUnstructuredGridWriter wrote here before, without importing vtk (0.3 s of a
+    short run's whole process). Written beside and renamed."""
+    nc, nn = conn.shape
+    arrays = []              # (xml attributes, bytes)
+
+    def add(attrs: str, arr: np.ndarray):
+        arrays.append((attrs, _compressed(np.ascontiguousarray(arr).tobytes())))
+
+    def data_xml(items):
+        for name, v in items:
+            comps = 1 if v.ndim == 1 else v.shape[1]
+            add(f'type="Float64" Name="{name}" NumberOfComponents="{comps}"', v.astype("<f8"))
+    data_xml(point)
+    n_point = len(arrays)
+    data_xml(cell)
+    n_cell = len(arrays)
+    add('type="Float64" NumberOfComponents="3"', np.asarray(xyz, "<f8"))
+    add('type="Int64" Name="connectivity"', conn.astype("<i8").ravel())
+    add('type="Int64" Name="offsets"', np.arange(nn, (nc + 1) * nn, nn, dtype="<i8")[:nc])
+    add('type="UInt8" Name="types"', np.full(nc, cell_type, dtype=np.uint8))
+    offsets = np.concatenate([[0], np.cumsum([len(b) for _, b in arrays])])
+
+    def tags(lo, hi, indent="        "):
+        return "".join(f'{indent}<DataArray {arrays[i][0]} format="appended" offset="{offsets[i]}"/>\n'
+                       for i in range(lo, hi))
+    head = ('<?xml version="1.0"?>\n'
+            '<VTKFile type="UnstructuredGrid" version="1.0" byte_order="LittleEndian" header_type="UInt64" '
+            'compressor="vtkZLibDataCompressor">\n  <UnstructuredGrid>\n'
+            f'    <Piece NumberOfPoints="{len(xyz)}" NumberOfCells="{nc}">\n'
+            f'      <PointData>\n{tags(0, n_point)}      </PointData>\n'
+            f'      <CellData>\n{tags(n_point, n_cell)}      </CellData>\n'
+            f'      <Points>\n{tags(n_cell, n_cell + 1)}      </Points>\n'
+            f'      <Cells>\n{tags(n_cell + 1, n_cell + 4)}      </Cells>\n'
+            '    </Piece>\n  </UnstructuredGrid>\n  <AppendedData encoding="raw">\n   _')
+    tail = "\n  </AppendedData>\n</VTKFile>\n"
+    tmp = path + ".tmp"
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(head.encode())
+            for _, b in arrays:
+                fh.write(b)
+            fh.write(tail.encode())
+        os.replace(tmp, path)
+    except OSError:
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
+        raise
+
+
 class VTKSeries:
     """The default output writer ("vtk"): write(step, t, U), restore_entries(entries), entries."""
 
@@ -97,52 +173,17 @@ class VTKSeries:
     def write(self, step: int, t: float, U: np.ndarray, extra_point: dict | None = None,
               extra_cell: dict | None = None) -> str:
         """Write one time level from the local array U (ghosts and BC values filled)."""
-        from vtkmodules.util import numpy_support as ns
-        from vtkmodules.vtkCommonCore import vtkPoints
-        from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkUnstructuredGrid
-        from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridWriter
-
         m = self.layout.mesh
-        grid = vtkUnstructuredGrid()
-        pts = vtkPoints()
-        pts.SetData(ns.numpy_to_vtk(np.ascontiguousarray(self.xyz), deep=True))
-        grid.SetPoints(pts)
-        nnode = self.conn.shape[1]
-        cells = vtkCellArray()
-        offsets = np.arange(0, (len(self.conn) + 1) * nnode, nnode, dtype=np.int64)
-        cells.SetData(ns.numpy_to_vtkIdTypeArray(offsets, deep=True),
-                      ns.numpy_to_vtkIdTypeArray(self.conn.astype(np.int64).ravel(), deep=True))
-        grid.SetCells(_VTK_CELL[(m.dim, self.degree)], cells)
-        pd, cd = grid.GetPointData(), grid.GetCellData()
-
-        def add(target, name, arr):
-            arr = np.asarray(arr, dtype=float)
-            if arr.ndim == 2 and 1 < arr.shape[1] < 3:
-                arr = np.hstack([arr, np.zeros((len(arr), 3 - arr.shape[1]))])
-            if arr.ndim == 2 and arr.shape[1] == 1:
-                arr = arr[:, 0]
-            v = ns.numpy_to_vtk(np.ascontiguousarray(arr), deep=True)
-            v.SetName(name)
-            target.AddArray(v)
-
-        for f in self.layout.fields:
-            add(pd, f.name, self.point_values(U, f.name))
-        for k, v in (extra_point or {}).items():
-            add(pd, k, v)
-        add(cd, "rank", np.full(len(self.conn), self.rank, dtype=float))
-        for k, v in (extra_cell or {}).items():
-            add(cd, k, v)
-
+        point = [(f.name, self.point_values(U, f.name)) for f in self.layout.fields]
+        point += list((extra_point or {}).items())
+        cell = [("rank", np.full(len(self.conn), self.rank, dtype=float))] + list((extra_cell or {}).items())
+        point = [(k, _vtk_components(v)) for k, v in point]
+        cell = [(k, _vtk_components(v)) for k, v in cell]
         piece = self._piece_name(step, self.rank if self.size > 1 else None)
-        w = vtkXMLUnstructuredGridWriter()
-        w.SetFileName(os.path.join(self.dir, piece))
-        w.SetInputData(grid)
-        w.SetDataModeToAppended()
-        w.SetCompressorTypeToZLib()
-        w.Write()
-        # Describe the arrays for the .pvtu (names and component counts, same on all ranks).
-        arrays = [(pd.GetArray(i).GetName(), pd.GetArray(i).GetNumberOfComponents()) for i in range(pd.GetNumberOfArrays())]
-        carrays = [(cd.GetArray(i).GetName(), cd.GetArray(i).GetNumberOfComponents()) for i in range(cd.GetNumberOfArrays())]
+        _write_vtu(os.path.join(self.dir, piece), self.xyz, self.conn, _VTK_CELL[(m.dim, self.degree)], point, cell)
+        # the arrays for the .pvtu (names and component counts, the same on all ranks)
+        arrays = [(k, 1 if v.ndim == 1 else v.shape[1]) for k, v in point]
+        carrays = [(k, 1 if v.ndim == 1 else v.shape[1]) for k, v in cell]
         self.comm.Barrier()
         if self.size > 1:
             name = f"{self.base}/{self.base}_{step:06d}.pvtu"

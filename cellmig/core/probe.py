@@ -11,11 +11,13 @@ import numpy as np
 from .fields import FieldLayout
 
 
-def _interval_candidates(Xv: np.ndarray, P: np.ndarray, tol: float):
+def _interval_candidates(Xv: np.ndarray, P: np.ndarray, tol: float) -> np.ndarray:
     """1D cells holding the points, found by sorting instead of a k-d tree (scipy.spatial
-    takes 0.3–0.7 s to import: a companion run of the error estimate is shorter): one cell
-    per point, or None when a point lies on a vertex, where two cells hold it and the k-d
-    tree's choice (the nearest centroid, ties in its own order) is kept for identical output."""
+    takes 0.3–0.7 s to import: longer than a companion run of the error estimate).
+    Columns: the cells to try in order. A point on a vertex lies in two cells: the one
+    whose centre is nearer comes first, the left one on a tie (a uniform mesh), so that a
+    discontinuous quantity (σ_xx) at a node is always the same side's. (The k-d tree used
+    here before broke those ties in its own order: measured, either side about as often.)"""
     lo, hi = Xv[:, :, 0].min(axis=1), Xv[:, :, 0].max(axis=1)
     order = np.argsort(lo)
     left = lo[order]
@@ -23,9 +25,19 @@ def _interval_candidates(Xv: np.ndarray, P: np.ndarray, tol: float):
     i = np.clip(np.searchsorted(left, x, side="right") - 1, 0, len(order) - 1)
     c = order[i]
     size = hi[c] - lo[c]
-    if np.any(np.abs(x - lo[c]) <= tol * size) or np.any(np.abs(x - hi[c]) <= tol * size):
-        return None
-    return c[:, None]
+    # the neighbour across a vertex the point lies on (itself where there is none)
+    prev = order[np.maximum(i - 1, 0)]
+    nxt = order[np.minimum(i + 1, len(order) - 1)]
+    on_lo = np.abs(x - lo[c]) <= tol * size
+    on_hi = np.abs(x - hi[c]) <= tol * size
+    other = np.where(on_lo, prev, np.where(on_hi, nxt, c))
+    cent = 0.5 * (lo + hi)
+    d_c, d_o = np.abs(x - cent[c]), np.abs(x - cent[other])
+    left_first = lo[other] < lo[c]
+    other_first = (d_o < d_c) | ((d_o == d_c) & left_first)
+    first = np.where(other_first, other, c)
+    second = np.where(other_first, c, other)
+    return np.column_stack([first, second])
 
 
 class Probe:
@@ -40,8 +52,8 @@ class Probe:
         self.xi = np.zeros_like(P)
         if len(Xv):
             cent = Xv.mean(axis=1)
-            cand = _interval_candidates(Xv, P, tol) if m.dim == 1 else None
-            if cand is not None:
+            if m.dim == 1:
+                cand = _interval_candidates(Xv, P, tol)
                 k = cand.shape[1]
             else:
                 k = min(16, len(Xv))
