@@ -96,10 +96,10 @@ class Probe:
             dofs = lay.cell_dofs[field][c]
             nb = dofs.shape[1] // f.ncomp
             Ue = U[dofs].reshape(len(idx), nb, f.ncomp)
-            for j, (ci, x) in enumerate(zip(c, self.xi[idx])):   # a few hundred probe points
-                phi, dref = el.tabulate(x[None, :])
-                vals[j] = phi[0] @ Ue[j]
-                grads[j] = Ue[j].T @ (dref[0] @ self.Jinv[ci])
+            # every point at its own reference coordinates: row j of the tables is point j's
+            phi, dref = el.tabulate(self.xi[idx])
+            vals = np.einsum("jb,jbc->jc", phi, Ue)
+            grads = np.einsum("jbc,jbe->jce", Ue, np.einsum("jbd,jde->jbe", dref, self.Jinv[c]))
         parts = self.comm.gather((idx, vals, grads), root=0)
         if self.comm.Get_rank() != 0:
             return None, None
