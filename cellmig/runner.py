@@ -10,6 +10,7 @@ from __future__ import annotations
 import datetime as _dt
 import functools
 import json
+import math
 import os
 import signal
 import subprocess
@@ -214,11 +215,19 @@ class RunFolder:
                                   "its progress is in this log\n")
                 self._logfh.flush()
 
-    def progress(self, t, t_end, dt, its, step, wall):
+    def progress(self, t, t_end, dt, its, step, wall, steps_done=None, dt_nominal=None):
+        """One progress line. The ETA: with fixed steps (`dt_nominal`) the wall time per step
+        so far times the steps left — a step costs about the same at any size, and a graded
+        start's first steps are tiny, so the share of time done would overstate it (measured:
+        871 s predicted after the first step of a 3 s run); else by the share of time done."""
         if self.rank != 0 or self.quiet:
             return
         frac = t / t_end if t_end else 1.0
-        eta = wall * (1 - frac) / frac if frac > 0 else float("nan")
+        if dt_nominal and steps_done:
+            left = max(0, math.ceil((t_end - t) / dt_nominal - 1e-9))
+            eta = wall / steps_done * left
+        else:
+            eta = wall * (1 - frac) / frac if frac > 0 else float("nan")
         line = (f"t = {t / 3600:7.3f} h / {t_end / 3600:.3g} h  ({100 * frac:5.1f} %)  dt = {dt:.3g} s  "
                 f"Newton {its}  step {step}  ETA {eta:6.1f} s")
         if self._tty:
@@ -321,8 +330,13 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     sampler = accuracy.RunSampler(sim, t_end, int(cfg["accuracy"].get("samples") or accuracy.DEFAULT_SAMPLES)) \
         if accuracy.wanted(cfg) else None
 
+    tc = cfg["time"]
+    dt_nominal = None if tc.get("adaptive") else float(tc["dt"])
+    step_first = sim.step
+
     def on_step(s, step, t, dt, its):
-        folder.progress(t, t_end, dt, its, step, time.perf_counter() - wall0)
+        folder.progress(t, t_end, dt, its, step, time.perf_counter() - wall0, steps_done=step - step_first,
+                        dt_nominal=dt_nominal)
         outlines.take(s)
         if sampler is not None:
             sampler.take(s, step, t)

@@ -432,3 +432,20 @@ def test_a_run_without_mpiexec_starts_mpi_as_a_quick_singleton_and_leaves_launch
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split("\n")[:5] == ["False ['OMPI_COMM_WORLD_SIZE']", "ucx", "True", "1 3 ob1", "False"]
+
+
+def test_progress_eta_of_a_graded_fixed_step_run_counts_steps_not_the_share_of_time(tmp_path, capsys, monkeypatch):
+    """A graded start's first step is tiny (7 s of 8 h): the ETA after it is the wall time
+    per step times the steps left at the nominal step, not the share of time done (that
+    said 871 s for a 3 s run)."""
+    from mpi4py import MPI
+
+    from cellmig.runner import RunFolder
+    monkeypatch.setattr("cellmig.runner.interactive_stdout", lambda: False)
+    f = RunFolder(str(tmp_path), MPI.COMM_SELF)
+    f.progress(7.03, 28800.0, 7.03, 3, 1, 0.05, steps_done=1, dt_nominal=450.0)
+    f.progress(7.03, 28800.0, 7.03, 3, 1, 0.05)             # adaptive: the share of time
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("t =")]
+    eta = [float(ln.split("ETA")[1].split()[0]) for ln in lines]
+    assert eta[0] == pytest.approx(0.05 * 64, rel=1e-9)      # ceil((28800 − 7.03) / 450) = 64 steps left
+    assert eta[1] == pytest.approx(0.05 * (28800 - 7.03) / 7.03, rel=1e-3)
