@@ -80,39 +80,60 @@ def _final_cells(run_dir):
         return None
 
 
-def plot_run(run_dir: str) -> list[str]:
+def plot_run(run_dir: str, templates: dict | None = None) -> list[str]:
+    """The run folder's figures. `templates`: figures laid out and drawn once beforehand
+    (`expansion_figure`, `profile_figure`), used (once) instead of new ones."""
+    templates = {} if templates is None else templates
     out = []
     hist = os.path.join(run_dir, "history.csv")
     if os.path.exists(hist):
         h = _read(hist)
         if h and h.get("t"):
-            out.append(plot_expansion(h, os.path.join(run_dir, "expansion.png")))
+            out.append(plot_expansion(h, os.path.join(run_dir, "expansion.png"), templates.pop("expansion", None)))
     prof = os.path.join(run_dir, "profile.csv")
     fs = _final_cells(run_dir)
     if os.path.exists(prof):
         pr = _read(prof)
         if pr and pr.get("x"):
-            out.append(plot_profile(pr, fs, os.path.join(run_dir, "profile.png")))
+            out.append(plot_profile(pr, fs, os.path.join(run_dir, "profile.png"), templates.pop("profile", None)))
     if fs is not None and fs["X"].shape[-1] == 2 and fs["X"].shape[1] == 3:
         out.append(plot_monolayer(fs, os.path.join(run_dir, "monolayer.png")))
     return out
 
 
-def plot_expansion(h, path):
-    t = [x / 3600.0 for x in h["t"]]
+def _refit(ax):
+    """Limits for the lines' new data (a template was laid out without any)."""
+    ax.relim()
+    ax.autoscale_view()
+
+
+def expansion_figure():
+    """expansion.png laid out without data: (figure, its lines)."""
     fig, ((edges, cen, smax),) = _figure(1, 3)
-    left = [-v for v in h["disp_left"]]
-    edges.plot(t, left, label="left edge (towards −x)")
-    edges.plot(t, h["disp_right"], label="right edge (towards +x)")
+    lines = {"left": edges.plot([], [], label="left edge (towards −x)")[0],
+             "right": edges.plot([], [], label="right edge (towards +x)")[0],
+             "centroid": cen.plot([], [])[0], "smax": smax.plot([], [])[0]}
     edges.legend(fontsize=8)
-    clamp_span(edges, left + h["disp_right"], MIN_SPAN["um"])
     _label(edges, "t [h]", "edge displacement [μm]", "expansion of both edges")
-    cen.plot(t, h["x_centroid"])
-    clamp_span(cen, h["x_centroid"], MIN_SPAN["um"])
     _label(cen, "t [h]", "centroid x [μm]", "net migration")
-    smax.plot(t, h["sigma_xx_max"])
-    clamp_span(smax, h["sigma_xx_max"], MIN_SPAN["kPa"])
     _label(smax, "t [h]", "max σ_xx [kPa]", "largest stress")
+    return fig, lines
+
+
+def plot_expansion(h, path, template=None):
+    t = [x / 3600.0 for x in h["t"]]
+    fig, lines = template or expansion_figure()
+    left = [-v for v in h["disp_left"]]
+    lines["left"].set_data(t, left)
+    lines["right"].set_data(t, h["disp_right"])
+    lines["centroid"].set_data(t, h["x_centroid"])
+    lines["smax"].set_data(t, h["sigma_xx_max"])
+    edges, cen, smax = (lines[k].axes for k in ("left", "centroid", "smax"))
+    for ax in (edges, cen, smax):
+        _refit(ax)
+    clamp_span(edges, left + h["disp_right"], MIN_SPAN["um"])
+    clamp_span(cen, h["x_centroid"], MIN_SPAN["um"])
+    clamp_span(smax, h["sigma_xx_max"], MIN_SPAN["kPa"])
     return _save(fig, path)
 
 
@@ -132,20 +153,31 @@ def cell_profile(fs):
     return xc[order], sig[keep][order]
 
 
-def plot_profile(pr, fs, path):
+def profile_figure():
+    """profile.png laid out without data: (figure, its lines)."""
     fig, ((sig, pol),) = _figure(1, 2)
+    lines = {"cells": sig.plot([], [], ".-", ms=3, lw=0.8, label="cell values at cell centres")[0],
+             "p": pol.plot([], [])[0]}
+    _label(sig, "x [μm]", "σ_xx [kPa]", "final stress along the midline")
+    _label(pol, "x [μm]", "p_x", "final polarisation")
+    return fig, lines
+
+
+def plot_profile(pr, fs, path, template=None):
+    fig, lines = template or profile_figure()
+    sig, pol = lines["cells"].axes, lines["p"].axes
     if fs is not None:
         xc, sc = cell_profile(fs)
-        sig.plot(xc, sc, ".-", ms=3, lw=0.8, label="cell values at cell centres")
+        lines["cells"].set_data(xc, sc)
         vals = list(map(float, sc))
-    else:
-        sig.plot(pr["x"], pr["sigma_xx"])
+    else:                           # no cell values: the profile's own points, as a line
+        lines["cells"].set(data=(pr["x"], pr["sigma_xx"]), marker="", lw=1.5)
         vals = pr["sigma_xx"]
+    lines["p"].set_data(pr["x"], pr["p_x"])
+    for ax in (sig, pol):
+        _refit(ax)
     clamp_span(sig, vals, MIN_SPAN["kPa"])
-    _label(sig, "x [μm]", "σ_xx [kPa]", "final stress along the midline")
-    pol.plot(pr["x"], pr["p_x"])
     clamp_span(pol, pr["p_x"], MIN_SPAN["p"])
-    _label(pol, "x [μm]", "p_x", "final polarisation")
     return _save(fig, path)
 
 
@@ -336,6 +368,16 @@ def _serve():
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
     from matplotlib.collections import LineCollection, PolyCollection  # noqa: F401
     from matplotlib.figure import Figure  # noqa: F401
+    # the figures every run draws, laid out and drawn once while the run computes: the
+    # first draw of an Axes makes its ticks and text, which a later draw reuses (measured:
+    # expansion.png 0.21 → 0.11 s once the data are there)
+    templates = {"expansion": expansion_figure(), "profile": profile_figure()}
+    for fig, _ in templates.values():
+        fig.canvas.draw()
     line = sys.stdin.readline().strip()
     if line:
-        print(json.dumps(plot_run(line)), flush=True)
+        print(json.dumps(plot_run(line, templates)), flush=True)
+    # the PNGs are written (each beside and renamed): skip the interpreter's teardown, which
+    # with matplotlib loaded is 0.1 s that the run would wait for (measured)
+    sys.stdout.flush()
+    os._exit(0)
