@@ -19,40 +19,45 @@ def contact_measure(parts, s):
     return red.measure_at(s) * red.weight(s.X)
 
 
-def _extreme(comm, values, positions, op, rtol: float = 1e-9):
-    """(value, position) of the largest (op=max) or smallest value over all ranks, with the
-    position of the quadrature point where it is. Values within rtol of the extreme count as
-    ties (a symmetric monolayer has its extremes at mirror points, equal to round-off) and the
-    lexicographically smallest position among them wins: the answer does not depend on the
-    partition or the number of ranks."""
+def _local_extreme(values, positions, big: bool):
+    """This rank's largest (big) or smallest value (±inf where it has none)."""
+    v = values.reshape(-1)
+    return float(v.max() if big else v.min()) if v.size else (-np.inf if big else np.inf)
+
+
+def _tie_position(values, positions, best: float, rtol: float = 1e-9):
+    """This rank's candidate position for the extreme `best` (over all ranks): values within
+    rtol of it count as ties (a symmetric monolayer has its extremes at mirror points, equal
+    to round-off) and the lexicographically smallest position among them is the candidate;
+    (inf, …) where this rank has none."""
     dim = positions.shape[-1]
     v = values.reshape(-1)
     x = positions.reshape(-1, dim)
-    big = op is max
-    mine = float(v.max() if big else v.min()) if v.size else (-np.inf if big else np.inf)
-    best = comm.allreduce(mine, op=MPI.MAX if big else MPI.MIN)
-    cand = (float("inf"),) * dim
     if v.size and np.isfinite(best):
         tie = np.abs(v - best) <= rtol * max(abs(best), 1e-300)
         if tie.any():
             xs = x[tie]
             k = np.lexsort(xs.T[::-1])[0]
-            cand = tuple(float(c) for c in xs[k])
-    pos = min(comm.allgather(cand))
-    return best, [c if np.isfinite(c) else np.nan for c in pos]
+            return tuple(float(c) for c in xs[k])
+    return (float("inf"),) * dim
 
 
-def _with_position(out, name, vp, dim):
-    out[name] = vp[0]
-    for k, ax in enumerate("xyz"[:dim]):
-        out[f"{name}_{ax}"] = vp[1][k]
+def _with_position(out, name, best, pos):
+    """The extreme and the smallest candidate position over the ranks: the answer does not
+    depend on the partition or the number of ranks."""
+    out[name] = best
+    for k, ax in enumerate("xyz"[:len(pos)]):
+        out[f"{name}_{ax}"] = pos[k] if np.isfinite(pos[k]) else np.nan
 
 
 def summary(sim, U: np.ndarray, s=None) -> dict:
     """Extents along x (and y in 2D/3D), centroids over the current contact measure, the
     contact area, and the extremes of σ_xx and of the propulsive traction |f̃(E_s) p| at
     quadrature points with their current positions, for the local array U; s: its
-    quadrature state, if the caller has it already."""
+    quadrature state, if the caller has it already.
+
+    Three collective calls in all (one MAX, one SUM, one gather of the extremes' candidate
+    positions): a history row per step was ≈ 1 ms of a 1D step with one call per number."""
     lay, comm, dim = sim.layout, sim.mesh.comm, sim.mesh.dim
     # every local quantity first, the reductions after: an error in a plugin's law on one
     # rank is raised before this rank enters any collective call (no rank left waiting)
@@ -69,18 +74,39 @@ def summary(sim, U: np.ndarray, s=None) -> dict:
     traction = np.abs(f) * np.linalg.norm(s.values["p"], axis=-1)
     axes = red.summary_axes
     xn = red.positions(X, U[idx])
-    xs = [xn[:, k] for k in range(len(axes))]
+    mw = m * s.weights
+    # the largest of: each axis's max and −min of the node positions, σ_xx's max and −min,
+    # the traction's max (a min as −max of −v: exact)
+    high = []
+    for k in range(len(axes)):
+        x = xn[:, k]
+        high += [float(x.max()) if len(x) else -np.inf, -float(x.min()) if len(x) else -np.inf]
+    high += [_local_extreme(sxx, xs_sig, True), -_local_extreme(sxx, xs_sig, False), _local_extreme(traction, xq, True)]
+    sums = [float(mw.sum())] + [float((xq[..., k] * m * s.weights).sum()) for k in range(len(axes))]
+    high, sums = np.array(high), np.array(sums)
+    if comm.Get_size() > 1:
+        h, t = np.empty_like(high), np.empty_like(sums)
+        comm.Allreduce(high, h, op=MPI.MAX)
+        comm.Allreduce(sums, t, op=MPI.SUM)
+        high, sums = h, t
     out = {}
     for k, ax in enumerate(axes):
-        out[f"{ax}_min"] = comm.allreduce(float(xs[k].min()) if len(xs[k]) else np.inf, op=MPI.MIN)
-        out[f"{ax}_max"] = comm.allreduce(float(xs[k].max()) if len(xs[k]) else -np.inf, op=MPI.MAX)
-    den = comm.allreduce(float((m * s.weights).sum()))
+        out[f"{ax}_min"] = -float(high[2 * k + 1])
+        out[f"{ax}_max"] = float(high[2 * k])
+    den = float(sums[0])
     for k, ax in enumerate(axes):
-        out[f"{ax}_centroid"] = comm.allreduce(float((xq[..., k] * m * s.weights).sum())) / den
+        out[f"{ax}_centroid"] = float(sums[1 + k]) / den
     out["area"] = den
-    _with_position(out, "sigma_xx_max", _extreme(comm, sxx, xs_sig, max), dim)
-    _with_position(out, "sigma_xx_min", _extreme(comm, sxx, xs_sig, min), dim)
-    _with_position(out, "propulsive_traction_max", _extreme(comm, traction, xq, max), dim)
+    n = 2 * len(axes)
+    best = {"sigma_xx_max": float(high[n]), "sigma_xx_min": -float(high[n + 1]),
+            "propulsive_traction_max": float(high[n + 2])}
+    cand = [_tie_position(sxx, xs_sig, best["sigma_xx_max"]), _tie_position(sxx, xs_sig, best["sigma_xx_min"]),
+            _tie_position(traction, xq, best["propulsive_traction_max"])]
+    if comm.Get_size() > 1:
+        every = comm.allgather(cand)
+        cand = [min(c[i] for c in every) for i in range(3)]
+    for name, pos in zip(best, cand):
+        _with_position(out, name, best[name], pos)
     return out
 
 
