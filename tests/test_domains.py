@@ -104,12 +104,15 @@ def test_plugins_use_no_private_cellmig_name():
 
 def test_no_module_reads_another_objects_private_attributes():
     """Modules talk through public names (the recorder, checkpoints and diagnostics through
-    Problem/Assembler methods): `x._name` only on self or cls."""
+    Problem/Assembler methods): `x._name` only on self or cls (and the standard library's
+    documented `os._exit`, not an object's attribute)."""
+    stdlib = {("os", "_exit")}
     bad = []
     for path in _python_files("cellmig"):
         for n in ast.walk(ast.parse(open(path).read())):
             if (isinstance(n, ast.Attribute) and n.attr.startswith("_") and not n.attr.startswith("__")
-                    and not (isinstance(n.value, ast.Name) and n.value.id in ("self", "cls"))):
+                    and not (isinstance(n.value, ast.Name) and n.value.id in ("self", "cls"))
+                    and not (isinstance(n.value, ast.Name) and (n.value.id, n.attr) in stdlib)):
                 bad.append(f"{os.path.relpath(path, ROOT)}:{n.lineno} {ast.unparse(n)}")
     assert not bad, bad
 
