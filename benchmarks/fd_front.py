@@ -1,0 +1,148 @@
+"""cellmig against the FD + solve_ivp peer at its best, error level by error level, in one run.
+
+    python benchmarks/fd_front.py [--quick] [--out benchmarks/results/fd_front.json]
+
+The peer's best configurations come from the full grid of `benchmarks/workprecision.py`
+(cells × rtol × atol per variable, the analytic banded Jacobian, LSODA; its Pareto front is
+kept in benchmarks/results/workprecision.json): re-searching that grid takes ~25 minutes,
+re-timing its front takes seconds. Each front point of the peer and each cellmig
+configuration is timed here, side by side, under the machine's CPU lock
+(CELLMIG_CPU_LOCK), median of 5 repeats (3 above 1 s), as the time integration alone
+(in process, no outputs) — the same measure as workprecision.py's tables. cellmig's
+configurations: the scheme `accuracy.choose` picks (P2, BDF3, graded start γ = 2 over
+the first report interval(s)) over a diagonal of (cells, dt), and the best fixed-step
+BDF2 runs of workprecision.py. Error: the largest relative error of the two edge
+displacements sampled hourly over 8 h against a P2/BDF2 reference (800 cells, dt 5 s;
+`--quick`: 200 cells, dt 30 s, and fewer points).
+
+At each level 1e-2 … 1e-5: the peer's cheapest run and cellmig's cheapest at ≤ that
+error, and peer / cellmig (the issue's bar: ≥ 1 at every level).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+from common import edge_error, run_scene  # noqa: E402
+from cpu_lock import held  # noqa: E402
+from results_io import plain  # noqa: E402
+
+LEVELS = (1e-2, 1e-3, 1e-4, 1e-5)
+# (cells, dt s) of the chosen scheme along the cost-optimal diagonal (accuracy.C_H, C_T:
+# e_h ≈ 0.6 (h/L)², e_t ≈ 0.06 (dt/1 h)³)
+GRADED = [(16, 900), (24, 900), (32, 450), (48, 450), (64, 300), (96, 225), (128, 150), (192, 150), (256, 100),
+          (384, 75)]
+GRADED_QUICK = [(16, 900), (32, 450), (64, 300)]
+BDF2 = [(25, 600), (44, 225), (50, 120), (100, 60), (200, 30)]
+
+
+def timed(fn, repeats=5):
+    walls, r = [], None
+    for _ in range(repeats):
+        with held():
+            r = fn()
+        walls.append(r["wall"])
+        if r["wall"] > 1.0 and len(walls) >= 3:
+            break
+    r["wall"] = statistics.median(walls)
+    r["walls"] = walls
+    return r
+
+
+def graded_sets(n, dt):
+    from cellmig.accuracy import grading_span
+    return [f"domain.cells={n}", "discretisation.degree=2", "time.method=bdf", "time.order=3", f"time.dt={dt} s",
+            "time.grading=2", f"time.grading_span={grading_span(dt, 3600.0)} s"]
+
+
+def bdf2_sets(n, dt):
+    return [f"domain.cells={n}", "discretisation.degree=2", "time.method=bdf", f"time.dt={dt} s"]
+
+
+def peer_front(path):
+    """The FD peer's Pareto front (cells, rtol, atol scale) from workprecision.json's grid."""
+    wp = json.load(open(path))["workprecision"][0]
+    rows = sorted([r for r in wp["peers"]["fd"] if r["edge_error"] is not None and r["edge_error"] < 1],
+                  key=lambda r: r["wall"])
+    out, best = [], float("inf")
+    for r in rows:
+        if r["edge_error"] < best:
+            out.append(r)
+            best = r["edge_error"]
+    return out, wp["fd_method"]
+
+
+def cheapest_at(rows, level):
+    ok = [r for r in rows if r["edge_error"] <= level]
+    return min(ok, key=lambda r: r["wall"]) if ok else None
+
+
+def main(argv=None):
+    import peers
+    from workprecision import FD_ATOL
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--grid", default=os.path.join(HERE, "results", "workprecision.json"),
+                    help="the workprecision.py results holding the peer's grid")
+    a = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    log = lambda m: print(f"[fd_front {time.perf_counter() - t0:6.1f} s] {m}", flush=True)
+    nref, dtref = (200, 30) if a.quick else (800, 5)
+    with held():
+        ref = run_scene("homogeneous.yaml", bdf2_sets(nref, dtref))
+    log(f"reference P2 n={nref} dt={dtref}s: {ref['wall']:.1f} s")
+    front, method = peer_front(a.grid)
+    if a.quick:
+        front = front[:3]
+    peer_rows = []
+    for p in front:
+        cu, cp = FD_ATOL[p["atol"]]
+        r = timed(lambda: peers.fd_strip(p["cells"], p["rtol"], p["rtol"] * cu, p["rtol"] * cp, method=method))
+        peer_rows.append({"label": p["label"], "cells": p["cells"], "rtol": p["rtol"], "atol": p["atol"],
+                          "wall": r["wall"], "walls": r["walls"], "edge_error": edge_error(r, ref),
+                          "grid_wall": p["wall"], "grid_edge_error": p["edge_error"]})
+        log(f"peer {p['label']}: {r['wall']:.4f} s, error {peer_rows[-1]['edge_error']:.2e}")
+    ours = []
+    for kind, pts, sets in (("P2 BDF3 graded", GRADED_QUICK if a.quick else GRADED, graded_sets),
+                            ("P2 BDF2 fixed", BDF2[:1] if a.quick else BDF2, bdf2_sets)):
+        for n, dt in pts:
+            r = timed(lambda: run_scene("homogeneous.yaml", sets(n, dt)))
+            ours.append({"kind": kind, "label": f"{kind} n={n} dt={dt}s", "cells": n, "dt": dt, "wall": r["wall"],
+                         "walls": r["walls"], "steps": r["steps"], "dofs": r["dofs"],
+                         "ms_per_step": 1e3 * r["wall"] / max(1, r["steps"]), "edge_error": edge_error(r, ref)})
+            log(f"{ours[-1]['label']}: {r['wall']:.4f} s ({r['steps']} steps, {ours[-1]['ms_per_step']:.2f} ms/step), "
+                f"error {ours[-1]['edge_error']:.2e}")
+    table = []
+    for lv in LEVELS:
+        p, o = cheapest_at(peer_rows, lv), cheapest_at(ours, lv)
+        table.append({"level": lv, "peer": p and p["label"], "peer_wall": p and p["wall"],
+                      "peer_error": p and p["edge_error"], "ours": o and o["label"], "ours_wall": o and o["wall"],
+                      "ours_error": o and o["edge_error"],
+                      "peer_over_ours": (p["wall"] / o["wall"]) if (p and o) else None})
+    res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick, "fd_method": method,
+           "reference": {"cells": nref, "dt": dtref, "wall": ref["wall"]}, "peer": peer_rows, "ours": ours,
+           "table": table, "bar": "peer_over_ours >= 1 at every level",
+           "meets_bar": all(t["peer_over_ours"] is not None and t["peer_over_ours"] >= 1 for t in table)}
+    out = a.out or os.path.join(HERE, "results", "fd_front_quick.json" if a.quick else "fd_front.json")
+    os.makedirs(os.path.dirname(out), exist_ok=True)
+    with open(out, "w") as fh:
+        json.dump(plain(res), fh, indent=1)
+    print("| error level | FD + solve_ivp cheapest | s | cellmig cheapest | s | peer / cellmig |")
+    print("|---|---|---|---|---|---|")
+    for t in table:
+        f = (lambda x, s="{:.4f}": "—" if x is None else s.format(x))
+        print(f"| {t['level']:g} | {t['peer'] or '—'} ({f(t['peer_error'], '{:.1e}')}) | {f(t['peer_wall'])} | "
+              f"{t['ours'] or '—'} ({f(t['ours_error'], '{:.1e}')}) | {f(t['ours_wall'])} | {f(t['peer_over_ours'], '{:.3f}')} |")
+    return res
+
+
+if __name__ == "__main__":
+    main()
