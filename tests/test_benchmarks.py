@@ -126,3 +126,28 @@ def test_default_run_quick(tmp_path):
     assert res["cellmig"]["median"] > 0 and res["peer"]["median"] > 0
     assert abs(res["ratio_cellmig_over_peer"] - res["cellmig"]["median"] / res["peer"]["median"]) < 1e-12
     assert "history.csv" in res["cellmig"]["files"]
+
+
+@pytest.mark.slow
+def test_fd_front_quick(tmp_path):
+    """benchmarks/fd_front.py --quick: the FD peer's front points and cellmig's re-timed side
+    by side; the table picks, at each level, the cheapest run at ≤ that error on each side."""
+    out = tmp_path / "fd_front.json"
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "fd_front.py"), "--quick", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    res = json.load(open(out))
+    assert res["quick"] and len(res["peer"]) == 3 and len(res["ours"]) == 4
+    for t in res["table"]:
+        for side, rows in (("peer", res["peer"]), ("ours", res["ours"])):
+            ok = [x for x in rows if x["edge_error"] <= t["level"]]
+            if ok:
+                best = min(ok, key=lambda x: x["wall"])
+                assert t[side] == best["label"] and t[side + "_wall"] == best["wall"]
+            else:
+                assert t[side] is None
+        if t["peer"] and t["ours"]:
+            assert t["peer_over_ours"] == pytest.approx(t["peer_wall"] / t["ours_wall"], rel=1e-12)
+    # the graded BDF3 runs converge: finer runs have smaller errors
+    graded = [x["edge_error"] for x in res["ours"] if x["kind"] == "P2 BDF3 graded"]
+    assert graded == sorted(graded, reverse=True) and graded[-1] < 1e-4
