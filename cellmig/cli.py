@@ -120,12 +120,14 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
     from cellmig.core.checkpoint import CheckpointError
     from cellmig.ensemble import own_comm
     from cellmig.provenance import fingerprint
-    from cellmig.runner import RunFolder, die_everywhere, execute, ignore_sigpipe
+    from cellmig.runner import RunFolder, die_everywhere, execute, figure_helper, ignore_sigpipe
     from cellmig.simulation import Simulation
     ignore_sigpipe()
     comm = own_comm()    # COMM_WORLD, but one process alone in an ensemble's worker
     folder = RunFolder(folder_path, comm, quiet=quiet)
     chosen = None
+    helper = figure_helper(cfg, comm)    # before the choice: it imports matplotlib meanwhile
+    handed = False
     try:
         if restart_from is None:
             from cellmig import accuracy
@@ -139,8 +141,9 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
         for m in chosen.messages if chosen else ():
             folder.log(m)
         factory = lambda: Simulation(cfg, folder.path, comm, quiet=True, log=lambda m: folder.log(m))
+        handed = True     # execute closes it
         return execute(factory, folder, float(t_end if t_end is not None else cfg["time"]["end"]), cfg,
-                       restart_from=restart_from, chosen=chosen)
+                       restart_from=restart_from, chosen=chosen, helper=helper)
     except PermissionError as exc:
         say(f"error: {exc}", err=True)
         return 1
@@ -164,6 +167,9 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
             return 1
         die_everywhere(comm, folder, exc)
         return 1
+    finally:
+        if helper is not None and not handed:    # the run never started (a config or choice error)
+            helper.close()
 
 
 def cmd_run(a):

@@ -291,10 +291,21 @@ def die_everywhere(comm, folder: RunFolder | None, exc: BaseException):
         comm.Abort(1)
 
 
+def figure_helper(cfg: dict, comm):
+    """The process that draws the run's figures (plotting.FigureHelper), started as early as
+    possible: it imports matplotlib (≈ 0.8 s) while the run computes, and a short run's
+    choice and steps take less than that (None where figures are off or drawn in process)."""
+    from cellmig.plotting import FigureHelper
+    if cfg["output"].get("figures", True) and comm.Get_rank() == 0 and FigureHelper.wanted(comm.Get_size()):
+        return FigureHelper()
+    return None
+
+
 def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_from: str | None = None,
-            chosen=None) -> int:
+            chosen=None, helper=None) -> int:
     """Run a Simulation to t_end in `folder`; returns the exit status. `chosen`: the
-    discretisation accuracy.choose_for_run picked, with its error estimate."""
+    discretisation accuracy.choose_for_run picked, with its error estimate. `helper`: the
+    figure helper, if started already (`figure_helper`); closed here."""
     from cellmig.core.timestepping import StepFailure
     from cellmig.plotting import plot_run
     from cellmig.simulation import Interrupted
@@ -321,9 +332,8 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     received = {"sig": None}
 
     outlines = final_cells.Outlines(sim, t_end)
-    from cellmig.plotting import FigureHelper
-    helper = (FigureHelper() if cfg["output"].get("figures", True) and comm.Get_rank() == 0
-              and FigureHelper.wanted(comm.Get_size()) else None)
+    if helper is None:
+        helper = figure_helper(cfg, comm)
 
     from cellmig import accuracy
     # the run's own reported quantities at the report times: the error estimate's main run
