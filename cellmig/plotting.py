@@ -371,8 +371,13 @@ def _serve():
     # the figures every run draws, laid out and drawn once while the run computes: the
     # first draw of an Axes makes its ticks and text, which a later draw reuses (measured:
     # expansion.png 0.21 → 0.11 s once the data are there)
+    # (a figure not yet drawn when the run is done is not drawn twice: its first draw then
+    # costs what a fresh figure does, the pre-draw would only be added to the wait)
+    import select
     templates = {"expansion": expansion_figure(), "profile": profile_figure()}
     for fig, _ in templates.values():
+        if select.select([sys.stdin], [], [], 0)[0]:
+            break
         fig.canvas.draw()
     line = sys.stdin.readline().strip()
     if line:
