@@ -7,6 +7,8 @@
 # is the iterative one (docs/solvers.md). Measured: 2 ranks, 217 s wall for the 8 h (96 steps,
 # 3.9 Newton and 11 Krylov iterations per step); benchmarks/island_1mm.py, results in
 # benchmarks/results/island_1mm.json.
+# Accuracy (Richardson over 12/6/3 um and dt 5/2.5 min, docs/solvers.md): edge displacements
+# to 0.25 % (space 0.17 %, time 0.07 %), the centroid's drift to 1.1 % (time 0.8 %: halve dt for it).
 name: 1 mm island on a clipped gradient, hypothesis (i)
 domain: {type: disc, radius: 500 um, cell_size: 6 um}
 model:
