@@ -2,8 +2,8 @@
 
 For each scene (the paper's, and parameter sets no test is tuned to) and each target
 1e-2 … 1e-5: `accuracy.choose` picks the discretisation; the run's reported quantities
-are compared with a converged reference (P2, BDF2, 4× the finest chosen mesh and ≤ 1/4 of
-its step). Reported per run and quantity: estimated and true error, their ratio; per
+are compared with a converged reference (the chosen scheme — P2, BDF3, graded start — on
+4× the finest chosen mesh at 1/4 of its smallest step). Reported per run and quantity: estimated and true error, their ratio; per
 target: whether the true error met it, and the cost (the chosen run alone and with its
 estimate and the rounds of the choice). Writes benchmarks/results/accuracy_on_request.json
 and prints a table. `--quick`: one scene, two targets, 2 h.
@@ -66,8 +66,13 @@ def main():
         # one reference per scene, finer than every chosen run
         nmax = max(o["domain"]["cells"] for o, *_ in chosen.values())
         dtmin = min(o["time"]["dt"] for o, *_ in chosen.values())
-        ref_cfg = scene_cfg(name, ["discretisation.degree=2", "time.method=bdf", f"domain.cells={4 * nmax}",
-                                   f"time.dt={dtmin / 4} s"], end)
+        # the chosen scheme itself (P2, BDF3, graded start), 4× finer in space and time: a
+        # uniform BDF2 reference converges like dt^1.5 (the polarisation jump at t = 0) and at
+        # dt/4 of the 1e-5 choice its own error is ≈ 1e-5 (measured), as large as the target
+        interval = float(cfg["time"]["end"]) / accuracy.DEFAULT_SAMPLES
+        ref_cfg = scene_cfg(name, ["discretisation.degree=2", "time.method=bdf", "time.order=3", "time.grading=2",
+                                   f"time.grading_span={accuracy.grading_span(dtmin / 4, interval)} s",
+                                   f"domain.cells={4 * nmax}", f"time.dt={dtmin / 4} s"], end)
         ref = accuracy.sample(ref_cfg, comm)
         for target, (out, est, rounds, wall) in chosen.items():
             main_run = accuracy.sample(out, comm)

@@ -427,6 +427,9 @@ def main(argv=None):
     from cellmig.core import options as petsc_options
     argv, petsc_tokens = petsc_options.split_command_line(argv)
     args = build_parser().parse_args(argv)
+    if args.command == "run" and not any(k in os.environ for k in LAUNCHED):
+        from cellmig import plotting
+        plotting.start_early()      # the figure helper, before the config and PETSc (plotting.py)
     if petsc_tokens or args.command not in WITHOUT_PETSC:
         from cellmig.ensemble import petsc_comm
         try:

@@ -358,6 +358,24 @@ class FigureHelper:
             self.proc.kill()
 
 
+_early: dict = {"helper": None}
+
+
+def start_early() -> None:
+    """Start the helper at the very beginning of a `cellmig run` on one process, before its
+    config is read and PETSc starts: on a short run the helper's matplotlib import is the
+    last thing the run waits for, and this starts it ≈ 0.3 s sooner. `take_early` hands it
+    over (the run closes it if its config turns figures off)."""
+    if _early["helper"] is None and FigureHelper.wanted(1):
+        _early["helper"] = FigureHelper()
+
+
+def take_early():
+    """The helper `start_early` started (once), or None."""
+    h, _early["helper"] = _early["helper"], None
+    return h
+
+
 def _serve():
     """The helper: import what drawing needs, then draw the run folder named on stdin."""
     import json

@@ -295,9 +295,12 @@ def figure_helper(cfg: dict, comm):
     """The process that draws the run's figures (plotting.FigureHelper), started as early as
     possible: it imports matplotlib (≈ 0.8 s) while the run computes, and a short run's
     choice and steps take less than that (None where figures are off or drawn in process)."""
-    from cellmig.plotting import FigureHelper
+    from cellmig.plotting import FigureHelper, take_early
+    early = take_early()        # started by the command line before the config was read
     if cfg["output"].get("figures", True) and comm.Get_rank() == 0 and FigureHelper.wanted(comm.Get_size()):
-        return FigureHelper()
+        return early or FigureHelper()
+    if early is not None:
+        early.close()
     return None
 
 
