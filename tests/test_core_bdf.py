@@ -88,3 +88,28 @@ def test_state_round_trip_continues_the_same_steps(comm):
     assert np.array_equal(np.array(seq_one), np.array(seq))
     assert np.array_equal(U_one, X.getArray())
     prob.destroy()
+
+
+def test_a_fixed_step_whose_newton_fails_once_is_cut_and_taken():
+    """Fixed-step BDF: a step whose Newton solve fails is cut (×¼) and, once it converges,
+    taken; the nominal step resumes after it. Before the fix the cut step was re-solved at the
+    same size until the rejection limit and the run failed. The case: the soft strip's graded
+    BDF3 start (μ 1 kPa, κ 1 μm²/s, f_ref 0.4 kPa; 344 P2 cells), whose third graded step
+    (12.5 → 28.1 s) fails at full size."""
+    from mpi4py import MPI
+
+    from cellmig.config import load_config
+    from cellmig.simulation import Simulation
+    sets = ["model.material.mu=1 kPa", "model.flow_rule.kappa=1 um^2/s", "model.traction.f_ref=0.4 kPa",
+            "domain.cells=344", "discretisation.degree=2", "time.method=bdf", "time.order=3", "time.dt=300 s",
+            "time.grading=2", "time.grading_span=7200 s", "time.end=1200 s", "output.fields=false", "output.figures=false"]
+    cfg, _ = load_config(None, sets)
+    sim = Simulation(cfg, None, MPI.COMM_SELF)
+    try:
+        info = sim.run()
+    finally:
+        sim.destroy()
+    assert info["rejected"] >= 1                                  # the third graded step was cut …
+    assert sim.t == pytest.approx(1200.0, rel=1e-12)             # … and the run went on to its end
+    # the same schedule on 152 cells needs no cut: 26 steps; each cut adds one step
+    assert info["steps"] == 26 + info["rejected"]

@@ -266,6 +266,12 @@ class BDFStepper:
                 if self.adaptive:
                     enorm, order = self._wlte(t1, Y, self.k)
                     accept, next_h = self._choose(h, enorm, order, accept)
+                else:
+                    # fixed steps: a converged (cut) step is taken; the run's loop restores
+                    # the nominal step after it. (Left False after a failed solve, the step
+                    # was re-solved at the same size until max_reject: every fixed-step BDF
+                    # run whose Newton failed once, e.g. a graded BDF3 start, failed.)
+                    accept = True
                 if accept:
                     next_h = self._cap_at_end(t1, h, next_h)
                     Y.copy(X)
