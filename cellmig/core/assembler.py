@@ -17,6 +17,7 @@ from petsc4py import PETSc
 
 from .elements import quadrature
 from .fields import FieldLayout
+from .line_kernels import LineKernels
 from .terms import Contribution, Factored, QuadState, Term, check_declared
 
 
@@ -126,9 +127,17 @@ class Assembler:
             for term in ts:
                 self.internal.update(term.initial_internal((self.nc, len(rule.quad.weights))))
         self.trial_internal: dict[str, np.ndarray] = {}
+        self._checked: set = set()       # (id(term), jacobian) whose contribution passed check_declared
+        self.pairs = self.couplings()
+        self._pairset = set(self.pairs)
+        # 1D meshes: reference tables and plain GEMMs (core/line_kernels.py)
+        self.line = LineKernels(self, Jinv) if dim == 1 and self.line_kernels else None
         self._setup_coo()
         self.dt = 0.0
         self._factor_memo: dict = {}
+
+    #: use core/line_kernels.py on 1D meshes (False: the general path, for comparisons)
+    line_kernels = True
 
     # -- sparsity ------------------------------------------------------------------------
     def couplings(self) -> list[tuple[str, str]]:
@@ -139,8 +148,11 @@ class Assembler:
         return sorted(pairs, key=lambda p: (order[p[0]], order[p[1]]))
 
     def _setup_coo(self):
+        if self.line is not None:
+            rows, cols = self.line.coo_pattern()
+            self.coo_rows, self.coo_cols = rows.astype(PETSc.IntType), cols.astype(PETSc.IntType)
+            return
         rows, cols = [], []
-        self.pairs = self.couplings()
         for a, b in self.pairs:
             da, db = self.layout.cell_dofs[a], self.layout.cell_dofs[b]
             rows.append(np.broadcast_to(da[:, :, None], (self.nc, da.shape[1], db.shape[1])).ravel())
@@ -167,6 +179,10 @@ class Assembler:
         """The fields at the points of `rule` (of the block of cells `cells`: then `rule` is
         already that block's, see _Rule.chunk)."""
         rule = rule or self.main
+        if self.line is not None and (cells is None or (cells.start == 0 and cells.stop == self.nc)):
+            vals, grads, rates = self.line.fields_at(rule, U, Udot)
+            return QuadState(t=t, X=rule.Xq, values=vals, grads=grads, rates=rates, dt=self.dt,
+                             internal=self.internal, weights=rule.wdet)
         cells = cells or slice(0, self.nc)
         vals, grads, rates = {}, {}, {}
         lay = self.layout
@@ -197,18 +213,27 @@ class Assembler:
         n = max(int(self.chunk_cells), 1)
         return [slice(i, min(i + n, self.nc)) for i in range(0, max(self.nc, 1), n)]
 
-    @staticmethod
-    def contributions(s: QuadState, terms, jacobian: bool) -> Contribution:
+    def _check(self, term, c: Contribution, jacobian: bool) -> None:
+        """check_declared on a term's first residual and first Jacobian contribution: never a
+        silently dropped block (a term's blocks do not change from call to call)."""
+        key = (id(term), jacobian)
+        if key not in self._checked:
+            check_declared(term, c)
+            self._checked.add(key)
+
+    def contributions(self, s: QuadState, terms, jacobian: bool) -> Contribution:
         total = Contribution()
         for term in terms:
             c = term.evaluate(s, jacobian)
-            check_declared(term, c)          # a few set lookups: never a silently dropped block
+            self._check(term, c, jacobian)
             total.merge(c)
         return total
 
     # -- residual ------------------------------------------------------------------------
     def residual(self, t: float, U: np.ndarray, Udot: np.ndarray | None) -> np.ndarray:
         """Local residual array (ghost rows included, to be summed by localToGlobal)."""
+        if self.line is not None:
+            return self._residual_line(t, U, Udot)
         out = np.zeros(self.layout.nlocal)
         self.trial_internal = {}
         for full, terms in self.groups:
@@ -389,7 +414,62 @@ class Assembler:
         M = np.matmul(Sq.reshape(nc, nq, na * nb).transpose(0, 2, 1), Aw)       # (c, na·nb, nk·nl)
         K += M.reshape(nc, na, nb, nk, nl).transpose(0, 1, 3, 2, 4)
 
+    def _residual_line(self, t, U, Udot) -> np.ndarray:
+        """residual() on a 1D mesh: the terms' f0/f1 summed per field, one GEMM per field and
+        rule, one bincount (core/line_kernels.py)."""
+        lk = self.line
+        R = np.zeros(lk.rdofs.size)
+        self.trial_internal = {}
+        for i, (rule, terms) in enumerate(self.groups):
+            s = self.state(t, U, Udot, rule)
+            f0: dict = {}
+            f1: dict = {}
+            for term in terms:
+                c = term.evaluate(s, False)
+                self._check(term, c, False)
+                for k, v in c.f0.items():
+                    f0.setdefault(k, []).append(v)
+                for k, v in c.f1.items():
+                    f1.setdefault(k, []).append(v)
+                self.trial_internal.update(c.internal)
+            lk.residual_values(rule, f0, f1, R, first=i == 0)
+        out = lk.scatter(R, self.layout.nlocal)
+        for frule, terms in self.facet_groups:
+            s = frule.state(self.layout, t, U, Udot, self.dt, self.internal)
+            frule.residual(self.layout, self.contributions(s, terms, jacobian=False), out)
+        return out
+
+    def _jacobian_line(self, t, U, Udot, shift) -> np.ndarray:
+        """jacobian_values() on a 1D mesh: every block of every term in one GEMM per pair of
+        elements and rule (core/line_kernels.py); the values in the line kernels' COO order."""
+        lk = self.line
+        vals = np.zeros(lk.nvals)
+        written: set = set()
+        for rule, terms in self.groups:
+            s = self.state(t, U, Udot, rule)
+            blocks: dict = {}
+            for term in terms:
+                c = term.evaluate(s, True)
+                self._check(term, c, True)
+                for store, scale in ((c.g, None), (c.gt, shift)):
+                    for pair, bl in store.items():
+                        d = blocks.setdefault(pair, {})
+                        for blk, arr in bl.items():
+                            d.setdefault(blk, []).append(arr if scale is None else scale * arr)
+            if not blocks.keys() <= self._pairset:    # a term changed its blocks after its first call
+                for term in terms:
+                    check_declared(term, term.evaluate(s, True))
+            lk.jacobian_values(rule, blocks, vals, written)
+        if self.facet_groups:
+            Ks = lk.pair_views(vals)
+            for frule, terms in self.facet_groups:
+                s = frule.state(self.layout, t, U, Udot, self.dt, self.internal)
+                frule.add_jacobian(self.layout, self.contributions(s, terms, jacobian=True), shift, Ks)
+        return vals
+
     def jacobian_values(self, t: float, U: np.ndarray, Udot: np.ndarray | None, shift: float) -> np.ndarray:
+        if self.line is not None:
+            return self._jacobian_line(t, U, Udot, shift)
         lay = self.layout
         # the pairs' element matrices are views into the one array that goes to setValuesCOO
         sizes, shapes = [], []

@@ -145,13 +145,24 @@ class FieldLayout:
             off = self.point_offsets(f.name, pts)
             idx = (off[:, None] + comps[None, :]).astype(np.int64)
             self.bc_tables.append((bc, idx, self.point_coords(pts), comps))
+        # the values and rates of conditions that do not depend on t, made once (every
+        # residual and Jacobian writes them): {(table index, rates): array}
+        self._bc_constant = {}
+        for i, (bc, idx, x, comps) in enumerate(self.bc_tables):
+            if not callable(bc.value):
+                self._bc_constant[(i, False)] = np.array(bc.values(x, 0.0, len(comps)))
+                if bc.rate is None or not callable(bc.rate):
+                    self._bc_constant[(i, True)] = np.array(bc.rates(x, 0.0, len(comps)))
 
     def insert_bc(self, local: np.ndarray, t: float, rates: bool = False) -> None:
         """Write Dirichlet values (or their time rates) into a local array, in place."""
-        for bc, idx, x, comps in self.bc_tables:
+        const = self._bc_constant
+        for i, (bc, idx, x, comps) in enumerate(self.bc_tables):
             if len(idx) == 0:
                 continue
-            v = bc.rates(x, t, len(comps)) if rates else bc.values(x, t, len(comps))
+            v = const.get((i, rates))
+            if v is None:
+                v = bc.rates(x, t, len(comps)) if rates else bc.values(x, t, len(comps))
             local[idx] = v
 
     def field_slices_of_local(self, field: str):

@@ -309,6 +309,35 @@ class Strip(PlaneStress):
     """1D band, long in y, spreading in x: F = diag(λ, 1, 1/λ), h = h0/λ."""
     dim = 1
 
+    def response(self, material, Fr, tangent, internal=None, dt=0.0):
+        """PlaneStress.response written out for F_r = λ (…, 1, 1): P_r = P_xx + P_zz D and
+        A_r = A_xxxx + A_xxzz D + D A_zzxx + A_zzzz D² + P_zz H with D = −λ⁻², H = 2 λ⁻³ — the
+        same operations in the same order as the general chain rule (bit-identical), without
+        its (…, 3, 3, 3, 3) temporaries (the strip's hot path: every residual and Jacobian)."""
+        shp = Fr.shape[:-2]
+        lam = Fr.reshape(-1)
+        inv = 1.0 / lam                                         # F_r⁻¹ = 1/J
+        D = -inv * inv                                          # ∂F_zz/∂λ
+        F3 = np.zeros((len(lam), 3, 3))
+        F3[:, 0, 0] = lam
+        F3[:, 1, 1] = 1.0
+        F3[:, 2, 2] = inv
+        res = material.evaluate(F3, tangent, internal, dt)
+        P = res.P
+        Pzz = P[:, 2, 2]
+        Pr = (P[:, 0, 0] + Pzz * D).reshape(shp + (1, 1))
+        Ar = None
+        if tangent:
+            A = res.A
+            H = (inv * inv + inv * inv) * inv                   # ∂²F_zz/∂λ²
+            Ar = (A[..., 0, 0, 0, 0] + A[..., 0, 0, 2, 2] * D + D * A[..., 2, 2, 0, 0]
+                  + A[..., 2, 2, 2, 2] * D * D + Pzz * H).reshape(shp + (1, 1, 1, 1))
+        return Pr, Ar, {k: v.reshape(shp + v.shape[1:]) for k, v in res.new_internal.items()}
+
+    def contact_value(self, Fr, h0=None):
+        """λ alone (a residual): contact's first value without its derivative."""
+        return Fr[..., 0, 0]
+
     def profile_points(self, mesh, layout, n=201):
         """The nodes."""
         return node_points(mesh, layout)

@@ -1,0 +1,278 @@
+"""The assembler's path for 1D meshes: interpolation, residual and Jacobian as plain GEMMs
+with cell-independent reference tables.
+
+On an interval every basis gradient is the reference one times the cell's 1/J, and every
+factor of a g-block is a number per point, so the d ≥ 2 machinery (per-cell gradient
+tables, batched matmuls over cells, factored blocks kept apart) costs far more Python and
+numpy overhead than arithmetic at the 10²–10⁴ unknowns of a strip. Here, per field with
+nb basis functions at nq points, B = [φ_qb ; ∂φ_qb/∂ξ] (2·nq × nb) is tabulated once, and
+
+    values, ∂/∂ξ at the points    U[dofs] (nc·k × nb) @ Bᵀ                 one GEMM per field
+    residual                      [w f0 | w J⁻¹ f1] (nc·k × 2nq) @ B        one GEMM per field,
+                                  then one bincount over all fields
+    Jacobian                      G (nc·Σkl × 4nq) @ T (4nq × na·nb)        one GEMM per pair of
+                                  elements: T_(qαβ)(ij) = B_a[αq, i] B_b[βq, j], G the weighted
+                                  g0, J⁻¹ g1, J⁻¹ g2, J⁻² g3 of all field pairs with those elements
+
+The COO entries of a Jacobian are ordered as the GEMM writes them (per pair of elements:
+cell, field pair, components k, l, then test and trial basis i, j), so the values go to
+setValuesCOO without a copy. Terms see the same QuadState and return the same
+Contribution as on any mesh (plugins unchanged); the numbers agree with the general path to
+round-off (tests/test_assembly_cache.py).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .terms import Factored, is_compact
+
+
+def _part_kl(block: str, kind: str, s, a, b):
+    """One part of a Factored block (docs in cellmig.core.terms.Factored) as its (…, k, l)
+    coefficient when d = 1: outer and swap are the same product, kron is a_kl b_00."""
+    if kind == "kron":
+        v = a * b[..., 0, 0, None, None]
+    elif block == "g1":
+        v = a[..., :, None] * b[..., None, :, 0]
+    elif block == "g2":
+        v = a[..., :, 0, None] * b[..., None, :]
+    else:
+        v = a[..., :, 0, None] * b[..., None, :, 0]
+    return v if s is None else v * s[..., None, None]
+
+
+def _pair_view(block: str, arr, nk: int):
+    """A g-block as its (…, k, l) coefficient (d = 1: the gradient axes have length 1)."""
+    if isinstance(arr, Factored):
+        total = None if arr.rest is None else _pair_view(block, arr.rest, nk)
+        for kind, s, a, b in arr.parts:
+            v = _part_kl(block, kind, s, a, b)
+            total = v if total is None else total + v
+        return total
+    if is_compact(block, arr):
+        s = arr if block == "g0" else arr[..., 0, 0]
+        s = s[..., None, None]
+        return s if nk == 1 else s * np.eye(nk)
+    if block == "g0":
+        return arr
+    if block == "g1":
+        return arr[..., 0]
+    if block == "g2":
+        return arr[..., 0, :]
+    return arr[..., 0, :, 0]
+
+
+#: the (test α, trial β) slot of each block in G: 0 = value, 1 = derivative
+_SLOT = {"g0": (0, 0), "g1": (0, 1), "g2": (1, 0), "g3": (1, 1)}
+
+
+class LineRule:
+    """The reference tables of one quadrature rule on an interval mesh."""
+
+    def __init__(self, layout, rule, Jinv):
+        q = rule.quad
+        self.nq = nq = len(q.weights)
+        self.nc = nc = rule.wdet.shape[0]
+        self.jinv = Jinv[:, 0, 0].copy()                                      # (nc,)
+        w = rule.wdet
+        self.w = {0: w[:, None, :], 1: (w * self.jinv[:, None])[:, None, :]}      # (nc, 1, nq)
+        self.wg = {0: w[:, :, None, None], 1: (w * self.jinv[:, None])[:, :, None, None],
+                   2: (w * self.jinv[:, None] ** 2)[:, :, None, None]}
+        self.B, self.BT, self.phiT = {}, {}, {}
+        for f in layout.fields:
+            phi, dref = layout.elements[f.name].tabulate(q.points)
+            B = np.concatenate([phi, dref[:, :, 0]], axis=0)                 # (2nq, nb)
+            self.B[f.name] = B
+            self.BT[f.name] = np.ascontiguousarray(B.T)
+            self.phiT[f.name] = np.ascontiguousarray(phi.T)
+        self.T: dict = {}
+        self.G: dict = {}
+        self.H: dict = {}
+
+    def loads(self, gi: int, rows, K: int):
+        """The load array H (nc, K, 2, nq) of field group gi (reused), and per field its
+        (c, q, k, α) view."""
+        if gi not in self.H:
+            H = np.zeros((self.nc, K, 2, self.nq))
+            self.H[gi] = (H, {name: H[:, r0:r0 + k].transpose(0, 3, 1, 2) for name, r0, k in rows})
+        return self.H[gi]
+
+    def coefficients(self, gi: int, slots, S: int):
+        """The coefficient array G (nc, S, nq, 2, 2) of Jacobian group gi, reused from call to
+        call, and per field pair and block its (c, q, k, l) view with the weight it takes."""
+        if gi not in self.G:
+            nc, nq = self.nc, self.nq
+            G = np.zeros((nc, S, nq, 2, 2))
+            targets = {}
+            for pair, s0, nk, nl in slots:
+                Gv = G[:, s0:s0 + nk * nl].reshape(nc, nk, nl, nq, 2, 2).transpose(0, 3, 1, 4, 2, 5)
+                targets[pair] = {blk: (Gv[:, :, :, al, :, be], self.wg[al + be]) for blk, (al, be) in _SLOT.items()}
+            self.G[gi] = (G, targets)
+        return self.G[gi]
+
+    def pair_table(self, a: str, b: str, key) -> np.ndarray:
+        """T (4nq, na·nb) of the elements of fields a and b (cached per pair of elements)."""
+        if key not in self.T:
+            Ba = self.B[a].reshape(2, self.nq, -1)
+            Bb = self.B[b].reshape(2, self.nq, -1)
+            self.T[key] = np.einsum("aqi,bqj->qaibj", Ba, Bb).transpose(0, 1, 3, 2, 4).reshape(
+                4 * self.nq, Ba.shape[2] * Bb.shape[2]).copy()
+        return self.T[key]
+
+
+class LineKernels:
+    """State, residual and Jacobian of an Assembler on a 1D mesh (see the module docstring)."""
+
+    def __init__(self, asm, Jinv):
+        lay = asm.layout
+        self.asm, self.layout = asm, lay
+        nc = asm.nc
+        self.ncomp = {f.name: f.ncomp for f in lay.fields}
+        # fields with the same element share their gathers and GEMMs: per group its fields
+        # [(name, first row, k)], K rows per cell, and its dofs (nc·K, nb): row (cell, field
+        # component), the basis along the row
+        byel: dict = {}
+        for f in lay.fields:
+            byel.setdefault(lay.elements[f.name], []).append(f)
+        self.fgroups = []
+        for el, fs in byel.items():
+            rows, K, dofs = [], 0, []
+            for f in fs:
+                rows.append((f.name, K, f.ncomp))
+                K += f.ncomp
+                d = lay.cell_dofs[f.name].astype(np.intp)
+                dofs.append(d.reshape(nc, -1, f.ncomp).transpose(0, 2, 1))
+            D = np.ascontiguousarray(np.concatenate(dofs, axis=1).reshape(nc * K, -1))
+            self.fgroups.append((fs[0].name, rows, K, D))
+        self.rdofs = (np.concatenate([D.ravel() for _, _, _, D in self.fgroups]) if self.fgroups
+                      else np.zeros(0, np.intp))
+        self.rules = {id(rule): LineRule(lay, rule, Jinv) for rule, _ in asm.groups}
+        if id(asm.main) not in self.rules:
+            self.rules[id(asm.main)] = LineRule(lay, asm.main, Jinv)
+        # the Jacobian's groups: field pairs with the same pair of elements share one GEMM
+        groups: dict = {}
+        for a, b in asm.pairs:
+            key = (lay.elements[a], lay.elements[b])
+            groups.setdefault(key, []).append((a, b))
+        self.jgroups = []           # (key, a0, b0, [(pair, slot, nk, nl)], S, na, nb, offset, size)
+        self.coo = []
+        off = 0
+        for key, pairs in groups.items():
+            a0, b0 = pairs[0]
+            na, nb = lay.elements[a0].nbasis, lay.elements[b0].nbasis
+            slots, S = [], 0
+            for a, b in pairs:
+                slots.append(((a, b), S, self.ncomp[a], self.ncomp[b]))
+                S += self.ncomp[a] * self.ncomp[b]
+            size = nc * S * na * nb
+            self.jgroups.append((key, a0, b0, slots, S, na, nb, off, size))
+            off += size
+            # this group's COO entries in the GEMM's order (c, slot (k, l), i, j): the row is
+            # the test dof (c, i, k), the column the trial dof (c, j, l)
+            R = np.empty((nc, S, na, nb), dtype=np.int64)
+            C = np.empty((nc, S, na, nb), dtype=np.int64)
+            for (a, b), s0, nk, nl in slots:
+                ra = lay.cell_dofs[a].reshape(nc, na, nk).transpose(0, 2, 1)[:, :, None, :, None]
+                cb = lay.cell_dofs[b].reshape(nc, nb, nl).transpose(0, 2, 1)[:, None, :, None, :]
+                shape = (nc, nk, nl, na, nb)
+                R[:, s0:s0 + nk * nl] = np.broadcast_to(ra, shape).reshape(nc, nk * nl, na, nb)
+                C[:, s0:s0 + nk * nl] = np.broadcast_to(cb, shape).reshape(nc, nk * nl, na, nb)
+            self.coo.append((R.ravel(), C.ravel()))
+        self.nvals = off
+
+    # -- sparsity --------------------------------------------------------------------------
+    def coo_pattern(self):
+        if not self.coo:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return np.concatenate([r for r, _ in self.coo]), np.concatenate([c for _, c in self.coo])
+
+    def pair_views(self, vals: np.ndarray) -> dict:
+        """Each pair's element matrices (nc, na, nk, nb, nl) as views into vals (for facets)."""
+        out = {}
+        nc = self.asm.nc
+        for key, a0, b0, slots, S, na, nb, off, size in self.jgroups:
+            V = vals[off:off + size].reshape(nc, S, na, nb)
+            for pair, s0, nk, nl in slots:
+                out[pair] = V[:, s0:s0 + nk * nl].reshape(nc, nk, nl, na, nb).transpose(0, 3, 1, 4, 2)
+        return out
+
+    # -- interpolation ---------------------------------------------------------------------
+    def fields_at(self, rule, U, Udot):
+        lr = self.rules[id(rule)]
+        nc, nq = lr.nc, lr.nq
+        vals, grads, rates = {}, {}, {}
+        for name0, rows, K, D in self.fgroups:
+            V = (U[D] @ lr.BT[name0]).reshape(nc, K, 2, nq)
+            dV = V[:, :, 1, :] * lr.jinv[:, None, None]
+            Vd = (Udot[D] @ lr.phiT[name0]).reshape(nc, K, nq) if Udot is not None else None
+            for name, r0, k in rows:
+                vals[name] = V[:, r0:r0 + k, 0, :].transpose(0, 2, 1)
+                grads[name] = dV[:, r0:r0 + k, :].transpose(0, 2, 1)[..., None]
+                rates[name] = Vd[:, r0:r0 + k].transpose(0, 2, 1) if Vd is not None else np.zeros((nc, nq, k))
+        return vals, grads, rates
+
+    # -- residual --------------------------------------------------------------------------
+    def residual_values(self, rule, f0: dict, f1: dict, R: np.ndarray, first: bool) -> None:
+        """Add (first: write) the element vectors of the summed f0/f1 (field → list of arrays)
+        of one rule into R, the concatenated (nc·K, nb) blocks of the field groups."""
+        lr = self.rules[id(rule)]
+        nc, nq = lr.nc, lr.nq
+        off = 0
+        for gi, (name0, rows, K, D) in enumerate(self.fgroups):
+            Rg = R[off:off + D.size].reshape(D.shape)
+            off += D.size
+            H, views = lr.loads(gi, rows, K)
+            H.fill(0.0)
+            for name, r0, k in rows:
+                a0, a1 = f0.get(name), f1.get(name)
+                if a0 is not None:
+                    views[name][..., 0] = _sum(a0)
+                if a1 is not None:
+                    views[name][..., 1] = _sum(a1)[..., 0]
+            H[:, :, 0, :] *= lr.w[0]
+            H[:, :, 1, :] *= lr.w[1]
+            if first:
+                np.matmul(H.reshape(nc * K, 2 * nq), lr.B[name0], out=Rg)
+            else:
+                Rg += H.reshape(nc * K, 2 * nq) @ lr.B[name0]
+
+    def scatter(self, R: np.ndarray, nlocal: int) -> np.ndarray:
+        return np.bincount(self.rdofs, weights=R, minlength=nlocal)
+
+    # -- Jacobian --------------------------------------------------------------------------
+    def jacobian_values(self, rule, blocks: dict, vals: np.ndarray, written: set) -> None:
+        """Add the element matrices of one rule's blocks {(a, b): {block: [arrays]}} (the rate
+        blocks already scaled by the shift) into vals."""
+        lr = self.rules[id(rule)]
+        nc, nq = lr.nc, lr.nq
+        for gi, (key, a0, b0, slots, S, na, nb, off, size) in enumerate(self.jgroups):
+            if not any(pair in blocks for pair, _, _, _ in slots):
+                continue
+            G, targets = lr.coefficients(gi, slots, S)
+            G.fill(0.0)
+            for pair, s0, nk, nl in slots:
+                bl = blocks.get(pair)
+                if not bl:
+                    continue
+                tv = targets[pair]
+                for blk, arrs in bl.items():
+                    target, wt = tv[blk]
+                    target[...] = _pair_view(blk, arrs[0], nk)
+                    for arr in arrs[1:]:
+                        target += _pair_view(blk, arr, nk)
+                    target *= wt
+            T = lr.pair_table(a0, b0, key)
+            out = vals[off:off + size].reshape(nc * S, na * nb)
+            if key in written:
+                out += G.reshape(nc * S, 4 * nq) @ T
+            else:
+                np.matmul(G.reshape(nc * S, 4 * nq), T, out=out)
+                written.add(key)
+
+def _sum(arrs):
+    if len(arrs) == 1:
+        return arrs[0]
+    total = arrs[0] + arrs[1]
+    for a in arrs[2:]:
+        total = total + a
+    return total
