@@ -10,8 +10,9 @@ Two scenes, both the homogeneous strip over 8 h as `cellmig run` chooses them:
       graded start over 1 h.
 Each is one `Simulation.run` without outputs (no run folder, no error estimate), timed in
 process after a warm-up run; ms per step = wall / steps, median of `repeat` runs, one run
-at a time under the CPU lock when CELLMIG_CPU_LOCK names it. Also counted: residual and
-Jacobian evaluations per step. The result goes under `label` ("before" / "after") in
+at a time under the CPU lock when CELLMIG_CPU_LOCK names it; the process's CPU time per step
+beside it (less disturbed by the other processes of a shared machine). Also counted:
+residual and Jacobian evaluations per step. The result goes under `label` ("before" / "after") in
 benchmarks/results/step_cost.json (other labels kept), with the git commit measured.
 """
 from __future__ import annotations
@@ -32,7 +33,7 @@ sys.path.insert(0, HERE)
 
 from cpu_lock import held  # noqa: E402
 
-COMMON = ["accuracy.target=null", "accuracy.estimate=false", "output.fields=false", "output.figures=false",
+COMMON = [*os.environ.get("STEP_COST_SETS", "").split(",")*bool(os.environ.get("STEP_COST_SETS")), "accuracy.target=null", "accuracy.estimate=false", "output.fields=false", "output.figures=false",
           "discretisation.degree=2", "time.method=bdf", "time.order=3", "time.grading=2"]
 SCENES = {
     "a": (None, ["domain.cells=40", "time.dt=450 s", "time.grading_span=7200 s"]),
@@ -66,14 +67,14 @@ def one_run(scene: str, end: str | None = None) -> dict:
         return jac(*a, **k)
 
     asm.residual, asm.jacobian_values = counted_res, counted_jac
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     info = sim.run()
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     s = sim.summary()
     n = int(sim.layout.nglobal)
     sim.destroy()
     steps = int(info["steps_taken"])
-    return {"wall": wall, "steps": steps, "unknowns": n, "newton": int(info["newton"]),
+    return {"wall": wall, "cpu": cpu, "steps": steps, "unknowns": n, "newton": int(info["newton"]),
             "residuals_per_step": counts["residual"] / steps, "jacobians_per_step": counts["jacobian"] / steps,
             "x_max": float(s["x_max"]), "sigma_xx_max": float(s["sigma_xx_max"])}
 
@@ -86,10 +87,12 @@ def measure(scene: str, repeat: int, end: str | None = None) -> dict:
         with held():
             runs.append(one_run(scene, end))
     ms = [1e3 * r["wall"] / r["steps"] for r in runs]
+    cpu = [1e3 * r["cpu"] / r["steps"] for r in runs]
     out = dict(runs[0])
     out.pop("wall")
+    out.pop("cpu")
     out.update(ms_per_step=float(np.median(ms)), ms_per_step_all=[round(x, 4) for x in ms],
-               run_seconds=float(np.median([r["wall"] for r in runs])))
+               cpu_ms_per_step=float(np.median(cpu)), run_seconds=float(np.median([r["wall"] for r in runs])))
     return out
 
 
@@ -134,6 +137,7 @@ def main(argv=None):
         result[sc] = measure(sc, repeat, end)
         r = result[sc]
         print(f"({sc}) {r['unknowns']} unknowns, {r['steps']} steps: {r['ms_per_step']:.3f} ms/step "
+              f"(CPU {r['cpu_ms_per_step']:.3f}) "
               f"({r['residuals_per_step']:.2f} residuals, {r['jacobians_per_step']:.2f} Jacobians per step)",
               flush=True)
     if a.quick:

@@ -62,6 +62,30 @@ def _pair_view(block: str, arr, nk: int):
     return arr[..., 0, :, 0]
 
 
+def _scalar_view(block: str, arr):
+    """_pair_view for one component on both sides: the (…) coefficient."""
+    if isinstance(arr, Factored):
+        total = None if arr.rest is None else _scalar_view(block, arr.rest)
+        for kind, s, a, b in arr.parts:
+            if block == "g1" and kind != "kron":
+                v = a[..., 0] * b[..., 0, 0]
+            elif block == "g2":
+                v = a[..., 0, 0] * b[..., 0]
+            else:                                   # g3: outer, swap and kron alike
+                v = a[..., 0, 0] * b[..., 0, 0]
+            if s is not None:
+                v = v * s
+            total = v if total is None else total + v
+        return total
+    if is_compact(block, arr):
+        return arr if block == "g0" else arr[..., 0, 0]
+    if block == "g0":
+        return arr[..., 0, 0]
+    if block == "g3":
+        return arr[..., 0, 0, 0, 0]
+    return arr[..., 0, 0, 0]
+
+
 #: the (test α, trial β) slot of each block in G: 0 = value, 1 = derivative
 _SLOT = {"g0": (0, 0), "g1": (0, 1), "g2": (1, 0), "g3": (1, 1)}
 
@@ -75,9 +99,9 @@ class LineRule:
         self.nc = nc = rule.wdet.shape[0]
         self.jinv = Jinv[:, 0, 0].copy()                                      # (nc,)
         w = rule.wdet
-        self.w = {0: w[:, None, :], 1: (w * self.jinv[:, None])[:, None, :]}      # (nc, 1, nq)
-        self.wg = {0: w[:, :, None, None], 1: (w * self.jinv[:, None])[:, :, None, None],
-                   2: (w * self.jinv[:, None] ** 2)[:, :, None, None]}
+        wj = w * self.jinv[:, None]
+        self.w = {0: w, 1: wj}                                              # (nc, nq)
+        self.wg = {0: w, 1: wj, 2: wj * self.jinv[:, None]}
         self.B, self.BT, self.phiT = {}, {}, {}
         for f in layout.fields:
             phi, dref = layout.elements[f.name].tabulate(q.points)
@@ -90,23 +114,34 @@ class LineRule:
         self.H: dict = {}
 
     def loads(self, gi: int, rows, K: int):
-        """The load array H (nc, K, 2, nq) of field group gi (reused), and per field its
-        (c, q, k, α) view."""
+        """The load array H (K, 2, nc, nq) of field group gi (reused from call to call: each
+        slot (component, α) contiguous), and per field its target: the (c, q) slot of a
+        one-component field, else the (c, q, k) view, for α = 0 (f0) and 1 (f1)."""
         if gi not in self.H:
-            H = np.zeros((self.nc, K, 2, self.nq))
-            self.H[gi] = (H, {name: H[:, r0:r0 + k].transpose(0, 3, 1, 2) for name, r0, k in rows})
+            H = np.zeros((K, 2, self.nc, self.nq))
+            views = {name: tuple(H[r0, al] if k == 1 else H[r0:r0 + k, al].transpose(1, 2, 0) for al in (0, 1))
+                     for name, r0, k in rows}
+            self.H[gi] = (H, views)
         return self.H[gi]
 
     def coefficients(self, gi: int, slots, S: int):
-        """The coefficient array G (nc, S, nq, 2, 2) of Jacobian group gi, reused from call to
-        call, and per field pair and block its (c, q, k, l) view with the weight it takes."""
+        """The coefficient array G (S, 4, nc, nq) of Jacobian group gi (reused; each slot
+        (k, l, αβ) contiguous), and per field pair and block its target with the weight it
+        takes: the (c, q) slot when both fields have one component, else the (c, q, k, l) view."""
         if gi not in self.G:
             nc, nq = self.nc, self.nq
-            G = np.zeros((nc, S, nq, 2, 2))
+            G = np.zeros((S, 4, nc, nq))
             targets = {}
             for pair, s0, nk, nl in slots:
-                Gv = G[:, s0:s0 + nk * nl].reshape(nc, nk, nl, nq, 2, 2).transpose(0, 3, 1, 4, 2, 5)
-                targets[pair] = {blk: (Gv[:, :, :, al, :, be], self.wg[al + be]) for blk, (al, be) in _SLOT.items()}
+                tv = {}
+                for blk, (al, be) in _SLOT.items():
+                    ab, wt = 2 * al + be, self.wg[al + be]
+                    if nk == nl == 1:
+                        tv[blk] = (G[s0, ab], wt, True)
+                    else:
+                        tv[blk] = (G[s0:s0 + nk * nl, ab].reshape(nk, nl, nc, nq).transpose(2, 3, 0, 1),
+                                   wt[:, :, None, None], False)
+                targets[pair] = tv
             self.G[gi] = (G, targets)
         return self.G[gi]
 
@@ -225,16 +260,18 @@ class LineKernels:
             H.fill(0.0)
             for name, r0, k in rows:
                 a0, a1 = f0.get(name), f1.get(name)
+                v0, v1 = views[name]
                 if a0 is not None:
-                    views[name][..., 0] = _sum(a0)
+                    v0[...] = _sum(a0)[..., 0] if k == 1 else _sum(a0)
                 if a1 is not None:
-                    views[name][..., 1] = _sum(a1)[..., 0]
-            H[:, :, 0, :] *= lr.w[0]
-            H[:, :, 1, :] *= lr.w[1]
+                    v1[...] = _sum(a1)[..., 0, 0] if k == 1 else _sum(a1)[..., 0]
+            H[:, 0] *= lr.w[0]
+            H[:, 1] *= lr.w[1]
+            Hc = H.transpose(2, 0, 1, 3).reshape(nc * K, 2 * nq)        # (c, k) rows: a copy
             if first:
-                np.matmul(H.reshape(nc * K, 2 * nq), lr.B[name0], out=Rg)
+                np.matmul(Hc, lr.B[name0], out=Rg)
             else:
-                Rg += H.reshape(nc * K, 2 * nq) @ lr.B[name0]
+                Rg += Hc @ lr.B[name0]
 
     def scatter(self, R: np.ndarray, nlocal: int) -> np.ndarray:
         return np.bincount(self.rdofs, weights=R, minlength=nlocal)
@@ -256,17 +293,19 @@ class LineKernels:
                     continue
                 tv = targets[pair]
                 for blk, arrs in bl.items():
-                    target, wt = tv[blk]
-                    target[...] = _pair_view(blk, arrs[0], nk)
+                    target, wt, scalar = tv[blk]
+                    view = _scalar_view if scalar else (lambda b, x: _pair_view(b, x, nk))
+                    target[...] = view(blk, arrs[0])
                     for arr in arrs[1:]:
-                        target += _pair_view(blk, arr, nk)
+                        target += view(blk, arr)
                     target *= wt
             T = lr.pair_table(a0, b0, key)
             out = vals[off:off + size].reshape(nc * S, na * nb)
+            Gc = G.transpose(2, 0, 3, 1).reshape(nc * S, 4 * nq)          # (c, slot) rows: a copy
             if key in written:
-                out += G.reshape(nc * S, 4 * nq) @ T
+                out += Gc @ T
             else:
-                np.matmul(G.reshape(nc * S, 4 * nq), T, out=out)
+                np.matmul(Gc, T, out=out)
                 written.add(key)
 
 def _sum(arrs):

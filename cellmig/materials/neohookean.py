@@ -32,10 +32,24 @@ class NeoHookean(MaterialLaw):
         return self.mu * F
 
     def tangent(self, F):
-        return np.broadcast_to(self.mu * _I4, F.shape[:1] + (3, 3, 3, 3))
+        return self._constant_tangent(len(F))[0]
+
+    def _constant_tangent(self, n: int):
+        """(A broadcast to n points, G = μ I), made once per (μ, n): the same at every point and
+        every call, and np.broadcast_to alone costs more than a residual of a small strip."""
+        key = (self.mu, n)
+        cache = self.__dict__.setdefault("_tangents", {})
+        if key not in cache:
+            if len(cache) > 8:
+                cache.clear()
+            G = self.mu * np.eye(3)
+            G.flags.writeable = False
+            cache[key] = (np.broadcast_to(self.mu * _I4, (n, 3, 3, 3, 3)), G)
+        return cache[key]
 
     def evaluate(self, F, tangent, internal=None, dt=0.0):
         """P = μF; A = μ δ_ik δ_JL, also as its compact form δ_ik G_JL with G = μ I."""
         if not tangent:
             return MaterialResponse(self.stress(F), None)
-        return MaterialResponse(self.stress(F), self.tangent(F), A_compact=self.mu * np.eye(3))
+        A, G = self._constant_tangent(len(F))
+        return MaterialResponse(self.stress(F), A, A_compact=G)

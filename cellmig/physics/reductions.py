@@ -334,6 +334,11 @@ class Strip(PlaneStress):
                   + A[..., 2, 2, 2, 2] * D * D + Pzz * H).reshape(shp + (1, 1, 1, 1))
         return Pr, Ar, {k: v.reshape(shp + v.shape[1:]) for k, v in res.new_internal.items()}
 
+    def contact(self, Fr, h0=None):
+        """λ and ∂λ/∂F_r = λ · λ⁻¹ (PlaneStress.contact's numbers, without its general det/inverse)."""
+        J = Fr[..., 0, 0]
+        return J, J[..., None, None] * (1.0 / Fr)
+
     def contact_value(self, Fr, h0=None):
         """λ alone (a residual): contact's first value without its derivative."""
         return Fr[..., 0, 0]

@@ -24,14 +24,32 @@ from cellmig.core.terms import Contribution, DomainError, Factored, QuadState, T
 from .tensors import det_inv
 
 
+_EYES = {}
+
+
+def _eye(d: int) -> np.ndarray:
+    """The d×d identity, made once (read-only): np.eye costs more than the sums it enters."""
+    if d not in _EYES:
+        I = np.eye(d)
+        I.flags.writeable = False
+        _EYES[d] = I
+    return _EYES[d]
+
+
+def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a @ b; with an inner dimension of 1 (1D) the product written out, which is the same
+    numbers at a third of np.matmul's cost on small batches."""
+    return a * b if a.shape[-1] == 1 else np.matmul(a, b)
+
+
 def _kinematics(s: QuadState, u: str | None):
     """F, J, F⁻¹ at the points (F = I where there is no displacement field), shared by all terms."""
     def compute():
         d = s.dim
         if u is None or u not in s.grads:
-            F = np.broadcast_to(np.eye(d), s.shape + (d, d))
+            F = np.broadcast_to(_eye(d), s.shape + (d, d))
         else:
-            F = s.grads[u] + np.eye(d)
+            F = s.grads[u] + _eye(d)
         J, Finv = det_inv(F)
         return F, J, Finv
     return s.cached(("kinematics", u), compute)
@@ -44,7 +62,7 @@ def _position(s: QuadState, u: str | None):
 def deformation_gradient(pts, u: str = "u"):
     """F = I + ∇_X u at point states (anything with `grads`: a QuadState, probed values)."""
     G = pts.grads[u]
-    return G + np.eye(G.shape[-1])
+    return G + _eye(G.shape[-1])
 
 
 class Momentum(Term):
@@ -70,11 +88,11 @@ class Momentum(Term):
     def evaluate(self, s: QuadState, jacobian: bool) -> Contribution:
         kin = _kinematics(s, self.u)
         J = kin[1]
-        if J.size and not (J > 0).all():
+        if J.size and not np.minimum.reduce(J, axis=None) > 0:     # NaN too; (J > 0).all() costs 2×
             # an element turned inside out: outside the domain of the law. The residual
             # becomes NaN, SNES fails, and TS cuts the step (or the line search backtracks).
             raise DomainError(f"det F <= 0 at {(J <= 0).sum()} quadrature point(s) (min {J.min():.3g})")
-        internal = {k: s.internal[k] for k in self.internal_variables if k in s.internal}
+        internal = {k: s.internal[k] for k in self.internal_variables if k in s.internal} if self.internal_variables else {}
         return self.red.momentum(self.mat, s, kin, jacobian, internal, self.h0, self.u, self.pi)
 
 
@@ -104,10 +122,11 @@ class Friction(Term, _Contact):
         F = _kinematics(s, self.u)[0]
         m, dm = self._measure(s, F, jacobian)
         d = s.dim
-        mask = np.ones(d)
+        ud = s.rates[self.u]
         if self.in_plane is not None:
+            mask = np.ones(d)
             mask[self.in_plane:] = 0.0
-        ud = s.rates[self.u] * mask
+            ud = ud * mask
         out.add("f0", self.u, self.zeta * m[..., None] * ud)
         if jacobian:
             if self.in_plane is None:
@@ -143,9 +162,10 @@ class Propulsion(Term, _Contact):
         m, dm = self._measure(s, F, jacobian)
         p = s.values[self.p]
         f, df = self._ftilde(s)
-        out.add("f0", self.u, -(m * f)[..., None] * p)
+        mf = -(m * f)
+        out.add("f0", self.u, mf[..., None] * p)
         if jacobian:
-            out.add_g(self.u, self.p, "g0", -(m * f))
+            out.add_g(self.u, self.p, "g0", mf)
             out.add_g(self.u, self.u, "g1", Factored("g1").add("outer", -(f[..., None] * p), dm))
             if df is not None:
                 out.add_g(self.u, self.u, "g0", -m[..., None, None] * np.einsum("cqi,cqk->cqik", p, df))
@@ -179,7 +199,7 @@ class FlowTerm(Term):
             m = (J, None) if self.measure is None else \
                 s.cached(("flow_measure value", self.measure), lambda: (self.measure.value(F), None))
         elif self.measure is None:
-            m = s.cached(key, lambda: (J, J[..., None, None] * np.swapaxes(Finv, -1, -2)))
+            m = s.cached(key, lambda: (J, J[..., None, None] * Finv.swapaxes(-1, -2)))
         else:
             m = s.cached(key, lambda: self.measure(F))
         return F, J, Finv, m[0], m[1]
@@ -210,11 +230,11 @@ class PolarisationDiffusion(FlowTerm):
     def evaluate(self, s, jacobian):
         out = Contribution()
         F, J, Finv, m, dm = self.measure_at(s, jacobian)
-        FinvT = np.swapaxes(Finv, -1, -2)
-        Cinv = np.matmul(Finv, FinvT)                               # matmul: 4× faster than einsum here
+        FinvT = Finv.swapaxes(-1, -2)
+        Cinv = _mm(Finv, FinvT)                                     # matmul: 4× faster than einsum here
         G = s.grads[self.p]                                        # (c, q, i, M)
         k = self.kappa
-        GC = np.matmul(G, Cinv)
+        GC = _mm(G, Cinv)
         out.add("f1", self.p, k * m[..., None, None] * GC)
         if jacobian:
             out.add_g(self.p, self.p, "g3", k * m[..., None, None] * Cinv)   # compact: δ_il κ m C⁻¹_KM
@@ -222,10 +242,10 @@ class PolarisationDiffusion(FlowTerm):
                 # κ ∂(m ∇p C⁻¹)_iK/∂F_kl = κ (∇p C⁻¹)_iK ∂m/∂F_kl + κ m ∇p_iM ∂C⁻¹_MK/∂F_kl, with
                 # ∂C⁻¹_MK/∂F_kl = −F⁻¹_Mk C⁻¹_lK − C⁻¹_Ml F⁻¹_Kk: an outer, a Kronecker and a
                 # swapped product of 3×3 factors (never the 81 entries a point)
-                GF = np.matmul(G, Finv)                                    # (∇p F⁻¹)_ik
+                GF = _mm(G, Finv)                                          # (∇p F⁻¹)_ik
                 km = -k * m
                 out.add_g(self.p, self.u, "g3", Factored("g3").add("outer", k * GC, dm)
-                          .add("kron", GF, np.swapaxes(Cinv, -1, -2), km)
+                          .add("kron", GF, Cinv.swapaxes(-1, -2), km)
                           .add("swap", GC, FinvT, km))
         return out
 
@@ -242,7 +262,7 @@ class Durotaxis(FlowTerm):
         F, J, Finv, m, dm = self.measure_at(s, jacobian)
         x = _position(s, self.u)
         E = self.sub.value(x)
-        FinvT = np.swapaxes(Finv, -1, -2)
+        FinvT = Finv.swapaxes(-1, -2)
         mFinvT = m[..., None, None] * FinvT                         # f1[i, K] ∝ m F⁻¹_Ki
         out.add("f1", self.p, self.gamma * E[..., None, None] * mFinvT)
         if jacobian and self.u:
