@@ -488,6 +488,9 @@ class Assembler:
                 rule = full.chunk(cells)
                 s = self.state(t, U, Udot, rule, cells)
                 c = self.contributions(s, terms, jacobian=True)
+                if not (c.g.keys() <= self._pairset and c.gt.keys() <= self._pairset):
+                    for term in terms:                # a term changed its blocks after its first call
+                        check_declared(term, term.evaluate(s, True))
                 w = rule.wdet
                 self._factor_memo = {}        # ∇φ·f of the factored blocks, shared by the pairs
                 for (a, b), Kall in Ks.items():
