@@ -149,7 +149,7 @@ class FieldLayout:
         # residual and Jacobian writes them): {(table index, rates): array}
         self._bc_constant = {}
         for i, (bc, idx, x, comps) in enumerate(self.bc_tables):
-            if not callable(bc.value):
+            if len(idx) and not callable(bc.value):
                 self._bc_constant[(i, False)] = np.array(bc.values(x, 0.0, len(comps)))
                 if bc.rate is None or not callable(bc.rate):
                     self._bc_constant[(i, True)] = np.array(bc.rates(x, 0.0, len(comps)))

@@ -176,8 +176,8 @@ class LineKernels:
                 rows.append((f.name, K, f.ncomp))
                 K += f.ncomp
                 d = lay.cell_dofs[f.name].astype(np.intp)
-                dofs.append(d.reshape(nc, -1, f.ncomp).transpose(0, 2, 1))
-            D = np.ascontiguousarray(np.concatenate(dofs, axis=1).reshape(nc * K, -1))
+                dofs.append(d.reshape(nc, el.nbasis, f.ncomp).transpose(0, 2, 1))
+            D = np.ascontiguousarray(np.concatenate(dofs, axis=1).reshape(nc * K, el.nbasis))   # (a rank may have no cells)
             self.fgroups.append((fs[0].name, rows, K, D))
         self.rdofs = (np.concatenate([D.ravel() for _, _, _, D in self.fgroups]) if self.fgroups
                       else np.zeros(0, np.intp))
