@@ -2,6 +2,7 @@
 
     python benchmarks/step_cost.py [--repeat 5] [--label after] [--quick]
     python benchmarks/step_cost.py --profile a        # cProfile of one run, sorted by tottime
+    python benchmarks/step_cost.py --set solver.line_search=basic --label basic   # a variant
 
 Two scenes, both the homogeneous strip over 8 h as `cellmig run` chooses them:
   (a) the default scene's discretisation (`cellmig run`, target 1e-3): P2, 40 cells, BDF3,
@@ -33,7 +34,7 @@ sys.path.insert(0, HERE)
 
 from cpu_lock import held  # noqa: E402
 
-COMMON = [*os.environ.get("STEP_COST_SETS", "").split(",")*bool(os.environ.get("STEP_COST_SETS")), "accuracy.target=null", "accuracy.estimate=false", "output.fields=false", "output.figures=false",
+COMMON = ["accuracy.target=null", "accuracy.estimate=false", "output.fields=false", "output.figures=false",
           "discretisation.degree=2", "time.method=bdf", "time.order=3", "time.grading=2"]
 SCENES = {
     "a": (None, ["domain.cells=40", "time.dt=450 s", "time.grading_span=7200 s"]),
@@ -41,12 +42,15 @@ SCENES = {
 }
 
 
+EXTRA: list[str] = []     # --set overrides of the command line (e.g. solver.line_search=basic)
+
+
 def make(scene: str, end: str | None = None):
     from mpi4py import MPI
     from cellmig.config import load_config
     from cellmig.simulation import Simulation
     path, sets = SCENES[scene]
-    sets = COMMON + sets + ([f"time.end={end}"] if end else [])
+    sets = COMMON + sets + ([f"time.end={end}"] if end else []) + EXTRA
     cfg, _ = load_config(os.path.join(ROOT, path) if path else None, sets)
     return Simulation(cfg, None, MPI.COMM_WORLD)
 
@@ -125,14 +129,17 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="1 h scenes, 1 repeat: the machinery only")
     ap.add_argument("--profile", choices=sorted(SCENES), help="cProfile one run of this scene instead")
     ap.add_argument("--top", type=int, default=40)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a config override for both scenes (e.g. solver.line_search=basic)")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "step_cost.json"))
     a = ap.parse_args(argv)
+    EXTRA[:] = a.set
     if a.profile:
         profile(a.profile, a.top)
         return
     end = "1 h" if a.quick else None
     repeat = 1 if a.quick else a.repeat
-    result = {"commit": git_commit(), "repeat": repeat, "end": end or "8 h"}
+    result = {"commit": git_commit(), "repeat": repeat, "end": end or "8 h", "sets": list(a.set)}
     for sc in a.scenes:
         result[sc] = measure(sc, repeat, end)
         r = result[sc]
