@@ -7,8 +7,9 @@ tables, batched matmuls over cells, factored blocks kept apart) costs far more P
 numpy overhead than arithmetic at the 10²–10⁴ unknowns of a strip. Here, per field with
 nb basis functions at nq points, B = [φ_qb ; ∂φ_qb/∂ξ] (2·nq × nb) is tabulated once, and
 
-    values, ∂/∂ξ at the points    U[dofs] (nc·k × nb) @ Bᵀ                 one GEMM per field
-    residual                      [w f0 | w J⁻¹ f1] (nc·k × 2nq) @ B        one GEMM per field,
+    values, ∂/∂ξ at the points    U[dofs] (nc·K × nb) @ Bᵀ                 one GEMM per group of
+                                  fields with the same element (K: their components)
+    residual                      [w f0 | w J⁻¹ f1] (nc·K × 2nq) @ B        one GEMM per group,
                                   then one bincount over all fields
     Jacobian                      G (nc·Σkl × 4nq) @ T (4nq × na·nb)        one GEMM per pair of
                                   elements: T_(qαβ)(ij) = B_a[αq, i] B_b[βq, j], G the weighted
