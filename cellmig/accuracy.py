@@ -309,7 +309,7 @@ def _divides(t_sample: float, dt: float) -> float:
 # (h cell size, L the strip's length, dt the step, I the report interval). They pick the
 # first discretisation tried; every later one follows the estimates of the scene itself.
 C_H, C_T = 0.6, 0.06
-STEP_OVERHEAD_UNKNOWNS = 2400    # a step's fixed cost in unknowns' worth (1D, this machine: 2.9 ms + 1.2 µs/unknown)
+STEP_OVERHEAD_UNKNOWNS = 4400    # a step's fixed cost in unknowns' worth (1D, this machine: 1.5 ms + 0.35 µs/unknown; benchmarks/step_cost.py)
 SAFETY = 0.7                     # the first try aims at 0.7 of the target, later ones at 0.8 of it
 
 
