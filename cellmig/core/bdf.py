@@ -98,6 +98,7 @@ class BDFStepper:
         self.snes_failures = 0
         self.ksp_iterations = 0
         self.X = None
+        self.jacobian_callback = None
         # the TSAdapt options a PETSc user would give, read under the TS's prefix
         o = PETSc.Options(ts.getOptionsPrefix() or "")
         self.safety = o.getReal("ts_adapt_safety", 0.9)
@@ -160,7 +161,8 @@ class BDFStepper:
     def _jacobian(self, snes, X, A, P):
         t, shift = self._stage
         self._Xdot.waxpy(shift, X, self._V0)
-        self.problem.ijacobian(self.ts, t, X, self._Xdot, shift, A, P)
+        # the integrator's callback (which may keep the last Jacobian: core/solvers.py) or the problem's
+        (self.jacobian_callback or self.problem.ijacobian)(self.ts, t, X, self._Xdot, shift, A, P)
 
     def _solve(self, t: float, times, vecs, dt_stage: float, Y) -> bool:
         """Solve the BDF stage at t on the nodes [t] + times (solutions vecs); Y: guess in, solution out."""

@@ -315,3 +315,88 @@ def configure(ksp: PETSc.KSP, layout, saddle: bool, schur_scale: float = 1.0, pr
         pc.setFieldSplitIS(("u", is_u), ("p", is_p))
         return keep
     return None
+
+
+# -- Jacobian (and factor) reuse across Newton iterations and steps ------------------------
+# Where a direct solve's factorisation costs many residuals (3D: MUMPS's factor grows like
+# N², the residual like N), Newton keeps the last Jacobian and its factor while it contracts
+# well — a modified Newton that converges linearly instead of quadratically but whose
+# iterations cost a residual and a back-substitution. A new Jacobian is assembled (and
+# factorised) when the residual norm fell by less than REUSE_CONTRACTION over the last
+# iteration, when the shift of the time scheme (α/Δt) moved by more than REUSE_SHIFT_RTOL
+# since the Jacobian in force was made, and at the first Newton iteration ever. The
+# tolerances of Newton stay as they are: only the path to them changes (measured:
+# benchmarks/slab_step.py, docs/solvers.md).
+REUSE_CONTRACTION = 0.5
+REUSE_SHIFT_RTOL = 0.25
+# the user's own lagging (any of these under the solver's prefix) replaces the policy
+_LAG_KEYS = ("snes_lag_jacobian", "snes_lag_preconditioner", "snes_lag_jacobian_persists",
+             "snes_lag_preconditioner_persists")
+
+
+def newton_options(dim: int) -> dict[str, str]:
+    """Options of the steps' Newton solves by dimension: in 3D the guess of a backward-Euler
+    or θ step is extrapolated from the last step's rate (X_n + Δt Ẋ_n, PETSc's
+    `ts_theta_initial_guess_extrapolate`; cellmig's BDF extrapolates always), which a
+    modified Newton needs most: [40, 4, 4], 3 steps, Jacobian reuse: 4 Jacobians and 24 Newton
+    iterations with it, 9 and 17 without; full Newton 14 → 12 iterations at [20, 2, 2]."""
+    return {"ts_theta_initial_guess_extrapolate": "true"} if dim == 3 else {}
+
+
+class JacobianReuse:
+    """The decision, at each Newton iteration, whether to assemble a new Jacobian (module
+    comment above). Every input (the iteration number, the residual norm, the shift) is the
+    same on every rank, so every rank takes the same decision without a reduction."""
+
+    policy = "reuse-while-contracting"
+
+    def __init__(self, contraction: float = REUSE_CONTRACTION, shift_rtol: float = REUSE_SHIFT_RTOL):
+        self.contraction = float(contraction)
+        self.shift_rtol = float(shift_rtol)
+        self.assembled = 0          # Jacobians assembled (each a new factorisation)
+        self.reused = 0             # Newton iterations that kept the last one
+        self._shift = None          # the shift of the Jacobian in force
+        self._last_norm = None      # ||F|| at the previous Newton iteration of this solve
+
+    def rebuild(self, snes, shift: float) -> bool:
+        """True: assemble a new Jacobian now. Records the decision."""
+        k = snes.getIterationNumber()
+        fnorm = snes.getFunctionNorm()
+        prev, self._last_norm = self._last_norm, fnorm
+        if k == 0:
+            prev = None             # a new solve: no contraction measured yet
+        # past half of Newton's iterations, full Newton (its quadratic end), so that a slow
+        # modified Newton never runs out of iterations and cuts the step (a cut would change
+        # the time discretisation, not only the Newton path)
+        late = k >= max(1, snes.getTolerances()[3] // 2)
+        new = (self._shift is None or late
+               or abs(shift - self._shift) > self.shift_rtol * abs(self._shift)
+               or (prev is not None and not fnorm <= self.contraction * prev))
+        if os.environ.get("CELLMIG_REUSE_TRACE"):
+            print(f"jacobian reuse: it {k} |F| {fnorm:.3e} {'new' if new else 'kept'}", flush=True)
+        if new:
+            self._shift = float(shift)
+            self.assembled += 1
+        else:
+            self.reused += 1
+        return new
+
+    def record(self) -> dict:
+        return {"policy": self.policy, "contraction": self.contraction, "shift_rtol": self.shift_rtol,
+                "assembled": self.assembled, "reused": self.reused}
+
+
+def jacobian_reuse(ksp: PETSc.KSP, dim: int, given=(), prefix: str = "") -> tuple[JacobianReuse | None, str]:
+    """The reuse policy for the solver in force (after set-from-options), or None and why
+    not: it applies to direct solves (preonly + LU/Cholesky) of 3D problems, unless the user
+    (`given`: the option keys of the config and the command line, prefix included) set any
+    SNES lag option — then PETSc's lagging, or none (`snes_lag_jacobian 1`), is theirs."""
+    if any(prefix + k in given for k in _LAG_KEYS):
+        return None, "the user's snes_lag_* options"
+    direct = ksp.getType() == "preonly" and ksp.getPC().getType() in ("lu", "cholesky")
+    if not direct:
+        return None, "not a direct solve"
+    if dim != 3:
+        return None, f"{dim}D (the factorisation is cheap against assembly)"
+    theta = float(os.environ.get("CELLMIG_REUSE_CONTRACTION") or REUSE_CONTRACTION)
+    return JacobianReuse(theta), ""

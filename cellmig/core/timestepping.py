@@ -21,6 +21,7 @@ from typing import Callable
 from petsc4py import PETSc
 
 from . import options as petsc_options
+from . import solvers
 from .bdf import BDFStepper
 from .problem import DomainError, Problem
 
@@ -63,10 +64,12 @@ class TimeIntegrator:
         ts.setEquationType(PETSc.TS.EquationType.IMPLICIT)
         self.F = problem.create_global()
         ts.setIFunction(problem.ifunction, self.F)
-        ts.setIJacobian(problem.ijacobian, problem.J, problem.J)
+        self.jacobian_reuse = None          # core/solvers.py's policy, decided after set-from-options
+        ts.setIJacobian(self._ijacobian, problem.J, problem.J)
         s = settings
         opts = self._method_options(s)
         opts.update(problem.solver_options())
+        opts.update(solvers.newton_options(problem.mesh.dim))
         opts.update({
             "snes_rtol": s.snes_rtol, "snes_atol": s.snes_atol, "snes_stol": 1e-13, "snes_max_it": s.snes_max_it,
             "snes_linesearch_type": s.line_search,
@@ -92,10 +95,30 @@ class TimeIntegrator:
         chosen = {self.prefix + k for k in ("ksp_type", "pc_type")}
         given = {self.prefix + str(k).lstrip("-") for k in s.options} | petsc_options.user_options()
         self.solver_record = problem.solver_record(bool(chosen & given))
+        # modified Newton where a factorisation is dear (3D direct solves): the Jacobian and
+        # its factor are kept while Newton contracts (core/solvers.py); the record's counts
+        # grow as the run goes
+        self.jacobian_reuse, why_not = solvers.jacobian_reuse(ts.getSNES().getKSP(), problem.mesh.dim, given,
+                                                              self.prefix)
+        self.solver_record["jacobian_reuse"] = (self.jacobian_reuse.record() if self.jacobian_reuse
+                                                else {"policy": "none", "why": why_not})
         self.max_reject = PETSc.Options().getInt(self.prefix + "ts_max_step_rejections", reject)   # for BDFStepper
         self.ts = ts
         self.opts = opts
         self.stepper = self._make_stepper()
+        if self.stepper is not ts:
+            self.stepper.jacobian_callback = self._ijacobian
+
+    def _ijacobian(self, ts, t, X, Xdot, shift, A, P):
+        """TS's Jacobian callback: the problem's, unless the reuse policy keeps the last
+        Jacobian (then the matrix is left untouched, so PETSc keeps its factor)."""
+        reuse = self.jacobian_reuse
+        if reuse is not None and not reuse.rebuild(ts.getSNES(), shift):
+            self.solver_record["jacobian_reuse"] = reuse.record()
+            return
+        self.problem.ijacobian(ts, t, X, Xdot, shift, A, P)
+        if reuse is not None:
+            self.solver_record["jacobian_reuse"] = reuse.record()
 
     def linear_solver(self) -> PETSc.KSP:
         """The KSP of the steps' Newton iterations, holding the last step's operator (the
