@@ -37,9 +37,13 @@ from results_io import plain, store_result  # noqa: E402
 # name -> (PETSc options on the command line, environment, what it is)
 VARIANTS = {
     "full": (["-snes_lag_jacobian", "1"], {}, "full Newton: a new Jacobian and factorisation every Newton iteration"),
+    "full-basic": (["-snes_lag_jacobian", "1", "-snes_linesearch_type", "basic"], {},
+                   "full Newton without line search"),
+    "default-bt": (["-snes_linesearch_type", "bt"], {}, "the default's Jacobian reuse with the bt line search"),
     "default": ([], {}, "cellmig's default for this size (core/solvers.py)"),
-    "tight": (["-snes_lag_jacobian", "1", "-snes_atol", "1e-14", "-snes_rtol", "1e-14", "-snes_stol", "1e-16"], {},
-              "full Newton to 1e-14: the reference the others' Newton error is measured against"),
+    "tight": (["-snes_lag_jacobian", "1", "-snes_atol", "1e-12", "-snes_rtol", "1e-13", "-snes_stol", "1e-16",
+               "-snes_max_it", "50"], {},
+              "full Newton to 1e-12: the reference the others' Newton error is measured against"),
     "lag2": (["-snes_lag_jacobian", "2", "-snes_lag_jacobian_persists"], {},
              "PETSc's lag: a new Jacobian every 2nd Newton iteration, across steps"),
     "lag3": (["-snes_lag_jacobian", "3", "-snes_lag_jacobian_persists"], {},
@@ -63,6 +67,11 @@ VARIANTS = {
     "reuse-extrap-0.5-cp": (["-ts_theta_initial_guess_extrapolate", "-snes_linesearch_type", "cp"],
                             {}, "the guess extrapolated, cp line search"),
     "full-cp": (["-snes_lag_jacobian", "1", "-snes_linesearch_type", "cp"], {}, "full Newton, cp line search"),
+    "nleqerr": (["-snes_linesearch_type", "nleqerr"], {}, "the default, the error-oriented line search"),
+    "nleqerr-0.8": (["-snes_linesearch_type", "nleqerr"], {"CELLMIG_REUSE_CONTRACTION": "0.8"},
+                    "the error-oriented line search, reuse while ||F|| falls 1.25x an iteration"),
+    "full-nleqerr": (["-snes_lag_jacobian", "1", "-snes_linesearch_type", "nleqerr"], {},
+                     "full Newton, the error-oriented line search"),
     "blas1": (["-snes_lag_jacobian", "1"], {"OPENBLAS_NUM_THREADS": "1"}, "full Newton, one BLAS thread"),
 }
 
@@ -145,7 +154,7 @@ def measure(cells, end, variants, repeat, log=print):
 
 def table(res):
     lines = ["| variant | s per step | Newton its | Jacobians (factorisations) | assembly s | factorisation s | "
-             "solve s | final history vs full Newton | vs Newton to 1e-14 |", "|---|---|---|---|---|---|---|---|---|"]
+             "solve s | final history vs full Newton | vs Newton to 1e-12 |", "|---|---|---|---|---|---|---|---|---|"]
     for name, m in res.items():
         lines.append(f"| {name} | {m['per_step_s']:.2f} | {m['newton']} | {m['jacobians']} | {m['assembly_s']:.2f} | "
                      f"{m['factorisation_s']:.2f} | {m['linear_solve_s']:.2f} | {m.get('max_rel_diff_vs_full', 0):.1e} | "

@@ -102,8 +102,9 @@ SCHEMA = {
         "grading_span": Param("grading_span", "s", None, doc="the graded start (default: end/8)", **POS),
     },
     "solver": {
-        "line_search": Param("line_search", None, "bt", kind="str", choices=("bt", "basic", "l2", "cp"),
-                             doc="Newton line search (basic = none)"),
+        "line_search": Param("line_search", None, "auto", kind="str", choices=("auto", "bt", "basic", "l2", "cp"),
+                             doc="Newton line search (basic = none; auto: bt, and none where Newton keeps its "
+                                 "Jacobian across iterations, 3D direct solves: docs/solvers.md)"),
         "snes_rtol": Param("snes_rtol", None, 1e-10, doc="Newton relative tolerance", **POS),
         "snes_atol": Param("snes_atol", None, 1e-10, doc="Newton absolute tolerance", **POS),
         "snes_max_it": Param("snes_max_it", None, 25, kind="int", minimum=1, maximum=10000, doc="Newton iterations per step"),

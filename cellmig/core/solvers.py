@@ -329,6 +329,15 @@ def configure(ksp: PETSc.KSP, layout, saddle: bool, schur_scale: float = 1.0, pr
 # benchmarks/slab_step.py, docs/solvers.md).
 REUSE_CONTRACTION = 0.5
 REUSE_SHIFT_RTOL = 0.25
+# the line search of `solver.line_search: auto` where the policy is in force: none (full
+# steps). A modified Newton's full step is the one to take: bt's monotone test on ||F||
+# rejects good full steps of the slab (its fields' residuals are of unlike scales; the
+# incompressibility residual jumps at the first step) and its damped steps then contract so
+# poorly that the policy refactorises at every one (measured: [40, 4, 4], 3 steps: 3
+# Jacobians with bt, 2 with none; [20, 2, 2] with 2 h steps: 25 Jacobians and 37 Newton
+# iterations with bt, 3 and 20 with none)
+REUSE_LINE_SEARCH = "basic"
+DEFAULT_LINE_SEARCH = "bt"
 # the user's own lagging (any of these under the solver's prefix) replaces the policy
 _LAG_KEYS = ("snes_lag_jacobian", "snes_lag_preconditioner", "snes_lag_jacobian_persists",
              "snes_lag_preconditioner_persists")
@@ -386,15 +395,14 @@ class JacobianReuse:
                 "assembled": self.assembled, "reused": self.reused}
 
 
-def jacobian_reuse(ksp: PETSc.KSP, dim: int, given=(), prefix: str = "") -> tuple[JacobianReuse | None, str]:
-    """The reuse policy for the solver in force (after set-from-options), or None and why
-    not: it applies to direct solves (preonly + LU/Cholesky) of 3D problems, unless the user
+def jacobian_reuse(ksp_type: str, pc_type: str, dim: int, given=(), prefix: str = "") -> tuple[JacobianReuse | None, str]:
+    """The reuse policy for the solver in force, or None and why not: it applies to direct
+    solves (`ksp_type` preonly, `pc_type` LU or Cholesky) of 3D problems, unless the user
     (`given`: the option keys of the config and the command line, prefix included) set any
     SNES lag option — then PETSc's lagging, or none (`snes_lag_jacobian 1`), is theirs."""
     if any(prefix + k in given for k in _LAG_KEYS):
         return None, "the user's snes_lag_* options"
-    direct = ksp.getType() == "preonly" and ksp.getPC().getType() in ("lu", "cholesky")
-    if not direct:
+    if not (ksp_type == "preonly" and pc_type in ("lu", "cholesky")):
         return None, "not a direct solve"
     if dim != 3:
         return None, f"{dim}D (the factorisation is cheap against assembly)"

@@ -40,7 +40,7 @@ class TimeSettings:
     dt_min: float | None = None     # floor for cut-backs (default dt·1e-6)
     dt_max: float | None = None
     max_steps: int = 10_000_000
-    line_search: str = "bt"         # bt | basic (none) | l2 | cp
+    line_search: str = "auto"       # bt | basic (none) | l2 | cp | auto (core/solvers.py: bt, basic where the Jacobian is kept)
     snes_rtol: float = 1e-10
     snes_atol: float = 1e-10
     snes_max_it: int = 25
@@ -72,11 +72,21 @@ class TimeIntegrator:
         opts.update(solvers.newton_options(problem.mesh.dim))
         opts.update({
             "snes_rtol": s.snes_rtol, "snes_atol": s.snes_atol, "snes_stol": 1e-13, "snes_max_it": s.snes_max_it,
-            "snes_linesearch_type": s.line_search,
+            "snes_linesearch_type": solvers.DEFAULT_LINE_SEARCH if s.line_search == "auto" else s.line_search,
         })
         opts.update(s.options)
         # the command line wins over the config, the config over the defaults
         self.options_in_force = petsc_options.apply(self.prefix, opts)
+        given = {self.prefix + str(k).lstrip("-") for k in s.options} | petsc_options.user_options()
+        # where the Jacobian will be kept across Newton iterations (core/solvers.py), the
+        # line search of `auto` is none: decided on the options in force, before PETSc reads them
+        db = PETSc.Options()
+        reuse, _ = solvers.jacobian_reuse(db.getString(self.prefix + "ksp_type", ""),
+                                          db.getString(self.prefix + "pc_type", ""), problem.mesh.dim, given,
+                                          self.prefix)
+        if reuse is not None and s.line_search == "auto" and self.prefix + "snes_linesearch_type" not in given:
+            opts["snes_linesearch_type"] = solvers.REUSE_LINE_SEARCH
+            self.options_in_force = petsc_options.apply(self.prefix, opts)
         ts.setTime(s.t_start)
         ts.setTimeStep(s.dt)
         ts.setMaxTime(s.t_end)
@@ -93,13 +103,13 @@ class TimeIntegrator:
         # the default fieldsplit's index sets, near-nullspace, Schur matrix (core/solvers.py)
         problem.configure_solver(ts.getSNES().getKSP(), self.prefix)
         chosen = {self.prefix + k for k in ("ksp_type", "pc_type")}
-        given = {self.prefix + str(k).lstrip("-") for k in s.options} | petsc_options.user_options()
         self.solver_record = problem.solver_record(bool(chosen & given))
         # modified Newton where a factorisation is dear (3D direct solves): the Jacobian and
         # its factor are kept while Newton contracts (core/solvers.py); the record's counts
         # grow as the run goes
-        self.jacobian_reuse, why_not = solvers.jacobian_reuse(ts.getSNES().getKSP(), problem.mesh.dim, given,
-                                                              self.prefix)
+        ksp = ts.getSNES().getKSP()
+        self.jacobian_reuse, why_not = solvers.jacobian_reuse(ksp.getType(), ksp.getPC().getType(), problem.mesh.dim,
+                                                              given, self.prefix)
         self.solver_record["jacobian_reuse"] = (self.jacobian_reuse.record() if self.jacobian_reuse
                                                 else {"policy": "none", "why": why_not})
         self.max_reject = PETSc.Options().getInt(self.prefix + "ts_max_step_rejections", reject)   # for BDFStepper
