@@ -72,6 +72,8 @@ VARIANTS = {
                     "the error-oriented line search, reuse while ||F|| falls 1.25x an iteration"),
     "full-nleqerr": (["-snes_lag_jacobian", "1", "-snes_linesearch_type", "nleqerr"], {},
                      "full Newton, the error-oriented line search"),
+    "default-blas1": ([], {"OPENBLAS_NUM_THREADS": "1"}, "the default, one BLAS thread"),
+    "default-blas2": ([], {"OPENBLAS_NUM_THREADS": "2"}, "the default, two BLAS threads"),
     "blas1": (["-snes_lag_jacobian", "1"], {"OPENBLAS_NUM_THREADS": "1"}, "full Newton, one BLAS thread"),
 }
 

@@ -95,6 +95,107 @@ def test_krylov_iterations_do_not_grow_with_the_mesh(monkeypatch):
     assert k1 <= 1.5 * k0, per
 
 
+# -- Jacobian (and factor) reuse: 3D direct solves ------------------------------------------------
+SMALL_SLAB = ("slab_strip.yaml", ["domain.cells=[6, 2, 2]", "time.dt=10 min", "time.end=20 min"])
+
+
+class _FakeSNES:
+    """What JacobianReuse reads of a SNES: the iteration, ||F|| and the iteration limit."""
+
+    def __init__(self, max_it=25):
+        self.k, self.fnorm, self.max_it = 0, 1.0, max_it
+
+    def getIterationNumber(self):
+        return self.k
+
+    def getFunctionNorm(self):
+        return self.fnorm
+
+    def getTolerances(self):
+        return (1e-10, 1e-10, 1e-13, self.max_it)
+
+
+def test_the_reuse_policy_decides_by_contraction_shift_and_iteration():
+    from cellmig.core.solvers import JacobianReuse
+    r, snes = JacobianReuse(contraction=0.5, shift_rtol=0.25), _FakeSNES()
+    decide = []
+    for k, fnorm, shift in [(0, 1.0, 1.0),      # the first Jacobian ever: new
+                            (1, 0.4, 1.0),      # contracted 2.5x: kept
+                            (2, 0.3, 1.0),      # 0.75 > 0.5: new
+                            (3, 0.01, 1.0),     # kept
+                            (0, 2.0, 1.1),      # a new step, shift within 25 %: kept
+                            (1, 1.5, 1.1),      # poor contraction: new
+                            (0, 1.0, 2.0),      # the step changed (shift x2): new
+                            (1, 1e-3, 2.0),     # kept
+                            (12, 1e-6, 2.0)]:   # past half of snes_max_it (25): full Newton
+        snes.k, snes.fnorm = k, fnorm
+        decide.append(r.rebuild(snes, shift))
+    assert decide == [True, False, True, False, False, True, True, False, True]
+    assert (r.assembled, r.reused) == (5, 4)
+    assert r.record()["policy"] == "reuse-while-contracting"
+
+
+def test_the_reuse_policy_applies_to_3d_direct_solves_only():
+    from cellmig.core.solvers import jacobian_reuse
+    assert jacobian_reuse("preonly", "lu", 3)[0] is not None
+    assert jacobian_reuse("preonly", "lu", 2)[0] is None                  # 1D, 2D: full Newton
+    assert jacobian_reuse("fgmres", "fieldsplit", 3)[0] is None           # the iterative path lags its own way
+    assert jacobian_reuse("preonly", "lu", 3, {"snes_lag_jacobian"})[0] is None    # the user's lag wins
+    assert jacobian_reuse("preonly", "lu", 3, {"x_snes_lag_preconditioner"}, "x_")[0] is None
+
+
+def _reuse_run(sets, petsc_options=None):
+    from petsc4py import PETSc
+    PETSc.Log.begin()
+    ev = PETSc.Log.Event("MatLUFactorNum")
+    before = ev.getPerfInfo()["count"]
+    sim = _sim(SMALL_SLAB[0], SMALL_SLAB[1] + sets, petsc_options)
+    info = sim.run()
+    from mpi4py import MPI
+    summary = sim.summary()
+    r = {"info": info, "solver": sim.solver_info, "X": sim.X.getArray().copy(), "size": MPI.COMM_WORLD.size,
+         "edges": np.array([float(summary[k]) for k in ("x_min", "x_max", "disp_left", "disp_right")]),
+         "factorisations": MPI.COMM_WORLD.allreduce(ev.getPerfInfo()["count"] - before, op=MPI.MAX)}
+    sim.destroy()
+    return r
+
+
+def _check_reuse_keeps_the_answer():
+    full = _reuse_run([], {"snes_lag_jacobian": 1})          # the user's lag: full Newton, bt
+    reuse = _reuse_run([])
+    rec = reuse["solver"]["choice"]["jacobian_reuse"]
+    assert full["solver"]["choice"]["jacobian_reuse"]["policy"] == "none"
+    assert full["solver"]["line_search"] == "bt" and full["factorisations"] == full["info"]["newton"]
+    # the policy is in force: fewer Jacobians than Newton iterations, no line search, and a
+    # kept Jacobian keeps its factor (PETSc factorised exactly the Jacobians assembled)
+    assert rec["policy"] == "reuse-while-contracting" and reuse["solver"]["line_search"] == "basic"
+    assert rec["assembled"] + rec["reused"] == reuse["info"]["newton"]
+    assert rec["assembled"] <= reuse["info"]["newton"] // 3, rec
+    assert reuse["factorisations"] == rec["assembled"]
+    assert reuse["info"]["steps"] == full["info"]["steps"] == 2       # no step was cut
+    # and it refactorises when Newton stalls: 14 Newton iterations against full Newton's 9
+    # (measured; keeping the first Jacobian for good takes 28)
+    assert reuse["info"]["newton"] <= 2 * full["info"]["newton"], (reuse["info"]["newton"], full["info"]["newton"])
+    # the same answer to Newton's tolerance (|F| ≤ 1e-10): measured 7e-13 of the largest
+    # value (1 rank; each run partitions the mesh anew on 2: the edges are compared there)
+    if reuse["size"] == 1:
+        scale = np.abs(full["X"]).max()
+        assert np.abs(reuse["X"] - full["X"]).max() <= 1e-10 * scale
+    assert np.abs(reuse["edges"] - full["edges"]).max() <= 1e-10 * np.abs(full["edges"]).max()
+
+
+def test_jacobian_reuse_keeps_the_answer_of_full_newton():
+    """[6, 2, 2], 2 steps: the default (Jacobian reuse while Newton contracts) against full
+    Newton: same answer to Newton's tolerance, a third of the factorisations or fewer."""
+    _check_reuse_keeps_the_answer()
+
+
+@pytest.mark.mpi
+def test_jacobian_reuse_keeps_the_answer_of_full_newton_on_two_ranks():
+    """The same on 2 ranks (MUMPS in parallel): every rank takes the same decisions."""
+    _check_reuse_keeps_the_answer()
+
+
 # -- 1, 2 and 3 ranks ------------------------------------------------------------------------
 def _worker(out):
     """Run the small membrane and slab iteratively; rank 0 writes the edges and the profile."""
