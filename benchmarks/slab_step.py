@@ -36,45 +36,23 @@ from results_io import plain, store_result  # noqa: E402
 
 # name -> (PETSc options on the command line, environment, what it is)
 VARIANTS = {
-    "full": (["-snes_lag_jacobian", "1"], {}, "full Newton: a new Jacobian and factorisation every Newton iteration"),
-    "full-basic": (["-snes_lag_jacobian", "1", "-snes_linesearch_type", "basic"], {},
-                   "full Newton without line search"),
-    "default-bt": (["-snes_linesearch_type", "bt"], {}, "the default's Jacobian reuse with the bt line search"),
-    "default": ([], {}, "cellmig's default for this size (core/solvers.py)"),
+    "full": (["-snes_lag_jacobian", "1"], {},
+             "full Newton (bt line search): a new Jacobian and factorisation every Newton iteration"),
     "tight": (["-snes_lag_jacobian", "1", "-snes_atol", "1e-12", "-snes_rtol", "1e-13", "-snes_stol", "1e-16",
                "-snes_max_it", "50"], {},
               "full Newton to 1e-12: the reference the others' Newton error is measured against"),
+    "full-basic": (["-snes_lag_jacobian", "1", "-snes_linesearch_type", "basic"], {},
+                   "full Newton without line search"),
     "lag2": (["-snes_lag_jacobian", "2", "-snes_lag_jacobian_persists"], {},
-             "PETSc's lag: a new Jacobian every 2nd Newton iteration, across steps"),
-    "lag3": (["-snes_lag_jacobian", "3", "-snes_lag_jacobian_persists"], {},
-             "PETSc's lag: a new Jacobian every 3rd Newton iteration, across steps"),
-    "extrap": (["-snes_lag_jacobian", "1", "-ts_theta_initial_guess_extrapolate"], {},
-               "full Newton, the step's guess extrapolated from the last step's rate"),
-    "reuse-extrap": (["-ts_theta_initial_guess_extrapolate"], {}, "the default, the guess extrapolated"),
-    "theta0.2": ([], {"CELLMIG_REUSE_CONTRACTION": "0.2"}, "reuse while ||F|| falls 5x an iteration"),
-    "theta0.8": ([], {"CELLMIG_REUSE_CONTRACTION": "0.8"}, "reuse while ||F|| falls 1.25x an iteration"),
-    "theta0.95": ([], {"CELLMIG_REUSE_CONTRACTION": "0.95"}, "reuse while ||F|| falls at all"),
-    "reuse-extrap-blas1": (["-ts_theta_initial_guess_extrapolate"], {"OPENBLAS_NUM_THREADS": "1"},
-                           "the default, the guess extrapolated, one BLAS thread"),
-    "reuse-extrap-0.8": (["-ts_theta_initial_guess_extrapolate"], {"CELLMIG_REUSE_CONTRACTION": "0.8"},
-                         "the guess extrapolated, reuse while ||F|| falls 1.25x an iteration"),
-    "reuse-extrap-0.95": (["-ts_theta_initial_guess_extrapolate"], {"CELLMIG_REUSE_CONTRACTION": "0.95"},
-                          "the guess extrapolated, reuse while ||F|| falls at all"),
-    "reuse-extrap-0.8-cp": (["-ts_theta_initial_guess_extrapolate", "-snes_linesearch_type", "cp"],
-                            {"CELLMIG_REUSE_CONTRACTION": "0.8"}, "the guess extrapolated, cp line search"),
-    "reuse-extrap-0.8-basic": (["-ts_theta_initial_guess_extrapolate", "-snes_linesearch_type", "basic"],
-                               {"CELLMIG_REUSE_CONTRACTION": "0.8"}, "the guess extrapolated, full steps"),
-    "reuse-extrap-0.5-cp": (["-ts_theta_initial_guess_extrapolate", "-snes_linesearch_type", "cp"],
-                            {}, "the guess extrapolated, cp line search"),
-    "full-cp": (["-snes_lag_jacobian", "1", "-snes_linesearch_type", "cp"], {}, "full Newton, cp line search"),
-    "nleqerr": (["-snes_linesearch_type", "nleqerr"], {}, "the default, the error-oriented line search"),
-    "nleqerr-0.8": (["-snes_linesearch_type", "nleqerr"], {"CELLMIG_REUSE_CONTRACTION": "0.8"},
-                    "the error-oriented line search, reuse while ||F|| falls 1.25x an iteration"),
-    "full-nleqerr": (["-snes_lag_jacobian", "1", "-snes_linesearch_type", "nleqerr"], {},
-                     "full Newton, the error-oriented line search"),
-    "default-blas1": ([], {"OPENBLAS_NUM_THREADS": "1"}, "the default, one BLAS thread"),
-    "default-blas2": ([], {"OPENBLAS_NUM_THREADS": "2"}, "the default, two BLAS threads"),
-    "blas1": (["-snes_lag_jacobian", "1"], {"OPENBLAS_NUM_THREADS": "1"}, "full Newton, one BLAS thread"),
+             "PETSc's lag (the iterative default's): a new Jacobian every 2nd Newton iteration, across steps, bt"),
+    "default": ([], {}, "cellmig's default in 3D, direct: Jacobian reuse while ||F|| falls 2x an iteration, "
+                       "no line search, the guess extrapolated (core/solvers.py)"),
+    "default-bt": (["-snes_linesearch_type", "bt"], {}, "the default with the bt line search"),
+    "default-no-extrap": (["-ts_theta_initial_guess_extrapolate", "false"], {},
+                          "the default, the guess the last step's solution"),
+    "default-theta0.8": ([], {"CELLMIG_REUSE_CONTRACTION": "0.8"}, "the default, reuse while ||F|| falls 1.25x"),
+    "default-blas1": ([], {"OPENBLAS_NUM_THREADS": "1"}, "the default, one BLAS thread (MUMPS)"),
+    "default-blas2": ([], {"OPENBLAS_NUM_THREADS": "2"}, "the default, two BLAS threads (MUMPS)"),
 }
 
 
@@ -170,7 +148,7 @@ if __name__ == "__main__":
     ap.add_argument("--cells", default=None)
     ap.add_argument("--end", default=None)
     ap.add_argument("--repeat", type=int, default=None)
-    ap.add_argument("--variants", default="full,default")
+    ap.add_argument("--variants", default="full,lag2,default-bt,default-no-extrap,default")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "slab_step.json"))
     a = ap.parse_args()
     cells = tuple(int(x) for x in (a.cells or ("6,2,2" if a.quick else "40,4,4")).split(","))

@@ -165,6 +165,7 @@ def _check_reuse_keeps_the_answer():
     reuse = _reuse_run([])
     rec = reuse["solver"]["choice"]["jacobian_reuse"]
     assert full["solver"]["choice"]["jacobian_reuse"]["policy"] == "none"
+    assert full["solver"]["choice"]["jacobian_reuse"]["assembled"] == full["info"]["newton"]
     assert full["solver"]["line_search"] == "bt" and full["factorisations"] == full["info"]["newton"]
     # the policy is in force: fewer Jacobians than Newton iterations, no line search, and a
     # kept Jacobian keeps its factor (PETSc factorised exactly the Jacobians assembled)

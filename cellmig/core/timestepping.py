@@ -111,7 +111,7 @@ class TimeIntegrator:
         self.jacobian_reuse, why_not = solvers.jacobian_reuse(ksp.getType(), ksp.getPC().getType(), problem.mesh.dim,
                                                               given, self.prefix)
         self.solver_record["jacobian_reuse"] = (self.jacobian_reuse.record() if self.jacobian_reuse
-                                                else {"policy": "none", "why": why_not})
+                                                else {"policy": "none", "why": why_not, "assembled": 0})
         self.max_reject = PETSc.Options().getInt(self.prefix + "ts_max_step_rejections", reject)   # for BDFStepper
         self.ts = ts
         self.opts = opts
@@ -129,6 +129,9 @@ class TimeIntegrator:
         self.problem.ijacobian(ts, t, X, Xdot, shift, A, P)
         if reuse is not None:
             self.solver_record["jacobian_reuse"] = reuse.record()
+        else:       # no policy: every call assembles (PETSc's own lag calls less often)
+            rec = self.solver_record["jacobian_reuse"]
+            rec["assembled"] = rec.get("assembled", 0) + 1
 
     def linear_solver(self) -> PETSc.KSP:
         """The KSP of the steps' Newton iterations, holding the last step's operator (the
