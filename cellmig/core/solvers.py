@@ -11,6 +11,10 @@ for large ones, chosen by size (measured: benchmarks/scaling.py, docs/accuracy-v
   pressure mass matrix times `schur_scale` (−1 by default: the Schur complement −B A⁻¹ Bᵀ is
   negative; its magnitude, ~1/μ, is left to FGMRES).
 
+In 3D with a direct solve, Newton keeps its Jacobian (and so the factor) while it contracts
+(`JacobianReuse`, `jacobian_reuse`), takes full steps and starts from an extrapolated guess
+(`newton_options`): docs/solvers.md, "Newton in 3D".
+
 The options are PETSc options (a dict) and go through core/options.py like every default:
 `solver.petsc_options` in a config and the command line win over them. The splits themselves
 (index sets, near-nullspace, mass matrix) are objects, not options: `configure` attaches them
@@ -333,7 +337,7 @@ REUSE_SHIFT_RTOL = 0.25
 # steps). A modified Newton's full step is the one to take: bt's monotone test on ||F||
 # rejects good full steps of the slab (its fields' residuals are of unlike scales; the
 # incompressibility residual jumps at the first step) and its damped steps then contract so
-# poorly that the policy refactorises at every one (measured: [40, 4, 4], 3 steps: 3
+# poorly that the policy refactorises at every one (measured: [40, 4, 4], 3 steps: 4
 # Jacobians with bt, 2 with none; [20, 2, 2] with 2 h steps: 25 Jacobians and 37 Newton
 # iterations with bt, 3 and 20 with none)
 REUSE_LINE_SEARCH = "basic"
@@ -347,8 +351,8 @@ def newton_options(dim: int) -> dict[str, str]:
     """Options of the steps' Newton solves by dimension: in 3D the guess of a backward-Euler
     or θ step is extrapolated from the last step's rate (X_n + Δt Ẋ_n, PETSc's
     `ts_theta_initial_guess_extrapolate`; cellmig's BDF extrapolates always), which a
-    modified Newton needs most: [40, 4, 4], 3 steps, Jacobian reuse: 4 Jacobians and 24 Newton
-    iterations with it, 9 and 17 without; full Newton 14 → 12 iterations at [20, 2, 2]."""
+    modified Newton needs most: [40, 4, 4], 3 steps, Jacobian reuse: 2 Jacobians (23 Newton
+    iterations) with it, 4 (15) without; full Newton: 11 iterations with it, 14 without."""
     return {"ts_theta_initial_guess_extrapolate": "true"} if dim == 3 else {}
 
 
