@@ -57,6 +57,16 @@ def test_strip_sensitivities_match_central_differences():
     _check_against_central_differences(cfg, [600.0, 1234.0, 3600.0])
 
 
+def test_sensitivities_are_exact_when_newton_keeps_an_older_jacobian():
+    """A run whose Newton keeps its Jacobian across iterations and steps (PETSc's lag here;
+    cellmig's own reuse in 3D direct solves, the lag of the iterative default): the
+    sensitivities back-substitute with the Jacobian at the converged state, not with the one
+    the step's KSP happens to hold."""
+    cfg = _cfg("configs/gradient_i.yaml", STRIP + TIGHT + [
+        "solver.petsc_options={snes_lag_jacobian: 3, snes_lag_jacobian_persists: true}"])
+    _check_against_central_differences(cfg, [600.0, 1234.0, 3600.0])
+
+
 def test_membrane_sensitivities_match_central_differences():
     cfg = _cfg("configs/membrane_strip.yaml", MEMBRANE + TIGHT)
     _check_against_central_differences(cfg, [600.0, 1000.0, 1200.0])

@@ -135,8 +135,21 @@ class TimeIntegrator:
 
     def linear_solver(self) -> PETSc.KSP:
         """The KSP of the steps' Newton iterations, holding the last step's operator (the
-        fit's sensitivities back-substitute with it)."""
+        fit's sensitivities back-substitute with it where `jacobian_is_current`)."""
         return self.ts.getSNES().getKSP()
+
+    def jacobian_is_current(self) -> bool:
+        """Whether that operator is the Jacobian of the step's last Newton iterate: not where
+        Newton keeps an older one, by core/solvers.py's reuse policy or a PETSc lag
+        (snes_lag_jacobian / snes_lag_preconditioner other than 1, from the defaults, the
+        config or the command line)."""
+        if self.jacobian_reuse is not None:
+            return False
+        for key in ("snes_lag_jacobian", "snes_lag_preconditioner"):
+            rec = self.options_in_force.get(self.prefix + key)
+            if rec is not None and str(rec["value"]).strip() not in ("1", ""):
+                return False
+        return True
 
     def _make_stepper(self):
         """BDF (any order, fixed or adaptive) and adaptive backward Euler (= BDF1) are

@@ -174,8 +174,9 @@ class SensitivityRun:
             Mrate.setValuesCOO(v1 - v0, addv=PETSc.InsertMode.INSERT_VALUES)
             Mrate.assemble()
             ksp = sim.integrator.linear_solver()
-            if its == 0:
-                # no Newton iteration: the step's KSP holds an older step's matrix
+            if its == 0 or not sim.integrator.jacobian_is_current():
+                # no Newton iteration, or a Newton that keeps its Jacobian: the step's KSP
+                # holds an older matrix (measured: 1e-3 relative errors with a lag of 3)
                 ksp = self._fresh_ksp(own_ksp, v1)
             for j in range(self.npar):
                 Rj = np.zeros(prob.layout.nlocal)
