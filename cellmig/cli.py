@@ -127,7 +127,6 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
     folder = RunFolder(folder_path, comm, quiet=quiet)
     chosen = None
     helper = figure_helper(cfg, comm)    # before the choice: it imports matplotlib meanwhile
-    handed = False
     try:
         if restart_from is None:
             from cellmig import accuracy
@@ -141,7 +140,6 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
         for m in chosen.messages if chosen else ():
             folder.log(m)
         factory = lambda: Simulation(cfg, folder.path, comm, quiet=True, log=lambda m: folder.log(m))
-        handed = True     # execute closes it
         return execute(factory, folder, float(t_end if t_end is not None else cfg["time"]["end"]), cfg,
                        restart_from=restart_from, chosen=chosen, helper=helper)
     except PermissionError as exc:
@@ -168,8 +166,8 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
         die_everywhere(comm, folder, exc)
         return 1
     finally:
-        if helper is not None and not handed:    # the run never started (a config or choice error)
-            helper.close()
+        if helper is not None:     # execute() ends it too; here for errors before its own try
+            helper.close(kill=True)
 
 
 def cmd_run(a):
@@ -443,6 +441,12 @@ def main(argv=None):
         code = exc.code if isinstance(exc.code, int) else 1
     except KeyboardInterrupt:
         code = 130
+    finally:
+        if args.command == "run":          # a figure helper no run took (a config error)
+            from cellmig import plotting
+            early = plotting.take_early()
+            if early is not None:
+                early.close(kill=True)
     sys.exit(code)
 
 

@@ -349,10 +349,15 @@ class FigureHelper:
             self.close()
             return plot_run(run_dir)
 
-    def close(self):
+    def close(self, kill: bool = False):
+        """End the helper: after it drew, by closing its input; `kill` for one never asked to
+        draw (it would first finish importing matplotlib: 0.6 s a run with figures off)."""
         try:
             if self.proc.poll() is None:
-                self.proc.stdin.close()
+                if kill:
+                    self.proc.kill()
+                else:
+                    self.proc.stdin.close()
                 self.proc.wait(timeout=10)
         except Exception:
             self.proc.kill()

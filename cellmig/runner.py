@@ -300,7 +300,7 @@ def figure_helper(cfg: dict, comm):
     if cfg["output"].get("figures", True) and comm.Get_rank() == 0 and FigureHelper.wanted(comm.Get_size()):
         return early or FigureHelper()
     if early is not None:
-        early.close()
+        early.close(kill=True)
     return None
 
 
@@ -430,7 +430,7 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         return 1
     finally:
         if helper is not None:
-            helper.close()
+            helper.close(kill=True)     # after drawing it has ended; else (a failed run) it never drew
         for sig, h in old.items():
             signal.signal(sig, h)
         folder.close()

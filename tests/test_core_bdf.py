@@ -105,11 +105,16 @@ def test_a_fixed_step_whose_newton_fails_once_is_cut_and_taken():
             "time.grading=2", "time.grading_span=7200 s", "time.end=1200 s", "output.fields=false", "output.figures=false"]
     cfg, _ = load_config(None, sets)
     sim = Simulation(cfg, None, MPI.COMM_SELF)
+    taken = []
     try:
-        info = sim.run()
+        info = sim.run(on_step=lambda s, step, t, dt, its: taken.append((t, dt)))
     finally:
         sim.destroy()
-    assert info["rejected"] >= 1                                  # the third graded step was cut …
+    assert info["rejected"] == 1                                  # the third graded step was cut …
     assert sim.t == pytest.approx(1200.0, rel=1e-12)             # … and the run went on to its end
-    # the same schedule on 152 cells needs no cut: 26 steps; each cut adds one step
-    assert info["steps"] == 26 + info["rejected"]
+    # the cut step (12.5 s → +3.9 s) is followed by one of at most twice its size, then the
+    # schedule's: the same schedule on 152 cells (no cut) takes 26 steps, this one 26 + 2
+    t3, h3 = taken[2]
+    assert t3 == pytest.approx(12.5 + 15.625 / 4, rel=1e-12) and h3 == pytest.approx(15.625 / 4, rel=1e-12)
+    assert taken[3][1] == pytest.approx(2 * h3, rel=1e-12)
+    assert info["steps"] == 28

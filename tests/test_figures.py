@@ -61,7 +61,8 @@ def test_round_off_is_not_drawn_as_a_signal():
 
 def test_1d_stress_profile_is_the_cells_values(strip_run):
     """final_cells.npz holds every cell's σ; the figure's profile is those values at the
-    cells' current centres, and each node of profile.csv carries one of its cells' values."""
+    cells' current centres, and each node of profile.csv carries the mean of its two cells'
+    values (the end nodes: their one cell's)."""
     from cellmig.plotting import cell_profile
     with np.load(strip_run / "final_cells.npz") as z:
         fs = {k: z[k] for k in z.files}
@@ -73,7 +74,8 @@ def test_1d_stress_profile_is_the_cells_values(strip_run):
     assert len(xc) == 20 and np.all((xc > xn[:-1]) & (xc < xn[1:]))      # one value per cell, at its centre
     assert np.all(np.diff(xc) > 0) and sc.max() > 0.1
     left, right = np.r_[sc[0], sc], np.r_[sc, sc[-1]]                     # the cells each node touches
-    assert np.all(np.isclose(sn, left, rtol=1e-12, atol=0) | np.isclose(sn, right, rtol=1e-12, atol=0))
+    assert np.allclose(sn, 0.5 * (left + right), rtol=1e-12, atol=0)
+    assert not np.allclose(sn[1:-1], sc[:-1], rtol=1e-6, atol=0)          # not one side's values
     info = json.loads((strip_run / "run.json").read_text())
     assert info["figures"] == ["expansion.png", "profile.png"]            # no map for a 1D run
     assert (strip_run / "expansion.png").stat().st_size > 10000

@@ -196,18 +196,18 @@ def test_vtu_writer_round_trips_through_vtk_and_meshio_in_several_zlib_blocks(tm
     assert np.array_equal(m.point_data["u"], u)
 
 
-def test_probe_on_a_node_takes_the_nearer_cell_and_the_left_one_on_a_tie():
-    """A node of a 1D mesh lies in two cells: the profile's σ_xx there (a cell value) is
-    the nearer centre's cell's, the left cell's where both are as near (a uniform mesh),
-    the only cell's at the ends — always, not as a k-d tree happens to order its ties."""
+def test_probe_on_a_node_takes_the_cell_on_the_side_asked_for():
+    """A node of a 1D mesh lies in two cells: the probe of side "left" takes the cell ending
+    there, "right" the one starting there (at the mesh's ends, the only cell), also for a
+    point a rounding below or above the node and in any order of the cells; profile.csv's
+    σ_xx at a node is the mean of the two."""
     from cellmig.core.probe import _interval_candidates
-    x = np.array([0.0, 1.0, 2.0, 3.0, 3.5, 4.0])   # cells 0..4; cell 3 is half as long
+    x = np.array([0.0, 1.0, 2.0, 3.0, 3.5, 4.0])     # cells 0..4
     Xv = np.stack([x[:-1], x[1:]], axis=1)[:, :, None]
-    perm = np.array([3, 0, 4, 1, 2])                 # cells in any order
-    Xp = Xv[perm]
-    P = np.array([[0.0], [1.0], [2.0], [3.0], [3.5], [4.0], [2.5]])
-    cand = _interval_candidates(Xp, P, 1e-9)
-    first = perm[cand[:, 0]]
-    # node 1, 2: tie → left cell; node 3 (cells 2 | 3, 3 shorter): cell 3; node 3.5 (3 | 4): cell 3
-    assert first.tolist() == [0, 0, 1, 3, 3, 4, 2]
-    assert perm[cand[:, 1]].tolist() == [0, 1, 2, 2, 4, 4, 2]
+    perm = np.array([3, 0, 4, 1, 2])                   # cells in any order
+    P = np.array([[0.0], [1.0], [2.0 - 1e-13], [3.0 + 1e-13], [3.5], [4.0], [2.5]])
+    left = perm[_interval_candidates(Xv[perm], P, 1e-9, "left")]
+    right = perm[_interval_candidates(Xv[perm], P, 1e-9, "right")]
+    assert left[:, 0].tolist() == [0, 0, 1, 2, 3, 4, 2]
+    assert right[:, 0].tolist() == [0, 1, 2, 3, 4, 4, 2]
+    assert left[:, 1].tolist() == right[:, 0].tolist() and right[:, 1].tolist() == left[:, 0].tolist()

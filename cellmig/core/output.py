@@ -67,10 +67,12 @@ def _write_vtu(path: str, xyz: np.ndarray, conn: np.ndarray, cell_type: int, poi
     def add(attrs: str, arr: np.ndarray):
         arrays.append((attrs, _compressed(np.ascontiguousarray(arr).tobytes())))
 
+    from xml.sax.saxutils import quoteattr
+
     def data_xml(items):
         for name, v in items:
             comps = 1 if v.ndim == 1 else v.shape[1]
-            add(f'type="Float64" Name="{name}" NumberOfComponents="{comps}"', v.astype("<f8"))
+            add(f'type="Float64" Name={quoteattr(str(name))} NumberOfComponents="{comps}"', v.astype("<f8"))
     data_xml(point)
     n_point = len(arrays)
     data_xml(cell)
@@ -198,7 +200,9 @@ class VTKSeries:
 
     def _pvtu(self, step, arrays, carrays) -> str:
         def decl(lst):
-            return "".join(f'      <PDataArray type="Float64" Name="{n}" NumberOfComponents="{c}"/>\n' for n, c in lst)
+            from xml.sax.saxutils import quoteattr
+            return "".join(f'      <PDataArray type="Float64" Name={quoteattr(str(n))} NumberOfComponents="{c}"/>\n'
+                           for n, c in lst)
         pieces = "".join(f'    <Piece Source="{os.path.basename(self._piece_name(step, r))}"/>\n' for r in range(self.size))
         return ('<?xml version="1.0"?>\n'
                 '<VTKFile type="PUnstructuredGrid" version="1.0" byte_order="LittleEndian" header_type="UInt64">\n'

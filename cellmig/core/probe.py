@@ -11,37 +11,42 @@ import numpy as np
 from .fields import FieldLayout
 
 
-def _interval_candidates(Xv: np.ndarray, P: np.ndarray, tol: float) -> np.ndarray:
+def _interval_candidates(Xv: np.ndarray, P: np.ndarray, tol: float, side: str = "left") -> np.ndarray:
     """1D cells holding the points, found by sorting instead of a k-d tree (scipy.spatial
     takes 0.3–0.7 s to import: longer than a companion run of the error estimate).
-    Columns: the cells to try in order. A point on a vertex lies in two cells: the one
-    whose centre is nearer comes first, the left one on a tie (a uniform mesh), so that a
-    discontinuous quantity (σ_xx) at a node is always the same side's. (The k-d tree used
-    here before broke those ties in its own order: measured, either side about as often.)"""
+    Columns: the cells to try in order. A point on a vertex lies in two cells: the one on
+    `side` of it comes first ("left": the cell ending there). (The k-d tree used here before
+    took the nearer centre and broke ties in its own order: either side about as often.)"""
     lo, hi = Xv[:, :, 0].min(axis=1), Xv[:, :, 0].max(axis=1)
     order = np.argsort(lo)
     left = lo[order]
     x = P[:, 0]
     i = np.clip(np.searchsorted(left, x, side="right") - 1, 0, len(order) - 1)
-    c = order[i]
+    c = order[i]                       # the cell starting at or before x
     size = hi[c] - lo[c]
-    # the neighbour across a vertex the point lies on (itself where there is none)
     prev = order[np.maximum(i - 1, 0)]
     nxt = order[np.minimum(i + 1, len(order) - 1)]
-    on_lo = np.abs(x - lo[c]) <= tol * size
-    on_hi = np.abs(x - hi[c]) <= tol * size
-    other = np.where(on_lo, prev, np.where(on_hi, nxt, c))
-    cent = 0.5 * (lo + hi)
-    d_c, d_o = np.abs(x - cent[c]), np.abs(x - cent[other])
-    left_first = lo[other] < lo[c]
-    other_first = (d_o < d_c) | ((d_o == d_c) & left_first)
-    first = np.where(other_first, other, c)
-    second = np.where(other_first, c, other)
+    on_lo = (np.abs(x - lo[c]) <= tol * size) & (i > 0)                  # c starts there, prev ends there
+    on_hi = (np.abs(x - hi[c]) <= tol * size) & (i < len(order) - 1)     # (x rounded below c's end)
+    left_cell = np.where(on_lo, prev, c)
+    right_cell = np.where(on_lo, c, np.where(on_hi, nxt, c))
+    first, second = (left_cell, right_cell) if side == "left" else (right_cell, left_cell)
     return np.column_stack([first, second])
 
 
+def _on_side(Xv: np.ndarray, cell: np.ndarray, P: np.ndarray, side: str, tol: float) -> np.ndarray:
+    """Whether each point's cell lies on `side` of it or holds it inside (1D)."""
+    lo, hi = Xv[cell, :, 0].min(axis=1), Xv[cell, :, 0].max(axis=1)
+    x, size = P[:, 0], hi - lo
+    if side == "left":
+        return ~(np.abs(x - lo) <= tol * size)        # not a cell starting at the point
+    return ~(np.abs(x - hi) <= tol * size)            # not a cell ending at the point
+
+
 class Probe:
-    def __init__(self, layout: FieldLayout, points: np.ndarray, tol: float = 1e-9):
+    """`side` (1D meshes): at a point on a vertex, the cell on that side of it ("left": the
+    cell ending there; at the mesh's ends the only cell), on any number of ranks."""
+    def __init__(self, layout: FieldLayout, points: np.ndarray, tol: float = 1e-9, side: str = "left"):
         self.layout = layout
         m = layout.mesh
         self.comm = m.comm
@@ -53,7 +58,7 @@ class Probe:
         if len(Xv):
             cent = Xv.mean(axis=1)
             if m.dim == 1:
-                cand = _interval_candidates(Xv, P, tol)
+                cand = _interval_candidates(Xv, P, tol, side)
                 k = cand.shape[1]
             else:
                 k = min(16, len(Xv))
@@ -73,14 +78,19 @@ class Probe:
                 self.cell[inside] = c[inside]
                 self.xi[inside] = xi[inside]
             self.Jinv = Jinv
-        found = (self.cell >= 0).astype(int)
-        # the lowest rank holding a point reports it
-        ranks = np.where(found, self.comm.Get_rank(), self.comm.Get_size())
+        found = self.cell >= 0
+        # the lowest rank holding a point reports it; in 1D first among the ranks whose cell
+        # is on `side` of it (a vertex between two ranks' cells)
+        rank, size = self.comm.Get_rank(), self.comm.Get_size()
+        score = np.where(found, rank, 2 * size)
+        if m.dim == 1 and found.any():
+            wrong = ~_on_side(Xv, self.cell[found], P[found], side, tol)
+            score[np.flatnonzero(found)[wrong]] += size
         from mpi4py import MPI
-        owner = np.empty_like(ranks)
-        self.comm.Allreduce(np.ascontiguousarray(ranks), owner, op=MPI.MIN)   # elementwise
-        self.mine = owner == self.comm.Get_rank()
-        self.missing = owner == self.comm.Get_size()
+        best = np.empty_like(score)
+        self.comm.Allreduce(np.ascontiguousarray(score), best, op=MPI.MIN)   # elementwise
+        self.mine = found & (best == score)
+        self.missing = best == 2 * size
 
     def evaluate(self, U: np.ndarray, field: str):
         """Values (n, k) and reference gradients (n, k, d) at the points, on rank 0 (None elsewhere)."""

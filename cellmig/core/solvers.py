@@ -365,6 +365,7 @@ class JacobianReuse:
 
     def __init__(self, contraction: float = REUSE_CONTRACTION, shift_rtol: float = REUSE_SHIFT_RTOL):
         self.contraction = float(contraction)
+        self.trace = False       # print each decision (rank 0, CELLMIG_REUSE_TRACE)
         self.shift_rtol = float(shift_rtol)
         self.assembled = 0          # Jacobians assembled (each a new factorisation)
         self.reused = 0             # Newton iterations that kept the last one
@@ -385,7 +386,7 @@ class JacobianReuse:
         new = (self._shift is None or late
                or abs(shift - self._shift) > self.shift_rtol * abs(self._shift)
                or (prev is not None and not fnorm <= self.contraction * prev))
-        if os.environ.get("CELLMIG_REUSE_TRACE"):
+        if self.trace:
             print(f"jacobian reuse: it {k} |F| {fnorm:.3e} {'new' if new else 'kept'}", flush=True)
         if new:
             self._shift = float(shift)
@@ -399,7 +400,8 @@ class JacobianReuse:
                 "assembled": self.assembled, "reused": self.reused}
 
 
-def jacobian_reuse(ksp_type: str, pc_type: str, dim: int, given=(), prefix: str = "") -> tuple[JacobianReuse | None, str]:
+def jacobian_reuse(ksp_type: str, pc_type: str, dim: int, given=(), prefix: str = "",
+                   comm=None) -> tuple[JacobianReuse | None, str]:
     """The reuse policy for the solver in force, or None and why not: it applies to direct
     solves (`ksp_type` preonly, `pc_type` LU or Cholesky) of 3D problems, unless the user
     (`given`: the option keys of the config and the command line, prefix included) set any
@@ -411,4 +413,12 @@ def jacobian_reuse(ksp_type: str, pc_type: str, dim: int, given=(), prefix: str 
     if dim != 3:
         return None, f"{dim}D (the factorisation is cheap against assembly)"
     theta = float(os.environ.get("CELLMIG_REUSE_CONTRACTION") or REUSE_CONTRACTION)
-    return JacobianReuse(theta), ""
+    rank = 0
+    if comm is not None and comm.Get_size() > 1:
+        # rank 0's threshold everywhere: the decisions are collective (assembly, the factor),
+        # and an environment need not reach every host alike (mpiexec forwards it only with -x)
+        theta = comm.bcast(theta, root=0)
+        rank = comm.Get_rank()
+    reuse = JacobianReuse(theta)
+    reuse.trace = rank == 0 and bool(os.environ.get("CELLMIG_REUSE_TRACE"))
+    return reuse, ""

@@ -81,9 +81,10 @@ class TimeIntegrator:
         # where the Jacobian will be kept across Newton iterations (core/solvers.py), the
         # line search of `auto` is none: decided on the options in force, before PETSc reads them
         db = PETSc.Options()
+        mpi_comm = problem.dm.getComm().tompi4py()
         reuse, _ = solvers.jacobian_reuse(db.getString(self.prefix + "ksp_type", ""),
                                           db.getString(self.prefix + "pc_type", ""), problem.mesh.dim, given,
-                                          self.prefix)
+                                          self.prefix, mpi_comm)
         if reuse is not None and s.line_search == "auto" and self.prefix + "snes_linesearch_type" not in given:
             opts["snes_linesearch_type"] = solvers.REUSE_LINE_SEARCH
             self.options_in_force = petsc_options.apply(self.prefix, opts)
@@ -109,7 +110,7 @@ class TimeIntegrator:
         # grow as the run goes
         ksp = ts.getSNES().getKSP()
         self.jacobian_reuse, why_not = solvers.jacobian_reuse(ksp.getType(), ksp.getPC().getType(), problem.mesh.dim,
-                                                              given, self.prefix)
+                                                              given, self.prefix, mpi_comm)
         self.solver_record["jacobian_reuse"] = (self.jacobian_reuse.record() if self.jacobian_reuse
                                                 else {"policy": "none", "why": why_not, "assembled": 0})
         self.max_reject = PETSc.Options().getInt(self.prefix + "ts_max_step_rejections", reject)   # for BDFStepper
@@ -223,6 +224,9 @@ class TimeIntegrator:
         eps = 1e-9 * s.dt
         step = 0
         marks = sorted(float(x) for x in stops if s.t_start < x < s.t_end) + [s.t_end]
+        # fixed steps after a cut step: back to the nominal step by at most 2× a step (the
+        # ratio TSBDF's adaptivity allows; a variable-step BDF3 is not zero-stable at 4–16×)
+        regrow_from = None
         while t < s.t_end - eps and step < s.max_steps:
             while marks and marks[0] <= t + eps:
                 marks.pop(0)
@@ -230,6 +234,10 @@ class TimeIntegrator:
             dt = ts.getTimeStep() if s.adaptive else s.dt
             if left < dt * (1 + 1e-9):
                 dt = left                      # land on the next mark (t_end last)
+            capped = regrow_from is not None and dt > 2.0 * regrow_from
+            if capped:
+                dt = 2.0 * regrow_from
+            rejected_before = ts.getStepRejections()
             ts.setTimeStep(dt)
             try:
                 ts.step()
@@ -253,6 +261,8 @@ class TimeIntegrator:
             state["newton"] += its
             self.problem.commit()
             taken, t = t_new - t, t_new
+            if not s.adaptive:
+                regrow_from = taken if (ts.getStepRejections() > rejected_before or capped) else None
             self.ts.monitor(step, t, X)       # PETSc's own monitors (-ts_monitor, ...): the loop owns TSStep
             if monitor is not None and monitor(step, t, taken, X, its):
                 state["stopped"] = True
