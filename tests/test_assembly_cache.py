@@ -242,10 +242,13 @@ def test_the_time_step_and_the_internal_variables_reach_every_evaluation():
 def test_line_kernels_give_the_general_path_on_two_ranks():
     """The assembled global residual and Jacobian of the strip on 2 ranks (ghost cells)."""
     out = []
+    # one mesh and layout for both paths: two meshes need not be numbered alike (run after
+    # test_accuracy's 2-rank test, two meshes made here gave residuals O(1) apart while
+    # either path alone agreed with a fresh process: the comparison, not the kernels)
+    lay = FieldLayout(meshes.interval(MPI.COMM_WORLD, 9, -50.0, 50.0), [Field("u", 1, 2), Field("p", 1, 2)])
     for line in (True, False):
         Assembler.line_kernels = line
         try:
-            lay = FieldLayout(meshes.interval(MPI.COMM_WORLD, 9, -50.0, 50.0), [Field("u", 1, 2), Field("p", 1, 2)])
             prob = Problem(lay, _strip_terms())
         finally:
             Assembler.line_kernels = True
