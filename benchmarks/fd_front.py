@@ -79,14 +79,9 @@ def peer_front(path):
     return out, wp["fd_method"]
 
 
-def cheapest_at(rows, level):
-    ok = [r for r in rows if r["edge_error"] <= level]
-    return min(ok, key=lambda r: r["wall"]) if ok else None
-
-
 def main(argv=None):
     import peers
-    from workprecision import FD_ATOL
+    from workprecision import FD_ATOL, peer_table
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=None)
@@ -120,13 +115,7 @@ def main(argv=None):
                          "ms_per_step": 1e3 * r["wall"] / max(1, r["steps"]), "edge_error": edge_error(r, ref)})
             log(f"{ours[-1]['label']}: {r['wall']:.4f} s ({r['steps']} steps, {ours[-1]['ms_per_step']:.2f} ms/step), "
                 f"error {ours[-1]['edge_error']:.2e}")
-    table = []
-    for lv in LEVELS:
-        p, o = cheapest_at(peer_rows, lv), cheapest_at(ours, lv)
-        table.append({"level": lv, "peer": p and p["label"], "peer_wall": p and p["wall"],
-                      "peer_error": p and p["edge_error"], "ours": o and o["label"], "ours_wall": o and o["wall"],
-                      "ours_error": o and o["edge_error"],
-                      "peer_over_ours": (p["wall"] / o["wall"]) if (p and o) else None})
+    table = peer_table(peer_rows, ours, LEVELS)
     res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick, "fd_method": method,
            "reference": {"cells": nref, "dt": dtref, "wall": ref["wall"]}, "peer": peer_rows, "ours": ours,
            "table": table, "bar": "peer_over_ours >= 1 at every level",

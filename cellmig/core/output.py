@@ -19,12 +19,18 @@ if TYPE_CHECKING:   # an annotation only: importing this module (the writer's re
 _VTK_CELL = {(1, 1): 3, (2, 1): 5, (3, 1): 10, (1, 2): 21, (2, 2): 22, (3, 2): 24}
 
 
-def _atomic_write(path: str, text: str) -> None:
-    """Write beside, then rename: a failed write (a full disk) leaves the old file intact."""
+def _atomic_write(path: str, content) -> None:
+    """Write beside, then rename: a failed write (a full disk) leaves the old file intact.
+    `content`: text, or a list of bytes written one after the other."""
     tmp = path + ".tmp"
     try:
-        with open(tmp, "w") as fh:
-            fh.write(text)
+        if isinstance(content, str):
+            with open(tmp, "w") as fh:
+                fh.write(content)
+        else:
+            with open(tmp, "wb") as fh:
+                for chunk in content:
+                    fh.write(chunk)
         os.replace(tmp, path)
     except OSError:
         try:
@@ -96,20 +102,7 @@ def _write_vtu(path: str, xyz: np.ndarray, conn: np.ndarray, cell_type: int, poi
             f'      <Cells>\n{tags(n_cell + 1, n_cell + 4)}      </Cells>\n'
             '    </Piece>\n  </UnstructuredGrid>\n  <AppendedData encoding="raw">\n   _')
     tail = "\n  </AppendedData>\n</VTKFile>\n"
-    tmp = path + ".tmp"
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(head.encode())
-            for _, b in arrays:
-                fh.write(b)
-            fh.write(tail.encode())
-        os.replace(tmp, path)
-    except OSError:
-        try:
-            os.remove(tmp)
-        except OSError:
-            pass
-        raise
+    _atomic_write(path, [head.encode()] + [b for _, b in arrays] + [tail.encode()])
 
 
 class VTKSeries:
