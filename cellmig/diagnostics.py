@@ -124,13 +124,13 @@ def profile(sim, U: np.ndarray, n: int = 201, points: np.ndarray | None = None):
     probed = {f.name: probe.evaluate(U, f.name) for f in sim.layout.fields}
     u, p = probed["u"][0], probed["p"][0]
     sxx = mechanics.sigma_xx_at(sim, U, probe, probed)
-    if sim.mesh.dim == 1:
-        # σ_xx jumps at the nodes of a 1D mesh (P1: one value a cell): there the mean of the
-        # two cells' values, as symmetric as the scene (a point inside a cell: that cell's)
-        right = Probe(sim.layout, P, side="right")
-        s_right = mechanics.sigma_xx_at(sim, U, right, {f.name: right.evaluate(U, f.name) for f in sim.layout.fields})
-        if s_right is not None:
-            sxx = 0.5 * (sxx + s_right)
+    # σ_xx jumps at the nodes of a 1D mesh (P1: one value a cell): there the mean of the two
+    # cells' values, as symmetric as the scene; a point inside a cell, and any point of a 2D
+    # or 3D mesh (the probe's side is a 1D notion), gets its cell's value twice: a + a = 2a
+    right = Probe(sim.layout, P, side="right")
+    s_right = mechanics.sigma_xx_at(sim, U, right, {f.name: right.evaluate(U, f.name) for f in sim.layout.fields})
+    if s_right is not None:
+        sxx = 0.5 * (sxx + s_right)
     if sim.mesh.comm.Get_rank() != 0:
         return None
     keep = ~np.isnan(u[:, 0])
