@@ -19,7 +19,7 @@ def contact_measure(parts, s):
     return red.measure_at(s) * red.weight(s.X)
 
 
-def _local_extreme(values, positions, big: bool):
+def _local_extreme(values, big: bool):
     """This rank's largest (big) or smallest value (±inf where it has none)."""
     v = values.reshape(-1)
     return float(v.max() if big else v.min()) if v.size else (-np.inf if big else np.inf)
@@ -81,7 +81,7 @@ def summary(sim, U: np.ndarray, s=None) -> dict:
     for k in range(len(axes)):
         x = xn[:, k]
         high += [float(x.max()) if len(x) else -np.inf, -float(x.min()) if len(x) else -np.inf]
-    high += [_local_extreme(sxx, xs_sig, True), -_local_extreme(sxx, xs_sig, False), _local_extreme(traction, xq, True)]
+    high += [_local_extreme(sxx, True), -_local_extreme(sxx, False), _local_extreme(traction, True)]
     sums = [float(mw.sum())] + [float((xq[..., k] * m * s.weights).sum()) for k in range(len(axes))]
     high, sums = np.array(high), np.array(sums)
     if comm.Get_size() > 1:
@@ -124,13 +124,14 @@ def profile(sim, U: np.ndarray, n: int = 201, points: np.ndarray | None = None):
     probed = {f.name: probe.evaluate(U, f.name) for f in sim.layout.fields}
     u, p = probed["u"][0], probed["p"][0]
     sxx = mechanics.sigma_xx_at(sim, U, probe, probed)
-    # σ_xx jumps at the nodes of a 1D mesh (P1: one value a cell): there the mean of the two
-    # cells' values, as symmetric as the scene; a point inside a cell, and any point of a 2D
-    # or 3D mesh (the probe's side is a 1D notion), gets its cell's value twice: a + a = 2a
-    right = Probe(sim.layout, P, side="right")
-    s_right = mechanics.sigma_xx_at(sim, U, right, {f.name: right.evaluate(U, f.name) for f in sim.layout.fields})
-    if s_right is not None:
-        sxx = 0.5 * (sxx + s_right)
+    if probe.two_sided:
+        # σ_xx jumps at the nodes of a 1D mesh (P1: one value a cell): there the mean of the
+        # two cells' values, as symmetric as the scene (a point inside a cell gets its
+        # cell's value twice: a + a = 2a)
+        right = Probe(sim.layout, P, side="right")
+        s_right = mechanics.sigma_xx_at(sim, U, right, {f.name: right.evaluate(U, f.name) for f in sim.layout.fields})
+        if s_right is not None:
+            sxx = 0.5 * (sxx + s_right)
     if sim.mesh.comm.Get_rank() != 0:
         return None
     keep = ~np.isnan(u[:, 0])

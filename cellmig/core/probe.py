@@ -45,7 +45,9 @@ def _on_side(Xv: np.ndarray, cell: np.ndarray, P: np.ndarray, side: str, tol: fl
 
 class Probe:
     """`side` (1D meshes): at a point on a vertex, the cell on that side of it ("left": the
-    cell ending there; at the mesh's ends the only cell), on any number of ranks."""
+    cell ending there; at the mesh's ends the only cell), on any number of ranks.
+    `two_sided` (the same on every rank): whether some point lies on a vertex between two
+    cells, where a probe of the other side would see the other cell (only in 1D)."""
     def __init__(self, layout: FieldLayout, points: np.ndarray, tol: float = 1e-9, side: str = "left"):
         self.layout = layout
         m = layout.mesh
@@ -55,15 +57,16 @@ class Probe:
         Xv = m.cell_vertex_coords()
         self.cell = np.full(len(P), -1)
         self.xi = np.zeros_like(P)
+        two_sided = False
         if len(Xv):
-            cent = Xv.mean(axis=1)
             if m.dim == 1:
                 cand = _interval_candidates(Xv, P, tol, side)
                 k = cand.shape[1]
+                two_sided = bool((cand[:, 0] != cand[:, 1]).any())
             else:
                 k = min(16, len(Xv))
                 from scipy.spatial import cKDTree   # 0.3 s to import: only where needed
-                _, cand = cKDTree(cent).query(P, k=k)
+                _, cand = cKDTree(Xv.mean(axis=1)).query(P, k=k)
                 cand = np.asarray(cand).reshape(len(P), k)
             J = np.transpose(Xv[:, 1:] - Xv[:, :1], (0, 2, 1))
             Jinv = np.linalg.inv(J)
@@ -87,8 +90,12 @@ class Probe:
             wrong = ~_on_side(Xv, self.cell[found], P[found], side, tol)
             score[np.flatnonzero(found)[wrong]] += size
         from mpi4py import MPI
+        # the flag rides along as one more entry (0 where some rank has a two-sided point)
+        score = np.append(score, 0 if two_sided else 1)
         best = np.empty_like(score)
-        self.comm.Allreduce(np.ascontiguousarray(score), best, op=MPI.MIN)   # elementwise
+        self.comm.Allreduce(score, best, op=MPI.MIN)   # elementwise
+        self.two_sided = bool(best[-1] == 0)
+        score, best = score[:-1], best[:-1]
         self.mine = found & (best == score)
         self.missing = best == 2 * size
 
