@@ -342,9 +342,10 @@ REUSE_SHIFT_RTOL = 0.25
 # iterations with bt, 3 and 20 with none)
 REUSE_LINE_SEARCH = "basic"
 DEFAULT_LINE_SEARCH = "bt"
+# PETSc's own lagging: a value other than 1 keeps an older Jacobian (or preconditioner)
+LAG_KEYS = ("snes_lag_jacobian", "snes_lag_preconditioner")
 # the user's own lagging (any of these under the solver's prefix) replaces the policy
-_LAG_KEYS = ("snes_lag_jacobian", "snes_lag_preconditioner", "snes_lag_jacobian_persists",
-             "snes_lag_preconditioner_persists")
+_LAG_KEYS = LAG_KEYS + ("snes_lag_jacobian_persists", "snes_lag_preconditioner_persists")
 
 
 def newton_options(dim: int) -> dict[str, str]:

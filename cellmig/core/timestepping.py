@@ -146,7 +146,7 @@ class TimeIntegrator:
         config or the command line)."""
         if self.jacobian_reuse is not None:
             return False
-        for key in ("snes_lag_jacobian", "snes_lag_preconditioner"):
+        for key in solvers.LAG_KEYS:
             rec = self.options_in_force.get(self.prefix + key)
             if rec is not None and str(rec["value"]).strip() not in ("1", ""):
                 return False
