@@ -1,22 +1,26 @@
 """The error of what a run reports, estimated; and the discretisation that meets a target.
 
 What a run reports over time (history.csv) and at the end (profile.csv) is compared with
-runs of the same scene on coarsened discretisations: the mesh coarsened by 2 and 4 (same
-time steps) and the time step coarsened by 2 and 4 (same mesh). From each triple the
-observed order p follows, and Richardson's estimate of the main run's error,
+runs of the same scene on coarsened discretisations: the time step coarsened by 2 and 4
+(same mesh), and the mesh coarsened by 2 and 4 (at 2 dt). From each triple the observed
+order p follows, and Richardson's estimate of the main run's signed error at each report
+time (profile point),
 
-    e ≈ |Q₁ − Q₂| / (2ᵖ − 1),      p = log₂(|Q₂ − Q₄| / |Q₁ − Q₂|),
+    E ≈ −(Q₁ − Q₂) / (2ᵖ − 1),      p = log₂(‖Q₂ − Q₄‖ / ‖Q₁ − Q₂‖),
 
-separately for space and for time, per reported quantity. The observed order is used
-rather than the scheme's nominal one because the scenes do not show the nominal order:
-fixed-step BDF2 converges like dt^1.5 at 8 h (measured on gradient_i.yaml), the price of
-the polarisation jump at the leading edges at t = 0, whose boundary layer grows like
-√(κ t). Why companion runs and not a residual estimator: the quantities users read (edge
-positions, σ_xx max, the final profile) are functionals whose error a residual estimator
-bounds only up to unknown constants, while the observed-order extrapolation gives the
-number itself and checks its own premise (the ratio of differences, reported as the
-observed order). Its cost, in 1D, is 1.5 main runs (the companions are coarser); the
-estimates are returned with the companions' wall time so that the cost is visible.
+separately for space and for time, per reported quantity. The reported error is the size
+of E_space + E_time: the parts are added with their signs, time by time, because they
+often have opposite signs (on the strips their sum is up to 5× smaller than the sum of
+their sizes); `bound`, the sum of the sizes, is what `choose` aims at. The observed order
+is used rather than the scheme's nominal one because the scenes do not show the nominal
+order: fixed-step BDF2 converges like dt^1.5 at 8 h (measured on gradient_i.yaml), the
+price of the polarisation jump at the leading edges at t = 0, whose boundary layer grows
+like √(κ t). Why companion runs and not a residual estimator: the quantities users read
+(edge positions, σ_xx max, the final profile) are functionals whose error a residual
+estimator bounds only up to unknown constants, while the observed-order extrapolation
+gives the number itself and checks its own premise (the ratio of differences, reported as
+the observed order). The estimates are returned with the companions' wall time so that
+the cost is visible.
 
 Relative errors: edges and centroid against the largest edge displacement of the run,
 σ_xx max against its largest magnitude, the final profiles (σ_xx and u_x along the
@@ -124,20 +128,30 @@ def scales(run: dict) -> dict:
     return {k: (v if v > 0 else 1.0) for k, v in out.items()}
 
 
-def difference(a: dict, b: dict, scale: dict) -> dict:
-    """Relative differences of two sampled runs, per quantity: the largest over the report
-    times for series, the root mean square over the midline points for profiles."""
-    out = {}
+def deviation(a: dict, b: dict) -> dict:
+    """a − b of two sampled runs, per quantity: signed, at each report time for series and
+    each midline point for profiles (the runs must be sampled alike)."""
     n = min(len(a["t"]), len(b["t"]))
     if n == 0 or not np.allclose(a["t"][:n], b["t"][:n], rtol=1e-9, atol=1e-9):
         raise ValueError("the runs were not sampled at the same times")
-    for q in SERIES:
-        out[q] = float(np.max(np.abs(a[q][:n] - b[q][:n]))) / scale[q]
     if not np.allclose(a["profile_X"], b["profile_X"], rtol=0, atol=1e-9 * max(1.0, np.max(np.abs(a["profile_X"])))):
         raise ValueError("the profiles were not taken at the same points")
-    for q in PROFILES:
-        out[q] = float(np.sqrt(np.mean((a[q] - b[q]) ** 2))) / scale[q]
+    out = {q: np.asarray(a[q][:n], float) - np.asarray(b[q][:n], float) for q in SERIES}
+    out.update({q: np.asarray(a[q], float) - np.asarray(b[q], float) for q in PROFILES})
     return out
+
+
+def measure(q: str, v: np.ndarray, scale: float) -> float:
+    """The relative size of a signed deviation: the largest over the report times for
+    series, the root mean square over the midline points for profiles."""
+    if q in PROFILES:
+        return float(np.sqrt(np.mean(np.square(v)))) / scale
+    return float(np.max(np.abs(v))) / scale
+
+
+def difference(a: dict, b: dict, scale: dict) -> dict:
+    """Relative differences of two sampled runs, per quantity (`measure` of `deviation`)."""
+    return {q: measure(q, v, scale[q]) for q, v in deviation(a, b).items()}
 
 
 def richardson(d12: float, d24: float, p_min: float, p_max: float) -> tuple[float, float, bool]:
@@ -154,6 +168,39 @@ def richardson(d12: float, d24: float, p_min: float, p_max: float) -> tuple[floa
     p = min(math.log2(ratio), p_max)
     # a ratio far above the scheme's order: the coarsest companion is pre-asymptotic
     return d12 / (2.0 ** p - 1.0), math.log2(ratio), math.log2(ratio) <= p_max + 1.0
+
+
+def extrapolated(q: str, v_fine: np.ndarray, v_coarse: np.ndarray, scale: float, p_min: float,
+                 p_max: float, middle: bool = False, order: float | None = None) -> tuple[np.ndarray, float, bool]:
+    """The signed error (Q − Q_exact) at each report time (point) of the finest run of a
+    triple, or of its `middle` one, from the deviations v_fine = Q_f − Q_m and v_coarse =
+    Q_m − Q_c: Richardson's −v_fine/(2ᵖ − 1) for the finest, 2ᵖ times that for the middle,
+    the order p taken from the measured sizes (`richardson`), or `order` where given (both
+    clamped to [p_min, p_max]). Signed, so that the space and time parts of a run add as they
+    do in the run: where they have opposite signs, their sum is smaller than either
+    (measured on the strips: up to 5× smaller than the sum of their sizes). Returns the
+    error, the observed order and whether it is in the asymptotic range."""
+    m_f, m_c = measure(q, v_fine, scale), measure(q, v_coarse, scale)
+    e, p, asymptotic = richardson(m_f, m_c, p_min, p_max)
+    if not m_f > 0:
+        return np.zeros_like(v_fine), p, asymptotic
+    r = e / m_f                      # 1/(2ᵖ − 1) of the order used
+    if order is not None and m_f > ROUNDOFF:
+        r = 1.0 / (2.0 ** min(max(order, p_min), p_max) - 1.0)
+    return -v_fine * ((1.0 + r) if middle else r), p, asymptotic
+
+
+def common_order(vf: dict, vc: dict, sc: dict) -> float | None:
+    """The median of the quantities' observed orders in a triple (those above round-off):
+    the order of one time scheme on one solution, of which each quantity's own ratio is a
+    noisy sample at coarse steps (soft_fast at dt 900 s: 1.6–1.9 for five quantities, 3.25
+    for σ_xx max, whose own order made its estimate 4× too small)."""
+    ps = []
+    for q in QUANTITIES:
+        m_f, m_c = measure(q, vf[q], sc[q]), measure(q, vc[q], sc[q])
+        if m_f > ROUNDOFF and m_c > 0:
+            ps.append(math.log2(m_c / m_f))
+    return float(np.median(ps)) if ps else None
 
 
 # -- companions: the same scene, coarser -------------------------------------------------
@@ -194,37 +241,56 @@ def coarsened_time(cfg: dict, factor: int) -> dict:
     return out
 
 
-STRESSES = ("sigma_xx_max", "profile_sigma_xx")
 
 
 def nominal_orders(cfg: dict) -> tuple[dict, float]:
-    """The largest orders the extrapolation accepts, the schemes' own: in space degree + 1
-    for displacements and degree for stresses (a gradient; σ_xx max, a maximum over
-    points, converges irregularly and is bounded by the same order), in time the scheme's
-    order. Observed orders above them come from pre-asymptotic coarse companions and
-    would make the estimate optimistic (measured: σ_xx max on a 6-cell companion)."""
+    """The largest orders the extrapolation accepts, the schemes' own. In space: for the
+    displacements (edges, centroid) degree + 1, and 2·degree on an interval, where the
+    Galerkin solution's values at the nodes superconverge (the edges are nodes; measured
+    on the strips with P2: 3.6–4.5); for σ_xx max (a stress, but taken at its peak)
+    degree + 1 (measured 3.2–4.2 with P2); for the final profiles degree + 1 (u_x) and
+    degree (σ_xx: a gradient, measured 2.0). In time the scheme's order. Observed orders
+    above them come from pre-asymptotic coarse companions and would make the estimate
+    optimistic (measured: σ_xx max on a 6-cell companion)."""
     deg = int(cfg.get("discretisation", {}).get("degree", 1))
     t = cfg["time"]
     q = {"beuler": 1, "bdf": int(t.get("order", 2)), "cn": 2, "theta": 2 if float(t.get("theta", 0.5)) == 0.5 else 1}
-    return ({k: float(deg if k in STRESSES else deg + 1) for k in QUANTITIES},
-            float(q.get(t.get("method", "beuler"), 1)))
+    nodal = 2 * deg if cfg.get("domain", {}).get("type") == "interval" else deg + 1
+    space = {"disp_left": nodal, "disp_right": nodal, "centroid": nodal, "sigma_xx_max": deg + 1,
+             "profile_sigma_xx": deg, "profile_u_x": deg + 1}
+    return ({k: float(v) for k, v in space.items()}, float(q.get(t.get("method", "beuler"), 1)))
 
 
-SPACE_AT_STEP = 4    # the space companions step at 4 dt (see estimate)
+def _needs_finer(part: dict, sc: dict, target: float | None) -> bool:
+    """Whether a part's coarse triple left a quantity outside the asymptotic range where its
+    error matters (above 1/10 of the target, or any without a target)."""
+    for q, (E, _, asymptotic) in part.items():
+        if not asymptotic and (target is None or measure(q, E, sc[q]) >= 0.1 * target):
+            return True
+    return False
+
+
+def companion_key(cfg: dict) -> str:
+    """What tells the companions of an estimate apart (the `runs` it fills are keyed by it)."""
+    t = cfg["time"]
+    return repr((cfg["domain"].get("cells"), cfg["domain"].get("cell_size"),
+                 cfg.get("discretisation", {}).get("degree"), t.get("method"), t.get("order"), float(t["dt"]),
+                 t.get("rtol"), t.get("atol"), t.get("grading"), t.get("grading_span")))
 
 
 def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_SAMPLES,
-             runs: dict | None = None, predict: bool = False) -> dict:
+             runs: dict | None = None, predict: bool = False, target: float | None = None) -> dict:
     """The estimated relative error of each reported quantity of the run `cfg` (`main`:
     that run, sampled, if already made), split into space and time parts.
 
     Time: the run and its companions at 2 dt and 4 dt (same mesh). Space: the companion at
-    4 dt and two more at 4 dt on the mesh coarsened by 2 and 4. With an error of the form
-    A hᵖ + B dtᑫ (+ higher-order cross terms), the differences between meshes are the
-    same at 4 dt as at dt, and there the space companions take a quarter of the steps: in
-    1D, where the cost of a step is mostly its fixed overhead, the estimate then costs
-    1.25 runs instead of 2.75 (checked against converged references in
-    tests/test_accuracy.py and benchmarks/accuracy_on_request.py).
+    2 dt and two more at 2 dt on the mesh coarsened by 2 and 4. With an error of the form
+    A hᵖ + B dtᑫ, the differences between meshes are the same at 2 dt as at dt, and there
+    the space companions take half the steps (in 1D the cost of a step is mostly its fixed
+    overhead). Not at 4 dt: where the first steps' polarisation boundary layer, √(κ Δt), is
+    finer than the mesh, the space error depends on the step, and at 4 dt the space part of
+    stiff_slow (κ = 0.1 μm²/s, 40 cells, dt 450 s) came out 20× its true size (2 dt: 1.7×;
+    benchmarks/accuracy_on_request.py).
 
     `runs`: companions already run (a dict this fills, keyed by discretisation), so that
     the estimate after a chosen run reuses the choice's. `predict`: without the main run:
@@ -239,51 +305,88 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     result = {"quantities": {}, "space_order": {}, "time_order": {}, "asymptotic": {}}
     parts = {}
     notes = []
+    sc = None                            # what the errors are relative to: the run's own magnitudes
     from cellmig.core.timestepping import StepFailure
 
     def run(c):
-        key = repr((c["domain"].get("cells"), c["domain"].get("cell_size"), c["time"]["dt"], c["time"].get("rtol")))
+        key = companion_key(c)
         if key not in runs:
             runs[key] = sample(c, comm, samples)
         return runs[key]
-    # time first: its coarsest companion is the finest of the space triple
     t2, t4 = coarsened_time(cfg, 2), coarsened_time(cfg, 4)
-    base = {1: cfg, 2: t2, 4: t4}[SPACE_AT_STEP]
-    for part, triple, o_max in (("time", (None, t2, t4), dict.fromkeys(QUANTITIES, q_max)),
-                                ("space", (None if base is cfg else base, coarsened_space(base, 2),
-                                           coarsened_space(base, 4)), p_max)):
-        if any(c is None for c in triple[1:]):
-            notes.append(f"the {part} error is not estimated: the discretisation cannot be coarsened twice by 2")
+    base = t2                            # the space companions step at 2 dt (at 4 dt they can be 20× off)
+    # space: on an interval (h/2, h, 2h) at 2 dt, whose finest pair brackets the run's own
+    # mesh (coarse companions of a coarse run are pre-asymptotic: stiff_slow at 32 cells,
+    # 16 and 8 cells below, showed order 2.5 where 4 holds, and an estimate 4× too large);
+    # elsewhere (h, 2h, 4h), as refining a 2D/3D mesh costs 4–8× the unknowns
+    refine = cfg.get("domain", {}).get("type") == "interval"
+    space = ((coarsened_space(base, 0.5), base, coarsened_space(base, 2)) if refine
+             else (base, coarsened_space(base, 2), coarsened_space(base, 4)))
+    triples = {"time": ((None, t2, t4), False, dict.fromkeys(QUANTITIES, q_max)),
+               "space": (space, refine, p_max)}
+    for part, (triple, middle, o_max) in triples.items():
+        if any(c is None for c in triple[1:]) or triple[0] is None and part == "space":
+            notes.append(f"the {part} error is not estimated: the discretisation cannot be "
+                         + ("refined and coarsened by 2" if middle else "coarsened twice by 2"))
             parts[part] = None
             continue
         try:
-            q2, q4 = run(triple[1]), run(triple[2])
-            q1 = main if triple[0] is None else run(triple[0])
+            qm, qc = run(triple[1]), run(triple[2])
+            qf = main if triple[0] is None else run(triple[0])
         except StepFailure as exc:       # collective: every rank fails the same companion step
-            notes.append(f"the {part} error is not estimated: a coarsened companion run failed ({exc})")
+            notes.append(f"the {part} error is not estimated: a companion run failed ({exc})")
             parts[part] = None
             continue
-        if q1 is None:                   # predicted: the time part without the main run
-            sc = scales(q2)
-            d24 = difference(q2, q4, sc)
-            parts[part] = {q: (d24[q] / ((2.0 ** o_max[q] - 1.0) * 2.0 ** o_max[q]), o_max[q], True)
+        # (predicted: the 2 dt companion's)
+        sc = sc or (scales(main) if main is not None else scales(run(t2)))
+        if qf is None:                   # predicted: the time part without the main run
+            v24 = deviation(qm, qc)
+            # e₂ = −(Q₂ − Q₄)/(2^q − 1), and the main run's e₁ = e₂/2^q
+            parts[part] = {q: (-v24[q] / ((2.0 ** o_max[q] - 1.0) * 2.0 ** o_max[q]), o_max[q], True)
                            for q in QUANTITIES}
             continue
-        # every part relative to the run's own magnitudes (predicted: the 2 dt companion's)
-        sc = scales(main) if main is not None else scales(run(t2))
-        d12, d24 = difference(q1, q2, sc), difference(q2, q4, sc)
-        parts[part] = {q: richardson(d12[q], d24[q], 0.5, o_max[q]) for q in QUANTITIES}
+        vf, vc = deviation(qf, qm), deviation(qm, qc)
+        # time: one order for all quantities (common_order); space: each its own (the
+        # nodes superconverge, a stress does not)
+        order = common_order(vf, vc, sc) if part == "time" else None
+        parts[part] = {q: extrapolated(q, vf[q], vc[q], sc[q], 0.5, o_max[q], middle, order) for q in QUANTITIES}
+        if part == "time" and _needs_finer(parts[part], sc, target):
+            # the coarse time companions are pre-asymptotic where it matters: the triple
+            # (dt/2, dt, 2 dt) instead (measured: soft_fast at dt 450 s, whose 1800 s companion
+            # is no longer converging, estimated 12× its true time error from (dt, 2dt, 4dt))
+            try:
+                half = run(coarsened_time(cfg, 0.5))
+            except StepFailure as exc:
+                notes.append(f"the time error is from the coarse companions: the dt/2 companion failed ({exc})")
+                continue
+            vf, vc = deviation(half, main), deviation(main, qm)
+            order = common_order(vf, vc, sc)
+            parts[part] = {q: extrapolated(q, vf[q], vc[q], sc[q], 0.5, o_max[q], True, order) for q in QUANTITIES}
     for q in QUANTITIES:
-        e_h = parts["space"][q][0] if parts["space"] else float("nan")
-        e_t = parts["time"][q][0] if parts["time"] else float("nan")
-        result["quantities"][q] = {"space": e_h, "time": e_t,
-                                   "total": float(np.nansum([e_h, e_t])) if not (np.isnan(e_h) and np.isnan(e_t)) else float("nan")}
+        E_h = parts["space"][q][0] if parts["space"] else None
+        E_t = parts["time"][q][0] if parts["time"] else None
+        e_h = measure(q, E_h, sc[q]) if E_h is not None else float("nan")
+        e_t = measure(q, E_t, sc[q]) if E_t is not None else float("nan")
+        if E_h is None and E_t is None:
+            total = float("nan")
+        elif E_h is None or E_t is None:
+            total = e_t if E_h is None else e_h
+        else:
+            n = min(len(E_h), len(E_t))
+            total = measure(q, E_h[:n] + E_t[:n], sc[q])
+        # total: the signed parts added at each report time (point); bound: their sizes
+        # added, what the choice aims at (a cancellation between the parts of one
+        # discretisation need not hold for the next)
+        result["quantities"][q] = {"space": e_h, "time": e_t, "total": total,
+                                   "bound": float(np.nansum([e_h, e_t])) if np.isfinite(total) else float("nan")}
         result["space_order"][q] = parts["space"][q][1] if parts["space"] else float("nan")
         result["time_order"][q] = parts["time"][q][1] if parts["time"] else float("nan")
         result["asymptotic"][q] = bool((parts["space"] is None or parts["space"][q][2])
                                        and (parts["time"] is None or parts["time"][q][2]))
     tot = [v["total"] for v in result["quantities"].values() if np.isfinite(v["total"])]
     result["largest"] = max(tot) if tot else float("nan")
+    bounds = [v["bound"] for v in result["quantities"].values() if np.isfinite(v["bound"])]
+    result["largest_bound"] = max(bounds) if bounds else float("nan")
     result["space"] = max((v["space"] for v in result["quantities"].values() if np.isfinite(v["space"])), default=float("nan"))
     result["time"] = max((v["time"] for v in result["quantities"].values() if np.isfinite(v["time"])), default=float("nan"))
     result["notes"] = notes
@@ -398,12 +501,12 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
     for k in range(max_rounds):
         est, main = estimate(cfg, comm, samples=samples, runs=runs, predict=True)
         rounds.append({"cells": copy.deepcopy(dom.get("cells")), "dt": tc["dt"], "degree": disc.get("degree"),
-                       "space": est["space"], "time": est["time"], "largest": est["largest"],
+                       "space": est["space"], "time": est["time"], "largest": est["largest_bound"],
                        "seconds": est["estimate_wall_seconds"]})
         if log:
             log(f"accuracy: round {k + 1}: cells {dom.get('cells')}, dt {tc['dt']:.4g} s: estimated error "
-                f"{est['largest']:.2e} (space {est['space']:.2e}, time {est['time']:.2e}), target {target:.1e}")
-        if est["largest"] <= target:
+                f"{est['largest_bound']:.2e} (space {est['space']:.2e} + time {est['time']:.2e}), target {target:.1e}")
+        if est["largest_bound"] <= target:
             break
         if not (free_mesh or free_dt):
             break          # what is left to refine was given by the user
@@ -424,7 +527,7 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
                 h = _divides(interval, tc["dt"] / 1.5)
         take(n, h)
     if final:
-        est, _ = estimate(cfg, comm, samples=samples, runs=runs)
+        est, _ = estimate(cfg, comm, samples=samples, runs=runs, target=target)
     return cfg, est, rounds
 
 
@@ -455,14 +558,17 @@ def record(est: dict, target: float | None, rounds: list | None = None) -> dict:
     """What run.json keeps of an estimate (plain floats; NaN as None)."""
     def f(x):
         return None if x is None or not np.isfinite(x) else float(x)
-    out = {"target": target, "largest": f(est["largest"]), "space": f(est["space"]), "time": f(est["time"]),
+    out = {"target": target, "largest": f(est["largest"]), "largest_bound": f(est.get("largest_bound")),
+           "space": f(est["space"]), "time": f(est["time"]),
            "meets_target": None if target is None or not np.isfinite(est["largest"]) else bool(est["largest"] <= target),
            "quantities": {q: {k: f(v) for k, v in e.items()} for q, e in est["quantities"].items()},
            "space_order": {q: f(v) for q, v in est["space_order"].items()},
            "time_order": {q: f(v) for q, v in est["time_order"].items()},
            "asymptotic": est["asymptotic"], "notes": est["notes"],
            "seconds": round(est["estimate_wall_seconds"], 3),
-           "method": "Richardson extrapolation with observed orders from companion runs (mesh and step coarsened by 2 and 4)"}
+           "method": "Richardson extrapolation with observed orders from companion runs (step coarsened by 2 and 4; "
+                     "mesh coarsened by 2 and 4 at 2 dt); total: the signed space and time parts added per "
+                     "report time; bound: their sizes added"}
     if rounds is not None:
         out["rounds"] = rounds
     return out
@@ -550,13 +656,13 @@ def report_for_run(cfg: dict, comm, t_end: float, sim, chosen: Chosen | None, lo
     samples = int(cfg["accuracy"].get("samples") or DEFAULT_SAMPLES)
     if chosen is not None and abs(chosen.t_end - t_end) <= 1e-9 * t_end:
         # the companions of the choice, and the run itself as the main run
-        est, _ = estimate(chosen.cfg, comm, main=main, samples=samples, runs=chosen.runs)
+        est, _ = estimate(chosen.cfg, comm, main=main, samples=samples, runs=chosen.runs, target=target)
         rounds = chosen.rounds
         est["free"] = True
     else:
         c = copy.deepcopy(cfg)
         c["time"]["end"] = t_end
-        est, _ = estimate(c, comm, main=main, samples=int(cfg["accuracy"].get("samples", DEFAULT_SAMPLES)))
+        est, _ = estimate(c, comm, main=main, samples=samples, target=target)
         rounds = None
     log(summary_line(est))
     for w in warnings_of(est, target):

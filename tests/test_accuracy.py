@@ -3,6 +3,7 @@
 Known answers first: Richardson's estimate is exact on an error of the form C hᵖ; then the
 estimates of a real scene against a converged reference (within the factor 3 the estimate
 promises), then the command."""
+import copy
 import json
 import os
 import subprocess
@@ -35,6 +36,78 @@ def test_richardson_says_when_it_is_outside_the_asymptotic_range():
     assert accuracy.richardson(1e-14, 1e-13, 0.5, 4.0)[0] == 1e-14       # round-off: the difference itself
 
 
+def _power_law_runs(cfg, A, B, p, q, n_points=21):
+    """Sampled runs of a scene whose every quantity has the error A_k h^p_k f(t) + B_k dtᑫ g(t)
+    (no cross term), for the run `cfg` and every companion `estimate` asks for, keyed as
+    it keys them; and the main run's true error per quantity."""
+    t = np.arange(1, 9) * 3600.0
+    X = np.linspace(-250, 250, n_points)
+    f, g = 1.0 + t / 3e4, np.cos(t / 2e4)                # the parts' shapes in time differ
+    fx, gx = np.sin(X / 90.0), 1.0 + X / 400.0
+
+    def run(n, dt):
+        h = 500.0 / n
+        out = {"t": t, "profile_X": X, "wall": 0.0}
+        for k, quant in enumerate(accuracy.QUANTITIES):
+            base = 100.0 + 10.0 * k + (X / 50.0 if quant in accuracy.PROFILES else t / 3600.0)
+            sh, st = (fx, gx) if quant in accuracy.PROFILES else (f, g)
+            out[quant] = base + A[k] * h ** p[quant] * sh + B[k] * dt ** q * st
+        return out
+
+    n, dt = cfg["domain"]["cells"], cfg["time"]["dt"]
+    runs = {}
+    for m in (2 * n, n, n // 2, n // 4):
+        for s in (dt / 2, dt, 2 * dt, 4 * dt):
+            c = copy.deepcopy(cfg)
+            c["domain"]["cells"], c["time"]["dt"] = m, s
+            runs[accuracy.companion_key(c)] = run(m, s)
+    exact = {quant: run(10 ** 9, 1e-9)[quant] for quant in accuracy.QUANTITIES}
+    return runs, run(n, dt), exact
+
+
+def test_the_estimate_is_exact_on_power_laws_whose_parts_cancel():
+    """Space and time errors of opposite signs (as on the strips, where their sum is up to
+    5× smaller than the sum of their sizes): the signed parts added per report time give
+    the main run's error exactly; the sum of the parts' sizes (the bound the choice aims
+    at) is larger."""
+    cfg, _ = load_config(None, QUIET + ["domain.cells=32", "discretisation.degree=2", "time.method=bdf",
+                                        "time.order=3", "time.dt=225 s"])
+    A = [2e-5, -3e-5, 1e-6, 4e-5, 1e-4, -2e-5]          # per quantity, h in μm
+    B = [-1e-7, 2e-7, 3e-8, -1e-7, 1e-7, 5e-8]           # dt in s
+    # each quantity at the highest order the estimate accepts for it (P2 on an interval:
+    # 4 at the nodes, 3 for σ_xx max and u_x, 2 for the σ_xx profile)
+    p, q = accuracy.nominal_orders(cfg)
+    assert (p["disp_left"], p["sigma_xx_max"], p["profile_sigma_xx"], q) == (4.0, 3.0, 2.0, 3.0)
+    runs, main, exact = _power_law_runs(cfg, A, B, p, q)
+    est, _ = accuracy.estimate(cfg, MPI.COMM_SELF, main=main, runs=runs)
+    sc = accuracy.scales(main)
+    true = {quant: accuracy.measure(quant, main[quant] - exact[quant], sc[quant]) for quant in accuracy.QUANTITIES}
+    cancelled = 0
+    for quant in accuracy.QUANTITIES:
+        e = est["quantities"][quant]
+        assert e["total"] == pytest.approx(true[quant], rel=1e-6), quant
+        assert e["bound"] == pytest.approx(e["space"] + e["time"], rel=1e-12)
+        cancelled += e["bound"] > 1.5 * e["total"]
+    assert cancelled >= 2                    # the parts do cancel in this test
+    assert est["largest"] == pytest.approx(max(true.values()), rel=1e-6)
+
+
+def test_the_time_order_is_one_for_all_quantities():
+    """common_order: the median of the quantities' observed orders (round-off left out), so
+    that one quantity whose coarse steps happen to converge fast does not get an estimate
+    4× too small (soft_fast, σ_xx max at 3.25 where the others show 1.6–1.9)."""
+    orders = dict(zip(accuracy.QUANTITIES, [1.9, 1.9, None, 3.25, 1.8, 1.6]))
+    vf, vc = {}, {}
+    for q, p in orders.items():
+        f = np.full(8 if q in accuracy.SERIES else 5, 1e-3 if p else 1e-14)
+        vf[q], vc[q] = f, f * (2.0 ** p if p else 3.0)
+    sc = dict.fromkeys(accuracy.QUANTITIES, 1.0)
+    assert accuracy.common_order(vf, vc, sc) == pytest.approx(1.9)
+    E, p, _ = accuracy.extrapolated("sigma_xx_max", vf["sigma_xx_max"], vc["sigma_xx_max"], 1.0, 0.5, 3.0,
+                                    order=1.9)
+    assert p == pytest.approx(3.25) and E[0] == pytest.approx(-1e-3 / (2 ** 1.9 - 1))
+
+
 def test_companions_coarsen_what_can_be_coarsened():
     cfg, _ = load_config(None, ["domain.cells=48", "time.dt=150 s"])
     assert accuracy.coarsened_space(cfg, 4)["domain"]["cells"] == 12
@@ -62,6 +135,27 @@ def test_estimates_of_the_gradient_strip_are_within_a_factor_3_of_the_true_error
             continue
         assert true[q] / 3 <= e <= 3 * true[q], (q, e, true[q])
     assert est["largest"] > 1e-5          # the run is coarse: a real error, not round-off
+
+
+def test_estimates_of_a_stiff_slow_strip_at_a_loose_target_are_within_a_factor_3():
+    """gradient_i with μ = 6 kPa, κ = 0.1 μm²/s (a parameter set nothing is tuned to), at
+    the discretisation a 1e-3 target picks (P2, 40 cells, BDF3 graded, dt 450 s, 8 h),
+    against a reference 4× finer in space and 8× in time. Its space and time errors have
+    opposite signs (true edge error 3.9e-6, parts 1.4e-5 and 8.5e-6), and its first steps'
+    boundary layer √(κ Δt) is finer than the mesh: with the parts' sizes added (no signs)
+    the edges' estimate is 5× too large; with the space companions at 4 dt, 70×."""
+    path = os.path.join(ROOT, "configs", "gradient_i.yaml")
+    base = QUIET + ["model.material.mu=6 kPa", "model.flow_rule.kappa=0.1 um^2/s", "discretisation.degree=2",
+                    "time.method=bdf", "time.order=3", "time.grading=2", "time.grading_span=7200 s"]
+    ref_cfg, _ = load_config(path, base + ["domain.cells=160", "time.dt=56.25 s"])
+    cfg, _ = load_config(path, base + ["domain.cells=40", "time.dt=450 s"])
+    ref = accuracy.sample(ref_cfg, MPI.COMM_SELF)
+    est, main = accuracy.estimate(cfg, MPI.COMM_SELF)
+    true = accuracy.difference(main, ref, accuracy.scales(ref))
+    for q in accuracy.QUANTITIES:
+        e = est["quantities"][q]["total"]
+        assert true[q] / 3 <= e <= 3 * true[q], (q, e, true[q])
+    assert est["quantities"]["disp_left"]["bound"] > 2 * est["quantities"]["disp_left"]["total"]   # they cancel
 
 
 def cellmig(*args):
