@@ -1,14 +1,16 @@
 """The error of what a run reports, estimated; and the discretisation that meets a target.
 
 What a run reports over time (history.csv) and at the end (profile.csv) is compared with
-runs of the same scene on coarsened discretisations: the time step coarsened by 2 and 4
-(same mesh), and the mesh coarsened by 2 and 4 (at 2 dt). From each triple the observed
-order p follows, and Richardson's estimate of the main run's signed error at each report
-time (profile point),
+companion runs of the same scene: the time step coarsened by 2 and 4 (same mesh; refined
+by 2 instead where those are pre-asymptotic), and, at 2 dt, the mesh refined and coarsened
+by 2 on an interval, coarsened by 2 and 4 elsewhere (`estimate`). From each triple
+Q_f, Q_m, Q_c (fine, middle, coarse) the observed order p follows, and Richardson's
+estimate of the signed error at each report time (profile point),
 
-    E ≈ −(Q₁ − Q₂) / (2ᵖ − 1),      p = log₂(‖Q₂ − Q₄‖ / ‖Q₁ − Q₂‖),
+    E_f ≈ −(Q_f − Q_m) / (2ᵖ − 1),   E_m = 2ᵖ E_f,   p = log₂(‖Q_m − Q_c‖ / ‖Q_f − Q_m‖),
 
-separately for space and for time, per reported quantity. The reported error is the size
+separately for space and for time, per reported quantity (in time with one order for all
+quantities, their median). The reported error is the size
 of E_space + E_time: the parts are added with their signs, time by time, because they
 often have opposite signs (on the strips their sum is up to 5× smaller than the sum of
 their sizes); `bound`, the sum of the sizes, is what `choose` aims at. The observed order
@@ -28,7 +30,7 @@ midline) as a root mean square over the profile's points against their largest
 magnitude (σ_xx of a P1 run jumps at cell faces: a maximum over points would measure
 where the sample points fall, not the error).
 
-`choose` picks the cheapest discretisation that meets a target: P2, BDF2 at a fixed step
+`choose` picks the cheapest discretisation that meets a target: P2, graded BDF3 at a fixed step
 (fixed steps make the runs reproducible and the Richardson premise hold), refined from
 a coarse start by the measured orders with the error split between space and time where
 the cost N·S of N unknowns and S steps is least (e_h : e_t = q : p).
@@ -175,8 +177,9 @@ def extrapolated(q: str, v_fine: np.ndarray, v_coarse: np.ndarray, scale: float,
     """The signed error (Q − Q_exact) at each report time (point) of the finest run of a
     triple, or of its `middle` one, from the deviations v_fine = Q_f − Q_m and v_coarse =
     Q_m − Q_c: Richardson's −v_fine/(2ᵖ − 1) for the finest, 2ᵖ times that for the middle,
-    the order p taken from the measured sizes (`richardson`), or `order` where given (both
-    clamped to [p_min, p_max]). Signed, so that the space and time parts of a run add as they
+    the order p taken from the measured sizes (`richardson`), or `order` where given and the
+    quantity's own ratio is in the asymptotic range (else the fallback of `richardson`
+    stands; both clamped to [p_min, p_max]). Signed, so that the space and time parts of a run add as they
     do in the run: where they have opposite signs, their sum is smaller than either
     (measured on the strips: up to 5× smaller than the sum of their sizes). Returns the
     error, the observed order and whether it is in the asymptotic range."""
@@ -185,7 +188,7 @@ def extrapolated(q: str, v_fine: np.ndarray, v_coarse: np.ndarray, scale: float,
     if not m_f > 0:
         return np.zeros_like(v_fine), p, asymptotic
     r = e / m_f                      # 1/(2ᵖ − 1) of the order used
-    if order is not None and m_f > ROUNDOFF:
+    if order is not None and asymptotic and m_f > ROUNDOFF:
         r = 1.0 / (2.0 ** min(max(order, p_min), p_max) - 1.0)
     return -v_fine * ((1.0 + r) if middle else r), p, asymptotic
 
@@ -204,10 +207,10 @@ def common_order(vf: dict, vc: dict, sc: dict) -> float | None:
 
 
 # -- companions: the same scene, coarser -------------------------------------------------
-def coarsened_space(cfg: dict, factor: int) -> dict | None:
+def coarsened_space(cfg: dict, factor: float) -> dict | None:
     """The config on a mesh coarser by `factor` per axis (structured shapes: their `cells`;
-    generated meshes: their `cell_size`); None when it cannot be coarsened (a mesh read
-    from a file, an axis with fewer than 2 × factor cells)."""
+    generated meshes: their `cell_size`; factor 0.5 refines); None when it cannot be
+    coarsened (a mesh read from a file, an axis with fewer than 2 × factor cells)."""
     out = copy.deepcopy(cfg)
     dom = out["domain"]
     if dom.get("cells") is None and dom.get("cell_size") is not None:    # a generated (gmsh) mesh
@@ -241,33 +244,32 @@ def coarsened_time(cfg: dict, factor: int) -> dict:
     return out
 
 
-
-
 def nominal_orders(cfg: dict) -> tuple[dict, float]:
     """The largest orders the extrapolation accepts, the schemes' own. In space: for the
     displacements (edges, centroid) degree + 1, and 2·degree on an interval, where the
     Galerkin solution's values at the nodes superconverge (the edges are nodes; measured
     on the strips with P2: 3.6–4.5); for σ_xx max (a stress, but taken at its peak)
-    degree + 1 (measured 3.2–4.2 with P2); for the final profiles degree + 1 (u_x) and
+    degree + 1 on an interval (measured 3.2–4.2 with P2), degree elsewhere; for the final profiles degree + 1 (u_x) and
     degree (σ_xx: a gradient, measured 2.0). In time the scheme's order. Observed orders
     above them come from pre-asymptotic coarse companions and would make the estimate
     optimistic (measured: σ_xx max on a 6-cell companion)."""
     deg = int(cfg.get("discretisation", {}).get("degree", 1))
     t = cfg["time"]
     q = {"beuler": 1, "bdf": int(t.get("order", 2)), "cn": 2, "theta": 2 if float(t.get("theta", 0.5)) == 0.5 else 1}
-    nodal = 2 * deg if cfg.get("domain", {}).get("type") == "interval" else deg + 1
-    space = {"disp_left": nodal, "disp_right": nodal, "centroid": nodal, "sigma_xx_max": deg + 1,
+    line = cfg.get("domain", {}).get("type") == "interval"
+    nodal = 2 * deg if line else deg + 1
+    space = {"disp_left": nodal, "disp_right": nodal, "centroid": nodal, "sigma_xx_max": deg + 1 if line else deg,
              "profile_sigma_xx": deg, "profile_u_x": deg + 1}
     return ({k: float(v) for k, v in space.items()}, float(q.get(t.get("method", "beuler"), 1)))
 
 
 def _needs_finer(part: dict, sc: dict, target: float | None) -> bool:
     """Whether a part's coarse triple left a quantity outside the asymptotic range where its
-    error matters (above 1/10 of the target, or any without a target)."""
-    for q, (E, _, asymptotic) in part.items():
-        if not asymptotic and (target is None or measure(q, E, sc[q]) >= 0.1 * target):
-            return True
-    return False
+    error matters: above 1/10 of the target, or without a target, of the part's largest."""
+    sizes = {q: measure(q, E, sc[q]) for q, (E, _, _) in part.items()}
+    floor = 0.1 * (target if target is not None else max(sizes.values(), default=0.0))
+    return any(not asymptotic and sizes[q] >= floor and sizes[q] > ROUNDOFF
+               for q, (_, _, asymptotic) in part.items())
 
 
 def companion_key(cfg: dict) -> str:
@@ -275,7 +277,8 @@ def companion_key(cfg: dict) -> str:
     t = cfg["time"]
     return repr((cfg["domain"].get("cells"), cfg["domain"].get("cell_size"),
                  cfg.get("discretisation", {}).get("degree"), t.get("method"), t.get("order"), float(t["dt"]),
-                 t.get("rtol"), t.get("atol"), t.get("grading"), t.get("grading_span")))
+                 t.get("theta"), bool(t.get("adaptive")), t.get("rtol"), t.get("atol"), t.get("grading"),
+                 t.get("grading_span")))
 
 
 def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_SAMPLES,
@@ -283,8 +286,11 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     """The estimated relative error of each reported quantity of the run `cfg` (`main`:
     that run, sampled, if already made), split into space and time parts.
 
-    Time: the run and its companions at 2 dt and 4 dt (same mesh). Space: the companion at
-    2 dt and two more at 2 dt on the mesh coarsened by 2 and 4. With an error of the form
+    Time: the run and its companions at 2 dt and 4 dt (same mesh), one order (the median of
+    the quantities') for all; where that triple leaves a quantity that matters outside the
+    asymptotic range (`_needs_finer`, `target`), (dt/2, dt, 2 dt) instead. Space, at 2 dt:
+    on an interval the mesh refined and coarsened by 2 (the run's mesh in the middle),
+    elsewhere coarsened by 2 and 4 (refining costs 4–8× there). With an error of the form
     A hᵖ + B dtᑫ, the differences between meshes are the same at 2 dt as at dt, and there
     the space companions take half the steps (in 1D the cost of a step is mostly its fixed
     overhead). Not at 4 dt: where the first steps' polarisation boundary layer, √(κ Δt), is
@@ -295,7 +301,7 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     `runs`: companions already run (a dict this fills, keyed by discretisation), so that
     the estimate after a chosen run reuses the choice's. `predict`: without the main run:
     the space part is the same (it does not need it), the time part is predicted from the
-    2 dt and 4 dt companions, |Q₂ − Q₄| / ((2^q − 1) 2^q) with q the scheme's order (what
+    2 dt and 4 dt companions, −(Q₂ − Q₄) / ((2^q − 1) 2^q) with q the scheme's order (what
     the choice aims at; the estimate after the run measures the order)."""
     t0 = time.perf_counter()
     runs = {} if runs is None else runs
@@ -337,7 +343,7 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
             notes.append(f"the {part} error is not estimated: a companion run failed ({exc})")
             parts[part] = None
             continue
-        # (predicted: the 2 dt companion's)
+        # the run's own magnitudes (predicted: the 2 dt companion's)
         sc = sc or (scales(main) if main is not None else scales(run(t2)))
         if qf is None:                   # predicted: the time part without the main run
             v24 = deviation(qm, qc)
@@ -349,8 +355,11 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
         # time: one order for all quantities (common_order); space: each its own (the
         # nodes superconverge, a stress does not)
         order = common_order(vf, vc, sc) if part == "time" else None
+        if part == "time":
+            result["time_order_common"] = order
         parts[part] = {q: extrapolated(q, vf[q], vc[q], sc[q], 0.5, o_max[q], middle, order) for q in QUANTITIES}
-        if part == "time" and _needs_finer(parts[part], sc, target):
+        # (a decision on every rank alike: rank 0's, as the series are reduced sums)
+        if part == "time" and comm.bcast(_needs_finer(parts[part], sc, target), root=0):
             # the coarse time companions are pre-asymptotic where it matters: the triple
             # (dt/2, dt, 2 dt) instead (measured: soft_fast at dt 450 s, whose 1800 s companion
             # is no longer converging, estimated 12× its true time error from (dt, 2dt, 4dt))
@@ -360,7 +369,8 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
                 notes.append(f"the time error is from the coarse companions: the dt/2 companion failed ({exc})")
                 continue
             vf, vc = deviation(half, main), deviation(main, qm)
-            order = common_order(vf, vc, sc)
+            order = result["time_order_common"] = common_order(vf, vc, sc)
+            result["time_refined"] = True
             parts[part] = {q: extrapolated(q, vf[q], vc[q], sc[q], 0.5, o_max[q], True, order) for q in QUANTITIES}
     for q in QUANTITIES:
         E_h = parts["space"][q][0] if parts["space"] else None
@@ -446,8 +456,8 @@ def _cheapest(target, e_h, p, e_t, q, cells, dt, free_mesh, free_dt, interval, t
 
 def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SAMPLES,
            log=None, max_rounds: int = 6, runs: dict | None = None, final: bool = True) -> tuple[dict, dict, list]:
-    """The cheapest discretisation of `cfg` that meets `target` (largest estimated relative
-    error of the reported quantities), keeping every key in `given` as the user wrote it.
+    """The cheapest discretisation of `cfg` that meets `target` (the rounds: the largest sum
+    of the space and time parts' sizes, `largest_bound`), keeping every key in `given` as the user wrote it.
     Returns (config, its estimate, the rounds tried).
 
     The rounds run the companions only and predict the time part (see `estimate`); the
@@ -501,11 +511,12 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
     for k in range(max_rounds):
         est, main = estimate(cfg, comm, samples=samples, runs=runs, predict=True)
         rounds.append({"cells": copy.deepcopy(dom.get("cells")), "dt": tc["dt"], "degree": disc.get("degree"),
-                       "space": est["space"], "time": est["time"], "largest": est["largest_bound"],
+                       "space": est["space"], "time": est["time"], "largest_bound": est["largest_bound"],
                        "seconds": est["estimate_wall_seconds"]})
         if log:
             log(f"accuracy: round {k + 1}: cells {dom.get('cells')}, dt {tc['dt']:.4g} s: estimated error "
-                f"{est['largest_bound']:.2e} (space {est['space']:.2e} + time {est['time']:.2e}), target {target:.1e}")
+                f"{est['largest_bound']:.2e} (space and time parts added; largest space {est['space']:.2e}, time "
+                f"{est['time']:.2e}), target {target:.1e}")
         if est["largest_bound"] <= target:
             break
         if not (free_mesh or free_dt):
@@ -564,11 +575,13 @@ def record(est: dict, target: float | None, rounds: list | None = None) -> dict:
            "quantities": {q: {k: f(v) for k, v in e.items()} for q, e in est["quantities"].items()},
            "space_order": {q: f(v) for q, v in est["space_order"].items()},
            "time_order": {q: f(v) for q, v in est["time_order"].items()},
+           "time_order_common": f(est.get("time_order_common")), "time_refined": bool(est.get("time_refined")),
            "asymptotic": est["asymptotic"], "notes": est["notes"],
            "seconds": round(est["estimate_wall_seconds"], 3),
-           "method": "Richardson extrapolation with observed orders from companion runs (step coarsened by 2 and 4; "
-                     "mesh coarsened by 2 and 4 at 2 dt); total: the signed space and time parts added per "
-                     "report time; bound: their sizes added"}
+           "method": "Richardson extrapolation with observed orders from companion runs (step coarsened by 2 and "
+                     "4, or refined by 2 where those are pre-asymptotic, one median order; mesh at 2 dt refined "
+                     "and coarsened by 2 on an interval, coarsened by 2 and 4 elsewhere); total: the signed "
+                     "space and time parts added per report time; bound: their sizes added"}
     if rounds is not None:
         out["rounds"] = rounds
     return out

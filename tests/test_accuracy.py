@@ -39,7 +39,7 @@ def test_richardson_says_when_it_is_outside_the_asymptotic_range():
 def _power_law_runs(cfg, A, B, p, q, n_points=21):
     """Sampled runs of a scene whose every quantity has the error A_k h^p_k f(t) + B_k dtᑫ g(t)
     (no cross term), for the run `cfg` and every companion `estimate` asks for, keyed as
-    it keys them; and the main run's true error per quantity."""
+    it keys them; the main run; and the exact values of every quantity."""
     t = np.arange(1, 9) * 3600.0
     X = np.linspace(-250, 250, n_points)
     f, g = 1.0 + t / 3e4, np.cos(t / 2e4)                # the parts' shapes in time differ
@@ -90,6 +90,40 @@ def test_the_estimate_is_exact_on_power_laws_whose_parts_cancel():
         cancelled += e["bound"] > 1.5 * e["total"]
     assert cancelled >= 2                    # the parts do cancel in this test
     assert est["largest"] == pytest.approx(max(true.values()), rel=1e-6)
+    assert not est.get("time_refined")
+    # the choice's prediction (no main run): exact too, relative to the 2 dt companion
+    t2 = copy.deepcopy(cfg)
+    t2["time"]["dt"] = 2 * cfg["time"]["dt"]
+    sc2 = accuracy.scales(runs[accuracy.companion_key(t2)])
+    pred, _ = accuracy.estimate(cfg, MPI.COMM_SELF, runs=runs, predict=True)
+    for quant in accuracy.QUANTITIES:
+        true2 = accuracy.measure(quant, main[quant] - exact[quant], sc2[quant])
+        assert pred["quantities"][quant]["total"] == pytest.approx(true2, rel=1e-6), quant
+    # a 4 dt companion that no longer converges (as soft_fast's 1800 s one): the time part
+    # comes from (dt/2, dt, 2 dt) instead, exact again
+    t4 = copy.deepcopy(cfg)
+    t4["time"]["dt"] = 4 * cfg["time"]["dt"]
+    r4 = runs[accuracy.companion_key(t4)]
+    r2 = runs[accuracy.companion_key(t2)]
+    for quant in accuracy.QUANTITIES:
+        r4[quant] = r2[quant] + 0.5 * (r2[quant] - main[quant])
+    est, _ = accuracy.estimate(cfg, MPI.COMM_SELF, main=main, runs=runs)
+    assert est["time_refined"]
+    for quant in accuracy.QUANTITIES:
+        assert est["quantities"][quant]["total"] == pytest.approx(true[quant], rel=1e-6), quant
+
+
+def test_companions_are_told_apart_by_every_discretisation_setting():
+    cfg, _ = load_config(None, ["domain.cells=32", "time.dt=225 s", "time.grading=2", "time.grading_span=3600 s"])
+    keys = {accuracy.companion_key(cfg)}
+    for key, value in (("grading_span", 7200.0), ("order", 3), ("method", "bdf"), ("adaptive", True)):
+        c = copy.deepcopy(cfg)
+        c["time"][key] = value
+        keys.add(accuracy.companion_key(c))
+    c = copy.deepcopy(cfg)
+    c.setdefault("discretisation", {})["degree"] = 3
+    keys.add(accuracy.companion_key(c))
+    assert len(keys) == 6
 
 
 def test_the_time_order_is_one_for_all_quantities():
