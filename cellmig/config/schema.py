@@ -115,8 +115,8 @@ SCHEMA = {
                         doc="requested relative error of what the run reports (edges, centroid, sigma_xx max, final profile): "
                             "cellmig chooses the degree, cells and time step the config does not give (the default scene: 1e-3)"),
         "estimate": Param("estimate", None, None, kind="bool",
-                          doc="estimate the error of the reported quantities by companion runs on coarsened "
-                              "discretisations (run.json -> error_estimate); default: on for 1D scenes and "
+                          doc="estimate the error of the reported quantities by companion runs on coarsened and "
+                              "refined discretisations (run.json -> error_estimate); default: on for 1D scenes and "
                               "whenever a target is given"),
         "samples": Param("samples", None, 8, kind="int", minimum=2, maximum=1000,
                          doc="report times k*end/samples at which the series are compared"),
