@@ -1,4 +1,4 @@
-"""1 rank against 2 ranks (run under mpiexec -n 2), and the 2-rank ParaView output."""
+"""1 rank against N ≥ 2 ranks (run under mpiexec -n 2, or 3), and the N-rank ParaView output."""
 import os
 
 import numpy as np
@@ -45,7 +45,7 @@ def _solve(comm, dim, n, degree, transient):
 @pytest.mark.parametrize("dim,n,degree,transient", [(2, 12, 2, False), (3, 4, 2, False), (2, 10, 1, True)])
 def test_one_and_two_ranks_agree(dim, n, degree, transient):
     world = MPI.COMM_WORLD
-    assert world.Get_size() == 2
+    assert world.Get_size() >= 2
     _, par = _solve(world, dim, n, degree, transient)
     _, ser = _solve(MPI.COMM_SELF, dim, n, degree, transient)
     for f in ("c", "v"):
@@ -91,4 +91,4 @@ def test_two_rank_output_is_one_dataset(tmp_path_factory):
         assert v.shape == (n_nodes, 3)
         c_ex = ex[0](pts, 0.0)
         assert np.abs(c - c_ex).max() < 1e-3            # the discrete solution, near the exact one
-        assert set(np.unique(vtk_to_numpy(grid.GetCellData().GetArray("rank")))) == {0.0, 1.0}
+        assert set(np.unique(vtk_to_numpy(grid.GetCellData().GetArray("rank")))) == set(map(float, range(comm.size)))
