@@ -256,11 +256,18 @@ def nominal_orders(cfg: dict) -> tuple[dict, float]:
     deg = int(cfg.get("discretisation", {}).get("degree", 1))
     t = cfg["time"]
     q = {"beuler": 1, "bdf": int(t.get("order", 2)), "cn": 2, "theta": 2 if float(t.get("theta", 0.5)) == 0.5 else 1}
-    line = cfg.get("domain", {}).get("type") == "interval"
+    line = _one_dimensional(cfg)
     nodal = 2 * deg if line else deg + 1
     space = {"disp_left": nodal, "disp_right": nodal, "centroid": nodal, "sigma_xx_max": deg + 1 if line else deg,
              "profile_sigma_xx": deg, "profile_u_x": deg + 1}
     return ({k: float(v) for k, v in space.items()}, float(q.get(t.get("method", "beuler"), 1)))
+
+
+def _one_dimensional(cfg: dict) -> bool:
+    """Whether the scene's domain is a line (its type's declared dimension: 1)."""
+    from cellmig.registries import DOMAINS
+    kind = cfg.get("domain", {}).get("type")
+    return kind is not None and getattr(DOMAINS.get(kind), "dim", None) == 1
 
 
 def _needs_finer(part: dict, sc: dict, target: float | None) -> bool:
@@ -325,7 +332,7 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     # mesh (coarse companions of a coarse run are pre-asymptotic: stiff_slow at 32 cells,
     # 16 and 8 cells below, showed order 2.5 where 4 holds, and an estimate 4× too large);
     # elsewhere (h, 2h, 4h), as refining a 2D/3D mesh costs 4–8× the unknowns
-    refine = cfg.get("domain", {}).get("type") == "interval"
+    refine = _one_dimensional(cfg)
     space = ((coarsened_space(base, 0.5), base, coarsened_space(base, 2)) if refine
              else (base, coarsened_space(base, 2), coarsened_space(base, 4)))
     triples = {"time": ((None, t2, t4), False, dict.fromkeys(QUANTITIES, q_max)),
