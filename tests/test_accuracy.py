@@ -192,6 +192,23 @@ def test_estimates_of_a_stiff_slow_strip_at_a_loose_target_are_within_a_factor_3
     assert est["quantities"]["disp_left"]["bound"] > 2 * est["quantities"]["disp_left"]["total"]   # they cancel
 
 
+def test_the_paper_schemes_estimate_is_within_a_factor_2():
+    """A discretisation the user fixed (the paper's: P1, 250 cells, backward Euler, dt 60 s,
+    8 h) against P2/BDF3 on 1024 cells at dt 56.25 s: measured 1.01 for the edges, σ_xx max
+    and u_x, 1.71 for the σ_xx profile (P1's stress jumps at the faces)."""
+    cfg, _ = load_config(os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml"), QUIET)
+    ref_cfg, _ = load_config(os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml"), QUIET + [
+        "domain.cells=1024", "discretisation.degree=2", "time.method=bdf", "time.order=3", "time.dt=56.25 s",
+        "time.grading=2", "time.grading_span=3600 s"])
+    ref = accuracy.sample(ref_cfg, MPI.COMM_SELF)
+    est, main = accuracy.estimate(cfg, MPI.COMM_SELF)
+    true = accuracy.difference(main, ref, accuracy.scales(ref))
+    for q in accuracy.QUANTITIES:
+        if true[q] < 1e-9:          # the centroid of a symmetric scene: round-off both
+            continue
+        assert true[q] / 2 <= est["quantities"][q]["total"] <= 2 * true[q], (q, est["quantities"][q], true[q])
+
+
 def cellmig(*args):
     env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
     return subprocess.run([sys.executable, "-m", "cellmig.cli", *args], cwd=ROOT, env=env,
