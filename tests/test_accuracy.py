@@ -151,23 +151,31 @@ def test_companions_coarsen_what_can_be_coarsened():
     assert accuracy.coarsened_space({"domain": {"type": "rectangle", "cells": [40, 1]}}, 2)["domain"]["cells"] == [20, 1]
 
 
-def test_estimates_of_the_gradient_strip_are_within_a_factor_3_of_the_true_errors():
-    """P2 BDF2 on gradient_i.yaml (4 h) against a reference 4× finer in space and 8× in time
-    (its own error ≈ 1/50 of the run's): every reported quantity's estimate is within a
-    factor 3 of its true error. A wrong order (e.g. the nominal 2 in time where 1.5 is
-    seen) or a missing part (space or time alone) fails it."""
-    path = os.path.join(ROOT, "configs", "gradient_i.yaml")
-    base = QUIET + ["time.end=4 h", "discretisation.degree=2", "time.method=bdf"]
-    ref_cfg, _ = load_config(path, base + ["domain.cells=96", "time.dt=28.125 s"])
-    cfg, _ = load_config(path, base + ["domain.cells=24", "time.dt=225 s"])
+def _within(path, base, run_sets, ref_sets, factor):
+    """The estimate of the run `base + run_sets` of config `path` against the reference
+    `base + ref_sets`: every quantity's within `factor` of its true error (the centroid
+    of a symmetric scene, round-off on both sides, left out). Returns the estimate."""
+    ref_cfg, _ = load_config(path, base + ref_sets)
+    cfg, _ = load_config(path, base + run_sets)
     ref = accuracy.sample(ref_cfg, MPI.COMM_SELF)
     est, main = accuracy.estimate(cfg, MPI.COMM_SELF)
     true = accuracy.difference(main, ref, accuracy.scales(ref))
     for q in accuracy.QUANTITIES:
         e = est["quantities"][q]["total"]
-        if true[q] < 1e-9:          # the centroid of a symmetric scene: round-off both
+        if true[q] < 1e-9:
             continue
-        assert true[q] / 3 <= e <= 3 * true[q], (q, e, true[q])
+        assert true[q] / factor <= e <= factor * true[q], (q, est["quantities"][q], true[q])
+    return est
+
+
+def test_estimates_of_the_gradient_strip_are_within_a_factor_3_of_the_true_errors():
+    """P2 BDF2 on gradient_i.yaml (4 h) against a reference 4× finer in space and 8× in time
+    (its own error ≈ 1/50 of the run's): every reported quantity's estimate is within a
+    factor 3 of its true error. A wrong order (e.g. the nominal 2 in time where 1.5 is
+    seen) or a missing part (space or time alone) fails it."""
+    est = _within(os.path.join(ROOT, "configs", "gradient_i.yaml"),
+                  QUIET + ["time.end=4 h", "discretisation.degree=2", "time.method=bdf"],
+                  ["domain.cells=24", "time.dt=225 s"], ["domain.cells=96", "time.dt=28.125 s"], 3)
     assert est["largest"] > 1e-5          # the run is coarse: a real error, not round-off
 
 
@@ -178,17 +186,10 @@ def test_estimates_of_a_stiff_slow_strip_at_a_loose_target_are_within_a_factor_3
     opposite signs (true edge error 3.9e-6, parts 1.4e-5 and 8.5e-6), and its first steps'
     boundary layer √(κ Δt) is finer than the mesh: with the parts' sizes added (no signs)
     the edges' estimate is 5× too large; with the space companions at 4 dt, 70×."""
-    path = os.path.join(ROOT, "configs", "gradient_i.yaml")
     base = QUIET + ["model.material.mu=6 kPa", "model.flow_rule.kappa=0.1 um^2/s", "discretisation.degree=2",
                     "time.method=bdf", "time.order=3", "time.grading=2", "time.grading_span=7200 s"]
-    ref_cfg, _ = load_config(path, base + ["domain.cells=160", "time.dt=56.25 s"])
-    cfg, _ = load_config(path, base + ["domain.cells=40", "time.dt=450 s"])
-    ref = accuracy.sample(ref_cfg, MPI.COMM_SELF)
-    est, main = accuracy.estimate(cfg, MPI.COMM_SELF)
-    true = accuracy.difference(main, ref, accuracy.scales(ref))
-    for q in accuracy.QUANTITIES:
-        e = est["quantities"][q]["total"]
-        assert true[q] / 3 <= e <= 3 * true[q], (q, e, true[q])
+    est = _within(os.path.join(ROOT, "configs", "gradient_i.yaml"), base, ["domain.cells=40", "time.dt=450 s"],
+                  ["domain.cells=160", "time.dt=56.25 s"], 3)
     assert est["quantities"]["disp_left"]["bound"] > 2 * est["quantities"]["disp_left"]["total"]   # they cancel
 
 
@@ -196,17 +197,9 @@ def test_the_paper_schemes_estimate_is_within_a_factor_2():
     """A discretisation the user fixed (the paper's: P1, 250 cells, backward Euler, dt 60 s,
     8 h) against P2/BDF3 on 1024 cells at dt 56.25 s: measured 1.01 for the edges, σ_xx max
     and u_x, 1.71 for the σ_xx profile (P1's stress jumps at the faces)."""
-    cfg, _ = load_config(os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml"), QUIET)
-    ref_cfg, _ = load_config(os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml"), QUIET + [
-        "domain.cells=1024", "discretisation.degree=2", "time.method=bdf", "time.order=3", "time.dt=56.25 s",
-        "time.grading=2", "time.grading_span=3600 s"])
-    ref = accuracy.sample(ref_cfg, MPI.COMM_SELF)
-    est, main = accuracy.estimate(cfg, MPI.COMM_SELF)
-    true = accuracy.difference(main, ref, accuracy.scales(ref))
-    for q in accuracy.QUANTITIES:
-        if true[q] < 1e-9:          # the centroid of a symmetric scene: round-off both
-            continue
-        assert true[q] / 2 <= est["quantities"][q]["total"] <= 2 * true[q], (q, est["quantities"][q], true[q])
+    _within(os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml"), QUIET, [],
+            ["domain.cells=1024", "discretisation.degree=2", "time.method=bdf", "time.order=3", "time.dt=56.25 s",
+             "time.grading=2", "time.grading_span=3600 s"], 2)
 
 
 def cellmig(*args):
