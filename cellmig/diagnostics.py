@@ -116,15 +116,47 @@ def midline_points(sim, n: int = 201) -> np.ndarray:
     return sim.parts.reduction.profile_points(sim.mesh, sim.layout, n)
 
 
+def _cell_sides(sim, P: np.ndarray) -> list[np.ndarray]:
+    """Per point, small shifts towards every side (±1 per axis, times 1, φ, φ² so that no
+    shift runs along a simplex's slanted face; 1e-7 of the domain's size: far below a cell,
+    far above the probe's containment tolerance), turned back into the domain's box where
+    they would leave it (a point on its boundary: the cells inside)."""
+    import itertools
+    lo, hi = (np.asarray(b, float)[:sim.mesh.dim] for b in sim.reference_box)
+    d = sim.mesh.dim
+    phi = (np.sqrt(5.0) - 1.0) / 2.0
+    base = np.array([1.0, phi, phi * phi])[:d] * 1e-7 * float(np.max(hi - lo))
+    out = []
+    for signs in itertools.product((-1.0, 1.0), repeat=d):
+        S = np.broadcast_to(base * np.array(signs), P.shape).copy()
+        leaves = (P + S < lo) | (P + S > hi)
+        S[leaves] *= -1.0
+        out.append(S)
+    return out
+
+
 def profile(sim, U: np.ndarray, n: int = 201, points: np.ndarray | None = None):
     """Rows (x, X, sigma_xx, p_x, u_x) along the midline (or at the reference `points`), on
     rank 0 (None elsewhere)."""
     P = midline_points(sim, n) if points is None else points
-    probe = Probe(sim.layout, P)
+    shifts = _cell_sides(sim, P) if sim.mesh.dim > 1 else [None]
+    probe = Probe(sim.layout, P, shift=shifts[0])
     probed = {f.name: probe.evaluate(U, f.name) for f in sim.layout.fields}
     u, p = probed["u"][0], probed["p"][0]
     sxx = mechanics.sigma_xx_at(sim, U, probe, probed)
-    if probe.two_sided:
+    if len(shifts) > 1:
+        # σ_xx jumps across the faces of a 2D/3D mesh too, and the midline runs along faces
+        # and through vertices: the mean of the cells on every side of each point (a point
+        # inside a cell gets its cell's value every time), the same on any number of ranks
+        for s in shifts[1:]:
+            other = Probe(sim.layout, P, shift=s)
+            s_other = mechanics.sigma_xx_at(sim, U, other, {f.name: other.evaluate(U, f.name)
+                                                            for f in sim.layout.fields})
+            if s_other is not None:
+                sxx = sxx + s_other
+        if sxx is not None:
+            sxx = sxx / len(shifts)
+    elif probe.two_sided:
         # σ_xx jumps at the nodes of a 1D mesh (P1: one value a cell): there the mean of the
         # two cells' values, as symmetric as the scene (a point inside a cell gets its
         # cell's value twice: a + a = 2a)

@@ -90,7 +90,7 @@ def point_arrays(sim, U: np.ndarray, series) -> dict:
 def sigma_xx_at(sim, U: np.ndarray, probe, probed: dict):
     """σ_xx at a probe's points, on rank 0: the fields from the probe (probed: {field:
     (values, gradients)} as Probe.evaluate returns them), the internal variables of the
-    nearest quadrature point of the momentum rule in the cell that holds the point. Cell
+    nearest quadrature point(s) of the momentum rule in the cell that holds the point. Cell
     values for P1 (F and the internal variables are constant per cell)."""
     a = sim.problem.assembler
     term = momentum_term(sim)
@@ -102,8 +102,12 @@ def sigma_xx_at(sim, U: np.ndarray, probe, probed: dict):
         c = probe.cell[idx]
         Xq, _ = a.quadrature_points(term)
         d2 = ((Xq[c] - probe.points[idx][:, None, :]) ** 2).sum(axis=-1)
-        q = d2.argmin(axis=1)
-        local = {k: committed[k][c, q] for k in names}
+        # the nearest points, ties averaged: which of two equidistant points comes first
+        # follows the cell's local numbering, which differs from partition to partition
+        # (measured: the slab's midline σ_xx 3e-3 apart on 1 and 2 ranks)
+        w = (d2 <= d2.min(axis=1, keepdims=True) * (1 + 1e-9) + 1e-30).astype(float)
+        w /= w.sum(axis=1, keepdims=True)
+        local = {k: np.einsum("nq,nq...->n...", w, committed[k][c]) for k in names}
     parts = sim.mesh.comm.gather((idx, local), root=0)
     if sim.mesh.comm.Get_rank() != 0:
         return None

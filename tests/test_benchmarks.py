@@ -151,3 +151,15 @@ def test_fd_front_quick(tmp_path):
     # the graded BDF3 runs converge: finer runs have smaller errors
     graded = [x["edge_error"] for x in res["ours"] if x["kind"] == "P2 BDF3 graded"]
     assert graded == sorted(graded, reverse=True) and graded[-1] < 1e-4
+
+
+def test_rank_agreement_quick_membrane_and_slab_on_1_2_3_ranks(tmp_path):
+    """benchmarks/rank_agreement.py --quick: the membrane and the slab on 1, 2 and 3 ranks
+    (mpiexec, oversubscribed) agree in every column of history.csv and profile.csv to 1e-8
+    (before the profile's cells were taken on every side of a point, σ_xx on the midline
+    differed by 30 % (membrane) and 0.3 % (slab) between rank counts)."""
+    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+    import rank_agreement
+    res = rank_agreement.main(["--quick", "--out", str(tmp_path / "ra.json")])
+    assert len(res["rows"]) == 4 and res["meets_bar"], [(r["scene"], r["ranks"], r["largest"], r["column"])
+                                                          for r in res["rows"]]

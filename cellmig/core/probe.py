@@ -47,37 +47,56 @@ class Probe:
     """`side` (1D meshes): at a point on a vertex, the cell on that side of it ("left": the
     cell ending there; at the mesh's ends the only cell), on any number of ranks.
     `two_sided` (the same on every rank): whether some point lies on a vertex between two
-    cells, where a probe of the other side would see the other cell (only in 1D)."""
-    def __init__(self, layout: FieldLayout, points: np.ndarray, tol: float = 1e-9, side: str = "left"):
+    cells, where a probe of the other side would see the other cell (only in 1D).
+    `shift` (2D/3D meshes): the cell is the one holding point + shift, the values are those
+    of that cell at the point itself: a point on a face or an edge then has one cell, the
+    one on the side of `shift`, whatever the partition (without it, the first cell found
+    on the lowest rank holding the point: a discontinuous field such as σ_xx of P1 then
+    depended on the number of ranks, 30 % on the membrane's midline)."""
+    def __init__(self, layout: FieldLayout, points: np.ndarray, tol: float = 1e-9, side: str = "left",
+                 shift: np.ndarray | None = None):
         self.layout = layout
         m = layout.mesh
         self.comm = m.comm
         P = np.asarray(points, float).reshape(-1, m.dim)
         self.points = P
+        T = P if shift is None or m.dim == 1 else P + np.asarray(shift, float).reshape(-1, m.dim)   # the test points
         Xv = m.cell_vertex_coords()
         self.cell = np.full(len(P), -1)
         self.xi = np.zeros_like(P)
         two_sided = False
+        fallback = np.zeros(len(P), bool)      # found only without the shift
         if len(Xv):
             if m.dim == 1:
                 cand = _interval_candidates(Xv, P, tol, side)
                 k = cand.shape[1]
                 two_sided = bool((cand[:, 0] != cand[:, 1]).any())
             else:
-                k = min(16, len(Xv))
+                k = min(16 if m.dim == 2 else 64, len(Xv))     # a tet mesh: many cells around an edge
                 from scipy.spatial import cKDTree   # 0.3 s to import: only where needed
-                _, cand = cKDTree(Xv.mean(axis=1)).query(P, k=k)
+                tree = cKDTree(Xv.mean(axis=1))
+                _, cand = tree.query(T, k=k)
                 cand = np.asarray(cand).reshape(len(P), k)
+                if T is not P:
+                    # a point on the domain's boundary shifted out of it: its own cells next
+                    # (the same on every partition: the domain's side has one cell there)
+                    _, own = tree.query(P, k=k)
+                    cand = np.hstack([cand, np.asarray(own).reshape(len(P), k)])
+                    T = np.vstack([T, P]).reshape(2, len(P), m.dim)
             J = np.transpose(Xv[:, 1:] - Xv[:, :1], (0, 2, 1))
             Jinv = np.linalg.inv(J)
-            for j in range(k):
+            for j in range(cand.shape[1]):
                 c = cand[:, j]
                 todo = self.cell < 0
                 if not todo.any():
                     break
-                xi = np.einsum("nij,nj->ni", Jinv[c], P - Xv[c, 0])
-                bary = np.hstack([1 - xi.sum(axis=1, keepdims=True), xi])
+                Tj = T if T.ndim == 2 else T[j // k]
+                xt = np.einsum("nij,nj->ni", Jinv[c], Tj - Xv[c, 0])
+                bary = np.hstack([1 - xt.sum(axis=1, keepdims=True), xt])
                 inside = todo & (bary >= -tol).all(axis=1)
+                xi = xt if Tj is P else np.einsum("nij,nj->ni", Jinv[c], P - Xv[c, 0])
+                if T.ndim == 3 and j >= k:
+                    fallback |= inside
                 self.cell[inside] = c[inside]
                 self.xi[inside] = xi[inside]
             self.Jinv = Jinv
@@ -89,6 +108,9 @@ class Probe:
         if m.dim == 1 and found.any():
             wrong = ~_on_side(Xv, self.cell[found], P[found], side, tol)
             score[np.flatnonzero(found)[wrong]] += size
+        # a rank holding the point but not its shifted test point reports it only where no
+        # rank holds the test point (a curved boundary)
+        score[fallback] += size
         from mpi4py import MPI
         # the flag rides along as one more entry (0 where some rank has a two-sided point)
         score = np.append(score, 0 if two_sided else 1)
