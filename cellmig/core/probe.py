@@ -43,6 +43,24 @@ def _on_side(Xv: np.ndarray, cell: np.ndarray, P: np.ndarray, side: str, tol: fl
     return ~(np.abs(x - hi) <= tol * size)            # not a cell ending at the point
 
 
+def _box_candidates(Xv: np.ndarray, T: np.ndarray, rows: np.ndarray, tol: float) -> np.ndarray | None:
+    """Candidates (n, w) where the rows `rows` get every cell whose bounding box holds their
+    point (padded with the first; the other rows: cell 0, whose test fails or is harmless as
+    they are found already), or None if no box holds any."""
+    lo, hi = Xv.min(axis=1), Xv.max(axis=1)
+    pad = tol * (hi - lo).max(axis=1, keepdims=True)
+    extra = [np.flatnonzero(((lo - pad <= T[i]) & (T[i] <= hi + pad)).all(axis=1)) for i in rows]
+    width = max((len(e) for e in extra), default=0)
+    if width == 0:
+        return None
+    out = np.zeros((len(T), width), dtype=np.intp)
+    for i, e in zip(rows, extra):
+        if len(e):
+            out[i, :len(e)] = e
+            out[i, len(e):] = e[0]
+    return out
+
+
 class Probe:
     """`side` (1D meshes): at a point on a vertex, the cell on that side of it ("left": the
     cell ending there; at the mesh's ends the only cell), on any number of ranks.
@@ -65,40 +83,48 @@ class Probe:
         self.cell = np.full(len(P), -1)
         self.xi = np.zeros_like(P)
         two_sided = False
-        fallback = np.zeros(len(P), bool)      # found only without the shift
+        fallback = np.zeros(len(P), bool)      # found only without the shift (a curved boundary)
         if len(Xv):
+            J = np.transpose(Xv[:, 1:] - Xv[:, :1], (0, 2, 1))
+            Jinv = np.linalg.inv(J)
+            # tiers of (test points, candidate cells per point, a fallback?), tried in order
             if m.dim == 1:
                 cand = _interval_candidates(Xv, P, tol, side)
-                k = cand.shape[1]
                 two_sided = bool((cand[:, 0] != cand[:, 1]).any())
+                tiers = [(P, cand, False)]
             else:
                 k = min(16 if m.dim == 2 else 64, len(Xv))     # a tet mesh: many cells around an edge
                 from scipy.spatial import cKDTree   # 0.3 s to import: only where needed
                 tree = cKDTree(Xv.mean(axis=1))
-                _, cand = tree.query(T, k=k)
-                cand = np.asarray(cand).reshape(len(P), k)
+                tiers = [(T, np.asarray(tree.query(T, k=k)[1]).reshape(len(P), k), False), (T, None, False)]
                 if T is not P:
                     # a point on the domain's boundary shifted out of it: its own cells next
                     # (the same on every partition: the domain's side has one cell there)
-                    _, own = tree.query(P, k=k)
-                    cand = np.hstack([cand, np.asarray(own).reshape(len(P), k)])
-                    T = np.vstack([T, P]).reshape(2, len(P), m.dim)
-            J = np.transpose(Xv[:, 1:] - Xv[:, :1], (0, 2, 1))
-            Jinv = np.linalg.inv(J)
-            for j in range(cand.shape[1]):
-                c = cand[:, j]
+                    tiers += [(P, np.asarray(tree.query(P, k=k)[1]).reshape(len(P), k), True), (P, None, True)]
+            for Tt, cand, is_fallback in tiers:
                 todo = self.cell < 0
                 if not todo.any():
                     break
-                Tj = T if T.ndim == 2 else T[j // k]
-                xt = np.einsum("nij,nj->ni", Jinv[c], Tj - Xv[c, 0])
-                bary = np.hstack([1 - xt.sum(axis=1, keepdims=True), xt])
-                inside = todo & (bary >= -tol).all(axis=1)
-                xi = xt if Tj is P else np.einsum("nij,nj->ni", Jinv[c], P - Xv[c, 0])
-                if T.ndim == 3 and j >= k:
-                    fallback |= inside
-                self.cell[inside] = c[inside]
-                self.xi[inside] = xi[inside]
+                if cand is None:
+                    # the nearest centroids can miss the cell that holds a point on a stretched
+                    # mesh (the slab's cells are 12.5 × 2.5 × 1.5 μm: the neighbours across the
+                    # thin axes are nearer): every cell whose box holds one of the points left
+                    cand = _box_candidates(Xv, Tt, np.flatnonzero(todo), tol)
+                    if cand is None:
+                        continue
+                for j in range(cand.shape[1]):
+                    todo = self.cell < 0
+                    if not todo.any():
+                        break
+                    c = cand[:, j]
+                    xt = np.einsum("nij,nj->ni", Jinv[c], Tt - Xv[c, 0])
+                    bary = np.hstack([1 - xt.sum(axis=1, keepdims=True), xt])
+                    inside = todo & (bary >= -tol).all(axis=1)
+                    xi = xt if Tt is P else np.einsum("nij,nj->ni", Jinv[c], P - Xv[c, 0])
+                    if is_fallback:
+                        fallback |= inside
+                    self.cell[inside] = c[inside]
+                    self.xi[inside] = xi[inside]
             self.Jinv = Jinv
         found = self.cell >= 0
         # the lowest rank holding a point reports it; in 1D first among the ranks whose cell
