@@ -103,8 +103,7 @@ def sigma_xx_at(sim, U: np.ndarray, probe, probed: dict):
         Xq, _ = a.quadrature_points(term)
         d2 = ((Xq[c] - probe.points[idx][:, None, :]) ** 2).sum(axis=-1)
         # the nearest points, ties averaged: which of two equidistant points comes first
-        # follows the cell's local numbering, which differs from partition to partition
-        # (measured: the slab's midline σ_xx 3e-3 apart on 1 and 2 ranks)
+        # follows the cell's local numbering, which may differ from partition to partition
         w = (d2 <= d2.min(axis=1, keepdims=True) * (1 + 1e-9) + 1e-30).astype(float)
         w /= w.sum(axis=1, keepdims=True)
         local = {k: np.einsum("nq,nq...->n...", w, committed[k][c]) for k in names}
