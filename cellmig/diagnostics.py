@@ -117,15 +117,15 @@ def midline_points(sim, n: int = 201) -> np.ndarray:
 
 
 def _cell_sides(sim, P: np.ndarray) -> list[np.ndarray]:
-    """Per point, small shifts towards every side (±1 per axis, times 1, φ, φ² so that no
-    shift runs along a simplex's slanted face; 1e-7 of the domain's size: far below a cell,
-    far above the probe's containment tolerance), turned back into the domain's box where
-    they would leave it (a point on its boundary: the cells inside)."""
+    """Per point, small shifts towards every octant (±1 per axis, times 1, √2, √3 over √3:
+    rationally independent, so that no shift lies in a face of a structured mesh; 1e-7 of
+    the domain's size: far below a cell, far above the probe's containment tolerance),
+    turned back into the domain's box where they would leave it (a point on its boundary:
+    the cells inside)."""
     import itertools
     lo, hi = (np.asarray(b, float)[:sim.mesh.dim] for b in sim.reference_box)
     d = sim.mesh.dim
-    phi = (np.sqrt(5.0) - 1.0) / 2.0
-    base = np.array([1.0, phi, phi * phi])[:d] * 1e-7 * float(np.max(hi - lo))
+    base = np.array([1.0, np.sqrt(2.0), np.sqrt(3.0)])[:d] / np.sqrt(3.0) * 1e-7 * float(np.max(hi - lo))
     out = []
     for signs in itertools.product((-1.0, 1.0), repeat=d):
         S = np.broadcast_to(base * np.array(signs), P.shape).copy()
@@ -137,7 +137,9 @@ def _cell_sides(sim, P: np.ndarray) -> list[np.ndarray]:
 
 def profile(sim, U: np.ndarray, n: int = 201, points: np.ndarray | None = None):
     """Rows (x, X, sigma_xx, p_x, u_x) along the midline (or at the reference `points`), on
-    rank 0 (None elsewhere)."""
+    rank 0 (None elsewhere). σ_xx, which jumps across faces, is the mean of the cells' values
+    around a point on a face (1D: the two cells at a node; 2D/3D: the cells towards each of
+    the 2^d octants), the same on any number of ranks."""
     P = midline_points(sim, n) if points is None else points
     shifts = _cell_sides(sim, P) if sim.mesh.dim > 1 else [None]
     probe = Probe(sim.layout, P, shift=shifts[0])
@@ -146,16 +148,20 @@ def profile(sim, U: np.ndarray, n: int = 201, points: np.ndarray | None = None):
     sxx = mechanics.sigma_xx_at(sim, U, probe, probed)
     if len(shifts) > 1:
         # σ_xx jumps across the faces of a 2D/3D mesh too, and the midline runs along faces
-        # and through vertices: the mean of the cells on every side of each point (a point
-        # inside a cell gets its cell's value every time), the same on any number of ranks
+        # and through vertices: the mean over the cells towards each octant of each point (a
+        # point inside a cell gets its cell's value every time), the same on any number of
+        # ranks; a point one of the probes misses (just outside the mesh) averages the others
+        total = None if sxx is None else np.nan_to_num(sxx)
+        count = None if sxx is None else np.isfinite(sxx).astype(float)
         for s in shifts[1:]:
             other = Probe(sim.layout, P, shift=s)
             s_other = mechanics.sigma_xx_at(sim, U, other, {f.name: other.evaluate(U, f.name)
                                                             for f in sim.layout.fields})
             if s_other is not None:
-                sxx = sxx + s_other
+                total += np.nan_to_num(s_other)
+                count += np.isfinite(s_other)
         if sxx is not None:
-            sxx = sxx / len(shifts)
+            sxx = np.where(count > 0, total / np.maximum(count, 1.0), np.nan)
     elif probe.two_sided:
         # σ_xx jumps at the nodes of a 1D mesh (P1: one value a cell): there the mean of the
         # two cells' values, as symmetric as the scene (a point inside a cell gets its

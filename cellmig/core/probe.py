@@ -1,8 +1,10 @@
 """Evaluate fields (values and gradients) at arbitrary reference points, in parallel.
 
-Each rank locates the points in its own cells (k nearest cell centroids, then a
-barycentric test), evaluates there, and the results meet on rank 0 (the lowest rank
-that holds a point wins, so every point is reported once).
+Each rank locates the points in its own cells (in 1D by sorting; in 2D/3D the k nearest
+cell centroids, then every cell whose box holds a point they missed, each with a
+barycentric test; with a `shift`, of the shifted points first), evaluates there, and the
+results meet on rank 0 (the lowest rank that holds the point, or its shifted point first,
+wins, so every point is reported once).
 """
 from __future__ import annotations
 
@@ -44,6 +46,8 @@ def _on_side(Xv: np.ndarray, cell: np.ndarray, P: np.ndarray, side: str, tol: fl
 
 
 def _box_candidates(Xv: np.ndarray, T: np.ndarray, rows: np.ndarray, tol: float) -> np.ndarray | None:
+    # (a brute-force pass over the cells per row: `rows` are only points near this rank's
+    # cells, see Probe: ≈ 7e-8 s per cell and row)
     """Candidates (n, w) where the rows `rows` get every cell whose bounding box holds their
     point (padded with the first; the other rows: cell 0, whose test fails or is harmless as
     they are found already), or None if no box holds any."""
@@ -95,21 +99,33 @@ class Probe:
             else:
                 k = min(16 if m.dim == 2 else 64, len(Xv))     # a tet mesh: many cells around an edge
                 from scipy.spatial import cKDTree   # 0.3 s to import: only where needed
-                tree = cKDTree(Xv.mean(axis=1))
-                tiers = [(T, np.asarray(tree.query(T, k=k)[1]).reshape(len(P), k), False), (T, None, False)]
+                centres = Xv.mean(axis=1)
+                tree = cKDTree(centres)
+                # no cell of this rank holds a point farther than this from every centre
+                reach = float(np.sqrt(((Xv - centres[:, None]) ** 2).sum(axis=-1)).max()) * (1 + 1e-6)
+
+                def nearest(Q):
+                    dist, idx = tree.query(Q, k=k)
+                    dist = np.asarray(dist).reshape(len(P), k)
+                    return np.asarray(idx).reshape(len(P), k), dist[:, 0] <= reach
+                cand, near = nearest(T)
+                tiers = [(T, cand, False), (T, near, False)]
                 if T is not P:
-                    # a point on the domain's boundary shifted out of it: its own cells next
-                    # (the same on every partition: the domain's side has one cell there)
-                    tiers += [(P, np.asarray(tree.query(P, k=k)[1]).reshape(len(P), k), True), (P, None, True)]
+                    # a shifted point no rank holds (a boundary the shifts, turned back into
+                    # the domain's box, still leave: a hole, a curved side): the point's own
+                    # cells, after every rank's shifted ones (see the score below)
+                    cand, near = nearest(P)
+                    tiers += [(P, cand, True), (P, near, True)]
             for Tt, cand, is_fallback in tiers:
                 todo = self.cell < 0
                 if not todo.any():
                     break
-                if cand is None:
+                if cand.dtype == bool:
                     # the nearest centroids can miss the cell that holds a point on a stretched
                     # mesh (the slab's cells are 12.5 × 2.5 × 1.5 μm: the neighbours across the
                     # thin axes are nearer): every cell whose box holds one of the points left
-                    cand = _box_candidates(Xv, Tt, np.flatnonzero(todo), tol)
+                    # that lie within reach of this rank's cells (not the other ranks' points)
+                    cand = _box_candidates(Xv, Tt, np.flatnonzero(todo & cand), tol)
                     if cand is None:
                         continue
                 for j in range(cand.shape[1]):
@@ -127,8 +143,8 @@ class Probe:
                     self.xi[inside] = xi[inside]
             self.Jinv = Jinv
         found = self.cell >= 0
-        # the lowest rank holding a point reports it; in 1D first among the ranks whose cell
-        # is on `side` of it (a vertex between two ranks' cells)
+        # the lowest rank holding a point (its shifted point, where shifted) reports it; in 1D
+        # first among the ranks whose cell is on `side` of it (a vertex between two ranks' cells)
         rank, size = self.comm.Get_rank(), self.comm.Get_size()
         score = np.where(found, rank, 2 * size)
         if m.dim == 1 and found.any():
