@@ -9,7 +9,7 @@ import numpy as np
 from mpi4py import MPI
 
 from cellmig import mechanics
-from cellmig.core.probe import Probe
+from cellmig.core.probe import Probe, octant_shifts
 
 
 def contact_measure(parts, s):
@@ -116,32 +116,13 @@ def midline_points(sim, n: int = 201) -> np.ndarray:
     return sim.parts.reduction.profile_points(sim.mesh, sim.layout, n)
 
 
-def _cell_sides(sim, P: np.ndarray) -> list[np.ndarray]:
-    """Per point, small shifts towards every octant (±1 per axis, times 1, √2, √3 over √3:
-    rationally independent, so that no shift lies in a face of a structured mesh; 1e-7 of
-    the domain's size: far below a cell, far above the probe's containment tolerance),
-    turned back into the domain's box where they would leave it (a point on its boundary:
-    the cells inside)."""
-    import itertools
-    lo, hi = (np.asarray(b, float)[:sim.mesh.dim] for b in sim.reference_box)
-    d = sim.mesh.dim
-    base = np.array([1.0, np.sqrt(2.0), np.sqrt(3.0)])[:d] / np.sqrt(3.0) * 1e-7 * float(np.max(hi - lo))
-    out = []
-    for signs in itertools.product((-1.0, 1.0), repeat=d):
-        S = np.broadcast_to(base * np.array(signs), P.shape).copy()
-        leaves = (P + S < lo) | (P + S > hi)
-        S[leaves] *= -1.0
-        out.append(S)
-    return out
-
-
 def profile(sim, U: np.ndarray, n: int = 201, points: np.ndarray | None = None):
     """Rows (x, X, sigma_xx, p_x, u_x) along the midline (or at the reference `points`), on
     rank 0 (None elsewhere). σ_xx, which jumps across faces, is the mean of the cells' values
     around a point on a face (1D: the two cells at a node; 2D/3D: the cells towards each of
     the 2^d octants), the same on any number of ranks."""
     P = midline_points(sim, n) if points is None else points
-    shifts = _cell_sides(sim, P) if sim.mesh.dim > 1 else [None]
+    shifts = octant_shifts(P, sim.reference_box)
     probe = Probe(sim.layout, P, shift=shifts[0])
     probed = {f.name: probe.evaluate(U, f.name) for f in sim.layout.fields}
     u, p = probed["u"][0], probed["p"][0]
