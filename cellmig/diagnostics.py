@@ -122,7 +122,7 @@ def profile(sim, U: np.ndarray, n: int = 201, points: np.ndarray | None = None):
     around a point on a face (1D: the two cells at a node; 2D/3D: the cells towards each of
     the 2^d octants), the same on any number of ranks."""
     P = midline_points(sim, n) if points is None else points
-    shifts = octant_shifts(P, sim.reference_box)
+    shifts = octant_shifts(P, lambda: sim.reference_box)      # (the box is asked for in 2D/3D only)
     probe = Probe(sim.layout, P, shift=shifts[0])
     probed = {f.name: probe.evaluate(U, f.name) for f in sim.layout.fields}
     u, p = probed["u"][0], probed["p"][0]

@@ -66,17 +66,18 @@ def _box_candidates(Xv: np.ndarray, T: np.ndarray, rows: np.ndarray, tol: float)
 
 
 def octant_shifts(points: np.ndarray, box) -> list[np.ndarray | None]:
+    # `box`: () -> (lo, hi), called in 2D/3D only
     """For `Probe(shift=…)`: per point, small shifts towards every octant (±1 per axis,
     times 1, √2, √3 over √3: rationally independent, so that no shift lies in a face of a
     structured mesh; 1e-7 of the box's size: far below a cell, far above the containment
-    tolerance), turned back into the box (lo, hi) where they would leave it (a point on its
+    tolerance), turned back into the box (lo, hi) = box() where they would leave it (a point on its
     side: the cells inside). In 1D [None]: the probe's `side` does that there."""
     import itertools
     P = np.asarray(points, float)
     d = P.shape[1]
     if d == 1:
         return [None]
-    lo, hi = (np.asarray(b, float)[:d] for b in box)
+    lo, hi = (np.asarray(b, float)[:d] for b in box())
     base = np.array([1.0, np.sqrt(2.0), np.sqrt(3.0)])[:d] / np.sqrt(3.0) * 1e-7 * float(np.max(hi - lo))
     out = []
     for signs in itertools.product((-1.0, 1.0), repeat=d):
