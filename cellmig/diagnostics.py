@@ -116,6 +116,11 @@ def midline_points(sim, n: int = 201) -> np.ndarray:
     return sim.parts.reduction.profile_points(sim.mesh, sim.layout, n)
 
 
+def _sigma_xx_by(sim, U: np.ndarray, probe):
+    """σ_xx at the points of one more probe of the profile (another side of its cells)."""
+    return mechanics.sigma_xx_at(sim, U, probe, {f.name: probe.evaluate(U, f.name) for f in sim.layout.fields})
+
+
 def profile(sim, U: np.ndarray, n: int = 201, points: np.ndarray | None = None):
     """Rows (x, X, sigma_xx, p_x, u_x) along the midline (or at the reference `points`), on
     rank 0 (None elsewhere). σ_xx, which jumps across faces, is the mean of the cells' values
@@ -135,9 +140,7 @@ def profile(sim, U: np.ndarray, n: int = 201, points: np.ndarray | None = None):
         total = None if sxx is None else np.nan_to_num(sxx)
         count = None if sxx is None else np.isfinite(sxx).astype(float)
         for s in shifts[1:]:
-            other = Probe(sim.layout, P, shift=s)
-            s_other = mechanics.sigma_xx_at(sim, U, other, {f.name: other.evaluate(U, f.name)
-                                                            for f in sim.layout.fields})
+            s_other = _sigma_xx_by(sim, U, Probe(sim.layout, P, shift=s))
             if s_other is not None:
                 total += np.nan_to_num(s_other)
                 count += np.isfinite(s_other)
@@ -147,8 +150,7 @@ def profile(sim, U: np.ndarray, n: int = 201, points: np.ndarray | None = None):
         # σ_xx jumps at the nodes of a 1D mesh (P1: one value a cell): there the mean of the
         # two cells' values, as symmetric as the scene (a point inside a cell gets its
         # cell's value twice: a + a = 2a)
-        right = Probe(sim.layout, P, side="right")
-        s_right = mechanics.sigma_xx_at(sim, U, right, {f.name: right.evaluate(U, f.name) for f in sim.layout.fields})
+        s_right = _sigma_xx_by(sim, U, Probe(sim.layout, P, side="right"))
         if s_right is not None:
             sxx = 0.5 * (sxx + s_right)
     if sim.mesh.comm.Get_rank() != 0:
