@@ -120,13 +120,12 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
     from cellmig.core.checkpoint import CheckpointError
     from cellmig.ensemble import own_comm
     from cellmig.provenance import fingerprint
-    from cellmig.runner import RunFolder, die_everywhere, execute, figure_helper, ignore_sigpipe
+    from cellmig.runner import RunFolder, die_everywhere, execute, ignore_sigpipe
     from cellmig.simulation import Simulation
     ignore_sigpipe()
     comm = own_comm()    # COMM_WORLD, but one process alone in an ensemble's worker
     folder = RunFolder(folder_path, comm, quiet=quiet)
     chosen = None
-    helper = figure_helper(cfg, comm)    # before the choice: it imports matplotlib meanwhile
     try:
         if restart_from is None:
             from cellmig import accuracy
@@ -141,7 +140,7 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
             folder.log(m)
         factory = lambda: Simulation(cfg, folder.path, comm, quiet=True, log=lambda m: folder.log(m))
         return execute(factory, folder, float(t_end if t_end is not None else cfg["time"]["end"]), cfg,
-                       restart_from=restart_from, chosen=chosen, helper=helper)
+                       restart_from=restart_from, chosen=chosen)
     except PermissionError as exc:
         say(f"error: {exc}", err=True)
         return 1
@@ -165,9 +164,6 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
             return 1
         die_everywhere(comm, folder, exc)
         return 1
-    finally:
-        if helper is not None:     # execute() ends it too; here for errors before its own try
-            helper.close(kill=True)
 
 
 def cmd_run(a):
@@ -425,9 +421,6 @@ def main(argv=None):
     from cellmig.core import options as petsc_options
     argv, petsc_tokens = petsc_options.split_command_line(argv)
     args = build_parser().parse_args(argv)
-    if args.command == "run" and not any(k in os.environ for k in LAUNCHED):
-        from cellmig import plotting
-        plotting.start_early()      # the figure helper, before the config and PETSc (plotting.py)
     if petsc_tokens or args.command not in WITHOUT_PETSC:
         from cellmig.ensemble import petsc_comm
         try:
@@ -441,12 +434,6 @@ def main(argv=None):
         code = exc.code if isinstance(exc.code, int) else 1
     except KeyboardInterrupt:
         code = 130
-    finally:
-        if args.command == "run":          # a figure helper no run took (a config error)
-            from cellmig import plotting
-            early = plotting.take_early()
-            if early is not None:
-                early.close(kill=True)
     sys.exit(code)
 
 

@@ -80,61 +80,43 @@ def _final_cells(run_dir):
         return None
 
 
-def plot_run(run_dir: str, templates: dict | None = None) -> list[str]:
-    """The run folder's figures. `templates`: figures laid out and drawn once beforehand
-    (`expansion_figure`, `profile_figure`), used (once) instead of new ones."""
-    templates = {} if templates is None else templates
+def plot_run(run_dir: str) -> list[str]:
+    """The run folder's figures: expansion.png and profile.png (cellmig/charts.py, no
+    matplotlib), and for a 2D run monolayer.png (matplotlib)."""
     out = []
     hist = os.path.join(run_dir, "history.csv")
     if os.path.exists(hist):
         h = _read(hist)
         if h and h.get("t"):
-            out.append(plot_expansion(h, os.path.join(run_dir, "expansion.png"), templates.pop("expansion", None)))
+            out.append(plot_expansion(h, os.path.join(run_dir, "expansion.png")))
     prof = os.path.join(run_dir, "profile.csv")
     fs = _final_cells(run_dir)
     if os.path.exists(prof):
         pr = _read(prof)
         if pr and pr.get("x"):
-            out.append(plot_profile(pr, fs, os.path.join(run_dir, "profile.png"), templates.pop("profile", None)))
+            out.append(plot_profile(pr, fs, os.path.join(run_dir, "profile.png")))
     if fs is not None and fs["X"].shape[-1] == 2 and fs["X"].shape[1] == 3:
         out.append(plot_monolayer(fs, os.path.join(run_dir, "monolayer.png")))
     return out
 
 
-def _refit(ax):
-    """Limits for the lines' new data (a template was laid out without any)."""
-    ax.relim()
-    ax.autoscale_view()
-
-
-def expansion_figure():
-    """expansion.png laid out without data: (figure, its lines)."""
-    fig, ((edges, cen, smax),) = _figure(1, 3)
-    lines = {"left": edges.plot([], [], label="left edge (towards −x)")[0],
-             "right": edges.plot([], [], label="right edge (towards +x)")[0],
-             "centroid": cen.plot([], [])[0], "smax": smax.plot([], [])[0]}
-    edges.legend(fontsize=8)
-    _label(edges, "t [h]", "edge displacement [μm]", "expansion of both edges")
-    _label(cen, "t [h]", "centroid x [μm]", "net migration")
-    _label(smax, "t [h]", "max σ_xx [kPa]", "largest stress")
-    return fig, lines
-
-
-def plot_expansion(h, path, template=None):
+def expansion_panels(h) -> list:
+    """expansion.png's three panels from history.csv's columns."""
+    from cellmig.charts import Panel
     t = [x / 3600.0 for x in h["t"]]
-    fig, lines = template or expansion_figure()
-    left = [-v for v in h["disp_left"]]
-    lines["left"].set_data(t, left)
-    lines["right"].set_data(t, h["disp_right"])
-    lines["centroid"].set_data(t, h["x_centroid"])
-    lines["smax"].set_data(t, h["sigma_xx_max"])
-    edges, cen, smax = (lines[k].axes for k in ("left", "centroid", "smax"))
-    for ax in (edges, cen, smax):
-        _refit(ax)
-    clamp_span(edges, left + h["disp_right"], MIN_SPAN["um"])
-    clamp_span(cen, h["x_centroid"], MIN_SPAN["um"])
-    clamp_span(smax, h["sigma_xx_max"], MIN_SPAN["kPa"])
-    return _save(fig, path)
+    edges = Panel("expansion of both edges", "t [h]", "edge displacement [μm]", MIN_SPAN["um"])
+    edges.line(t, [-v for v in h["disp_left"]], label="left edge (towards −x)")
+    edges.line(t, h["disp_right"], label="right edge (towards +x)")
+    cen = Panel("net migration", "t [h]", "centroid x [μm]", MIN_SPAN["um"])
+    cen.line(t, h["x_centroid"])
+    smax = Panel("largest stress", "t [h]", "max σ_xx [kPa]", MIN_SPAN["kPa"])
+    smax.line(t, h["sigma_xx_max"])
+    return [edges, cen, smax]
+
+
+def plot_expansion(h, path):
+    from cellmig.charts import render
+    return render(expansion_panels(h), path)
 
 
 def cell_profile(fs):
@@ -153,32 +135,24 @@ def cell_profile(fs):
     return xc[order], sig[keep][order]
 
 
-def profile_figure():
-    """profile.png laid out without data: (figure, its lines)."""
-    fig, ((sig, pol),) = _figure(1, 2)
-    lines = {"cells": sig.plot([], [], ".-", ms=3, lw=0.8, label="cell values at cell centres")[0],
-             "p": pol.plot([], [])[0]}
-    _label(sig, "x [μm]", "σ_xx [kPa]", "final stress along the midline")
-    _label(pol, "x [μm]", "p_x", "final polarisation")
-    return fig, lines
-
-
-def plot_profile(pr, fs, path, template=None):
-    fig, lines = template or profile_figure()
-    sig, pol = lines["cells"].axes, lines["p"].axes
+def profile_panels(pr, fs) -> list:
+    """profile.png's two panels: the cells' σ_xx at their centres (or, without
+    final_cells.npz, profile.csv's points as a line) and p_x."""
+    from cellmig.charts import Panel
+    sig = Panel("final stress along the midline", "x [μm]", "σ_xx [kPa]", MIN_SPAN["kPa"])
     if fs is not None:
         xc, sc = cell_profile(fs)
-        lines["cells"].set_data(xc, sc)
-        vals = list(map(float, sc))
-    else:                           # no cell values: the profile's own points, as a line
-        lines["cells"].set(data=(pr["x"], pr["sigma_xx"]), marker="", lw=1.5)
-        vals = pr["sigma_xx"]
-    lines["p"].set_data(pr["x"], pr["p_x"])
-    for ax in (sig, pol):
-        _refit(ax)
-    clamp_span(sig, vals, MIN_SPAN["kPa"])
-    clamp_span(pol, pr["p_x"], MIN_SPAN["p"])
-    return _save(fig, path)
+        sig.line(xc, sc, label="cell values at cell centres", marker=True, width=0.8)
+    else:
+        sig.line(pr["x"], pr["sigma_xx"])
+    pol = Panel("final polarisation", "x [μm]", "p_x", MIN_SPAN["p"])
+    pol.line(pr["x"], pr["p_x"])
+    return [sig, pol]
+
+
+def plot_profile(pr, fs, path):
+    from cellmig.charts import render
+    return render(profile_panels(pr, fs), path)
 
 
 def plot_monolayer(fs, path, max_arrows=400):
@@ -315,97 +289,3 @@ def plot_sweep(sweep_dir: str, points: list[tuple[str, str]]) -> str | None:
 # -- figures drawn by a helper process ----------------------------------------------------
 # Importing matplotlib takes ≈ 0.7 s, a third of a short run's whole process. A single run on
 # one process starts a helper that imports it on the other core while the run computes; at
-# the end the helper draws (the run waits for it: the PNGs exist when `cellmig run` returns).
-# Sweeps and ensemble workers draw in their own process (matplotlib imported once for all
-# their points), and so does anything when the helper fails.
-IN_PROCESS = False
-
-
-class FigureHelper:
-    def __init__(self):
-        import subprocess
-        import sys
-        pkg_parent = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        env = dict(os.environ, PYTHONPATH=pkg_parent + os.pathsep + os.environ.get("PYTHONPATH", ""))
-        self.proc = subprocess.Popen([sys.executable, "-c", "from cellmig.plotting import _serve; _serve()"],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
-
-    @staticmethod
-    def wanted(comm_size: int) -> bool:
-        import sys
-
-        from cellmig import ensemble
-        return comm_size == 1 and not IN_PROCESS and not ensemble.in_worker() and "matplotlib" not in sys.modules
-
-    def plot(self, run_dir: str) -> list[str]:
-        import json
-        try:
-            self.proc.stdin.write(os.path.abspath(run_dir) + "\n")
-            self.proc.stdin.flush()
-            line = self.proc.stdout.readline()
-            self.proc.wait(timeout=60)
-            return list(json.loads(line))
-        except Exception:          # the helper died or said nothing: draw here
-            self.close()
-            return plot_run(run_dir)
-
-    def close(self, kill: bool = False):
-        """End the helper: after it drew, by closing its input; `kill` for one never asked to
-        draw (it would first finish importing matplotlib: 0.6 s a run with figures off)."""
-        try:
-            if self.proc.poll() is None:
-                if kill:
-                    self.proc.kill()
-                else:
-                    self.proc.stdin.close()
-                self.proc.wait(timeout=10)
-        except Exception:
-            self.proc.kill()
-
-
-_early: dict = {"helper": None}
-
-
-def start_early() -> None:
-    """Start the helper at the very beginning of a `cellmig run` on one process, before its
-    config is read and PETSc starts: on a short run the helper's matplotlib import is the
-    last thing the run waits for, and this starts it ≈ 0.3 s sooner. `take_early` hands it
-    over (the run closes it if its config turns figures off)."""
-    if _early["helper"] is None and FigureHelper.wanted(1):
-        _early["helper"] = FigureHelper()
-
-
-def take_early():
-    """The helper `start_early` started (once), or None."""
-    h, _early["helper"] = _early["helper"], None
-    return h
-
-
-def _serve():
-    """The helper: import what drawing needs, then draw the run folder named on stdin."""
-    import json
-    import signal
-    import sys
-    signal.signal(signal.SIGINT, signal.SIG_IGN)     # Ctrl-C is the run's to handle; EOF ends us
-    import numpy  # noqa: F401
-    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
-    from matplotlib.collections import LineCollection, PolyCollection  # noqa: F401
-    from matplotlib.figure import Figure  # noqa: F401
-    # the figures every run draws, laid out and drawn once while the run computes: the
-    # first draw of an Axes makes its ticks and text, which a later draw reuses (measured:
-    # expansion.png 0.21 → 0.11 s once the data are there)
-    # (a figure not yet drawn when the run is done is not drawn twice: its first draw then
-    # costs what a fresh figure does, the pre-draw would only be added to the wait)
-    import select
-    templates = {"expansion": expansion_figure(), "profile": profile_figure()}
-    for fig, _ in templates.values():
-        if select.select([sys.stdin], [], [], 0)[0]:
-            break
-        fig.canvas.draw()
-    line = sys.stdin.readline().strip()
-    if line:
-        print(json.dumps(plot_run(line, templates)), flush=True)
-    # the PNGs are written (each beside and renamed): skip the interpreter's teardown, which
-    # with matplotlib loaded is 0.1 s that the run would wait for (measured)
-    sys.stdout.flush()
-    os._exit(0)

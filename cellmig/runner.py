@@ -291,24 +291,10 @@ def die_everywhere(comm, folder: RunFolder | None, exc: BaseException):
         comm.Abort(1)
 
 
-def figure_helper(cfg: dict, comm):
-    """The process that draws the run's figures (plotting.FigureHelper), started as early as
-    possible: it imports matplotlib (≈ 0.8 s) while the run computes, and a short run's
-    choice and steps take less than that (None where figures are off or drawn in process)."""
-    from cellmig.plotting import FigureHelper, take_early
-    early = take_early()        # started by the command line before the config was read
-    if cfg["output"].get("figures", True) and comm.Get_rank() == 0 and FigureHelper.wanted(comm.Get_size()):
-        return early or FigureHelper()
-    if early is not None:
-        early.close(kill=True)
-    return None
-
-
 def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_from: str | None = None,
-            chosen=None, helper=None) -> int:
+            chosen=None) -> int:
     """Run a Simulation to t_end in `folder`; returns the exit status. `chosen`: the
-    discretisation accuracy.choose_for_run picked, with its error estimate. `helper`: the
-    figure helper, if started already (`figure_helper`); closed here."""
+    discretisation accuracy.choose_for_run picked, with its error estimate."""
     from cellmig.core.timestepping import StepFailure
     from cellmig.plotting import plot_run
     from cellmig.simulation import Interrupted
@@ -335,8 +321,6 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     received = {"sig": None}
 
     outlines = final_cells.Outlines(sim, t_end)
-    if helper is None:
-        helper = figure_helper(cfg, comm)
 
     from cellmig import accuracy
     # the run's own reported quantities at the report times: the error estimate's main run
@@ -402,8 +386,7 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         seg = segment(info)     # the run's own counts and times; the estimate's are in error_estimate
         main = sampler.result(sim, comm, info["wall"], info["steps"]) if sampler is not None else None
         error = accuracy.report_for_run(cfg, comm, t_end, sim, chosen, folder.log, main=main)
-        figs = ((helper.plot(folder.path) if helper else plot_run(folder.path))
-                if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else [])
+        figs = plot_run(folder.path) if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else []
         provenance_after()
         folder.finish("completed", None, segment=seg, summary=getattr(sim, "last_summary", {}), warnings=sim.warnings,
                       petsc_options=getattr(sim, "petsc_options", {}),
@@ -429,8 +412,6 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
             sys.stderr.write(f"cellmig: run failed: {exc}\n")
         return 1
     finally:
-        if helper is not None:
-            helper.close(kill=True)     # after drawing it has ended; else (a failed run) it never drew
         for sig, h in old.items():
             signal.signal(sig, h)
         folder.close()

@@ -93,8 +93,7 @@ def _jobs(a) -> int:
 
 
 def cmd_sweep(a):
-    from cellmig import ensemble, plotting
-    plotting.IN_PROCESS = True      # matplotlib once for every point, not a helper per point
+    from cellmig import ensemble
     from cellmig.config import ConfigError, load_config
     try:
         axes = sweep_axes(a.param)

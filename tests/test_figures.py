@@ -48,15 +48,57 @@ def test_commands_that_need_no_petsc_start_without_it(args, strip_run):
 
 
 def test_round_off_is_not_drawn_as_a_signal():
-    from cellmig.plotting import MIN_SPAN, _figure, clamp_span
-    fig, ((ax, bx),) = _figure(1, 2)
-    ax.plot([0, 1, 2], [3e-14, -3e-14, 1e-14])
-    clamp_span(ax, [3e-14, -3e-14, 1e-14], MIN_SPAN["um"])
-    lo, hi = ax.get_ylim()
+    from cellmig.charts import Panel, nice_ticks
+    from cellmig.plotting import MIN_SPAN, expansion_panels
+    flat = Panel("net migration", "t [h]", "centroid x [μm]", MIN_SPAN["um"])
+    flat.line([0, 1, 2], [3e-14, -3e-14, 1e-14])
+    lo, hi = flat.ylim()
     assert hi - lo == pytest.approx(1.0) and lo < -3e-14 and hi > 3e-14
-    bx.plot([0, 1], [0.0, 50.0])                    # a real signal keeps its own limits
-    clamp_span(bx, [0.0, 50.0], MIN_SPAN["um"])
-    assert bx.get_ylim()[1] - bx.get_ylim()[0] > 50.0
+    assert nice_ticks(lo, hi) == pytest.approx([-0.4, -0.2, 0.0, 0.2, 0.4], abs=1e-12)
+    real = Panel("", "", "", MIN_SPAN["um"])
+    real.line([0, 1], [0.0, 50.0])                    # a real signal keeps its own limits (5 % margins)
+    assert real.ylim() == pytest.approx((-2.5, 52.5))
+    h = {"t": [0.0, 3600.0], "disp_left": [0.0, -2.0], "disp_right": [0.0, 2.0], "x_centroid": [0.0, 1e-14],
+         "sigma_xx_max": [0.0, 5e-6]}
+    edges, cen, smax = expansion_panels(h)
+    assert cen.ylim()[1] - cen.ylim()[0] == pytest.approx(MIN_SPAN["um"])
+    assert smax.ylim()[1] - smax.ylim()[0] == pytest.approx(MIN_SPAN["kPa"])
+    assert edges.lines[0]["y"] == [0.0, 2.0]          # the left edge drawn as its distance moved
+
+
+def test_chart_ticks_and_labels():
+    from cellmig.charts import nice_ticks, tick_labels
+    assert nice_ticks(0.0, 8.0) == [0, 2, 4, 6, 8]
+    assert nice_ticks(-0.4, 8.4) == [0, 2, 4, 6, 8]
+    assert nice_ticks(-420.0, 420.0) == [-400, -200, 0, 200, 400]
+    assert nice_ticks(0.0, 1.0) == pytest.approx([0, 0.2, 0.4, 0.6, 0.8, 1.0])
+    assert nice_ticks(405.2, 405.8) == pytest.approx([405.2, 405.4, 405.6, 405.8])
+    assert tick_labels(nice_ticks(405.2, 405.8)) == ["405.2", "405.4", "405.6", "405.8"]
+    assert tick_labels([0, 2, 4]) == ["0", "2", "4"]
+    assert tick_labels([-0.5, 0.0, 0.5]) == ["−0.5", "0.0", "0.5"]
+    assert tick_labels([0.25, 0.5, 0.75]) == ["0.25", "0.50", "0.75"]
+    assert tick_labels([0.0, 2e5, 4e5]) == ["0", "2e+05", "4e+05"]
+
+
+def test_chart_png_is_a_valid_image_of_its_size(tmp_path):
+    from PIL import Image
+
+    from cellmig.charts import DPI, Panel, png_bytes, render
+    p = tmp_path / "raw.png"
+    rgb = bytes([255, 0, 0, 0, 255, 0, 0, 0, 255, 10, 20, 30])       # 2 × 2 pixels
+    p.write_bytes(png_bytes(rgb, 2, 2))
+    with Image.open(p) as im:
+        assert im.size == (2, 2) and im.mode == "RGB" and im.tobytes() == rgb
+    a, b = Panel("a", "x", "y"), Panel("b", "x", "y")
+    a.line([0, 1, float("nan"), 2, 3], [0, 1, 5, 0, 1], label="a line")
+    b.line([0, 1], [1, 1])
+    out = render([a, b], str(tmp_path / "two.png"), width_in=4.0, height_in=3.0)
+    with Image.open(out) as im:
+        assert im.size == (2 * 4 * DPI, 3 * DPI)
+        px = np.asarray(im)
+    assert (px != 255).any(axis=2).mean() > 0.01          # something is drawn ...
+    assert (px == 255).all(axis=2).mean() > 0.8           # ... on a white page
+    assert not os.path.exists(out + ".tmp.png")
 
 
 def test_1d_stress_profile_is_the_cells_values(strip_run):
