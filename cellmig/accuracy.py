@@ -43,6 +43,8 @@ import time
 
 import numpy as np
 
+from cellmig import companions
+
 SERIES = ("disp_left", "disp_right", "centroid", "sigma_xx_max")
 PROFILES = ("profile_sigma_xx", "profile_u_x")
 QUANTITIES = SERIES + PROFILES
@@ -321,10 +323,15 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     sc = None                            # what the errors are relative to: the run's own magnitudes
     from cellmig.core.timestepping import StepFailure
 
+    pool = companions.pool(comm)
+
+    def here(c, n):
+        return sample(c, comm, n)
+
     def run(c):
         key = companion_key(c)
         if key not in runs:
-            runs[key] = sample(c, comm, samples)
+            runs[key] = pool.result(companions.key_of(c, samples), c, samples, here)
         return runs[key]
     t2, t4 = coarsened_time(cfg, 2), coarsened_time(cfg, 4)
     base = t2                            # the space companions step at 2 dt (at 4 dt they can be 20× off)
@@ -337,6 +344,9 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
              else (base, coarsened_space(base, 2), coarsened_space(base, 4)))
     triples = {"time": ((None, t2, t4), False, dict.fromkeys(QUANTITIES, q_max)),
                "space": (space, refine, p_max)}
+    # the companions in the order asked for below (the second core's worker takes the last)
+    wanted = [c for c in (t2, t4, space[1], space[2], space[0]) if c is not None and companion_key(c) not in runs]
+    pool.prefetch([(companions.key_of(c, samples), c, samples) for c in {companion_key(c): c for c in wanted}.values()])
     for part, (triple, middle, o_max) in triples.items():
         if any(c is None for c in triple[1:]) or triple[0] is None and part == "space":
             notes.append(f"the {part} error is not estimated: the discretisation cannot be "
@@ -585,6 +595,7 @@ def record(est: dict, target: float | None, rounds: list | None = None) -> dict:
            "time_order_common": f(est.get("time_order_common")), "time_refined": bool(est.get("time_refined")),
            "asymptotic": est["asymptotic"], "notes": est["notes"],
            "seconds": round(est["estimate_wall_seconds"], 3),
+           "companions_in_worker": companions.in_worker_count(),
            "method": "Richardson extrapolation with observed orders from companion runs (step coarsened by 2 and "
                      "4, or refined by 2 where those are pre-asymptotic, one median order; mesh at 2 dt refined "
                      "and coarsened by 2 on an interval, coarsened by 2 and 4 elsewhere); total: the signed "

@@ -421,6 +421,9 @@ def main(argv=None):
     from cellmig.core import options as petsc_options
     argv, petsc_tokens = petsc_options.split_command_line(argv)
     args = build_parser().parse_args(argv)
+    if args.command == "run":
+        from cellmig import companions
+        companions.start_early(petsc_tokens)    # the second core's companion runs (companions.py)
     if petsc_tokens or args.command not in WITHOUT_PETSC:
         from cellmig.ensemble import petsc_comm
         try:
@@ -434,6 +437,10 @@ def main(argv=None):
         code = exc.code if isinstance(exc.code, int) else 1
     except KeyboardInterrupt:
         code = 130
+    finally:
+        if args.command == "run":
+            from cellmig import companions
+            companions.stop()
     sys.exit(code)
 
 

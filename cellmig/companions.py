@@ -1,0 +1,289 @@
+"""The error estimate's companion runs on the machine's second core.
+
+A serial run's error estimate (cellmig/accuracy.py) needs four companion runs besides the
+run itself (the step coarsened by 2 and 4, the mesh refined and coarsened at 2 dt), each
+as long as a short run: on the default scene they were 0.38 s of a 1.05 s whole process,
+one after the other on one core of two. They are independent, so a second process (started
+with the command, while this one reads its config and starts PETSc) runs some of them:
+
+    prefetch(cfgs)   the companions the estimate is about to ask for, in the order it will
+                     ask: the worker is given the last ones, about half of their cost
+                     (`cost`), at once; this process runs the first ones as they are asked for
+    result(cfg)      a companion's sample: the worker's if it was given it (waiting for it
+                     only once this process's own share is done), else run here
+
+The worker runs exactly what this process would (`accuracy.sample`, the same config, code,
+libraries and environment, PETSc's command-line options): the samples are bit-identical
+(tests/test_accuracy.py). Anything that goes wrong with the worker (it died, it answered
+nonsense, it raised) makes this process run that companion itself, so the worker can cost
+time but never change an answer; a companion that fails in the worker (a StepFailure) is run
+again here, where it fails as it would have.
+
+Used only where it pays and cannot interfere: a `cellmig run` started without a launcher (one
+process: under mpiexec every rank is busy already), with at least two usable cores, and not
+with CELLMIG_COMPANION_WORKER=0.
+"""
+from __future__ import annotations
+
+import os
+import pickle
+import struct
+import sys
+
+ENV_SWITCH = "CELLMIG_COMPANION_WORKER"
+
+
+def _send(fh, obj) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    fh.write(struct.pack(">Q", len(data)) + data)
+    fh.flush()
+
+
+def _receive(fh):
+    head = fh.read(8)
+    if len(head) < 8:
+        raise EOFError("the companion worker ended")
+    n = struct.unpack(">Q", head)[0]
+    data = fh.read(n)
+    if len(data) < n:
+        raise EOFError("the companion worker ended mid-answer")
+    return pickle.loads(data)
+
+
+class Worker:
+    """One helper process that runs companions (`serve`) in the order given, answering each.
+
+    Forked from this process before MPI and PETSc start in it (`start_early`), after the
+    imports that need neither (numpy, the config's modules): a fresh interpreter importing
+    them while this one did made both starts 0.1 s slower (they contend for the page cache)
+    and was ready too late to help on the default scene (measured). The child starts its own
+    MPI (a singleton) and PETSc with the command line's PETSc options."""
+
+    def __init__(self, petsc_tokens: list[str]):
+        r_in, w_in = os.pipe()              # parent -> worker
+        r_out, w_out = os.pipe()            # worker -> parent
+        pid = os.fork()
+        if pid == 0:                        # the worker
+            try:
+                os.close(w_in)
+                os.close(r_out)
+                serve(os.fdopen(r_in, "rb"), os.fdopen(w_out, "wb"), petsc_tokens)
+            finally:
+                os._exit(0)
+        os.close(r_in)
+        os.close(w_out)
+        self.pid = pid
+        self.stdin, self.stdout = os.fdopen(w_in, "wb"), os.fdopen(r_out, "rb")
+        self.pending: list[str] = []        # keys given and not yet answered, in order
+        self.broken = False
+
+    def give(self, key: str, cfg: dict, samples: int) -> bool:
+        if self.broken:
+            return False
+        try:
+            _send(self.stdin, ("sample", cfg, samples))
+        except OSError:
+            self.broken = True
+            return False
+        self.pending.append(key)
+        return True
+
+    def take(self):
+        """(key, ok, sample or None) of the oldest companion given (waits for it)."""
+        key = self.pending.pop(0)
+        try:
+            ok, value = _receive(self.stdout)
+        except Exception:
+            self.broken = True
+            return key, False, None
+        return key, ok, value
+
+    def close(self) -> None:
+        import signal
+        for f in (self.stdin, self.stdout):
+            try:
+                f.close()
+            except OSError:
+                pass
+        try:
+            os.kill(self.pid, signal.SIGKILL)
+        except OSError:
+            pass
+        try:
+            os.waitpid(self.pid, 0)
+        except OSError:
+            pass
+
+
+def cost(cfg: dict) -> float:
+    """A companion's relative cost, for sharing them out: its steps × (1 + cells / 200) (a 1D
+    step's cost is mostly a fixed overhead; in 2D/3D the cells dominate)."""
+    import math
+    t = cfg["time"]
+    steps = float(t["end"]) / float(t.get("dt") or t["end"])
+    cells = cfg.get("domain", {}).get("cells")
+    n = math.prod(cells) if isinstance(cells, (list, tuple)) else float(cells or 1)
+    return steps * (1.0 + n / 200.0)
+
+
+class Pool:
+    """This process and, where one runs, the worker: companions by key (see the module docstring)."""
+
+    def __init__(self, worker: Worker | None):
+        self.worker = worker
+        self.queue: list = []               # (key, cfg, samples) to run here, in the order they will be asked for
+        self.done: dict = {}                # key -> the worker's sample
+        self.failed: set = set()            # keys the worker could not run (run here when asked)
+        self.from_worker = 0                # companions the worker ran that were used
+        self.ran_here: set = set()          # keys in done run by this process (while the worker was busy)
+
+    def prefetch(self, items) -> None:
+        """items: (key, cfg, samples) the estimate will ask for, in that order. The worker is
+        given the last ones, up to about half of their cost; the rest wait for this process."""
+        w = self.worker
+        if w is None or w.broken:
+            return
+        known = {k for k, _, _ in self.queue} | set(self.done) | set(w.pending)
+        items = [it for it in items if it[0] not in known]
+        total = sum(cost(c) for _, c, _ in items)
+        given = 0.0
+        while items and given + 0.5 * cost(items[-1][1]) < 0.5 * total:
+            key, c, n = items.pop()
+            if not w.give(key, c, n):
+                items.append((key, c, n))
+                break
+            given += cost(c)
+        self.queue += items
+
+    def _collect(self) -> None:
+        key, ok, value = self.worker.take()
+        if ok:
+            self.done[key] = value
+        else:                                 # run here when it is asked for (and fail here if it must)
+            self.failed.add(key)
+
+    def result(self, key: str, cfg: dict, samples: int, run_here):
+        """The companion's sample: the worker's if it has (or is making) it, else run_here()."""
+        w = self.worker
+        while w is not None and key in w.pending and not w.broken:
+            if self.queue:                    # this process's own share first (asked for earlier)
+                k, c, n = self.queue.pop(0)
+                self.done[k] = self._here(run_here, c, n)
+                self.ran_here.add(k)
+            else:
+                self._collect()
+        if key in self.done:
+            if key not in self.ran_here:
+                self.from_worker += 1
+            self.ran_here.discard(key)
+            return self.done.pop(key)
+        self.queue = [it for it in self.queue if it[0] != key]
+        self.failed.discard(key)
+        return self._here(run_here, cfg, samples)
+
+    def _here(self, run_here, cfg, samples):
+        """run_here, on one BLAS thread while the worker computes: two processes on two cores
+        with two BLAS threads each made this one's companions 1.8× slower (the threads' spin
+        waits; measured on the default scene), while one thread costs nothing at these sizes."""
+        w = self.worker
+        if w is None or w.broken or not w.pending:
+            return run_here(cfg, samples)
+        from threadpoolctl import threadpool_limits
+        with threadpool_limits(1):
+            return run_here(cfg, samples)
+
+    def close(self) -> None:
+        if self.worker is not None:
+            self.worker.close()
+            self.worker = None
+        self.queue, self.done = [], {}
+
+
+_pool = {"pool": None, "worker": None}
+
+
+def wanted() -> bool:
+    """A worker for this process's runs: one process, no launcher, two usable cores."""
+    from cellmig.cli import LAUNCHED
+    from cellmig.ensemble import in_worker, usable_cores
+    return (os.environ.get(ENV_SWITCH, "1") != "0" and not any(k in os.environ for k in LAUNCHED)
+            and not in_worker() and usable_cores() >= 2)
+
+
+def start_early(petsc_tokens: list[str]) -> None:
+    """Start the worker at the beginning of a `cellmig run` (it imports numpy, PETSc and
+    cellmig while this process reads its config); `pool()` hands it to the estimate, `stop()`
+    ends it."""
+    if _pool["worker"] is not None or not wanted():
+        return
+    import numpy  # noqa: F401   (imported once, for both processes)
+
+    import cellmig.accuracy  # noqa: F401
+    import cellmig.config  # noqa: F401
+    if "mpi4py.MPI" in sys.modules or "petsc4py.PETSc" in sys.modules:
+        return                              # too late to fork: MPI has started in this process
+    _pool["worker"] = Worker(petsc_tokens)
+
+
+def pool(comm):
+    """The companions' pool of this run: with the worker on one process, without it else."""
+    if _pool["pool"] is None:
+        _pool["pool"] = Pool(_pool["worker"] if comm.Get_size() == 1 else None)
+    return _pool["pool"]
+
+
+def key_of(cfg: dict, samples: int) -> str:
+    """A companion's identity in the pool: its whole config (not accuracy.companion_key, which
+    names the discretisation alone: one process may estimate several scenes)."""
+    import hashlib
+    return hashlib.sha1(pickle.dumps((cfg, samples), protocol=4)).hexdigest()
+
+
+def in_worker_count() -> int:
+    """How many of this process's companions so far were the worker's."""
+    return _pool["pool"].from_worker if _pool["pool"] is not None else 0
+
+
+def stop() -> None:
+    if _pool["pool"] is not None:
+        _pool["pool"].close()
+    elif _pool["worker"] is not None:
+        _pool["worker"].close()
+    _pool["pool"] = _pool["worker"] = None
+
+
+def serve(inp, out, petsc_tokens: list[str]) -> None:
+    """The worker (a fork of the command's process): companions named on `inp`, their samples
+    on `out` (pickled, framed), until `inp` ends."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)          # Ctrl-C is the run's; EOF or a kill ends us
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)                                    # nothing of ours on the command's stdout
+    os.environ[ENV_SWITCH] = "0"                           # a worker starts no worker of its own
+    try:
+        from threadpoolctl import threadpool_limits        # one core each (see Pool._here)
+        threadpool_limits(1)
+    except Exception:
+        pass
+    from cellmig.ensemble import THREAD_ENV
+    os.environ.update({k: v for k, v in THREAD_ENV.items() if k not in os.environ})
+    from mpi4py import MPI
+    from cellmig.core import options
+    options.init(list(petsc_tokens))
+    from cellmig import accuracy
+    import cellmig.simulation  # noqa: F401   (imported before the first companion)
+    while True:
+        try:
+            msg = _receive(inp)
+        except EOFError:
+            break
+        _, cfg, samples = msg
+        try:
+            answer = (True, accuracy.sample(cfg, MPI.COMM_WORLD, samples))
+        except Exception as exc:                           # the parent runs it again itself
+            answer = (False, f"{type(exc).__name__}: {exc}")
+        try:
+            _send(out, answer)
+        except OSError:
+            break

@@ -1,0 +1,155 @@
+"""The error estimate's companions on the second core (cellmig/companions.py): the worker
+changes no number, and whatever goes wrong with it, this process runs the companion itself."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from cellmig import companions
+from cellmig.companions import Pool, cost
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+class FakeWorker:
+    """A worker in process: answers in the order given; `fail` keys answer not-ok, and after
+    `break_after` answers it is broken (as a worker that died)."""
+
+    def __init__(self, fn, fail=(), break_after=None):
+        self.fn, self.fail, self.break_after = fn, set(fail), break_after
+        self.pending, self.given, self.broken, self.answers = [], [], False, 0
+
+    def give(self, key, cfg, samples):
+        if self.broken:
+            return False
+        self.pending.append(key)
+        self.given.append(key)
+        self._cfg = getattr(self, "_cfg", {})
+        self._cfg[key] = cfg
+        return True
+
+    def take(self):
+        key = self.pending.pop(0)
+        if self.break_after is not None and self.answers >= self.break_after:
+            self.broken = True
+            return key, False, None
+        self.answers += 1
+        if key in self.fail:
+            return key, False, None
+        return key, True, ("worker", self.fn(self._cfg[key]))
+
+    def close(self):
+        pass
+
+
+def cfg_of(cells, dt):
+    return {"domain": {"cells": cells}, "time": {"end": 28800.0, "dt": dt}}
+
+
+ITEMS = [("t2", cfg_of(40, 900.0), 8), ("t4", cfg_of(40, 1800.0), 8), ("coarse", cfg_of(20, 900.0), 8),
+         ("fine", cfg_of(80, 900.0), 8)]
+
+
+def value(cfg):
+    return cfg["domain"]["cells"] * 1000 + cfg["time"]["dt"]
+
+
+def here(cfg, samples):
+    return ("here", value(cfg))
+
+
+def test_cost_counts_steps_and_cells():
+    assert cost(cfg_of(40, 900.0)) == pytest.approx(32 * 1.2)
+    assert cost(cfg_of([100, 10], 60.0)) == pytest.approx(480 * 6.0)
+
+
+def test_without_a_worker_everything_runs_here():
+    pool = Pool(None)
+    pool.prefetch(ITEMS)
+    for key, c, n in ITEMS:
+        assert pool.result(key, c, n, here) == ("here", value(c))
+    assert pool.from_worker == 0
+
+
+def test_the_worker_takes_the_last_companions_up_to_half_the_cost():
+    w = FakeWorker(value)
+    pool = Pool(w)
+    pool.prefetch(ITEMS)
+    # costs 38.4, 19.2, 35.2, 51.2 (total 144): the worker gets fine and coarse (86.4)
+    assert w.given == ["fine", "coarse"]
+    got = {key: pool.result(key, c, n, here) for key, c, n in ITEMS}
+    assert got == {"t2": ("here", 40900.0), "t4": ("here", 41800.0), "coarse": ("worker", 20900.0),
+                   "fine": ("worker", 80900.0)}
+    assert pool.from_worker == 2
+    pool.prefetch(ITEMS[:2])                     # a new estimate's companions: shared out anew
+    assert w.given == ["fine", "coarse", "t4"]
+
+
+def test_a_companion_the_worker_fails_is_run_here():
+    w = FakeWorker(value, fail={"fine"})
+    pool = Pool(w)
+    pool.prefetch(ITEMS)
+    got = {key: pool.result(key, c, n, here) for key, c, n in ITEMS}
+    assert got["fine"] == ("here", 80900.0) and got["coarse"] == ("worker", 20900.0)
+
+
+def test_a_worker_that_dies_costs_time_not_answers():
+    w = FakeWorker(value, break_after=0)
+    pool = Pool(w)
+    pool.prefetch(ITEMS)
+    got = {key: pool.result(key, c, n, here) for key, c, n in ITEMS}
+    assert all(v == ("here", value(c)) for (key, c, _), v in zip(ITEMS, got.values()))
+    pool.prefetch(ITEMS)                         # a broken worker is given nothing more
+    assert w.given == ["fine", "coarse"]
+
+
+def test_while_the_worker_runs_this_process_does_its_own_share_first():
+    order = []
+
+    def here_logged(cfg, samples):
+        order.append(value(cfg))
+        return ("here", value(cfg))
+    w = FakeWorker(value)
+    pool = Pool(w)
+    pool.prefetch(ITEMS)
+    # asked for the worker's companion first: this process runs its queued ones meanwhile
+    assert pool.result("fine", ITEMS[3][1], 8, here_logged) == ("worker", 80900.0)
+    assert order == [40900.0, 41800.0]
+    assert pool.result("t2", ITEMS[0][1], 8, here_logged) == ("here", 40900.0)
+    assert order == [40900.0, 41800.0]
+
+
+def test_key_names_the_whole_config():
+    a, b = cfg_of(40, 900.0), cfg_of(40, 900.0)
+    assert companions.key_of(a, 8) == companions.key_of(b, 8)
+    b["physics"] = {"xi": 2.0}
+    assert companions.key_of(a, 8) != companions.key_of(b, 8)
+    assert companions.key_of(a, 8) != companions.key_of(a, 4)
+
+
+def test_runs_with_and_without_the_worker_report_the_same_estimate(tmp_path):
+    """End to end: `cellmig run` forks the worker, which runs some companions; every number of
+    the estimate is the same as without it (bit for bit)."""
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    for k in ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE", "HYDRA_CONTROL_FD"):
+        env.pop(k, None)
+    out = {}
+    for w in ("0", "1"):
+        d = tmp_path / f"w{w}"
+        r = subprocess.run([sys.executable, "-m", "cellmig", "run", "-o", str(d), "-q", "--set", "domain.cells=24",
+                            "--set", "time.end=2 h", "--set", "output.fields=false", "--set", "output.figures=false"],
+                           env=dict(env, CELLMIG_COMPANION_WORKER=w), cwd=ROOT, capture_output=True, text=True,
+                           timeout=300)
+        assert r.returncode == 0, r.stdout + r.stderr
+        out[w] = json.loads((d / "run.json").read_text())["error_estimate"]
+    assert out["0"]["companions_in_worker"] == 0
+    if len(os.sched_getaffinity(0)) >= 2:
+        assert out["1"]["companions_in_worker"] >= 1
+    for e in out.values():
+        e.pop("companions_in_worker")
+        e.pop("seconds")
+        for r in e.get("rounds", []):
+            r.pop("seconds")
+    assert out["0"] == out["1"]
