@@ -42,3 +42,16 @@ def test_tet_rule_is_positive_interior_and_symmetric():
     for perm in itertools.permutations(range(4)):
         for l, w in zip(L, q.weights):
             assert abs(key[tuple(np.round(l[list(perm)], 12))] - w) < 1e-15
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 8, 12])
+def test_gauss_legendre_matches_numpy_and_is_exact_to_degree_2n_minus_1(n):
+    from cellmig.core.elements import gauss_legendre
+    x, w = gauss_legendre(n)
+    xr, wr = np.polynomial.legendre.leggauss(n)
+    assert np.allclose(x, xr, rtol=0, atol=1e-14) and np.allclose(w, wr, rtol=0, atol=1e-14)
+    for p in range(2 * n):                       # ∫ x^p over [−1, 1]
+        exact = 0.0 if p % 2 else 2.0 / (p + 1)
+        assert abs(w @ x ** p - exact) < 1e-13
+    p = 2 * n                                    # and not one degree more
+    assert abs(w @ x ** p - 2.0 / (p + 1)) > 1e-8

@@ -102,13 +102,23 @@ def _collapsed(dim: int, degree: int):
     return pts, w
 
 
+def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The n-point Gauss–Legendre rule on [−1, 1] (Golub–Welsch: the eigenvalues of the Jacobi
+    matrix of the Legendre recurrence, the weights from the first components of its
+    eigenvectors). Not numpy.polynomial.legendre.leggauss: importing numpy.polynomial is
+    18 ms of every run's start (measured); the two agree to round-off (tests/test_quadrature.py)."""
+    k = np.arange(1, n)
+    beta = k / np.sqrt(4.0 * k * k - 1.0)
+    x, V = np.linalg.eigh(np.diag(beta, 1) + np.diag(beta, -1))
+    return x, 2.0 * V[0] ** 2
+
+
 @lru_cache(maxsize=None)
 def quadrature(dim: int, degree: int) -> Quadrature:
     """A rule on the reference simplex of `dim` exact for polynomials of `degree`."""
     degree = max(int(degree), 1)
     if dim == 1:
-        n = degree // 2 + 1
-        x, w = np.polynomial.legendre.leggauss(n)
+        x, w = gauss_legendre(degree // 2 + 1)
         return Quadrature(0.5 * (x[:, None] + 1.0), 0.5 * w, degree)
     rule = _sym_triangle(degree) if dim == 2 else _sym_tet(degree)
     if rule is None:

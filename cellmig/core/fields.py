@@ -140,7 +140,8 @@ class FieldLayout:
         self.bc_tables = []
         for bc in self.bcs:
             f = self.fields[self.index[bc.field]]
-            pts = np.unique(self._carrier_points(f, self.mesh.region_points(bc.region)))
+            # (return_counts: plain np.unique imports numpy.ma to test for a mask, 20 ms of a start)
+            pts = np.unique(self._carrier_points(f, self.mesh.region_points(bc.region)), return_counts=True)[0]
             comps = np.arange(f.ncomp) if bc.components is None else np.asarray(bc.components, int)
             off = self.point_offsets(f.name, pts)
             idx = (off[:, None] + comps[None, :]).astype(np.int64)

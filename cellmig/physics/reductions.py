@@ -226,7 +226,7 @@ class Reduction:
 def node_points(mesh, layout):
     """The profile of a 1D mesh: its nodes (every rank gets all of them, sorted)."""
     _, X, _ = layout.field_slices_of_local("u")
-    allx = np.unique(np.concatenate(mesh.comm.allgather(X[:, 0])))
+    allx = np.unique(np.concatenate(mesh.comm.allgather(X[:, 0])), return_counts=True)[0]   # (no numpy.ma)
     return allx[:, None]
 
 
