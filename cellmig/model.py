@@ -140,7 +140,8 @@ def free_boundary(mesh, dom: dict, reduction) -> str | None:
             if dm.getStratumSize(tmp, 1) else np.empty(0, np.int64))
     dm.removeLabel(tmp)
     drop = [mesh.region_points(r) for r in excluded if r in mesh.boundary_regions]
-    keep = np.setdiff1d(allf, np.concatenate(drop) if drop else np.empty(0, np.int64))
+    # (not np.setdiff1d: it imports numpy.ma, 20 ms of a start; the stratum is sorted and unique)
+    keep = allf[~np.isin(allf, np.concatenate(drop) if drop else np.empty(0, np.int64))]
     if mesh.comm.allreduce(len(keep)) == 0:
         return None
     if dm.hasLabel(FREE_BOUNDARY):

@@ -211,3 +211,11 @@ def test_probe_on_a_node_takes_the_cell_on_the_side_asked_for():
     assert left[:, 0].tolist() == [0, 0, 1, 2, 3, 4, 2]
     assert right[:, 0].tolist() == [0, 1, 2, 3, 4, 4, 2]
     assert left[:, 1].tolist() == right[:, 0].tolist() and right[:, 1].tolist() == left[:, 0].tolist()
+
+
+def test_vtk_attribute_quoting_round_trips():
+    import xml.etree.ElementTree as ET
+
+    from cellmig.core.output import quoteattr
+    for name in ["sigma_xx", 'a&b<c>"d\'', "x\ty\nz", "σ_xx [kPa]"]:
+        assert ET.fromstring(f"<a n={quoteattr(name)}/>").get("n") == name

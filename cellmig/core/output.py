@@ -63,6 +63,13 @@ def _compressed(data: bytes) -> bytes:
     return head + b"".join(blocks)
 
 
+def quoteattr(text: str) -> str:
+    """An XML attribute value, quoted (xml.sax.saxutils.quoteattr's escapes for our names; that
+    module imports urllib and ssl: 14 ms of a short run's start, measured)."""
+    return '"' + (text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+                  .replace('"', "&quot;").replace("\n", "&#10;").replace("\t", "&#9;")) + '"'
+
+
 def _write_vtu(path: str, xyz: np.ndarray, conn: np.ndarray, cell_type: int, point: list, cell: list) -> None:
     """A VTK XML unstructured grid (.vtu), appended raw zlib-compressed data: what vtk's
     vtkXMLUnstructuredGridWriter wrote here before, without importing vtk (0.3 s of a
@@ -72,8 +79,6 @@ def _write_vtu(path: str, xyz: np.ndarray, conn: np.ndarray, cell_type: int, poi
 
     def add(attrs: str, arr: np.ndarray):
         arrays.append((attrs, _compressed(np.ascontiguousarray(arr).tobytes())))
-
-    from xml.sax.saxutils import quoteattr
 
     def data_xml(items):
         for name, v in items:
@@ -193,7 +198,6 @@ class VTKSeries:
 
     def _pvtu(self, step, arrays, carrays) -> str:
         def decl(lst):
-            from xml.sax.saxutils import quoteattr
             return "".join(f'      <PDataArray type="Float64" Name={quoteattr(str(n))} NumberOfComponents="{c}"/>\n'
                            for n, c in lst)
         pieces = "".join(f'    <Piece Source="{os.path.basename(self._piece_name(step, r))}"/>\n' for r in range(self.size))
