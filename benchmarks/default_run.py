@@ -149,8 +149,10 @@ def main(argv=None):
         err_cellmig = edge_error(again, ref)
         log(f"the default run chose {chosen}: edge error {err_cellmig:.2e} (in-process run {again['wall']:.3f} s)")
         log("the peer over a grid of (cells, dt)")
-        cells = [25, 50, 100] if a.quick else [50, 75, 100, 150, 200, 300, 400]
-        dts = [600, 300, 120, 60, 30] if a.quick else [600, 300, 240, 120, 60, 30, 20, 15, 10, 7.5, 5]
+        # (250 cells and 12 s: the peer's space and time errors have opposite signs, so its
+        # error is not monotone in either; these let it reach the default run's 1.45e-4)
+        cells = [25, 50, 100] if a.quick else [50, 75, 100, 150, 200, 250, 300, 400]
+        dts = [600, 300, 120, 60, 30] if a.quick else [600, 300, 240, 120, 60, 30, 20, 15, 12, 10, 7.5, 5]
         grid = []
         for n in cells:
             for dt in dts:

@@ -290,6 +290,31 @@ def companion_key(cfg: dict) -> str:
                  t.get("grading_span")))
 
 
+def companion_triples(cfg: dict):
+    """(t2, t4, space triple, refined?) of `estimate`: the step coarsened by 2 and 4; the
+    space companions at 2 dt (at 4 dt they can be 20× off): on an interval (h/2, h, 2h),
+    whose finest pair brackets the run's own mesh (coarse companions of a coarse run are
+    pre-asymptotic: stiff_slow at 32 cells, 16 and 8 cells below, showed order 2.5 where 4
+    holds, and an estimate 4× too large); elsewhere (h, 2h, 4h), as refining a 2D/3D mesh
+    costs 4–8× the unknowns. A companion the discretisation cannot have is None."""
+    t2, t4 = coarsened_time(cfg, 2), coarsened_time(cfg, 4)
+    refine = _one_dimensional(cfg)
+    space = ((coarsened_space(t2, 0.5), t2, coarsened_space(t2, 2)) if refine
+             else (t2, coarsened_space(t2, 2), coarsened_space(t2, 4)))
+    return t2, t4, space, refine
+
+
+def companion_list(cfg: dict) -> list[dict]:
+    """The companions `estimate` asks for first, once each, in the order it asks for them
+    (the dt/2 companion it may add later is not among them)."""
+    t2, t4, space, _ = companion_triples(cfg)
+    out = {}
+    for c in (t2, t4, space[1], space[2], space[0]):
+        if c is not None:
+            out.setdefault(companion_key(c), c)
+    return list(out.values())
+
+
 def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_SAMPLES,
              runs: dict | None = None, predict: bool = False, target: float | None = None) -> dict:
     """The estimated relative error of each reported quantity of the run `cfg` (`main`:
@@ -333,20 +358,12 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
         if key not in runs:
             runs[key] = pool.result(companions.key_of(c, samples), c, samples, here)
         return runs[key]
-    t2, t4 = coarsened_time(cfg, 2), coarsened_time(cfg, 4)
-    base = t2                            # the space companions step at 2 dt (at 4 dt they can be 20× off)
-    # space: on an interval (h/2, h, 2h) at 2 dt, whose finest pair brackets the run's own
-    # mesh (coarse companions of a coarse run are pre-asymptotic: stiff_slow at 32 cells,
-    # 16 and 8 cells below, showed order 2.5 where 4 holds, and an estimate 4× too large);
-    # elsewhere (h, 2h, 4h), as refining a 2D/3D mesh costs 4–8× the unknowns
-    refine = _one_dimensional(cfg)
-    space = ((coarsened_space(base, 0.5), base, coarsened_space(base, 2)) if refine
-             else (base, coarsened_space(base, 2), coarsened_space(base, 4)))
+    t2, t4, space, refine = companion_triples(cfg)
     triples = {"time": ((None, t2, t4), False, dict.fromkeys(QUANTITIES, q_max)),
                "space": (space, refine, p_max)}
     # the companions in the order asked for below (the second core's worker takes the last)
-    wanted = [c for c in (t2, t4, space[1], space[2], space[0]) if c is not None and companion_key(c) not in runs]
-    pool.prefetch([(companions.key_of(c, samples), c, samples) for c in {companion_key(c): c for c in wanted}.values()])
+    pool.prefetch([(companions.key_of(c, samples), c, samples) for c in companion_list(cfg)
+                   if companion_key(c) not in runs])
     for part, (triple, middle, o_max) in triples.items():
         if any(c is None for c in triple[1:]) or triple[0] is None and part == "space":
             notes.append(f"the {part} error is not estimated: the discretisation cannot be "
@@ -655,6 +672,13 @@ def wanted(cfg: dict) -> bool:
     return _wanted(cfg)[1]
 
 
+def _described(out: dict) -> str:
+    d, t = out["domain"], out["time"]
+    step = "adaptive" if t.get("adaptive") else f"dt = {t['dt']:.4g} s"
+    scheme = t["method"] + (str(t.get("order", 2)) if t["method"] == "bdf" else "")
+    return f"P{out['discretisation']['degree']}, {d.get('cells', d.get('cell_size'))} cells, {scheme}, {step}"
+
+
 def choose_for_run(cfg: dict, comm) -> Chosen | None:
     """For `cellmig run`: the discretisation meeting accuracy.target (None without a target)."""
     target, _ = _wanted(cfg)
@@ -668,13 +692,63 @@ def choose_for_run(cfg: dict, comm) -> Chosen | None:
     # the main run is the run with outputs: made once, after the choice
     out, est, rounds = choose(cfg, comm, target, given, int(cfg["accuracy"].get("samples", DEFAULT_SAMPLES)),
                               log=msgs.append, runs=runs, final=False)
-    d, t = out["domain"], out["time"]
-    step = "adaptive" if t.get("adaptive") else f"dt = {t['dt']:.4g} s"
-    scheme = t["method"] + (str(t.get("order", 2)) if t["method"] == "bdf" else "")
-    msgs.append(f"accuracy: chose P{out['discretisation']['degree']}, {d.get('cells', d.get('cell_size'))} cells, "
-                f"{scheme}, {step}")
+    msgs.append(f"accuracy: chose {_described(out)}")
     out["_given"] = sorted(given | set(CHOSEN_KEYS))
     return Chosen(out, est, rounds, msgs, float(out["time"]["end"]), runs)
+
+
+class Rechoose(Exception):
+    """The speculative run was not the discretisation the choice made: `chosen` is."""
+
+    def __init__(self, chosen: Chosen, why: str):
+        super().__init__(why)
+        self.chosen = chosen
+
+
+class Speculation:
+    """The choice's first candidate run as the run itself while the companion worker runs the
+    candidate's companions (cellmig/companions.py): where the first round meets the target
+    (the default scene; homogeneous.yaml at 1e-2 … 1e-5), the run and its companions take the
+    time of the longer of the two instead of their sum. `confirm` makes the choice (its first
+    round from the worker's companions) after the run: the same discretisation keeps the run;
+    another raises Rechoose, and the run is made again as chosen (the first was then the
+    price of guessing: it ran beside the companions, so it costs at most its own length)."""
+
+    def __init__(self, user_cfg: dict, cfg: dict, comm):
+        self.user_cfg, self.cfg, self.comm = user_cfg, cfg, comm
+        self.messages = [f"accuracy: running the first candidate, {_described(cfg)}, while its companion runs "
+                         "go on the other core; the choice is confirmed after the run"]
+
+    def confirm(self, failed: bool = False) -> Chosen:
+        chosen = choose_for_run(self.user_cfg, self.comm)
+        same = chosen.cfg == self.cfg
+        if same and not failed:
+            chosen.messages.append("accuracy: the run made is the one chosen")
+            return chosen
+        if same:
+            return chosen                    # the chosen discretisation failed: so does the run
+        raise Rechoose(chosen, f"accuracy: the choice is {_described(chosen.cfg)}, not the candidate run"
+                       + (" (which failed)" if failed else "") + ": running it")
+
+
+def speculate(cfg: dict, comm) -> Speculation | None:
+    """A Speculation for `cellmig run`, where a companion worker runs beside this process
+    (one process, two cores) and the discretisation is to be chosen; else None."""
+    target, _ = _wanted(cfg)
+    if target is None or not cfg["model"].get("mechanics", True):
+        return None
+    pool = companions.pool(comm)
+    if pool.worker is None or pool.worker.broken:
+        return None
+    given = set(cfg.get("_given", ()))
+    samples = int(cfg["accuracy"].get("samples", DEFAULT_SAMPLES))
+    first, _, _ = choose(cfg, comm, target, given, samples, max_rounds=0, final=False)
+    # the companions as the choice's first round will ask for them (before `_given` is set
+    # for the run: the pool knows a companion by its whole config)
+    pool.prefetch([(companions.key_of(c, samples), c, samples) for c in companion_list(first)],
+                  busy=companions.cost(first))
+    first["_given"] = sorted(given | set(CHOSEN_KEYS))
+    return Speculation(cfg, first, comm)
 
 
 def report_for_run(cfg: dict, comm, t_end: float, sim, chosen: Chosen | None, log, main: dict | None = None) -> dict | None:

@@ -125,22 +125,39 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
     ignore_sigpipe()
     comm = own_comm()    # COMM_WORLD, but one process alone in an ensemble's worker
     folder = RunFolder(folder_path, comm, quiet=quiet)
-    chosen = None
+    from cellmig import accuracy
+    chosen = speculation = None
     try:
         if restart_from is None:
-            from cellmig import accuracy
-            chosen = accuracy.choose_for_run(cfg, comm)
-            if chosen:
-                cfg = chosen.cfg
-        text = resolved_yaml(cfg)
-        fp = fingerprint(cfg, text) if comm.Get_rank() == 0 else None
-        folder.open(argv or sys.argv, text, restart=restart_from is not None, fingerprint=fp)
-        folder.log(f"cellmig {cfg['name']!r} -> {folder.path}")
-        for m in chosen.messages if chosen else ():
-            folder.log(m)
-        factory = lambda: Simulation(cfg, folder.path, comm, quiet=True, log=lambda m: folder.log(m))
-        return execute(factory, folder, float(t_end if t_end is not None else cfg["time"]["end"]), cfg,
-                       restart_from=restart_from, chosen=chosen)
+            # with a companion worker: the choice's first candidate is run at once, beside its
+            # companions (accuracy.Speculation); else the choice first, then the run
+            speculation = accuracy.speculate(cfg, comm)
+            if speculation is not None:
+                cfg = speculation.cfg
+            else:
+                chosen = accuracy.choose_for_run(cfg, comm)
+                if chosen:
+                    cfg = chosen.cfg
+
+        def run(cfg, chosen, confirm, notes=()):
+            text = resolved_yaml(cfg)
+            fp = fingerprint(cfg, text) if comm.Get_rank() == 0 else None
+            folder.open(argv or sys.argv, text, restart=restart_from is not None, fingerprint=fp)
+            folder.log(f"cellmig {cfg['name']!r} -> {folder.path}")
+            for m in [*notes, *(chosen.messages if chosen else speculation.messages if confirm else ())]:
+                folder.log(m)
+            factory = lambda: Simulation(cfg, folder.path, comm, quiet=True, log=lambda m: folder.log(m))
+            return execute(factory, folder, float(t_end if t_end is not None else cfg["time"]["end"]), cfg,
+                           restart_from=restart_from, chosen=chosen, confirm=confirm)
+        try:
+            if speculation is None:
+                return run(cfg, chosen, None)
+            from cellmig import companions
+            with companions.pool(comm).one_thread():     # the worker computes meanwhile
+                return run(cfg, chosen, speculation.confirm)
+        except accuracy.Rechoose as again:
+            # the candidate run was not the choice: the folder is cleared and the choice run
+            return run(again.chosen.cfg, again.chosen, None, notes=[str(again)])
     except PermissionError as exc:
         say(f"error: {exc}", err=True)
         return 1

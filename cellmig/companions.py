@@ -137,9 +137,10 @@ class Pool:
         self.from_worker = 0                # companions the worker ran that were used
         self.ran_here: set = set()          # keys in done run by this process (while the worker was busy)
 
-    def prefetch(self, items) -> None:
+    def prefetch(self, items, busy: float = 0.0) -> None:
         """items: (key, cfg, samples) the estimate will ask for, in that order. The worker is
-        given the last ones, up to about half of their cost; the rest wait for this process."""
+        given the last ones, up to about half of their cost and `busy` (what this process
+        does first: a run of that cost); the rest wait for this process."""
         w = self.worker
         if w is None or w.broken:
             return
@@ -147,7 +148,7 @@ class Pool:
         items = [it for it in items if it[0] not in known]
         total = sum(cost(c) for _, c, _ in items)
         given = 0.0
-        while items and given + 0.5 * cost(items[-1][1]) < 0.5 * total:
+        while items and given + 0.5 * cost(items[-1][1]) < 0.5 * (total + busy):
             key, c, n = items.pop()
             if not w.give(key, c, n):
                 items.append((key, c, n))
@@ -182,15 +183,21 @@ class Pool:
         return self._here(run_here, cfg, samples)
 
     def _here(self, run_here, cfg, samples):
-        """run_here, on one BLAS thread while the worker computes: two processes on two cores
-        with two BLAS threads each made this one's companions 1.8× slower (the threads' spin
-        waits; measured on the default scene), while one thread costs nothing at these sizes."""
+        with self.one_thread():
+            return run_here(cfg, samples)
+
+    def one_thread(self):
+        """A context in which this process's BLAS uses one thread while the worker computes:
+        two processes on two cores with two BLAS threads each made this one's companions
+        1.8× slower (the threads' spin waits; measured on the default scene), while one
+        thread costs nothing at a strip's sizes. (A serial 3D slab's MUMPS factorisation
+        is 1.3× slower on one thread than on two: outside this context nothing is limited.)"""
+        import contextlib
         w = self.worker
         if w is None or w.broken or not w.pending:
-            return run_here(cfg, samples)
+            return contextlib.nullcontext()
         from threadpoolctl import threadpool_limits
-        with threadpool_limits(1):
-            return run_here(cfg, samples)
+        return threadpool_limits(1)
 
     def close(self) -> None:
         if self.worker is not None:

@@ -292,9 +292,11 @@ def die_everywhere(comm, folder: RunFolder | None, exc: BaseException):
 
 
 def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_from: str | None = None,
-            chosen=None) -> int:
+            chosen=None, confirm=None) -> int:
     """Run a Simulation to t_end in `folder`; returns the exit status. `chosen`: the
-    discretisation accuracy.choose_for_run picked, with its error estimate."""
+    discretisation accuracy.choose_for_run picked, with its error estimate. `confirm`: the run
+    is the choice's first candidate (accuracy.Speculation): called after the run for the
+    choice, which raises accuracy.Rechoose if it is another discretisation."""
     from cellmig.core.timestepping import StepFailure
     from cellmig.plotting import plot_run
     from cellmig.simulation import Interrupted
@@ -385,6 +387,10 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         petsc_log()
         seg = segment(info)     # the run's own counts and times; the estimate's are in error_estimate
         main = sampler.result(sim, comm, info["wall"], info["steps"]) if sampler is not None else None
+        if confirm is not None:
+            chosen = confirm()
+            for m in chosen.messages:
+                folder.log(m)
         error = accuracy.report_for_run(cfg, comm, t_end, sim, chosen, folder.log, main=main)
         figs = plot_run(folder.path) if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else []
         provenance_after()
@@ -403,6 +409,8 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
                       segment=seg, t=sim.t, steps=sim.step, warnings=sim.warnings)
         return 128 + (received["sig"] or signal.SIGTERM)
     except StepFailure as exc:
+        if confirm is not None:
+            confirm(failed=True)     # another choice: raises Rechoose (and the choice is run)
         sim.close()
         petsc_log()
         seg = segment()

@@ -129,27 +129,41 @@ def test_key_names_the_whole_config():
     assert companions.key_of(a, 8) != companions.key_of(a, 4)
 
 
-def test_runs_with_and_without_the_worker_report_the_same_estimate(tmp_path):
-    """End to end: `cellmig run` forks the worker, which runs some companions; every number of
-    the estimate is the same as without it (bit for bit)."""
+@pytest.mark.parametrize("sets, rechosen", [
+    ([], False),                                               # the first candidate is the choice
+    (["discretisation.degree=1", "accuracy.target=1e-2"], True),  # three rounds: the run is made again
+])
+def test_runs_with_and_without_the_worker_are_the_same(tmp_path, sets, rechosen):
+    """End to end: `cellmig run` forks the worker, runs the choice's first candidate beside its
+    companions and confirms it after (accuracy.Speculation), or makes the chosen run again;
+    the history and every number of the estimate are those of the run without the worker
+    (bit for bit)."""
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
     for k in ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE", "HYDRA_CONTROL_FD"):
         env.pop(k, None)
-    out = {}
+    out, hist, logs = {}, {}, {}
     for w in ("0", "1"):
         d = tmp_path / f"w{w}"
-        r = subprocess.run([sys.executable, "-m", "cellmig", "run", "-o", str(d), "-q", "--set", "domain.cells=24",
-                            "--set", "time.end=2 h", "--set", "output.fields=false", "--set", "output.figures=false"],
+        args = ["--set", "time.end=2 h", "--set", "output.fields=false", "--set", "output.figures=false"]
+        args += [x for kv in sets for x in ("--set", kv)]
+        r = subprocess.run([sys.executable, "-m", "cellmig", "run", "-o", str(d), "-q", *args],
                            env=dict(env, CELLMIG_COMPANION_WORKER=w), cwd=ROOT, capture_output=True, text=True,
                            timeout=300)
         assert r.returncode == 0, r.stdout + r.stderr
         out[w] = json.loads((d / "run.json").read_text())["error_estimate"]
+        hist[w] = (d / "history.csv").read_text()
+        logs[w] = (d / "run.log").read_text()
     assert out["0"]["companions_in_worker"] == 0
     if len(os.sched_getaffinity(0)) >= 2:
         assert out["1"]["companions_in_worker"] >= 1
+        assert "running the first candidate" in logs["1"]
+        assert ("not the candidate run: running it" in logs["1"]) == rechosen
+        assert ("the run made is the one chosen" in logs["1"]) != rechosen
+    assert len(out["0"]["rounds"]) == (3 if rechosen else 1)
     for e in out.values():
         e.pop("companions_in_worker")
         e.pop("seconds")
         for r in e.get("rounds", []):
             r.pop("seconds")
     assert out["0"] == out["1"]
+    assert hist["0"] == hist["1"]
