@@ -733,9 +733,12 @@ class Speculation:
 
 def speculate(cfg: dict, comm) -> Speculation | None:
     """A Speculation for `cellmig run`, where a companion worker runs beside this process
-    (one process, two cores) and the discretisation is to be chosen; else None."""
+    (one process, two cores) and the discretisation of an interval is to be chosen; else
+    None. (Not in 2D/3D: the run would go on one BLAS thread, and a slab's MUMPS
+    factorisation is 1.3× slower on one than on two; there the companions are coarser than
+    the run and share the cores without it.)"""
     target, _ = _wanted(cfg)
-    if target is None or not cfg["model"].get("mechanics", True):
+    if target is None or not cfg["model"].get("mechanics", True) or not _one_dimensional(cfg):
         return None
     pool = companions.pool(comm)
     if pool.worker is None or pool.worker.broken:

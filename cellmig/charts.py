@@ -66,7 +66,9 @@ def tick_labels(ticks: list[float]) -> list[str]:
     step = abs(ticks[1] - ticks[0])
     top = max(abs(t) for t in ticks)
     if top >= 1e5 or top < 1e-3:
-        return [f"{t:.3g}".replace("-", "−") for t in ticks]
+        # ×10ⁿ notation with the mantissa digits the step needs (ticks near 1e5 stay apart)
+        digits = max(0, math.ceil(math.log10(top / step) - 1e-9)) if step > 0 else 2
+        return [f"{t:.{digits}e}".replace("-", "−") for t in ticks]
     dec = 0
     while dec < 8 and any(abs(round(t, dec) - t) > 1e-6 * step for t in ticks):
         dec += 1
@@ -82,6 +84,7 @@ def limits(values, min_span: float, margin: float = 0.05) -> tuple[float, float]
     if hi - lo < min_span or hi == lo:
         mid = 0.5 * (lo + hi)
         width = min_span if min_span > 0 else (0.1 * abs(mid) or 1.0)     # one value: a span around it
+        width = max(width, 64 * math.ulp(mid))                            # representable at that magnitude
         return mid - 0.5 * width, mid + 0.5 * width
     pad = margin * (hi - lo)
     return lo - pad, hi + pad

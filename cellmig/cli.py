@@ -447,6 +447,9 @@ def main(argv=None):
             petsc_options.init(petsc_tokens, comm=petsc_comm())
         except ValueError as exc:
             say(f"error: {exc}", err=True)
+            if args.command == "run":
+                from cellmig import companions
+                companions.stop()
             sys.exit(EXIT_CONFIG)
     try:
         code = args.fn(args)

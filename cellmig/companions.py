@@ -13,8 +13,8 @@ with the command, while this one reads its config and starts PETSc) runs some of
                      only once this process's own share is done), else run here
 
 The worker runs exactly what this process would (`accuracy.sample`, the same config, code,
-libraries and environment, PETSc's command-line options): the samples are bit-identical
-(tests/test_accuracy.py). Anything that goes wrong with the worker (it died, it answered
+libraries and environment, PETSc's command-line options, the config's plugins): the samples
+are bit-identical (tests/test_companions.py compares whole runs). Anything that goes wrong with the worker (it died, it answered
 nonsense, it raised) makes this process run that companion itself, so the worker can cost
 time but never change an answer; a companion that fails in the worker (a StepFailure) is run
 again here, where it fails as it would have.
@@ -62,11 +62,18 @@ class Worker:
     def __init__(self, petsc_tokens: list[str]):
         r_in, w_in = os.pipe()              # parent -> worker
         r_out, w_out = os.pipe()            # worker -> parent
-        pid = os.fork()
+        parent = os.getpid()
+        try:
+            pid = os.fork()
+        except OSError:
+            for fd in (r_in, w_in, r_out, w_out):
+                os.close(fd)
+            raise
         if pid == 0:                        # the worker
             try:
                 os.close(w_in)
                 os.close(r_out)
+                _die_with(parent)
                 serve(os.fdopen(r_in, "rb"), os.fdopen(w_out, "wb"), petsc_tokens)
             finally:
                 os._exit(0)
@@ -99,20 +106,43 @@ class Worker:
         return key, ok, value
 
     def close(self) -> None:
+        """End the worker: its input closed, it finalises MPI and exits (an idle one within
+        ~50 ms); one still computing, or slower than that, is killed."""
         import signal
+        import time
         for f in (self.stdin, self.stdout):
             try:
                 f.close()
             except OSError:
                 pass
-        try:
-            os.kill(self.pid, signal.SIGKILL)
-        except OSError:
-            pass
-        try:
-            os.waitpid(self.pid, 0)
-        except OSError:
-            pass
+        deadline = time.monotonic() + (0.0 if self.pending else 0.2)
+        while True:
+            try:
+                done, _ = os.waitpid(self.pid, os.WNOHANG)
+            except OSError:
+                return
+            if done or time.monotonic() >= deadline:
+                break
+            time.sleep(0.005)
+        if not done:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+                os.waitpid(self.pid, 0)
+            except OSError:
+                pass
+
+
+def _die_with(parent: int) -> None:
+    """The worker ends when the command's process does, however that ends (SIGKILL too):
+    Linux's parent-death signal, and a check that the parent did not end before it was set."""
+    import signal
+    try:
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)     # PR_SET_PDEATHSIG
+    except Exception:
+        pass                                # elsewhere: the closed pipe ends it after its companion
+    if os.getppid() != parent:
+        os._exit(0)
 
 
 def cost(cfg: dict) -> float:
@@ -132,8 +162,8 @@ class Pool:
     def __init__(self, worker: Worker | None):
         self.worker = worker
         self.queue: list = []               # (key, cfg, samples) to run here, in the order they will be asked for
-        self.done: dict = {}                # key -> the worker's sample
-        self.failed: set = set()            # keys the worker could not run (run here when asked)
+        self.done: dict = {}                # key -> a sample: the worker's, or one run here while waiting
+        self.errors: dict = {}              # key -> the exception a queued companion run here raised
         self.from_worker = 0                # companions the worker ran that were used
         self.ran_here: set = set()          # keys in done run by this process (while the worker was busy)
 
@@ -144,7 +174,9 @@ class Pool:
         w = self.worker
         if w is None or w.broken:
             return
-        known = {k for k, _, _ in self.queue} | set(self.done) | set(w.pending)
+        # a new estimate's companions replace what an earlier one queued and did not ask for
+        known = set(self.done) | set(w.pending)
+        self.queue = []
         items = [it for it in items if it[0] not in known]
         total = sum(cost(c) for _, c, _ in items)
         given = 0.0
@@ -160,8 +192,7 @@ class Pool:
         key, ok, value = self.worker.take()
         if ok:
             self.done[key] = value
-        else:                                 # run here when it is asked for (and fail here if it must)
-            self.failed.add(key)
+        # not ok: it is run here when it is asked for (and fails here if it must)
 
     def result(self, key: str, cfg: dict, samples: int, run_here):
         """The companion's sample: the worker's if it has (or is making) it, else run_here()."""
@@ -169,17 +200,21 @@ class Pool:
         while w is not None and key in w.pending and not w.broken:
             if self.queue:                    # this process's own share first (asked for earlier)
                 k, c, n = self.queue.pop(0)
-                self.done[k] = self._here(run_here, c, n)
-                self.ran_here.add(k)
+                try:
+                    self.done[k] = self._here(run_here, c, n)
+                    self.ran_here.add(k)
+                except Exception as exc:      # that companion's failure, raised when it is asked for
+                    self.errors[k] = exc
             else:
                 self._collect()
+        if key in self.errors:
+            raise self.errors.pop(key)
         if key in self.done:
             if key not in self.ran_here:
                 self.from_worker += 1
             self.ran_here.discard(key)
             return self.done.pop(key)
         self.queue = [it for it in self.queue if it[0] != key]
-        self.failed.discard(key)
         return self._here(run_here, cfg, samples)
 
     def _here(self, run_here, cfg, samples):
@@ -196,7 +231,10 @@ class Pool:
         w = self.worker
         if w is None or w.broken or not w.pending:
             return contextlib.nullcontext()
-        from threadpoolctl import threadpool_limits
+        try:
+            from threadpoolctl import threadpool_limits
+        except ImportError:                  # a tree updated without reinstalling: slower, not wrong
+            return contextlib.nullcontext()
         return threadpool_limits(1)
 
     def close(self) -> None:
@@ -229,7 +267,10 @@ def start_early(petsc_tokens: list[str]) -> None:
     import cellmig.config  # noqa: F401
     if "mpi4py.MPI" in sys.modules or "petsc4py.PETSc" in sys.modules:
         return                              # too late to fork: MPI has started in this process
-    _pool["worker"] = Worker(petsc_tokens)
+    try:
+        _pool["worker"] = Worker(petsc_tokens)
+    except OSError:                         # no fork (process limits): everything runs here
+        _pool["worker"] = None
 
 
 def pool(comm):
@@ -267,6 +308,7 @@ def serve(inp, out, petsc_tokens: list[str]) -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)                                    # nothing of ours on the command's stdout
+    os.dup2(devnull, 2)                                    # nor its stderr: a failure is answered, and rerun there
     os.environ[ENV_SWITCH] = "0"                           # a worker starts no worker of its own
     try:
         from threadpoolctl import threadpool_limits        # one core each (see Pool._here)
@@ -278,8 +320,12 @@ def serve(inp, out, petsc_tokens: list[str]) -> None:
     from mpi4py import MPI
     from cellmig.core import options
     options.init(list(petsc_tokens))
+    signal.signal(signal.SIGPIPE, signal.SIG_IGN)          # a parent gone: a write error, not PETSc's abort
     from cellmig import accuracy
+    from cellmig.config import import_plugins
+    from cellmig.registries import load_builtins
     import cellmig.simulation  # noqa: F401   (imported before the first companion)
+    load_builtins()
     while True:
         try:
             msg = _receive(inp)
@@ -287,6 +333,7 @@ def serve(inp, out, petsc_tokens: list[str]) -> None:
             break
         _, cfg, samples = msg
         try:
+            import_plugins(cfg.get("plugins") or [], {}, "plugins")   # the config's types, as the parent has them
             answer = (True, accuracy.sample(cfg, MPI.COMM_WORLD, samples))
         except Exception as exc:                           # the parent runs it again itself
             answer = (False, f"{type(exc).__name__}: {exc}")
@@ -294,3 +341,9 @@ def serve(inp, out, petsc_tokens: list[str]) -> None:
             _send(out, answer)
         except OSError:
             break
+    try:                                                   # no session files of Open MPI's left behind
+        from petsc4py import PETSc
+        PETSc._finalize()
+        MPI.Finalize()
+    except Exception:
+        pass

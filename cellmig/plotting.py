@@ -7,8 +7,10 @@
     monolayer.png   2D runs: the final deformed monolayer coloured by σ_xx, p as arrows,
                     and its outline at several times
 
-Drawn with matplotlib's Agg canvas directly (no pyplot, no layout engine: fixed margins),
-one draw per figure. An axis whose data vary by less than a physically meaningful span
+expansion.png and profile.png are line charts drawn with Pillow (cellmig/charts.py: no
+matplotlib, whose import alone was 0.73 s of a 1 s default run); the map, the comparison
+and the sweep figures with matplotlib's Agg canvas directly (no pyplot, no layout engine:
+fixed margins). An axis whose data vary by less than a physically meaningful span
 (`MIN_SPAN`: 1 μm for positions, 1 Pa for stresses) is shown over that span, so that
 round-off (±3e-14 μm of a centroid that does not move) is drawn as the flat line it is.
 """
@@ -284,8 +286,3 @@ def plot_sweep(sweep_dir: str, points: list[tuple[str, str]]) -> str | None:
     _label(ax, "x [μm]", "σ_xx [kPa]", "final stress along the midline")
     ax.legend(fontsize=7)
     return _save(fig, os.path.join(sweep_dir, "profiles.png"))
-
-
-# -- figures drawn by a helper process ----------------------------------------------------
-# Importing matplotlib takes ≈ 0.7 s, a third of a short run's whole process. A single run on
-# one process starts a helper that imports it on the other core while the run computes; at

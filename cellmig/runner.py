@@ -388,9 +388,9 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         seg = segment(info)     # the run's own counts and times; the estimate's are in error_estimate
         main = sampler.result(sim, comm, info["wall"], info["steps"]) if sampler is not None else None
         if confirm is not None:
-            chosen = confirm()
-            for m in chosen.messages:
-                folder.log(m)
+            chosen = confirmed(confirm, folder, old, seg, sim)
+            if isinstance(chosen, int):
+                return chosen                # interrupted while confirming
         error = accuracy.report_for_run(cfg, comm, t_end, sim, chosen, folder.log, main=main)
         figs = plot_run(folder.path) if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else []
         provenance_after()
@@ -405,14 +405,19 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         name = signal.Signals(received["sig"]).name if received["sig"] else "signal"
         seg = segment()
         provenance_after()
+        if confirm is not None:
+            # the choice was not made: a restart continues this candidate and reports its error
+            # (with a warning if that is above the target)
+            sim.warnings.append("interrupted before the accuracy choice confirmed this discretisation (its first "
+                                "candidate); a restart continues it and reports its estimated error")
         folder.finish("interrupted", f"{name} at t = {sim.t:g} s (step {sim.step}); checkpoint written",
                       segment=seg, t=sim.t, steps=sim.step, warnings=sim.warnings)
         return 128 + (received["sig"] or signal.SIGTERM)
     except StepFailure as exc:
-        if confirm is not None:
-            confirm(failed=True)     # another choice: raises Rechoose (and the choice is run)
         sim.close()
         petsc_log()
+        if confirm is not None:
+            confirm(failed=True)     # another choice: raises Rechoose (and the choice is run)
         seg = segment()
         provenance_after()
         folder.finish("failed", str(exc), segment=seg, t=sim.t, steps=sim.step, warnings=sim.warnings)
@@ -423,6 +428,40 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         for sig, h in old.items():
             signal.signal(sig, h)
         folder.close()
+
+
+def confirmed(confirm, folder: RunFolder, handlers: dict, seg: dict, sim):
+    # (handlers: the signals execute() handles; theirs are restored after the choice)
+    """The choice after a speculative run (accuracy.Speculation.confirm), its messages logged.
+    The run's steps are done, so a signal now ends the choice, not a step: the folder is
+    marked interrupted (its outputs are complete, its error estimate is not) and the exit
+    status returned instead. A companion failure the estimate does not absorb leaves the run's
+    estimate to `report_for_run` (chosen None)."""
+    from cellmig.core.timestepping import StepFailure
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt(signum)
+    before = {sig: signal.getsignal(sig) for sig in handlers}      # the run's own (execute's)
+    for sig in handlers:
+        signal.signal(sig, stop)
+    try:
+        chosen = confirm()
+    except KeyboardInterrupt as exc:
+        signum = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
+        folder.finish("interrupted", f"{signal.Signals(signum).name} during the accuracy choice after the run; "
+                      "the run's outputs are complete, its error estimate is not", segment=seg,
+                      warnings=sim.warnings)
+        return 128 + signum
+    except StepFailure as exc:
+        folder.log(f"warning: the accuracy choice could not be confirmed ({exc}); the run's error is estimated "
+                   "by its own companion runs")
+        return None
+    finally:
+        for sig, h in before.items():
+            signal.signal(sig, h)
+    for m in chosen.messages:
+        folder.log(m)
+    return chosen
 
 
 def _note_resolved_defaults(path: str, rd: dict) -> None:

@@ -77,7 +77,7 @@ def test_the_worker_takes_the_last_companions_up_to_half_the_cost():
     w = FakeWorker(value)
     pool = Pool(w)
     pool.prefetch(ITEMS)
-    # costs 38.4, 19.2, 35.2, 51.2 (total 144): the worker gets fine and coarse (86.4)
+    # costs 38.4, 19.2, 35.2, 44.8 (total 137.6): the worker gets fine and coarse (80.0)
     assert w.given == ["fine", "coarse"]
     got = {key: pool.result(key, c, n, here) for key, c, n in ITEMS}
     assert got == {"t2": ("here", 40900.0), "t4": ("here", 41800.0), "coarse": ("worker", 20900.0),
@@ -167,3 +167,49 @@ def test_runs_with_and_without_the_worker_are_the_same(tmp_path, sets, rechosen)
             r.pop("seconds")
     assert out["0"] == out["1"]
     assert hist["0"] == hist["1"]
+
+
+WORKER_SCRIPT = r"""
+import os, sys, json
+from cellmig import companions
+companions.start_early([])
+w = companions._pool["worker"]
+assert w is not None, "no worker"
+
+class Comm:
+    def Get_size(self):
+        return 1
+
+pool = companions.pool(Comm())
+mode = sys.argv[1]
+items = [("a", {"domain": {"cells": 8}, "time": {"end": 100.0, "dt": 10.0}}, 8),
+         ("b", {"domain": {"cells": 8}, "time": {"end": 100.0, "dt": 10.0}, "nonsense": 1}, 8)]
+if mode == "killed":
+    os.kill(w.pid, 9)
+    os.waitpid(w.pid, 0)
+    w.pid = os.getpid() + 10 ** 6     # (reaped here: close() must not wait for it again)
+pool.prefetch(items, busy=1e9)        # everything to the worker
+got = [pool.result(k, c, n, lambda c, n: ("here", c["domain"]["cells"])) for k, c, n in items]
+pid = w.pid
+companions.stop()
+print(json.dumps({"got": got, "pid": pid}))
+"""
+
+
+@pytest.mark.parametrize("mode", ["failing", "killed"])
+def test_a_real_worker_that_fails_or_dies_leaves_the_answers_to_this_process(mode):
+    """The forked worker: companions it cannot run (a config that is no scene) and a worker
+    killed before it answers are run here; the command then ends with no worker left."""
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", PYTHONPATH=ROOT)
+    for k in ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE", "HYDRA_CONTROL_FD", "CELLMIG_COMPANION_WORKER"):
+        env.pop(k, None)
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("the worker is used with two usable cores")
+    r = subprocess.run([sys.executable, "-c", WORKER_SCRIPT, mode], env=env, cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["got"] == [["here", 8], ["here", 8]]
+    assert r.stderr == ""
+    if mode == "failing":
+        assert not os.path.exists(f"/proc/{out['pid']}")          # ended and reaped

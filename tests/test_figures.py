@@ -66,6 +66,19 @@ def test_round_off_is_not_drawn_as_a_signal():
     assert edges.lines[0]["y"] == [0.0, 2.0]          # the left edge drawn as its distance moved
 
 
+def test_clamp_span_of_the_matplotlib_figures():
+    """The comparison and sweep figures (matplotlib) clamp a flat panel the same way."""
+    from cellmig.plotting import MIN_SPAN, _figure, clamp_span
+    fig, ((ax, bx),) = _figure(1, 2)
+    ax.plot([0, 1, 2], [3e-14, -3e-14, 1e-14])
+    clamp_span(ax, [3e-14, -3e-14, 1e-14], MIN_SPAN["um"])
+    lo, hi = ax.get_ylim()
+    assert hi - lo == pytest.approx(1.0) and lo < -3e-14 and hi > 3e-14
+    bx.plot([0, 1], [0.0, 50.0])
+    clamp_span(bx, [0.0, 50.0], MIN_SPAN["um"])
+    assert bx.get_ylim()[1] - bx.get_ylim()[0] > 50.0
+
+
 def test_chart_ticks_and_labels():
     from cellmig.charts import nice_ticks, tick_labels
     assert nice_ticks(0.0, 8.0) == [0, 2, 4, 6, 8]
@@ -77,7 +90,12 @@ def test_chart_ticks_and_labels():
     assert tick_labels([0, 2, 4]) == ["0", "2", "4"]
     assert tick_labels([-0.5, 0.0, 0.5]) == ["−0.5", "0.0", "0.5"]
     assert tick_labels([0.25, 0.5, 0.75]) == ["0.25", "0.50", "0.75"]
-    assert tick_labels([0.0, 2e5, 4e5]) == ["0", "2e+05", "4e+05"]
+    assert tick_labels([0.0, 2e5, 4e5]) == ["0.0e+00", "2.0e+05", "4.0e+05"]
+    near = tick_labels(nice_ticks(99990.0, 100010.0))                  # ticks near 1e5 stay apart
+    assert len(set(near)) == len(near) == 5
+    from cellmig.charts import limits
+    lo, hi = limits([1e16], 1e-3)                                       # a span the floats can hold
+    assert hi > lo
 
 
 def test_chart_png_is_a_valid_image_of_its_size(tmp_path):

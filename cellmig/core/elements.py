@@ -110,7 +110,11 @@ def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
     k = np.arange(1, n)
     beta = k / np.sqrt(4.0 * k * k - 1.0)
     x, V = np.linalg.eigh(np.diag(beta, 1) + np.diag(beta, -1))
-    return x, 2.0 * V[0] ** 2
+    w = 2.0 * V[0] ** 2
+    # symmetric about 0 and summing to 2 exactly, as leggauss makes them (eigh leaves ~1e-16)
+    x = 0.5 * (x - x[::-1])
+    w = 0.5 * (w + w[::-1])
+    return x, w * (2.0 / w.sum())
 
 
 @lru_cache(maxsize=None)

@@ -67,7 +67,7 @@ def quoteattr(text: str) -> str:
     """An XML attribute value, quoted (xml.sax.saxutils.quoteattr's escapes for our names; that
     module imports urllib and ssl: 14 ms of a short run's start, measured)."""
     return '"' + (text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
-                  .replace('"', "&quot;").replace("\n", "&#10;").replace("\t", "&#9;")) + '"'
+                  .replace('"', "&quot;").replace("\n", "&#10;").replace("\r", "&#13;").replace("\t", "&#9;")) + '"'
 
 
 def _write_vtu(path: str, xyz: np.ndarray, conn: np.ndarray, cell_type: int, point: list, cell: list) -> None:
