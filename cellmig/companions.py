@@ -14,14 +14,16 @@ with the command, while this one reads its config and starts PETSc) runs some of
 
 The worker runs exactly what this process would (`accuracy.sample`, the same config, code,
 libraries and environment, PETSc's command-line options, the config's plugins): the samples
-are bit-identical (tests/test_companions.py compares whole runs). Anything that goes wrong with the worker (it died, it answered
-nonsense, it raised) makes this process run that companion itself, so the worker can cost
-time but never change an answer; a companion that fails in the worker (a StepFailure) is run
-again here, where it fails as it would have.
+are bit-identical (tests/test_companions.py compares whole runs). Anything that goes wrong
+with the worker (it died, it answered nonsense, it raised) makes this process run that
+companion itself, so the worker can cost time but never change an answer; a companion that
+fails in the worker (a StepFailure) is run again here, where it fails as it would have.
+accuracy.Speculation also runs the run itself beside the worker's companions.
 
 Used only where it pays and cannot interfere: a `cellmig run` started without a launcher (one
 process: under mpiexec every rank is busy already), with at least two usable cores, and not
-with CELLMIG_COMPANION_WORKER=0.
+with CELLMIG_COMPANION_WORKER=0. The worker ends with the command (its input closed, or the
+parent-death signal if the command is killed).
 """
 from __future__ import annotations
 
