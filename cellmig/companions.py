@@ -344,8 +344,6 @@ def serve(inp, out, petsc_tokens: list[str]) -> None:
         except OSError:
             break
     try:                                                   # no session files of Open MPI's left behind
-        from petsc4py import PETSc
-        PETSc._finalize()
         MPI.Finalize()
     except Exception:
         pass
