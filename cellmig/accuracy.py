@@ -427,6 +427,9 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
         result["time_order"][q] = parts["time"][q][1] if parts["time"] else float("nan")
         result["asymptotic"][q] = bool((parts["space"] is None or parts["space"][q][2])
                                        and (parts["time"] is None or parts["time"][q][2]))
+        for part in ("space", "time"):
+            result.setdefault("part_asymptotic", {}).setdefault(part, {})[q] = \
+                bool(parts[part] is None or parts[part][q][2])
     tot = [v["total"] for v in result["quantities"].values() if np.isfinite(v["total"])]
     result["largest"] = max(tot) if tot else float("nan")
     bounds = [v["bound"] for v in result["quantities"].values() if np.isfinite(v["bound"])]
@@ -555,8 +558,8 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
             break
         if not (free_mesh or free_dt):
             break          # what is left to refine was given by the user
-        p = _order(est, "space", 1.0, max(nominal_orders(cfg)[0].values()))
-        q = _order(est, "time", 0.5, nominal_orders(cfg)[1])
+        p = _order(est, "space", 1.0, max(nominal_orders(cfg)[0].values()), p0)
+        q = _order(est, "time", 0.5, nominal_orders(cfg)[1], q0)
         e_h = est["space"] if np.isfinite(est["space"]) else 0.0
         e_t = est["time"] if np.isfinite(est["time"]) else 0.0
         cells = dom.get("cells")
@@ -576,11 +579,17 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
     return cfg, est, rounds
 
 
-def _order(est: dict, part: str, lo: float, hi: float) -> float:
+def _order(est: dict, part: str, lo: float, hi: float, nominal: float) -> float:
     """The observed order of the quantity with the largest error of that part: the one the
-    refinement must bring down (clamped to [lo, hi])."""
+    refinement must bring down (clamped to [lo, hi]); the scheme's `nominal` order where that
+    quantity's triple is outside the asymptotic range. (soft_fast at 1e-4: a round's space
+    triple on 428 cells, not converging at a consistent rate, gave order 1 and an estimate
+    14× the previous round's on the same mesh; refining by it chose 2420 cells, a 15.6 s
+    run, where 1024 cells met 1e-5 in 2.6 s.)"""
     q = est["quantities"]
     worst = max(q, key=lambda k: np.nan_to_num(q[k][part], nan=-1.0))
+    if not est.get("part_asymptotic", {}).get(part, {}).get(worst, True):
+        return float(nominal)
     v = est[part + "_order"][worst]
     return float(min(max(v, lo), hi)) if np.isfinite(v) else lo
 

@@ -113,6 +113,24 @@ def test_the_estimate_is_exact_on_power_laws_whose_parts_cancel():
         assert est["quantities"][quant]["total"] == pytest.approx(true[quant], rel=1e-6), quant
 
 
+def test_the_choice_refines_by_the_nominal_order_where_a_triple_is_not_asymptotic():
+    """_order: the observed order of the part's worst quantity, clamped; the scheme's own
+    where that quantity's triple is outside the asymptotic range (its observed order is no
+    rate: soft_fast refined by order 1 to 2420 cells where 1024 met a tighter target)."""
+    est = {"quantities": {"a": {"space": 3e-4, "time": 1e-5}, "b": {"space": 1e-5, "time": 9e-5}},
+           "space_order": {"a": 1.0, "b": 2.6}, "time_order": {"a": 2.2, "b": 2.9},
+           "part_asymptotic": {"space": {"a": True, "b": True}, "time": {"a": True, "b": True}}}
+    assert accuracy._order(est, "space", 1.0, 4.0, 2.0) == 1.0           # a's, observed
+    assert accuracy._order(est, "time", 0.5, 3.0, 3.0) == 2.9            # b's, observed
+    est["part_asymptotic"]["space"]["a"] = False
+    assert accuracy._order(est, "space", 1.0, 4.0, 2.0) == 2.0           # a's triple: nominal
+    est["part_asymptotic"]["space"]["b"] = False                          # not the worst: no say
+    est["part_asymptotic"]["space"]["a"] = True
+    assert accuracy._order(est, "space", 1.0, 4.0, 2.0) == 1.0
+    est["space_order"]["a"] = 9.0
+    assert accuracy._order(est, "space", 1.0, 4.0, 2.0) == 4.0           # clamped
+
+
 def test_companions_are_told_apart_by_every_discretisation_setting():
     cfg, _ = load_config(None, ["domain.cells=32", "time.dt=225 s", "time.grading=2", "time.grading_span=3600 s"])
     keys = {accuracy.companion_key(cfg)}
