@@ -558,7 +558,9 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
             break
         if not (free_mesh or free_dt):
             break          # what is left to refine was given by the user
-        p = _order(est, "space", 1.0, max(nominal_orders(cfg)[0].values()), p0)
+        # (the fallback: the a-priori model's order, at most the quantity's own: 1 for P1's σ_xx)
+        p = _order(est, "space", 1.0, max(nominal_orders(cfg)[0].values()),
+                   {k: min(p0, v) for k, v in nominal_orders(cfg)[0].items()})
         q = _order(est, "time", 0.5, nominal_orders(cfg)[1], q0)
         e_h = est["space"] if np.isfinite(est["space"]) else 0.0
         e_t = est["time"] if np.isfinite(est["time"]) else 0.0
@@ -579,17 +581,17 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
     return cfg, est, rounds
 
 
-def _order(est: dict, part: str, lo: float, hi: float, nominal: float) -> float:
+def _order(est: dict, part: str, lo: float, hi: float, nominal) -> float:
     """The observed order of the quantity with the largest error of that part: the one the
-    refinement must bring down (clamped to [lo, hi]); the scheme's `nominal` order where that
-    quantity's triple is outside the asymptotic range. (soft_fast at 1e-4: a round's space
+    refinement must bring down (clamped to [lo, hi]); the `nominal` order (a number, or one per
+    quantity) where that quantity's triple is outside the asymptotic range. (soft_fast at 1e-4: a round's space
     triple on 428 cells, not converging at a consistent rate, gave order 1 and an estimate
     14× the previous round's on the same mesh; refining by it chose 2420 cells, a 15.6 s
     run, where 1024 cells met 1e-5 in 2.6 s.)"""
     q = est["quantities"]
     worst = max(q, key=lambda k: np.nan_to_num(q[k][part], nan=-1.0))
     if not est.get("part_asymptotic", {}).get(part, {}).get(worst, True):
-        return float(nominal)
+        return float(nominal[worst] if isinstance(nominal, dict) else nominal)
     v = est[part + "_order"][worst]
     return float(min(max(v, lo), hi)) if np.isfinite(v) else lo
 

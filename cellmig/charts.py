@@ -66,8 +66,10 @@ def tick_labels(ticks: list[float]) -> list[str]:
     step = abs(ticks[1] - ticks[0])
     top = max(abs(t) for t in ticks)
     if top >= 1e5 or top < 1e-3:
-        # ×10ⁿ notation with the mantissa digits the step needs (ticks near 1e5 stay apart)
-        digits = max(0, math.ceil(math.log10(top / step) - 1e-9)) if step > 0 else 2
+        # ×10ⁿ notation with the fewest mantissa digits whose labels read back as their ticks
+        digits = 0
+        while digits < 12 and any(abs(float(f"{t:.{digits}e}") - t) > 1e-6 * step for t in ticks):
+            digits += 1
         return [f"{t:.{digits}e}".replace("-", "−") for t in ticks]
     dec = 0
     while dec < 8 and any(abs(round(t, dec) - t) > 1e-6 * step for t in ticks):

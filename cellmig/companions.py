@@ -108,8 +108,8 @@ class Worker:
         return key, ok, value
 
     def close(self) -> None:
-        """End the worker: its input closed, it finalises MPI and exits (an idle one within
-        ~50 ms); one still computing, or slower than that, is killed."""
+        """End the worker: its input closed, it finalises MPI and exits; one still computing,
+        or not gone within 0.2 s (it may still be starting MPI), is killed."""
         import signal
         import time
         for f in (self.stdin, self.stdout):
@@ -177,7 +177,7 @@ class Pool:
         if w is None or w.broken:
             return
         # a new estimate's companions replace what an earlier one queued and did not ask for
-        known = set(self.done) | set(w.pending)
+        known = set(self.done) | set(w.pending) | set(self.errors)
         self.queue = []
         items = [it for it in items if it[0] not in known]
         total = sum(cost(c) for _, c, _ in items)
@@ -243,7 +243,7 @@ class Pool:
         if self.worker is not None:
             self.worker.close()
             self.worker = None
-        self.queue, self.done = [], {}
+        self.queue, self.done, self.errors = [], {}, {}
 
 
 _pool = {"pool": None, "worker": None}

@@ -386,13 +386,28 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         sim.close()
         petsc_log()
         seg = segment(info)     # the run's own counts and times; the estimate's are in error_estimate
-        main = sampler.result(sim, comm, info["wall"], info["steps"]) if sampler is not None else None
-        if confirm is not None:
-            chosen = confirmed(confirm, folder, old, seg, sim)
-            if isinstance(chosen, int):
-                return chosen                # interrupted while confirming
-        error = accuracy.report_for_run(cfg, comm, t_end, sim, chosen, folder.log, main=main)
-        figs = plot_run(folder.path) if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else []
+        # the steps are done: a signal from here on (or one that came during the outputs)
+        # ends the choice's confirmation or the error estimate, not a step
+        raise_on_signals(old)
+        try:
+            if received["sig"] is not None:
+                raise KeyboardInterrupt(received["sig"])
+            main = sampler.result(sim, comm, info["wall"], info["steps"]) if sampler is not None else None
+            if confirm is not None:
+                chosen = confirmed(confirm, folder)
+            error = accuracy.report_for_run(cfg, comm, t_end, sim, chosen, folder.log, main=main)
+            figs = plot_run(folder.path) if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else []
+        except KeyboardInterrupt as exc:
+            for sig in old:                  # a second signal must not cut the folder's last words
+                signal.signal(sig, signal.SIG_IGN)
+            signum = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
+            provenance_after()
+            if confirm is not None and chosen is None:
+                sim.warnings.append("interrupted after its steps, before the accuracy choice confirmed this "
+                                    "discretisation (its first candidate); run it again for the choice and the estimate")
+            folder.finish("interrupted", f"{signal.Signals(signum).name} after the run's steps; its outputs are "
+                          "complete, its error estimate is not", segment=seg, warnings=sim.warnings)
+            return 128 + signum
         provenance_after()
         folder.finish("completed", None, segment=seg, summary=getattr(sim, "last_summary", {}), warnings=sim.warnings,
                       petsc_options=getattr(sim, "petsc_options", {}),
@@ -416,8 +431,14 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     except StepFailure as exc:
         sim.close()
         petsc_log()
-        if confirm is not None:
-            confirm(failed=True)     # another choice: raises Rechoose (and the choice is run)
+        if confirm is not None and received["sig"] is None:
+            raise_on_signals(old)    # a signal now ends the choice: the failure stands
+            try:
+                confirm(failed=True)     # another choice: raises Rechoose (and the choice is run)
+            except KeyboardInterrupt:
+                pass
+            for sig, h in old.items():
+                signal.signal(sig, h)
         seg = segment()
         provenance_after()
         folder.finish("failed", str(exc), segment=seg, t=sim.t, steps=sim.step, warnings=sim.warnings)
@@ -430,35 +451,27 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         folder.close()
 
 
-def confirmed(confirm, folder: RunFolder, handlers: dict, seg: dict, sim):
-    # (handlers: the signals execute() handles; theirs are restored after the choice)
-    """The choice after a speculative run (accuracy.Speculation.confirm), its messages logged.
-    The run's steps are done, so a signal now ends the choice, not a step: the folder is
-    marked interrupted (its outputs are complete, its error estimate is not) and the exit
-    status returned instead. A companion failure the estimate does not absorb leaves the run's
-    estimate to `report_for_run` (chosen None)."""
-    from cellmig.core.timestepping import StepFailure
-
+def raise_on_signals(handlers: dict) -> None:
+    """SIGINT/SIGTERM (the keys of `handlers`) raise KeyboardInterrupt(signum) from now on:
+    after a run's steps there is no step to finish first (execute() restores `handlers`)."""
     def stop(signum, frame):
         raise KeyboardInterrupt(signum)
-    before = {sig: signal.getsignal(sig) for sig in handlers}      # the run's own (execute's)
     for sig in handlers:
         signal.signal(sig, stop)
+
+
+def confirmed(confirm, folder: RunFolder):
+    """The choice after a speculative run (accuracy.Speculation.confirm), its messages
+    logged; None where a companion failure the estimate does not absorb left the choice
+    unmade (the run's estimate is then report_for_run's, from companions of its own).
+    accuracy.Rechoose and KeyboardInterrupt (a signal, raise_on_signals) go to the caller."""
+    from cellmig.core.timestepping import StepFailure
     try:
         chosen = confirm()
-    except KeyboardInterrupt as exc:
-        signum = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
-        folder.finish("interrupted", f"{signal.Signals(signum).name} during the accuracy choice after the run; "
-                      "the run's outputs are complete, its error estimate is not", segment=seg,
-                      warnings=sim.warnings)
-        return 128 + signum
     except StepFailure as exc:
         folder.log(f"warning: the accuracy choice could not be confirmed ({exc}); the run's error is estimated "
                    "by its own companion runs")
         return None
-    finally:
-        for sig, h in before.items():
-            signal.signal(sig, h)
     for m in chosen.messages:
         folder.log(m)
     return chosen

@@ -129,6 +129,8 @@ def test_the_choice_refines_by_the_nominal_order_where_a_triple_is_not_asymptoti
     assert accuracy._order(est, "space", 1.0, 4.0, 2.0) == 1.0
     est["space_order"]["a"] = 9.0
     assert accuracy._order(est, "space", 1.0, 4.0, 2.0) == 4.0           # clamped
+    est["part_asymptotic"]["space"]["a"] = False                          # one nominal order per quantity
+    assert accuracy._order(est, "space", 1.0, 4.0, {"a": 1.0, "b": 2.0}) == 1.0
 
 
 def test_companions_are_told_apart_by_every_discretisation_setting():

@@ -87,6 +87,37 @@ def test_the_worker_takes_the_last_companions_up_to_half_the_cost():
     assert w.given == ["fine", "coarse", "t4"]
 
 
+def test_a_new_estimate_drops_what_an_earlier_one_queued_and_did_not_ask_for():
+    w = FakeWorker(value)
+    pool = Pool(w)
+    pool.prefetch(ITEMS)                         # this process's share: t2, t4
+    assert [k for k, _, _ in pool.queue] == ["t2", "t4"]
+    pool.prefetch([("other", cfg_of(16, 900.0), 8)])
+    assert [k for k, _, _ in pool.queue] == ["other"]          # t2 and t4 dropped (too cheap to give away)
+
+
+def test_a_queued_companion_that_fails_while_waiting_fails_when_it_is_asked_for():
+    """While this process waits for the worker's companion it runs its own queued ones; one
+    of them failing (a StepFailure) is not the waited one's failure: the waited one comes
+    back, and the failing one raises when the estimate asks for it."""
+    class Failure(Exception):
+        pass
+
+    def here_failing_t4(cfg, samples):
+        if cfg["time"]["dt"] == 1800.0:
+            raise Failure("t4 failed")
+        return ("here", value(cfg))
+    w = FakeWorker(value)
+    pool = Pool(w)
+    pool.prefetch(ITEMS)
+    assert pool.result("fine", ITEMS[3][1], 8, here_failing_t4) == ("worker", 80900.0)
+    assert pool.result("t2", ITEMS[0][1], 8, here_failing_t4) == ("here", 40900.0)
+    with pytest.raises(Failure):
+        pool.result("t4", ITEMS[1][1], 8, here_failing_t4)
+    pool.prefetch(ITEMS)                         # a failed companion is not given to the worker again
+    assert w.given.count("t4") == 0
+
+
 def test_a_companion_the_worker_fails_is_run_here():
     w = FakeWorker(value, fail={"fine"})
     pool = Pool(w)
@@ -171,7 +202,8 @@ def test_runs_with_and_without_the_worker_are_the_same(tmp_path, sets, rechosen)
 
 WORKER_SCRIPT = r"""
 import os, sys, json
-from cellmig import companions
+from cellmig import cli, companions
+cli.quick_singleton_mpi()             # as the command does
 companions.start_early([])
 w = companions._pool["worker"]
 assert w is not None, "no worker"
@@ -190,9 +222,9 @@ if mode == "killed":
     w.pid = os.getpid() + 10 ** 6     # (reaped here: close() must not wait for it again)
 pool.prefetch(items, busy=1e9)        # everything to the worker
 got = [pool.result(k, c, n, lambda c, n: ("here", c["domain"]["cells"])) for k, c, n in items]
-pid = w.pid
+pid, broken, answered = w.pid, w.broken, pool.from_worker
 companions.stop()
-print(json.dumps({"got": got, "pid": pid}))
+print(json.dumps({"got": got, "pid": pid, "broken": broken, "from_worker": answered}))
 """
 
 
@@ -210,6 +242,9 @@ def test_a_real_worker_that_fails_or_dies_leaves_the_answers_to_this_process(mod
     assert r.returncode == 0, r.stdout + r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["got"] == [["here", 8], ["here", 8]]
-    assert r.stderr == ""
+    assert out["from_worker"] == 0
+    # failing: the worker answered (not ok) and is well; killed: it is known broken
+    assert out["broken"] == (mode == "killed")
+    assert "Traceback" not in r.stderr
     if mode == "failing":
         assert not os.path.exists(f"/proc/{out['pid']}")          # ended and reaped

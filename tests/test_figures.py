@@ -90,7 +90,9 @@ def test_chart_ticks_and_labels():
     assert tick_labels([0, 2, 4]) == ["0", "2", "4"]
     assert tick_labels([-0.5, 0.0, 0.5]) == ["−0.5", "0.0", "0.5"]
     assert tick_labels([0.25, 0.5, 0.75]) == ["0.25", "0.50", "0.75"]
-    assert tick_labels([0.0, 2e5, 4e5]) == ["0.0e+00", "2.0e+05", "4.0e+05"]
+    assert tick_labels([0.0, 2e5, 4e5]) == ["0e+00", "2e+05", "4e+05"]
+    ticks = nice_ticks(0.0, 1.25e5)                                     # each label reads back as its tick
+    assert [float(s.replace("−", "-")) for s in tick_labels(ticks)] == pytest.approx(ticks, rel=0, abs=1e-9)
     near = tick_labels(nice_ticks(99990.0, 100010.0))                  # ticks near 1e5 stay apart
     assert len(set(near)) == len(near) == 5
     from cellmig.charts import limits
