@@ -386,11 +386,16 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         sim.close()
         petsc_log()
         seg = segment(info)     # the run's own counts and times; the estimate's are in error_estimate
-        # the steps are done: a signal from here on (or one that came during the outputs)
-        # ends the choice's confirmation or the error estimate, not a step
-        raise_on_signals(old)
+        # the steps are done: on one process a signal from here on (or one that came during
+        # the outputs) ends the choice's confirmation or the error estimate, not a step. On
+        # several ranks the signal stays noted and unused, as during the steps' last
+        # collective calls: acting on it on the rank that got it, in the middle of the
+        # estimate's collectives, would leave the other ranks waiting
+        serial = comm.Get_size() == 1
+        if serial:
+            raise_on_signals(old)
         try:
-            if received["sig"] is not None:
+            if serial and received["sig"] is not None:
                 raise KeyboardInterrupt(received["sig"])
             main = sampler.result(sim, comm, info["wall"], info["steps"]) if sampler is not None else None
             if confirm is not None:
@@ -453,7 +458,8 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
 
 def raise_on_signals(handlers: dict) -> None:
     """SIGINT/SIGTERM (the keys of `handlers`) raise KeyboardInterrupt(signum) from now on:
-    after a run's steps there is no step to finish first (execute() restores `handlers`)."""
+    after a run's steps there is no step to finish first (execute() restores `handlers`).
+    One process only: on several ranks the rank that got the signal would stop alone."""
     def stop(signum, frame):
         raise KeyboardInterrupt(signum)
     for sig in handlers:
