@@ -8,6 +8,8 @@ wins, so every point is reported once).
 """
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from .fields import FieldLayout
@@ -87,6 +89,29 @@ def octant_shifts(points: np.ndarray, box) -> list[np.ndarray | None]:
     return out
 
 
+_GEOMETRY: dict = {}          # id(mesh) -> (a weak reference to it, its geometry); Mesh is not hashable
+
+
+def _geometry(m) -> dict:
+    """What locating points needs of a mesh's local cells, made once per mesh (the reference
+    mesh does not move): a profile's 2^d octant probes, its 1D side probes and every later
+    profile share it. Xv, the inverse Jacobians; in 2D/3D the cell centres' k-d tree and its
+    reach (no cell of this rank holds a point farther than that from every centre)."""
+    ref, g = _GEOMETRY.get(id(m), (None, None))
+    if ref is None or ref() is not m:
+        Xv = m.cell_vertex_coords()
+        g = {"Xv": Xv}
+        if len(Xv):
+            g["Jinv"] = np.linalg.inv(np.transpose(Xv[:, 1:] - Xv[:, :1], (0, 2, 1)))
+            if m.dim > 1:
+                from scipy.spatial import cKDTree   # 0.3 s to import: only where needed
+                centres = Xv.mean(axis=1)
+                g["tree"] = cKDTree(centres)
+                g["reach"] = float(np.sqrt(((Xv - centres[:, None]) ** 2).sum(axis=-1)).max()) * (1 + 1e-6)
+        _GEOMETRY[id(m)] = (weakref.ref(m, lambda _, key=id(m): _GEOMETRY.pop(key, None)), g)
+    return g
+
+
 class Probe:
     """`side` (1D meshes): at a point on a vertex, the cell on that side of it ("left": the
     cell ending there; at the mesh's ends the only cell), on any number of ranks.
@@ -105,14 +130,14 @@ class Probe:
         P = np.asarray(points, float).reshape(-1, m.dim)
         self.points = P
         T = P if shift is None or m.dim == 1 else P + np.asarray(shift, float).reshape(-1, m.dim)   # the test points
-        Xv = m.cell_vertex_coords()
+        geo = _geometry(m)
+        Xv = geo["Xv"]
         self.cell = np.full(len(P), -1)
         self.xi = np.zeros_like(P)
         two_sided = False
         fallback = np.zeros(len(P), bool)      # found only without the shift (a curved boundary)
         if len(Xv):
-            J = np.transpose(Xv[:, 1:] - Xv[:, :1], (0, 2, 1))
-            Jinv = np.linalg.inv(J)
+            Jinv = geo["Jinv"]
             # tiers of (test points, candidate cells per point, a fallback?), tried in order
             if m.dim == 1:
                 cand = _interval_candidates(Xv, P, tol, side)
@@ -120,11 +145,7 @@ class Probe:
                 tiers = [(P, cand, False)]
             else:
                 k = min(16 if m.dim == 2 else 64, len(Xv))     # a tet mesh: many cells around an edge
-                from scipy.spatial import cKDTree   # 0.3 s to import: only where needed
-                centres = Xv.mean(axis=1)
-                tree = cKDTree(centres)
-                # no cell of this rank holds a point farther than this from every centre
-                reach = float(np.sqrt(((Xv - centres[:, None]) ** 2).sum(axis=-1)).max()) * (1 + 1e-6)
+                tree, reach = geo["tree"], geo["reach"]
 
                 def nearest(Q):
                     dist, idx = tree.query(Q, k=k)
