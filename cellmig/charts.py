@@ -178,13 +178,14 @@ def _draw_panel(img, draw, panel: Panel, box):
     img.paste(layer, (x0, y0), layer)
     draw.rectangle((x0, y0, x1, y1), outline=black, width=max(1, S))
     tl = 3.5 * S * DPI / 72.0
-    for t, s in zip(nice_ticks(xa, xb), tick_labels(nice_ticks(xa, xb))):
+    xt, yt = nice_ticks(xa, xb), nice_ticks(ya, yb)
+    for t, s in zip(xt, tick_labels(xt)):
         u = px(t, ya)[0]
         draw.line((u, y1, u, y1 + tl), fill=black, width=S)
         w, h = _text_size(draw, s, tick_font)
         draw.text((u - w / 2, y1 + tl + 2 * S), s, font=tick_font, fill=black)
     widest = 0
-    for t, s in zip(nice_ticks(ya, yb), tick_labels(nice_ticks(ya, yb))):
+    for t, s in zip(yt, tick_labels(yt)):
         v = px(xa, t)[1]
         draw.line((x0 - tl, v, x0, v), fill=black, width=S)
         w, h = _text_size(draw, s, tick_font)
