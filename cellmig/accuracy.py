@@ -624,6 +624,7 @@ def record(est: dict, target: float | None, rounds: list | None = None) -> dict:
            "asymptotic": est["asymptotic"], "notes": est["notes"],
            "seconds": round(est["estimate_wall_seconds"], 3),
            "companions_in_worker": companions.in_worker_count(),
+           "companion_worker_timed_out": companions.worker_timed_out(),
            "method": "Richardson extrapolation with observed orders from companion runs (step coarsened by 2 and "
                      "4, or refined by 2 where those are pre-asymptotic, one median order; mesh at 2 dt refined "
                      "and coarsened by 2 on an interval, coarsened by 2 and 4 elsewhere); total: the signed "

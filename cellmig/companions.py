@@ -41,15 +41,41 @@ def _send(fh, obj) -> None:
     fh.flush()
 
 
+def _read_exact(fh, n: int) -> bytes:
+    """n bytes from fh (a raw, unbuffered file: a pipe may hand them over in pieces)."""
+    parts, got = [], 0
+    while got < n:
+        b = fh.read(n - got)
+        if not b:
+            break
+        parts.append(b)
+        got += len(b)
+    return b"".join(parts)
+
+
 def _receive(fh):
-    head = fh.read(8)
+    head = _read_exact(fh, 8)
     if len(head) < 8:
         raise EOFError("the companion worker ended")
     n = struct.unpack(">Q", head)[0]
-    data = fh.read(n)
+    data = _read_exact(fh, n)
     if len(data) < n:
         raise EOFError("the companion worker ended mid-answer")
     return pickle.loads(data)
+
+
+class TimedOut(Exception):
+    """The worker did not answer in time."""
+
+
+def _ready(fh, timeout: float | None) -> bool:
+    """Whether fh has something to read within timeout seconds (None: wait for it). fh is
+    unbuffered, so what select() sees of its descriptor is all there is."""
+    if timeout is None:
+        return True
+    import select
+    r, _, _ = select.select([fh], [], [], max(0.0, timeout))
+    return bool(r)
 
 
 class Worker:
@@ -82,9 +108,11 @@ class Worker:
         os.close(r_in)
         os.close(w_out)
         self.pid = pid
-        self.stdin, self.stdout = os.fdopen(w_in, "wb"), os.fdopen(r_out, "rb")
+        # the answers unbuffered: a buffer could hold an answer that select() does not see
+        self.stdin, self.stdout = os.fdopen(w_in, "wb"), os.fdopen(r_out, "rb", buffering=0)
         self.pending: list[str] = []        # keys given and not yet answered, in order
         self.broken = False
+        self.timed_out = False              # it was given up for not answering in time
 
     def give(self, key: str, cfg: dict, samples: int) -> bool:
         if self.broken:
@@ -97,10 +125,15 @@ class Worker:
         self.pending.append(key)
         return True
 
-    def take(self):
-        """(key, ok, sample or None) of the oldest companion given (waits for it)."""
+    def take(self, timeout: float | None = None):
+        """(key, ok, sample or None) of the oldest companion given: waits for it, at most
+        `timeout` seconds for its answer to begin (None: as long as it takes). A worker that
+        does not answer in time is broken from then on: what it was given is run here."""
         key = self.pending.pop(0)
         try:
+            if not _ready(self.stdout, timeout):
+                self.timed_out = True
+                raise TimedOut(key)
             ok, value = _receive(self.stdout)
         except Exception:
             self.broken = True
@@ -158,6 +191,15 @@ def cost(cfg: dict) -> float:
     return steps * (1.0 + n / 200.0)
 
 
+# How long this process waits for a companion of the worker's before it runs it itself: the
+# time this process took per unit of `cost` for its own companions, × WAIT_FACTOR, + WAIT_SLACK
+# (the worker's first companion starts PETSc too: 0.2–0.3 s). A worker that is stuck, or
+# starved by another program on the second core, then costs at most that wait: the answers
+# are the same either way (they are run here with the same code and config).
+WAIT_FACTOR = 4.0
+WAIT_SLACK = 2.0
+
+
 class Pool:
     """This process and, where one runs, the worker: companions by key (see the module docstring)."""
 
@@ -168,6 +210,9 @@ class Pool:
         self.errors: dict = {}              # key -> the exception a queued companion run here raised
         self.from_worker = 0                # companions the worker ran that were used
         self.ran_here: set = set()          # keys in done run by this process (while the worker was busy)
+        self.given_cost: dict = {}          # key -> cost() of a companion given to the worker
+        self.here_cost = 0.0                # cost() and seconds of the companions run here: the
+        self.here_seconds = 0.0             # rate that bounds the wait for the worker
 
     def prefetch(self, items, busy: float = 0.0) -> None:
         """items: (key, cfg, samples) the estimate will ask for, in that order. The worker is
@@ -188,10 +233,20 @@ class Pool:
                 items.append((key, c, n))
                 break
             given += cost(c)
+            self.given_cost[key] = cost(c)
         self.queue += items
 
+    def wait_limit(self, key: str) -> float | None:
+        """Seconds to wait for the worker's answer on `key` (module comment above), or None
+        while this process has run no companion to time (then: as long as it takes)."""
+        if self.here_cost <= 0.0:
+            return None
+        rate = self.here_seconds / self.here_cost
+        return WAIT_FACTOR * rate * self.given_cost.get(key, 0.0) + WAIT_SLACK
+
     def _collect(self) -> None:
-        key, ok, value = self.worker.take()
+        w = self.worker
+        key, ok, value = w.take(self.wait_limit(w.pending[0]))
         if ok:
             self.done[key] = value
         # not ok: it is run here when it is asked for (and fails here if it must)
@@ -220,8 +275,13 @@ class Pool:
         return self._here(run_here, cfg, samples)
 
     def _here(self, run_here, cfg, samples):
+        import time
+        t0 = time.perf_counter()
         with self.one_thread():
-            return run_here(cfg, samples)
+            out = run_here(cfg, samples)
+        self.here_seconds += time.perf_counter() - t0
+        self.here_cost += cost(cfg)
+        return out
 
     def one_thread(self):
         """A context in which this process's BLAS uses one thread while the worker computes:
@@ -292,6 +352,12 @@ def key_of(cfg: dict, samples: int) -> str:
 def in_worker_count() -> int:
     """How many of this process's companions so far were the worker's."""
     return _pool["pool"].from_worker if _pool["pool"] is not None else 0
+
+
+def worker_timed_out() -> bool:
+    """Whether this process gave up waiting for the worker (and ran its companions itself)."""
+    p = _pool["pool"]
+    return bool(p is not None and p.worker is not None and getattr(p.worker, "timed_out", False))
 
 
 def stop() -> None:

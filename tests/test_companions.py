@@ -17,9 +17,11 @@ class FakeWorker:
     """A worker in process: answers in the order given; `fail` keys answer not-ok, and after
     `break_after` answers it is broken (as a worker that died)."""
 
-    def __init__(self, fn, fail=(), break_after=None):
-        self.fn, self.fail, self.break_after = fn, set(fail), break_after
+    def __init__(self, fn, fail=(), break_after=None, stuck=()):
+        self.fn, self.fail, self.break_after, self.stuck = fn, set(fail), break_after, set(stuck)
         self.pending, self.given, self.broken, self.answers = [], [], False, 0
+        self.timeouts = []                   # the timeout of each take
+        self.timed_out = False
 
     def give(self, key, cfg, samples):
         if self.broken:
@@ -30,8 +32,13 @@ class FakeWorker:
         self._cfg[key] = cfg
         return True
 
-    def take(self):
+    def take(self, timeout=None):
         key = self.pending.pop(0)
+        self.timeouts.append(timeout)
+        if key in self.stuck:                # never answers: only a timeout gets past it
+            assert timeout is not None, "would wait forever"
+            self.broken = self.timed_out = True
+            return key, False, None
         if self.break_after is not None and self.answers >= self.break_after:
             self.broken = True
             return key, False, None
@@ -136,6 +143,31 @@ def test_a_worker_that_dies_costs_time_not_answers():
     assert w.given == ["fine", "coarse"]
 
 
+def test_a_worker_that_does_not_answer_in_time_is_given_up():
+    """A stuck worker costs a bounded wait: this process runs that companion and the worker's
+    others itself, with the same answers."""
+    w = FakeWorker(value, stuck={"fine"})
+    pool = Pool(w)
+    pool.prefetch(ITEMS)
+    assert w.given == ["fine", "coarse"]
+    got = {key: pool.result(key, c, n, here) for key, c, n in ITEMS}
+    assert got == {key: ("here", value(c)) for key, c, _ in ITEMS}
+    assert w.broken and w.timed_out and pool.from_worker == 0
+    # the wait was bounded by this process's own rate (t2 and t4 were run here first, in
+    # microseconds): the slack, and not much more
+    assert w.timeouts == [pytest.approx(companions.WAIT_SLACK, abs=0.5)]
+
+
+def test_the_wait_for_the_worker_follows_this_process_s_own_rate():
+    pool = Pool(FakeWorker(value))
+    pool.prefetch(ITEMS)
+    assert pool.wait_limit("fine") is None           # nothing timed here yet: no limit
+    pool.here_cost, pool.here_seconds = 100.0, 0.5    # 5 ms per unit of cost
+    c = cost(ITEMS[3][1])
+    assert pool.wait_limit("fine") == pytest.approx(companions.WAIT_FACTOR * 0.005 * c + companions.WAIT_SLACK)
+    assert pool.wait_limit("fine") > 3 * 0.005 * c   # well above what the companion should take
+
+
 def test_while_the_worker_runs_this_process_does_its_own_share_first():
     order = []
 
@@ -220,18 +252,26 @@ if mode == "killed":
     os.kill(w.pid, 9)
     os.waitpid(w.pid, 0)
     w.pid = os.getpid() + 10 ** 6     # (reaped here: close() must not wait for it again)
+if mode == "stuck":
+    os.kill(w.pid, 19)                # SIGSTOP: alive, never answering
+    pool.here_cost, pool.here_seconds = 1.0, 0.001   # as if this process had timed a companion
+import time
+t0 = time.monotonic()
 pool.prefetch(items, busy=1e9)        # everything to the worker
 got = [pool.result(k, c, n, lambda c, n: ("here", c["domain"]["cells"])) for k, c, n in items]
-pid, broken, answered = w.pid, w.broken, pool.from_worker
+waited = time.monotonic() - t0
+pid, broken, answered, timed_out = w.pid, w.broken, pool.from_worker, w.timed_out
 companions.stop()
-print(json.dumps({"got": got, "pid": pid, "broken": broken, "from_worker": answered}))
+print(json.dumps({"got": got, "pid": pid, "broken": broken, "from_worker": answered, "timed_out": timed_out,
+                  "waited": waited}))
 """
 
 
-@pytest.mark.parametrize("mode", ["failing", "killed"])
+@pytest.mark.parametrize("mode", ["failing", "killed", "stuck"])
 def test_a_real_worker_that_fails_or_dies_leaves_the_answers_to_this_process(mode):
-    """The forked worker: companions it cannot run (a config that is no scene) and a worker
-    killed before it answers are run here; the command then ends with no worker left."""
+    """The forked worker: companions it cannot run (a config that is no scene), a worker
+    killed before it answers and one stopped (alive, silent) are run here; the command then
+    ends with no worker left."""
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", PYTHONPATH=ROOT)
     for k in ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE", "HYDRA_CONTROL_FD", "CELLMIG_COMPANION_WORKER"):
         env.pop(k, None)
@@ -243,8 +283,11 @@ def test_a_real_worker_that_fails_or_dies_leaves_the_answers_to_this_process(mod
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["got"] == [["here", 8], ["here", 8]]
     assert out["from_worker"] == 0
-    # failing: the worker answered (not ok) and is well; killed: it is known broken
-    assert out["broken"] == (mode == "killed")
+    # failing: the worker answered (not ok) and is well; killed, stuck: it is known broken
+    assert out["broken"] == (mode != "failing")
+    assert out["timed_out"] == (mode == "stuck")
     assert "Traceback" not in r.stderr
-    if mode == "failing":
+    if mode == "stuck":          # one bounded wait (the slack), then the rest without waiting
+        assert companions.WAIT_SLACK <= out["waited"] < companions.WAIT_SLACK + 3.0
+    if mode != "killed":
         assert not os.path.exists(f"/proc/{out['pid']}")          # ended and reaped
