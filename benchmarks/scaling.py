@@ -10,7 +10,8 @@ per Newton step and peak memory against unknowns, for the membrane and the slab,
 Writes DIR/scaling.json (rows + summary: log–log slopes, iterations N → 16 N, memory per
 unknown, 2-rank speed-up) and DIR/scaling_solvers.png (benchmarks/run.py, which calls
 measure(mode) for the default solver, draws scaling.png). The membrane's cells keep the strip's 500 × 20 µm
-and grow in both directions (aspect ~1); the slab's grow in x, y, z. With --lock every case
+and grow in both directions (aspect ~1); the slab's grow in x, y, z (to 5.3e5 unknowns at
+[160, 8, 8], run iteratively only). With --lock every case
 holds the shared CPU lock (flock /tmp/cellmig-cpu.lock).
 """
 from __future__ import annotations
@@ -30,12 +31,14 @@ LOCK = "/tmp/cellmig-cpu.lock"
 SIZES = {
     "full": {"homogeneous.yaml": (["250", "1000", "4000", "16000"], 5, 60),
              "membrane_strip.yaml": (["[250, 10]", "[500, 20]", "[1000, 40]", "[2000, 80]", "[2500, 100]"], 2, 60),
-             "slab_strip.yaml": (["[20, 2, 2]", "[40, 4, 4]", "[60, 5, 5]"], 1, 600)},
+             "slab_strip.yaml": (["[20, 2, 2]", "[40, 4, 4]", "[80, 6, 6]", "[160, 8, 8]"], 1, 600)},
     "quick": {"homogeneous.yaml": (["250", "2000"], 5, 60),
               "membrane_strip.yaml": (["[50, 2]", "[100, 4]", "[200, 8]"], 2, 60),
               "slab_strip.yaml": (["[10, 1, 1]", "[20, 2, 2]"], 1, 600)},
 }
 SOLVER_ENV = {"default": None, "direct": "1e12", "iterative": "0"}
+# cases MUMPS cannot hold on this 24 GB machine (its factor: 9.5 GB at [80, 6, 6]); not run direct
+TOO_BIG_FOR_DIRECT = {("slab_strip.yaml", "[160, 8, 8]")}
 EVENTS = ("KSPSolve", "PCSetUp", "PCSetUpOnBlocks", "SNESFunctionEval", "SNESJacobianEval")
 
 
@@ -100,6 +103,8 @@ def measure(mode: str, scenes=None, solvers=("default",), ranks=(1, 2), log=None
             continue
         for cells in sizes:
             for solver in solvers:
+                if solver == "direct" and (scene, cells) in TOO_BIG_FOR_DIRECT:
+                    continue
                 for n in ranks:
                     row = _one(scene, cells, steps, dt, n, solver, lock=lock)
                     if log:

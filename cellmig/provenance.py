@@ -175,6 +175,10 @@ def _ksp_info(ksp, depth=0) -> dict:
                 subs = pc.getASMSubKSP()[:1]
             elif pc.getType() == "fieldsplit":
                 subs = pc.getFieldSplitSubKSP()
+            elif pc.getType() == "python":          # cellmig's augmented-Lagrangian PC: its inner solves
+                ctx = pc.getPythonContext()
+                out["python_type"] = f"{type(ctx).__module__}.{type(ctx).__name__}"
+                subs = ctx.sub_ksps() if hasattr(ctx, "sub_ksps") else []
         except Exception:
             subs = []
         if subs:

@@ -45,7 +45,7 @@ def test_the_choice_switches_at_the_threshold(monkeypatch):
     assert solvers.choose(1, 1001, False)[0] == "iterative"
     assert solvers.choose(2, 1001, True)[0] == "iterative"
     assert solvers.choose(1, 1001, False)[1]["pc_type"] == "fieldsplit"
-    assert solvers.choose(1, 1001, True)[1]["pc_fieldsplit_type"] == "schur"
+    assert solvers.choose(1, 1001, True)[1]["pc_python_type"] == solvers.AUGMENTED_PC
     monkeypatch.delenv("CELLMIG_DIRECT_MAX_DOFS")
     # the measured defaults: in parallel the membrane switches earlier than in serial
     assert solvers.direct_max_dofs(False, 2) < solvers.direct_max_dofs(False, 1)
@@ -74,7 +74,7 @@ def test_iterative_and_direct_agree(scene, sets, monkeypatch):
     d = _run(scene, sets)
     monkeypatch.setenv("CELLMIG_DIRECT_MAX_DOFS", "0")
     it = _run(scene, sets)
-    assert d["solver"]["pc_type"] == "lu" and it["solver"]["pc_type"] == "fieldsplit"
+    assert d["solver"]["pc_type"] == "lu" and it["solver"]["pc_type"] in ("fieldsplit", "python")
     scale = np.abs(d["X"]).max()
     # Newton stops at 1e-10 (absolute, the residual), the Krylov solve at 1e-9 relative
     assert np.abs(it["X"] - d["X"]).max() <= 1e-8 * scale
@@ -89,6 +89,72 @@ def test_krylov_iterations_do_not_grow_with_the_mesh(monkeypatch):
     per = []
     for cells in ("[40, 4]", "[175, 18]"):
         r = _run(MEMBRANE[0], [f"domain.cells={cells}", "time.dt=60 s", "time.end=120 s"])
+        per.append((r["dofs"], r["krylov"] / r["info"]["newton"]))
+    (n0, k0), (n1, k1) = per
+    assert n1 / n0 >= 16
+    assert k1 <= 1.5 * k0, per
+
+
+# -- the saddle point's augmented-Lagrangian preconditioner (core/augmented.py) ---------------------
+def test_the_element_wise_augmentation_is_positive_and_bounds_the_assembled_one():
+    """P − J = γ Σ_K B_Kᵀ W_K⁻¹ B_K on the u–u block only: symmetric, positive semi-definite,
+    and at least the assembled γ Bᵀ W⁻¹ B (Σ_K x_K²/w_K ≥ (Σ_K x_K)² / Σ_K w_K), which is
+    what makes GAMG on it a preconditioner for the augmented block."""
+    import scipy.sparse
+    from petsc4py import PETSc
+
+    from cellmig.core import augmented, solvers
+    sim = _sim(SMALL_SLAB[0], SMALL_SLAB[1])
+    lay, asm = sim.layout, sim.problem.assembler
+    rng = np.random.default_rng(3)
+    U = 0.05 * rng.standard_normal(lay.nlocal)           # a deformed state: F ≠ I, Π ≠ 0
+    vals = asm.jacobian_values(0.0, U, np.zeros_like(U), 1.0 / 600.0)
+    aug = augmented.ElementAugmentation(asm, "Pi", "u")
+    pvals = aug.values(vals)
+
+    def assembled(v):
+        M = asm.create_matrix()
+        M.setValuesCOO(v)
+        M.assemble()
+        i, j, a = M.getValuesCSR()
+        out = scipy.sparse.csr_matrix((a, j, i), shape=M.getSize())
+        M.destroy()
+        return out
+    J, P = assembled(vals), assembled(pvals)
+    idx = {n: solvers._field_is(lay, [n]).getIndices() for n in ("u", "p", "Pi")}
+    G = (P - J).toarray() / aug.gamma
+    u = idx["u"]
+    off = np.ones(G.shape, bool)
+    off[np.ix_(u, u)] = False
+    assert np.abs(G[off]).max() == 0.0                   # only the u–u block changed
+    D = G[np.ix_(u, u)]
+    assert np.abs(D - D.T).max() <= 1e-12 * np.abs(D).max()
+    assert np.linalg.eigvalsh(D).min() >= -1e-10 * np.abs(D).max()
+    B = J.toarray()[np.ix_(idx["Pi"], u)]
+    Mm = solvers.pressure_mass(lay, "Pi", solvers._field_is(lay, ["Pi"]), 1.0)
+    w = Mm.getValuesCSR()
+    W = np.asarray(scipy.sparse.csr_matrix((w[2], w[1], w[0]), shape=Mm.getSize()).sum(axis=1)).ravel()
+    Ga = B.T @ (B / W[:, None])
+    assert np.linalg.eigvalsh(D - Ga).min() >= -1e-10 * np.abs(D).max()
+    assert np.abs(Ga).max() > 0.1 * np.abs(D).max()      # the bound is not empty
+    # γ: GAMMA_FACTOR × the mean |diagonal| of the u–u element matrices over the augmentation's
+    K = asm.pair_views(vals)[("u", "u")]
+    Bf = asm.pair_views(vals)[("Pi", "u")]
+    ratio = np.abs(np.einsum("cikik->", K)) / np.einsum("cmkil,cmkil->", Bf / aug.W[:, :, None, None, None], Bf)
+    assert aug.gamma == pytest.approx(augmented.GAMMA_FACTOR * ratio, rel=1e-12)
+    Mm.destroy()
+    sim.destroy()
+
+
+def test_slab_krylov_iterations_do_not_grow_with_the_mesh(monkeypatch):
+    """The slab's augmented-Lagrangian solve: 707 → 15 203 unknowns (21×), outer iterations per
+    Newton step ≤ 1.5× (measured 40.6 → 47.8; the Schur fieldsplit with the pressure mass
+    matrix before it: 69 at 707, 160 at 4 794, 261 at 34 874, docs/solvers.md)."""
+    monkeypatch.setenv("CELLMIG_DIRECT_MAX_DOFS", "0")
+    per = []
+    for cells in ("[10, 1, 1]", "[30, 3, 3]"):
+        r = _run(SLAB[0], [f"domain.cells={cells}", "time.dt=10 min", "time.end=10 min"])
+        assert r["solver"]["pc_type"] == "python"
         per.append((r["dofs"], r["krylov"] / r["info"]["newton"]))
     (n0, k0), (n1, k1) = per
     assert n1 / n0 >= 16
@@ -233,7 +299,7 @@ def test_one_two_three_ranks_agree(tmp_path):
         res[n] = json.loads(out.read_text())
     for name in ("membrane", "slab"):
         ref = res[1][name]
-        assert ref["pc"] == "fieldsplit"
+        assert ref["pc"] == {"membrane": "fieldsplit", "slab": "python"}[name]
         for n in (2, 3):
             got = res[n][name]
             for k in ("x_min", "x_max", "disp_left", "disp_right"):

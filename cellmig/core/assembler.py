@@ -467,22 +467,26 @@ class Assembler:
                 frule.add_jacobian(self.layout, self.contributions(s, terms, jacobian=True), shift, Ks)
         return vals
 
+    def pair_views(self, vals: np.ndarray) -> dict:
+        """Each coupled pair's element matrices (nc, na, nk, nb, nl) as views into the COO
+        values `vals` (the one array that goes to setValuesCOO)."""
+        if self.line is not None:
+            return self.line.pair_views(vals)
+        lay = self.layout
+        Ks, off = {}, 0
+        for a, b in self.pairs:
+            shp = (self.nc, self.phi[a].shape[1], lay.fields[lay.index[a]].ncomp, self.phi[b].shape[1],
+                   lay.fields[lay.index[b]].ncomp)
+            n = int(np.prod(shp))
+            Ks[(a, b)] = vals[off:off + n].reshape(shp)
+            off += n
+        return Ks
+
     def jacobian_values(self, t: float, U: np.ndarray, Udot: np.ndarray | None, shift: float) -> np.ndarray:
         if self.line is not None:
             return self._jacobian_line(t, U, Udot, shift)
-        lay = self.layout
-        # the pairs' element matrices are views into the one array that goes to setValuesCOO
-        sizes, shapes = [], []
-        for a, b in self.pairs:
-            nk = lay.fields[lay.index[a]].ncomp
-            nl = lay.fields[lay.index[b]].ncomp
-            shapes.append((self.nc, self.phi[a].shape[1], nk, self.phi[b].shape[1], nl))
-            sizes.append(int(np.prod(shapes[-1])))
-        vals = np.zeros(sum(sizes))
-        Ks, off = {}, 0
-        for p, shp, n in zip(self.pairs, shapes, sizes):
-            Ks[p] = vals[off:off + n].reshape(shp)
-            off += n
+        vals = np.zeros(len(self.coo_rows))
+        Ks = self.pair_views(vals)
         for full, terms in self.groups:
             for cells in self._blocks():
                 rule = full.chunk(cells)

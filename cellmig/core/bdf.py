@@ -114,7 +114,7 @@ class BDFStepper:
         self._Y = problem.create_global()
         self._stage = (0.0, 0.0)    # (t, shift) of the stage being solved
         self.snes.setFunction(self._function, self._F)
-        self.snes.setJacobian(self._jacobian, problem.J, problem.J)
+        self.snes.setJacobian(self._jacobian, problem.J, problem.preconditioning_matrix)
 
     # -- the TS subset used by TimeIntegrator.run ------------------------------------------
     def setSolution(self, X):

@@ -60,6 +60,10 @@ class Problem:
         # a field without a diagonal block (a Lagrange multiplier such as Π) makes a saddle point
         self.saddle = any((f.name, f.name) not in pairs for f in layout.fields)
         self._solver_objects = []
+        # the preconditioning matrix of the saddle point's iterative solver (core/augmented.py):
+        # the Jacobian with its u–u block augmented; None (P = J) for every other solver
+        self.augmentation = None
+        self.P = None
 
     # scale of the Schur complement's preconditioner (× the pressure mass matrix): negative,
     # like −B A⁻¹ Bᵀ; Problem knows no material, so not −1/μ (core/solvers.py)
@@ -89,10 +93,20 @@ class Problem:
     def configure_solver(self, ksp: PETSc.KSP, prefix: str):
         """After set-from-options: the splits, near-nullspace and Schur matrix of the default
         fieldsplit (core/solvers.py), if that is the PC in force. Kept until destroy."""
-        keep = solvers.configure(ksp, self.layout, self.saddle, self.schur_scale, prefix)
+        keep = solvers.configure(ksp, self.layout, self.saddle, self.schur_scale, prefix,
+                                 assembler=self.assembler, augmentation=self.augmentation)
         if keep is not None:
             self._solver_objects.append(keep)
+            if keep.augmentation is not None and self.P is None:
+                # one augmentation (and γ) for every solver of this problem (steady and transient)
+                self.augmentation = keep.augmentation
+                self.P = self.assembler.create_matrix()
         return keep
+
+    @property
+    def preconditioning_matrix(self) -> PETSc.Mat:
+        """The matrix the linear solver's preconditioner is built from: J, or its augmented copy."""
+        return self.J if self.P is None else self.P
 
     # -- local views ---------------------------------------------------------------------
     def to_local(self, X: PETSc.Vec, t: float, Xdot: PETSc.Vec | None = None):
@@ -167,7 +181,7 @@ class Problem:
         self.assembler.commit()
         self.committed_rates = self._Udl.getArray().copy()
 
-    def _jacobian_into(self, t, X, Xdot, shift, A):
+    def _jacobian_into(self, t, X, Xdot, shift, A, P=None):
         U, Ud = self.to_local(X, t, Xdot)
         try:
             v = self.assembler.jacobian_values(t, U, Ud, shift)
@@ -189,8 +203,12 @@ class Problem:
                                   + (f" (on this rank: {exc_text})" if exc_text else " (on another rank)"))
         else:
             A.setValuesCOO(v, addv=PETSc.InsertMode.INSERT_VALUES)
+            if P is not None and P.handle != A.handle:
+                P.setValuesCOO(self.augmentation.values(v), addv=PETSc.InsertMode.INSERT_VALUES)
             self._jacobian_set = True
         A.assemble()
+        if P is not None and P.handle != A.handle:
+            P.assemble()
 
     # PETSc turns a Python exception in a callback into "error code 101"; keep the original
     # so that the caller can report what really went wrong.
@@ -206,9 +224,7 @@ class Problem:
 
     def ijacobian(self, ts, t, X, Xdot, shift, A, P):
         try:
-            self._jacobian_into(t, X, Xdot, shift, P)
-            if A.handle != P.handle:
-                A.assemble()
+            self._jacobian_into(t, X, Xdot, shift, A, P)
         except BaseException as exc:
             self.callback_error = exc
             raise
@@ -229,9 +245,11 @@ class Problem:
         zero = X.duplicate()
         zero.set(0.0)
         snes.setFunction(lambda s, Xv, Fv: self._residual_into(t, Xv, zero, Fv), F)
-        snes.setJacobian(lambda s, Xv, A, P: self._jacobian_into(t, Xv, zero, 0.0, P), self.J, self.J)
+        jac = lambda s, Xv, A, P: self._jacobian_into(t, Xv, zero, 0.0, A, P)  # noqa: E731
+        snes.setJacobian(jac, self.J, self.J)
         snes.setFromOptions()
         self.configure_solver(snes.getKSP(), self.prefix + "steady_")
+        snes.setJacobian(jac, self.J, self.preconditioning_matrix)
         snes.solve(None, X)
         self.last_newton_its = snes.getIterationNumber()
         snes.destroy()
@@ -241,7 +259,9 @@ class Problem:
         return X
 
     def destroy(self):
-        for obj in (self.J, self._Ul, self._Udl, self._Fl):
+        for obj in (self.J, self.P, self._Ul, self._Udl, self._Fl):
+            if obj is None:
+                continue
             obj.destroy()
         for keep in self._solver_objects:
             keep.destroy()

@@ -6,10 +6,12 @@ for large ones, chosen by size (measured: benchmarks/scaling.py, docs/accuracy-v
 - above, a system without a saddle point (the membrane, the strip: fields u, p):
   GMRES + multiplicative fieldsplit u | p, GAMG on each block, the u block with the rigid-body
   modes as GAMG's near-nullspace;
-- above, a saddle point (the solid: u, p, Π): FGMRES + Schur fieldsplit {u, p} | Π, the
-  {u, p} block by the same u | p fieldsplit, the Schur complement preconditioned by the
-  pressure mass matrix times `schur_scale` (−1 by default: the Schur complement −B A⁻¹ Bᵀ is
-  negative; its magnitude, ~1/μ, is left to FGMRES).
+- above, a saddle point (the solid: u, p, Π): FGMRES + the augmented-Lagrangian block
+  preconditioner of core/augmented.py (u by CG + GAMG on the augmented block, p by GMRES +
+  GAMG, Π from the augmented Schur complement), whose outer iterations do not grow with the
+  mesh; the preconditioning matrix is the Jacobian with its u–u block augmented element-wise
+  (Problem.P). The earlier Schur fieldsplit with the pressure mass matrix
+  (`schur_fieldsplit_options`, `schur_scale`) stays available through options.
 
 In 3D with a direct solve, Newton keeps its Jacobian (and so the factor) while it contracts
 (`JacobianReuse`, `jacobian_reuse`), takes full steps and starts from an extrapolated guess
@@ -33,7 +35,9 @@ from petsc4py import PETSc
 # already 7 % faster at 4e4 unknowns and 11 % at 1.6e5; on 1 rank MUMPS is 5 % faster at 1.6e5
 # and its factor costs about the iterative solve at ~5e5. The saddle point (solid): Schur +
 # GAMG needs ~270 Krylov iterations per Newton step on the thin slab (6x slower than MUMPS at
-# 3.5e4), so MUMPS stays until its memory runs out (9.5 GB at 1.5e5 unknowns).
+# 3.5e4; the augmented-Lagrangian preconditioner that replaced it needs ~50 at every size,
+# but with its inner solves it is still 4.2x slower than MUMPS at 1.5e5 on 1 rank, docs/solvers.md),
+# so MUMPS stays to 2e5 (its factorisation grows like N², the iterative step like N).
 # CELLMIG_DIRECT_MAX_DOFS overrides it (tests: a small threshold instead of a big mesh).
 DIRECT_MAX_DOFS = {("plain", 1): 500_000, ("plain", 2): 50_000, ("saddle", 1): 200_000, ("saddle", 2): 200_000}
 
@@ -100,13 +104,31 @@ def iterative_options(saddle: bool) -> dict[str, str]:
         opts.update(inner)
         opts.update(lag)
         return opts
+    # the saddle point: FGMRES (the preconditioner has inner Krylov solves) + the
+    # augmented-Lagrangian block preconditioner (core/augmented.py)
+    opts = {"ksp_type": "fgmres", "ksp_gmres_restart": "100", "ksp_rtol": "1e-9", "ksp_atol": "1e-14",
+            "ksp_max_it": "1000", "pc_type": "python", "pc_python_type": AUGMENTED_PC}
+    opts.update(lag)
+    return opts
+
+
+AUGMENTED_PC = "cellmig.core.augmented.AugmentedLagrangianPC"
+
+
+def schur_fieldsplit_options() -> dict[str, str]:
+    """The saddle point's earlier iterative default, kept for comparison (docs/solvers.md):
+    Schur fieldsplit {u, p} | Π, the {u, p} block by the u | p GAMG fieldsplit, the Schur
+    complement preconditioned by the pressure mass matrix."""
+    inner = {"pc_type": "fieldsplit", "pc_fieldsplit_type": "multiplicative"}
+    inner.update(_prefixed("fieldsplit_u_", _GAMG))
+    inner.update(_prefixed("fieldsplit_p_", _GAMG))
     opts = {"ksp_type": "fgmres", "ksp_gmres_restart": "100", "ksp_rtol": "1e-9", "ksp_atol": "1e-14",
             "ksp_max_it": "1000", "pc_type": "fieldsplit", "pc_fieldsplit_type": "schur",
             "pc_fieldsplit_schur_fact_type": "lower", "pc_fieldsplit_schur_precondition": "user",
             "fieldsplit_up_ksp_type": "preonly", "fieldsplit_Pi_ksp_type": "preonly",
             "fieldsplit_Pi_pc_type": "jacobi"}
     opts.update(_prefixed("fieldsplit_up_", inner))
-    opts.update(lag)
+    opts.update({"snes_lag_jacobian": "2", "snes_lag_jacobian_persists": "true"})
     return opts
 
 
@@ -257,6 +279,7 @@ class Splits:
 
     def __init__(self):
         self.objects = []
+        self.augmentation = None    # the augmented-Lagrangian PC's preconditioning values (core/augmented.py)
 
     def destroy(self):
         for o in self.objects:
@@ -267,11 +290,14 @@ class Splits:
         self.objects = []
 
 
-def configure(ksp: PETSc.KSP, layout, saddle: bool, schur_scale: float = 1.0, prefix: str = "") -> Splits | None:
-    """After setFromOptions: give the default fieldsplit its splits (module docstring).
-    Does nothing unless the PC in force is fieldsplit over this layout's fields u, p (and Π),
-    with no user-defined splits."""
+def configure(ksp: PETSc.KSP, layout, saddle: bool, schur_scale: float = 1.0, prefix: str = "",
+              assembler=None, augmentation=None) -> Splits | None:
+    """After setFromOptions: give the default fieldsplit its splits, or the saddle point's
+    augmented-Lagrangian PC its fields (module docstring). Does nothing unless the PC in
+    force is one of those over this layout's fields u, p (and Π), with no user-defined splits."""
     pc = ksp.getPC()
+    if pc.getType() == "python" and saddle:
+        return _bind_augmented(pc, layout, prefix, assembler, augmentation)
     if pc.getType() != "fieldsplit" or _user_defined_splits(prefix):
         return None
     names = [f.name for f in layout.fields]
@@ -319,6 +345,48 @@ def configure(ksp: PETSc.KSP, layout, saddle: bool, schur_scale: float = 1.0, pr
         pc.setFieldSplitIS(("u", is_u), ("p", is_p))
         return keep
     return None
+
+
+def _bind_augmented(pc, layout, prefix: str, assembler, augmentation=None) -> Splits | None:
+    """The augmented-Lagrangian PC (core/augmented.py) of a saddle point whose multiplier
+    constrains the vector field u: its index sets (u; the multiplier; the other fields), u's
+    rigid-body modes as GAMG's near-nullspace, the multiplier's lumped mass, and the
+    element-wise augmentation that makes the preconditioning matrix (Problem.P; `augmentation`:
+    the problem's own where it has one already, so that P and every PC share one γ)."""
+    from .augmented import AugmentedLagrangianPC, ElementAugmentation
+    try:
+        ctx = pc.getPythonContext()
+    except Exception:
+        return None
+    if not isinstance(ctx, AugmentedLagrangianPC) or assembler is None:
+        return None
+    names = [f.name for f in layout.fields]
+    pairs = set(assembler.pairs)
+    multipliers = [n for n in names if (n, n) not in pairs]
+    if len(multipliers) != 1 or "u" not in names or (multipliers[0], "u") not in pairs:
+        raise ValueError(f"the augmented-Lagrangian PC needs one multiplier constraining u (fields {names})")
+    m = multipliers[0]
+    others = [n for n in names if n not in (m, "u")]
+    comm = layout.mesh.comm
+    keep = Splits()
+    is_u, is_m = _field_is(layout, ["u"]), _field_is(layout, [m])
+    is_r = _field_is(layout, others)
+    modes_u = []
+    for g in rigid_body_modes(layout, "u"):
+        sub = g.getSubVector(is_u)
+        modes_u.append(sub.copy())
+        g.restoreSubVector(is_u, sub)
+        g.destroy()
+    ns = near_nullspace(modes_u, comm)
+    Mm = pressure_mass(layout, m, is_m, 1.0)
+    w = Mm.createVecLeft()
+    ones = Mm.createVecRight()
+    ones.set(1.0)
+    Mm.mult(ones, w)                                   # the lumped mass of the multiplier
+    keep.augmentation = augmentation or ElementAugmentation(assembler, m, "u", comm=comm)
+    ctx.bind(is_u, is_r, is_m, ns, w, keep.augmentation, prefix)
+    keep.objects += [is_u, is_m, is_r, ns, Mm, w, ones] + modes_u
+    return keep
 
 
 # -- Jacobian (and factor) reuse across Newton iterations and steps ------------------------

@@ -103,6 +103,7 @@ class TimeIntegrator:
         ts.setFromOptions()
         # the default fieldsplit's index sets, near-nullspace, Schur matrix (core/solvers.py)
         problem.configure_solver(ts.getSNES().getKSP(), self.prefix)
+        ts.setIJacobian(self._ijacobian, problem.J, problem.preconditioning_matrix)
         chosen = {self.prefix + k for k in ("ksp_type", "pc_type")}
         self.solver_record = problem.solver_record(bool(chosen & given))
         # modified Newton where a factorisation is dear (3D direct solves): the Jacobian and
