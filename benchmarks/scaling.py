@@ -37,7 +37,8 @@ SIZES = {
               "slab_strip.yaml": (["[10, 1, 1]", "[20, 2, 2]"], 1, 600)},
 }
 SOLVER_ENV = {"default": None, "direct": "1e12", "iterative": "0"}
-# cases MUMPS cannot hold on this 24 GB machine (its factor: 9.5 GB at [80, 6, 6]); not run direct
+# cases not run direct: MUMPS's factorisation grows like N² (19 s at [80, 6, 6], 5.0 GB peak
+# there), and its memory at 5.3e5 on this 24 GB machine is not known
 TOO_BIG_FOR_DIRECT = {("slab_strip.yaml", "[160, 8, 8]")}
 EVENTS = ("KSPSolve", "PCSetUp", "PCSetUpOnBlocks", "SNESFunctionEval", "SNESJacobianEval")
 

@@ -133,6 +133,7 @@ class Worker:
         try:
             if not _ready(self.stdout, timeout):
                 self.timed_out = True
+                self._kill()                # its core back to this process's companions
                 raise TimedOut(key)
             ok, value = _receive(self.stdout)
         except Exception:
@@ -143,7 +144,6 @@ class Worker:
     def close(self) -> None:
         """End the worker: its input closed, it finalises MPI and exits; one still computing,
         or not gone within 0.2 s (it may still be starting MPI), is killed."""
-        import signal
         import time
         for f in (self.stdin, self.stdout):
             try:
@@ -160,11 +160,15 @@ class Worker:
                 break
             time.sleep(0.005)
         if not done:
-            try:
-                os.kill(self.pid, signal.SIGKILL)
-                os.waitpid(self.pid, 0)
-            except OSError:
-                pass
+            self._kill()
+
+    def _kill(self) -> None:
+        import signal
+        try:
+            os.kill(self.pid, signal.SIGKILL)
+            os.waitpid(self.pid, 0)
+        except OSError:
+            pass
 
 
 def _die_with(parent: int) -> None:

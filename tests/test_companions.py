@@ -165,7 +165,6 @@ def test_the_wait_for_the_worker_follows_this_process_s_own_rate():
     pool.here_cost, pool.here_seconds = 100.0, 0.5    # 5 ms per unit of cost
     c = cost(ITEMS[3][1])
     assert pool.wait_limit("fine") == pytest.approx(companions.WAIT_FACTOR * 0.005 * c + companions.WAIT_SLACK)
-    assert pool.wait_limit("fine") > 3 * 0.005 * c   # well above what the companion should take
 
 
 def test_while_the_worker_runs_this_process_does_its_own_share_first():

@@ -302,6 +302,7 @@ def test_one_two_three_ranks_agree(tmp_path):
         assert ref["pc"] == {"membrane": "fieldsplit", "slab": "python"}[name]
         for n in (2, 3):
             got = res[n][name]
+            assert got["pc"] == ref["pc"], (name, n)
             for k in ("x_min", "x_max", "disp_left", "disp_right"):
                 assert abs(got[k] - ref[k]) <= 1e-8 * max(abs(ref[k]), 1.0), (name, n, k, got[k], ref[k])
 

@@ -27,10 +27,13 @@ slab's Schur preconditioner", measured on the thin slab):
   thickness, the mass along it): one GAMG V-cycle is far from its inverse (342 outer
   iterations against 47 with the inner GMRES); GAMG's threshold 0.05 halves its iterations.
 
-γ is scale-free: GAMMA_FACTOR × the mean |diagonal| of A_uu over the mean diagonal of the
-element-wise augmentation, set at the first Jacobian (reduced over the ranks) and kept. The
-inner solves are PETSc objects under the outer solver's prefix + "al_u_" and "al_r_": every
-option reaches them (e.g. -al_u_ksp_rtol 1e-3).
+γ is scale-free: GAMMA_FACTOR × |the sum of A_uu's element diagonals| over the sum of the
+element-wise augmentation's, set at the first Jacobian (reduced over the ranks) and kept. The
+inner solves are PETSc objects under the outer solver's prefix + "al_u_" and "al_r_": their
+defaults are core/solvers.py's options (CG 0.3 and GMRES 0.1, GAMG), and every option reaches
+them (e.g. -al_u_ksp_rtol 1e-3). A_uu is not quite symmetric (friction and propulsion
+tangents), so CG on A_γ is an approximation the outer FGMRES absorbs (measured: 5–7 CG
+iterations per application at rtol 0.3 on the slab meshes tried).
 """
 from __future__ import annotations
 
@@ -38,7 +41,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-# γ against A_uu's scale (the slab: the ratio is 13.2 at every mesh, so γ = 2.6 kPa ≈ μ)
+# γ against A_uu's scale (the slab: the ratio is 13.2–13.7 at every mesh, so γ ≈ 2.7 kPa ≈ μ)
 GAMMA_FACTOR = 0.2
 # the Schur complement's scale: −W/(SCHUR γ); measured on the slab, [20, 2, 2], exact
 # inner solves: 96 / 71 / 53 / 42 / 46 outer iterations for 0.5 / 1 / 2 / 4 / 8
@@ -47,7 +50,8 @@ SCHUR = 4.0
 # on the slab, one 10-min step, [20, 2, 2] (outer iterations per Newton step, inner per
 # application, linear-solve seconds): u 1e-2 / r 1e-3: 28.5, 21 + 11, 5.4 s; 1e-1 / 1e-2:
 # 33, 11 + 7, 3.6 s; 0.3 / 0.1: 45, 5.7 + 3.6, 3.0 s; one V-cycle each (preonly): 242, 4.2 s.
-# [40, 4, 4] with 0.3 / 0.1: 50.5 outer, 37.5 s (60 s with 1e-2 / 1e-3)
+# [40, 4, 4] with 0.3 / 0.1: 50.5 outer, 37.5 s (60 s with 1e-2 / 1e-3). They are core/solvers.py's
+# option defaults (al_u_ksp_rtol, al_r_ksp_rtol); these are the fall-backs of a PC made otherwise.
 U_RTOL = 0.3
 R_RTOL = 0.1
 
@@ -64,7 +68,10 @@ class ElementAugmentation:
         self.comm = comm
         rule = assembler.main
         self.W = rule.wdet @ rule.phi[multiplier]            # (nc, nb)
-        if len(self.W) and not (self.W > 0).all():
+        ok = bool(len(self.W) == 0 or (self.W > 0).all())
+        if comm is not None and comm.Get_size() > 1:
+            ok = bool(comm.allreduce(ok, op=MPI.LAND))       # every rank raises, or none
+        if not ok:
             raise ValueError("the augmented-Lagrangian preconditioner needs a P1 multiplier")
         self.gamma = None
 
@@ -145,8 +152,8 @@ class AugmentedLagrangianPC:
             self.tm, self.tu = self.B.createVecLeft(), self.Auu.createVecLeft()
             self.Ag = PETSc.Mat().createPython(self.Auu.getSizes(), _Augmented(self), comm=comm)
             self.Ag.setUp()
-            self.ku = self._ksp(comm, "al_u_", "cg", U_RTOL, {"pc_type": "gamg"})
-            self.kr = self._ksp(comm, "al_r_", "gmres", R_RTOL, {"pc_type": "gamg", "pc_gamg_threshold": 0.05})
+            self.ku = self._ksp(comm, "al_u_", "cg", U_RTOL)
+            self.kr = self._ksp(comm, "al_r_", "gmres", R_RTOL)
             self.yu, self.yr = self.Auu.createVecLeft(), self.Arr.createVecLeft()
             self.rr, self.ym = self.Arr.createVecLeft(), self.B.createVecLeft()
         self.ku.setOperators(self.Ag, self.As)
@@ -154,16 +161,14 @@ class AugmentedLagrangianPC:
         self.ku.setUp()
         self.kr.setUp()
 
-    def _ksp(self, comm, name, ksp_type, rtol, pc_opts):
+    def _ksp(self, comm, name, ksp_type, rtol):
+        """An inner solve: these settings, then the options under its prefix (core/solvers.py
+        writes cellmig's defaults there through core/options.py; the user's win)."""
         k = PETSc.KSP().create(comm=comm)
         k.setOptionsPrefix(self.prefix + name)
         k.setType(ksp_type)
         k.setTolerances(rtol=rtol, max_it=100)
-        # defaults under the prefix that set-from-options reads; any option given wins
-        db = PETSc.Options()
-        for key, v in pc_opts.items():
-            if not db.hasName(self.prefix + name + key):
-                db[self.prefix + name + key] = v
+        k.getPC().setType("gamg")
         k.setFromOptions()
         return k
 
@@ -190,3 +195,16 @@ class AugmentedLagrangianPC:
 
     def view(self, pc, viewer=None):
         pass
+
+    def destroy(self, pc):
+        """PETSc destroys the PC: free what this context made (the matrix-free A_γ holds this
+        context, a cycle through C that Python's collector cannot see)."""
+        for name in ("ku", "kr", "Ag", "Auu", "As", "Arr", "Aru", "B", "tm", "tu", "yu", "yr", "rr", "ym", "winv"):
+            obj = getattr(self, name, None)
+            if obj is not None:
+                try:
+                    obj.destroy()
+                except Exception:
+                    pass
+                setattr(self, name, None)
+        self.bound = False

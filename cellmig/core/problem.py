@@ -64,6 +64,8 @@ class Problem:
         # the Jacobian with its u–u block augmented; None (P = J) for every other solver
         self.augmentation = None
         self.P = None
+        self._pmat = None            # the matrix the last configured solver builds its PC from
+        self._P_set = False
 
     # scale of the Schur complement's preconditioner (× the pressure mass matrix): negative,
     # like −B A⁻¹ Bᵀ; Problem knows no material, so not −1/μ (core/solvers.py)
@@ -95,18 +97,22 @@ class Problem:
         fieldsplit (core/solvers.py), if that is the PC in force. Kept until destroy."""
         keep = solvers.configure(ksp, self.layout, self.saddle, self.schur_scale, prefix,
                                  assembler=self.assembler, augmentation=self.augmentation)
+        augmented = keep is not None and keep.augmentation is not None
         if keep is not None:
             self._solver_objects.append(keep)
-            if keep.augmentation is not None and self.P is None:
+            if augmented and self.P is None:
                 # one augmentation (and γ) for every solver of this problem (steady and transient)
                 self.augmentation = keep.augmentation
                 self.P = self.assembler.create_matrix()
+        self._pmat = self.P if augmented else self.J
         return keep
 
     @property
     def preconditioning_matrix(self) -> PETSc.Mat:
-        """The matrix the linear solver's preconditioner is built from: J, or its augmented copy."""
-        return self.J if self.P is None else self.P
+        """The matrix the solver just configured builds its preconditioner from: the augmented
+        copy of J for the saddle point's augmented-Lagrangian PC, J for every other (a direct
+        solve must factorise J itself)."""
+        return self._pmat if self._pmat is not None else self.J
 
     # -- local views ---------------------------------------------------------------------
     def to_local(self, X: PETSc.Vec, t: float, Xdot: PETSc.Vec | None = None):
@@ -196,7 +202,7 @@ class Problem:
             # Newton step; if Newton then fails, TS cuts the step. A zero matrix would make
             # MUMPS fail this factorisation and every later one (FACTOR_OUTMEMORY, measured).
             self.jacobian_domain_errors += 1
-            if not self._jacobian_set:
+            if not self._jacobian_set or (P is not None and P.handle != A.handle and not self._P_set):
                 # no Jacobian to keep; a stand-in (the identity) would spoil MUMPS's analysis for
                 # the rest of the run (measured: FACTOR_OUTMEMORY / ZEROPIVOT ever after)
                 raise DomainError("the Jacobian meets an inadmissible state before any Jacobian was formed"
@@ -205,6 +211,7 @@ class Problem:
             A.setValuesCOO(v, addv=PETSc.InsertMode.INSERT_VALUES)
             if P is not None and P.handle != A.handle:
                 P.setValuesCOO(self.augmentation.values(v), addv=PETSc.InsertMode.INSERT_VALUES)
+                self._P_set = True
             self._jacobian_set = True
         A.assemble()
         if P is not None and P.handle != A.handle:

@@ -107,7 +107,11 @@ def iterative_options(saddle: bool) -> dict[str, str]:
     # the saddle point: FGMRES (the preconditioner has inner Krylov solves) + the
     # augmented-Lagrangian block preconditioner (core/augmented.py)
     opts = {"ksp_type": "fgmres", "ksp_gmres_restart": "100", "ksp_rtol": "1e-9", "ksp_atol": "1e-14",
-            "ksp_max_it": "1000", "pc_type": "python", "pc_python_type": AUGMENTED_PC}
+            "ksp_max_it": "1000", "pc_type": "python", "pc_python_type": AUGMENTED_PC,
+            # its inner solves (measured tolerances: core/augmented.py)
+            "al_u_ksp_type": "cg", "al_u_ksp_rtol": "0.3", "al_u_ksp_max_it": "100", "al_u_pc_type": "gamg",
+            "al_r_ksp_type": "gmres", "al_r_ksp_rtol": "0.1", "al_r_ksp_max_it": "100", "al_r_pc_type": "gamg",
+            "al_r_pc_gamg_threshold": "0.05"}
     opts.update(lag)
     return opts
 
