@@ -107,8 +107,8 @@ class _Augmented:
         p.Auu.mult(x, y)
         p.B.mult(x, p.tm)
         p.tm.pointwiseMult(p.tm, p.winv)
-        p.B.multTranspose(p.tm, p.tu)
-        y.axpy(p.gamma(), p.tu)
+        p.Bt.mult(p.tm, p.tu)             # Bᵀ kept as a matrix: a parallel multTranspose
+        y.axpy(p.gamma(), p.tu)           # scatters in reverse and scaled no better than 1.07x on 2 ranks
 
 
 class AugmentedLagrangianPC:
@@ -117,7 +117,7 @@ class AugmentedLagrangianPC:
 
     def __init__(self):
         self.bound = False
-        self.Auu = self.As = self.Arr = self.Aru = self.B = None
+        self.Auu = self.As = self.Arr = self.Aru = self.B = self.Bt = None
         self.ku = self.kr = None
         self.applications = 0
         self.inner_iterations = {"u": 0, "r": 0}
@@ -146,6 +146,9 @@ class AugmentedLagrangianPC:
         self.Arr = A.createSubMatrix(self.is_r, self.is_r, submat=self.Arr)
         self.Aru = A.createSubMatrix(self.is_r, self.is_u, submat=self.Aru)
         self.B = A.createSubMatrix(self.is_m, self.is_u, submat=self.B)
+        if self.Bt is not None:
+            self.Bt.destroy()
+        self.Bt = self.B.transpose(PETSc.Mat())          # a new matrix (no argument: in place)
         self.As.setNearNullSpace(self.nullspace)
         comm = A.getComm()
         if self.ku is None:
@@ -199,7 +202,7 @@ class AugmentedLagrangianPC:
     def destroy(self, pc):
         """PETSc destroys the PC: free what this context made (the matrix-free A_γ holds this
         context, a cycle through C that Python's collector cannot see)."""
-        for name in ("ku", "kr", "Ag", "Auu", "As", "Arr", "Aru", "B", "tm", "tu", "yu", "yr", "rr", "ym", "winv"):
+        for name in ("ku", "kr", "Ag", "Auu", "As", "Arr", "Aru", "B", "Bt", "tm", "tu", "yu", "yr", "rr", "ym", "winv"):
             obj = getattr(self, name, None)
             if obj is not None:
                 try:
