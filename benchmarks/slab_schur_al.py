@@ -60,9 +60,7 @@ def dump(cells, base):
         obj.view(v)
         v.destroy()
     is_u = solvers._field_is(lay, ["u"])
-    modes = []
-    for g in solvers.rigid_body_modes(lay, "u"):
-        modes.append(g.getSubVector(is_u).getArray().copy())
+    modes = [v.getArray().copy() for v in solvers.rigid_body_modes_on(lay, is_u)]
     nodes = {n: lay.lgmap.apply(lay.field_slices_of_local(n)[0].ravel().astype(PETSc.IntType)).reshape(-1, 3) for n in ("u", "p")}
     xg = np.zeros((lay.nglobal, 3))          # the coordinates of every unknown (serial dump)
     for n in ("u", "p", "Pi"):
@@ -77,22 +75,11 @@ def dump(cells, base):
 
 
 def element_penalty(asm, vals):
-    """Σ_K B_Kᵀ W_K⁻¹ B_K on the Jacobian's own sparsity (B_K: the element's Π rows against u,
-    W_K = ∫_K φ_i of Π's P1 basis), as a system-sized matrix with only its u–u block."""
-    lay = asm.layout
-    views, off = {}, 0
-    for a, b in asm.pairs:                 # the COO values' layout (Assembler.jacobian_values)
-        shp = (asm.nc, asm.phi[a].shape[1], lay.fields[lay.index[a]].ncomp, asm.phi[b].shape[1],
-               lay.fields[lay.index[b]].ncomp)
-        views[(a, b)] = (off, shp)
-        off += int(np.prod(shp))
-    o, shp = views[("Pi", "u")]
-    B = vals[o:o + int(np.prod(shp))].reshape(shp[0], shp[1], shp[3] * shp[4])
-    W = asm.main.wdet @ asm.main.phi["Pi"]                       # (nc, 4)
-    D = np.matmul(np.swapaxes(B, 1, 2), B / W[:, :, None])        # (nc, 30, 30)
+    """Σ_K B_Kᵀ W_K⁻¹ B_K on the Jacobian's own sparsity (core/augmented.py's element-wise
+    augmentation, γ = 1), as a system-sized matrix with only its u–u block."""
+    from cellmig.core.augmented import ElementAugmentation
     out = np.zeros_like(vals)
-    o, shp = views[("u", "u")]
-    out[o:o + int(np.prod(shp))] = D.ravel()
+    asm.pair_views(out)[("u", "u")][...] = ElementAugmentation(asm, "Pi", "u").element_matrices(vals)
     M = asm.create_matrix()
     M.setValuesCOO(out)
     M.assemble()
@@ -158,15 +145,10 @@ def solve(base, gamma, split=False):
     if split:
         up = np.sort(np.concatenate([d["u"], d["p"]]))
         su, sp = (PETSc.IS().createGeneral(np.searchsorted(up, d[k]).astype(PETSc.IntType)) for k in ("u", "p"))
-        modes = []
-        for m in d["modes_u"]:                    # orthonormalised (MatNullSpace wants it)
-            v = PETSc.Vec().createWithArray(m.copy())
-            for q in modes:
-                v.axpy(-v.dot(q), q)
-            if v.norm() > 1e-10 * np.sqrt(v.getSize()):
-                v.scale(1.0 / v.norm())
-                modes.append(v)
-        su.compose("nearnullspace", PETSc.NullSpace().create(constant=False, vectors=modes))
+        sys.path.insert(0, ROOT)
+        from cellmig.core.solvers import near_nullspace
+        modes = [PETSc.Vec().createWithArray(m.copy()) for m in d["modes_u"]]
+        su.compose("nearnullspace", near_nullspace(modes, PETSc.COMM_WORLD))
         pc.setFieldSplitType(PETSc.PC.CompositeType.ADDITIVE)     # as core/solvers.py.configure
         ipc = pc.getFieldSplitSubKSP()[0].getPC()
         pc.setFieldSplitType(PETSc.PC.CompositeType.SCHUR)

@@ -525,7 +525,8 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
     free_dt = "time.dt" not in given
     length = float(dom.get("length", 500.0))
     # a-priori start: the cheapest discretisation the measured constants say meets half the target
-    p0, q0 = 2.0, float(nominal_orders(cfg)[1])
+    p_nominal, q0 = nominal_orders(cfg)     # the scheme's: the rounds change cells and dt only
+    p0 = 2.0
     cells0 = dom["cells"] if not free_mesh else 16
     dt0 = tc["dt"] if not free_dt else _divides(interval, interval / 16)
     graded = float(tc.get("grading", 1.0) or 1.0) > 1.0 and "time.grading_span" not in given
@@ -559,9 +560,9 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
         if not (free_mesh or free_dt):
             break          # what is left to refine was given by the user
         # (the fallback: the a-priori model's order, at most the quantity's own: 1 for P1's σ_xx)
-        p = _order(est, "space", 1.0, max(nominal_orders(cfg)[0].values()),
-                   {k: min(p0, v) for k, v in nominal_orders(cfg)[0].items()})
-        q = _order(est, "time", 0.5, nominal_orders(cfg)[1], q0)
+        p = _order(est, "space", 1.0, max(p_nominal.values()),
+                   {name: min(p0, v) for name, v in p_nominal.items()})
+        q = _order(est, "time", 0.5, q0, q0)
         e_h = est["space"] if np.isfinite(est["space"]) else 0.0
         e_t = est["time"] if np.isfinite(est["time"]) else 0.0
         cells = dom.get("cells")

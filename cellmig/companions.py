@@ -64,10 +64,6 @@ def _receive(fh):
     return pickle.loads(data)
 
 
-class TimedOut(Exception):
-    """The worker did not answer in time."""
-
-
 def _ready(fh, timeout: float | None) -> bool:
     """Whether fh has something to read within timeout seconds (None: wait for it). fh is
     unbuffered, so what select() sees of its descriptor is all there is."""
@@ -130,11 +126,11 @@ class Worker:
         `timeout` seconds for its answer to begin (None: as long as it takes). A worker that
         does not answer in time is broken from then on: what it was given is run here."""
         key = self.pending.pop(0)
+        if not _ready(self.stdout, timeout):
+            self.timed_out = self.broken = True
+            self._kill()                    # its core back to this process's companions
+            return key, False, None
         try:
-            if not _ready(self.stdout, timeout):
-                self.timed_out = True
-                self._kill()                # its core back to this process's companions
-                raise TimedOut(key)
             ok, value = _receive(self.stdout)
         except Exception:
             self.broken = True

@@ -75,22 +75,26 @@ class ElementAugmentation:
             raise ValueError("the augmented-Lagrangian preconditioner needs a P1 multiplier")
         self.gamma = None
 
-    def values(self, vals: np.ndarray) -> np.ndarray:
-        K = self.assembler.pair_views(vals)
-        B = K[(self.multiplier, self.primal)]                # (nc, nm, 1, nu, k)
+    def element_matrices(self, vals: np.ndarray) -> np.ndarray:
+        """Σ_i B_K,iᵀ B_K,i / W_K,i of every element, (nc, nu, k, nu, k), from the Jacobian's
+        COO values (its m–u element matrices)."""
+        B = self.assembler.pair_views(vals)[(self.multiplier, self.primal)]   # (nc, nm, 1, nu, k)
         nc, nm, _, nu, k = B.shape
         Bf = B.reshape(nc, nm, nu * k)
-        D = np.matmul(np.swapaxes(Bf, 1, 2), Bf / self.W[:, :, None])   # (nc, nu·k, nu·k)
+        return np.matmul(np.swapaxes(Bf, 1, 2), Bf / self.W[:, :, None]).reshape(nc, nu, k, nu, k)
+
+    def values(self, vals: np.ndarray) -> np.ndarray:
+        D = self.element_matrices(vals)
         out = vals.copy()
         Kuu = self.assembler.pair_views(out)[(self.primal, self.primal)]  # (nc, nu, k, nu, k)
         if self.gamma is None:
             self.gamma = self._gamma(Kuu, D)
-        Kuu += self.gamma * D.reshape(nc, nu, k, nu, k)
+        Kuu += self.gamma * D
         return out
 
     def _gamma(self, Kuu, D) -> float:
         da = float(np.abs(np.einsum("cikik->", Kuu)))
-        dd = float(np.einsum("cii->", D))
+        dd = float(np.einsum("cikik->", D))
         if self.comm is not None and self.comm.Get_size() > 1:
             da, dd = self.comm.allreduce(np.array([da, dd]), op=MPI.SUM)
         return GAMMA_FACTOR * da / dd if dd > 0 else 1.0

@@ -188,6 +188,7 @@ class Problem:
         self.committed_rates = self._Udl.getArray().copy()
 
     def _jacobian_into(self, t, X, Xdot, shift, A, P=None):
+        separate = P is not None and P.handle != A.handle      # the augmented P beside J
         U, Ud = self.to_local(X, t, Xdot)
         try:
             v = self.assembler.jacobian_values(t, U, Ud, shift)
@@ -202,19 +203,19 @@ class Problem:
             # Newton step; if Newton then fails, TS cuts the step. A zero matrix would make
             # MUMPS fail this factorisation and every later one (FACTOR_OUTMEMORY, measured).
             self.jacobian_domain_errors += 1
-            if not self._jacobian_set or (P is not None and P.handle != A.handle and not self._P_set):
+            if not self._jacobian_set or (separate and not self._P_set):
                 # no Jacobian to keep; a stand-in (the identity) would spoil MUMPS's analysis for
                 # the rest of the run (measured: FACTOR_OUTMEMORY / ZEROPIVOT ever after)
                 raise DomainError("the Jacobian meets an inadmissible state before any Jacobian was formed"
                                   + (f" (on this rank: {exc_text})" if exc_text else " (on another rank)"))
         else:
             A.setValuesCOO(v, addv=PETSc.InsertMode.INSERT_VALUES)
-            if P is not None and P.handle != A.handle:
+            if separate:
                 P.setValuesCOO(self.augmentation.values(v), addv=PETSc.InsertMode.INSERT_VALUES)
                 self._P_set = True
             self._jacobian_set = True
         A.assemble()
-        if P is not None and P.handle != A.handle:
+        if separate:
             P.assemble()
 
     # PETSc turns a Python exception in a callback into "error code 101"; keep the original

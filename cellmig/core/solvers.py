@@ -87,33 +87,35 @@ def _prefixed(prefix: str, opts: dict) -> dict:
     return {prefix + k: v for k, v in opts.items()}
 
 
+# the Jacobian is rebuilt every second Newton iteration, across steps too: assembly is most
+# of a large step's cost, and the lagged Newton needs ~10 % more iterations (measured:
+# membrane, 1e4 unknowns, 10 steps: 0.46 → 0.36 s per step)
+_LAG = {"snes_lag_jacobian": "2", "snes_lag_jacobian_persists": "true"}
+# the outer Krylov solve's restart and tolerances (iterative_options's docstring)
+_KRYLOV = {"ksp_gmres_restart": "100", "ksp_rtol": "1e-9", "ksp_atol": "1e-14", "ksp_max_it": "1000"}
+
+
+def _up_fieldsplit() -> dict[str, str]:
+    """A multiplicative fieldsplit u | p, one GAMG V-cycle per block."""
+    opts = {"pc_type": "fieldsplit", "pc_fieldsplit_type": "multiplicative"}
+    opts.update(_prefixed("fieldsplit_u_", _GAMG))
+    opts.update(_prefixed("fieldsplit_p_", _GAMG))
+    return opts
+
+
 def iterative_options(saddle: bool) -> dict[str, str]:
     """Block-preconditioned Krylov (module docstring). The relative tolerance is tight
     (1e-9): Newton's own tolerances (1e-10) are absolute and relative to the residual, and
     a looser linear solve costs more Newton iterations than it saves Krylov ones (measured)."""
-    # the Jacobian is rebuilt every second Newton iteration, across steps too: assembly is
-    # most of a large step's cost, and the lagged Newton needs ~10 % more iterations
-    # (measured: membrane, 1e4 unknowns, 10 steps: 0.46 → 0.36 s per step)
-    lag = {"snes_lag_jacobian": "2", "snes_lag_jacobian_persists": "true"}
-    inner = {"pc_type": "fieldsplit", "pc_fieldsplit_type": "multiplicative"}
-    inner.update(_prefixed("fieldsplit_u_", _GAMG))
-    inner.update(_prefixed("fieldsplit_p_", _GAMG))
     if not saddle:
-        opts = {"ksp_type": "gmres", "ksp_gmres_restart": "100", "ksp_rtol": "1e-9", "ksp_atol": "1e-14",
-                "ksp_max_it": "1000"}
-        opts.update(inner)
-        opts.update(lag)
-        return opts
+        return {"ksp_type": "gmres", **_KRYLOV, **_up_fieldsplit(), **_LAG}
     # the saddle point: FGMRES (the preconditioner has inner Krylov solves) + the
     # augmented-Lagrangian block preconditioner (core/augmented.py)
-    opts = {"ksp_type": "fgmres", "ksp_gmres_restart": "100", "ksp_rtol": "1e-9", "ksp_atol": "1e-14",
-            "ksp_max_it": "1000", "pc_type": "python", "pc_python_type": AUGMENTED_PC,
+    return {"ksp_type": "fgmres", **_KRYLOV, "pc_type": "python", "pc_python_type": AUGMENTED_PC,
             # its inner solves (measured tolerances: core/augmented.py)
             "al_u_ksp_type": "cg", "al_u_ksp_rtol": "0.3", "al_u_ksp_max_it": "100", "al_u_pc_type": "gamg",
             "al_r_ksp_type": "gmres", "al_r_ksp_rtol": "0.1", "al_r_ksp_max_it": "100", "al_r_pc_type": "gamg",
-            "al_r_pc_gamg_threshold": "0.05"}
-    opts.update(lag)
-    return opts
+            "al_r_pc_gamg_threshold": "0.05", **_LAG}
 
 
 AUGMENTED_PC = "cellmig.core.augmented.AugmentedLagrangianPC"
@@ -123,17 +125,10 @@ def schur_fieldsplit_options() -> dict[str, str]:
     """The saddle point's earlier iterative default, kept for comparison (docs/solvers.md):
     Schur fieldsplit {u, p} | Π, the {u, p} block by the u | p GAMG fieldsplit, the Schur
     complement preconditioned by the pressure mass matrix."""
-    inner = {"pc_type": "fieldsplit", "pc_fieldsplit_type": "multiplicative"}
-    inner.update(_prefixed("fieldsplit_u_", _GAMG))
-    inner.update(_prefixed("fieldsplit_p_", _GAMG))
-    opts = {"ksp_type": "fgmres", "ksp_gmres_restart": "100", "ksp_rtol": "1e-9", "ksp_atol": "1e-14",
-            "ksp_max_it": "1000", "pc_type": "fieldsplit", "pc_fieldsplit_type": "schur",
+    return {"ksp_type": "fgmres", **_KRYLOV, "pc_type": "fieldsplit", "pc_fieldsplit_type": "schur",
             "pc_fieldsplit_schur_fact_type": "lower", "pc_fieldsplit_schur_precondition": "user",
             "fieldsplit_up_ksp_type": "preonly", "fieldsplit_Pi_ksp_type": "preonly",
-            "fieldsplit_Pi_pc_type": "jacobi"}
-    opts.update(_prefixed("fieldsplit_up_", inner))
-    opts.update({"snes_lag_jacobian": "2", "snes_lag_jacobian_persists": "true"})
-    return opts
+            "fieldsplit_Pi_pc_type": "jacobi", **_prefixed("fieldsplit_up_", _up_fieldsplit()), **_LAG}
 
 
 def choose(comm_size: int, ndofs: int, saddle: bool, fields=("u", "p")) -> tuple[str, dict[str, str]]:
@@ -184,6 +179,18 @@ def rigid_body_modes(layout, field: str = "u") -> list[PETSc.Vec]:
         dm.localToGlobal(lv, g, addv=PETSc.InsertMode.INSERT)
         out.append(g)
     lv.destroy()
+    return out
+
+
+def rigid_body_modes_on(layout, is_u: PETSc.IS) -> list[PETSc.Vec]:
+    """The rigid-body modes of u as vectors of u's own block (the index set is_u): the near-
+    nullspace of a u block's GAMG."""
+    out = []
+    for g in rigid_body_modes(layout, "u"):
+        sub = g.getSubVector(is_u)
+        out.append(sub.copy())
+        g.restoreSubVector(is_u, sub)
+        g.destroy()
     return out
 
 
@@ -311,14 +318,7 @@ def configure(ksp: PETSc.KSP, layout, saddle: bool, schur_scale: float = 1.0, pr
     keep = Splits()
     is_u = _field_is(layout, ["u"])
     is_p = _field_is(layout, ["p"])
-    modes = rigid_body_modes(layout, "u")
-    modes_u = []
-    for g in modes:
-        sub = g.getSubVector(is_u)
-        c = sub.copy()
-        g.restoreSubVector(is_u, sub)
-        g.destroy()
-        modes_u.append(c)
+    modes_u = rigid_body_modes_on(layout, is_u)
     ns = near_nullspace(modes_u, comm)
     keep.objects += [is_u, is_p, ns] + modes_u
     db = PETSc.Options()
@@ -375,12 +375,7 @@ def _bind_augmented(pc, layout, prefix: str, assembler, augmentation=None) -> Sp
     keep = Splits()
     is_u, is_m = _field_is(layout, ["u"]), _field_is(layout, [m])
     is_r = _field_is(layout, others)
-    modes_u = []
-    for g in rigid_body_modes(layout, "u"):
-        sub = g.getSubVector(is_u)
-        modes_u.append(sub.copy())
-        g.restoreSubVector(is_u, sub)
-        g.destroy()
+    modes_u = rigid_body_modes_on(layout, is_u)
     ns = near_nullspace(modes_u, comm)
     Mm = pressure_mass(layout, m, is_m, 1.0)
     w = Mm.createVecLeft()
