@@ -163,3 +163,15 @@ def test_rank_agreement_quick_membrane_and_slab_on_1_2_3_ranks(tmp_path):
     res = rank_agreement.main(["--quick", "--out", str(tmp_path / "ra.json")])
     assert len(res["rows"]) == 4 and res["meets_bar"], [(r["scene"], r["ranks"], r["largest"], r["column"])
                                                           for r in res["rows"]]
+
+
+def test_bandwidth_quick(tmp_path):
+    """benchmarks/bandwidth.py --quick: one and two processes streaming, and their ratio."""
+    out = tmp_path / "bw.json"
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "bandwidth.py"), "--quick", "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    res = json.load(open(out))
+    assert res["quick"] and len(res["one_process_GBs"]) == len(res["two_processes_GBs"]) == 2
+    assert all(g > 0.1 for g in res["one_process_GBs"] + res["two_processes_GBs"])
+    assert abs(res["ratio"] - res["two_median"] / res["one_median"]) < 1e-12

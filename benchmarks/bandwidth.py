@@ -1,0 +1,84 @@
+"""How much memory bandwidth a second rank adds on this machine (a STREAM-like `add`).
+
+    python benchmarks/bandwidth.py [--quick] [--out benchmarks/results/bandwidth.json]
+
+A sparse matrix–vector product streams the matrix from memory once per product; where the
+matrix does not fit in the caches, its speed is the memory bandwidth the ranks share. This
+script measures that bandwidth with one process and with two at once (a = b + c on arrays
+far larger than the caches, best of repeats in each process; `--quick`: smaller arrays and
+fewer repeats), so that a 2-rank speed-up of a solve can be read against what the memory
+allows (docs/solvers.md, "What limits the slab's 2-rank speed-up").
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+
+def _add_rate(n: int, repeats: int, start, out):
+    """Best a = b + c rate in GB/s (3 arrays of 8-byte numbers: 2 read, 1 written)."""
+    a, b, c = np.empty(n), np.ones(n), np.ones(n)
+    np.add(b, c, out=a)                     # touch the pages first
+    if start is not None:
+        start.wait()
+    best = min(_timed(lambda: np.add(b, c, out=a)) for _ in range(repeats))
+    out.put(24.0 * n / best / 1e9)
+
+
+def _timed(fn) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def measure(processes: int, n: int, repeats: int) -> float:
+    """The summed bandwidth of `processes` processes streaming at once, GB/s."""
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    start = ctx.Barrier(processes)
+    ps = [ctx.Process(target=_add_rate, args=(n, repeats, start, q)) for _ in range(processes)]
+    for p in ps:
+        p.start()
+    rates = [q.get() for _ in ps]
+    for p in ps:
+        p.join()
+    return float(sum(rates))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args(argv)
+    from cpu_lock import held
+    n, repeats, rounds = (2_000_000, 5, 2) if a.quick else (20_000_000, 15, 5)
+    one, two = [], []
+    with held():
+        for _ in range(rounds):                 # interleaved: the machine is shared
+            one.append(measure(1, n, repeats))
+            two.append(measure(2, n, repeats))
+    res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick, "array_MB": 8 * n / 1e6,
+           "one_process_GBs": one, "two_processes_GBs": two,
+           "one_median": statistics.median(one), "two_median": statistics.median(two),
+           "ratio": statistics.median(two) / statistics.median(one)}
+    print(f"memory bandwidth (a = b + c, {res['array_MB']:.0f} MB arrays): 1 process {res['one_median']:.1f} GB/s, "
+          f"2 processes {res['two_median']:.1f} GB/s together: {res['ratio']:.2f}x")
+    out = a.out or os.path.join(HERE, "results", "bandwidth_quick.json" if a.quick else "bandwidth.json")
+    os.makedirs(os.path.dirname(out), exist_ok=True)
+    with open(out, "w") as fh:
+        json.dump(res, fh, indent=1)
+    return res
+
+
+if __name__ == "__main__":
+    main()
