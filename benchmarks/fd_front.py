@@ -10,7 +10,8 @@ configuration is timed here, side by side, under the machine's CPU lock
 (CELLMIG_CPU_LOCK), median of 5 repeats (3 above 1 s), as the time integration alone
 (in process, no outputs) — the same measure as workprecision.py's tables. cellmig's
 configurations: the scheme `accuracy.choose` picks (P2, BDF3, graded start γ = 2 over
-the first report interval(s)) over a diagonal of (cells, dt), and the best fixed-step
+the first report interval(s), Newton stopped on its update: core/newton.py) over a diagonal
+of (cells, dt), and the best fixed-step
 BDF2 runs of workprecision.py. Error: the largest relative error of the two edge
 displacements sampled hourly over 8 h against a P2/BDF2 reference (800 cells, dt 5 s;
 `--quick`: 200 cells, dt 30 s, and fewer points).
@@ -37,8 +38,8 @@ from results_io import plain  # noqa: E402
 LEVELS = (1e-2, 1e-3, 1e-4, 1e-5)
 # (cells, dt s) of the chosen scheme along the cost-optimal diagonal (accuracy.C_H, C_T:
 # e_h ≈ 0.6 (h/L)², e_t ≈ 0.06 (dt/1 h)³)
-GRADED = [(16, 900), (24, 900), (32, 450), (48, 450), (64, 300), (96, 225), (128, 150), (192, 150), (256, 100),
-          (384, 75)]
+GRADED = [(8, 3600), (12, 1800), (16, 1800), (16, 900), (24, 900), (32, 450), (48, 450), (64, 300), (96, 225),
+          (128, 150), (192, 150), (256, 100), (384, 75)]
 GRADED_QUICK = [(16, 900), (32, 450), (64, 300)]
 BDF2 = [(25, 600), (44, 225), (50, 120), (100, 60), (200, 30)]
 
@@ -57,9 +58,13 @@ def timed(fn, repeats=5):
 
 
 def graded_sets(n, dt):
-    from cellmig.accuracy import grading_span
+    """The chosen scheme at (n, dt), its Newton stopped as `accuracy.choose` stops it: at
+    NEWTON_FRACTION of the error the a-priori model gives this (n, dt)."""
+    from cellmig.accuracy import C_H, C_T, NEWTON_FRACTION, grading_span
+    modelled = C_H / n ** 2 + C_T * (dt / 3600.0) ** 3
     return [f"domain.cells={n}", "discretisation.degree=2", "time.method=bdf", "time.order=3", f"time.dt={dt} s",
-            "time.grading=2", f"time.grading_span={grading_span(dt, 3600.0)} s"]
+            "time.grading=2", f"time.grading_span={grading_span(dt, 3600.0)} s",
+            f"solver.update_tolerance={NEWTON_FRACTION * modelled:.3g}"]
 
 
 def bdf2_sets(n, dt):

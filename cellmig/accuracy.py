@@ -444,7 +444,11 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
 
 # -- choosing a discretisation ----------------------------------------------------------
 CHOSEN_KEYS = ("discretisation.degree", "domain.cells", "domain.cell_size", "time.method", "time.order",
-               "time.dt", "time.adaptive", "time.grading", "time.grading_span")
+               "time.dt", "time.adaptive", "time.grading", "time.grading_span", "solver.update_tolerance")
+# Newton's stopping tolerance (core/newton.py) as a fraction of the target: its error stays
+# below 1 % of the target (measured on the strip, P2 16 cells BDF3: the edge error moves by
+# ~0.4 × the tolerance from the exact-Newton run's)
+NEWTON_FRACTION = 0.01
 
 
 def _divides(t_sample: float, dt: float) -> float:
@@ -520,6 +524,8 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
         tc["adaptive"] = False
     if "time.grading" not in given and not tc.get("adaptive"):
         tc["grading"] = 2.0
+    if "solver.update_tolerance" not in given and tc.get("method") == "bdf":
+        cfg.setdefault("solver", {})["update_tolerance"] = NEWTON_FRACTION * target
     # the mesh is chosen where it is one count of cells along a line (an interval)
     free_mesh = "domain.cells" not in given and isinstance(dom.get("cells"), int)
     free_dt = "time.dt" not in given

@@ -140,6 +140,7 @@ class Simulation:
             rtol=float(tc.get("rtol", 1e-4)), dt_min=tc.get("dt_min"), dt_max=tc.get("dt_max"),
             line_search=sc.get("line_search", "bt"), snes_rtol=float(sc.get("snes_rtol", 1e-10)),
             snes_atol=float(sc.get("snes_atol", 1e-10)), snes_max_it=int(sc.get("snes_max_it", 25)),
+            update_tolerance=(float(sc["update_tolerance"]) if sc.get("update_tolerance") else None),
             options=dict(sc.get("petsc_options", {}) or {}),
         )
 

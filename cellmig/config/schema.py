@@ -108,6 +108,11 @@ SCHEMA = {
         "snes_rtol": Param("snes_rtol", None, 1e-10, doc="Newton relative tolerance", **POS),
         "snes_atol": Param("snes_atol", None, 1e-10, doc="Newton absolute tolerance", **POS),
         "snes_max_it": Param("snes_max_it", None, 25, kind="int", minimum=1, maximum=10000, doc="Newton iterations per step"),
+        "update_tolerance": Param("update_tolerance", None, None, minimum=0.0, exclusive_minimum=True, maximum=0.1,
+                                  doc="BDF steps: Newton stops when its update (scaled by its contraction) is below "
+                                      "this fraction of each field's size, with the Jacobian and its factorisation "
+                                      "kept across steps while Newton contracts (core/newton.py; docs/solvers.md); "
+                                      "unset: PETSc's SNES to snes_rtol/snes_atol"),
         "petsc_options": Param("petsc_options", None, {}, kind="dict", doc="any PETSc options, e.g. {ksp_type: gmres}"),
     },
     "accuracy": {

@@ -99,6 +99,8 @@ class BDFStepper:
         self.ksp_iterations = 0
         self.X = None
         self.jacobian_callback = None
+        self.newton = None          # core/newton.py's ModifiedNewton instead of SNES, when given
+        self.last_iterations = 0    # Newton iterations of the last stage solved
         # the TSAdapt options a PETSc user would give, read under the TS's prefix
         o = PETSc.Options(ts.getOptionsPrefix() or "")
         self.safety = o.getReal("ts_adapt_safety", 0.9)
@@ -151,6 +153,9 @@ class BDFStepper:
         for v in [self._V0, self._Xdot, self._F, self._Y] + self.vecs:
             v.destroy()
         self.vecs = []
+        if self.newton is not None:
+            self.newton.destroy()
+            self.newton = None
 
     # -- SNES callbacks: F(t, U, shift·U + V0) ------------------------------------------------
     def _function(self, snes, X, F):
@@ -164,6 +169,14 @@ class BDFStepper:
         # the integrator's callback (which may keep the last Jacobian: core/solvers.py) or the problem's
         (self.jacobian_callback or self.problem.ijacobian)(self.ts, t, X, self._Xdot, shift, A, P)
 
+    def _stage_residual(self, Y, F):
+        self._function(None, Y, F)
+
+    def _stage_jacobian(self, Y):
+        t, shift = self._stage
+        self._Xdot.waxpy(shift, Y, self._V0)
+        self.problem.ijacobian(self.ts, t, Y, self._Xdot, shift, self.problem.J, self.problem.preconditioning_matrix)
+
     def _solve(self, t: float, times, vecs, dt_stage: float, Y) -> bool:
         """Solve the BDF stage at t on the nodes [t] + times (solutions vecs); Y: guess in, solution out."""
         alpha = lagrange_derivatives(t, [t] + list(times))
@@ -172,7 +185,20 @@ class BDFStepper:
         self._stage = (t, alpha[0])
         self.ts.setTime(t - dt_stage)
         self.ts.setTimeStep(dt_stage)
+        if self.newton is not None:
+            ok = self.newton.solve(self._stage_residual, self._stage_jacobian, alpha[0], Y)
+            self.last_iterations = self.newton.last_iterations
+            self.ksp_iterations = self.newton.ksp_iterations
+            if not ok:
+                self.snes_failures += 1
+                return False
+            if not self.newton.needs_final_residual:
+                # the rate at the solution (the last residual saw the iterate before the last update)
+                self._Xdot.waxpy(alpha[0], Y, self._V0)
+                self.problem.to_local(Y, t, self._Xdot)
+            return True
         self.snes.solve(None, Y)
+        self.last_iterations = self.snes.getIterationNumber()
         self.ksp_iterations += self.snes.getLinearSolveIterations()
         if self.snes.getConvergedReason() < 0:
             self.snes_failures += 1
@@ -275,6 +301,8 @@ class BDFStepper:
                     # run whose Newton failed once, e.g. a graded BDF3 start, failed.)
                     accept = True
                 if accept:
+                    if self.newton is not None:
+                        self.newton.next_step()
                     next_h = self._cap_at_end(t1, h, next_h)
                     Y.copy(X)
                     self.t = t1

@@ -219,6 +219,11 @@ def near_nullspace(vecs: list[PETSc.Vec], comm) -> PETSc.NullSpace:
     return PETSc.NullSpace().create(constant=False, vectors=_orthonormal(vecs), comm=comm)
 
 
+def field_index_sets(layout) -> dict[str, PETSc.IS]:
+    """Each field's owned global indices, sorted (the caller destroys them)."""
+    return {name: _field_is(layout, [name]) for name in layout.index}
+
+
 def _field_is(layout, names) -> PETSc.IS:
     """The global indices (owned) of the given fields, sorted."""
     dm = layout.mesh.dm

@@ -18,11 +18,13 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable
 
+import numpy as np
 from petsc4py import PETSc
 
 from . import options as petsc_options
 from . import solvers
 from .bdf import BDFStepper
+from .newton import ModifiedNewton
 from .problem import DomainError, Problem
 
 
@@ -44,6 +46,9 @@ class TimeSettings:
     snes_rtol: float = 1e-10
     snes_atol: float = 1e-10
     snes_max_it: int = 25
+    # Newton stopped on its update relative to each field's size, the Jacobian kept across
+    # steps (core/newton.py; BDF steps only); None: PETSc's SNES to snes_rtol/snes_atol
+    update_tolerance: float | None = None
     options: dict = field(default_factory=dict)
 
 
@@ -120,6 +125,29 @@ class TimeIntegrator:
         self.stepper = self._make_stepper()
         if self.stepper is not ts:
             self.stepper.jacobian_callback = self._ijacobian
+            snes_given = sorted(k for k in given if k.startswith(self.prefix + "snes_"))
+            if s.update_tolerance and not snes_given:
+                self.stepper.newton = self._modified_newton(s.update_tolerance, mpi_comm)
+                self.solver_record["jacobian_reuse"] = self.stepper.newton.record()
+            elif s.update_tolerance:     # the user's SNES options: PETSc's Newton, which reads them
+                self.solver_record["jacobian_reuse"]["update_tolerance_not_used"] = (
+                    "the user's SNES options: " + ", ".join(snes_given))
+
+    def modified_newton(self) -> ModifiedNewton | None:
+        """The steps' Newton solver where it is core/newton.py's (else PETSc's SNES: None)."""
+        return self.stepper.newton if isinstance(self.stepper, BDFStepper) else None
+
+    def _modified_newton(self, tolerance: float, comm) -> ModifiedNewton:
+        """core/newton.py's solver on the steps' KSP, each field's owned entries for its norms."""
+        p = self.problem
+        start = self.F.getOwnershipRange()[0]
+        positions = {}
+        for name, iset in solvers.field_index_sets(p.layout).items():
+            positions[name] = (iset.getIndices() - start).astype(np.intp)
+            iset.destroy()
+        return ModifiedNewton(self.ts.getSNES().getKSP(), p.J, p.preconditioning_matrix, positions, tolerance,
+                              comm, needs_final_residual=bool(p.internal_variables()),
+                              max_iterations=self.s.snes_max_it)
 
     def _ijacobian(self, ts, t, X, Xdot, shift, A, P):
         """TS's Jacobian callback: the problem's, unless the reuse policy keeps the last
@@ -145,7 +173,7 @@ class TimeIntegrator:
         Newton keeps an older one, by core/solvers.py's reuse policy or a PETSc lag
         (snes_lag_jacobian / snes_lag_preconditioner other than 1, from the defaults, the
         config or the command line)."""
-        if self.jacobian_reuse is not None:
+        if self.jacobian_reuse is not None or self.modified_newton() is not None:
             return False
         for key in solvers.LAG_KEYS:
             rec = self.options_in_force.get(self.prefix + key)
@@ -256,7 +284,7 @@ class TimeIntegrator:
                     f"time step failed at t = {ts.getTime():.6g} (dt = {ts.getTimeStep():.3g}, floor "
                     f"{self.dt_min:.3g}); TS reason {int(reason)}")
             t_new = ts.getTime()
-            its = ts.getSNES().getIterationNumber()
+            its = ts.last_iterations if ts is not self.ts else ts.getSNES().getIterationNumber()
             step += 1
             state["steps"] = step
             state["newton"] += its
@@ -268,6 +296,8 @@ class TimeIntegrator:
             if monitor is not None and monitor(step, t, taken, X, its):
                 state["stopped"] = True
                 break
+        if self.modified_newton() is not None:
+            self.solver_record["jacobian_reuse"] = self.modified_newton().record()
         self.ts.viewFromOptions("-ts_view")
         state["reason"] = int(ts.getConvergedReason())
         state["t"] = ts.getTime()

@@ -1,0 +1,184 @@
+"""A modified Newton for the stages of a BDF step, stopped on its update (CVODE's design).
+
+PETSc's SNES stops on the residual (`snes_rtol`, `snes_atol` of 1e-10 by default) and, with
+its line search, evaluates the residual once more after the last update: on the paper's 1D
+strip a step then costs 3.3 residuals and 2.3 Jacobians, and assembly is 85 % of the run
+(docs/accuracy-vs-speed.md). A step's own discretisation error is far larger than such a
+tolerance. This solver instead
+
+- keeps the Jacobian (and so the factorisation of a direct solve) across iterations and
+  steps, and assembles a new one only when the shift α of the stage has moved by more than
+  `SHIFT_RTOL` from the Jacobian's, after `MAX_AGE` steps, or when Newton does not contract;
+- stops when the update, scaled by the measured contraction ρ (ρ/(1−ρ) ‖δ‖ bounds the error
+  left), is below `tolerance` relative to the size of each field (‖δ_f‖∞ / ‖Y_f‖∞; the
+  fields' sizes are the largest seen so far, so that a field that starts at zero is not
+  measured against zero) — a relative error per field, as an accuracy target is;
+- makes one residual evaluation per iteration and none after the last update; where a
+  term has internal variables (their trial values come from the last residual) one residual
+  at the converged state keeps them consistent.
+
+Every norm is reduced over the ranks, so every rank takes the same decisions.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from mpi4py import MPI
+from petsc4py import PETSc
+
+SHIFT_RTOL = 0.3      # a new Jacobian when α moved by more (CVODE's dgmax)
+MAX_AGE = 20          # steps a Jacobian is kept at most (CVODE's msbp)
+MAX_ITERATIONS = 4    # per attempt (CVODE: 3 corrections)
+RATE_FLOOR = 0.3      # CVODE's crdown: the contraction estimate decays by at most this
+DIVERGENCE = 2.0      # an update larger than this × the last one: Newton is diverging
+
+
+class ModifiedNewton:
+    """Solve F(Y) = 0 for one BDF stage; `residual(Y, F)` and `jacobian(Y)` are the stage's
+    (the caller binds t and the shift), `ksp` solves with the Jacobian in force."""
+
+    def __init__(self, ksp: PETSc.KSP, J: PETSc.Mat, P: PETSc.Mat, positions: dict[str, np.ndarray],
+                 tolerance: float, comm, needs_final_residual: bool, max_iterations: int = 25):
+        self.ksp = ksp
+        self.J, self.P = J, P
+        self.positions = positions          # field → its entries in the owned part of a global vector
+        self.tolerance = float(tolerance)
+        self.comm = comm
+        self.needs_final_residual = bool(needs_final_residual)
+        self.max_iterations = int(max_iterations)   # of the attempt with new Jacobians (SNES's snes_max_it)
+        self._shift = None                  # the shift of the Jacobian in force
+        self._age = 0                       # steps since it was assembled
+        self._rate = 1.0                    # the contraction estimate (CVODE's crate; 1 for a new Jacobian)
+        self._slow = False                  # the last solve contracted too slowly or failed
+        self._measured = None
+        # the fields' entries in one gather, each field's run of them starting at _starts
+        nonempty = [p for p in positions.values() if p.size]
+        self._nfields = len(positions)
+        self._present = np.array([p.size > 0 for p in positions.values()], dtype=bool)
+        self._order = np.concatenate(nonempty) if nonempty else np.zeros(0, dtype=np.intp)
+        self._starts = np.cumsum([0] + [p.size for p in nonempty[:-1]]).astype(np.intp)
+        self._size = np.zeros(self._nfields)    # each field's largest max |Y| so far
+        self.assembled = 0                  # Jacobians assembled
+        self.iterations = 0                 # Newton iterations, all solves
+        self.residuals = 0                  # residual evaluations
+        self.last_iterations = 0            # of the last solve
+        self.ksp_iterations = 0
+        self._operators_set = False
+        self._F = J.createVecLeft()
+        self._D = J.createVecRight()
+        self._Y0 = J.createVecRight()
+
+    def record(self) -> dict:
+        return {"policy": "bdf-modified-newton", "tolerance": self.tolerance, "shift_rtol": SHIFT_RTOL,
+                "max_age": MAX_AGE, "assembled": self.assembled, "iterations": self.iterations,
+                "residuals": self.residuals}
+
+    def next_step(self) -> None:
+        """A step was accepted: the Jacobian in force is one step older."""
+        self._age += 1
+
+    def _stale(self, shift: float) -> bool:
+        return (self._shift is None or self._age >= MAX_AGE or self._slow
+                or abs(shift - self._shift) > SHIFT_RTOL * abs(self._shift))
+
+    def _weighted(self, Y: PETSc.Vec, D: PETSc.Vec) -> float:
+        """max over fields of ‖D_f‖∞ / (tolerance · size_f), reduced over the ranks; nan where a
+        value is not finite on any rank."""
+        y, d = Y.getArray(readonly=True), D.getArray(readonly=True)
+        local = np.zeros(2 * self._nfields)
+        if self._order.size:
+            # each field's max |D| and max |Y| on this rank (a field with no entries here: 0)
+            local[:self._nfields][self._present] = np.maximum.reduceat(np.abs(d[self._order]), self._starts)
+            local[self._nfields:][self._present] = np.maximum.reduceat(np.abs(y[self._order]), self._starts)
+        local[~np.isfinite(local)] = np.inf                 # MPI's MAX need not propagate a NaN; inf it does
+        if self.comm.Get_size() > 1:
+            glob = np.empty_like(local)
+            self.comm.Allreduce(local, glob, op=MPI.MAX)
+        else:
+            glob = local
+        dn, yn = glob[:self._nfields], glob[self._nfields:]
+        if not (np.isfinite(dn).all() and np.isfinite(yn).all()):
+            return math.nan
+        np.maximum(self._size, yn, out=self._size)
+        if not dn.any():
+            return 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(dn > 0.0, dn / (self.tolerance * self._size), 0.0)
+        return float(ratio.max())
+
+    def _assemble(self, jacobian, Y, shift):
+        jacobian(Y)
+        self._shift, self._age, self._rate = float(shift), 0, 1.0
+        self.assembled += 1
+        if not self._operators_set:
+            self.ksp.setOperators(self.J, self.P)
+            self._operators_set = True
+
+    def solve(self, residual, jacobian, shift: float, Y: PETSc.Vec) -> bool:
+        """Y: the predictor in, the solution out. False: no convergence (Y is then the
+        predictor again), also after a fresh Jacobian; the caller cuts the step."""
+        Y.copy(self._Y0)
+        self.last_iterations = 0
+        ok = False
+        if not self._stale(shift):
+            ok = self._iterate(residual, Y, MAX_ITERATIONS)
+            if not ok:
+                self._Y0.copy(Y)
+        if not ok:
+            # a new Jacobian, and full Newton (a new one at every iteration after the first)
+            # while it contracts slowly: the hard steps (the polarisation's jump at t = 0) converge
+            # as SNES's would, instead of being cut
+            self._assemble(jacobian, Y, shift)
+            ok = self._iterate(residual, Y, self.max_iterations, lambda: self._assemble(jacobian, Y, shift))
+        self._slow = not ok or (self._measured is not None and self._measured > 0.9)
+        if not ok:
+            self._Y0.copy(Y)
+            return False
+        if self.needs_final_residual:
+            residual(Y, self._F)        # the internal variables' trial values at the solution
+            self.residuals += 1
+        return True
+
+    def _iterate(self, residual, Y, iterations: int, reassemble=None) -> bool:
+        """Up to `iterations` Newton iterations on the Jacobian in force; `reassemble()`, if
+        given, makes a new one before an iteration that follows a slow contraction (> 0.3)."""
+        F, D = self._F, self._D
+        before = None
+        rate = self._rate
+        self._measured = None           # the contraction measured in this attempt, if any
+        for m in range(iterations):
+            if reassemble is not None and before is not None and rate > RATE_FLOOR:
+                reassemble()
+            residual(Y, F)
+            self.residuals += 1
+            if not math.isfinite(F.norm(PETSc.NormType.INFINITY)):     # a domain error (NaN on every rank)
+                return False
+            self.ksp.solve(F, D)
+            self.ksp_iterations += self.ksp.getIterationNumber()
+            self.iterations += 1
+            self.last_iterations += 1
+            if self.ksp.getConvergedReason() < 0:
+                return False
+            Y.axpy(-1.0, D)
+            dnorm = self._weighted(Y, D)
+            if not math.isfinite(dnorm):
+                return False
+            if before is not None:
+                self._measured = dnorm / before if before > 0 else 0.0
+                rate = max(RATE_FLOOR * rate, self._measured)
+                if dnorm > DIVERGENCE * before:
+                    self._rate = rate
+                    return False
+            # ρ/(1−ρ)·‖δ‖ bounds the error left; before a contraction is measured, ‖δ‖ itself
+            left = dnorm * min(1.0, rate / (1.0 - rate)) if rate < 1.0 else dnorm
+            if left <= 1.0:
+                self._rate = rate if before is not None else self._rate
+                return True
+            before = dnorm
+        self._rate = rate
+        return False
+
+    def destroy(self):
+        for v in (self._F, self._D, self._Y0):
+            v.destroy()
