@@ -122,3 +122,79 @@ def test_a_domain_error_on_one_rank_cuts_the_step_on_every_rank():
     r = _run(MPI.COMM_WORLD, 1e-6, hook=hook)
     assert r["info"]["rejected"] == 1 and r["info"]["t"] == pytest.approx(0.4, rel=1e-12)
     assert MPI.COMM_WORLD.allreduce(calls["n"], op=MPI.MIN) == MPI.COMM_WORLD.allreduce(calls["n"], op=MPI.MAX)
+
+
+def _toy(tolerance, floor):
+    """F(y) = (y0³ + y0 − 2, 4 y1): the root (1, 0); field "b" stays at zero."""
+    from petsc4py import PETSc
+
+    from cellmig.core.newton import ModifiedNewton
+    J = PETSc.Mat().createAIJ([2, 2], nnz=1, comm=MPI.COMM_SELF)
+    J.setUp()
+    ksp = PETSc.KSP().create(comm=MPI.COMM_SELF)
+    ksp.setType("preonly")
+    ksp.getPC().setType("lu")
+    calls = {"jacobians": 0}
+
+    def residual(Y, F):
+        y = Y.getArray(readonly=True)
+        F.setArray([y[0] ** 3 + y[0] - 2.0, 4.0 * y[1]])
+
+    def jacobian(Y, A, P):
+        y = Y.getArray(readonly=True)
+        A.setValue(0, 0, 3 * y[0] ** 2 + 1.0)
+        A.setValue(1, 1, 4.0)
+        A.assemble()
+        calls["jacobians"] += 1
+    n = ModifiedNewton(ksp, J, J, {"a": np.array([0]), "b": np.array([1])}, tolerance, MPI.COMM_SELF,
+                       needs_final_residual=False, floor=floor)
+    return n, residual, jacobian, calls
+
+
+def test_a_field_that_stays_at_zero_converges_on_the_floor_and_the_jacobian_is_kept():
+    from petsc4py import PETSc
+    n, residual, jacobian, calls = _toy(1e-8, floor=1e-6)
+    Y = PETSc.Vec().createSeq(2, comm=MPI.COMM_SELF)
+    first = None
+    for guess in ((1.2, 1e-3), (1.001, 1e-12), (0.999, 0.0), (1.0, 0.0)):
+        Y.setArray(guess)
+        assert n.solve(residual, jacobian, 1.0, Y)
+        n.next_step()
+        y = Y.getArray()
+        assert abs(y[0] - 1.0) <= 1e-8 and abs(y[1]) <= 1e-14
+        first = calls["jacobians"] if first is None else first
+    # the later solves near the root keep the first one's last Jacobian (same shift, contracting)
+    assert calls["jacobians"] == first == n.assembled
+    # a new shift beyond 30 %: a new Jacobian (and full Newton from there: at most one more)
+    Y.setArray((1.001, 0.0))
+    assert n.solve(residual, jacobian, 1.5, Y) and first < calls["jacobians"] <= first + 2
+
+
+def test_without_a_floor_a_zero_field_measured_against_itself_does_not_converge():
+    """What the floor is for: the field "b" of size 1e-300 with round-off updates."""
+    from petsc4py import PETSc
+    n, residual, jacobian, calls = _toy(1e-8, floor=0.0)
+    n.max_iterations = 6
+    Y = PETSc.Vec().createSeq(2, comm=MPI.COMM_SELF)
+    Y.setArray((1.0, 1e-200))
+    sign = [1.0]
+
+    def noisy(Yv, F):          # a residual with round-off of either sign in the zero field
+        residual(Yv, F)
+        sign[0] = -sign[0]
+        F.setValue(1, F.getValue(1) + sign[0] * 1e-200)
+    assert not n.solve(noisy, jacobian, 1.0, Y)
+    assert np.array_equal(Y.getArray(), (1.0, 1e-200))        # the predictor given back
+    n.floor = 1e-6
+    assert n.solve(noisy, jacobian, 1.0, Y)
+
+
+def test_a_jacobian_domain_error_before_any_jacobian_ends_the_run_as_a_step_failure():
+    from cellmig.core.timestepping import StepFailure
+
+    def hook(prob):
+        def failing(*a, **k):
+            raise DomainError("a test's inadmissible tangent")
+        prob.assembler.jacobian_values = failing
+    with pytest.raises(StepFailure, match="inadmissible"):
+        _run(MPI.COMM_SELF, 1e-6, hook=hook)

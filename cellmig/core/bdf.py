@@ -1,4 +1,4 @@
-"""Variable-step BDF (orders 1–6) owned by cellmig, with PETSc's SNES doing the solves.
+"""Variable-step BDF (orders 1–6) owned by cellmig; PETSc's SNES (or core/newton.py) does the solves.
 
 Why not PETSc's TSBDF: a restart must continue with the same previous steps as the
 uninterrupted run, and TSBDF keeps its previous solutions, their times and its order
@@ -14,7 +14,8 @@ and its whole state is a handful of numbers and `order + 1` vectors (`export_sta
 
 Every solve is F(t, U, α U + β) = 0 with the problem's own TS callbacks
 (`Problem.ifunction` / `ijacobian`, shift α) on the SNES of the integrator's TS, so the TS's
-options prefix and every SNES/KSP/PC option apply unchanged. The TS object is never stepped:
+options prefix and every SNES/KSP/PC option apply unchanged — or, where `newton` is given
+(`solver.update_tolerance`), by core/newton.py's modified Newton on that SNES's KSP. The TS object is never stepped:
 it carries t and dt for the callbacks (the assembler reads `ts.getTimeStep()`, the step of
 backward Euler for internal variables).
 
@@ -172,10 +173,10 @@ class BDFStepper:
     def _stage_residual(self, Y, F):
         self._function(None, Y, F)
 
-    def _stage_jacobian(self, Y):
+    def _stage_jacobian(self, Y, J, P):
         t, shift = self._stage
         self._Xdot.waxpy(shift, Y, self._V0)
-        self.problem.ijacobian(self.ts, t, Y, self._Xdot, shift, self.problem.J, self.problem.preconditioning_matrix)
+        self.problem.ijacobian(self.ts, t, Y, self._Xdot, shift, J, P)
 
     def _solve(self, t: float, times, vecs, dt_stage: float, Y) -> bool:
         """Solve the BDF stage at t on the nodes [t] + times (solutions vecs); Y: guess in, solution out."""

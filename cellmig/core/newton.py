@@ -9,10 +9,13 @@ tolerance. This solver instead
 - keeps the Jacobian (and so the factorisation of a direct solve) across iterations and
   steps, and assembles a new one only when the shift α of the stage has moved by more than
   `SHIFT_RTOL` from the Jacobian's, after `MAX_AGE` steps, or when Newton does not contract;
-- stops when the update, scaled by the measured contraction ρ (ρ/(1−ρ) ‖δ‖ bounds the error
-  left), is below `tolerance` relative to the size of each field (‖δ_f‖∞ / ‖Y_f‖∞; the
-  fields' sizes are the largest seen so far, so that a field that starts at zero is not
-  measured against zero) — a relative error per field, as an accuracy target is;
+- stops when min(1, ρ/(1−ρ)) ‖δ‖ (ρ the contraction measured on the Jacobian in force; ‖δ‖
+  itself before one is measured: ρ/(1−ρ) ‖δ‖ bounds the error left for ρ < ½, CVODE caps the
+  factor at 1 likewise) is below `tolerance` relative to the size of each field
+  (‖δ_f‖∞ / ‖Y_f‖∞; a field's size is its largest over the accepted steps — the iterate's own
+  while it has been zero — and at least `floor`, the integrator's atol, so that a field that
+  stays at zero converges and a diverging iterate loosens nothing) — a relative error per
+  field, as an accuracy target is;
 - makes one residual evaluation per iteration and none after the last update; where a
   term has internal variables (their trial values come from the last residual) one residual
   at the converged state keeps them consistent.
@@ -29,8 +32,10 @@ from petsc4py import PETSc
 
 SHIFT_RTOL = 0.3      # a new Jacobian when α moved by more (CVODE's dgmax)
 MAX_AGE = 20          # steps a Jacobian is kept at most (CVODE's msbp)
-MAX_ITERATIONS = 4    # per attempt (CVODE: 3 corrections)
-RATE_FLOOR = 0.3      # CVODE's crdown: the contraction estimate decays by at most this
+MAX_ITERATIONS = 4    # per attempt with the kept Jacobian (CVODE: 3 corrections)
+RATE_DECAY = 0.3      # CVODE's crdown: the contraction estimate falls by at most this factor an iteration
+FULL_NEWTON_ABOVE = 0.3   # the attempt with a new Jacobian assembles again after a contraction slower than this
+SLOW = 0.9            # a solve that contracted slower than this: a new Jacobian at the next
 DIVERGENCE = 2.0      # an update larger than this × the last one: Newton is diverging
 
 
@@ -39,7 +44,8 @@ class ModifiedNewton:
     (the caller binds t and the shift), `ksp` solves with the Jacobian in force."""
 
     def __init__(self, ksp: PETSc.KSP, J: PETSc.Mat, P: PETSc.Mat, positions: dict[str, np.ndarray],
-                 tolerance: float, comm, needs_final_residual: bool, max_iterations: int = 25):
+                 tolerance: float, comm, needs_final_residual: bool, max_iterations: int = 25,
+                 floor: float = 0.0):
         self.ksp = ksp
         self.J, self.P = J, P
         self.positions = positions          # field → its entries in the owned part of a global vector
@@ -47,18 +53,20 @@ class ModifiedNewton:
         self.comm = comm
         self.needs_final_residual = bool(needs_final_residual)
         self.max_iterations = int(max_iterations)   # of the attempt with new Jacobians (SNES's snes_max_it)
+        self.floor = float(floor)           # the least size of a field (the integrator's atol, internal units)
         self._shift = None                  # the shift of the Jacobian in force
         self._age = 0                       # steps since it was assembled
         self._rate = 1.0                    # the contraction estimate (CVODE's crate; 1 for a new Jacobian)
         self._slow = False                  # the last solve contracted too slowly or failed
-        self._measured = None
+        self._measured = None               # the contraction measured on one Jacobian in the last attempt
         # the fields' entries in one gather, each field's run of them starting at _starts
         nonempty = [p for p in positions.values() if p.size]
         self._nfields = len(positions)
         self._present = np.array([p.size > 0 for p in positions.values()], dtype=bool)
         self._order = np.concatenate(nonempty) if nonempty else np.zeros(0, dtype=np.intp)
         self._starts = np.cumsum([0] + [p.size for p in nonempty[:-1]]).astype(np.intp)
-        self._size = np.zeros(self._nfields)    # each field's largest max |Y| so far
+        self._size = np.zeros(self._nfields)    # each field's largest max |Y| over the accepted steps
+        self._iterate_size = self._size         # max |Y| per field of the last iterate measured
         self.assembled = 0                  # Jacobians assembled
         self.iterations = 0                 # Newton iterations, all solves
         self.residuals = 0                  # residual evaluations
@@ -75,8 +83,10 @@ class ModifiedNewton:
                 "residuals": self.residuals}
 
     def next_step(self) -> None:
-        """A step was accepted: the Jacobian in force is one step older."""
+        """A step was accepted (its stage converged last): the Jacobian in force is one step
+        older, and the fields' sizes include the step's."""
         self._age += 1
+        np.maximum(self._size, self._iterate_size, out=self._size)
 
     def _stale(self, shift: float) -> bool:
         return (self._shift is None or self._age >= MAX_AGE or self._slow
@@ -100,15 +110,17 @@ class ModifiedNewton:
         dn, yn = glob[:self._nfields], glob[self._nfields:]
         if not (np.isfinite(dn).all() and np.isfinite(yn).all()):
             return math.nan
-        np.maximum(self._size, yn, out=self._size)
+        # the sizes of accepted steps only: a diverging iterate must not loosen the test
+        self._iterate_size = yn
+        size = np.maximum(np.where(self._size > 0.0, self._size, yn), self.floor)
         if not dn.any():
             return 0.0
         with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(dn > 0.0, dn / (self.tolerance * self._size), 0.0)
+            ratio = np.where(dn > 0.0, dn / (self.tolerance * size), 0.0)
         return float(ratio.max())
 
     def _assemble(self, jacobian, Y, shift):
-        jacobian(Y)
+        jacobian(Y, self.J, self.P)
         self._shift, self._age, self._rate = float(shift), 0, 1.0
         self.assembled += 1
         if not self._operators_set:
@@ -131,7 +143,7 @@ class ModifiedNewton:
             # as SNES's would, instead of being cut
             self._assemble(jacobian, Y, shift)
             ok = self._iterate(residual, Y, self.max_iterations, lambda: self._assemble(jacobian, Y, shift))
-        self._slow = not ok or (self._measured is not None and self._measured > 0.9)
+        self._slow = not ok or (self._measured is not None and self._measured > SLOW)
         if not ok:
             self._Y0.copy(Y)
             return False
@@ -142,14 +154,22 @@ class ModifiedNewton:
 
     def _iterate(self, residual, Y, iterations: int, reassemble=None) -> bool:
         """Up to `iterations` Newton iterations on the Jacobian in force; `reassemble()`, if
-        given, makes a new one before an iteration that follows a slow contraction (> 0.3)."""
+        given, makes a new one before an iteration that follows a contraction slower than
+        FULL_NEWTON_ABOVE. The contraction kept for the next solve (`_rate`) is one measured
+        on the Jacobian that stays in force (1 if none was: a quadratic full-Newton rate must
+        not pass the next step's first iteration)."""
         F, D = self._F, self._D
         before = None
         rate = self._rate
-        self._measured = None           # the contraction measured in this attempt, if any
+        on_this = 0                     # updates made with the Jacobian in force
+        kept = self._rate if reassemble is None else 1.0
+        self._measured = None
         for m in range(iterations):
-            if reassemble is not None and before is not None and rate > RATE_FLOOR:
+            # full Newton (a Jacobian every iteration) until successive updates fall by
+            # FULL_NEWTON_ABOVE: measured across Jacobians, Newton's own convergence
+            if reassemble is not None and before is not None and rate > FULL_NEWTON_ABOVE:
                 reassemble()
+                on_this, kept = 0, 1.0
             residual(Y, F)
             self.residuals += 1
             if not math.isfinite(F.norm(PETSc.NormType.INFINITY)):     # a domain error (NaN on every rank)
@@ -161,22 +181,27 @@ class ModifiedNewton:
             if self.ksp.getConvergedReason() < 0:
                 return False
             Y.axpy(-1.0, D)
+            on_this += 1
             dnorm = self._weighted(Y, D)
             if not math.isfinite(dnorm):
                 return False
             if before is not None:
-                self._measured = dnorm / before if before > 0 else 0.0
-                rate = max(RATE_FLOOR * rate, self._measured)
+                ratio = dnorm / before if before > 0 else 0.0
+                rate = max(RATE_DECAY * rate, ratio)
+                if on_this >= 2:            # both updates on this Jacobian
+                    self._measured = ratio
+                    kept = rate
                 if dnorm > DIVERGENCE * before:
-                    self._rate = rate
+                    self._rate = kept
                     return False
-            # ρ/(1−ρ)·‖δ‖ bounds the error left; before a contraction is measured, ‖δ‖ itself
+            # the error left: ρ/(1−ρ)·‖δ‖ for a contraction ρ < ½, ‖δ‖ itself otherwise and before
+            # one is measured (CVODE's min(1, ρ)·‖δ‖ with the factor 1/(1−ρ) for small ρ)
             left = dnorm * min(1.0, rate / (1.0 - rate)) if rate < 1.0 else dnorm
             if left <= 1.0:
-                self._rate = rate if before is not None else self._rate
+                self._rate = kept
                 return True
             before = dnorm
-        self._rate = rate
+        self._rate = kept
         return False
 
     def destroy(self):

@@ -220,22 +220,21 @@ def near_nullspace(vecs: list[PETSc.Vec], comm) -> PETSc.NullSpace:
 
 
 def field_index_sets(layout) -> dict[str, PETSc.IS]:
-    """Each field's owned global indices, sorted (the caller destroys them)."""
-    return {name: _field_is(layout, [name]) for name in layout.index}
+    """Each field's owned global indices, sorted, from the DM's field decomposition (the
+    caller destroys them)."""
+    fnames, ises, dms = layout.mesh.dm.createFieldDecomposition()
+    for d in dms or ():
+        if d is not None:
+            d.destroy()
+    return dict(zip(fnames, ises))
 
 
 def _field_is(layout, names) -> PETSc.IS:
     """The global indices (owned) of the given fields, sorted."""
-    dm = layout.mesh.dm
-    fnames, ises, dms = dm.createFieldDecomposition()
-    by = dict(zip(fnames, ises))
-    parts = [by[n].getIndices() for n in names]
-    idx = np.sort(np.concatenate(parts)).astype(PETSc.IntType)
-    for i in ises:
+    by = field_index_sets(layout)
+    idx = np.sort(np.concatenate([by[n].getIndices() for n in names])).astype(PETSc.IntType)
+    for i in by.values():
         i.destroy()
-    for d in dms or ():
-        if d is not None:
-            d.destroy()
     return PETSc.IS().createGeneral(idx, comm=layout.mesh.comm)
 
 

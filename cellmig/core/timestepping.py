@@ -127,7 +127,7 @@ class TimeIntegrator:
             self.stepper.jacobian_callback = self._ijacobian
             snes_given = sorted(k for k in given if k.startswith(self.prefix + "snes_"))
             if s.update_tolerance and not snes_given:
-                self.stepper.newton = self._modified_newton(s.update_tolerance, mpi_comm)
+                self.stepper.newton = self._build_modified_newton(s.update_tolerance, mpi_comm)
                 self.solver_record["jacobian_reuse"] = self.stepper.newton.record()
             elif s.update_tolerance:     # the user's SNES options: PETSc's Newton, which reads them
                 self.solver_record["jacobian_reuse"]["update_tolerance_not_used"] = (
@@ -137,7 +137,7 @@ class TimeIntegrator:
         """The steps' Newton solver where it is core/newton.py's (else PETSc's SNES: None)."""
         return self.stepper.newton if isinstance(self.stepper, BDFStepper) else None
 
-    def _modified_newton(self, tolerance: float, comm) -> ModifiedNewton:
+    def _build_modified_newton(self, tolerance: float, comm) -> ModifiedNewton:
         """core/newton.py's solver on the steps' KSP, each field's owned entries for its norms."""
         p = self.problem
         start = self.F.getOwnershipRange()[0]
@@ -147,7 +147,7 @@ class TimeIntegrator:
             iset.destroy()
         return ModifiedNewton(self.ts.getSNES().getKSP(), p.J, p.preconditioning_matrix, positions, tolerance,
                               comm, needs_final_residual=bool(p.internal_variables()),
-                              max_iterations=self.s.snes_max_it)
+                              max_iterations=self.s.snes_max_it, floor=self.s.atol)
 
     def _ijacobian(self, ts, t, X, Xdot, shift, A, P):
         """TS's Jacobian callback: the problem's, unless the reuse policy keeps the last
@@ -270,8 +270,10 @@ class TimeIntegrator:
             ts.setTimeStep(dt)
             try:
                 ts.step()
-            except PETSc.Error:
-                err = self.problem.callback_error
+            except (PETSc.Error, DomainError) as exc:
+                # a callback's error reaches here through PETSc (SNES's callbacks) or directly
+                # (core/newton.py calls the problem itself)
+                err = exc if isinstance(exc, DomainError) else self.problem.callback_error
                 if err is not None:
                     self.problem.callback_error = None
                     if isinstance(err, DomainError):    # decided on every rank alike
