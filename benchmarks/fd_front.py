@@ -10,8 +10,9 @@ configuration is timed here, side by side, under the machine's CPU lock
 (CELLMIG_CPU_LOCK), median of 5 repeats (3 above 1 s), as the time integration alone
 (in process, no outputs) — the same measure as workprecision.py's tables. cellmig's
 configurations: the scheme `accuracy.choose` picks (P2, BDF3, graded start γ = 2 over
-the first report interval(s), Newton stopped on its update: core/newton.py) over a diagonal
-of (cells, dt), and the best fixed-step
+the first report interval(s)) with Newton stopped on its update (`solver.update_tolerance`,
+core/newton.py: a hand-picked setting, the choice does not make it) over a diagonal of
+(cells, dt), and the best fixed-step
 BDF2 runs of workprecision.py. Error: the largest relative error of the two edge
 displacements sampled hourly over 8 h against a P2/BDF2 reference (800 cells, dt 5 s;
 `--quick`: 200 cells, dt 30 s, and fewer points).
@@ -57,10 +58,15 @@ def timed(fn, repeats=5):
     return r
 
 
+# hand-picked: Newton stopped on its update (solver.update_tolerance, core/newton.py) at this
+# fraction of the error the a-priori model gives (n, dt); the error is measured all the same
+NEWTON_FRACTION = 0.01
+
+
 def graded_sets(n, dt):
-    """The chosen scheme at (n, dt), its Newton stopped as `accuracy.choose` stops it: at
-    NEWTON_FRACTION of the error the a-priori model gives this (n, dt)."""
-    from cellmig.accuracy import C_H, C_T, NEWTON_FRACTION, grading_span
+    """The chosen scheme at (n, dt), its Newton stopped on its update at NEWTON_FRACTION of
+    the error accuracy's a-priori model gives this (n, dt)."""
+    from cellmig.accuracy import C_H, C_T, grading_span
     modelled = C_H / n ** 2 + C_T * (dt / 3600.0) ** 3
     return [f"domain.cells={n}", "discretisation.degree=2", "time.method=bdf", "time.order=3", f"time.dt={dt} s",
             "time.grading=2", f"time.grading_span={grading_span(dt, 3600.0)} s",

@@ -444,11 +444,12 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
 
 # -- choosing a discretisation ----------------------------------------------------------
 CHOSEN_KEYS = ("discretisation.degree", "domain.cells", "domain.cell_size", "time.method", "time.order",
-               "time.dt", "time.adaptive", "time.grading", "time.grading_span", "solver.update_tolerance")
-# Newton's stopping tolerance (core/newton.py) as a fraction of the target: its error stays
-# below 1 % of the target (measured on the strip, P2 16 cells BDF3: the edge error moves by
-# ~0.4 × the tolerance from the exact-Newton run's)
-NEWTON_FRACTION = 0.01
+               "time.dt", "time.adaptive", "time.grading", "time.grading_span")
+# Not chosen: Newton stopped on its update (solver.update_tolerance, core/newton.py). At 1 % (and
+# 0.1 %) of the target it cost the estimates their factor 3 and two runs their target
+# (benchmarks/accuracy_on_request.py, 2026-12-14: 118/120 met, 110/112 within 3×, against all
+# before): its tolerance is relative to each field's size, and the centroid of gradient_ii
+# (a small displacement) and soft_fast's choice moved by more than the target allows.
 
 
 def _divides(t_sample: float, dt: float) -> float:
@@ -524,8 +525,6 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
         tc["adaptive"] = False
     if "time.grading" not in given and not tc.get("adaptive"):
         tc["grading"] = 2.0
-    if "solver.update_tolerance" not in given and tc.get("method") == "bdf":
-        cfg.setdefault("solver", {})["update_tolerance"] = NEWTON_FRACTION * target
     # the mesh is chosen where it is one count of cells along a line (an interval)
     free_mesh = "domain.cells" not in given and isinstance(dom.get("cells"), int)
     free_dt = "time.dt" not in given

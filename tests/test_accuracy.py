@@ -240,11 +240,6 @@ def test_run_with_an_accuracy_meets_it_keeps_what_is_given_and_reports_the_error
     assert all(v["space"] is not None and v["time"] is not None for v in e["quantities"].values())
     resolved = (d / "config.resolved.yaml").read_text()
     assert "cells: 48" in resolved and "degree: 2" in resolved     # the mesh given: kept; the degree chosen
-    # Newton stopped on its update at 1 % of the target (core/newton.py), recorded as used
-    assert "update_tolerance: 3.0e-05" in resolved and accuracy.NEWTON_FRACTION == 0.01
-    reuse = info["solver"]["choice"]["jacobian_reuse"]
-    assert reuse["policy"] == "bdf-modified-newton" and reuse["tolerance"] == pytest.approx(3e-5, rel=1e-12)
-    assert 0 < reuse["assembled"] < reuse["iterations"] == reuse["residuals"]
     assert any(l.startswith("estimated relative error") for l in r.stdout.splitlines()[-4:])
 
 

@@ -66,6 +66,7 @@ class ModifiedNewton:
         self._order = np.concatenate(nonempty) if nonempty else np.zeros(0, dtype=np.intp)
         self._starts = np.cumsum([0] + [p.size for p in nonempty[:-1]]).astype(np.intp)
         self._size = np.zeros(self._nfields)    # each field's largest max |Y| over the accepted steps
+        self._local = np.zeros(2 * self._nfields)
         self._iterate_size = self._size         # max |Y| per field of the last iterate measured
         self.assembled = 0                  # Jacobians assembled
         self.iterations = 0                 # Newton iterations, all solves
@@ -94,30 +95,32 @@ class ModifiedNewton:
 
     def _weighted(self, Y: PETSc.Vec, D: PETSc.Vec) -> float:
         """max over fields of ‖D_f‖∞ / (tolerance · size_f), reduced over the ranks; nan where a
-        value is not finite on any rank."""
-        y, d = Y.getArray(readonly=True), D.getArray(readonly=True)
-        local = np.zeros(2 * self._nfields)
+        value is not finite on any rank. (Called once an iteration: kept to a few numpy calls.)"""
+        nf = self._nfields
+        local = self._local
         if self._order.size:
             # each field's max |D| and max |Y| on this rank (a field with no entries here: 0)
-            local[:self._nfields][self._present] = np.maximum.reduceat(np.abs(d[self._order]), self._starts)
-            local[self._nfields:][self._present] = np.maximum.reduceat(np.abs(y[self._order]), self._starts)
-        local[~np.isfinite(local)] = np.inf                 # MPI's MAX need not propagate a NaN; inf it does
+            d = np.abs(D.getArray(readonly=True)[self._order])
+            y = np.abs(Y.getArray(readonly=True)[self._order])
+            local[:nf][self._present] = np.maximum.reduceat(d, self._starts)
+            local[nf:][self._present] = np.maximum.reduceat(y, self._starts)
         if self.comm.Get_size() > 1:
+            local[~np.isfinite(local)] = np.inf             # MPI's MAX need not propagate a NaN; inf it does
             glob = np.empty_like(local)
             self.comm.Allreduce(local, glob, op=MPI.MAX)
         else:
             glob = local
-        dn, yn = glob[:self._nfields], glob[self._nfields:]
-        if not (np.isfinite(dn).all() and np.isfinite(yn).all()):
+        if not np.isfinite(glob).all():
             return math.nan
+        dn, yn = glob[:nf], glob[nf:]
         # the sizes of accepted steps only: a diverging iterate must not loosen the test
-        self._iterate_size = yn
+        self._iterate_size = yn.copy()
         size = np.maximum(np.where(self._size > 0.0, self._size, yn), self.floor)
-        if not dn.any():
-            return 0.0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(dn > 0.0, dn / (self.tolerance * size), 0.0)
-        return float(ratio.max())
+        worst = 0.0
+        for dk, sk in zip(dn.tolist(), size.tolist()):
+            if dk > 0.0:
+                worst = max(worst, dk / (self.tolerance * sk) if sk > 0.0 else math.inf)
+        return worst
 
     def _assemble(self, jacobian, Y, shift):
         jacobian(Y, self.J, self.P)
