@@ -445,11 +445,11 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
 # -- choosing a discretisation ----------------------------------------------------------
 CHOSEN_KEYS = ("discretisation.degree", "domain.cells", "domain.cell_size", "time.method", "time.order",
                "time.dt", "time.adaptive", "time.grading", "time.grading_span")
-# Not chosen: Newton stopped on its update (solver.update_tolerance, core/newton.py). At 1 % (and
-# 0.1 %) of the target it cost the estimates their factor 3 and two runs their target
-# (benchmarks/accuracy_on_request.py, 2026-12-14: 118/120 met, 110/112 within 3×, against all
-# before): its tolerance is relative to each field's size, and the centroid of gradient_ii
-# (a small displacement) and soft_fast's choice moved by more than the target allows.
+# Not chosen: Newton stopped on its update (solver.update_tolerance, core/newton.py). At 1 % of
+# the target it cost the estimates their factor 3 (benchmarks/accuracy_on_request.py,
+# 2026-12-14: 119/120 targets met, 109/112 estimates within 3×, against all before; at 1 % and
+# 0.1 % before SNES completed its failed stages: 118/120, 110/112): its tolerance is relative
+# to each field's size, and the estimates come from differences of runs that its error moves.
 
 
 def _divides(t_sample: float, dt: float) -> float:

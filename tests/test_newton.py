@@ -70,23 +70,29 @@ def test_the_jacobian_is_kept_across_steps_and_each_iteration_costs_one_residual
     assert r["residuals"] < 0.6 * exact["residuals"], (r["residuals"], exact["residuals"])
 
 
-def test_a_domain_error_cuts_the_step_and_the_run_goes_on():
-    calls = {"n": 0}
-
+def _failing_residual(calls, when, rank=None):
+    """A hook making the residual raise a DomainError at the `when`-th calls (on `rank` only)."""
     def hook(prob):
         residual = prob.assembler.residual
 
         def failing(*a, **k):
             calls["n"] += 1
-            # twice: the attempt with the kept Jacobian and the one with a new Jacobian
-            if calls["n"] in (12, 13):
+            if calls["n"] in when and (rank is None or MPI.COMM_WORLD.rank == rank):
                 raise DomainError("a test's inadmissible state")
             return residual(*a, **k)
         prob.assembler.residual = failing
+    return hook
+
+
+@pytest.mark.parametrize("failures, rejected, by_snes", [(2, 0, 1), (3, 1, 0)])
+def test_a_domain_error_is_met_by_snes_then_by_a_cut_step(failures, rejected, by_snes):
+    """Failed with the kept Jacobian and with a new one (2 failures), the stage is solved by
+    SNES from the predictor; failed there too (3), the step is cut and the run goes on."""
+    calls = {"n": 0}
     exact = _run(MPI.COMM_SELF, None)
-    r = _run(MPI.COMM_SELF, 1e-6, hook=hook)
-    assert calls["n"] > 12
-    assert r["info"]["rejected"] == 1                     # the step was cut once, then taken
+    r = _run(MPI.COMM_SELF, 1e-6, hook=_failing_residual(calls, range(12, 12 + failures)))
+    assert calls["n"] > 12 + failures
+    assert r["info"]["rejected"] == rejected and r["record"]["completed_by_snes"] == by_snes
     assert r["info"]["t"] == pytest.approx(0.4, rel=1e-12)
     assert np.allclose(r["errors"], exact["errors"], rtol=0.2)
 
@@ -109,17 +115,7 @@ def test_two_ranks_take_the_same_steps_and_answer():
 @pytest.mark.mpi
 def test_a_domain_error_on_one_rank_cuts_the_step_on_every_rank():
     calls = {"n": 0}
-
-    def hook(prob):
-        residual = prob.assembler.residual
-
-        def failing(*a, **k):
-            calls["n"] += 1
-            if MPI.COMM_WORLD.rank == 0 and calls["n"] in (12, 13):
-                raise DomainError("rank 0's inadmissible state")
-            return residual(*a, **k)
-        prob.assembler.residual = failing
-    r = _run(MPI.COMM_WORLD, 1e-6, hook=hook)
+    r = _run(MPI.COMM_WORLD, 1e-6, hook=_failing_residual(calls, (12, 13, 14), rank=0))
     assert r["info"]["rejected"] == 1 and r["info"]["t"] == pytest.approx(0.4, rel=1e-12)
     assert MPI.COMM_WORLD.allreduce(calls["n"], op=MPI.MIN) == MPI.COMM_WORLD.allreduce(calls["n"], op=MPI.MAX)
 

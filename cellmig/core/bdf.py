@@ -190,13 +190,22 @@ class BDFStepper:
             ok = self.newton.solve(self._stage_residual, self._stage_jacobian, alpha[0], Y)
             self.last_iterations = self.newton.last_iterations
             self.ksp_iterations = self.newton.ksp_iterations
-            if not ok:
+            if ok:
+                if not self.newton.needs_final_residual:
+                    # the rate at the solution (the last residual saw the iterate before the last update)
+                    self._Xdot.waxpy(alpha[0], Y, self._V0)
+                    self.problem.to_local(Y, t, self._Xdot)
+                return True
+            # the hard stages (the polarisation's jump at t = 0): SNES from the predictor again
+            # (Y is it), with its line search, before the step is cut — a cut would change the
+            # time discretisation, not only the Newton path
+            self.snes.solve(None, Y)
+            self.last_iterations += self.snes.getIterationNumber()
+            self.ksp_iterations = self.newton.ksp_iterations + self.snes.getLinearSolveIterations()
+            if self.snes.getConvergedReason() < 0:
                 self.snes_failures += 1
                 return False
-            if not self.newton.needs_final_residual:
-                # the rate at the solution (the last residual saw the iterate before the last update)
-                self._Xdot.waxpy(alpha[0], Y, self._V0)
-                self.problem.to_local(Y, t, self._Xdot)
+            self.newton.adopt(alpha[0])            # the matrix holds SNES's last Jacobian now
             return True
         self.snes.solve(None, Y)
         self.last_iterations = self.snes.getIterationNumber()

@@ -8,7 +8,9 @@ tolerance. This solver instead
 
 - keeps the Jacobian (and so the factorisation of a direct solve) across iterations and
   steps, and assembles a new one only when the shift α of the stage has moved by more than
-  `SHIFT_RTOL` from the Jacobian's, after `MAX_AGE` steps, or when Newton does not contract;
+  `SHIFT_RTOL` from the Jacobian's, after `MAX_AGE` steps, or when Newton does not contract
+  (then full Newton from the predictor; where that fails too, the BDF stepper hands the stage
+  to PETSc's SNES before it cuts the step);
 - stops when min(1, ρ/(1−ρ)) ‖δ‖ (ρ the contraction measured on the Jacobian in force; ‖δ‖
   itself before one is measured: ρ/(1−ρ) ‖δ‖ bounds the error left for ρ < ½, CVODE caps the
   factor at 1 likewise) is below `tolerance` relative to the size of each field
@@ -71,6 +73,7 @@ class ModifiedNewton:
         self.assembled = 0                  # Jacobians assembled
         self.iterations = 0                 # Newton iterations, all solves
         self.residuals = 0                  # residual evaluations
+        self.rescued = 0                    # solves that failed here and SNES completed (BDFStepper)
         self.last_iterations = 0            # of the last solve
         self.ksp_iterations = 0
         self._operators_set = False
@@ -81,7 +84,13 @@ class ModifiedNewton:
     def record(self) -> dict:
         return {"policy": "bdf-modified-newton", "tolerance": self.tolerance, "shift_rtol": SHIFT_RTOL,
                 "max_age": MAX_AGE, "assembled": self.assembled, "iterations": self.iterations,
-                "residuals": self.residuals}
+                "residuals": self.residuals, "completed_by_snes": self.rescued}
+
+    def adopt(self, shift: float) -> None:
+        """Another solver (SNES, after this one failed) left its last Jacobian at `shift` in
+        the matrices: keep it as the one in force."""
+        self._shift, self._age, self._rate, self._slow = float(shift), 0, 1.0, False
+        self.rescued += 1
 
     def next_step(self) -> None:
         """A step was accepted (its stage converged last): the Jacobian in force is one step
@@ -132,19 +141,22 @@ class ModifiedNewton:
 
     def solve(self, residual, jacobian, shift: float, Y: PETSc.Vec) -> bool:
         """Y: the predictor in, the solution out. False: no convergence (Y is then the
-        predictor again), also after a fresh Jacobian; the caller cuts the step."""
+        predictor again), also with new Jacobians; the caller tries SNES, then cuts the step."""
         Y.copy(self._Y0)
         self.last_iterations = 0
-        ok = False
-        if not self._stale(shift):
-            ok = self._iterate(residual, Y, MAX_ITERATIONS)
-            if not ok:
-                self._Y0.copy(Y)
-        if not ok:
-            # a new Jacobian, and full Newton (a new one at every iteration after the first)
-            # while it contracts slowly: the hard steps (the polarisation's jump at t = 0) converge
-            # as SNES's would, instead of being cut
+        fresh = self._stale(shift)
+        if fresh:                       # a new shift, an old or a slow Jacobian: a new one here
             self._assemble(jacobian, Y, shift)
+        # modified Newton on the Jacobian in force
+        ok = self._iterate(residual, Y, MAX_ITERATIONS)
+        if not ok:
+            # full Newton from the predictor (a new Jacobian every iteration while it contracts
+            # slowly): the hard stages (the polarisation's jump at t = 0)
+            self._Y0.copy(Y)
+            if fresh:
+                self._rate = 1.0            # the Jacobian at the predictor is still in force
+            else:
+                self._assemble(jacobian, Y, shift)
             ok = self._iterate(residual, Y, self.max_iterations, lambda: self._assemble(jacobian, Y, shift))
         self._slow = not ok or (self._measured is not None and self._measured > SLOW)
         if not ok:
