@@ -5,8 +5,8 @@
 A sparse matrix–vector product streams the matrix from memory once per product; where the
 matrix does not fit in the caches, its speed is the memory bandwidth the ranks share. This
 script measures that bandwidth with one process and with two at once (a = b + c on arrays
-far larger than the caches, best of repeats in each process; `--quick`: smaller arrays and
-fewer repeats), so that a 2-rank speed-up of a solve can be read against what the memory
+far larger than the caches, every repeat started in all processes together, the best of the
+repeats in each; `--quick`: smaller arrays and fewer repeats), so that a 2-rank speed-up of a solve can be read against what the memory
 allows (docs/solvers.md, "What limits the slab's 2-rank speed-up").
 """
 from __future__ import annotations
@@ -29,9 +29,10 @@ def _add_rate(n: int, repeats: int, start, out):
     """Best a = b + c rate in GB/s (3 arrays of 8-byte numbers: 2 read, 1 written)."""
     a, b, c = np.empty(n), np.ones(n), np.ones(n)
     np.add(b, c, out=a)                     # touch the pages first
-    if start is not None:
-        start.wait()
-    best = min(_timed(lambda: np.add(b, c, out=a)) for _ in range(repeats))
+    best = np.inf
+    for _ in range(repeats):
+        start.wait()                        # every repeat with all processes at once
+        best = min(best, _timed(lambda: np.add(b, c, out=a)))
     out.put(24.0 * n / best / 1e9)
 
 

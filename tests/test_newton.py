@@ -25,6 +25,7 @@ def _run(comm, tolerance, n=24, dt=0.01, t_end=0.4, options=None, hook=None):
     info = ti.run(X)
     U = prob.local_solution(X, t_end)
     out = {"info": info, "record": dict(ti.solver_record["jacobian_reuse"]),
+           "update_tolerance_not_used": ti.solver_record.get("update_tolerance_not_used"),
            "residuals": prob.residual_evaluations - before, "newton": ti.modified_newton() is not None,
            "fields": {f: U[prob.layout.field_slices_of_local(f)[0]] for f in ("c", "v")},
            "errors": mms.l2_errors(prob, U, t_end, ex)}
@@ -64,8 +65,10 @@ def test_the_jacobian_is_kept_across_steps_and_each_iteration_costs_one_residual
     r = _run(MPI.COMM_SELF, 1e-5)
     steps = r["info"]["steps"]
     rec = r["record"]
-    # fixed steps after BDF's start: a Jacobian per MAX_AGE (20) steps plus the start's
-    assert rec["assembled"] <= steps / 4, rec
+    # fixed steps after BDF's start: the start's (its shift changes with the order, 1 → 3) and
+    # one per MAX_AGE steps (measured: 4 for 40 steps; 3 if the age were never counted)
+    from cellmig.core.newton import MAX_AGE
+    assert steps // MAX_AGE + 2 <= rec["assembled"] <= steps // MAX_AGE + 4, rec
     assert rec["residuals"] == rec["iterations"] == r["residuals"]      # none after the last update
     assert r["residuals"] < 0.6 * exact["residuals"], (r["residuals"], exact["residuals"])
 
@@ -100,7 +103,7 @@ def test_a_domain_error_is_met_by_snes_then_by_a_cut_step(failures, rejected, by
 def test_the_users_snes_options_keep_petsc_newton():
     r = _run(MPI.COMM_SELF, 1e-5, options={"snes_linesearch_type": "basic"})
     assert not r["newton"]
-    assert "snes_linesearch_type" in r["record"]["update_tolerance_not_used"]
+    assert "snes_linesearch_type" in r["update_tolerance_not_used"]
 
 
 @pytest.mark.mpi

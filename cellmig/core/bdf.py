@@ -201,11 +201,14 @@ class BDFStepper:
             # time discretisation, not only the Newton path
             self.snes.solve(None, Y)
             self.last_iterations += self.snes.getIterationNumber()
-            self.ksp_iterations = self.newton.ksp_iterations + self.snes.getLinearSolveIterations()
             if self.snes.getConvergedReason() < 0:
+                self.newton.ksp_iterations += self.snes.getLinearSolveIterations()
+                self.ksp_iterations = self.newton.ksp_iterations
                 self.snes_failures += 1
                 return False
-            self.newton.adopt(alpha[0])            # the matrix holds SNES's last Jacobian now
+            # the matrix holds SNES's last Jacobian now
+            self.newton.adopt(alpha[0], self.snes.getLinearSolveIterations())
+            self.ksp_iterations = self.newton.ksp_iterations
             return True
         self.snes.solve(None, Y)
         self.last_iterations = self.snes.getIterationNumber()

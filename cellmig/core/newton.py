@@ -3,7 +3,7 @@
 PETSc's SNES stops on the residual (`snes_rtol`, `snes_atol` of 1e-10 by default) and, with
 its line search, evaluates the residual once more after the last update: on the paper's 1D
 strip a step then costs 3.3 residuals and 2.3 Jacobians, and assembly is 85 % of the run
-(docs/accuracy-vs-speed.md). A step's own discretisation error is far larger than such a
+(docs/solvers.md, "BDF steps: Newton stopped on its update"). A step's own discretisation error is far larger than such a
 tolerance. This solver instead
 
 - keeps the Jacobian (and so the factorisation of a direct solve) across iterations and
@@ -42,8 +42,9 @@ DIVERGENCE = 2.0      # an update larger than this × the last one: Newton is di
 
 
 class ModifiedNewton:
-    """Solve F(Y) = 0 for one BDF stage; `residual(Y, F)` and `jacobian(Y)` are the stage's
-    (the caller binds t and the shift), `ksp` solves with the Jacobian in force."""
+    """Solve F(Y) = 0 for one BDF stage; `residual(Y, F)` and `jacobian(Y, J, P)` (assembling
+    into J and P) are the stage's (the caller binds t and the shift), `ksp` solves with the
+    Jacobian in force."""
 
     def __init__(self, ksp: PETSc.KSP, J: PETSc.Mat, P: PETSc.Mat, positions: dict[str, np.ndarray],
                  tolerance: float, comm, needs_final_residual: bool, max_iterations: int = 25,
@@ -86,10 +87,12 @@ class ModifiedNewton:
                 "max_age": MAX_AGE, "assembled": self.assembled, "iterations": self.iterations,
                 "residuals": self.residuals, "completed_by_snes": self.rescued}
 
-    def adopt(self, shift: float) -> None:
-        """Another solver (SNES, after this one failed) left its last Jacobian at `shift` in
-        the matrices: keep it as the one in force."""
+    def adopt(self, shift: float, ksp_iterations: int) -> None:
+        """Another solver (SNES, after this one failed) solved the stage with `ksp_iterations`
+        Krylov iterations and left its last Jacobian at `shift` in the matrices: keep it as
+        the one in force."""
         self._shift, self._age, self._rate, self._slow = float(shift), 0, 1.0, False
+        self.ksp_iterations += int(ksp_iterations)
         self.rescued += 1
 
     def next_step(self) -> None:
@@ -161,6 +164,7 @@ class ModifiedNewton:
         self._slow = not ok or (self._measured is not None and self._measured > SLOW)
         if not ok:
             self._Y0.copy(Y)
+            self._iterate_size = self._size.copy()     # a failed iterate's sizes count for nothing
             return False
         if self.needs_final_residual:
             residual(Y, self._F)        # the internal variables' trial values at the solution

@@ -87,9 +87,18 @@ class TimeIntegrator:
         # line search of `auto` is none: decided on the options in force, before PETSc reads them
         db = PETSc.Options()
         mpi_comm = problem.dm.getComm().tompi4py()
-        reuse, _ = solvers.jacobian_reuse(db.getString(self.prefix + "ksp_type", ""),
-                                          db.getString(self.prefix + "pc_type", ""), problem.mesh.dim, given,
-                                          self.prefix, mpi_comm)
+        # Newton stopped on its update (core/newton.py) where asked for, the steps are BDF's
+        # and the user gave no SNES option (they want PETSc's Newton, which reads them); it keeps
+        # its own Jacobians, so the reuse policy below is not in force beside it
+        snes_given = sorted(k for k in given if k.startswith(self.prefix + "snes_"))
+        self.update_tolerance_not_used = (
+            None if not s.update_tolerance else
+            "the steps are not BDF's (time.method bdf, or adaptive beuler)" if not self._bdf_steps(s) else
+            "the user's SNES options: " + ", ".join(snes_given) if snes_given else None)
+        modified = bool(s.update_tolerance) and self.update_tolerance_not_used is None
+        reuse = None if modified else solvers.jacobian_reuse(
+            db.getString(self.prefix + "ksp_type", ""), db.getString(self.prefix + "pc_type", ""),
+            problem.mesh.dim, given, self.prefix, mpi_comm)[0]
         if reuse is not None and s.line_search == "auto" and self.prefix + "snes_linesearch_type" not in given:
             opts["snes_linesearch_type"] = solvers.REUSE_LINE_SEARCH
             self.options_in_force = petsc_options.apply(self.prefix, opts)
@@ -115,23 +124,24 @@ class TimeIntegrator:
         # its factor are kept while Newton contracts (core/solvers.py); the record's counts
         # grow as the run goes
         ksp = ts.getSNES().getKSP()
-        self.jacobian_reuse, why_not = solvers.jacobian_reuse(ksp.getType(), ksp.getPC().getType(), problem.mesh.dim,
-                                                              given, self.prefix, mpi_comm)
+        if modified:
+            self.jacobian_reuse, why_not = None, "Newton stopped on its update keeps its own (core/newton.py)"
+        else:
+            self.jacobian_reuse, why_not = solvers.jacobian_reuse(ksp.getType(), ksp.getPC().getType(),
+                                                                  problem.mesh.dim, given, self.prefix, mpi_comm)
         self.solver_record["jacobian_reuse"] = (self.jacobian_reuse.record() if self.jacobian_reuse
                                                 else {"policy": "none", "why": why_not, "assembled": 0})
+        if self.update_tolerance_not_used:
+            self.solver_record["update_tolerance_not_used"] = self.update_tolerance_not_used
         self.max_reject = PETSc.Options().getInt(self.prefix + "ts_max_step_rejections", reject)   # for BDFStepper
         self.ts = ts
         self.opts = opts
         self.stepper = self._make_stepper()
         if self.stepper is not ts:
             self.stepper.jacobian_callback = self._ijacobian
-            snes_given = sorted(k for k in given if k.startswith(self.prefix + "snes_"))
-            if s.update_tolerance and not snes_given:
+            if modified:
                 self.stepper.newton = self._build_modified_newton(s.update_tolerance, mpi_comm)
                 self.solver_record["jacobian_reuse"] = self.stepper.newton.record()
-            elif s.update_tolerance:     # the user's SNES options: PETSc's Newton, which reads them
-                self.solver_record["jacobian_reuse"]["update_tolerance_not_used"] = (
-                    "the user's SNES options: " + ", ".join(snes_given))
 
     def modified_newton(self) -> ModifiedNewton | None:
         """The steps' Newton solver where it is core/newton.py's (else PETSc's SNES: None)."""
@@ -181,6 +191,12 @@ class TimeIntegrator:
                 return False
         return True
 
+    @staticmethod
+    def _bdf_steps(s: TimeSettings) -> bool:
+        """Whether cellmig's BDFStepper takes the steps (see _make_stepper)."""
+        m = s.method.lower()
+        return m == "bdf" or (s.adaptive and m in ("beuler", "backward_euler", "be"))
+
     def _make_stepper(self):
         """BDF (any order, fixed or adaptive) and adaptive backward Euler (= BDF1) are
         stepped by cellmig's BDFStepper, whose whole state can be checkpointed (see
@@ -188,7 +204,7 @@ class TimeIntegrator:
         by PETSc's TS, whose state is (t, X) alone."""
         s = self.s
         m = s.method.lower()
-        if m == "bdf" or (s.adaptive and m in ("beuler", "backward_euler", "be")):
+        if self._bdf_steps(s):
             order = s.order if m == "bdf" else 1
             return BDFStepper(self.ts, self.problem, order, s.adaptive, s.atol, s.rtol, s.dt, self.dt_min,
                               s.dt_max, s.t_end, s.t_start, self.max_reject)
@@ -291,6 +307,8 @@ class TimeIntegrator:
             state["steps"] = step
             state["newton"] += its
             self.problem.commit()
+            if self.modified_newton() is not None:      # current for anything that reads it mid-run
+                self.solver_record["jacobian_reuse"] = self.modified_newton().record()
             taken, t = t_new - t, t_new
             if not s.adaptive:
                 regrow_from = taken if (ts.getStepRejections() > rejected_before or capped) else None
