@@ -92,3 +92,24 @@ def test_two_rank_output_is_one_dataset(tmp_path_factory):
         c_ex = ex[0](pts, 0.0)
         assert np.abs(c - c_ex).max() < 1e-3            # the discrete solution, near the exact one
         assert set(np.unique(vtk_to_numpy(grid.GetCellData().GetArray("rank")))) == set(map(float, range(comm.size)))
+
+
+def _cell_centroids(mesh):
+    dm = mesh.dm
+    c0, c1 = dm.getHeightStratum(0)
+    return np.round(np.array([dm.computeCellGeometryFVM(c)[1][:mesh.dim] for c in range(c0, c1)]), 9)
+
+
+@pytest.mark.mpi
+def test_a_mesh_is_partitioned_the_same_whatever_was_partitioned_before():
+    """PT-Scotch's random generator is per process: reset before each partition
+    (core/mesh.py), the same mesh gets the same cells on each rank after other meshes were
+    partitioned in between (without the reset, 3 ranks gave a restart another partition)."""
+    from cellmig.core import mesh as meshmod
+    comm = MPI.COMM_WORLD
+    first = _cell_centroids(meshmod.rectangle(comm, 24, 6))
+    for n in (7, 13, 29):
+        meshmod.rectangle(comm, n, 5)
+    again = _cell_centroids(meshmod.rectangle(comm, 24, 6))
+    same = first.shape == again.shape and np.array_equal(first[np.lexsort(first.T)], again[np.lexsort(again.T)])
+    assert comm.allreduce(bool(same), op=MPI.LAND)

@@ -10,8 +10,8 @@ previous solutions) as node coordinates + values per field, internal variables (
 shape (cells, quadrature points, ...)) with the cell centroids, and `meta` (JSON: format,
 version, time, step, the integrator's scalars, whatever the caller adds). Nodes and cells
 are matched by coordinates on reading, so a run may restart on another number of ranks
-(the partition differs from run to run); on the same mesh and rank count the values come
-back bit for bit.
+(another partition); on the same mesh and rank count the values come back bit for bit (and
+the partition is the same: core/mesh.py resets PT-Scotch's random generator before each).
 
 Reading is collective and never a traceback for a bad file: rank 0 validates the whole
 file (zip structure, every array readable, the record, the fields and internal variables

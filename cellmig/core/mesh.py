@@ -3,7 +3,9 @@
 Every mesh is made the same way: rank 0 holds a cell list and vertex coordinates (from a
 structured generator here, or from gmsh), `DMPlex.createFromCellList` interpolates it, one
 DMLabel per named boundary or cell region marks its entities (value 1), and PETSc
-distributes it with a real partitioner (PT-Scotch where the PETSc build has it). After the
+distributes it with a real partitioner (PT-Scotch where the PETSc build has it, its random
+generator reset first, so that a mesh's partition does not depend on what the process
+partitioned before). After the
 distribution every region label is completed with closures, so a boundary condition on a
 P2 field finds the edges as well as the vertices of its faces.
 
@@ -31,10 +33,47 @@ def _partition(dm: PETSc.DMPlex, partitioner: str | None) -> None:
         try:
             part.setType(name)
             part.setUp()
+            if name == "ptscotch":
+                _reset_ptscotch_random()
             return
         except PETSc.Error:
             continue
     raise RuntimeError(f"partitioner {partitioner!r} is not available in this PETSc build")
+
+
+_scotch_reset: list = []      # [the function] once looked up; [None] where it is not exported
+
+
+def _reset_ptscotch_random() -> None:
+    """PT-Scotch draws from one random generator per process, so the partition of a mesh
+    depended on what the process had partitioned before: a run and its restart in one process
+    (or two runs of the same config) could get different partitions on 3 ranks, sums in another
+    order, and an adaptive step controller turned that round-off into 1.8e-11 differences
+    (tests/test_restart_exact.py, measured). Resetting the generator before each partition (a
+    local call on every rank) gives the same mesh the same partition whatever ran before."""
+    if not _scotch_reset:
+        fn = None
+        try:
+            import ctypes
+            import os
+
+            import petsc4py
+            cfg = petsc4py.get_config()
+            libdir = os.path.join(cfg["PETSC_DIR"], cfg.get("PETSC_ARCH") or "", "lib")
+            # the versioned file (libpetsc.so itself may be a linker script): the one loaded
+            for name in sorted(os.listdir(libdir), key=len, reverse=True):
+                if name.startswith("libpetsc.so"):
+                    try:
+                        fn = ctypes.CDLL(os.path.join(libdir, name)).SCOTCH_randomReset
+                        fn.restype = None
+                        break
+                    except (OSError, AttributeError):
+                        continue
+        except (OSError, KeyError):
+            fn = None      # another PETSc build: its partitions may depend on the process's history
+        _scotch_reset.append(fn)
+    if _scotch_reset[0] is not None:
+        _scotch_reset[0]()
 
 
 @dataclass
