@@ -197,3 +197,36 @@ def test_a_jacobian_domain_error_before_any_jacobian_ends_the_run_as_a_step_fail
         prob.assembler.jacobian_values = failing
     with pytest.raises(StepFailure, match="inadmissible"):
         _run(MPI.COMM_SELF, 1e-6, hook=hook)
+
+
+def test_a_viscoelastic_strip_keeps_its_internal_variables_consistent():
+    """A term with internal variables (the Maxwell law of plugins/cellmig-lab): their trial
+    values come from the last residual, so the solver evaluates one more at the solution;
+    the run then agrees with SNES's to the tolerance, internal variables included."""
+    import os
+
+    from cellmig.config import load_config
+    from cellmig.simulation import Simulation
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "plugins", "cellmig-lab",
+                        "configs", "maxwell_strip.yaml")
+    base = ["time.end=40 min", "time.dt=60 s", "domain.cells=60", "time.method=bdf", "time.order=2",
+            "model.material.tau=10 min", "output.fields=false", "output.figures=false"]
+    out = {}
+    for tol in (None, 1e-9):
+        cfg, _ = load_config(path, base + ([f"solver.update_tolerance={tol}"] if tol else []))
+        sim = Simulation(cfg, None, MPI.COMM_SELF)
+        try:
+            sim.run()
+            internal = sim.problem.internal_variables()
+            rec = sim.solver_info["choice"]["jacobian_reuse"]
+            out[tol] = (sim.local_solution().copy(), internal, rec)
+        finally:
+            sim.destroy()
+    (U0, I0, r0), (U1, I1, r1) = out[None], out[1e-9]
+    assert r0["policy"] != "bdf-modified-newton" and r1["policy"] == "bdf-modified-newton"
+    assert I0 and set(I0) == set(I1)
+    # one residual more per stage than iterations: the one at the solution
+    assert r1["residuals"] > r1["iterations"]
+    assert np.abs(U1 - U0).max() <= 1e-7 * np.abs(U0).max()
+    for k in I0:
+        assert np.abs(I1[k] - I0[k]).max() <= 1e-7 * max(np.abs(I0[k]).max(), 1e-300), k
