@@ -14,6 +14,7 @@ triangle/tetgen, and owning the cell list gives the same labelled meshes on ever
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -41,9 +42,6 @@ def _partition(dm: PETSc.DMPlex, partitioner: str | None) -> None:
     raise RuntimeError(f"partitioner {partitioner!r} is not available in this PETSc build")
 
 
-_scotch_reset: list = []      # [the function] once looked up; [None] where it is not exported
-
-
 def _reset_ptscotch_random() -> None:
     """PT-Scotch draws from one random generator per process, so the partition of a mesh
     depended on what the process had partitioned before: a run and its restart in one process
@@ -51,29 +49,34 @@ def _reset_ptscotch_random() -> None:
     order, and an adaptive step controller turned that round-off into 1.8e-11 differences
     (tests/test_restart_exact.py, measured). Resetting the generator before each partition (a
     local call on every rank) gives the same mesh the same partition whatever ran before."""
-    if not _scotch_reset:
-        fn = None
-        try:
-            import ctypes
-            import os
+    reset = _ptscotch_random_reset()
+    if reset is not None:
+        reset()
 
-            import petsc4py
-            cfg = petsc4py.get_config()
-            libdir = os.path.join(cfg["PETSC_DIR"], cfg.get("PETSC_ARCH") or "", "lib")
-            # the versioned file (libpetsc.so itself may be a linker script): the one loaded
-            for name in sorted(os.listdir(libdir), key=len, reverse=True):
-                if name.startswith("libpetsc.so"):
-                    try:
-                        fn = ctypes.CDLL(os.path.join(libdir, name)).SCOTCH_randomReset
-                        fn.restype = None
-                        break
-                    except (OSError, AttributeError):
-                        continue
-        except (OSError, KeyError):
-            fn = None      # another PETSc build: its partitions may depend on the process's history
-        _scotch_reset.append(fn)
-    if _scotch_reset[0] is not None:
-        _scotch_reset[0]()
+
+@functools.lru_cache(maxsize=1)
+def _ptscotch_random_reset():
+    """PT-Scotch's SCOTCH_randomReset from the loaded libpetsc, or None where this PETSc build
+    does not export it (its partitions may then depend on the process's history)."""
+    import ctypes
+    import os
+
+    import petsc4py
+    try:
+        cfg = petsc4py.get_config()
+        libdir = os.path.join(cfg["PETSC_DIR"], cfg.get("PETSC_ARCH") or "", "lib")
+        names = sorted((n for n in os.listdir(libdir) if n.startswith("libpetsc.so")), key=len, reverse=True)
+    except (OSError, KeyError):
+        return None
+    # the versioned file first (libpetsc.so itself may be a linker script): the one loaded
+    for name in names:
+        try:
+            fn = ctypes.CDLL(os.path.join(libdir, name)).SCOTCH_randomReset
+        except (OSError, AttributeError):
+            continue
+        fn.restype = None
+        return fn
+    return None
 
 
 @dataclass

@@ -51,7 +51,6 @@ class ModifiedNewton:
                  floor: float = 0.0):
         self.ksp = ksp
         self.J, self.P = J, P
-        self.positions = positions          # field → its entries in the owned part of a global vector
         self.tolerance = float(tolerance)
         self.comm = comm
         self.needs_final_residual = bool(needs_final_residual)
@@ -62,7 +61,8 @@ class ModifiedNewton:
         self._rate = 1.0                    # the contraction estimate (CVODE's crate; 1 for a new Jacobian)
         self._slow = False                  # the last solve contracted too slowly or failed
         self._measured = None               # the contraction measured on one Jacobian in the last attempt
-        # the fields' entries in one gather, each field's run of them starting at _starts
+        # `positions`: each field's entries in the owned part of a global vector; gathered in
+        # one index array, each field's run of it starting at _starts
         nonempty = [p for p in positions.values() if p.size]
         self._nfields = len(positions)
         self._present = np.array([p.size > 0 for p in positions.values()], dtype=bool)

@@ -316,8 +316,6 @@ class TimeIntegrator:
             if monitor is not None and monitor(step, t, taken, X, its):
                 state["stopped"] = True
                 break
-        if self.modified_newton() is not None:
-            self.solver_record["jacobian_reuse"] = self.modified_newton().record()
         self.ts.viewFromOptions("-ts_view")
         state["reason"] = int(ts.getConvergedReason())
         state["t"] = ts.getTime()
