@@ -61,6 +61,7 @@ class ModifiedNewton:
         self._rate = 1.0                    # the contraction estimate (CVODE's crate; 1 for a new Jacobian)
         self._slow = False                  # the last solve contracted too slowly or failed
         self._measured = None               # the contraction measured on one Jacobian in the last attempt
+        self._progress = False              # the last attempt stopped early while contracting
         # `positions`: each field's entries in the owned part of a global vector; gathered in
         # one index array, each field's run of it starting at _starts
         nonempty = [p for p in positions.values() if p.size]
@@ -153,12 +154,17 @@ class ModifiedNewton:
         # modified Newton on the Jacobian in force
         ok = self._iterate(residual, Y, MAX_ITERATIONS)
         if not ok:
-            # full Newton from the predictor (a new Jacobian every iteration while it contracts
-            # slowly): the hard stages (the polarisation's jump at t = 0)
-            self._Y0.copy(Y)
-            if fresh:
+            # full Newton (a new Jacobian every iteration while it contracts slowly): the hard
+            # stages (the polarisation's jump at t = 0). From the last iterate where the modified
+            # attempt was contracting, only too slowly to finish (its updates fell: that iterate
+            # is nearer the solution than the predictor); from the predictor otherwise
+            if self._progress:
+                self._assemble(jacobian, Y, shift)
+            elif fresh:
+                self._Y0.copy(Y)
                 self._rate = 1.0            # the Jacobian at the predictor is still in force
             else:
+                self._Y0.copy(Y)
                 self._assemble(jacobian, Y, shift)
             ok = self._iterate(residual, Y, self.max_iterations, lambda: self._assemble(jacobian, Y, shift))
         self._slow = not ok or (self._measured is not None and self._measured > SLOW)
@@ -183,6 +189,7 @@ class ModifiedNewton:
         on_this = 0                     # updates made with the Jacobian in force
         kept = self._rate if reassemble is None else 1.0
         self._measured = None
+        self._progress = False          # stopped early: contracting, but too slowly for `iterations`
         for m in range(iterations):
             # full Newton (a Jacobian every iteration) until successive updates fall by
             # FULL_NEWTON_ABOVE: measured across Jacobians, Newton's own convergence
@@ -219,6 +226,13 @@ class ModifiedNewton:
             if left <= 1.0:
                 self._rate = kept
                 return True
+            if reassemble is None and before is not None and 0.0 < ratio < 1.0 and \
+                    math.log(left) / -math.log(ratio) > iterations - 1 - m:
+                # at this contraction the Jacobian in force cannot finish within `iterations`:
+                # stop now rather than spend the remaining ones (CVODE's rate test, sooner)
+                self._rate = kept
+                self._progress = True
+                return False
             before = dnorm
         self._rate = kept
         return False
