@@ -67,8 +67,11 @@ def test_the_jacobian_is_kept_across_steps_and_each_iteration_costs_one_residual
     rec = r["record"]
     # fixed steps after BDF's start: the start's (its shift changes with the order, 1 → 3) and
     # one per MAX_AGE steps (measured: 4 for 40 steps; 3 if the age were never counted)
+    # (measured: 4 for 40 steps; 3 if the age were never counted) — of which the start's are
+    # moved to their new shift from the kept parts instead (measured: 2 assembled, 2 moved)
     from cellmig.core.newton import MAX_AGE
-    assert steps // MAX_AGE + 2 <= rec["assembled"] <= steps // MAX_AGE + 4, rec
+    assert steps // MAX_AGE + 2 <= rec["assembled"] + rec["reshifted"] <= steps // MAX_AGE + 4, rec
+    assert rec["reshifted"] >= 1 and rec["assembled"] <= steps // MAX_AGE + 1, rec
     assert rec["residuals"] == rec["iterations"] == r["residuals"]      # none after the last update
     assert r["residuals"] < 0.6 * exact["residuals"], (r["residuals"], exact["residuals"])
 
@@ -230,3 +233,56 @@ def test_a_viscoelastic_strip_keeps_its_internal_variables_consistent():
     assert np.abs(U1 - U0).max() <= 1e-7 * np.abs(U0).max()
     for k in I0:
         assert np.abs(I1[k] - I0[k]).max() <= 1e-7 * max(np.abs(I0[k]).max(), 1e-300), k
+
+
+@pytest.mark.parametrize("config, sets", [("homogeneous.yaml", ["discretisation.degree=2"]),
+                                          ("gradient_ii.yaml", ["discretisation.degree=2"]),
+                                          ("membrane_strip.yaml", ["domain.cells=[10, 2]"])])
+def test_a_jacobian_moved_to_another_shift_is_the_one_assembled_there(config, sets):
+    """Problem.reshift: ∂F/∂U + s₂ ∂F/∂U̇ from the parts kept at s₁ equals the Jacobian
+    assembled at s₂ (same state), on the 1D kernels and the general ones (2D)."""
+    _check_reshift(config, sets)
+
+
+@pytest.mark.mpi
+def test_a_jacobian_moved_to_another_shift_is_the_one_assembled_there_on_ranks():
+    _check_reshift("membrane_strip.yaml", ["domain.cells=[10, 2]"])
+
+
+def _check_reshift(config, sets):
+    import os
+    from cellmig.config import load_config
+    from cellmig.simulation import Simulation
+    here = os.path.dirname(os.path.abspath(__file__))
+    cfg, _ = load_config(os.path.join(here, "..", "configs", config),
+                         sets + ["output.fields=false", "output.figures=false"])
+    sim = Simulation(cfg, None, MPI.COMM_WORLD)
+    p = sim.problem
+    X = sim.X.copy()
+    rng = np.random.default_rng(3)
+    lo, hi = X.getOwnershipRange()
+    X.setArray(X.getArray() + 1e-2 * rng.standard_normal(hi - lo))
+    Xd = X.duplicate()
+    Xd.setArray(1e-3 * rng.standard_normal(hi - lo))
+    import petsc4py.PETSc as PETSc
+    ts = PETSc.TS().create(comm=p.dm.getComm())
+    ts.setTimeStep(60.0)
+    p.keep_rate_part = True
+    p.ijacobian(ts, 0.0, X, Xd, 0.05, p.J, p.J)
+    assert p.jacobian_shift == 0.05
+    assert p.reshift(0.002, p.J, p.J) and p.jacobian_shift == 0.002
+    moved = p.J.copy()
+    p.ijacobian(ts, 0.0, X, Xd, 0.002, p.J, p.J)
+    norm = p.J.norm(PETSc.NormType.FROBENIUS)
+    moved.axpy(-1.0, p.J)
+    assert moved.norm(PETSc.NormType.FROBENIUS) <= 1e-13 * norm
+    # and the shift term is there at all: at s₁ the matrix differs
+    p.ijacobian(ts, 0.0, X, Xd, 0.05, moved, moved)
+    moved.axpy(-1.0, p.J)
+    assert moved.norm(PETSc.NormType.FROBENIUS) > 1e-6 * norm
+    p.keep_rate_part = False
+    p.ijacobian(ts, 0.0, X, Xd, 0.05, p.J, p.J)
+    assert p.jacobian_shift is None and not p.reshift(0.002, p.J, p.J)
+    for obj in (moved, X, Xd, ts):
+        obj.destroy()
+    sim.destroy()

@@ -160,6 +160,11 @@ class Assembler:
         self.coo_rows = np.concatenate(rows).astype(PETSc.IntType) if rows else np.zeros(0, PETSc.IntType)
         self.coo_cols = np.concatenate(cols).astype(PETSc.IntType) if cols else np.zeros(0, PETSc.IntType)
 
+    @property
+    def nvalues(self) -> int:
+        """The number of COO values of a Jacobian (setValuesCOO's array)."""
+        return len(self.coo_rows)
+
     def create_matrix(self) -> PETSc.Mat:
         lay = self.layout
         comm = lay.mesh.dm.getComm()
@@ -439,15 +444,17 @@ class Assembler:
             frule.residual(self.layout, self.contributions(s, terms, jacobian=False), out)
         return out
 
-    def _jacobian_line(self, t, U, Udot, shift) -> np.ndarray:
+    def _jacobian_line(self, t, U, Udot, shift, rates=None) -> np.ndarray:
         """jacobian_values() on a 1D mesh: every block of every term in one GEMM per pair of
         elements and rule (core/line_kernels.py); the values in the line kernels' COO order."""
         lk = self.line
         vals = np.zeros(lk.nvals)
         written: set = set()
+        written_rates: set = set()
         for rule, terms in self.groups:
             s = self.state(t, U, Udot, rule)
             blocks: dict = {}
+            rate_blocks: dict = {}
             for term in terms:
                 c = term.evaluate(s, True)
                 self._check(term, c, True)
@@ -456,15 +463,26 @@ class Assembler:
                         d = blocks.setdefault(pair, {})
                         for blk, arr in bl.items():
                             d.setdefault(blk, []).append(arr if scale is None else scale * arr)
+                if rates is not None:
+                    for pair, bl in c.gt.items():
+                        d = rate_blocks.setdefault(pair, {})
+                        for blk, arr in bl.items():
+                            d.setdefault(blk, []).append(arr)
             if not blocks.keys() <= self._pairset:    # a term changed its blocks after its first call
                 for term in terms:
                     check_declared(term, term.evaluate(s, True))
             lk.jacobian_values(rule, blocks, vals, written)
+            if rate_blocks:
+                lk.jacobian_values(rule, rate_blocks, rates, written_rates)
         if self.facet_groups:
             Ks = lk.pair_views(vals)
+            Kr = lk.pair_views(rates) if rates is not None else None
             for frule, terms in self.facet_groups:
                 s = frule.state(self.layout, t, U, Udot, self.dt, self.internal)
-                frule.add_jacobian(self.layout, self.contributions(s, terms, jacobian=True), shift, Ks)
+                c = self.contributions(s, terms, jacobian=True)
+                frule.add_jacobian(self.layout, c, shift, Ks)
+                if Kr is not None and c.gt:
+                    frule.add_jacobian(self.layout, Contribution(gt=c.gt), 1.0, Kr)
         return vals
 
     def pair_views(self, vals: np.ndarray) -> dict:
@@ -482,11 +500,16 @@ class Assembler:
             off += n
         return Ks
 
-    def jacobian_values(self, t: float, U: np.ndarray, Udot: np.ndarray | None, shift: float) -> np.ndarray:
+    def jacobian_values(self, t: float, U: np.ndarray, Udot: np.ndarray | None, shift: float,
+                        rates: np.ndarray | None = None) -> np.ndarray:
+        """The Jacobian ∂F/∂U + shift ∂F/∂U̇ as COO values; `rates` (zeros of the same size),
+        if given, receives ∂F/∂U̇ alone, so that the Jacobian at another shift is
+        vals + (shift' − shift)·rates without evaluating the terms again."""
         if self.line is not None:
-            return self._jacobian_line(t, U, Udot, shift)
+            return self._jacobian_line(t, U, Udot, shift, rates)
         vals = np.zeros(len(self.coo_rows))
         Ks = self.pair_views(vals)
+        Kr = self.pair_views(rates) if rates is not None else None
         for full, terms in self.groups:
             for cells in self._blocks():
                 rule = full.chunk(cells)
@@ -511,11 +534,27 @@ class Assembler:
                         if scale != 1.0:
                             arr = scale * arr
                         K += self._block(rule, blk, arr * w.reshape(w.shape + (1,) * (arr.ndim - 2)), a, b, nk, nl)
+                    if Kr is not None and (a, b) in c.gt:
+                        self._rate_blocks(rule, c.gt[(a, b)], a, b, Kr[(a, b)][cells])
         self._factor_memo = {}
         for frule, terms in self.facet_groups:
             s = frule.state(self.layout, t, U, Udot, self.dt, self.internal)
-            frule.add_jacobian(self.layout, self.contributions(s, terms, jacobian=True), shift, Ks)
+            c = self.contributions(s, terms, jacobian=True)
+            frule.add_jacobian(self.layout, c, shift, Ks)
+            if Kr is not None and c.gt:
+                frule.add_jacobian(self.layout, Contribution(gt=c.gt), 1.0, Kr)
         return vals
+
+    def _rate_blocks(self, rule: _Rule, blocks: dict, a: str, b: str, K: np.ndarray) -> None:
+        """Add a pair's ∂F/∂U̇ blocks (unscaled) to the element matrices K."""
+        w = rule.wdet
+        nk, nl = K.shape[2], K.shape[4]
+        factored = [(arr, 1.0) for arr in blocks.values() if isinstance(arr, Factored)]
+        if factored:
+            self._factored(rule, factored, a, b, K)
+        for blk, arr in blocks.items():
+            if not isinstance(arr, Factored):
+                K += self._block(rule, blk, arr * w.reshape(w.shape + (1,) * (arr.ndim - 2)), a, b, nk, nl)
 
     def rule_of(self, term: Term) -> _Rule:
         """The quadrature rule a term is evaluated on (its internal variables live there)."""

@@ -174,9 +174,12 @@ class BDFStepper:
         self._function(None, Y, F)
 
     def _stage_jacobian(self, Y, J, P):
+        """Assemble the stage's Jacobian; returns the shift of what is in the matrix (None
+        where the problem does not keep it)."""
         t, shift = self._stage
         self._Xdot.waxpy(shift, Y, self._V0)
         self.problem.ijacobian(self.ts, t, Y, self._Xdot, shift, J, P)
+        return self.problem.jacobian_shift
 
     def _solve(self, t: float, times, vecs, dt_stage: float, Y) -> bool:
         """Solve the BDF stage at t on the nodes [t] + times (solutions vecs); Y: guess in, solution out."""
@@ -187,7 +190,8 @@ class BDFStepper:
         self.ts.setTime(t - dt_stage)
         self.ts.setTimeStep(dt_stage)
         if self.newton is not None:
-            ok = self.newton.solve(self._stage_residual, self._stage_jacobian, alpha[0], Y)
+            ok = self.newton.solve(self._stage_residual, self._stage_jacobian, alpha[0], Y,
+                                   self.problem.reshift if self.problem.keep_rate_part else None)
             self.last_iterations = self.newton.last_iterations
             self.ksp_iterations = self.newton.ksp_iterations
             if ok:

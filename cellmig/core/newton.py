@@ -73,6 +73,7 @@ class ModifiedNewton:
         self._local = np.zeros(2 * self._nfields)
         self._iterate_size = self._size         # max |Y| per field of the last iterate measured
         self.assembled = 0                  # Jacobians assembled
+        self.reshifted = 0                  # Jacobians moved to a new shift without assembling
         self.iterations = 0                 # Newton iterations, all solves
         self.residuals = 0                  # residual evaluations
         self.rescued = 0                    # solves that failed here and SNES completed (BDFStepper)
@@ -85,7 +86,8 @@ class ModifiedNewton:
 
     def record(self) -> dict:
         return {"policy": "bdf-modified-newton", "tolerance": self.tolerance, "shift_rtol": SHIFT_RTOL,
-                "max_age": MAX_AGE, "assembled": self.assembled, "iterations": self.iterations,
+                "max_age": MAX_AGE, "assembled": self.assembled, "reshifted": self.reshifted,
+                "iterations": self.iterations,
                 "residuals": self.residuals, "completed_by_snes": self.rescued}
 
     def adopt(self, shift: float, ksp_iterations: int) -> None:
@@ -103,8 +105,12 @@ class ModifiedNewton:
         np.maximum(self._size, self._iterate_size, out=self._size)
 
     def _stale(self, shift: float) -> bool:
-        return (self._shift is None or self._age >= MAX_AGE or self._slow
-                or abs(shift - self._shift) > SHIFT_RTOL * abs(self._shift))
+        return self._old() or abs(shift - self._shift) > SHIFT_RTOL * abs(self._shift)
+
+    def _old(self) -> bool:
+        """The Jacobian in force is of no use whatever the shift: none yet, too many steps
+        old, or slow in the last solve."""
+        return self._shift is None or self._age >= MAX_AGE or self._slow
 
     def _weighted(self, Y: PETSc.Vec, D: PETSc.Vec) -> float:
         """max over fields of ‖D_f‖∞ / (tolerance · size_f), reduced over the ranks; nan where a
@@ -136,20 +142,30 @@ class ModifiedNewton:
         return worst
 
     def _assemble(self, jacobian, Y, shift):
-        jacobian(Y, self.J, self.P)
-        self._shift, self._age, self._rate = float(shift), 0, 1.0
+        # the shift of what is in the matrix: the last Jacobian's where this one met a domain
+        # error and the problem kept the last (None: the problem does not say)
+        in_force = jacobian(Y, self.J, self.P)
+        self._shift, self._age, self._rate = float(shift if in_force is None else in_force), 0, 1.0
         self.assembled += 1
         if not self._operators_set:
             self.ksp.setOperators(self.J, self.P)
             self._operators_set = True
 
-    def solve(self, residual, jacobian, shift: float, Y: PETSc.Vec) -> bool:
+    def solve(self, residual, jacobian, shift: float, Y: PETSc.Vec, reshift=None) -> bool:
         """Y: the predictor in, the solution out. False: no convergence (Y is then the
-        predictor again), also with new Jacobians; the caller tries SNES, then cuts the step."""
+        predictor again), also with new Jacobians; the caller tries SNES, then cuts the step.
+        `reshift(shift, J, P)`, if given, puts the Jacobian in force at another shift without
+        assembling (∂F/∂U + shift ∂F/∂U̇ from its kept parts; False if it cannot): a shift
+        that moved is then all a Jacobian of the right age needs (CVODE rebuilds its
+        iteration matrix from the Jacobian it keeps in the same way)."""
         Y.copy(self._Y0)
         self.last_iterations = 0
         fresh = self._stale(shift)
-        if fresh:                       # a new shift, an old or a slow Jacobian: a new one here
+        if fresh and not self._old() and reshift is not None and reshift(shift, self.J, self.P):
+            self._shift, self._rate = float(shift), 1.0
+            self.reshifted += 1
+            fresh = False               # the Jacobian's state is the old one: not the predictor's
+        elif fresh:                     # an old or a slow Jacobian (or a new shift): a new one here
             self._assemble(jacobian, Y, shift)
         # modified Newton on the Jacobian in force
         ok = self._iterate(residual, Y, MAX_ITERATIONS)

@@ -55,6 +55,10 @@ class Problem:
         self.committed_rates = np.zeros(layout.nlocal)   # U̇ of the last accepted step (local)
         self.jacobian_domain_errors = 0
         self._jacobian_set = False
+        # keep_rate_part: the Jacobians keep ∂F/∂U̇ apart (core/newton.py moves their shift
+        # without assembling); _parts = (values in the matrix, ∂F/∂U̇, their shift)
+        self.keep_rate_part = False
+        self._parts = None
         self.domain_errors: deque[int] = deque(maxlen=1000)
         pairs = set(self.assembler.pairs)
         # a field without a diagonal block (a Lagrange multiplier such as Π) makes a saddle point
@@ -190,8 +194,9 @@ class Problem:
     def _jacobian_into(self, t, X, Xdot, shift, A, P=None):
         separate = P is not None and P.handle != A.handle      # the augmented P beside J
         U, Ud = self.to_local(X, t, Xdot)
+        rates = np.zeros(self.assembler.nvalues) if self.keep_rate_part else None
         try:
-            v = self.assembler.jacobian_values(t, U, Ud, shift)
+            v = self.assembler.jacobian_values(t, U, Ud, shift, rates)
             bad = False
         except DomainError as exc:
             v, bad, exc_text = None, True, str(exc)
@@ -209,14 +214,38 @@ class Problem:
                 raise DomainError("the Jacobian meets an inadmissible state before any Jacobian was formed"
                                   + (f" (on this rank: {exc_text})" if exc_text else " (on another rank)"))
         else:
-            A.setValuesCOO(v, addv=PETSc.InsertMode.INSERT_VALUES)
-            if separate:
-                P.setValuesCOO(self.augmentation.values(v), addv=PETSc.InsertMode.INSERT_VALUES)
-                self._P_set = True
-            self._jacobian_set = True
+            self._parts = (v, rates, float(shift)) if rates is not None else None
+            self._set_jacobian(v, A, P, separate)
+            return
         A.assemble()
         if separate:
             P.assemble()
+
+    def _set_jacobian(self, v: np.ndarray, A, P, separate: bool) -> None:
+        A.setValuesCOO(v, addv=PETSc.InsertMode.INSERT_VALUES)
+        if separate:
+            P.setValuesCOO(self.augmentation.values(v), addv=PETSc.InsertMode.INSERT_VALUES)
+            self._P_set = True
+        self._jacobian_set = True
+        A.assemble()
+        if separate:
+            P.assemble()
+
+    @property
+    def jacobian_shift(self) -> float | None:
+        """The shift of the Jacobian in the matrix (with keep_rate_part; None otherwise)."""
+        return self._parts[2] if self._parts is not None else None
+
+    def reshift(self, shift: float, A, P=None) -> bool:
+        """The last Jacobian at another shift, ∂F/∂U + shift ∂F/∂U̇ from its kept parts, into A
+        (and P): no term evaluated. False where no parts are kept (assemble instead)."""
+        if self._parts is None:
+            return False
+        v, rates, s0 = self._parts
+        v = v + (float(shift) - s0) * rates
+        self._parts = (v, rates, float(shift))
+        self._set_jacobian(v, A, P, P is not None and P.handle != A.handle)
+        return True
 
     # PETSc turns a Python exception in a callback into "error code 101"; keep the original
     # so that the caller can report what really went wrong.

@@ -150,6 +150,7 @@ class TimeIntegrator:
     def _build_modified_newton(self, tolerance: float, comm) -> ModifiedNewton:
         """core/newton.py's solver on the steps' KSP, each field's owned entries for its norms."""
         p = self.problem
+        p.keep_rate_part = True         # shifts moved without assembling (core/newton.py)
         start = self.F.getOwnershipRange()[0]
         positions = {}
         for name, iset in solvers.field_index_sets(p.layout).items():
@@ -324,6 +325,8 @@ class TimeIntegrator:
         return state
 
     def destroy(self):
+        if self.modified_newton() is not None:
+            self.problem.keep_rate_part = False
         if self.stepper is not self.ts:
             self.stepper.destroy()
         self.ts.destroy()
