@@ -188,8 +188,11 @@ class Simulation:
                 # stop at this step; the failure is reported once the integrator returns
                 self._failure = f"NaN or inf in the solution at step {self.step} (t = {t:.6g} s)"
                 return True
-            state = self.problem.quadrature_state(t, U) if self.mechanics else None
-            self._check_substrate(state)
+            # the quadrature state only where something reads it (a record, a non-uniform substrate)
+            state = self.problem.quadrature_state(t, U) if self.mechanics and (
+                rec is not None or not self.parts.substrate.is_uniform) else None
+            if state is not None:
+                self._check_substrate(state)
             if rec is not None:
                 self._record(self.step, dt, its, U, state)
                 last = abs(t - t_end) <= 1e-9 * max(1.0, abs(t_end))
