@@ -74,6 +74,7 @@ class ModifiedNewton:
         self._iterate_size = self._size         # max |Y| per field of the last iterate measured
         self.assembled = 0                  # Jacobians assembled
         self.reshifted = 0                  # Jacobians moved to a new shift without assembling
+        self.continued = 0                  # full Newton continued from a slow attempt's last iterate
         self.iterations = 0                 # Newton iterations, all solves
         self.residuals = 0                  # residual evaluations
         self.rescued = 0                    # solves that failed here and SNES completed (BDFStepper)
@@ -87,7 +88,7 @@ class ModifiedNewton:
     def record(self) -> dict:
         return {"policy": "bdf-modified-newton", "tolerance": self.tolerance, "shift_rtol": SHIFT_RTOL,
                 "max_age": MAX_AGE, "assembled": self.assembled, "reshifted": self.reshifted,
-                "iterations": self.iterations,
+                "continued": self.continued, "iterations": self.iterations,
                 "residuals": self.residuals, "completed_by_snes": self.rescued}
 
     def adopt(self, shift: float, ksp_iterations: int) -> None:
@@ -175,6 +176,7 @@ class ModifiedNewton:
             # attempt was contracting, only too slowly to finish (its updates fell: that iterate
             # is nearer the solution than the predictor); from the predictor otherwise
             if self._progress:
+                self.continued += 1
                 self._assemble(jacobian, Y, shift)
             elif fresh:
                 self._Y0.copy(Y)
