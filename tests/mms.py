@@ -55,7 +55,7 @@ def build_mesh(comm, dim, n):
     return meshmod.box(comm, n, n, n)
 
 
-def build(comm, dim: int, n: int, degree: int, transient: bool = False, mesh=None):
+def build(comm, dim: int, n: int, degree: int, transient: bool = False, mesh=None, extra_terms=()):
     mesh = mesh or build_mesh(comm, dim, n)
     c_fn, v_fn, sc_fn, sv_fn = exact(dim, transient)
     fields = [Field("c", 1, degree), Field("v", dim, degree)]
@@ -68,7 +68,7 @@ def build(comm, dim: int, n: int, degree: int, transient: bool = False, mesh=Non
              NonlinearDiffusion("v", 1.0, 0.0), LinearReaction("c", "v", ALPHA), Source("v", sv_fn)]
     if transient:
         terms = [Rate("c"), Rate("v")] + terms
-    problem = Problem(layout, terms, quadrature_degree=2 * degree + 1)
+    problem = Problem(layout, terms + list(extra_terms), quadrature_degree=2 * degree + 1)
     return problem, (c_fn, v_fn)
 
 

@@ -325,3 +325,84 @@ def test_the_strips_hard_start_continues_from_the_iterate_and_agrees_with_snes()
     assert rec["continued"] >= 1 and rec["reshifted"] >= 5 and rec["assembled"] <= 15, rec
     assert edges.shape == exact.shape == (8, 2)
     assert np.max(np.abs(edges - exact) / np.abs(exact)) <= 2 * eta
+
+
+class _RateFlux:
+    """f1[c] = ċ w (w a fixed vector): its ∂f1/∂ċ as a Factored g2 rate block (outer w ⊗ 1)."""
+
+    def __new__(cls, dim):
+        from cellmig.core.terms import Contribution, Factored, Term
+
+        class RateFlux(Term):
+            tests = trials = ("c",)
+
+            def evaluate(self, s, jacobian):
+                out = Contribution()
+                w = np.linspace(0.5, 1.5, dim)
+                cd = s.rates["c"]                                      # (nc, nq, 1)
+                out.add("f1", "c", cd[..., None] * w)                  # (nc, nq, 1, d)
+                if jacobian:
+                    nc, nq = cd.shape[:2]
+                    a = np.broadcast_to(w, (nc, nq, 1, dim))
+                    out.add_g("c", "c", "g2", Factored("g2").add("outer", a, np.ones((nc, nq, 1))), rate=True)
+                return out
+        return RateFlux()
+
+
+class _FacetRate:
+    """2 ċ on a boundary facet: a facet term with a rate block."""
+
+    def __new__(cls, region):
+        from cellmig.core.terms import Contribution, Term
+
+        class FacetRate(Term):
+            tests = trials = ("c",)
+
+            def evaluate(self, s, jacobian):
+                out = Contribution()
+                cd = s.rates["c"]
+                out.add("f0", "c", 2.0 * cd)
+                if jacobian:
+                    out.add_g("c", "c", "g0", np.full(cd.shape[:2], 2.0), rate=True)
+                return out
+        t = FacetRate()
+        t.region = region
+        return t
+
+
+@pytest.mark.parametrize("dim", [1, 2])
+def test_a_moved_jacobian_with_factored_and_facet_rate_blocks(dim):
+    """Problem.reshift with a Factored ∂F/∂U̇ block (g2) and a facet term's ∂F/∂U̇, which the
+    cell model has none of: the 1D kernels and the general ones, on the manufactured problem."""
+    import petsc4py.PETSc as PETSc
+    from cellmig.core.termcheck import assert_term
+    region = mms.REGIONS[dim][0]
+    prob, ex = mms.build(MPI.COMM_SELF, dim, 4, 2, transient=True,
+                         extra_terms=[_RateFlux(dim), _FacetRate(region)])
+    X = mms.initial_vector(prob, 0.0, ex)
+    rng = np.random.default_rng(5)
+    Xd = X.duplicate()
+    Xd.setArray(rng.standard_normal(X.getLocalSize()))
+    ts = PETSc.TS().create(comm=MPI.COMM_SELF)
+    ts.setTimeStep(0.1)
+
+    def assembled(shift):
+        prob.ijacobian(ts, 0.0, X, Xd, shift, prob.J, prob.J)
+        return prob.J.copy()
+
+    prob.keep_rate_part = False
+    at_2, at_30 = assembled(2.0), assembled(30.0)
+    prob.keep_rate_part = True
+    assembled(2.0).destroy()
+    assert prob.reshift(30.0, prob.J, prob.J)
+    norm = at_30.norm(PETSc.NormType.FROBENIUS)
+    at_30.axpy(-1.0, prob.J)
+    assert at_30.norm(PETSc.NormType.FROBENIUS) <= 1e-13 * norm
+    # (a part left out of ∂F/∂U̇ would be there 2× instead of 30×: the shift matters here)
+    at_2.axpy(-1.0, prob.J)
+    assert at_2.norm(PETSc.NormType.FROBENIUS) > 1e-3 * norm
+    # the synthetic term's Factored rate block is its f1's derivative (finite differences)
+    assert_term(_RateFlux(dim), prob.assembler.state(0.0, *prob.to_local(X, 0.0, Xd)))
+    for m in (at_2, at_30, X, Xd, ts):
+        m.destroy()
+    prob.destroy()

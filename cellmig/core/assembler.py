@@ -502,9 +502,11 @@ class Assembler:
 
     def jacobian_values(self, t: float, U: np.ndarray, Udot: np.ndarray | None, shift: float,
                         rates: np.ndarray | None = None) -> np.ndarray:
-        """The Jacobian ∂F/∂U + shift ∂F/∂U̇ as COO values; `rates` (zeros of the same size),
-        if given, receives ∂F/∂U̇ alone, so that the Jacobian at another shift is
+        """The Jacobian ∂F/∂U + shift ∂F/∂U̇ as COO values; `rates` (an array of the same
+        size), if given, receives ∂F/∂U̇ alone, so that the Jacobian at another shift is
         vals + (shift' − shift)·rates without evaluating the terms again."""
+        if rates is not None:
+            rates.fill(0.0)
         if self.line is not None:
             return self._jacobian_line(t, U, Udot, shift, rates)
         vals = np.zeros(len(self.coo_rows))

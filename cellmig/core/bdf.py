@@ -210,8 +210,10 @@ class BDFStepper:
                 self.ksp_iterations = self.newton.ksp_iterations
                 self.snes_failures += 1
                 return False
-            # the matrix holds SNES's last Jacobian now
-            self.newton.adopt(alpha[0], self.snes.getLinearSolveIterations())
+            # the matrix holds SNES's last Jacobian now (the one before, at its own shift, where
+            # the last met a domain error and the problem kept it)
+            in_force = self.problem.jacobian_shift
+            self.newton.adopt(alpha[0] if in_force is None else in_force, self.snes.getLinearSolveIterations())
             self.ksp_iterations = self.newton.ksp_iterations
             return True
         self.snes.solve(None, Y)

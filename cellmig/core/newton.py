@@ -7,10 +7,12 @@ strip a step then costs 3.3 residuals and 2.3 Jacobians, and assembly is 85 % of
 tolerance. This solver instead
 
 - keeps the Jacobian (and so the factorisation of a direct solve) across iterations and
-  steps, and assembles a new one only when the shift α of the stage has moved by more than
-  `SHIFT_RTOL` from the Jacobian's, after `MAX_AGE` steps, or when Newton does not contract
-  (then full Newton from the predictor; where that fails too, the BDF stepper hands the stage
-  to PETSc's SNES before it cuts the step);
+  steps; when the shift α of the stage has moved by more than `SHIFT_RTOL` from the
+  Jacobian's, the Jacobian is moved to the new shift from its kept parts (J + Δα ∂F/∂U̇, where
+  the caller gives `reshift`) or else assembled; a new one is assembled after `MAX_AGE`
+  steps, or when Newton does not contract: then full Newton, from the modified attempt's
+  last iterate where its updates fell, from the predictor where they did not (where that
+  fails too, the BDF stepper hands the stage to PETSc's SNES before it cuts the step);
 - stops when min(1, ρ/(1−ρ)) ‖δ‖ (ρ the contraction measured on the Jacobian in force; ‖δ‖
   itself before one is measured: ρ/(1−ρ) ‖δ‖ bounds the error left for ρ < ½, CVODE caps the
   factor at 1 likewise) is below `tolerance` relative to the size of each field
@@ -32,7 +34,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-SHIFT_RTOL = 0.3      # a new Jacobian when α moved by more (CVODE's dgmax)
+SHIFT_RTOL = 0.3      # the Jacobian moved (or assembled) when α moved by more (CVODE's dgmax)
 MAX_AGE = 20          # steps a Jacobian is kept at most (CVODE's msbp)
 MAX_ITERATIONS = 4    # per attempt with the kept Jacobian (CVODE: 3 corrections)
 RATE_DECAY = 0.3      # CVODE's crdown: the contraction estimate falls by at most this factor an iteration
@@ -173,8 +175,9 @@ class ModifiedNewton:
         if not ok:
             # full Newton (a new Jacobian every iteration while it contracts slowly): the hard
             # stages (the polarisation's jump at t = 0). From the last iterate where the modified
-            # attempt was contracting, only too slowly to finish (its updates fell: that iterate
-            # is nearer the solution than the predictor); from the predictor otherwise
+            # attempt was contracting, only too slowly to finish (its last update smaller than
+            # its first: that iterate is nearer the solution than the predictor, by the
+            # updates' measure); from the predictor otherwise
             if self._progress:
                 self.continued += 1
                 self._assemble(jacobian, Y, shift)
@@ -208,6 +211,7 @@ class ModifiedNewton:
         kept = self._rate if reassemble is None else 1.0
         self._measured = None
         self._progress = False          # stopped early: contracting, but too slowly for `iterations`
+        first = None                    # the attempt's first update (from where it started)
         for m in range(iterations):
             # full Newton (a Jacobian every iteration) until successive updates fall by
             # FULL_NEWTON_ABOVE: measured across Jacobians, Newton's own convergence
@@ -244,14 +248,18 @@ class ModifiedNewton:
             if left <= 1.0:
                 self._rate = kept
                 return True
-            if reassemble is None and before is not None and 0.0 < ratio < 1.0 and \
+            if reassemble is None and before is not None and 0.0 < ratio < 1.0 and dnorm < first and \
                     math.log(left) / -math.log(ratio) > iterations - 1 - m:
-                # at this contraction the Jacobian in force cannot finish within `iterations`:
-                # stop now rather than spend the remaining ones (CVODE's rate test, sooner)
+                # at this contraction the Jacobian in force cannot finish within `iterations`
+                # (the last of them included): stop now rather than spend the remaining ones
+                # (CVODE's rate test, sooner). The updates fell (the last one below the first,
+                # the predictor's), so full Newton goes on from here
                 self._rate = kept
                 self._progress = True
                 return False
             before = dnorm
+            if first is None:
+                first = dnorm
         self._rate = kept
         return False
 

@@ -57,7 +57,7 @@ class Problem:
         self._jacobian_set = False
         # keep_rate_part: the Jacobians keep ∂F/∂U̇ apart (core/newton.py moves their shift
         # without assembling); _parts = (values in the matrix, ∂F/∂U̇, their shift)
-        self.keep_rate_part = False
+        self._keep_rate_part = False
         self._parts = None
         self.domain_errors: deque[int] = deque(maxlen=1000)
         pairs = set(self.assembler.pairs)
@@ -194,7 +194,7 @@ class Problem:
     def _jacobian_into(self, t, X, Xdot, shift, A, P=None):
         separate = P is not None and P.handle != A.handle      # the augmented P beside J
         U, Ud = self.to_local(X, t, Xdot)
-        rates = np.zeros(self.assembler.nvalues) if self.keep_rate_part else None
+        rates = np.zeros(self.assembler.nvalues) if self._keep_rate_part else None
         try:
             v = self.assembler.jacobian_values(t, U, Ud, shift, rates)
             bad = False
@@ -232,14 +232,26 @@ class Problem:
             P.assemble()
 
     @property
+    def keep_rate_part(self) -> bool:
+        """Whether each Jacobian keeps its ∂F/∂U̇ part (for `reshift`); switching it either way
+        drops the parts kept (they described the matrix as it was then)."""
+        return self._keep_rate_part
+
+    @keep_rate_part.setter
+    def keep_rate_part(self, on: bool) -> None:
+        self._keep_rate_part = bool(on)
+        self._parts = None
+
+    @property
     def jacobian_shift(self) -> float | None:
-        """The shift of the Jacobian in the matrix (with keep_rate_part; None otherwise)."""
-        return self._parts[2] if self._parts is not None else None
+        """The shift of the Jacobian in the matrix (with keep_rate_part, once one was
+        assembled; None otherwise)."""
+        return self._parts[2] if self._keep_rate_part and self._parts is not None else None
 
     def reshift(self, shift: float, A, P=None) -> bool:
         """The last Jacobian at another shift, ∂F/∂U + shift ∂F/∂U̇ from its kept parts, into A
         (and P): no term evaluated. False where no parts are kept (assemble instead)."""
-        if self._parts is None:
+        if not self._keep_rate_part or self._parts is None:
             return False
         v, rates, s0 = self._parts
         v = v + (float(shift) - s0) * rates
