@@ -55,12 +55,14 @@ def build_mesh(comm, dim, n):
     return meshmod.box(comm, n, n, n)
 
 
-def build(comm, dim: int, n: int, degree: int, transient: bool = False, mesh=None, extra_terms=()):
+def build(comm, dim: int, n: int, degree: int, transient: bool = False, mesh=None, extra_terms=(),
+          free=()):
+    """The manufactured problem (Dirichlet data on every boundary region except those in `free`)."""
     mesh = mesh or build_mesh(comm, dim, n)
     c_fn, v_fn, sc_fn, sv_fn = exact(dim, transient)
     fields = [Field("c", 1, degree), Field("v", dim, degree)]
     bcs = []
-    for reg in REGIONS[dim]:
+    for reg in (r for r in REGIONS[dim] if r not in free):
         bcs.append(DirichletBC("c", reg, lambda x, t: c_fn(x, t)))
         bcs.append(DirichletBC("v", reg, lambda x, t: v_fn(x, t)))
     layout = FieldLayout(mesh, fields, bcs)

@@ -249,7 +249,14 @@ def test_a_jacobian_moved_to_another_shift_is_the_one_assembled_there_on_ranks()
     _check_reshift("membrane_strip.yaml", ["domain.cells=[10, 2]"])
 
 
-def _check_reshift(config, sets):
+def test_a_moved_jacobian_moves_the_augmented_preconditioning_matrix_too(monkeypatch):
+    """The slab's iterative solve (augmented-Lagrangian PC: a preconditioning matrix P beside
+    J, made from J's element values): after a reshift P is the one assembled at the new shift."""
+    monkeypatch.setenv("CELLMIG_DIRECT_MAX_DOFS", "0")
+    _check_reshift("slab_strip.yaml", ["domain.cells=[6, 1, 1]", "time.end=10 min"], run_first=True)
+
+
+def _check_reshift(config, sets, run_first=False):
     import os
     from cellmig.config import load_config
     from cellmig.simulation import Simulation
@@ -257,7 +264,10 @@ def _check_reshift(config, sets):
     cfg, _ = load_config(os.path.join(here, "..", "configs", config),
                          sets + ["output.fields=false", "output.figures=false"])
     sim = Simulation(cfg, None, MPI.COMM_WORLD)
+    if run_first:
+        sim.run()                   # the solver is configured: the augmented P exists
     p = sim.problem
+    P = p.preconditioning_matrix
     X = sim.X.copy()
     rng = np.random.default_rng(3)
     lo, hi = X.getOwnershipRange()
@@ -268,14 +278,22 @@ def _check_reshift(config, sets):
     ts = PETSc.TS().create(comm=p.dm.getComm())
     ts.setTimeStep(60.0)
     p.keep_rate_part = True
-    p.ijacobian(ts, 0.0, X, Xd, 0.05, p.J, p.J)
+    p.ijacobian(ts, 0.0, X, Xd, 0.05, p.J, P)
     assert p.jacobian_shift == 0.05
-    assert p.reshift(0.002, p.J, p.J) and p.jacobian_shift == 0.002
+    assert p.reshift(0.002, p.J, P) and p.jacobian_shift == 0.002
     moved = p.J.copy()
-    p.ijacobian(ts, 0.0, X, Xd, 0.002, p.J, p.J)
+    moved_P = P.copy() if P.handle != p.J.handle else None
+    p.ijacobian(ts, 0.0, X, Xd, 0.002, p.J, P)
     norm = p.J.norm(PETSc.NormType.FROBENIUS)
     moved.axpy(-1.0, p.J)
     assert moved.norm(PETSc.NormType.FROBENIUS) <= 1e-13 * norm
+    if run_first:
+        assert moved_P is not None, "no augmented P: the test would not test it"
+    if moved_P is not None:
+        norm_P = P.norm(PETSc.NormType.FROBENIUS)
+        moved_P.axpy(-1.0, P)
+        assert moved_P.norm(PETSc.NormType.FROBENIUS) <= 1e-13 * norm_P
+        moved_P.destroy()
     # and the shift term is there at all: at s₁ the matrix differs
     p.ijacobian(ts, 0.0, X, Xd, 0.05, moved, moved)
     moved.axpy(-1.0, p.J)
@@ -378,7 +396,7 @@ def test_a_moved_jacobian_with_factored_and_facet_rate_blocks(dim):
     from cellmig.core.termcheck import assert_term
     region = mms.REGIONS[dim][0]
     prob, ex = mms.build(MPI.COMM_SELF, dim, 4, 2, transient=True,
-                         extra_terms=[_RateFlux(dim), _FacetRate(region)])
+                         extra_terms=[_RateFlux(dim), _FacetRate(region)], free=(region,))
     X = mms.initial_vector(prob, 0.0, ex)
     rng = np.random.default_rng(5)
     Xd = X.duplicate()
@@ -406,3 +424,29 @@ def test_a_moved_jacobian_with_factored_and_facet_rate_blocks(dim):
     for m in (at_2, at_30, X, Xd, ts):
         m.destroy()
     prob.destroy()
+
+
+def test_a_slow_modified_attempt_stops_early_and_full_newton_goes_on_from_its_iterate():
+    """y³ + y − 2 = 0 from y = 3 on the Jacobian at 3 (28 against 4 at the root: the modified
+    iterations contract by ~0.86): the attempt stops at its second update, as soon as its rate
+    says 4 iterations cannot reach 1e-8, and full Newton continues from that iterate (nearer
+    than the predictor) instead of starting over."""
+    from petsc4py import PETSc
+    n, residual, jacobian, calls = _toy(1e-8, floor=1e-6)
+    Y = PETSc.Vec().createSeq(2, comm=MPI.COMM_SELF)
+    Y.setArray((3.0, 0.0))
+    seen = []
+
+    def logged(Yv, F):
+        seen.append(float(Yv.getArray(readonly=True)[0]))
+        residual(Yv, F)
+    assert n.solve(logged, jacobian, 1.0, Y)
+    assert abs(Y.getArray()[0] - 1.0) <= 1e-8
+    assert n.continued == 1
+    # two modified iterations from 3, then full Newton from the second's result: the residual
+    # is never evaluated at the predictor again
+    assert seen[0] == 3.0 and seen.count(3.0) == 1, seen
+    assert seen[2] < seen[1] < 3.0
+    # measured: 9 iterations (2 modified, then 1.714 → 1.230 → 1.033 → 1.0008 and on, a new
+    # Jacobian while successive updates fall by less than 0.3), 4 Jacobians
+    assert n.iterations <= 9 and calls["jacobians"] <= 4, (n.iterations, calls)
