@@ -27,10 +27,10 @@ def run_scene(config: str, sets: list[str], comm=None, sample_every: float = HOU
     def on_step(s, step, t, dt, its):
         # sample at the hour marks (every scheme lands on them: dt divides an hour or is adaptive)
         if abs(t / sample_every - round(t / sample_every)) < 1e-6 and t > times[-1] + 1:
-            sm = s.summary()
+            x_min, x_max = node_extent(s)
             times.append(t)
-            left.append(sm["x_min"] - lo[0])
-            right.append(sm["x_max"] - hi[0])
+            left.append(x_min - lo[0])
+            right.append(x_max - hi[0])
 
     t0 = time.perf_counter()
     t_end = float(cfg["time"]["end"])
@@ -42,6 +42,21 @@ def run_scene(config: str, sets: list[str], comm=None, sample_every: float = HOU
            "rejected": info.get("rejected", 0)}
     sim.destroy()
     return out
+
+
+def node_extent(sim):
+    """The least and largest current x of the nodes: the summary's x_min and x_max (the same
+    numbers), without the rest of a summary row (σ, centroids, tractions: 0.33 ms of a 1D
+    strip's, 2.6 ms of 8 hourly samples). The timed runs sample only the edges, and the
+    peers' sampled edges cost them nothing either (solve_ivp's t_eval)."""
+    from mpi4py import MPI
+    idx, X, _ = sim.layout.field_slices_of_local("u")
+    U = sim.local_solution()
+    x = sim.parts.reduction.positions(X, U[idx])[:, 0]
+    ext = np.array([-float(x.min()) if len(x) else -np.inf, float(x.max()) if len(x) else -np.inf])
+    if sim.comm.Get_size() > 1:
+        sim.comm.Allreduce(MPI.IN_PLACE, ext, op=MPI.MAX)
+    return -float(ext[0]), float(ext[1])
 
 
 def edge_error(run, ref):
