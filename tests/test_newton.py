@@ -10,6 +10,7 @@ from mpi4py import MPI
 
 import mms
 from cellmig.core.problem import DomainError
+from cellmig.core.terms import Contribution, Factored, Term
 from cellmig.core.timestepping import TimeIntegrator, TimeSettings
 
 
@@ -345,47 +346,37 @@ def test_the_strips_hard_start_continues_from_the_iterate_and_agrees_with_snes()
     assert np.max(np.abs(edges - exact) / np.abs(exact)) <= 2 * eta
 
 
-class _RateFlux:
+class _RateFlux(Term):
     """f1[c] = ċ w (w a fixed vector): its ∂f1/∂ċ as a Factored g2 rate block (outer w ⊗ 1)."""
+    tests = trials = ("c",)
 
-    def __new__(cls, dim):
-        from cellmig.core.terms import Contribution, Factored, Term
+    def __init__(self, dim):
+        self.w = np.linspace(0.5, 1.5, dim)
 
-        class RateFlux(Term):
-            tests = trials = ("c",)
-
-            def evaluate(self, s, jacobian):
-                out = Contribution()
-                w = np.linspace(0.5, 1.5, dim)
-                cd = s.rates["c"]                                      # (nc, nq, 1)
-                out.add("f1", "c", cd[..., None] * w)                  # (nc, nq, 1, d)
-                if jacobian:
-                    nc, nq = cd.shape[:2]
-                    a = np.broadcast_to(w, (nc, nq, 1, dim))
-                    out.add_g("c", "c", "g2", Factored("g2").add("outer", a, np.ones((nc, nq, 1))), rate=True)
-                return out
-        return RateFlux()
+    def evaluate(self, s, jacobian):
+        out = Contribution()
+        cd = s.rates["c"]                                               # (nc, nq, 1)
+        out.add("f1", "c", cd[..., None] * self.w)                      # (nc, nq, 1, d)
+        if jacobian:
+            nc, nq = cd.shape[:2]
+            a = np.broadcast_to(self.w, (nc, nq, 1, len(self.w)))
+            out.add_g("c", "c", "g2", Factored("g2").add("outer", a, np.ones((nc, nq, 1))), rate=True)
+        return out
 
 
-class _FacetRate:
-    """2 ċ on a boundary facet: a facet term with a rate block."""
+class _FacetRate(Term):
+    """2 ċ on the boundary facets of `region`: a facet term with a rate block."""
+    tests = trials = ("c",)
 
-    def __new__(cls, region):
-        from cellmig.core.terms import Contribution, Term
+    def __init__(self, region):
+        self.region = region
 
-        class FacetRate(Term):
-            tests = trials = ("c",)
-
-            def evaluate(self, s, jacobian):
-                out = Contribution()
-                cd = s.rates["c"]
-                out.add("f0", "c", 2.0 * cd)
-                if jacobian:
-                    out.add_g("c", "c", "g0", np.full(cd.shape[:2], 2.0), rate=True)
-                return out
-        t = FacetRate()
-        t.region = region
-        return t
+    def evaluate(self, s, jacobian):
+        out = Contribution()
+        out.add("f0", "c", 2.0 * s.rates["c"])
+        if jacobian:
+            out.add_g("c", "c", "g0", np.full(s.rates["c"].shape[:2], 2.0), rate=True)
+        return out
 
 
 @pytest.mark.parametrize("dim", [1, 2])
