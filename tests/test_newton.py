@@ -441,3 +441,33 @@ def test_a_slow_modified_attempt_stops_early_and_full_newton_goes_on_from_its_it
     # measured: 9 iterations (2 modified, then 1.714 → 1.230 → 1.033 → 1.0008 and on, a new
     # Jacobian while successive updates fall by less than 0.3), 4 Jacobians
     assert n.iterations <= 9 and calls["jacobians"] <= 4, (n.iterations, calls)
+
+
+def _slab(sets):
+    import os
+    from cellmig.config import load_config
+    from cellmig.simulation import Simulation
+    here = os.path.dirname(os.path.abspath(__file__))
+    cfg, _ = load_config(os.path.join(here, "..", "configs", "slab_strip.yaml"),
+                         ["domain.cells=[6, 1, 1]", "time.end=30 min", "time.method=bdf", "time.order=2",
+                          "output.fields=false", "output.figures=false"] + sets)
+    sim = Simulation(cfg, None, MPI.COMM_SELF)
+    sim.run()
+    out = sim.local_solution(), dict(sim.solver_info["choice"]["jacobian_reuse"])
+    sim.destroy()
+    return out
+
+
+def test_a_3d_direct_solve_gives_the_modified_attempts_more_iterations_and_agrees_with_snes():
+    """Where a factorisation costs ~20 iterations (3D, direct), the modified attempts take up to
+    DEAR_FACTOR_ITERATIONS on the factor in force (1D: MAX_ITERATIONS, the strip test above);
+    the slab's answer stays within the tolerance of SNES's."""
+    from cellmig.core.newton import DEAR_FACTOR_ITERATIONS
+    exact, snes = _slab([])
+    U, rec = _slab(["solver.update_tolerance=1e-6"])
+    assert snes["policy"] == "reuse-while-contracting" and rec["policy"] == "bdf-modified-newton"
+    assert rec["modified_iterations"] == DEAR_FACTOR_ITERATIONS == 10
+    assert np.max(np.abs(U - exact)) <= 1e-6 * np.max(np.abs(exact)) * 2, np.max(np.abs(U - exact))
+    _, strip = _strip_edges(["discretisation.degree=2", "domain.cells=8", "time.method=bdf",
+                             "time.dt=3600 s", "solver.update_tolerance=1e-3"])
+    assert strip["modified_iterations"] == 4

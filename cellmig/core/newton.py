@@ -37,6 +37,7 @@ from petsc4py import PETSc
 SHIFT_RTOL = 0.3      # the Jacobian moved (or assembled) when α moved by more (CVODE's dgmax)
 MAX_AGE = 20          # steps a Jacobian is kept at most (CVODE's msbp)
 MAX_ITERATIONS = 4    # per attempt with the kept Jacobian (CVODE: 3 corrections)
+DEAR_FACTOR_ITERATIONS = 10   # the same where a factorisation costs ~20 iterations (3D direct)
 RATE_DECAY = 0.3      # CVODE's crdown: the contraction estimate falls by at most this factor an iteration
 FULL_NEWTON_ABOVE = 0.3   # the attempt with a new Jacobian assembles again after a contraction slower than this
 SLOW = 0.9            # a solve that contracted slower than this: a new Jacobian at the next
@@ -50,13 +51,14 @@ class ModifiedNewton:
 
     def __init__(self, ksp: PETSc.KSP, J: PETSc.Mat, P: PETSc.Mat, positions: dict[str, np.ndarray],
                  tolerance: float, comm, needs_final_residual: bool, max_iterations: int = 25,
-                 floor: float = 0.0):
+                 floor: float = 0.0, modified_iterations: int = MAX_ITERATIONS):
         self.ksp = ksp
         self.J, self.P = J, P
         self.tolerance = float(tolerance)
         self.comm = comm
         self.needs_final_residual = bool(needs_final_residual)
         self.max_iterations = int(max_iterations)   # of the attempt with new Jacobians (SNES's snes_max_it)
+        self.modified_iterations = int(modified_iterations)   # of the attempt on the Jacobian in force
         self.floor = float(floor)           # the least size of a field (the integrator's atol, internal units)
         self._shift = None                  # the shift of the Jacobian in force
         self._age = 0                       # steps since it was assembled
@@ -89,7 +91,8 @@ class ModifiedNewton:
 
     def record(self) -> dict:
         return {"policy": "bdf-modified-newton", "tolerance": self.tolerance, "shift_rtol": SHIFT_RTOL,
-                "max_age": MAX_AGE, "assembled": self.assembled, "reshifted": self.reshifted,
+                "max_age": MAX_AGE, "modified_iterations": self.modified_iterations,
+                "assembled": self.assembled, "reshifted": self.reshifted,
                 "continued": self.continued, "iterations": self.iterations,
                 "residuals": self.residuals, "completed_by_snes": self.rescued}
 
@@ -171,7 +174,7 @@ class ModifiedNewton:
         elif fresh:                     # an old or a slow Jacobian (or a new shift): a new one here
             self._assemble(jacobian, Y, shift)
         # modified Newton on the Jacobian in force
-        ok = self._iterate(residual, Y, MAX_ITERATIONS)
+        ok = self._iterate(residual, Y, self.modified_iterations)
         if not ok:
             # full Newton (a new Jacobian every iteration while it contracts slowly): the hard
             # stages (the polarisation's jump at t = 0). From the last iterate where the modified

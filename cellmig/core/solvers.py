@@ -472,6 +472,17 @@ class JacobianReuse:
                 "assembled": self.assembled, "reused": self.reused}
 
 
+def _direct(ksp_type: str, pc_type: str) -> bool:
+    return ksp_type == "preonly" and pc_type in ("lu", "cholesky")
+
+
+def factorisation_is_dear(ksp_type: str, pc_type: str, dim: int) -> bool:
+    """A direct solve of a 3D problem: its factorisation costs many residuals (at [20, 2, 2]
+    about 20 iterations' worth, at [40, 4, 4] 20–40; in 1D and 2D one to five), so Newton
+    should keep a Jacobian, and its factor, while it contracts at all."""
+    return _direct(ksp_type, pc_type) and dim == 3
+
+
 def jacobian_reuse(ksp_type: str, pc_type: str, dim: int, given=(), prefix: str = "",
                    comm=None) -> tuple[JacobianReuse | None, str]:
     """The reuse policy for the solver in force, or None and why not: it applies to direct
@@ -480,10 +491,9 @@ def jacobian_reuse(ksp_type: str, pc_type: str, dim: int, given=(), prefix: str 
     SNES lag option — then PETSc's lagging, or none (`snes_lag_jacobian 1`), is theirs."""
     if any(prefix + k in given for k in _LAG_KEYS):
         return None, "the user's snes_lag_* options"
-    if not (ksp_type == "preonly" and pc_type in ("lu", "cholesky")):
-        return None, "not a direct solve"
-    if dim != 3:
-        return None, f"{dim}D (the factorisation is cheap against assembly)"
+    if not factorisation_is_dear(ksp_type, pc_type, dim):
+        return None, ("not a direct solve" if not _direct(ksp_type, pc_type)
+                      else f"{dim}D (the factorisation is cheap against assembly)")
     theta = float(os.environ.get("CELLMIG_REUSE_CONTRACTION") or REUSE_CONTRACTION)
     rank = 0
     if comm is not None and comm.Get_size() > 1:

@@ -24,7 +24,7 @@ from petsc4py import PETSc
 from . import options as petsc_options
 from . import solvers
 from .bdf import BDFStepper
-from .newton import ModifiedNewton
+from .newton import DEAR_FACTOR_ITERATIONS, MAX_ITERATIONS, ModifiedNewton
 from .problem import DomainError, Problem
 
 
@@ -156,9 +156,12 @@ class TimeIntegrator:
         for name, iset in solvers.field_index_sets(p.layout).items():
             positions[name] = (iset.getIndices() - start).astype(np.intp)
             iset.destroy()
-        return ModifiedNewton(self.ts.getSNES().getKSP(), p.J, p.preconditioning_matrix, positions, tolerance,
+        ksp = self.ts.getSNES().getKSP()
+        dear = solvers.factorisation_is_dear(ksp.getType(), ksp.getPC().getType(), p.mesh.dim)
+        return ModifiedNewton(ksp, p.J, p.preconditioning_matrix, positions, tolerance,
                               comm, needs_final_residual=bool(p.internal_variables()),
-                              max_iterations=self.s.snes_max_it, floor=self.s.atol)
+                              max_iterations=self.s.snes_max_it, floor=self.s.atol,
+                              modified_iterations=DEAR_FACTOR_ITERATIONS if dear else MAX_ITERATIONS)
 
     def _ijacobian(self, ts, t, X, Xdot, shift, A, P):
         """TS's Jacobian callback: the problem's, unless the reuse policy keeps the last
