@@ -458,16 +458,14 @@ class Assembler:
             for term in terms:
                 c = term.evaluate(s, True)
                 self._check(term, c, True)
-                for store, scale in ((c.g, None), (c.gt, shift)):
+                stores = [(c.g, None, blocks), (c.gt, shift, blocks)]
+                if rates is not None:
+                    stores.append((c.gt, None, rate_blocks))        # ∂F/∂U̇ alone, unscaled
+                for store, scale, into in stores:
                     for pair, bl in store.items():
-                        d = blocks.setdefault(pair, {})
+                        d = into.setdefault(pair, {})
                         for blk, arr in bl.items():
                             d.setdefault(blk, []).append(arr if scale is None else scale * arr)
-                if rates is not None:
-                    for pair, bl in c.gt.items():
-                        d = rate_blocks.setdefault(pair, {})
-                        for blk, arr in bl.items():
-                            d.setdefault(blk, []).append(arr)
             if not blocks.keys() <= self._pairset:    # a term changed its blocks after its first call
                 for term in terms:
                     check_declared(term, term.evaluate(s, True))
@@ -475,15 +473,18 @@ class Assembler:
             if rate_blocks:
                 lk.jacobian_values(rule, rate_blocks, rates, written_rates)
         if self.facet_groups:
-            Ks = lk.pair_views(vals)
-            Kr = lk.pair_views(rates) if rates is not None else None
-            for frule, terms in self.facet_groups:
-                s = frule.state(self.layout, t, U, Udot, self.dt, self.internal)
-                c = self.contributions(s, terms, jacobian=True)
-                frule.add_jacobian(self.layout, c, shift, Ks)
-                if Kr is not None and c.gt:
-                    frule.add_jacobian(self.layout, Contribution(gt=c.gt), 1.0, Kr)
+            self._facet_jacobians(t, U, Udot, shift, lk.pair_views(vals),
+                                  lk.pair_views(rates) if rates is not None else None)
         return vals
+
+    def _facet_jacobians(self, t, U, Udot, shift, Ks: dict, Kr: dict | None) -> None:
+        """Add the facet terms' element matrices to Ks (and their ∂F/∂U̇ alone to Kr)."""
+        for frule, terms in self.facet_groups:
+            s = frule.state(self.layout, t, U, Udot, self.dt, self.internal)
+            c = self.contributions(s, terms, jacobian=True)
+            frule.add_jacobian(self.layout, c, shift, Ks)
+            if Kr is not None and c.gt:
+                frule.add_jacobian(self.layout, Contribution(gt=c.gt), 1.0, Kr)
 
     def pair_views(self, vals: np.ndarray) -> dict:
         """Each coupled pair's element matrices (nc, na, nk, nb, nl) as views into the COO
@@ -520,43 +521,33 @@ class Assembler:
                 if not (c.g.keys() <= self._pairset and c.gt.keys() <= self._pairset):
                     for term in terms:                # a term changed its blocks after its first call
                         check_declared(term, term.evaluate(s, True))
-                w = rule.wdet
                 self._factor_memo = {}        # ∇φ·f of the factored blocks, shared by the pairs
                 for (a, b), Kall in Ks.items():
                     K = Kall[cells]
-                    nk, nl = K.shape[2], K.shape[4]
                     items = [(blk, arr, 1.0) for blk, arr in c.g.get((a, b), {}).items()]
                     items += [(blk, arr, shift) for blk, arr in c.gt.get((a, b), {}).items()]
-                    factored = [(arr, scale) for _, arr, scale in items if isinstance(arr, Factored)]
-                    if factored:
-                        self._factored(rule, factored, a, b, K)
-                    for blk, arr, scale in items:
-                        if isinstance(arr, Factored):
-                            continue
-                        if scale != 1.0:
-                            arr = scale * arr
-                        K += self._block(rule, blk, arr * w.reshape(w.shape + (1,) * (arr.ndim - 2)), a, b, nk, nl)
-                    if Kr is not None and (a, b) in c.gt:
-                        self._rate_blocks(rule, c.gt[(a, b)], a, b, Kr[(a, b)][cells])
+                    self._add_blocks(rule, items, a, b, K)
+                    if Kr is not None and (a, b) in c.gt:           # ∂F/∂U̇ alone, unscaled
+                        self._add_blocks(rule, [(blk, arr, 1.0) for blk, arr in c.gt[(a, b)].items()],
+                                         a, b, Kr[(a, b)][cells])
         self._factor_memo = {}
-        for frule, terms in self.facet_groups:
-            s = frule.state(self.layout, t, U, Udot, self.dt, self.internal)
-            c = self.contributions(s, terms, jacobian=True)
-            frule.add_jacobian(self.layout, c, shift, Ks)
-            if Kr is not None and c.gt:
-                frule.add_jacobian(self.layout, Contribution(gt=c.gt), 1.0, Kr)
+        self._facet_jacobians(t, U, Udot, shift, Ks, Kr)
         return vals
 
-    def _rate_blocks(self, rule: _Rule, blocks: dict, a: str, b: str, K: np.ndarray) -> None:
-        """Add a pair's ∂F/∂U̇ blocks (unscaled) to the element matrices K."""
+    def _add_blocks(self, rule: _Rule, items, a: str, b: str, K: np.ndarray) -> None:
+        """Add the element matrices of a pair's blocks [(block, array, scale)] to K
+        (c, nb_a, nk, nb_b, nl): the factored ones together, the plain ones one by one."""
         w = rule.wdet
         nk, nl = K.shape[2], K.shape[4]
-        factored = [(arr, 1.0) for arr in blocks.values() if isinstance(arr, Factored)]
+        factored = [(arr, scale) for _, arr, scale in items if isinstance(arr, Factored)]
         if factored:
             self._factored(rule, factored, a, b, K)
-        for blk, arr in blocks.items():
-            if not isinstance(arr, Factored):
-                K += self._block(rule, blk, arr * w.reshape(w.shape + (1,) * (arr.ndim - 2)), a, b, nk, nl)
+        for blk, arr, scale in items:
+            if isinstance(arr, Factored):
+                continue
+            if scale != 1.0:
+                arr = scale * arr
+            K += self._block(rule, blk, arr * w.reshape(w.shape + (1,) * (arr.ndim - 2)), a, b, nk, nl)
 
     def rule_of(self, term: Term) -> _Rule:
         """The quadrature rule a term is evaluated on (its internal variables live there)."""

@@ -190,8 +190,8 @@ class BDFStepper:
         self.ts.setTime(t - dt_stage)
         self.ts.setTimeStep(dt_stage)
         if self.newton is not None:
-            ok = self.newton.solve(self._stage_residual, self._stage_jacobian, alpha[0], Y,
-                                   self.problem.reshift if self.problem.keep_rate_part else None)
+            # (reshift does nothing and says so where the problem keeps no rate parts)
+            ok = self.newton.solve(self._stage_residual, self._stage_jacobian, alpha[0], Y, self.problem.reshift)
             self.last_iterations = self.newton.last_iterations
             self.ksp_iterations = self.newton.ksp_iterations
             if ok:

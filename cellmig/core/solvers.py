@@ -491,9 +491,10 @@ def jacobian_reuse(ksp_type: str, pc_type: str, dim: int, given=(), prefix: str 
     SNES lag option — then PETSc's lagging, or none (`snes_lag_jacobian 1`), is theirs."""
     if any(prefix + k in given for k in _LAG_KEYS):
         return None, "the user's snes_lag_* options"
+    if not _direct(ksp_type, pc_type):
+        return None, "not a direct solve"
     if not factorisation_is_dear(ksp_type, pc_type, dim):
-        return None, ("not a direct solve" if not _direct(ksp_type, pc_type)
-                      else f"{dim}D (the factorisation is cheap against assembly)")
+        return None, f"{dim}D (the factorisation is cheap against assembly)"
     theta = float(os.environ.get("CELLMIG_REUSE_CONTRACTION") or REUSE_CONTRACTION)
     rank = 0
     if comm is not None and comm.Get_size() > 1:
