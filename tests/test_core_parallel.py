@@ -102,14 +102,23 @@ def _cell_centroids(mesh):
 
 @pytest.mark.mpi
 def test_a_mesh_is_partitioned_the_same_whatever_was_partitioned_before():
-    """PT-Scotch's random generator is per process: reset before each partition
-    (core/mesh.py), the same mesh gets the same cells on each rank after other meshes were
-    partitioned in between (without the reset, 3 ranks gave a restart another partition)."""
+    """The same mesh gets the same cells on each rank, however often it is partitioned and
+    whatever was partitioned in between (core/mesh.py): PT-Scotch's random generator is per
+    process (without its reset, 3 ranks gave a restart another partition), and its threads
+    race (with them, 1-5 of 200 partitions differed on 2 ranks; a CI run failed on it), so
+    200 repeats are checked."""
     from cellmig.core import mesh as meshmod
     comm = MPI.COMM_WORLD
-    first = _cell_centroids(meshmod.rectangle(comm, 24, 6))
-    for n in (7, 13, 29):
-        meshmod.rectangle(comm, n, 5)
-    again = _cell_centroids(meshmod.rectangle(comm, 24, 6))
-    same = first.shape == again.shape and np.array_equal(first[np.lexsort(first.T)], again[np.lexsort(again.T)])
-    assert comm.allreduce(bool(same), op=MPI.LAND)
+    first = _lexsorted(_cell_centroids(meshmod.rectangle(comm, 24, 6)))
+    differ = 0
+    for repeat in range(200):
+        if repeat % 50 == 0:
+            for n in (7, 13, 29):
+                meshmod.rectangle(comm, n, 5)
+        again = _lexsorted(_cell_centroids(meshmod.rectangle(comm, 24, 6)))
+        differ += not (first.shape == again.shape and np.array_equal(first, again))
+    assert comm.allreduce(differ, op=MPI.SUM) == 0
+
+
+def _lexsorted(points):
+    return points[np.lexsort(points.T)]

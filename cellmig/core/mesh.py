@@ -15,6 +15,7 @@ triangle/tetgen, and owning the cell list gives the same labelled meshes on ever
 from __future__ import annotations
 
 import functools
+import os
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -43,12 +44,22 @@ def _partition(dm: PETSc.DMPlex, partitioner: str | None) -> None:
 
 
 def _reset_ptscotch_random() -> None:
-    """PT-Scotch draws from one random generator per process, so the partition of a mesh
+    """PT-Scotch runs on one thread and from a reset random generator, so that the same mesh
+    gets the same partition whatever the process partitioned before.
+
+    Threads: Debian's Scotch 7 is built with threads and without SCOTCH_DETERMINISTIC, and by
+    default starts one thread per core; the threads' race made 1-5 of 200 partitions of the
+    same mesh differ on 2 ranks (measured; a CI run failed on it). Scotch reads
+    SCOTCH_PTHREAD_NUMBER at each call, so it is set here, over any value from outside: the
+    ranks already hold the cores, and the graph partitioned is the whole mesh on rank 0.
+
+    Random generator: PT-Scotch draws from one random generator per process, so the partition of a mesh
     depended on what the process had partitioned before: a run and its restart in one process
     (or two runs of the same config) could get different partitions on 3 ranks, sums in another
     order, and an adaptive step controller turned that round-off into 1.8e-11 differences
     (tests/test_restart_exact.py, measured). Resetting the generator before each partition (a
     local call on every rank) gives the same mesh the same partition whatever ran before."""
+    os.environ["SCOTCH_PTHREAD_NUMBER"] = "1"
     reset = _ptscotch_random_reset()
     if reset is not None:
         reset()
@@ -59,7 +70,6 @@ def _ptscotch_random_reset():
     """PT-Scotch's SCOTCH_randomReset from the loaded libpetsc, or None where this PETSc build
     does not export it (its partitions may then depend on the process's history)."""
     import ctypes
-    import os
 
     import petsc4py
     try:
