@@ -73,6 +73,11 @@ class ModifiedNewton:
         self._present = np.array([p.size > 0 for p in positions.values()], dtype=bool)
         self._order = np.concatenate(nonempty) if nonempty else np.zeros(0, dtype=np.intp)
         self._starts = np.cumsum([0] + [p.size for p in nonempty[:-1]]).astype(np.intp)
+        # D's entries then Y's, gathered from [D, Y] in one index array (see _weighted)
+        nowned = J.getLocalSize()[1]
+        self._order2 = np.concatenate((self._order, self._order + nowned))
+        self._starts2 = np.concatenate((self._starts, self._starts + self._order.size)).astype(np.intp)
+        self._all_present = bool(self._present.all())
         self._size = np.zeros(self._nfields)    # each field's largest max |Y| over the accepted steps
         self._local = np.zeros(2 * self._nfields)
         self._iterate_size = self._size         # max |Y| per field of the last iterate measured
@@ -120,30 +125,35 @@ class ModifiedNewton:
 
     def _weighted(self, Y: PETSc.Vec, D: PETSc.Vec) -> float:
         """max over fields of ‖D_f‖∞ / (tolerance · size_f), reduced over the ranks; nan where a
-        value is not finite on any rank. (Called once an iteration: kept to a few numpy calls.)"""
+        value is not finite on any rank. (Called once an iteration, on 1D strips at ~0.2 ms an
+        iteration: kept to one gather and one reduceat for D and Y together.)"""
         nf = self._nfields
         local = self._local
         if self._order.size:
-            # each field's max |D| and max |Y| on this rank (a field with no entries here: 0)
-            d = np.abs(D.getArray(readonly=True)[self._order])
-            y = np.abs(Y.getArray(readonly=True)[self._order])
-            local[:nf][self._present] = np.maximum.reduceat(d, self._starts)
-            local[nf:][self._present] = np.maximum.reduceat(y, self._starts)
+            # each field's max |D| and max |Y| on this rank (a field with no entries here: 0);
+            # a NaN propagates through the maxima, and so does inf
+            dy = np.concatenate((D.getArray(readonly=True), Y.getArray(readonly=True)))
+            both = np.maximum.reduceat(np.abs(dy[self._order2]), self._starts2)
+            if self._all_present:
+                local[:] = both
+            else:
+                local[:nf][self._present] = both[:both.size // 2]
+                local[nf:][self._present] = both[both.size // 2:]
         if self.comm.Get_size() > 1:
             local[~np.isfinite(local)] = np.inf             # MPI's MAX need not propagate a NaN; inf it does
             glob = np.empty_like(local)
             self.comm.Allreduce(local, glob, op=MPI.MAX)
         else:
             glob = local
-        if not np.isfinite(glob).all():
+        values = glob.tolist()
+        if not math.isfinite(sum(values)):
             return math.nan
-        dn, yn = glob[:nf], glob[nf:]
         # the sizes of accepted steps only: a diverging iterate must not loosen the test
-        self._iterate_size = yn.copy()
-        size = np.maximum(np.where(self._size > 0.0, self._size, yn), self.floor)
+        self._iterate_size = np.array(values[nf:])
         worst = 0.0
-        for dk, sk in zip(dn.tolist(), size.tolist()):
+        for dk, accepted, yk in zip(values[:nf], self._size.tolist(), values[nf:]):
             if dk > 0.0:
+                sk = max(accepted if accepted > 0.0 else yk, self.floor)
                 worst = max(worst, dk / (self.tolerance * sk) if sk > 0.0 else math.inf)
         return worst
 
