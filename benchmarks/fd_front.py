@@ -1,6 +1,7 @@
 """cellmig against the FD + solve_ivp peer at its best, error level by error level, in one run.
 
     python benchmarks/fd_front.py [--quick] [--out benchmarks/results/fd_front.json]
+    python benchmarks/fd_front.py --search      # cellmig's own grid (~3 min), then the timed run
 
 The peer's best configurations come from the full grid of `benchmarks/workprecision.py`
 (cells × rtol × atol per variable, the analytic banded Jacobian, LSODA; its Pareto front is
@@ -13,7 +14,11 @@ configurations: the scheme `accuracy.choose` picks (P2, BDF3, graded start γ = 
 the first report interval(s)) with Newton stopped on its update (`solver.update_tolerance`,
 core/newton.py: a hand-picked setting, the choice does not make it) over a diagonal of
 (cells, dt), and the best fixed-step
-BDF2 runs of workprecision.py. Error: the largest relative error of the two edge
+BDF2 runs of workprecision.py, and the front of cellmig's own grid: as the peer's
+(cells, rtol, atol) come from a grid, so do cellmig's (cells, dt, the grading exponent γ
+and the graded span, `time.grading`/`time.grading_span`: a user's config keys; `--search`
+runs each once and keeps the grid and its front in results/fd_front_grid.json, which the
+timed run re-times). Error: the largest relative error of the two edge
 displacements sampled hourly over 8 h against a P2/BDF2 reference (800 cells, dt 5 s;
 `--quick`: 200 cells, dt 30 s, and fewer points).
 
@@ -43,6 +48,15 @@ GRADED = [(8, 3600), (12, 1800), (16, 1800), (16, 900), (24, 900), (32, 450), (4
           (128, 150), (192, 150), (256, 100), (384, 75)]
 GRADED_QUICK = [(16, 900), (32, 450), (64, 300)]
 BDF2 = [(25, 600), (44, 225), (50, 120), (100, 60), (200, 30)]
+# cellmig's grid (--search): (cells, dt s) near the diagonal × γ × graded span (None: the
+# chosen scheme's, accuracy.grading_span). γ < 2 grades fewer steps than the chosen scheme's
+# 2, at the cost of order near t = 0: where the error is loose that is the cheaper side
+SEARCH_PAIRS = [(8, 3600), (10, 3600), (12, 3600), (8, 1800), (12, 1800), (16, 1800), (12, 2400), (16, 2400),
+                (10, 1200), (12, 1200), (16, 1200), (24, 900), (32, 900), (24, 600), (32, 600), (40, 600),
+                (24, 400), (40, 400), (48, 450), (64, 300), (96, 225), (128, 150), (128, 225), (192, 150)]
+SEARCH_GRADINGS = (1.25, 1.5, 1.75, 2.0)
+SEARCH_SPANS = (None, 7200.0, 14400.0, 28800.0)
+SEARCH_QUICK = [(8, 3600, 1.25, 14400.0), (16, 1200, 1.25, 7200.0)]
 
 
 def timed(fn, repeats=5):
@@ -63,14 +77,44 @@ def timed(fn, repeats=5):
 NEWTON_FRACTION = 0.01
 
 
-def graded_sets(n, dt):
-    """The chosen scheme at (n, dt), its Newton stopped on its update at NEWTON_FRACTION of
-    the error accuracy's a-priori model gives this (n, dt)."""
+def graded_sets(n, dt, grading=2.0, span=None):
+    """The chosen scheme at (n, dt) (or with another grading exponent and span), its Newton
+    stopped on its update at NEWTON_FRACTION of the error accuracy's a-priori model gives
+    this (n, dt)."""
     from cellmig.accuracy import C_H, C_T, grading_span
     modelled = C_H / n ** 2 + C_T * (dt / 3600.0) ** 3
+    span = grading_span(dt, 3600.0) if span is None else span
     return [f"domain.cells={n}", "discretisation.degree=2", "time.method=bdf", "time.order=3", f"time.dt={dt} s",
-            "time.grading=2", f"time.grading_span={grading_span(dt, 3600.0)} s",
+            f"time.grading={grading:g}", f"time.grading_span={span:g} s",
             f"solver.update_tolerance={NEWTON_FRACTION * modelled:.3g}"]
+
+
+def searched_label(n, dt, grading, span):
+    return f"P2 BDF3 graded n={n} dt={dt}s gamma={grading:g} span={'16 dt' if span is None else f'{span / 3600:g} h'}"
+
+
+def pareto(rows):
+    """The rows no other row beats in both wall and error (cheapest first)."""
+    out, best = [], float("inf")
+    for r in sorted(rows, key=lambda r: r["wall"]):
+        if r["edge_error"] < best:
+            out.append(r)
+            best = r["edge_error"]
+    return out
+
+
+def search(ref, points, log):
+    """cellmig's grid: each point run once (as the peer's grid in workprecision.py)."""
+    rows = []
+    for n, dt, g, span in points:
+        if span is not None and span < 2 * dt:
+            continue
+        with held():
+            r = run_scene("homogeneous.yaml", graded_sets(n, dt, g, span))
+        rows.append({"label": searched_label(n, dt, g, span), "cells": n, "dt": dt, "grading": g, "span": span,
+                     "wall": r["wall"], "steps": r["steps"], "edge_error": edge_error(r, ref)})
+    log(f"searched {len(rows)} points")
+    return {"rows": rows, "front": pareto(rows)}
 
 
 def bdf2_sets(n, dt):
@@ -80,14 +124,8 @@ def bdf2_sets(n, dt):
 def peer_front(path):
     """The FD peer's Pareto front (cells, rtol, atol scale) from workprecision.json's grid."""
     wp = json.load(open(path))["workprecision"][0]
-    rows = sorted([r for r in wp["peers"]["fd"] if r["edge_error"] is not None and r["edge_error"] < 1],
-                  key=lambda r: r["wall"])
-    out, best = [], float("inf")
-    for r in rows:
-        if r["edge_error"] < best:
-            out.append(r)
-            best = r["edge_error"]
-    return out, wp["fd_method"]
+    return pareto([r for r in wp["peers"]["fd"] if r["edge_error"] is not None and r["edge_error"] < 1]), \
+        wp["fd_method"]
 
 
 def main(argv=None):
@@ -98,6 +136,9 @@ def main(argv=None):
     ap.add_argument("--out", default=None)
     ap.add_argument("--grid", default=os.path.join(HERE, "results", "workprecision.json"),
                     help="the workprecision.py results holding the peer's grid")
+    ap.add_argument("--search", action="store_true", help="run cellmig's grid first (else: its kept front)")
+    ap.add_argument("--ours", default=os.path.join(HERE, "results", "fd_front_grid.json"),
+                    help="cellmig's grid and front (written by --search)")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
     log = lambda m: print(f"[fd_front {time.perf_counter() - t0:6.1f} s] {m}", flush=True)
@@ -116,19 +157,34 @@ def main(argv=None):
                           "wall": r["wall"], "walls": r["walls"], "edge_error": edge_error(r, ref),
                           "grid_wall": p["wall"], "grid_edge_error": p["edge_error"]})
         log(f"peer {p['label']}: {r['wall']:.4f} s, error {peer_rows[-1]['edge_error']:.2e}")
+    if a.quick:
+        grid = search(ref, [(n, dt, g, sp) for n, dt, g, sp in SEARCH_QUICK], log)
+    elif a.search:
+        grid = search(ref, [(n, dt, g, sp) for n, dt in SEARCH_PAIRS for g in SEARCH_GRADINGS for sp in SEARCH_SPANS],
+                      log)
+        grid.update(date=time.strftime("%Y-%m-%d %H:%M"), reference={"cells": nref, "dt": dtref})
+        with open(a.ours, "w") as fh:
+            json.dump(plain(grid), fh, indent=1)
+    else:
+        grid = json.load(open(a.ours)) if os.path.exists(a.ours) else {"front": []}
+    runs = [("P2 BDF3 graded", f"P2 BDF3 graded n={n} dt={dt}s", n, dt, graded_sets(n, dt))
+            for n, dt in (GRADED_QUICK if a.quick else GRADED)]
+    runs += [("P2 BDF2 fixed", f"P2 BDF2 fixed n={n} dt={dt}s", n, dt, bdf2_sets(n, dt))
+             for n, dt in (BDF2[:1] if a.quick else BDF2)]
+    runs += [("P2 BDF3 graded, searched", g["label"], g["cells"], g["dt"],
+              graded_sets(g["cells"], g["dt"], g["grading"], g["span"])) for g in grid["front"]]
     ours = []
-    for kind, pts, sets in (("P2 BDF3 graded", GRADED_QUICK if a.quick else GRADED, graded_sets),
-                            ("P2 BDF2 fixed", BDF2[:1] if a.quick else BDF2, bdf2_sets)):
-        for n, dt in pts:
-            r = timed(lambda: run_scene("homogeneous.yaml", sets(n, dt)))
-            ours.append({"kind": kind, "label": f"{kind} n={n} dt={dt}s", "cells": n, "dt": dt, "wall": r["wall"],
-                         "walls": r["walls"], "steps": r["steps"], "dofs": r["dofs"],
-                         "ms_per_step": 1e3 * r["wall"] / max(1, r["steps"]), "edge_error": edge_error(r, ref)})
-            log(f"{ours[-1]['label']}: {r['wall']:.4f} s ({r['steps']} steps, {ours[-1]['ms_per_step']:.2f} ms/step), "
-                f"error {ours[-1]['edge_error']:.2e}")
+    for kind, label, n, dt, sets in runs:
+        r = timed(lambda: run_scene("homogeneous.yaml", sets))
+        ours.append({"kind": kind, "label": label, "cells": n, "dt": dt, "sets": sets, "wall": r["wall"],
+                     "walls": r["walls"], "steps": r["steps"], "dofs": r["dofs"],
+                     "ms_per_step": 1e3 * r["wall"] / max(1, r["steps"]), "edge_error": edge_error(r, ref)})
+        log(f"{label}: {r['wall']:.4f} s ({r['steps']} steps, {ours[-1]['ms_per_step']:.2f} ms/step), "
+            f"error {ours[-1]['edge_error']:.2e}")
     table = peer_table(peer_rows, ours, LEVELS)
     res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick, "fd_method": method,
            "reference": {"cells": nref, "dt": dtref, "wall": ref["wall"]}, "peer": peer_rows, "ours": ours,
+           "ours_grid": {"points": len(grid.get("rows", [])), "date": grid.get("date"), "front": len(grid["front"])},
            "table": table, "bar": "peer_over_ours >= 1 at every level",
            "meets_bar": all(t["peer_over_ours"] is not None and t["peer_over_ours"] >= 1 for t in table)}
     out = a.out or os.path.join(HERE, "results", "fd_front_quick.json" if a.quick else "fd_front.json")

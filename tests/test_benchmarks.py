@@ -137,7 +137,11 @@ def test_fd_front_quick(tmp_path):
     """benchmarks/fd_front.py --quick: the FD peer's front points and cellmig's re-timed side
     by side; the table picks, at each level, the cheapest run at ≤ that error on each side."""
     res = _quick("fd_front.py", tmp_path / "fd_front.json", 300)
-    assert res["quick"] and len(res["peer"]) == 3 and len(res["ours"]) == 4
+    searched = [x for x in res["ours"] if x["kind"] == "P2 BDF3 graded, searched"]
+    # the quick grid's two points, its front re-timed beside the 3 diagonal and 1 BDF2 runs
+    assert res["quick"] and len(res["peer"]) == 3 and 1 <= len(searched) == res["ours_grid"]["front"] <= 2
+    assert len(res["ours"]) == 4 + len(searched) and res["ours_grid"]["points"] == 2
+    assert all("time.grading=1.25" in x["sets"] for x in searched)
     for t in res["table"]:
         for side, rows in (("peer", res["peer"]), ("ours", res["ours"])):
             ok = [x for x in rows if x["edge_error"] <= t["level"]]
