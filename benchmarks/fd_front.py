@@ -5,8 +5,9 @@
 
 The peer's best configurations come from the full grid of `benchmarks/workprecision.py`
 (cells × rtol × atol per variable, the analytic banded Jacobian, LSODA; its Pareto front is
-kept in benchmarks/results/workprecision.json): re-searching that grid takes ~25 minutes,
-re-timing its front takes seconds. Each front point of the peer and each cellmig
+kept in benchmarks/results/workprecision.json; re-searching it takes ~25 minutes) and from
+a grid refined as far as cellmig's (`--search`: cells at 2^(1/4) steps, rtol at half
+decades), the front over both; re-timing a front takes seconds. Each front point of the peer and each cellmig
 configuration is timed here, side by side, under the machine's CPU lock
 (CELLMIG_CPU_LOCK), median of 5 repeats (3 above 1 s), as the time integration alone
 (in process, no outputs) — the same measure as workprecision.py's tables. cellmig's
@@ -57,6 +58,12 @@ SEARCH_PAIRS = [(8, 3600), (10, 3600), (12, 3600), (8, 1800), (12, 1800), (16, 1
 SEARCH_GRADINGS = (1.25, 1.5, 1.75, 2.0)
 SEARCH_SPANS = (None, 7200.0, 14400.0, 28800.0)
 SEARCH_QUICK = [(8, 3600, 1.25, 14400.0), (16, 1200, 1.25, 7200.0)]
+# the peer's grid refined as much (--search): cells at 2^(1/4) steps (workprecision.py's
+# grid has factors of 2), rtol at half decades, both atol scales, each mesh's tolerance
+# tightened until its error stops falling (workprecision.fd_grid's rule)
+PEER_CELLS = [round(50 * 2 ** (k / 4)) for k in range(0, 25)]          # 50 … 3200
+PEER_RTOLS = (1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6)
+PEER_QUICK = ([71, 141], (1e-3, 3e-4))
 
 
 def timed(fn, repeats=5):
@@ -121,6 +128,26 @@ def bdf2_sets(n, dt):
     return [f"domain.cells={n}", "discretisation.degree=2", "time.method=bdf", f"time.dt={dt} s"]
 
 
+def peer_search(ref, method, cells, rtols, log, budget=5.0):
+    import peers
+    from workprecision import FD_ATOL
+    rows = []
+    for n in cells:
+        for name, (cu, cp) in FD_ATOL.items():
+            prev = float("inf")
+            for rtol in rtols:
+                with held():
+                    r = peers.fd_strip(n, rtol, rtol * cu, rtol * cp, method=method)
+                err = edge_error(r, ref) if r["success"] else float("inf")
+                rows.append({"label": f"FD n={n} rtol={rtol:g} atol={name}", "cells": n, "rtol": rtol, "atol": name,
+                             "wall": r["wall"], "edge_error": err})
+                if err > 0.8 * prev or r["wall"] > budget:
+                    break
+                prev = err
+    log(f"peer: searched {len(rows)} points")
+    return rows
+
+
 def peer_front(path):
     """The FD peer's Pareto front (cells, rtol, atol scale) from workprecision.json's grid."""
     wp = json.load(open(path))["workprecision"][0]
@@ -148,6 +175,22 @@ def main(argv=None):
     log(f"reference P2 n={nref} dt={dtref}s: {ref['wall']:.1f} s")
     front, method = peer_front(a.grid)
     if a.quick:
+        grid = search(ref, [(n, dt, g, sp) for n, dt, g, sp in SEARCH_QUICK], log)
+        grid["peer_rows"] = peer_search(ref, method, *PEER_QUICK, log)
+    elif a.search:
+        grid = search(ref, [(n, dt, g, sp) for n, dt in SEARCH_PAIRS for g in SEARCH_GRADINGS for sp in SEARCH_SPANS],
+                      log)
+        grid["peer_rows"] = peer_search(ref, method, PEER_CELLS, PEER_RTOLS, log)
+        grid.update(date=time.strftime("%Y-%m-%d %H:%M"), reference={"cells": nref, "dt": dtref})
+        with open(a.ours, "w") as fh:
+            json.dump(plain(grid), fh, indent=1)
+    else:
+        grid = json.load(open(a.ours)) if os.path.exists(a.ours) else {"front": [], "peer_rows": []}
+    # the peer's front over both its grids (workprecision.py's and the refined one)
+    if grid.get("peer_rows"):
+        refined = pareto([r for r in grid["peer_rows"] if r["edge_error"] < 1])
+        front = pareto(front + refined)
+    if a.quick:
         front = front[:3]
     peer_rows = []
     for p in front:
@@ -157,16 +200,6 @@ def main(argv=None):
                           "wall": r["wall"], "walls": r["walls"], "edge_error": edge_error(r, ref),
                           "grid_wall": p["wall"], "grid_edge_error": p["edge_error"]})
         log(f"peer {p['label']}: {r['wall']:.4f} s, error {peer_rows[-1]['edge_error']:.2e}")
-    if a.quick:
-        grid = search(ref, [(n, dt, g, sp) for n, dt, g, sp in SEARCH_QUICK], log)
-    elif a.search:
-        grid = search(ref, [(n, dt, g, sp) for n, dt in SEARCH_PAIRS for g in SEARCH_GRADINGS for sp in SEARCH_SPANS],
-                      log)
-        grid.update(date=time.strftime("%Y-%m-%d %H:%M"), reference={"cells": nref, "dt": dtref})
-        with open(a.ours, "w") as fh:
-            json.dump(plain(grid), fh, indent=1)
-    else:
-        grid = json.load(open(a.ours)) if os.path.exists(a.ours) else {"front": []}
     runs = [("P2 BDF3 graded", f"P2 BDF3 graded n={n} dt={dt}s", n, dt, graded_sets(n, dt))
             for n, dt in (GRADED_QUICK if a.quick else GRADED)]
     runs += [("P2 BDF2 fixed", f"P2 BDF2 fixed n={n} dt={dt}s", n, dt, bdf2_sets(n, dt))
@@ -184,7 +217,8 @@ def main(argv=None):
     table = peer_table(peer_rows, ours, LEVELS)
     res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick, "fd_method": method,
            "reference": {"cells": nref, "dt": dtref, "wall": ref["wall"]}, "peer": peer_rows, "ours": ours,
-           "ours_grid": {"points": len(grid.get("rows", [])), "date": grid.get("date"), "front": len(grid["front"])},
+           "ours_grid": {"points": len(grid.get("rows", [])), "date": grid.get("date"), "front": len(grid["front"]),
+                         "peer_points": len(grid.get("peer_rows", []))},
            "table": table, "bar": "peer_over_ours >= 1 at every level",
            "meets_bar": all(t["peer_over_ours"] is not None and t["peer_over_ours"] >= 1 for t in table)}
     out = a.out or os.path.join(HERE, "results", "fd_front_quick.json" if a.quick else "fd_front.json")
