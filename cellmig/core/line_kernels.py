@@ -115,14 +115,16 @@ class LineRule:
         self.H: dict = {}
 
     def loads(self, gi: int, rows, K: int):
-        """The load array H (K, 2, nc, nq) of field group gi (reused from call to call: each
-        slot (component, α) contiguous), and per field its target: the (c, q) slot of a
-        one-component field, else the (c, q, k) view, for α = 0 (f0) and 1 (f1)."""
+        """The load array H (nc, K, 2, nq) of field group gi (reused from call to call; laid
+        out as the GEMM reads it, (c, k) rows of (α, q)), its weights W (nc, 1, 2, nq), and per
+        field its target: the (c, q) slot of a one-component field, else the (c, q, k) view,
+        for α = 0 (f0) and 1 (f1)."""
         if gi not in self.H:
-            H = np.zeros((K, 2, self.nc, self.nq))
-            views = {name: tuple(H[r0, al] if k == 1 else H[r0:r0 + k, al].transpose(1, 2, 0) for al in (0, 1))
+            H = np.zeros((self.nc, K, 2, self.nq))
+            views = {name: tuple(H[:, r0, al] if k == 1 else H[:, r0:r0 + k, al].transpose(0, 2, 1) for al in (0, 1))
                      for name, r0, k in rows}
-            self.H[gi] = (H, views)
+            W = np.stack([self.w[0], self.w[1]], axis=1)[:, None]
+            self.H[gi] = (H, W, views)
         return self.H[gi]
 
     def coefficients(self, gi: int, slots, S: int):
@@ -257,18 +259,21 @@ class LineKernels:
         for gi, (name0, rows, K, D) in enumerate(self.fgroups):
             Rg = R[off:off + D.size].reshape(D.shape)
             off += D.size
-            H, views = lr.loads(gi, rows, K)
-            H.fill(0.0)
+            H, W, views = lr.loads(gi, rows, K)
             for name, r0, k in rows:
                 a0, a1 = f0.get(name), f1.get(name)
                 v0, v1 = views[name]
+                # every slot written (a field without f0 or f1 gets zeros): no fill first
                 if a0 is not None:
                     v0[...] = _sum(a0)[..., 0] if k == 1 else _sum(a0)
+                else:
+                    v0[...] = 0.0
                 if a1 is not None:
                     v1[...] = _sum(a1)[..., 0, 0] if k == 1 else _sum(a1)[..., 0]
-            H[:, 0] *= lr.w[0]
-            H[:, 1] *= lr.w[1]
-            Hc = H.transpose(2, 0, 1, 3).reshape(nc * K, 2 * nq)        # (c, k) rows: a copy
+                else:
+                    v1[...] = 0.0
+            H *= W
+            Hc = H.reshape(nc * K, 2 * nq)                              # (c, k) rows: a view
             if first:
                 np.matmul(Hc, lr.B[name0], out=Rg)
             else:
