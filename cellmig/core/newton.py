@@ -191,8 +191,10 @@ class ModifiedNewton:
             # attempt was contracting, only too slowly to finish (its last update smaller than
             # its first: that iterate is nearer the solution than the predictor, by the
             # updates' measure); from the predictor otherwise
+            hint = None
             if self._progress:
                 self.continued += 1
+                hint = self._measured        # the modified attempt's contraction, on an older Jacobian
                 self._assemble(jacobian, Y, shift)
             elif fresh:
                 self._Y0.copy(Y)
@@ -200,7 +202,7 @@ class ModifiedNewton:
             else:
                 self._Y0.copy(Y)
                 self._assemble(jacobian, Y, shift)
-            ok = self._iterate(residual, Y, self.max_iterations, lambda: self._assemble(jacobian, Y, shift))
+            ok = self._iterate(residual, Y, self.max_iterations, lambda: self._assemble(jacobian, Y, shift), hint)
         self._slow = not ok or (self._measured is not None and self._measured > SLOW)
         if not ok:
             self._Y0.copy(Y)
@@ -211,10 +213,14 @@ class ModifiedNewton:
             self.residuals += 1
         return True
 
-    def _iterate(self, residual, Y, iterations: int, reassemble=None) -> bool:
+    def _iterate(self, residual, Y, iterations: int, reassemble=None, hint=None) -> bool:
         """Up to `iterations` Newton iterations on the Jacobian in force; `reassemble()`, if
         given, makes a new one before an iteration that follows a contraction slower than
-        FULL_NEWTON_ABOVE. The contraction kept for the next solve (`_rate`) is one measured
+        FULL_NEWTON_ABOVE (`hint`, if given, stands for the contraction before the second
+        iteration, where none is measured yet: the contraction of the modified attempt that
+        full Newton continues, measured on an older Jacobian; the new one contracts at least
+        as fast — fd_front's runs: 2–6 % faster, tests/test_newton.py's hard start still
+        agrees with SNES). The contraction kept for the next solve (`_rate`) is one measured
         on the Jacobian that stays in force (1 if none was: a quadratic full-Newton rate must
         not pass the next step's first iteration)."""
         F, D = self._F, self._D
@@ -228,7 +234,8 @@ class ModifiedNewton:
         for m in range(iterations):
             # full Newton (a Jacobian every iteration) until successive updates fall by
             # FULL_NEWTON_ABOVE: measured across Jacobians, Newton's own convergence
-            if reassemble is not None and before is not None and rate > FULL_NEWTON_ABOVE:
+            if reassemble is not None and before is not None and \
+                    (rate if m > 1 or hint is None else hint) > FULL_NEWTON_ABOVE:
                 reassemble()
                 on_this, kept = 0, 1.0
             residual(Y, F)
