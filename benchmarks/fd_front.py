@@ -50,7 +50,7 @@ GRADED = [(8, 3600), (12, 1800), (16, 1800), (16, 900), (24, 900), (32, 450), (4
 GRADED_QUICK = [(16, 900), (32, 450), (64, 300)]
 BDF2 = [(25, 600), (44, 225), (50, 120), (100, 60), (200, 30)]
 # cellmig's grid (--search): (cells, dt s) near the diagonal × γ × graded span (None: the
-# chosen scheme's, accuracy.grading_span). γ < 2 grades fewer steps than the chosen scheme's
+# chosen scheme's, accuracy.grading_span: 16 dt rounded up to whole hours; repeats run once). γ < 2 grades fewer steps than the chosen scheme's
 # 2, at the cost of order near t = 0: where the error is loose that is the cheaper side
 SEARCH_PAIRS = [(8, 3600), (10, 3600), (12, 3600), (8, 1800), (12, 1800), (16, 1800), (12, 2400), (16, 2400),
                 (10, 1200), (12, 1200), (16, 1200), (24, 900), (32, 900), (24, 600), (32, 600), (40, 600),
@@ -97,7 +97,7 @@ def graded_sets(n, dt, grading=2.0, span=None):
 
 
 def searched_label(n, dt, grading, span):
-    return f"P2 BDF3 graded n={n} dt={dt}s gamma={grading:g} span={'16 dt' if span is None else f'{span / 3600:g} h'}"
+    return f"P2 BDF3 graded n={n} dt={dt}s gamma={grading:g} span={span / 3600:g} h"
 
 
 def pareto(rows):
@@ -111,11 +111,16 @@ def pareto(rows):
 
 
 def search(ref, points, log):
-    """cellmig's grid: each point run once (as the peer's grid in workprecision.py)."""
-    rows = []
+    """cellmig's grid: each point run once (as the peer's grid in workprecision.py). A span
+    of None is the chosen scheme's (accuracy.grading_span: 16 dt rounded up to whole hours),
+    resolved first, so that a point that repeats another under another name runs once."""
+    from cellmig.accuracy import grading_span
+    rows, seen = [], set()
     for n, dt, g, span in points:
-        if span is not None and span < 2 * dt:
+        span = grading_span(dt, 3600.0) if span is None else float(span)
+        if span < 2 * dt or (n, dt, g, span) in seen:
             continue
+        seen.add((n, dt, g, span))
         with held():
             r = run_scene("homogeneous.yaml", graded_sets(n, dt, g, span))
         rows.append({"label": searched_label(n, dt, g, span), "cells": n, "dt": dt, "grading": g, "span": span,

@@ -443,6 +443,21 @@ def test_a_slow_modified_attempt_stops_early_and_full_newton_goes_on_from_its_it
     assert n.iterations <= 9 and calls["jacobians"] <= 4, (n.iterations, calls)
 
 
+def test_full_newton_continuing_a_contracting_attempt_keeps_its_jacobian_for_the_second_iteration():
+    """y³ + y − 2 = 0 from y = 1.2 on the Jacobian at 1.2: the modified iterations contract by
+    ~0.12, too slowly for 4 of them to reach 1e-8, so the attempt stops at its second update
+    and full Newton continues with a Jacobian at that iterate. Its second iteration keeps it
+    (the attempt's 0.12 stands for the contraction not yet measured; below 0.3, no new
+    Jacobian): 2 Jacobians in all, where assembling again there made 3."""
+    from petsc4py import PETSc
+    n, residual, jacobian, calls = _toy(1e-8, floor=1e-6)
+    Y = PETSc.Vec().createSeq(2, comm=MPI.COMM_SELF)
+    Y.setArray((1.2, 0.0))
+    assert n.solve(residual, jacobian, 1.0, Y)
+    assert abs(Y.getArray()[0] - 1.0) <= 1e-8
+    assert n.continued == 1 and calls["jacobians"] == 2, (n.continued, calls)
+
+
 def _slab(sets):
     import os
     from cellmig.config import load_config

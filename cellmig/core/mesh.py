@@ -51,7 +51,10 @@ def _reset_ptscotch_random() -> None:
     default starts one thread per core; the threads' race made 1-5 of 200 partitions of the
     same mesh differ on 2 ranks (measured; a CI run failed on it). Scotch reads
     SCOTCH_PTHREAD_NUMBER at each call, so it is set here, over any value from outside: the
-    ranks already hold the cores, and the graph partitioned is the whole mesh on rank 0.
+    ranks already hold the cores, and the graph partitioned is the whole mesh on rank 0. (It
+    stays set for the process and its children, so other Scotch users in it — MUMPS's
+    orderings where a build has them — run on one thread too. Partitions differ from those
+    of the threaded runs before 2026-12-14.)
 
     Random generator: PT-Scotch draws from one random generator per process, so the partition of a mesh
     depended on what the process had partitioned before: a run and its restart in one process

@@ -146,8 +146,8 @@ class ModifiedNewton:
         else:
             glob = local
         values = glob.tolist()
-        if not math.isfinite(sum(values)):
-            return math.nan
+        if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
+            return math.nan     # (a finite sum is the common case; maxima that overflow it are not NaN)
         # the sizes of accepted steps only: a diverging iterate must not loosen the test
         self._iterate_size = np.array(values[nf:])
         worst = 0.0
@@ -218,9 +218,10 @@ class ModifiedNewton:
         given, makes a new one before an iteration that follows a contraction slower than
         FULL_NEWTON_ABOVE (`hint`, if given, stands for the contraction before the second
         iteration, where none is measured yet: the contraction of the modified attempt that
-        full Newton continues, measured on an older Jacobian; the new one contracts at least
-        as fast — fd_front's runs: 2–6 % faster, tests/test_newton.py's hard start still
-        agrees with SNES). The contraction kept for the next solve (`_rate`) is one measured
+        full Newton continues, measured on an older Jacobian — the new one usually contracts
+        faster, and where it does not the third iteration assembles; fd_front's runs: 2–6 %
+        faster, tests/test_newton.py's hard start still agrees with SNES). The contraction
+        kept for the next solve (`_rate`) is one measured
         on the Jacobian that stays in force (1 if none was: a quadratic full-Newton rate must
         not pass the next step's first iteration)."""
         F, D = self._F, self._D

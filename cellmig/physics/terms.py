@@ -154,9 +154,16 @@ class Propulsion(Term, _Contact):
         point (on the strip the points' E_s and f̃ were 8 % of a residual)."""
         if not self.position_dependent:
             if self._f_constant is None:
-                x = _position(s, self.u).reshape(-1, s.dim)[:1]
+                x = _position(s, self.u).reshape(-1, s.dim)
                 x = x if len(x) else np.zeros((1, s.dim))          # a rank without cells
-                self._f_constant = np.float64(np.asarray(self.law.value(self.sub.value(x)), dtype=float).flat[0])
+                f = np.asarray(self.law.value(self.sub.value(x)), dtype=float).reshape(-1)
+                # the law's word that it does not read E_s, checked once on the points: a law
+                # that reads it without saying so would otherwise get one value everywhere
+                if not (f.size and np.all(f == f[0])):
+                    raise ValueError(f"traction law {type(self.law).__name__}: f̃ differs from point to point "
+                                     f"(or is NaN) on this substrate, but the law says it does not read "
+                                     f"E_s (depends_on_stiffness is False)")
+                self._f_constant = np.float64(f[0])
             return self._f_constant, None
         x = _position(s, self.u)
         E = self.sub.value(x)
