@@ -41,6 +41,7 @@ sys.path.insert(0, HERE)
 from common import edge_error, run_scene  # noqa: E402
 from cpu_lock import held  # noqa: E402
 from results_io import plain  # noqa: E402
+from workprecision import front as pareto  # noqa: E402
 
 LEVELS = (1e-2, 1e-3, 1e-4, 1e-5)
 # (cells, dt s) of the chosen scheme along the cost-optimal diagonal (accuracy.C_H, C_T:
@@ -98,16 +99,6 @@ def graded_sets(n, dt, grading=2.0, span=None):
 
 def searched_label(n, dt, grading, span):
     return f"P2 BDF3 graded n={n} dt={dt}s gamma={grading:g} span={span / 3600:g} h"
-
-
-def pareto(rows):
-    """The rows no other row beats in both wall and error (cheapest first)."""
-    out, best = [], float("inf")
-    for r in sorted(rows, key=lambda r: r["wall"]):
-        if r["edge_error"] < best:
-            out.append(r)
-            best = r["edge_error"]
-    return out
 
 
 def search(ref, points, log):
