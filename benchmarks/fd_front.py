@@ -124,22 +124,11 @@ def bdf2_sets(n, dt):
     return [f"domain.cells={n}", "discretisation.degree=2", "time.method=bdf", f"time.dt={dt} s"]
 
 
-def peer_search(ref, method, cells, rtols, log, budget=5.0):
-    import peers
-    from workprecision import FD_ATOL
-    rows = []
-    for n in cells:
-        for name, (cu, cp) in FD_ATOL.items():
-            prev = float("inf")
-            for rtol in rtols:
-                with held():
-                    r = peers.fd_strip(n, rtol, rtol * cu, rtol * cp, method=method)
-                err = edge_error(r, ref) if r["success"] else float("inf")
-                rows.append({"label": f"FD n={n} rtol={rtol:g} atol={name}", "cells": n, "rtol": rtol, "atol": name,
-                             "wall": r["wall"], "edge_error": err})
-                if err > 0.8 * prev or r["wall"] > budget:
-                    break
-                prev = err
+def peer_search(ref, method, cells, rtols, log):
+    """The peer's refined grid: workprecision.fd_grid's search (each mesh's tolerance
+    tightened until its error stops falling) on these cells and rtols, each point run once."""
+    from workprecision import fd_grid
+    rows = fd_grid(ref, False, method, budget=5.0, cells=cells, rtols=rtols, repeats=1)
     log(f"peer: searched {len(rows)} points")
     return rows
 

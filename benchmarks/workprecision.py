@@ -175,18 +175,22 @@ def fd_methods(ref, quick: bool):
     return out
 
 
-def fd_grid(ref, quick: bool, method: str = "LSODA", budget: float = 20.0):
+def fd_grid(ref, quick: bool, method: str = "LSODA", budget: float = 20.0, cells=None, rtols=None,
+            repeats: int = 3):
     """FD + solve_ivp over (cells, rtol, atol per variable). For each mesh and atol scale the
-    tolerance is tightened from loose until the error stops falling (the mesh's own error)."""
+    tolerance is tightened from loose until the error stops falling (the mesh's own error).
+    `cells`, `rtols`: another grid (fd_front.py's refined one); `repeats`: of a cheap run."""
     import peers
-    cells = [50, 100, 200] if quick else [50, 100, 200, 400, 800, 1600, 3200, 6400]
-    rtols = [1e-3, 1e-4, 1e-5] if quick else [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9]
+    if cells is None:
+        cells = [50, 100, 200] if quick else [50, 100, 200, 400, 800, 1600, 3200, 6400]
+    if rtols is None:
+        rtols = [1e-3, 1e-4, 1e-5] if quick else [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9]
     rows = []
     for n in cells:
         for name, (cu, cp) in FD_ATOL.items():
             prev = float("inf")
             for rtol in rtols:
-                r = timed(lambda: peers.fd_strip(n, rtol, rtol * cu, rtol * cp, method=method))
+                r = timed(lambda: peers.fd_strip(n, rtol, rtol * cu, rtol * cp, method=method), repeats)
                 err = edge_error(r, ref) if r["success"] else float("inf")
                 rows.append({"kind": f"FD + solve_ivp {method} (peer)", "label": f"FD n={n} rtol={rtol:g} atol={name}",
                              "cells": n, "rtol": rtol, "atol": name, "wall": r["wall"], "nfev": r["nfev"],
