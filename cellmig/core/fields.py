@@ -155,9 +155,9 @@ class FieldLayout:
                 if bc.rate is None or not callable(bc.rate):
                     self._bc_constant[(i, True)] = np.array(bc.rates(x, 0.0, len(comps)))
         # where the conditions set disjoint dofs (their order then does not matter), the
-        # constant ones are written in one assignment: {rates: (indices, values)}, and the
-        # loop goes over the tables that depend on t only (on a 1D strip's residual, 10 of its
-        # ≈ 200 µs were this loop's)
+        # constant ones are written in one assignment, and the loop goes over the tables that
+        # depend on t only: {rates: (indices, values, the other tables)} (on a 1D strip's
+        # residual, 10 of its ≈ 200 µs were this loop's)
         self._bc_merged = None
         every = np.sort(np.concatenate([idx.ravel() for _, idx, _, _ in self.bc_tables])) if self.bc_tables else \
             np.zeros(0, np.int64)
@@ -175,14 +175,12 @@ class FieldLayout:
     def insert_bc(self, local: np.ndarray, t: float, rates: bool = False) -> None:
         """Write Dirichlet values (or their time rates) into a local array, in place."""
         const = self._bc_constant
-        if self._bc_merged is not None:
-            idx, vals, rest = self._bc_merged[rates]
+        tables = range(len(self.bc_tables))
+        if self._bc_merged is not None:          # the constant ones at once, then the others
+            idx, vals, tables = self._bc_merged[rates]
             local[idx] = vals
-            for i in rest:
-                bc, idx, x, comps = self.bc_tables[i]
-                local[idx] = bc.rates(x, t, len(comps)) if rates else bc.values(x, t, len(comps))
-            return
-        for i, (bc, idx, x, comps) in enumerate(self.bc_tables):
+        for i in tables:
+            bc, idx, x, comps = self.bc_tables[i]
             if len(idx) == 0:
                 continue
             v = const.get((i, rates))
