@@ -192,7 +192,7 @@ class Problem:
         self.committed_rates = self._Udl.getArray().copy()
 
     def _jacobian_into(self, t, X, Xdot, shift, A, P=None):
-        separate = P is not None and P.handle != A.handle      # the augmented P beside J
+        separate = self._separate(A, P)
         U, Ud = self.to_local(X, t, Xdot)
         rates = np.zeros(self.assembler.nvalues) if self._keep_rate_part else None
         try:
@@ -215,13 +215,19 @@ class Problem:
                                   + (f" (on this rank: {exc_text})" if exc_text else " (on another rank)"))
         else:
             self._parts = (v, rates, float(shift)) if rates is not None else None
-            self._set_jacobian(v, A, P, separate)
+            self._set_jacobian(v, A, P)
             return
         A.assemble()
         if separate:
             P.assemble()
 
-    def _set_jacobian(self, v: np.ndarray, A, P, separate: bool) -> None:
+    @staticmethod
+    def _separate(A, P) -> bool:
+        """Whether P is a matrix of its own beside A (the augmented P beside J)."""
+        return P is not None and P.handle != A.handle
+
+    def _set_jacobian(self, v: np.ndarray, A, P) -> None:
+        separate = self._separate(A, P)
         A.setValuesCOO(v, addv=PETSc.InsertMode.INSERT_VALUES)
         if separate:
             P.setValuesCOO(self.augmentation.values(v), addv=PETSc.InsertMode.INSERT_VALUES)
@@ -256,7 +262,7 @@ class Problem:
         v, rates, s0 = self._parts
         v = v + (float(shift) - s0) * rates
         self._parts = (v, rates, float(shift))
-        self._set_jacobian(v, A, P, P is not None and P.handle != A.handle)
+        self._set_jacobian(v, A, P)
         return True
 
     # PETSc turns a Python exception in a callback into "error code 101"; keep the original
