@@ -49,3 +49,28 @@ def test_clipped_substrate_terms_away_from_the_kinks():
     s = state(2, 3)
     for term in terms(2, sub):
         assert_term(term, s, rtol=1e-5)
+
+
+def test_propulsion_makes_one_number_of_a_constant_law_and_refuses_a_law_that_hides_its_e_s():
+    """Where f̃ does not vary (a uniform substrate, or a law that does not read E_s) it is made
+    once, from the points, as the law's value there; a law that reads E_s but says it does
+    not (depends_on_stiffness False) on a varying substrate fails with that message instead
+    of getting one value everywhere."""
+    from types import SimpleNamespace
+
+    from cellmig.physics.traction_laws import TractionLaw
+
+    class HidesE(TractionLaw):
+        params = ()
+
+        def value(self, E):
+            return 0.25 + 0.001 * np.asarray(E)
+
+    X = np.linspace(0.0, 500.0, 12).reshape(4, 3, 1)
+    s = SimpleNamespace(X=X, values={"u": np.zeros_like(X)}, dim=1)
+    f, df = Propulsion(Strip(), LinearStiffness(f_ref=0.25, xi=0.0), Linear(gradient=0.0575))._ftilde(s)
+    assert df is None and np.ndim(f) == 0 and f == 0.25
+    f, df = Propulsion(Strip(), HidesE(), Uniform(E=20.0))._ftilde(s)
+    assert df is None and f == pytest.approx(0.27, rel=1e-15)
+    with pytest.raises(ValueError, match="depends_on_stiffness is False"):
+        Propulsion(Strip(), HidesE(), Linear(gradient=0.0575))._ftilde(s)
