@@ -444,12 +444,18 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
 
 # -- choosing a discretisation ----------------------------------------------------------
 CHOSEN_KEYS = ("discretisation.degree", "domain.cells", "domain.cell_size", "time.method", "time.order",
-               "time.dt", "time.adaptive", "time.grading", "time.grading_span")
-# Not chosen: Newton stopped on its update (solver.update_tolerance, core/newton.py). At 1 % of
-# the target it cost the estimates their factor 3 (benchmarks/accuracy_on_request.py,
-# 2026-12-14: 119/120 targets met, 109/112 estimates within 3×, against all before; at 1 % and
-# 0.1 % before SNES completed its failed stages: 118/120, 110/112): its tolerance is relative
-# to each field's size, and the estimates come from differences of runs that its error moves.
+               "time.dt", "time.adaptive", "time.grading", "time.grading_span", "solver.update_tolerance")
+# Newton stopped on its update (solver.update_tolerance, core/newton.py) at this fraction of
+# the target: its error is then about that fraction of each field's size (measured on the
+# strip's chosen runs: 1e-4 moves the edges by ≈ 1e-4 of the displacement, 1e-8 by 5e-8),
+# far below the smallest quantity's error (≥ T/250 in the chosen runs of
+# benchmarks/accuracy_on_request.py), which the estimates difference. At 1 % of the target
+# it cost the estimates their factor 3 (2026-12-14: 109/112 within 3×, 119/120 targets met):
+# a chosen run's error is often far below its target (the 1e-2 run reaches 2e-4), and
+# Newton's error was as large as the differences the estimates take. Per step it costs
+# 0.6–0.75 of SNES to 1e-10 (the chosen strips, 2026-12-15: 0.025 against 0.042 s at 1e-2,
+# 0.16 against 0.28 s at 1e-5).
+NEWTON_FRACTION = 1e-4
 
 
 def _divides(t_sample: float, dt: float) -> float:
@@ -525,6 +531,8 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
         tc["adaptive"] = False
     if "time.grading" not in given and not tc.get("adaptive"):
         tc["grading"] = 2.0
+    if "solver.update_tolerance" not in given and tc["method"] == "bdf" and not tc.get("adaptive"):
+        cfg.setdefault("solver", {})["update_tolerance"] = NEWTON_FRACTION * target
     # the mesh is chosen where it is one count of cells along a line (an interval)
     free_mesh = "domain.cells" not in given and isinstance(dom.get("cells"), int)
     free_dt = "time.dt" not in given
