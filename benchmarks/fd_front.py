@@ -35,10 +35,12 @@ import statistics
 import sys
 import time
 
+import numpy as np
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
-from common import edge_error, run_scene  # noqa: E402
+from common import CONFIGS, edge_error, run_scene  # noqa: E402
 from cpu_lock import held  # noqa: E402
 from results_io import plain  # noqa: E402
 from workprecision import front as pareto  # noqa: E402
@@ -55,7 +57,9 @@ BDF2 = [(25, 600), (44, 225), (50, 120), (100, 60), (200, 30)]
 # 2, at the cost of order near t = 0: where the error is loose that is the cheaper side
 SEARCH_PAIRS = [(8, 3600), (10, 3600), (12, 3600), (8, 1800), (12, 1800), (16, 1800), (12, 2400), (16, 2400),
                 (10, 1200), (12, 1200), (16, 1200), (24, 900), (32, 900), (24, 600), (32, 600), (40, 600),
-                (24, 400), (40, 400), (48, 450), (64, 300), (96, 225), (128, 150), (128, 225), (192, 150)]
+                (24, 400), (40, 400), (48, 450), (64, 300), (96, 225), (128, 150), (128, 225), (192, 150),
+                # finer, where σ_xx max and the final profile reach 1e-5 (the edges do at 64 cells)
+                (256, 150), (256, 100), (384, 150), (384, 100), (512, 150), (512, 100)]
 SEARCH_GRADINGS = (1.25, 1.5, 1.75, 2.0)
 SEARCH_SPANS = (None, 7200.0, 14400.0, 28800.0)
 SEARCH_QUICK = [(8, 3600, 1.25, 14400.0), (16, 1200, 1.25, 7200.0)]
@@ -80,6 +84,45 @@ def timed(fn, repeats=5):
     return r
 
 
+# the sides' last comparison: their cheapest candidates at a level timed in interleaved rounds
+PAIRED_ROUNDS = 7
+CANDIDATES = 3
+
+
+def paired(sides, rounds=PAIRED_ROUNDS):
+    """Each side's candidates ((label, fn) pairs, fn returning a dict with its "wall") timed in
+    `rounds` interleaved rounds: every candidate once a round, the order rotated, each under
+    the CPU lock. A side's wall in a round is its cheapest candidate's. The ratio of two sides
+    (`ratio`) is the median over the rounds of the ratio of their walls: a slow phase of the
+    shared machine falls on both sides of a round alike (consecutive repeats of one side,
+    as `timed` makes, put it on one side: the peer's 59-cell run took 7.0 ms in one run of
+    this script and 13.6 ms in the next)."""
+    flat = [(side, label, fn) for side, cands in sides.items() for label, fn in cands]
+    walls = {(side, label): [] for side, label, _ in flat}
+    for r in range(rounds):
+        k = r % len(flat)
+        for side, label, fn in flat[k:] + flat[:k]:
+            with held():
+                walls[(side, label)].append(fn()["wall"])
+    out = {}
+    for side, cands in sides.items():
+        best = min(cands, key=lambda c: statistics.median(walls[(side, c[0])]))[0]
+        out[side] = {"rounds": [min(walls[(side, label)][r] for label, _ in cands) for r in range(rounds)],
+                     "best": best, "best_median": statistics.median(walls[(side, best)]),
+                     "candidates": {label: walls[(side, label)] for label, _ in cands}}
+    return out
+
+
+def ratio(a, b):
+    """The median over paired rounds of a's wall over b's."""
+    return statistics.median(x / y for x, y in zip(a["rounds"], b["rounds"]))
+
+
+def cheapest(rows, key, bound, n=CANDIDATES):
+    """The n cheapest rows (by their wall) at `key` ≤ bound."""
+    return sorted((r for r in rows if r.get(key) is not None and r[key] <= bound), key=lambda r: r["wall"])[:n]
+
+
 # hand-picked: Newton stopped on its update (solver.update_tolerance, core/newton.py) at this
 # fraction of the error the a-priori model gives (n, dt); the error is measured all the same
 NEWTON_FRACTION = 0.01
@@ -101,23 +144,97 @@ def searched_label(n, dt, grading, span):
     return f"P2 BDF3 graded n={n} dt={dt}s gamma={grading:g} span={span / 3600:g} h"
 
 
-def search(ref, points, log):
-    """cellmig's grid: each point run once (as the peer's grid in workprecision.py). A span
-    of None is the chosen scheme's (accuracy.grading_span: 16 dt rounded up to whole hours),
-    resolved first, so that a point that repeats another under another name runs once."""
+def sampled(sets):
+    """The homogeneous strip run as an accuracy request's runs are (accuracy.sample: every
+    reported quantity at the report times, the final midline profile; no outputs)."""
+    from mpi4py import MPI
+    from cellmig import accuracy
+    from cellmig.config import load_config
+    cfg, _ = load_config(os.path.join(CONFIGS, "homogeneous.yaml"),
+                         sets + ["output.fields=false", "output.figures=false"])
+    return accuracy.sample(cfg, MPI.COMM_WORLD)
+
+
+def edges_of(s):
+    """A sampled run's edges as run_scene gives them (the times from 0), for edge_error."""
+    return {"times": np.concatenate([[0.0], s["t"]]), "disp_left": np.concatenate([[0.0], s["disp_left"]]),
+            "disp_right": np.concatenate([[0.0], s["disp_right"]])}
+
+
+def error_of(s, ref_all):
+    """The largest relative error over every reported quantity (edges, centroid, σ_xx max,
+    the final σ_xx and u_x profiles: accuracy.difference's measure), the error a
+    requested accuracy bounds."""
+    from cellmig import accuracy
+    return max(accuracy.difference(s, ref_all, accuracy.scales(ref_all)).values())
+
+
+def search(ref_all, points, log):
+    """cellmig's grid: each point run once (as the peer's grid in workprecision.py), with
+    its edge error and its error in every reported quantity. A span of None is the chosen
+    scheme's (accuracy.grading_span: 16 dt rounded up to whole hours), resolved first, so
+    that a point that repeats another under another name runs once."""
     from cellmig.accuracy import grading_span
     rows, seen = [], set()
+    ref = edges_of(ref_all)
     for n, dt, g, span in points:
         span = grading_span(dt, 3600.0) if span is None else float(span)
         if span < 2 * dt or (n, dt, g, span) in seen:
             continue
         seen.add((n, dt, g, span))
         with held():
-            r = run_scene("homogeneous.yaml", graded_sets(n, dt, g, span))
+            r = sampled(graded_sets(n, dt, g, span))
         rows.append({"label": searched_label(n, dt, g, span), "cells": n, "dt": dt, "grading": g, "span": span,
-                     "wall": r["wall"], "steps": r["steps"], "edge_error": edge_error(r, ref)})
+                     "wall": r["wall"], "steps": r["steps"], "edge_error": edge_error(edges_of(r), ref),
+                     "error": error_of(r, ref_all)})
     log(f"searched {len(rows)} points")
     return {"rows": rows, "front": pareto(rows)}
+
+
+def accuracy_driven(ref_all, rows, levels, log, candidates=3):
+    """For each target T: the run `accuracy.choose` picks (its Newton, grading and all),
+    timed as accuracy.sample runs it, against the cheapest run of cellmig's grid at ≤ its
+    error, once in every reported quantity (what the request bounds) and once in the edges
+    alone: the grid's `candidates` cheapest at that error (it timed each once) and the
+    chosen run in paired rounds (`paired`), the ratio the median of the rounds'."""
+    from mpi4py import MPI
+    from cellmig import accuracy
+    from cellmig.config import load_config
+    ref = edges_of(ref_all)
+    out = []
+    for T in levels:
+        cfg, _ = load_config(os.path.join(CONFIGS, "homogeneous.yaml"), ["output.fields=false", "output.figures=false"])
+        chosen, est, rounds = accuracy.choose(cfg, MPI.COMM_WORLD, T, set())
+        r = timed(lambda: accuracy.sample(chosen, MPI.COMM_WORLD))
+        tc = chosen["time"]
+        row = {"target": T, "chosen": f"P2 n={chosen['domain']['cells']} dt={tc['dt']:.4g}s gamma={tc['grading']:g} "
+                                      f"span={tc['grading_span'] / 3600:g} h",
+               "update_tolerance": chosen["solver"].get("update_tolerance"), "rounds": len(rounds),
+               "wall": r["wall"], "walls": r["walls"], "error": error_of(r, ref_all),
+               "edge_error": edge_error(edges_of(r), ref), "estimated": est["largest"]}
+        chosen_fn = (row["chosen"], lambda: accuracy.sample(chosen, MPI.COMM_WORLD))
+        for measure in ("error", "edge_error"):
+            ok = cheapest(rows, measure, row[measure], candidates)
+            key = "hand_" + measure
+            if not ok:
+                row[key] = row["ratio_" + measure] = None
+                continue
+            cands = [(g["label"], lambda g=g: sampled(graded_sets(g["cells"], g["dt"], g["grading"], g["span"])))
+                     for g in ok]
+            t = paired({"chosen": [chosen_fn], "hand": cands})
+            best = next(g for g in ok if g["label"] == t["hand"]["best"])
+            row[key] = {"label": best["label"], "wall": t["hand"]["best_median"], measure: best[measure],
+                        "chosen_wall": t["chosen"]["best_median"], "paired": t}
+            row["ratio_" + measure] = ratio(t["chosen"], t["hand"])
+        log(f"--accuracy {T:g}: {row['chosen']}: {row['wall']:.4f} s, error {row['error']:.2e} "
+            f"(edges {row['edge_error']:.2e}); over the cheapest hand-picked at that error: "
+            f"{_f(row['ratio_error'])} (every quantity), {_f(row['ratio_edge_error'])} (edges)")
+        out.append(row)
+    return out
+
+
+def _f(x, fmt="{:.2f}"):
+    return "—" if x is None else fmt.format(x)
 
 
 def bdf2_sets(n, dt):
@@ -156,14 +273,15 @@ def main(argv=None):
     log = lambda m: print(f"[fd_front {time.perf_counter() - t0:6.1f} s] {m}", flush=True)
     nref, dtref = (200, 30) if a.quick else (800, 5)
     with held():
-        ref = run_scene("homogeneous.yaml", bdf2_sets(nref, dtref))
-    log(f"reference P2 n={nref} dt={dtref}s: {ref['wall']:.1f} s")
+        ref_all = sampled(bdf2_sets(nref, dtref))
+    ref = edges_of(ref_all)
+    log(f"reference P2 n={nref} dt={dtref}s: {ref_all['wall']:.1f} s")
     front, method = peer_front(a.grid)
     if a.quick:
-        grid = search(ref, [(n, dt, g, sp) for n, dt, g, sp in SEARCH_QUICK], log)
+        grid = search(ref_all, [(n, dt, g, sp) for n, dt, g, sp in SEARCH_QUICK], log)
         grid["peer_rows"] = peer_search(ref, method, *PEER_QUICK, log)
     elif a.search:
-        grid = search(ref, [(n, dt, g, sp) for n, dt in SEARCH_PAIRS for g in SEARCH_GRADINGS for sp in SEARCH_SPANS],
+        grid = search(ref_all, [(n, dt, g, sp) for n, dt in SEARCH_PAIRS for g in SEARCH_GRADINGS for sp in SEARCH_SPANS],
                       log)
         grid["peer_rows"] = peer_search(ref, method, PEER_CELLS, PEER_RTOLS, log)
         grid.update(date=time.strftime("%Y-%m-%d %H:%M"), reference={"cells": nref, "dt": dtref})
@@ -200,22 +318,55 @@ def main(argv=None):
         log(f"{label}: {r['wall']:.4f} s ({r['steps']} steps, {ours[-1]['ms_per_step']:.2f} ms/step), "
             f"error {ours[-1]['edge_error']:.2e}")
     table = peer_table(peer_rows, ours, LEVELS)
+    # each level's cheapest candidates of both sides again, in paired rounds: the bar's ratio
+    for t in table:
+        p_ok, o_ok = cheapest(peer_rows, "edge_error", t["level"]), cheapest(ours, "edge_error", t["level"])
+        if not (p_ok and o_ok):
+            t["paired"] = None
+            continue
+        fd = lambda p: peers.fd_strip(p["cells"], p["rtol"], p["rtol"] * FD_ATOL[p["atol"]][0],
+                                      p["rtol"] * FD_ATOL[p["atol"]][1], method=method)
+        pr = paired({"peer": [(p["label"], lambda p=p: fd(p)) for p in p_ok],
+                     "ours": [(o["label"], lambda o=o: run_scene("homogeneous.yaml", o["sets"])) for o in o_ok]})
+        t["paired"] = {"peer": pr["peer"]["best"], "peer_wall": pr["peer"]["best_median"],
+                       "ours": pr["ours"]["best"], "ours_wall": pr["ours"]["best_median"],
+                       "peer_over_ours": ratio(pr["peer"], pr["ours"]), "rounds": pr}
+        log(f"level {t['level']:g}: peer / cellmig {t['paired']['peer_over_ours']:.3f} (paired rounds; "
+            f"{t['paired']['peer']} against {t['paired']['ours']})")
+    driven = accuracy_driven(ref_all, grid.get("rows", []), LEVELS[:2] if a.quick else LEVELS, log)
     res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick, "fd_method": method,
-           "reference": {"cells": nref, "dt": dtref, "wall": ref["wall"]}, "peer": peer_rows, "ours": ours,
+           "reference": {"cells": nref, "dt": dtref, "wall": ref_all["wall"]}, "peer": peer_rows, "ours": ours,
            "ours_grid": {"points": len(grid.get("rows", [])), "date": grid.get("date"), "front": len(grid["front"]),
                          "peer_points": len(grid.get("peer_rows", []))},
-           "table": table, "bar": "peer_over_ours >= 1 at every level",
-           "meets_bar": all(t["peer_over_ours"] is not None and t["peer_over_ours"] >= 1 for t in table)}
+           "table": table, "bar": "paired peer_over_ours >= 1 at every level",
+           "meets_bar": all(t["paired"] is not None and t["paired"]["peer_over_ours"] >= 1 for t in table),
+           "accuracy_driven": driven,
+           "accuracy_driven_bar": "ratio_error <= 2 at every target (the chosen run over the cheapest hand-picked "
+                                  "run at <= its error in every reported quantity)",
+           "accuracy_driven_meets_bar": all(d["ratio_error"] is not None and d["ratio_error"] <= 2 for d in driven)}
     out = a.out or os.path.join(HERE, "results", "fd_front_quick.json" if a.quick else "fd_front.json")
     os.makedirs(os.path.dirname(out), exist_ok=True)
     with open(out, "w") as fh:
         json.dump(plain(res), fh, indent=1)
-    print("| error level | FD + solve_ivp cheapest | s | cellmig cheapest | s | peer / cellmig |")
+    print("| error level | FD + solve_ivp cheapest | s | cellmig cheapest | s | peer / cellmig (paired) |")
     print("|---|---|---|---|---|---|")
     for t in table:
+        pt = t["paired"] or {}
+        err = {r["label"]: r["edge_error"] for r in peer_rows + ours}
         f = (lambda x, s="{:.4f}": "—" if x is None else s.format(x))
-        print(f"| {t['level']:g} | {t['peer'] or '—'} ({f(t['peer_error'], '{:.1e}')}) | {f(t['peer_wall'])} | "
-              f"{t['ours'] or '—'} ({f(t['ours_error'], '{:.1e}')}) | {f(t['ours_wall'])} | {f(t['peer_over_ours'], '{:.3f}')} |")
+        print(f"| {t['level']:g} | {pt.get('peer', '—')} ({f(err.get(pt.get('peer')), '{:.1e}')}) | "
+              f"{f(pt.get('peer_wall'))} | {pt.get('ours', '—')} ({f(err.get(pt.get('ours')), '{:.1e}')}) | "
+              f"{f(pt.get('ours_wall'))} | {f(pt.get('peer_over_ours'), '{:.3f}')} |")
+    print()
+    print("| T | chosen | error (every quantity) | edges | s | cheapest hand-picked at ≤ that error | s | ratio |"
+          " cheapest at ≤ its edge error | s | ratio |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for d in driven:
+        he, hg = d["hand_error"] or {}, d["hand_edge_error"] or {}
+        print(f"| {d['target']:g} | {d['chosen']} | {d['error']:.2e} | {d['edge_error']:.2e} | "
+              f"{_f((d['hand_error'] or {}).get('chosen_wall', d['wall']), '{:.4f}')} | "
+              f"{he.get('label', '—')} | {_f(he.get('wall'), '{:.4f}')} | {_f(d['ratio_error'])} | "
+              f"{hg.get('label', '—')} | {_f(hg.get('wall'), '{:.4f}')} | {_f(d['ratio_edge_error'])} |")
     return res
 
 

@@ -152,6 +152,25 @@ def test_fd_front_quick(tmp_path):
                 assert t[side] is None
         if t["peer"] and t["ours"]:
             assert t["peer_over_ours"] == pytest.approx(t["peer_wall"] / t["ours_wall"], rel=1e-12)
+        # the bar's ratio: the median over paired rounds of the candidates' cheapest
+        pt = t["paired"]
+        if pt is not None:
+            pr = pt["rounds"]
+            per = [p / o for p, o in zip(pr["peer"]["rounds"], pr["ours"]["rounds"])]
+            assert len(per) == 7 and pt["peer_over_ours"] == pytest.approx(sorted(per)[3], rel=1e-12)
+            assert all(min(w[r] for w in pr["peer"]["candidates"].values()) == pr["peer"]["rounds"][r]
+                       for r in range(7))
+    assert res["meets_bar"] == all(t["paired"] and t["paired"]["peer_over_ours"] >= 1 for t in res["table"])
+    # the accuracy-driven runs: Newton stopped at 1e-4 of the target (as chosen), the
+    # hand-picked comparator (where the quick grid has one) at ≤ the chosen run's error
+    assert [d["target"] for d in res["accuracy_driven"]] == [1e-2, 1e-3]
+    for d in res["accuracy_driven"]:
+        assert d["error"] > 0 and d["update_tolerance"] == pytest.approx(1e-4 * d["target"])
+        for m in ("error", "edge_error"):
+            h = d["hand_" + m]
+            assert (h is None) == (d["ratio_" + m] is None)
+            if h is not None:
+                assert h[m] <= d[m] and d["ratio_" + m] > 0
     # the graded BDF3 runs converge: finer runs have smaller errors
     graded = [x["edge_error"] for x in res["ours"] if x["kind"] == "P2 BDF3 graded"]
     assert graded == sorted(graded, reverse=True) and graded[-1] < 1e-4
