@@ -290,27 +290,49 @@ def companion_key(cfg: dict) -> str:
                  t.get("grading_span")))
 
 
-def companion_triples(cfg: dict):
-    """(t2, t4, space triple, refined?) of `estimate`: the step coarsened by 2 and 4; the
-    space companions at 2 dt (at 4 dt they can be 20× off): on an interval (h/2, h, 2h),
-    whose finest pair brackets the run's own mesh (coarse companions of a coarse run are
-    pre-asymptotic: stiff_slow at 32 cells, 16 and 8 cells below, showed order 2.5 where 4
-    holds, and an estimate 4× too large); elsewhere (h, 2h, 4h), as refining a 2D/3D mesh
-    costs 4–8× the unknowns. A companion the discretisation cannot have is None."""
-    t2, t4 = coarsened_time(cfg, 2), coarsened_time(cfg, 4)
+MAIN = "main"     # in a triple of runs: the run itself
+
+
+def two_steps_per_interval(cfg: dict, samples: int = DEFAULT_SAMPLES) -> bool:
+    """Whether the run takes two fixed steps per report interval: its 4 dt companion would
+    not land on the report times, so the time triple is (dt/2, dt, 2 dt)."""
+    t = cfg["time"]
+    if t.get("adaptive"):
+        return False
+    return _two_per_interval(float(t["dt"]), float(t["end"]) / samples)
+
+
+def _two_per_interval(dt: float, interval: float) -> bool:
+    return abs(interval / dt - 2.0) < 1e-9
+
+
+def companion_triples(cfg: dict, samples: int = DEFAULT_SAMPLES):
+    """(time triple, space triple, refined?) of `estimate`, each triple finest first, MAIN
+    for the run itself. Time: the step coarsened by 2 and 4 (MAIN, 2 dt, 4 dt); at two steps
+    per report interval (dt/2, MAIN, 2 dt), which all land on the report times (measured on
+    the strip at 16 cells, dt 1800 s: the time error from that triple within 10 % of the
+    true one for every quantity). Space, at 2 dt (at 4 dt the companions can be 20× off): on
+    an interval (h/2, h, 2h), whose finest pair brackets the run's own mesh (coarse
+    companions of a coarse run are pre-asymptotic: stiff_slow at 32 cells, 16 and 8 cells
+    below, showed order 2.5 where 4 holds, and an estimate 4× too large); elsewhere
+    (h, 2h, 4h), as refining a 2D/3D mesh costs 4–8× the unknowns. A companion the
+    discretisation cannot have is None."""
+    t2 = coarsened_time(cfg, 2)
+    time_triple = ((coarsened_time(cfg, 0.5), MAIN, t2) if two_steps_per_interval(cfg, samples)
+                   else (MAIN, t2, coarsened_time(cfg, 4)))
     refine = _one_dimensional(cfg)
     space = ((coarsened_space(t2, 0.5), t2, coarsened_space(t2, 2)) if refine
              else (t2, coarsened_space(t2, 2), coarsened_space(t2, 4)))
-    return t2, t4, space, refine
+    return time_triple, space, refine
 
 
-def companion_list(cfg: dict) -> list[dict]:
+def companion_list(cfg: dict, samples: int = DEFAULT_SAMPLES) -> list[dict]:
     """The companions `estimate` asks for first, once each, in the order it asks for them
-    (the dt/2 companion it may add later is not among them)."""
-    t2, t4, space, _ = companion_triples(cfg)
+    (the dt/2 companion it may add later is not among them, nor the run itself)."""
+    time_triple, space, _ = companion_triples(cfg, samples)
     out = {}
-    for c in (t2, t4, space[1], space[2], space[0]):
-        if c is not None:
+    for c in time_triple[1:] + (time_triple[0], space[1], space[2], space[0]):
+        if c is not None and c is not MAIN:
             out.setdefault(companion_key(c), c)
     return list(out.values())
 
@@ -340,7 +362,8 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     t0 = time.perf_counter()
     runs = {} if runs is None else runs
     if main is None and not predict:
-        main = sample(cfg, comm, samples)
+        # (a round at two steps per interval ran it as its middle companion)
+        main = runs.get(companion_key(cfg)) or sample(cfg, comm, samples)
     p_max, q_max = nominal_orders(cfg)
     result = {"quantities": {}, "space_order": {}, "time_order": {}, "asymptotic": {}}
     parts = {}
@@ -358,21 +381,32 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
         if key not in runs:
             runs[key] = pool.result(companions.key_of(c, samples), c, samples, here)
         return runs[key]
-    t2, t4, space, refine = companion_triples(cfg)
-    triples = {"time": ((None, t2, t4), False, dict.fromkeys(QUANTITIES, q_max)),
+    time_triple, space, refine = companion_triples(cfg, samples)
+    two = time_triple[1] is MAIN         # two steps per report interval: (dt/2, dt, 2 dt)
+    t2 = coarsened_time(cfg, 2)
+    triples = {"time": (time_triple, two, dict.fromkeys(QUANTITIES, q_max)),
                "space": (space, refine, p_max)}
     # the companions in the order asked for below (the second core's worker takes the last)
-    pool.prefetch([(companions.key_of(c, samples), c, samples) for c in companion_list(cfg)
+    pool.prefetch([(companions.key_of(c, samples), c, samples) for c in companion_list(cfg, samples)
                    if companion_key(c) not in runs])
+
+    def member(c, finest):
+        """A run of a triple: the run itself where it is MAIN (None where it is the finest
+        and the time part is predicted; made as a companion where it is the middle)."""
+        if c is not MAIN:
+            return run(c)
+        if main is not None or finest:
+            return main
+        return run(cfg)
     for part, (triple, middle, o_max) in triples.items():
-        if any(c is None for c in triple[1:]) or triple[0] is None and part == "space":
+        if any(c is None for c in triple):
             notes.append(f"the {part} error is not estimated: the discretisation cannot be "
                          + ("refined and coarsened by 2" if middle else "coarsened twice by 2"))
             parts[part] = None
             continue
         try:
-            qm, qc = run(triple[1]), run(triple[2])
-            qf = main if triple[0] is None else run(triple[0])
+            qm, qc = member(triple[1], False), member(triple[2], False)
+            qf = member(triple[0], True)
         except StepFailure as exc:       # collective: every rank fails the same companion step
             notes.append(f"the {part} error is not estimated: a companion run failed ({exc})")
             parts[part] = None
@@ -391,9 +425,10 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
         order = common_order(vf, vc, sc) if part == "time" else None
         if part == "time":
             result["time_order_common"] = order
+            result["time_refined"] = two
         parts[part] = {q: extrapolated(q, vf[q], vc[q], sc[q], 0.5, o_max[q], middle, order) for q in QUANTITIES}
         # (a decision on every rank alike: rank 0's, as the series are reduced sums)
-        if part == "time" and comm.bcast(_needs_finer(parts[part], sc, target), root=0):
+        if part == "time" and not two and comm.bcast(_needs_finer(parts[part], sc, target), root=0):
             # the coarse time companions are pre-asymptotic where it matters: the triple
             # (dt/2, dt, 2 dt) instead (measured: soft_fast at dt 450 s, whose 1800 s companion
             # is no longer converging, estimated 12× its true time error from (dt, 2dt, 4dt))
@@ -452,15 +487,17 @@ CHOSEN_KEYS = ("discretisation.degree", "domain.cells", "domain.cell_size", "tim
 # benchmarks/accuracy_on_request.py), which the estimates difference. At 1 % of the target
 # it cost the estimates their factor 3 (2026-12-14: 109/112 within 3×, 119/120 targets met):
 # a chosen run's error is often far below its target (the 1e-2 run reaches 2e-4), and
-# Newton's error was as large as the differences the estimates take. Per step it costs
-# 0.6–0.75 of SNES to 1e-10 (the chosen strips, 2026-12-15: 0.025 against 0.042 s at 1e-2,
-# 0.16 against 0.28 s at 1e-5).
+# Newton's error was as large as the differences the estimates take. A run costs 0.55–0.65
+# of SNES to 1e-10 (the strip's chosen discretisations, 2026-12-14: docs/accuracy.md).
 NEWTON_FRACTION = 1e-4
 
 
 def _divides(t_sample: float, dt: float) -> float:
-    """The largest step ≤ dt that divides the report interval into a multiple of 4 steps
-    (the steps land on the report times, and so do the time companions' 2 dt and 4 dt)."""
+    """The largest step ≤ dt that divides the report interval into 2 steps or a multiple of
+    4 (the steps land on the report times, and so do the time companions': dt/2 and 2 dt at
+    2 steps, 2 dt and 4 dt at 4 or more)."""
+    if dt >= t_sample / 2.0 * (1.0 - 1e-9):
+        return t_sample / 2.0
     m = 4 * max(1, math.ceil(t_sample / dt / 4 - 1e-9))
     return t_sample / m
 
@@ -472,22 +509,35 @@ def _divides(t_sample: float, dt: float) -> float:
 C_H, C_T = 0.6, 0.06
 STEP_OVERHEAD_UNKNOWNS = 4400    # a step's fixed cost in unknowns' worth (1D, this machine: 1.5 ms + 0.35 µs/unknown; benchmarks/step_cost.py)
 SAFETY = 0.7                     # the first try aims at 0.7 of the target, later ones at 0.8 of it
+COARSEN_BELOW = 0.75             # a met target tries a coarser discretisation that costs less than this fraction
 
 
 def grading_span(dt: float, interval: float) -> float:
-    """The graded start: whole report intervals, long enough that the 4 dt companion still
-    takes ≥ 8 graded steps (γ = 2: span ≥ 16 dt). BDF3 fails a start of 4 graded steps on
-    the strip (steps 225, 675, 1125 s: the third fails at every cut); 6 and 8 pass."""
-    return interval * max(1, math.ceil(16.0 * dt / interval - 1e-9))
+    """The graded start: whole report intervals, long enough that the coarsest time
+    companion (4 dt; 2 dt at two steps per interval) still takes ≥ 8 graded steps (γ = 2:
+    span ≥ 4 × its step). BDF3 fails a start of 4 graded steps on the strip (steps 225,
+    675, 1125 s over 1 h: the third fails at every cut); 6 and 8 pass (8 over 4 h at
+    3600 s on 16 and 40 cells)."""
+    coarsest = (2.0 if _two_per_interval(dt, interval) else 4.0) * dt
+    return interval * max(1, math.ceil(4.0 * coarsest / interval - 1e-9))
+
+
+def _cost(n: int, h: float, t_end: float, interval: float, unknowns_per_cell: int, graded: bool) -> float:
+    """The modelled cost of a run: (unknowns + a step's overhead) × steps, the graded start's
+    extra steps (γ = 2: one per uniform step of its span) included."""
+    steps = t_end / h + (grading_span(h, interval) / h if graded else 0.0)
+    return (n * unknowns_per_cell + STEP_OVERHEAD_UNKNOWNS) * steps
 
 
 def _cheapest(target, e_h, p, e_t, q, cells, dt, free_mesh, free_dt, interval, t_end, unknowns_per_cell,
-              graded=True):
+              graded=True, steps=None):
     """The (cells, dt) of least cost (unknowns + overhead) × steps whose modelled error
-    e_h (cells₀/cells)ᵖ + e_t (dt/dt₀)ᑫ is ≤ target (the current one where nothing fits)."""
+    e_h (cells₀/cells)ᵖ + e_t (dt/dt₀)ᑫ is ≤ target (the current one where nothing fits);
+    `steps`: the steps to pick from (default: every one `_divides` gives)."""
     best = None
     ns = sorted({4 * max(4, round(cells * 2 ** (k / 4.0) / 4)) for k in range(-16, 25)}) if free_mesh else [cells]
-    ks = sorted({_divides(interval, interval / (4 * 2 ** (k / 4.0))) for k in range(0, 41)}) if free_dt else [dt]
+    ks = (steps if steps is not None else
+          sorted({_divides(interval, interval / (2 ** (k / 4.0))) for k in range(4, 49)})) if free_dt else [dt]
     for n in ns:
         eh = e_h * (cells / n) ** p
         if eh >= target:
@@ -495,8 +545,7 @@ def _cheapest(target, e_h, p, e_t, q, cells, dt, free_mesh, free_dt, interval, t
         for h in ks:
             if eh + e_t * (h / dt) ** q > target:
                 continue
-            steps = t_end / h + (grading_span(h, interval) / h if graded else 0.0)
-            cost = (n * unknowns_per_cell + STEP_OVERHEAD_UNKNOWNS) * steps
+            cost = _cost(n, h, t_end, interval, unknowns_per_cell, graded)
             if best is None or cost < best[0]:
                 best = (cost, n, h)
     return (cells, dt) if best is None else best[1:]
@@ -558,6 +607,7 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
     take(*_cheapest(SAFETY * target, e_h0, p0, e_t0, q0, cells0, dt0, free_mesh, free_dt, interval, t_end, 4, graded))
     rounds = []
     est = None
+    coarsened = False
     runs = {} if runs is None else runs
     for k in range(max_rounds):
         est, main = estimate(cfg, comm, samples=samples, runs=runs, predict=True)
@@ -568,10 +618,22 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
             log(f"accuracy: round {k + 1}: cells {dom.get('cells')}, dt {tc['dt']:.4g} s: estimated error "
                 f"{est['largest_bound']:.2e} (space and time parts added; largest space {est['space']:.2e}, time "
                 f"{est['time']:.2e}), target {target:.1e}")
-        if est["largest_bound"] <= target:
+        # a coarser try must meet what it aimed at (0.8 of the target): the margin the
+        # first try, aimed at 0.7 of it, has
+        met = est["largest_bound"] <= (0.8 if coarsened else 1.0) * target
+        if met:
+            met_at = (copy.deepcopy(dom.get("cells")), tc["dt"], tc.get("grading_span"), est)
+        if not (free_mesh or free_dt) or (met and coarsened):
+            break          # what is left to refine was given by the user; or a coarser try met too
+        if coarsened:
+            # the coarser try missed: back to the discretisation that met the target (its
+            # companions are in `runs`)
+            dom["cells"], tc["dt"], span, est = met_at
+            if graded:
+                tc["grading_span"] = span
+            if log:
+                log(f"accuracy: back to cells {dom.get('cells')}, dt {tc['dt']:.4g} s")
             break
-        if not (free_mesh or free_dt):
-            break          # what is left to refine was given by the user
         # (the fallback: the a-priori model's order, at most the quantity's own: 1 for P1's σ_xx)
         p = _order(est, "space", 1.0, max(p_nominal.values()),
                    {name: min(p0, v) for name, v in p_nominal.items()})
@@ -579,6 +641,26 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
         e_h = est["space"] if np.isfinite(est["space"]) else 0.0
         e_t = est["time"] if np.isfinite(est["time"]) else 0.0
         cells = dom.get("cells")
+        if met:
+            # met with room to spare: once, the cheaper discretisation the estimate's own
+            # parts and orders say meets 0.8 of the target, where it saves a quarter of the
+            # modelled cost — at the same step or at two steps per report interval, whose
+            # time triple (dt/2, dt, 2 dt) is finer than the run. (The a-priori constants are
+            # set at fine steps, where the time error is larger for its step than at coarse
+            # ones: at T = 1e-2 the first choice, 16 cells at dt 900 s, has an estimated
+            # error 2.5e-3. A step coarsened to 450 s at 1e-4, whose triple (450, 900,
+            # 1800 s) is pre-asymptotic, had its time part estimated at 3.6× its size:
+            # benchmarks/accuracy_on_request.py, gradient_ii.) Only where no round has
+            # missed: never coarser than what missed the target.
+            n, h = _cheapest(0.8 * target, e_h, p, e_t, q, cells, tc["dt"], free_mesh, free_dt, interval, t_end,
+                             4, graded, steps=sorted({tc["dt"], interval / 2.0}))
+            if len(rounds) == 1 and k + 1 < max_rounds and isinstance(cells, int) and \
+                    _cost(n, h, t_end, interval, 4, graded) < \
+                    COARSEN_BELOW * _cost(cells, tc["dt"], t_end, interval, 4, graded):
+                coarsened = True
+                take(n, h)
+                continue
+            break
         n, h = _cheapest(0.8 * target, e_h, p, e_t, q, cells, tc["dt"], free_mesh, free_dt, interval, t_end, 4, graded)
         # never coarser than what missed the target
         n = max(n, cells) if free_mesh else cells
@@ -774,7 +856,7 @@ def speculate(cfg: dict, comm) -> Speculation | None:
     first, _, _ = choose(cfg, comm, target, given, samples, max_rounds=0, final=False)
     # the companions as the choice's first round will ask for them (before `_given` is set
     # for the run: the pool knows a companion by its whole config)
-    pool.prefetch([(companions.key_of(c, samples), c, samples) for c in companion_list(first)],
+    pool.prefetch([(companions.key_of(c, samples), c, samples) for c in companion_list(first, samples)],
                   busy=companions.cost(first))
     first["_given"] = sorted(given | set(CHOSEN_KEYS))
     return Speculation(cfg, first, comm)

@@ -113,6 +113,60 @@ def test_the_estimate_is_exact_on_power_laws_whose_parts_cancel():
         assert est["quantities"][quant]["total"] == pytest.approx(true[quant], rel=1e-6), quant
 
 
+def test_two_steps_per_report_interval_take_the_time_triple_around_the_run():
+    """At dt = interval/2 the 4 dt companion would miss the report times: the time part
+    comes from (dt/2, dt, 2 dt), exact on power laws; the rounds (no main run) make the run
+    itself as that triple's middle companion, and the estimate after the run reuses it."""
+    cfg, _ = load_config(None, QUIET + ["domain.cells=32", "discretisation.degree=2", "time.method=bdf",
+                                        "time.order=3", "time.dt=1800 s"])
+    assert accuracy.two_steps_per_interval(cfg) and not accuracy.two_steps_per_interval(
+        load_config(None, QUIET + ["time.dt=900 s"])[0])
+    A = [2e-5, -3e-5, 1e-6, 4e-5, 1e-4, -2e-5]
+    B = [-1e-9, 2e-9, 3e-10, -1e-9, 1e-9, 5e-10]
+    p, q = accuracy.nominal_orders(cfg)
+    runs, main, exact = _power_law_runs(cfg, A, B, p, q)
+    time_triple, _, _ = accuracy.companion_triples(cfg)
+    assert [c if c is accuracy.MAIN else c["time"]["dt"] for c in time_triple] == [900.0, accuracy.MAIN, 3600.0]
+    est, _ = accuracy.estimate(cfg, MPI.COMM_SELF, main=main, runs=runs)
+    sc = accuracy.scales(main)
+    assert est["time_refined"]
+    for quant in accuracy.QUANTITIES:
+        true = accuracy.measure(quant, main[quant] - exact[quant], sc[quant])
+        assert est["quantities"][quant]["total"] == pytest.approx(true, rel=1e-6), quant
+    asked = []
+    mine = dict(runs)
+    key_of_main = accuracy.companion_key(cfg)
+
+    class Recorder(dict):
+        def __contains__(self, k):
+            asked.append(k)
+            return dict.__contains__(self, k)
+    pred, _ = accuracy.estimate(cfg, MPI.COMM_SELF, runs=Recorder(mine), predict=True)
+    assert key_of_main in asked and pred["time_refined"]
+    sc2 = accuracy.scales(runs[accuracy.companion_key(accuracy.coarsened_time(cfg, 2))])
+    for quant in accuracy.QUANTITIES:
+        true2 = accuracy.measure(quant, main[quant] - exact[quant], sc2[quant])
+        assert pred["quantities"][quant]["total"] == pytest.approx(true2, rel=1e-6), quant
+    # the steps a choice may take: 2 per interval, or a multiple of 4; the graded span long
+    # enough for 8 graded steps of the coarsest time companion (2 dt at 2 per interval)
+    assert [accuracy._divides(3600.0, h) for h in (5000.0, 1800.0, 1700.0, 900.0, 800.0)] == \
+        [1800.0, 1800.0, 900.0, 900.0, 450.0]
+    assert [accuracy.grading_span(h, 3600.0) for h in (1800.0, 900.0, 450.0, 150.0)] == \
+        [14400.0, 14400.0, 7200.0, 3600.0]
+
+
+def test_a_target_met_with_room_to_spare_tries_two_steps_per_interval():
+    """The strip at 1e-2: the a-priori start (16 cells, dt 900 s) meets it at a quarter of
+    it; one more round at dt 1800 s (two steps per report interval, half the steps) meets
+    0.8 of it and is kept, its time part from (900, 1800, 3600 s)."""
+    cfg, _ = load_config(os.path.join(ROOT, "configs", "homogeneous.yaml"), QUIET)
+    out, est, rounds = accuracy.choose(cfg, MPI.COMM_SELF, 1e-2, set())
+    assert [r["dt"] for r in rounds] == [900.0, 1800.0] and out["time"]["dt"] == 1800.0
+    assert rounds[0]["largest_bound"] < 0.5e-2 and rounds[1]["largest_bound"] <= 0.8e-2
+    assert est["time_refined"] and est["largest"] <= 1e-2
+    assert out["time"]["grading_span"] == 14400.0 and out["solver"]["update_tolerance"] == pytest.approx(1e-6)
+
+
 def test_the_choice_refines_by_the_nominal_order_where_a_triple_is_not_asymptotic():
     """_order: the observed order of the part's worst quantity, clamped; the scheme's own
     where that quantity's triple is outside the asymptotic range (its observed order is no
