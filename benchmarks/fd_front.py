@@ -1,7 +1,7 @@
 """cellmig against the FD + solve_ivp peer at its best, error level by error level, in one run.
 
     python benchmarks/fd_front.py [--quick] [--out benchmarks/results/fd_front.json]
-    python benchmarks/fd_front.py --search      # cellmig's own grid (~3 min), then the timed run
+    python benchmarks/fd_front.py --search      # both grids (~1.5 min), then the timed runs (~1.5 min)
 
 The peer's best configurations come from the full grid of `benchmarks/workprecision.py`
 (cells × rtol × atol per variable, the analytic banded Jacobian, LSODA; its Pareto front is
@@ -13,8 +13,8 @@ configuration is timed here, side by side, under the machine's CPU lock
 (in process, no outputs) — the same measure as workprecision.py's tables. cellmig's
 configurations: the scheme `accuracy.choose` picks (P2, BDF3, graded start γ = 2 over
 the first report interval(s)) with Newton stopped on its update (`solver.update_tolerance`,
-core/newton.py: a hand-picked setting, the choice does not make it) over a diagonal of
-(cells, dt), and the best fixed-step
+core/newton.py) at 1 % of the a-priori model's error (a hand-picked setting: the choice sets
+1e-4 of its target) over a diagonal of (cells, dt), and the best fixed-step
 BDF2 runs of workprecision.py, and the front of cellmig's own grid: as the peer's
 (cells, rtol, atol) come from a grid, so do cellmig's (cells, dt, the grading exponent γ
 and the graded span, `time.grading`/`time.grading_span`: a user's config keys; `--search`
@@ -24,7 +24,15 @@ displacements sampled hourly over 8 h against a P2/BDF2 reference (800 cells, dt
 `--quick`: 200 cells, dt 30 s, and fewer points).
 
 At each level 1e-2 … 1e-5: the peer's cheapest run and cellmig's cheapest at ≤ that
-error, and peer / cellmig (the issue's bar: ≥ 1 at every level).
+error, and peer / cellmig (the issue's bar: ≥ 1 at every level), the ratio from paired
+rounds: each side's 3 cheapest candidates at the level timed interleaved, 7 rounds, the
+median of the rounds' ratios (`paired`).
+
+Then the accuracy-driven runs (`accuracy.choose` at T = 1e-2 … 1e-5, its Newton and all,
+sampled as an accuracy request samples) against the cheapest run of cellmig's grid at ≤
+their error, once in every reported quantity (what a request bounds: accuracy.difference's
+measure against the same reference) and once in the edges alone, in paired rounds too (the
+issue's bar: ≤ 2×).
 """
 from __future__ import annotations
 
@@ -53,7 +61,7 @@ GRADED = [(8, 3600), (12, 1800), (16, 1800), (16, 900), (24, 900), (32, 450), (4
 GRADED_QUICK = [(16, 900), (32, 450), (64, 300)]
 BDF2 = [(25, 600), (44, 225), (50, 120), (100, 60), (200, 30)]
 # cellmig's grid (--search): (cells, dt s) near the diagonal × γ × graded span (None: the
-# chosen scheme's, accuracy.grading_span: 16 dt rounded up to whole hours; repeats run once). γ < 2 grades fewer steps than the chosen scheme's
+# chosen scheme's, accuracy.grading_span: 16 dt rounded up to whole hours, 8 dt at dt 1800 s; repeats run once). γ < 2 grades fewer steps than the chosen scheme's
 # 2, at the cost of order near t = 0: where the error is loose that is the cheaper side
 SEARCH_PAIRS = [(8, 3600), (10, 3600), (12, 3600), (8, 1800), (12, 1800), (16, 1800), (12, 2400), (16, 2400),
                 (10, 1200), (12, 1200), (16, 1200), (24, 900), (32, 900), (24, 600), (32, 600), (40, 600),
@@ -172,7 +180,7 @@ def error_of(s, ref_all):
 def search(ref_all, points, log):
     """cellmig's grid: each point run once (as the peer's grid in workprecision.py), with
     its edge error and its error in every reported quantity. A span of None is the chosen
-    scheme's (accuracy.grading_span: 16 dt rounded up to whole hours), resolved first, so
+    scheme's (accuracy.grading_span: 16 dt rounded up to whole hours, 8 dt at dt 1800 s), resolved first, so
     that a point that repeats another under another name runs once."""
     from cellmig.accuracy import grading_span
     rows, seen = [], set()

@@ -112,13 +112,14 @@ SCHEMA = {
                                   doc="BDF steps: Newton stops when its update (scaled by its contraction) is below "
                                       "this fraction of each field's size, with the Jacobian and its factorisation "
                                       "kept across steps while Newton contracts (core/newton.py; docs/solvers.md); "
-                                      "unset: PETSc's SNES to snes_rtol/snes_atol"),
+                                      "unset: PETSc's SNES to snes_rtol/snes_atol, except under accuracy.target, "
+                                      "which sets 1e-4 of the target"),
         "petsc_options": Param("petsc_options", None, {}, kind="dict", doc="any PETSc options, e.g. {ksp_type: gmres}"),
     },
     "accuracy": {
         "target": Param("target", None, None, minimum=0.0, exclusive_minimum=True, maximum=0.5,
                         doc="requested relative error of what the run reports (edges, centroid, sigma_xx max, final profile): "
-                            "cellmig chooses the degree, cells and time step the config does not give (the default scene: 1e-3)"),
+                            "cellmig chooses the degree, cells, time step and Newton's update tolerance the config does not give (the default scene: 1e-3)"),
         "estimate": Param("estimate", None, None, kind="bool",
                           doc="estimate the error of the reported quantities by companion runs on coarsened and "
                               "refined discretisations (run.json -> error_estimate); default: on for 1D scenes and "
