@@ -2,7 +2,8 @@
 
 What a run reports over time (history.csv) and at the end (profile.csv) is compared with
 companion runs of the same scene: the time step coarsened by 2 and 4 (same mesh; refined
-by 2 instead where those are pre-asymptotic), and, at 2 dt, the mesh refined and coarsened
+by 2 instead where those are pre-asymptotic, or where the run takes two steps per report
+interval), and, at 2 dt (at dt for two steps per interval), the mesh refined and coarsened
 by 2 on an interval, coarsened by 2 and 4 elsewhere (`estimate`). From each triple
 Q_f, Q_m, Q_c (fine, middle, coarse) the observed order p follows, and Richardson's
 estimate of the signed error at each report time (profile point),
@@ -318,20 +319,25 @@ def companion_triples(cfg: dict, samples: int = DEFAULT_SAMPLES):
     (h, 2h, 4h), as refining a 2D/3D mesh costs 4–8× the unknowns. A companion the
     discretisation cannot have is None."""
     t2 = coarsened_time(cfg, 2)
-    time_triple = ((coarsened_time(cfg, 0.5), MAIN, t2) if two_steps_per_interval(cfg, samples)
-                   else (MAIN, t2, coarsened_time(cfg, 4)))
+    two = two_steps_per_interval(cfg, samples)
+    time_triple = (coarsened_time(cfg, 0.5), MAIN, t2) if two else (MAIN, t2, coarsened_time(cfg, 4))
     refine = _one_dimensional(cfg)
-    space = ((coarsened_space(t2, 0.5), t2, coarsened_space(t2, 2)) if refine
-             else (t2, coarsened_space(t2, 2), coarsened_space(t2, 4)))
+    # at two steps per interval the space companions step as the run does: at 2 dt they
+    # would take one step per report interval (3600 s), where the estimate of 32 cells on
+    # the strip came out 1.3e-2, against 2.3e-3 for 16 cells
+    at, mid = (cfg, MAIN) if two else (t2, t2)
+    space = ((coarsened_space(at, 0.5), mid, coarsened_space(at, 2)) if refine
+             else (mid, coarsened_space(at, 2), coarsened_space(at, 4)))
     return time_triple, space, refine
 
 
 def companion_list(cfg: dict, samples: int = DEFAULT_SAMPLES) -> list[dict]:
     """The companions `estimate` asks for first, once each, in the order it asks for them
-    (the dt/2 companion it may add later is not among them, nor the run itself)."""
+    (the dt/2 companion it may add later is not among them, nor the run itself, which the
+    rounds make as a companion at two steps per interval)."""
     time_triple, space, _ = companion_triples(cfg, samples)
     out = {}
-    for c in time_triple[1:] + (time_triple[0], space[1], space[2], space[0]):
+    for c in time_triple[1:] + (time_triple[0],) + space[1:] + space[:1]:
         if c is not None and c is not MAIN:
             out.setdefault(companion_key(c), c)
     return list(out.values())
@@ -352,13 +358,17 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     overhead). Not at 4 dt: where the first steps' polarisation boundary layer, √(κ Δt), is
     finer than the mesh, the space error depends on the step, and at 4 dt the space part of
     stiff_slow (κ = 0.1 μm²/s, 40 cells, dt 450 s) came out 20× its true size (2 dt: 1.7×;
-    benchmarks/accuracy_on_request.py).
+    benchmarks/accuracy_on_request.py). At two steps per report interval
+    (`two_steps_per_interval`) the time triple is (dt/2, dt, 2 dt) and the space companions
+    step at dt (`companion_triples`).
 
     `runs`: companions already run (a dict this fills, keyed by discretisation), so that
     the estimate after a chosen run reuses the choice's. `predict`: without the main run:
     the space part is the same (it does not need it), the time part is predicted from the
     2 dt and 4 dt companions, −(Q₂ − Q₄) / ((2^q − 1) 2^q) with q the scheme's order (what
-    the choice aims at; the estimate after the run measures the order)."""
+    the choice aims at; the estimate after the run measures the order) — except at two steps
+    per interval, where the run itself is made as the companion in the middle of both
+    triples, and the estimate after the run takes it from `runs`."""
     t0 = time.perf_counter()
     runs = {} if runs is None else runs
     if main is None and not predict:
@@ -386,16 +396,18 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     t2 = coarsened_time(cfg, 2)
     triples = {"time": (time_triple, two, dict.fromkeys(QUANTITIES, q_max)),
                "space": (space, refine, p_max)}
-    # the companions in the order asked for below (the second core's worker takes the last)
-    pool.prefetch([(companions.key_of(c, samples), c, samples) for c in companion_list(cfg, samples)
-                   if companion_key(c) not in runs])
+    # the companions in the order asked for below (the second core's worker takes the
+    # last); at two steps per interval without the main run, the run itself first (it is
+    # the middle of both triples)
+    wanted = ([cfg] if two and main is None else []) + companion_list(cfg, samples)
+    pool.prefetch([(companions.key_of(c, samples), c, samples) for c in wanted if companion_key(c) not in runs])
 
-    def member(c, finest):
-        """A run of a triple: the run itself where it is MAIN (None where it is the finest
-        and the time part is predicted; made as a companion where it is the middle)."""
+    def member(c, predicted):
+        """A run of a triple: the run itself where it is MAIN (None where the time part is
+        predicted from the coarse companions; made as a companion where it is a middle)."""
         if c is not MAIN:
             return run(c)
-        if main is not None or finest:
+        if main is not None or predicted:
             return main
         return run(cfg)
     for part, (triple, middle, o_max) in triples.items():
@@ -406,13 +418,15 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
             continue
         try:
             qm, qc = member(triple[1], False), member(triple[2], False)
-            qf = member(triple[0], True)
+            qf = member(triple[0], part == "time")
         except StepFailure as exc:       # collective: every rank fails the same companion step
             notes.append(f"the {part} error is not estimated: a companion run failed ({exc})")
             parts[part] = None
             continue
-        # the run's own magnitudes (predicted: the 2 dt companion's)
-        sc = sc or (scales(main) if main is not None else scales(run(t2)))
+        # the run's own magnitudes (predicted: the 2 dt companion's, unless the run was made
+        # as a companion)
+        own = main if main is not None else (runs.get(companion_key(cfg)) if two else None)
+        sc = sc or (scales(own) if own is not None else scales(run(t2)))
         if qf is None:                   # predicted: the time part without the main run
             v24 = deviation(qm, qc)
             # e₂ = −(Q₂ − Q₄)/(2^q − 1), and the main run's e₁ = e₂/2^q
@@ -507,9 +521,15 @@ def _divides(t_sample: float, dt: float) -> float:
 # (h cell size, L the strip's length, dt the step, I the report interval). They pick the
 # first discretisation tried; every later one follows the estimates of the scene itself.
 C_H, C_T = 0.6, 0.06
+# At two steps per report interval the time error is far below C_T's cube (the order is
+# lower at coarse steps, and the constant set at fine ones): the rounds' estimates at 16 and
+# 32 cells, dt 1800 s, are 0.76–1.3e-3 on the paper's strips, 1.8–7.6e-4 on stiff_slow
+# (soft_fast: 8e-3–5e-2, whose rounds refine it); the a-priori start takes it as this, ~1.5×
+# the paper's largest, so that a loose target starts there (1e-2: 16 cells at dt 1800 s, 26
+# steps, where the cube would take dt 900 s, 50 steps)
+E_T_TWO_STEPS = 2e-3
 STEP_OVERHEAD_UNKNOWNS = 4400    # a step's fixed cost in unknowns' worth (1D, this machine: 1.5 ms + 0.35 µs/unknown; benchmarks/step_cost.py)
 SAFETY = 0.7                     # the first try aims at 0.7 of the target, later ones at 0.8 of it
-COARSEN_BELOW = 0.75             # a met target tries a coarser discretisation that costs less than this fraction
 
 
 def grading_span(dt: float, interval: float) -> float:
@@ -530,20 +550,20 @@ def _cost(n: int, h: float, t_end: float, interval: float, unknowns_per_cell: in
 
 
 def _cheapest(target, e_h, p, e_t, q, cells, dt, free_mesh, free_dt, interval, t_end, unknowns_per_cell,
-              graded=True, steps=None):
+              graded=True, e_t_at=None):
     """The (cells, dt) of least cost (unknowns + overhead) × steps whose modelled error
     e_h (cells₀/cells)ᵖ + e_t (dt/dt₀)ᑫ is ≤ target (the current one where nothing fits);
-    `steps`: the steps to pick from (default: every one `_divides` gives)."""
+    `e_t_at`: time errors that replace the model's at the steps it names."""
     best = None
+    e_t_at = e_t_at or {}
     ns = sorted({4 * max(4, round(cells * 2 ** (k / 4.0) / 4)) for k in range(-16, 25)}) if free_mesh else [cells]
-    ks = (steps if steps is not None else
-          sorted({_divides(interval, interval / (2 ** (k / 4.0))) for k in range(4, 49)})) if free_dt else [dt]
+    ks = sorted({_divides(interval, interval / (2 ** (k / 4.0))) for k in range(4, 49)}) if free_dt else [dt]
     for n in ns:
         eh = e_h * (cells / n) ** p
         if eh >= target:
             continue
         for h in ks:
-            if eh + e_t * (h / dt) ** q > target:
+            if eh + e_t_at.get(h, e_t * (h / dt) ** q) > target:
                 continue
             cost = _cost(n, h, t_end, interval, unknowns_per_cell, graded)
             if best is None or cost < best[0]:
@@ -557,12 +577,14 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
     of the space and time parts' sizes, `largest_bound`), keeping every key in `given` as the user wrote it.
     Returns (config, its estimate, the rounds tried).
 
-    The rounds run the companions only and predict the time part (see `estimate`); the
-    main run is made once, at the end: here (`final`), or by the caller as the run with
-    outputs, whose estimate then reuses the companions in `runs`.
+    The rounds run the companions only and predict the time part (see `estimate`; at two
+    steps per report interval they make the run itself as a companion); the main run is
+    made once, at the end: here (`final`, or taken from `runs`), or by the caller as the run
+    with outputs, whose estimate then reuses the companions in `runs`.
 
     The scheme: P2 and fixed-step BDF3 with a graded start (γ = 2 over the first report
-    interval): the jump of p at the leading edges at t = 0 costs uniform steps their order
+    intervals, `grading_span`), Newton stopped on its update at NEWTON_FRACTION of the
+    target: the jump of p at the leading edges at t = 0 costs uniform steps their order
     (BDF2 converges like dt^1.5 there); graded, BDF3 keeps order 3 (measured on the strip:
     edge error 9e-6 with 144 steps where uniform BDF2 has 1.5e-4 with 128). BDF4 fails
     its first graded steps (not zero-stable at those step ratios)."""
@@ -604,10 +626,12 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
         if graded:
             tc["grading_span"] = grading_span(tc["dt"], interval)
 
-    take(*_cheapest(SAFETY * target, e_h0, p0, e_t0, q0, cells0, dt0, free_mesh, free_dt, interval, t_end, 4, graded))
+    two = {interval / 2.0: E_T_TWO_STEPS} if disc["degree"] == 2 and tc["method"] == "bdf" and \
+        int(tc.get("order", 2)) == 3 and not tc.get("adaptive") else None
+    take(*_cheapest(SAFETY * target, e_h0, p0, e_t0, q0, cells0, dt0, free_mesh, free_dt, interval, t_end, 4, graded,
+                    e_t_at=two))
     rounds = []
     est = None
-    coarsened = False
     runs = {} if runs is None else runs
     for k in range(max_rounds):
         est, main = estimate(cfg, comm, samples=samples, runs=runs, predict=True)
@@ -618,22 +642,10 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
             log(f"accuracy: round {k + 1}: cells {dom.get('cells')}, dt {tc['dt']:.4g} s: estimated error "
                 f"{est['largest_bound']:.2e} (space and time parts added; largest space {est['space']:.2e}, time "
                 f"{est['time']:.2e}), target {target:.1e}")
-        # a coarser try must meet what it aimed at (0.8 of the target): the margin the
-        # first try, aimed at 0.7 of it, has
-        met = est["largest_bound"] <= (0.8 if coarsened else 1.0) * target
-        if met:
-            met_at = (copy.deepcopy(dom.get("cells")), tc["dt"], tc.get("grading_span"), est)
-        if not (free_mesh or free_dt) or (met and coarsened):
-            break          # what is left to refine was given by the user; or a coarser try met too
-        if coarsened:
-            # the coarser try missed: back to the discretisation that met the target (its
-            # companions are in `runs`)
-            dom["cells"], tc["dt"], span, est = met_at
-            if graded:
-                tc["grading_span"] = span
-            if log:
-                log(f"accuracy: back to cells {dom.get('cells')}, dt {tc['dt']:.4g} s")
+        if est["largest_bound"] <= target:
             break
+        if not (free_mesh or free_dt):
+            break          # what is left to refine was given by the user
         # (the fallback: the a-priori model's order, at most the quantity's own: 1 for P1's σ_xx)
         p = _order(est, "space", 1.0, max(p_nominal.values()),
                    {name: min(p0, v) for name, v in p_nominal.items()})
@@ -641,26 +653,6 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
         e_h = est["space"] if np.isfinite(est["space"]) else 0.0
         e_t = est["time"] if np.isfinite(est["time"]) else 0.0
         cells = dom.get("cells")
-        if met:
-            # met with room to spare: once, the cheaper discretisation the estimate's own
-            # parts and orders say meets 0.8 of the target, where it saves a quarter of the
-            # modelled cost — at the same step or at two steps per report interval, whose
-            # time triple (dt/2, dt, 2 dt) is finer than the run. (The a-priori constants are
-            # set at fine steps, where the time error is larger for its step than at coarse
-            # ones: at T = 1e-2 the first choice, 16 cells at dt 900 s, has an estimated
-            # error 2.5e-3. A step coarsened to 450 s at 1e-4, whose triple (450, 900,
-            # 1800 s) is pre-asymptotic, had its time part estimated at 3.6× its size:
-            # benchmarks/accuracy_on_request.py, gradient_ii.) Only where no round has
-            # missed: never coarser than what missed the target.
-            n, h = _cheapest(0.8 * target, e_h, p, e_t, q, cells, tc["dt"], free_mesh, free_dt, interval, t_end,
-                             4, graded, steps=sorted({tc["dt"], interval / 2.0}))
-            if len(rounds) == 1 and k + 1 < max_rounds and isinstance(cells, int) and \
-                    _cost(n, h, t_end, interval, 4, graded) < \
-                    COARSEN_BELOW * _cost(cells, tc["dt"], t_end, interval, 4, graded):
-                coarsened = True
-                take(n, h)
-                continue
-            break
         n, h = _cheapest(0.8 * target, e_h, p, e_t, q, cells, tc["dt"], free_mesh, free_dt, interval, t_end, 4, graded)
         # never coarser than what missed the target
         n = max(n, cells) if free_mesh else cells
@@ -722,7 +714,8 @@ def record(est: dict, target: float | None, rounds: list | None = None) -> dict:
            "companions_in_worker": companions.in_worker_count(),
            "companion_worker_timed_out": companions.worker_timed_out(),
            "method": "Richardson extrapolation with observed orders from companion runs (step coarsened by 2 and "
-                     "4, or refined by 2 where those are pre-asymptotic, one median order; mesh at 2 dt refined "
+                     "4, or refined by 2 where those are pre-asymptotic or the run takes two steps per report "
+                     "interval, one median order; mesh at 2 dt (at dt for two steps per interval) refined "
                      "and coarsened by 2 on an interval, coarsened by 2 and 4 elsewhere); total: the signed "
                      "space and time parts added per report time; bound: their sizes added"}
     if rounds is not None:
@@ -787,8 +780,10 @@ def _described(out: dict) -> str:
     return f"P{out['discretisation']['degree']}, {d.get('cells', d.get('cell_size'))} cells, {scheme}, {step}"
 
 
-def choose_for_run(cfg: dict, comm) -> Chosen | None:
-    """For `cellmig run`: the discretisation meeting accuracy.target (None without a target)."""
+def choose_for_run(cfg: dict, comm, made: dict | None = None) -> Chosen | None:
+    """For `cellmig run`: the discretisation meeting accuracy.target (None without a target);
+    `made`: runs already made, by companion_key (the speculative run: at two steps per
+    report interval the choice's round needs it as a companion)."""
     target, _ = _wanted(cfg)
     if target is None or not cfg["model"].get("mechanics", True):
         return None
@@ -796,7 +791,7 @@ def choose_for_run(cfg: dict, comm) -> Chosen | None:
     msgs = []
     if given:
         msgs.append("accuracy: keeping what the config gives: " + ", ".join(sorted(given)))
-    runs = {}
+    runs = dict(made or {})
     # the main run is the run with outputs: made once, after the choice
     out, est, rounds = choose(cfg, comm, target, given, int(cfg["accuracy"].get("samples", DEFAULT_SAMPLES)),
                               log=msgs.append, runs=runs, final=False)
@@ -827,8 +822,10 @@ class Speculation:
         self.messages = [f"accuracy: running the first candidate, {_described(cfg)}, while its companion runs "
                          "go on the other core; the choice is confirmed after the run"]
 
-    def confirm(self, failed: bool = False) -> Chosen:
-        chosen = choose_for_run(self.user_cfg, self.comm)
+    def confirm(self, failed: bool = False, main: dict | None = None) -> Chosen:
+        """`main`: the run made, sampled (a RunSampler's result), for the choice to reuse."""
+        made = {companion_key(self.cfg): main} if main is not None and not failed else None
+        chosen = choose_for_run(self.user_cfg, self.comm, made)
         same = chosen.cfg == self.cfg
         if same and not failed:
             chosen.messages.append("accuracy: the run made is the one chosen")

@@ -399,7 +399,7 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
                 raise KeyboardInterrupt(received["sig"])
             main = sampler.result(sim, comm, info["wall"], info["steps"]) if sampler is not None else None
             if confirm is not None:
-                chosen = confirmed(confirm, folder)
+                chosen = confirmed(confirm, folder, main)
             error = accuracy.report_for_run(cfg, comm, t_end, sim, chosen, folder.log, main=main)
             figs = plot_run(folder.path) if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else []
         except KeyboardInterrupt as exc:
@@ -466,14 +466,14 @@ def raise_on_signals(handlers: dict) -> None:
         signal.signal(sig, stop)
 
 
-def confirmed(confirm, folder: RunFolder):
+def confirmed(confirm, folder: RunFolder, main: dict | None = None):
     """The choice after a speculative run (accuracy.Speculation.confirm), its messages
     logged; None where a companion failure the estimate does not absorb left the choice
     unmade (the run's estimate is then report_for_run's, from companions of its own).
     accuracy.Rechoose and KeyboardInterrupt (a signal, raise_on_signals) go to the caller."""
     from cellmig.core.timestepping import StepFailure
     try:
-        chosen = confirm()
+        chosen = confirm(main=main)
     except StepFailure as exc:
         folder.log(f"warning: the accuracy choice could not be confirmed ({exc}); the run's error is estimated "
                    "by its own companion runs")

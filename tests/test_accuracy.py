@@ -113,10 +113,11 @@ def test_the_estimate_is_exact_on_power_laws_whose_parts_cancel():
         assert est["quantities"][quant]["total"] == pytest.approx(true[quant], rel=1e-6), quant
 
 
-def test_two_steps_per_report_interval_take_the_time_triple_around_the_run():
+def test_two_steps_per_report_interval_take_the_time_triple_around_the_run(monkeypatch):
     """At dt = interval/2 the 4 dt companion would miss the report times: the time part
-    comes from (dt/2, dt, 2 dt), exact on power laws; the rounds (no main run) make the run
-    itself as that triple's middle companion, and the estimate after the run reuses it."""
+    comes from (dt/2, dt, 2 dt) and the space companions step at dt, exact on power laws;
+    the rounds (no main run) make the run itself as the triples' middle companion, and the
+    estimate after the run takes it from there instead of running it again."""
     cfg, _ = load_config(None, QUIET + ["domain.cells=32", "discretisation.degree=2", "time.method=bdf",
                                         "time.order=3", "time.dt=1800 s"])
     assert accuracy.two_steps_per_interval(cfg) and not accuracy.two_steps_per_interval(
@@ -125,28 +126,24 @@ def test_two_steps_per_report_interval_take_the_time_triple_around_the_run():
     B = [-1e-9, 2e-9, 3e-10, -1e-9, 1e-9, 5e-10]
     p, q = accuracy.nominal_orders(cfg)
     runs, main, exact = _power_law_runs(cfg, A, B, p, q)
-    time_triple, _, _ = accuracy.companion_triples(cfg)
+    time_triple, space, _ = accuracy.companion_triples(cfg)
     assert [c if c is accuracy.MAIN else c["time"]["dt"] for c in time_triple] == [900.0, accuracy.MAIN, 3600.0]
-    est, _ = accuracy.estimate(cfg, MPI.COMM_SELF, main=main, runs=runs)
+    assert [c if c is accuracy.MAIN else (c["domain"]["cells"], c["time"]["dt"]) for c in space] == \
+        [(64, 1800.0), accuracy.MAIN, (16, 1800.0)]
     sc = accuracy.scales(main)
+    true = {quant: accuracy.measure(quant, main[quant] - exact[quant], sc[quant]) for quant in accuracy.QUANTITIES}
+    est, _ = accuracy.estimate(cfg, MPI.COMM_SELF, main=main, runs=runs)
     assert est["time_refined"]
     for quant in accuracy.QUANTITIES:
-        true = accuracy.measure(quant, main[quant] - exact[quant], sc[quant])
-        assert est["quantities"][quant]["total"] == pytest.approx(true, rel=1e-6), quant
-    asked = []
-    mine = dict(runs)
-    key_of_main = accuracy.companion_key(cfg)
-
-    class Recorder(dict):
-        def __contains__(self, k):
-            asked.append(k)
-            return dict.__contains__(self, k)
-    pred, _ = accuracy.estimate(cfg, MPI.COMM_SELF, runs=Recorder(mine), predict=True)
-    assert key_of_main in asked and pred["time_refined"]
-    sc2 = accuracy.scales(runs[accuracy.companion_key(accuracy.coarsened_time(cfg, 2))])
-    for quant in accuracy.QUANTITIES:
-        true2 = accuracy.measure(quant, main[quant] - exact[quant], sc2[quant])
-        assert pred["quantities"][quant]["total"] == pytest.approx(true2, rel=1e-6), quant
+        assert est["quantities"][quant]["total"] == pytest.approx(true[quant], rel=1e-6), quant
+    # the rounds' estimate (predict) measures the time part from the run made as a
+    # companion: the same numbers; and neither it nor the estimate after it runs anything
+    # that is in `runs` (the main run included)
+    monkeypatch.setattr(accuracy, "sample", lambda *a, **k: pytest.fail("ran a run already made"))
+    for kw in ({"predict": True}, {}):
+        again, _ = accuracy.estimate(cfg, MPI.COMM_SELF, runs=dict(runs), **kw)
+        for quant in accuracy.QUANTITIES:
+            assert again["quantities"][quant]["total"] == pytest.approx(true[quant], rel=1e-6), (kw, quant)
     # the steps a choice may take: 2 per interval, or a multiple of 4; the graded span long
     # enough for 8 graded steps of the coarsest time companion (2 dt at 2 per interval)
     assert [accuracy._divides(3600.0, h) for h in (5000.0, 1800.0, 1700.0, 900.0, 800.0)] == \
@@ -155,16 +152,17 @@ def test_two_steps_per_report_interval_take_the_time_triple_around_the_run():
         [14400.0, 14400.0, 7200.0, 3600.0]
 
 
-def test_a_target_met_with_room_to_spare_tries_two_steps_per_interval():
-    """The strip at 1e-2: the a-priori start (16 cells, dt 900 s) meets it at a quarter of
-    it; one more round at dt 1800 s (two steps per report interval, half the steps) meets
-    0.8 of it and is kept, its time part from (900, 1800, 3600 s)."""
+def test_a_loose_target_starts_at_two_steps_per_interval():
+    """The strip at 1e-2: the a-priori start is 16 cells at dt 1800 s (two steps per report
+    interval, 26 steps where dt 900 s takes 50), met in its first round with its time part
+    from (900, 1800, 3600 s); at 1e-3 the cube's dt 450 s as before."""
     cfg, _ = load_config(os.path.join(ROOT, "configs", "homogeneous.yaml"), QUIET)
     out, est, rounds = accuracy.choose(cfg, MPI.COMM_SELF, 1e-2, set())
-    assert [r["dt"] for r in rounds] == [900.0, 1800.0] and out["time"]["dt"] == 1800.0
-    assert rounds[0]["largest_bound"] < 0.5e-2 and rounds[1]["largest_bound"] <= 0.8e-2
-    assert est["time_refined"] and est["largest"] <= 1e-2
+    assert [(r["cells"], r["dt"]) for r in rounds] == [(16, 1800.0)]
+    assert est["time_refined"] and est["largest"] <= 0.5e-2
     assert out["time"]["grading_span"] == 14400.0 and out["solver"]["update_tolerance"] == pytest.approx(1e-6)
+    first, _, _ = accuracy.choose(cfg, MPI.COMM_SELF, 1e-3, set(), max_rounds=0, final=False)
+    assert (first["domain"]["cells"], first["time"]["dt"]) == (40, 450.0)
 
 
 def test_the_choice_refines_by_the_nominal_order_where_a_triple_is_not_asymptotic():

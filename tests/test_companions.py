@@ -193,6 +193,7 @@ def test_key_names_the_whole_config():
 
 @pytest.mark.parametrize("sets, rechosen", [
     ([], False),                                               # the first candidate is the choice
+    (["accuracy.target=1e-2"], False),     # two steps per report interval: the run is the rounds' companion
     (["discretisation.degree=1", "accuracy.target=1e-2"], True),  # three rounds: the run is made again
 ])
 def test_runs_with_and_without_the_worker_are_the_same(tmp_path, sets, rechosen):
