@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import copy
 import math
+import statistics
 import time
 
 import numpy as np
@@ -206,7 +207,7 @@ def common_order(vf: dict, vc: dict, sc: dict) -> float | None:
         m_f, m_c = measure(q, vf[q], sc[q]), measure(q, vc[q], sc[q])
         if m_f > ROUNDOFF and m_c > 0:
             ps.append(math.log2(m_c / m_f))
-    return float(np.median(ps)) if ps else None
+    return float(statistics.median(ps)) if ps else None
 
 
 # -- companions: the same scene, coarser -------------------------------------------------
@@ -853,8 +854,10 @@ def speculate(cfg: dict, comm) -> Speculation | None:
     first, _, _ = choose(cfg, comm, target, given, samples, max_rounds=0, final=False)
     # the companions as the choice's first round will ask for them (before `_given` is set
     # for the run: the pool knows a companion by its whole config)
+    # this process's share: the run, and its figures where it draws them (FIGURES_COST)
+    busy = companions.cost(first) + (companions.FIGURES_COST if cfg["output"].get("figures", True) else 0.0)
     pool.prefetch([(companions.key_of(c, samples), c, samples) for c in companion_list(first, samples)],
-                  busy=companions.cost(first))
+                  busy=busy)
     first["_given"] = sorted(given | set(CHOSEN_KEYS))
     return Speculation(cfg, first, comm)
 

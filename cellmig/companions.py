@@ -180,6 +180,13 @@ def _die_with(parent: int) -> None:
         os._exit(0)
 
 
+# The default run's two figures in units of `cost`: 0.126 s against 0.096 s for a companion of
+# cost 38.4 (40 cells at dt 900 s over 8 h), cProfile of `cellmig run`, 2026-12-14. With it in
+# this process's share the worker takes all four of the default run's companions (it took
+# three, and this process ran the fourth after the run, then drew the figures)
+FIGURES_COST = 50.0
+
+
 def cost(cfg: dict) -> float:
     """A companion's relative cost, for sharing them out: its steps × (1 + cells / 200) (a 1D
     step's cost is mostly a fixed overhead; in 2D/3D the cells dominate)."""

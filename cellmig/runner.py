@@ -398,10 +398,13 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
             if serial and received["sig"] is not None:
                 raise KeyboardInterrupt(received["sig"])
             main = sampler.result(sim, comm, info["wall"], info["steps"]) if sampler is not None else None
+            # the figures first: they read the run's files, not its estimate, and are drawn
+            # while the companion worker still runs the choice's companions (speculate
+            # counts them in this process's share)
+            figs = plot_run(folder.path) if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else []
             if confirm is not None:
                 chosen = confirmed(confirm, folder, main)
             error = accuracy.report_for_run(cfg, comm, t_end, sim, chosen, folder.log, main=main)
-            figs = plot_run(folder.path) if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else []
         except KeyboardInterrupt as exc:
             for sig in old:                  # a second signal must not cut the folder's last words
                 signal.signal(sig, signal.SIG_IGN)
