@@ -100,7 +100,9 @@ CANDIDATES = 3
 def paired(sides, rounds=PAIRED_ROUNDS):
     """Each side's candidates ((label, fn) pairs, fn returning a dict with its "wall") timed in
     `rounds` interleaved rounds: every candidate once a round, the order rotated, each under
-    the CPU lock. A side's wall in a round is its cheapest candidate's. The ratio of two sides
+    the CPU lock. A side's candidate is the one of least median; its walls are the side's
+    rounds (not each round's least over the candidates: a minimum of three noisy walls
+    against one would favour the side with more candidates). The ratio of two sides
     (`ratio`) is the median over the rounds of the ratio of their walls: a slow phase of the
     shared machine falls on both sides of a round alike (consecutive repeats of one side,
     as `timed` makes, put it on one side: the peer's 59-cell run took 7.0 ms in one run of
@@ -115,7 +117,7 @@ def paired(sides, rounds=PAIRED_ROUNDS):
     out = {}
     for side, cands in sides.items():
         best = min(cands, key=lambda c: statistics.median(walls[(side, c[0])]))[0]
-        out[side] = {"rounds": [min(walls[(side, label)][r] for label, _ in cands) for r in range(rounds)],
+        out[side] = {"rounds": list(walls[(side, best)]),
                      "best": best, "best_median": statistics.median(walls[(side, best)]),
                      "candidates": {label: walls[(side, label)] for label, _ in cands}}
     return out

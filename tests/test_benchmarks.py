@@ -158,8 +158,10 @@ def test_fd_front_quick(tmp_path):
             pr = pt["rounds"]
             per = [p / o for p, o in zip(pr["peer"]["rounds"], pr["ours"]["rounds"])]
             assert len(per) == 7 and pt["peer_over_ours"] == pytest.approx(sorted(per)[3], rel=1e-12)
-            assert all(min(w[r] for w in pr["peer"]["candidates"].values()) == pr["peer"]["rounds"][r]
-                       for r in range(7))
+            for side in ("peer", "ours"):
+                c = pr[side]["candidates"]
+                best = min(c, key=lambda k: sorted(c[k])[3])          # the least median
+                assert pr[side]["best"] == best and pr[side]["rounds"] == c[best]
     assert res["meets_bar"] == all(t["paired"] and t["paired"]["peer_over_ours"] >= 1 for t in res["table"])
     # the accuracy-driven runs: Newton stopped at 1e-4 of the target (as chosen), the
     # hand-picked comparator (where the quick grid has one) at ≤ the chosen run's error
