@@ -101,8 +101,10 @@ def paired(sides, rounds=PAIRED_ROUNDS):
     """Each side's candidates ((label, fn) pairs, fn returning a dict with its "wall") timed in
     `rounds` interleaved rounds: every candidate once a round, the order rotated, each under
     the CPU lock. A side's candidate is the one of least median; its walls are the side's
-    rounds (not each round's least over the candidates: a minimum of three noisy walls
-    against one would favour the side with more candidates). The ratio of two sides
+    rounds (not each round's least over the candidates, a minimum of three noisy walls
+    against one. The least of three medians, taken from the same rounds, still favours
+    the side with more candidates a little: the accuracy-driven ratios, one chosen run
+    against three hand-picked ones, lean against the chosen run). The ratio of two sides
     (`ratio`) is the median over the rounds of the ratio of their walls: a slow phase of the
     shared machine falls on both sides of a round alike (consecutive repeats of one side,
     as `timed` makes, put it on one side: the peer's 59-cell run took 7.0 ms in one run of

@@ -387,10 +387,18 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
     def here(c, n):
         return sample(c, comm, n)
 
+    failed = {}                          # a companion that failed fails again without a run
+
     def run(c):
         key = companion_key(c)
+        if key in failed:
+            raise failed[key]
         if key not in runs:
-            runs[key] = pool.result(companions.key_of(c, samples), c, samples, here)
+            try:
+                runs[key] = pool.result(companions.key_of(c, samples), c, samples, here)
+            except StepFailure as exc:
+                failed[key] = exc
+                raise
         return runs[key]
     time_triple, space, refine = companion_triples(cfg, samples)
     two = time_triple[1] is MAIN         # two steps per report interval: (dt/2, dt, 2 dt)
@@ -579,9 +587,11 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
     Returns (config, its estimate, the rounds tried).
 
     The rounds run the companions only and predict the time part (see `estimate`; at two
-    steps per report interval they make the run itself as a companion); the main run is
-    made once, at the end: here (`final`, or taken from `runs`), or by the caller as the run
-    with outputs, whose estimate then reuses the companions in `runs`.
+    steps per report interval they make the run itself as a companion, or take it from
+    `runs`: the speculative run); the main run is made at the end: here (`final`, or taken
+    from `runs`), or by the caller as the run with outputs (at two steps per interval
+    without speculation, a second time), whose estimate then reuses the companions in
+    `runs`.
 
     The scheme: P2 and fixed-step BDF3 with a graded start (γ = 2 over the first report
     intervals, `grading_span`), Newton stopped on its update at NEWTON_FRACTION of the
@@ -627,7 +637,7 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
         if graded:
             tc["grading_span"] = grading_span(tc["dt"], interval)
 
-    two = {interval / 2.0: E_T_TWO_STEPS} if disc["degree"] == 2 and tc["method"] == "bdf" and \
+    two = {interval / 2.0: E_T_TWO_STEPS} if graded and disc["degree"] == 2 and tc["method"] == "bdf" and \
         int(tc.get("order", 2)) == 3 and not tc.get("adaptive") else None
     take(*_cheapest(SAFETY * target, e_h0, p0, e_t0, q0, cells0, dt0, free_mesh, free_dt, interval, t_end, 4, graded,
                     e_t_at=two))
@@ -824,8 +834,12 @@ class Speculation:
                          "go on the other core; the choice is confirmed after the run"]
 
     def confirm(self, failed: bool = False, main: dict | None = None) -> Chosen:
-        """`main`: the run made, sampled (a RunSampler's result), for the choice to reuse."""
+        """`main`: the run made, sampled (a RunSampler's result), for the choice to reuse;
+        its wall also times this process for the pool, so that a silent worker is waited
+        for a bounded time even where the worker was given every companion."""
         made = {companion_key(self.cfg): main} if main is not None and not failed else None
+        if main is not None:
+            companions.pool(self.comm).timed_here(companions.cost(self.cfg), float(main["wall"]))
         chosen = choose_for_run(self.user_cfg, self.comm, made)
         same = chosen.cfg == self.cfg
         if same and not failed:

@@ -281,6 +281,13 @@ class Pool:
         self.queue = [it for it in self.queue if it[0] != key]
         return self._here(run_here, cfg, samples)
 
+    def timed_here(self, cost_units: float, seconds: float) -> None:
+        """A run made in this process outside the pool (the speculative run): its rate bounds
+        the wait for the worker as this process's own companions do."""
+        if cost_units > 0.0 and seconds > 0.0:
+            self.here_cost += cost_units
+            self.here_seconds += seconds
+
     def _here(self, run_here, cfg, samples):
         import time
         t0 = time.perf_counter()

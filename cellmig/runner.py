@@ -379,7 +379,10 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         # made on the paths every rank takes alike)
         return write_log_view(os.path.join(folder.path, "petsc_log_view.txt"), sim.problem.dm.getComm())
     try:
-        info = sim.run(t_end, on_step=on_step)
+        # under speculation the run stops at the report times as accuracy.sample's runs do
+        # (the choice takes its sample for the companion it would make: the same numbers)
+        info = sim.run(t_end, on_step=on_step,
+                       stops=sampler.marks[:-1] if confirm is not None and sampler is not None else ())
         sim.write_profile(int(cfg["output"].get("profile_points", 201)))
         final_cells.write(sim, folder.path, outlines)
         sim.checkpoint()
@@ -394,6 +397,7 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         serial = comm.Get_size() == 1
         if serial:
             raise_on_signals(old)
+        figs = []
         try:
             if serial and received["sig"] is not None:
                 raise KeyboardInterrupt(received["sig"])
@@ -414,7 +418,8 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
                 sim.warnings.append("interrupted after its steps, before the accuracy choice confirmed this "
                                     "discretisation (its first candidate); run it again for the choice and the estimate")
             folder.finish("interrupted", f"{signal.Signals(signum).name} after the run's steps; its outputs are "
-                          "complete, its error estimate is not", segment=seg, warnings=sim.warnings)
+                          "complete, its error estimate is not", segment=seg, warnings=sim.warnings,
+                          figures=[os.path.basename(f) for f in figs])
             return 128 + signum
         provenance_after()
         folder.finish("completed", None, segment=seg, summary=getattr(sim, "last_summary", {}), warnings=sim.warnings,

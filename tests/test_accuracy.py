@@ -165,6 +165,25 @@ def test_a_loose_target_starts_at_two_steps_per_interval():
     assert (first["domain"]["cells"], first["time"]["dt"]) == (40, 450.0)
 
 
+def test_the_speculative_run_is_the_rounds_companion_at_two_steps(monkeypatch):
+    """`cellmig run` at 1e-2 runs the first candidate (two steps per interval) before the
+    choice; confirm(main=...) hands that run to the choice's round, which needs it as its
+    middle companion: it is not made again, and the choice is the run made."""
+    cfg, _ = load_config(os.path.join(ROOT, "configs", "homogeneous.yaml"), QUIET + ["accuracy.target=1e-2"])
+    first, _, _ = accuracy.choose(cfg, MPI.COMM_SELF, 1e-2, set(cfg["_given"]), max_rounds=0, final=False)
+    assert accuracy.two_steps_per_interval(first)
+    main = accuracy.sample(first, MPI.COMM_SELF)
+    key, real = accuracy.companion_key(first), accuracy.sample
+
+    def sample(c, *a, **k):
+        assert accuracy.companion_key(c) != key, "the run made was made again"
+        return real(c, *a, **k)
+    monkeypatch.setattr(accuracy, "sample", sample)
+    first["_given"] = sorted(set(cfg["_given"]) | set(accuracy.CHOSEN_KEYS))
+    chosen = accuracy.Speculation(cfg, first, MPI.COMM_SELF).confirm(main=main)
+    assert chosen.cfg == first and chosen.runs[key] is main
+
+
 def test_the_choice_refines_by_the_nominal_order_where_a_triple_is_not_asymptotic():
     """_order: the observed order of the part's worst quantity, clamped; the scheme's own
     where that quantity's triple is outside the asymptotic range (its observed order is no
