@@ -156,15 +156,20 @@ def searched_label(n, dt, grading, span):
     return f"P2 BDF3 graded n={n} dt={dt}s gamma={grading:g} span={span / 3600:g} h"
 
 
+def strip_config(sets=()):
+    """The homogeneous strip's config with `sets`, without outputs."""
+    from cellmig.config import load_config
+    cfg, _ = load_config(os.path.join(CONFIGS, "homogeneous.yaml"),
+                         list(sets) + ["output.fields=false", "output.figures=false"])
+    return cfg
+
+
 def sampled(sets):
     """The homogeneous strip run as an accuracy request's runs are (accuracy.sample: every
     reported quantity at the report times, the final midline profile; no outputs)."""
     from mpi4py import MPI
     from cellmig import accuracy
-    from cellmig.config import load_config
-    cfg, _ = load_config(os.path.join(CONFIGS, "homogeneous.yaml"),
-                         sets + ["output.fields=false", "output.figures=false"])
-    return accuracy.sample(cfg, MPI.COMM_WORLD)
+    return accuracy.sample(strip_config(sets), MPI.COMM_WORLD)
 
 
 def edges_of(s):
@@ -203,7 +208,7 @@ def search(ref_all, points, log):
     return {"rows": rows, "front": pareto(rows)}
 
 
-def accuracy_driven(ref_all, rows, levels, log, candidates=3):
+def accuracy_driven(ref_all, rows, levels, log, candidates=CANDIDATES):
     """For each target T: the run `accuracy.choose` picks (its Newton, grading and all),
     timed as accuracy.sample runs it, against the cheapest run of cellmig's grid at ≤ its
     error, once in every reported quantity (what the request bounds) and once in the edges
@@ -211,12 +216,10 @@ def accuracy_driven(ref_all, rows, levels, log, candidates=3):
     chosen run in paired rounds (`paired`), the ratio the median of the rounds'."""
     from mpi4py import MPI
     from cellmig import accuracy
-    from cellmig.config import load_config
     ref = edges_of(ref_all)
     out = []
     for T in levels:
-        cfg, _ = load_config(os.path.join(CONFIGS, "homogeneous.yaml"), ["output.fields=false", "output.figures=false"])
-        chosen, est, rounds = accuracy.choose(cfg, MPI.COMM_WORLD, T, set())
+        chosen, est, rounds = accuracy.choose(strip_config(), MPI.COMM_WORLD, T, set())
         r = timed(lambda: accuracy.sample(chosen, MPI.COMM_WORLD))
         tc = chosen["time"]
         row = {"target": T, "chosen": f"P2 n={chosen['domain']['cells']} dt={tc['dt']:.4g}s gamma={tc['grading']:g} "

@@ -402,7 +402,7 @@ def estimate(cfg: dict, comm, main: dict | None = None, samples: int = DEFAULT_S
         return runs[key]
     time_triple, space, refine = companion_triples(cfg, samples)
     two = time_triple[1] is MAIN         # two steps per report interval: (dt/2, dt, 2 dt)
-    t2 = coarsened_time(cfg, 2)
+    t2 = time_triple[2] if two else time_triple[1]
     triples = {"time": (time_triple, two, dict.fromkeys(QUANTITIES, q_max)),
                "space": (space, refine, p_max)}
     # the companions in the order asked for below (the second core's worker takes the

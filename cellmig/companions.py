@@ -293,8 +293,7 @@ class Pool:
         t0 = time.perf_counter()
         with self.one_thread():
             out = run_here(cfg, samples)
-        self.here_seconds += time.perf_counter() - t0
-        self.here_cost += cost(cfg)
+        self.timed_here(cost(cfg), time.perf_counter() - t0)
         return out
 
     def one_thread(self):
