@@ -11,6 +11,7 @@ the CSV/JSON files and prints.
 from __future__ import annotations
 
 import functools
+import math
 import os
 import time
 
@@ -181,14 +182,21 @@ class Simulation:
                 return False
             self.step = step0 + step
             self.t = t
-            U = self.local_solution()
-            flags = np.zeros(2)
-            self.comm.Allreduce(np.array([float(self._stop), float(not np.isfinite(U).all())]), flags, op=MPI.MAX)
+            # a stop asked for on any rank and a NaN or inf anywhere in the solution, reduced
+            # over the ranks in one call (on one rank none: a small strip's step is 0.3 ms)
+            owned = Xv.getArray(readonly=True)
+            bad = not math.isfinite(owned.sum()) and not np.isfinite(owned).all()   # (a sum that overflows is not NaN)
+            flags = np.array([float(self._stop), float(bad)])
+            if self.comm.Get_size() > 1:
+                self.comm.Allreduce(MPI.IN_PLACE, flags, op=MPI.MAX)
             if flags[1]:
                 # stop at this step; the failure is reported once the integrator returns
                 self._failure = f"NaN or inf in the solution at step {self.step} (t = {t:.6g} s)"
                 return True
-            # the quadrature state only where something reads it (a record, a non-uniform substrate)
+            # the local solution and the quadrature state only where something reads them (a
+            # record, a non-uniform substrate)
+            reads = rec is not None or (self.mechanics and not self.parts.substrate.is_uniform)
+            U = self.local_solution() if reads else None
             state = self.problem.quadrature_state(t, U) if self.mechanics and (
                 rec is not None or not self.parts.substrate.is_uniform) else None
             if state is not None:

@@ -486,3 +486,31 @@ def test_a_3d_direct_solve_gives_the_modified_attempts_more_iterations_and_agree
     _, strip = _strip_edges(["discretisation.degree=2", "domain.cells=8", "time.method=bdf",
                              "time.dt=3600 s", "solver.update_tolerance=1e-3"])
     assert strip["modified_iterations"] == 4
+
+
+def _check_field_positions(dim):
+    from cellmig.core import solvers
+    comm = MPI.COMM_WORLD
+    prob, _ = mms.build(comm, dim, 12 if dim == 1 else 6, 2, transient=True)
+    start = prob.J.getOwnershipRange()[0]
+    got = prob.field_positions()
+    for name, iset in solvers.field_index_sets(prob.layout).items():
+        assert np.array_equal(got[name], iset.getIndices() - start), name
+        iset.destroy()
+    assert sum(v.size for v in got.values()) == prob.J.getLocalSize()[0]
+    prob.destroy()
+
+
+@pytest.mark.parametrize("dim", [1, 2])
+def test_field_positions_are_the_field_decomposition(dim):
+    """Problem.field_positions (the fields' owned entries, from the local-to-global map) are
+    the DM's field decomposition: the modified Newton's per-field norms read them, and a
+    field's entry counted under another would weigh its update by the wrong size."""
+    _check_field_positions(dim)
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("dim", [1, 2])
+def test_field_positions_are_the_field_decomposition_on_every_rank(dim):
+    """The same on each rank's owned part (ghost dofs are another rank's)."""
+    _check_field_positions(dim)

@@ -128,6 +128,7 @@ class Assembler:
                 self.internal.update(term.initial_internal((self.nc, len(rule.quad.weights))))
         self.trial_internal: dict[str, np.ndarray] = {}
         self._checked: set = set()       # (id(term), jacobian) whose contribution passed check_declared
+        self._line_residual_checked = False     # every term's residual on the 1D path (_residual_line)
         self.pairs = self.couplings()
         self._pairset = set(self.pairs)
         # 1D meshes: reference tables and plain GEMMs (core/line_kernels.py)
@@ -423,21 +424,26 @@ class Assembler:
         """residual() on a 1D mesh: the terms' f0/f1 summed per field, one GEMM per field and
         rule, one bincount (core/line_kernels.py)."""
         lk = self.line
-        R = np.zeros(lk.rdofs.size)
-        self.trial_internal = {}
+        # the first rule's group of terms writes every entry (residual_values, first=True)
+        R = np.empty(lk.rdofs.size) if self.groups else np.zeros(lk.rdofs.size)
+        self.trial_internal = trial = {}
+        check = not self._line_residual_checked
         for i, (rule, terms) in enumerate(self.groups):
             s = self.state(t, U, Udot, rule)
             f0: dict = {}
             f1: dict = {}
             for term in terms:
                 c = term.evaluate(s, False)
-                self._check(term, c, False)
+                if check:
+                    self._check(term, c, False)
                 for k, v in c.f0.items():
                     f0.setdefault(k, []).append(v)
                 for k, v in c.f1.items():
                     f1.setdefault(k, []).append(v)
-                self.trial_internal.update(c.internal)
+                if c.internal:
+                    trial.update(c.internal)
             lk.residual_values(rule, f0, f1, R, first=i == 0)
+        self._line_residual_checked = True      # every term's first residual passed check_declared
         out = lk.scatter(R, self.layout.nlocal)
         for frule, terms in self.facet_groups:
             s = frule.state(self.layout, t, U, Udot, self.dt, self.internal)

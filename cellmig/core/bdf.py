@@ -55,6 +55,8 @@ def lagrange_values(t: float, T) -> list[float]:
 def lagrange_derivatives(t: float, T) -> list[float]:
     """L_k'(t) of the Lagrange basis on the nodes T: the BDF coefficients when t = T[0]."""
     n = len(T)
+    if t == T[0]:
+        return _bdf_coefficients(T)
     out = []
     for k in range(n):
         d = 0.0
@@ -67,6 +69,27 @@ def lagrange_derivatives(t: float, T) -> list[float]:
                     L *= (t - T[i]) / (T[k] - T[i])
             d += L
         out.append(d)
+    return out
+
+
+def _bdf_coefficients(T) -> list[float]:
+    """lagrange_derivatives(T[0], T), bit for bit, without its O(n³) loop (a tenth of a small
+    strip's step): at t = T[0] every product over i that takes i = 0 has the factor
+    (t − T[0]) = 0, so for k ≠ 0 only j = 0 remains, and for k = 0 every factor
+    (t − T[i])/(T[0] − T[i]) is exactly 1. The products that remain are formed in the same
+    order as there, and the terms skipped add ±0."""
+    n = len(T)
+    t0 = T[0]
+    d0 = 0.0
+    for j in range(1, n):
+        d0 += 1.0 / (t0 - T[j])
+    out = [d0]
+    for k in range(1, n):
+        L = 1.0 / (T[k] - t0)
+        for i in range(1, n):
+            if i != k:
+                L *= (t0 - T[i]) / (T[k] - T[i])
+        out.append(L)
     return out
 
 

@@ -64,6 +64,7 @@ class Problem:
         # a field without a diagonal block (a Lagrange multiplier such as Π) makes a saddle point
         self.saddle = any((f.name, f.name) not in pairs for f in layout.fields)
         self._solver_objects = []
+        self._solver_choice = None
         # the preconditioning matrix of the saddle point's iterative solver (core/augmented.py):
         # the Jacobian with its u–u block augmented; None (P = J) for every other solver
         self.augmentation = None
@@ -77,9 +78,34 @@ class Problem:
 
     def solver_choice(self) -> tuple[str, dict]:
         """("direct" | "iterative", its PETSc options): the default for this system's size
-        (core/solvers.py); `solver.petsc_options` and the command line win over it."""
-        return solvers.choose(self.mesh.comm.Get_size(), self.layout.nglobal, self.saddle,
-                              [f.name for f in self.layout.fields])
+        (core/solvers.py); `solver.petsc_options` and the command line win over it. Made
+        once: every time integrator of the problem asks (the accuracy request's runs make
+        several), and the answer depends on nothing that changes."""
+        if self._solver_choice is None:
+            self._solver_choice = solvers.choose(self.mesh.comm.Get_size(), self.layout.nglobal, self.saddle,
+                                                 [f.name for f in self.layout.fields])
+        kind, opts = self._solver_choice
+        return kind, dict(opts)
+
+    def field_positions(self) -> dict[str, np.ndarray]:
+        """Each field's entries in the owned part of a global vector, sorted: the field's
+        local dofs through the DM's local-to-global map, those this rank owns (constrained
+        dofs map to negative indices). The same indices as the DM's field decomposition
+        (core/solvers.field_index_sets; tests/test_newton.py compares them on 1 and 2 ranks),
+        without its sub-DMs: 0.3 ms, a twentieth of a small strip's run, when each time
+        integrator made them. Local: no collective call."""
+        lgmap = self.layout.lgmap
+        start, end = self.J.getOwnershipRange()
+        positions = {}
+        mine = np.zeros(end - start, dtype=bool)
+        for f in self.layout.fields:
+            seen = np.zeros(self.layout.nlocal, dtype=bool)
+            seen[self.layout.cell_dofs[f.name]] = True
+            glob = np.asarray(lgmap.apply(np.flatnonzero(seen).astype(PETSc.IntType)), dtype=np.intp)
+            mine[:] = False
+            mine[glob[(glob >= start) & (glob < end)] - start] = True
+            positions[f.name] = np.flatnonzero(mine)
+        return positions
 
     def solver_options(self) -> dict:
         return self.solver_choice()[1]

@@ -56,9 +56,11 @@ class QuadState:
 
     def cached(self, key, fn):
         """fn() once per state: terms share kinematics instead of recomputing them."""
-        if key not in self.cache:
-            self.cache[key] = fn()
-        return self.cache[key]
+        cache = self.cache
+        if key in cache:
+            return cache[key]
+        value = cache[key] = fn()
+        return value
 
     @property
     def dim(self) -> int:
@@ -69,13 +71,21 @@ class QuadState:
         return self.X.shape[:2]
 
 
-@dataclass
 class Contribution:
-    f0: dict[str, np.ndarray] = field(default_factory=dict)
-    f1: dict[str, np.ndarray] = field(default_factory=dict)
-    g: dict[tuple[str, str], dict[str, np.ndarray]] = field(default_factory=dict)
-    gt: dict[tuple[str, str], dict[str, np.ndarray]] = field(default_factory=dict)
-    internal: dict[str, np.ndarray] = field(default_factory=dict)   # trial internal variables
+    """A term's f0, f1, g and gt (and its trial internal variables). A plain class with
+    slots, not a dataclass: every term makes one per residual, and on a 1D strip the
+    dataclass's five default factories were a tenth of a term's cost."""
+    __slots__ = ("f0", "f1", "g", "gt", "internal")
+
+    def __init__(self, f0=None, f1=None, g=None, gt=None, internal=None):
+        self.f0: dict[str, np.ndarray] = {} if f0 is None else f0
+        self.f1: dict[str, np.ndarray] = {} if f1 is None else f1
+        self.g: dict[tuple[str, str], dict[str, np.ndarray]] = {} if g is None else g
+        self.gt: dict[tuple[str, str], dict[str, np.ndarray]] = {} if gt is None else gt
+        self.internal: dict[str, np.ndarray] = {} if internal is None else internal   # trial internal variables
+
+    def __repr__(self):
+        return f"Contribution(f0={self.f0!r}, f1={self.f1!r}, g={self.g!r}, gt={self.gt!r}, internal={self.internal!r})"
 
     def add(self, kind: str, name: str, arr: np.ndarray) -> None:
         store = getattr(self, kind)

@@ -151,11 +151,7 @@ class TimeIntegrator:
         """core/newton.py's solver on the steps' KSP, each field's owned entries for its norms."""
         p = self.problem
         p.keep_rate_part = True         # shifts moved without assembling (core/newton.py)
-        start = self.F.getOwnershipRange()[0]
-        positions = {}
-        for name, iset in solvers.field_index_sets(p.layout).items():
-            positions[name] = (iset.getIndices() - start).astype(np.intp)
-            iset.destroy()
+        positions = p.field_positions()
         ksp = self.ts.getSNES().getKSP()
         dear = solvers.factorisation_is_dear(ksp.getType(), ksp.getPC().getType(), p.mesh.dim)
         return ModifiedNewton(ksp, p.J, p.preconditioning_matrix, positions, tolerance,

@@ -43,16 +43,20 @@ def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _kinematics(s: QuadState, u: str | None):
-    """F, J, F⁻¹ at the points (F = I where there is no displacement field), shared by all terms."""
-    def compute():
+    """F, J, F⁻¹ at the points (F = I where there is no displacement field), shared by all
+    terms (the state's cache read first: every term of a residual asks, and a closure made
+    per call cost more than the lookup)."""
+    key = ("kinematics", u)
+    kin = s.cache.get(key)
+    if kin is None:
         d = s.dim
         if u is None or u not in s.grads:
             F = np.broadcast_to(_eye(d), s.shape + (d, d))
         else:
             F = s.grads[u] + _eye(d)
         J, Finv = det_inv(F)
-        return F, J, Finv
-    return s.cached(("kinematics", u), compute)
+        kin = s.cache[key] = (F, J, Finv)
+    return kin
 
 
 def _position(s: QuadState, u: str | None):
@@ -103,9 +107,18 @@ class _Contact:
         """(m, ∂m/∂F), shared by the terms of a state; a residual gets (m, None) from the
         reduction's contact_value where the derivative has not been computed anyway."""
         key = ("contact", id(self.red), self.h0)
-        if jacobian or key in s.cache:
-            return s.cached(key, lambda: self.red.contact(F, self.h0))
-        return s.cached(("contact value",) + key[1:], lambda: (self.red.contact_value(F, self.h0), None))
+        cache = s.cache
+        m = cache.get(key)
+        if m is not None:
+            return m
+        if jacobian:
+            m = cache[key] = self.red.contact(F, self.h0)
+            return m
+        vkey = ("contact value", id(self.red), self.h0)
+        m = cache.get(vkey)
+        if m is None:
+            m = cache[vkey] = (self.red.contact_value(F, self.h0), None)
+        return m
 
 
 class Friction(Term, _Contact):
@@ -211,13 +224,21 @@ class FlowTerm(Term):
         measure with a `value(F)` method, such as the solid's contact density)."""
         F, J, Finv = _kinematics(s, self.u)
         key = ("flow_measure", self.measure)
-        if not jacobian and key not in s.cache and (self.measure is None or hasattr(self.measure, "value")):
-            m = (J, None) if self.measure is None else \
-                s.cached(("flow_measure value", self.measure), lambda: (self.measure.value(F), None))
+        cache = s.cache
+        m = cache.get(key)
+        if m is not None:
+            return F, J, Finv, m[0], m[1]
+        if not jacobian and (self.measure is None or hasattr(self.measure, "value")):
+            if self.measure is None:
+                return F, J, Finv, J, None
+            vkey = ("flow_measure value", self.measure)
+            m = cache.get(vkey)
+            if m is None:
+                m = cache[vkey] = (self.measure.value(F), None)
         elif self.measure is None:
-            m = s.cached(key, lambda: (J, J[..., None, None] * Finv.swapaxes(-1, -2)))
+            m = cache[key] = (J, J[..., None, None] * Finv.swapaxes(-1, -2))
         else:
-            m = s.cached(key, lambda: self.measure(F))
+            m = cache[key] = self.measure(F)
         return F, J, Finv, m[0], m[1]
 
 
