@@ -425,11 +425,13 @@ class Assembler:
         rule, one bincount (core/line_kernels.py)."""
         lk = self.line
         # the first rule's group of terms writes every entry (residual_values, first=True)
-        R = np.empty(lk.rdofs.size) if self.groups else np.zeros(lk.rdofs.size)
+        R = lk.residual_buffer() if self.groups else np.zeros(lk.rdofs.size)
         self.trial_internal = trial = {}
         check = not self._line_residual_checked
         for i, (rule, terms) in enumerate(self.groups):
-            s = self.state(t, U, Udot, rule)
+            vals, grads, rates = lk.fields_into(rule, U, Udot)      # valid during this call
+            s = QuadState(t=t, X=rule.Xq, values=vals, grads=grads, rates=rates, dt=self.dt,
+                          internal=self.internal, weights=rule.wdet)
             f0: dict = {}
             f1: dict = {}
             for term in terms:

@@ -110,9 +110,12 @@ class LineRule:
             self.B[f.name] = B
             self.BT[f.name] = np.ascontiguousarray(B.T)
             self.phiT[f.name] = np.ascontiguousarray(phi.T)
+        self.jinv3 = self.jinv[:, None, None]
         self.T: dict = {}
         self.G: dict = {}
         self.H: dict = {}
+        self.field_buffers = None     # the residual's fields (LineKernels.fields_into)
+        self.residual_plan = None     # the residual's loads and blocks (LineKernels.residual_values)
 
     def loads(self, gi: int, rows, K: int):
         """The load array H (nc, K, 2, nq) of field group gi (reused from call to call; laid
@@ -182,6 +185,7 @@ class LineKernels:
                 dofs.append(d.reshape(nc, el.nbasis, f.ncomp).transpose(0, 2, 1))
             D = np.ascontiguousarray(np.concatenate(dofs, axis=1).reshape(nc * K, el.nbasis))   # (a rank may have no cells)
             self.fgroups.append((fs[0].name, rows, K, D))
+        self._R = None              # residual_buffer()
         self.rdofs = (np.concatenate([D.ravel() for _, _, _, D in self.fgroups]) if self.fgroups
                       else np.zeros(0, np.intp))
         self.rules = {id(rule): LineRule(lay, rule, Jinv) for rule, _ in asm.groups}
@@ -249,35 +253,94 @@ class LineKernels:
                 rates[name] = Vd[:, r0:r0 + k].transpose(0, 2, 1) if Vd is not None else np.zeros((nc, nq, k))
         return vals, grads, rates
 
+    def fields_into(self, rule, U, Udot):
+        """fields_at for a residual: the same numbers, written into buffers kept per rule, and
+        the same dicts of views into them each call (the views, reshapes and dicts were a
+        third of fields_at on a small strip). They hold until the next call: the residual
+        uses them at once, and everything that keeps a state (outputs, the Jacobian, the
+        diagnostics) asks fields_at for its own arrays."""
+        lr = self.rules[id(rule)]
+        bufs = lr.field_buffers
+        if bufs is None:
+            bufs = lr.field_buffers = self._field_buffers(lr, Udot is not None)
+        groups, views = bufs
+        if (Udot is None) != (views[2] is None):
+            # the other kind of call from the buffers' (rates or none): fresh arrays
+            return self.fields_at(rule, U, Udot)
+        jinv = lr.jinv3
+        for (name0, rows, K, D), (V, dV, Vd) in zip(self.fgroups, groups):
+            np.matmul(U[D], lr.BT[name0], out=V)
+            np.multiply(V.reshape(lr.nc, K, 2, lr.nq)[:, :, 1, :], jinv, out=dV)
+            if Vd is not None:
+                np.matmul(Udot[D], lr.phiT[name0], out=Vd)
+        vals, grads, rates = views
+        return vals, grads, rates if rates is not None else \
+            {name: np.zeros((lr.nc, lr.nq, k)) for _, rows, _, _ in self.fgroups for name, _, k in rows}
+
+    def _field_buffers(self, lr, with_rates: bool):
+        nc, nq = lr.nc, lr.nq
+        groups, vals, grads, rates = [], {}, {}, ({} if with_rates else None)
+        for name0, rows, K, D in self.fgroups:
+            V = np.empty((nc * K, 2 * nq))
+            dV = np.empty((nc, K, nq))
+            Vd = np.empty((nc * K, nq)) if with_rates else None
+            groups.append((V, dV, Vd))
+            V4 = V.reshape(nc, K, 2, nq)
+            for name, r0, k in rows:
+                vals[name] = V4[:, r0:r0 + k, 0, :].transpose(0, 2, 1)
+                grads[name] = dV[:, r0:r0 + k, :].transpose(0, 2, 1)[..., None]
+                if with_rates:
+                    rates[name] = Vd.reshape(nc, K, nq)[:, r0:r0 + k].transpose(0, 2, 1)
+        return groups, (vals, grads, rates)
+
     # -- residual --------------------------------------------------------------------------
     def residual_values(self, rule, f0: dict, f1: dict, R: np.ndarray, first: bool) -> None:
         """Add (first: write) the element vectors of the summed f0/f1 (field → list of arrays)
-        of one rule into R, the concatenated (nc·K, nb) blocks of the field groups."""
+        of one rule into R, the concatenated (nc·K, nb) blocks of the field groups (R is
+        residual_buffer(): its blocks' views are made once, in the plan)."""
         lr = self.rules[id(rule)]
+        plan = lr.residual_plan
+        if plan is None or plan[0] is not R:
+            plan = lr.residual_plan = self._residual_plan(lr, R)
+        for H, W, Hc, B, Rg, fields in plan[1]:
+            for name, v0, v1, i0, i1 in fields:
+                a0, a1 = f0.get(name), f1.get(name)
+                # every slot written (a field without f0 or f1 gets zeros): no fill first
+                if a0 is not None:
+                    _sum_into(v0, a0, i0)
+                else:
+                    v0[...] = 0.0
+                if a1 is not None:
+                    _sum_into(v1, a1, i1)
+                else:
+                    v1[...] = 0.0
+            H *= W
+            if first:
+                np.matmul(Hc, B, out=Rg)
+            else:
+                Rg += Hc @ B
+
+    def residual_buffer(self) -> np.ndarray:
+        """The element vectors' array R of residual_values, kept: the residual scatters it
+        at once (a new one each call made every plan's views anew)."""
+        if self._R is None:
+            self._R = np.empty(self.rdofs.size)
+        return self._R
+
+    def _residual_plan(self, lr, R):
+        """Per field group: its loads H and weights W, H as the GEMM's rows, the group's table
+        B and block of R, and per field its two load slots with the index that takes a
+        term's f0/f1 to them (the component and gradient axes of length 1 dropped)."""
         nc, nq = lr.nc, lr.nq
-        off = 0
+        groups, off = [], 0
         for gi, (name0, rows, K, D) in enumerate(self.fgroups):
             Rg = R[off:off + D.size].reshape(D.shape)
             off += D.size
             H, W, views = lr.loads(gi, rows, K)
-            for name, r0, k in rows:
-                a0, a1 = f0.get(name), f1.get(name)
-                v0, v1 = views[name]
-                # every slot written (a field without f0 or f1 gets zeros): no fill first
-                if a0 is not None:
-                    v0[...] = _sum(a0)[..., 0] if k == 1 else _sum(a0)
-                else:
-                    v0[...] = 0.0
-                if a1 is not None:
-                    v1[...] = _sum(a1)[..., 0, 0] if k == 1 else _sum(a1)[..., 0]
-                else:
-                    v1[...] = 0.0
-            H *= W
-            Hc = H.reshape(nc * K, 2 * nq)                              # (c, k) rows: a view
-            if first:
-                np.matmul(Hc, lr.B[name0], out=Rg)
-            else:
-                Rg += Hc @ lr.B[name0]
+            fields = [(name, *views[name], (Ellipsis, 0) if k == 1 else Ellipsis,
+                       (Ellipsis, 0, 0) if k == 1 else (Ellipsis, 0)) for name, r0, k in rows]
+            groups.append((H, W, H.reshape(nc * K, 2 * nq), lr.B[name0], Rg, fields))
+        return R, groups
 
     def scatter(self, R: np.ndarray, nlocal: int) -> np.ndarray:
         return np.bincount(self.rdofs, weights=R, minlength=nlocal)
@@ -314,10 +377,12 @@ class LineKernels:
                 np.matmul(Gc, T, out=out)
                 written.add(key)
 
-def _sum(arrs):
+def _sum_into(target, arrs, index):
+    """target[...] = Σ a[index] over arrs, the first two added straight into target (no
+    temporary of the sum, no copy of it)."""
     if len(arrs) == 1:
-        return arrs[0]
-    total = arrs[0] + arrs[1]
+        target[...] = arrs[0][index]
+        return
+    np.add(arrs[0][index], arrs[1][index], out=target)
     for a in arrs[2:]:
-        total = total + a
-    return total
+        target += a[index]

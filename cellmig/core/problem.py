@@ -8,6 +8,8 @@ SNES reports as a failed solve and TS answers by cutting the step.
 """
 from __future__ import annotations
 
+import math
+
 from collections import deque
 from typing import Sequence
 
@@ -193,7 +195,8 @@ class Problem:
         U, Ud = self.to_local(X, t, Xdot)
         try:
             R = self.assembler.residual(t, U, Ud)
-            bad = not np.isfinite(R).all()
+            # a NaN or inf anywhere makes the sum one (a sum that overflows is checked whole)
+            bad = not math.isfinite(R.sum()) and not np.isfinite(R).all()
         except DomainError:
             R, bad = None, True
         self.residual_evaluations += 1

@@ -275,12 +275,10 @@ class PlaneStress(Reduction):
 
     def momentum(self, material, s, kin, jacobian, internal, h0, u, pressure):
         """∫ h0 P_r(F_r) : ∇φ."""
-        out = Contribution()
         P, A, new = self.response(material, kin[0], jacobian, internal, s.dt)
-        out.add("f1", u, h0 * P)
+        out = Contribution(f1={u: h0 * P}, internal=new)
         if jacobian:
             out.add_g(u, u, "g3", h0 * A)
-        out.internal.update(new)
         return out
 
     def cauchy(self, material, Fr, internal=None):
@@ -304,6 +302,20 @@ class PlaneStress(Reduction):
         return J, J[..., None, None] * np.swapaxes(Finv, -1, -2)
 
 
+_IDENTITY_BATCHES: dict = {}
+
+
+def _identities(n: int) -> np.ndarray:
+    """n 3×3 identities, a new array (a copy of one kept per n: one call where zeros and
+    three writes were four, on the strip's every residual)."""
+    eye = _IDENTITY_BATCHES.get(n)
+    if eye is None:
+        if len(_IDENTITY_BATCHES) > 16:
+            _IDENTITY_BATCHES.clear()
+        eye = _IDENTITY_BATCHES[n] = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    return eye.copy()
+
+
 @REDUCTIONS.register("strip")
 class Strip(PlaneStress):
     """1D band, long in y, spreading in x: F = diag(λ, 1, 1/λ), h = h0/λ."""
@@ -317,19 +329,20 @@ class Strip(PlaneStress):
         shp = Fr.shape[:-2]
         lam = Fr.reshape(-1)
         inv = 1.0 / lam                                         # F_r⁻¹ = 1/J
-        D = -inv * inv                                          # ∂F_zz/∂λ
-        F3 = np.zeros((len(lam), 3, 3))
+        F3 = _identities(len(lam))
         F3[:, 0, 0] = lam
-        F3[:, 1, 1] = 1.0
         F3[:, 2, 2] = inv
         res = material.evaluate(F3, tangent, internal, dt)
         P = res.P
         Pzz = P[:, 2, 2]
-        Pr = (P[:, 0, 0] + Pzz * D).reshape(shp + (1, 1))
+        inv2 = inv * inv                                        # −∂F_zz/∂λ
+        # P_xx + P_zz (−λ⁻²), written as a difference: the same bits (negation is exact)
+        Pr = (P[:, 0, 0] - Pzz * inv2).reshape(shp + (1, 1))
         Ar = None
         if tangent:
+            D = -inv2                                           # ∂F_zz/∂λ
             A = res.A
-            H = (inv * inv + inv * inv) * inv                   # ∂²F_zz/∂λ²
+            H = (inv2 + inv2) * inv                             # ∂²F_zz/∂λ²
             Ar = (A[..., 0, 0, 0, 0] + A[..., 0, 0, 2, 2] * D + D * A[..., 2, 2, 0, 0]
                   + A[..., 2, 2, 2, 2] * D * D + Pzz * H).reshape(shp + (1, 1, 1, 1))
         return Pr, Ar, {k: v.reshape(shp + v.shape[1:]) for k, v in res.new_internal.items()}

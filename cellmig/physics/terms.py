@@ -131,16 +131,14 @@ class Friction(Term, _Contact):
         self.in_plane = in_plane
 
     def evaluate(self, s, jacobian):
-        out = Contribution()
         F = _kinematics(s, self.u)[0]
         m, dm = self._measure(s, F, jacobian)
-        d = s.dim
         ud = s.rates[self.u]
         if self.in_plane is not None:
-            mask = np.ones(d)
+            mask = np.ones(s.dim)
             mask[self.in_plane:] = 0.0
             ud = ud * mask
-        out.add("f0", self.u, self.zeta * m[..., None] * ud)
+        out = Contribution(f0={self.u: self.zeta * m[..., None] * ud})
         if jacobian:
             if self.in_plane is None:
                 out.add_g(self.u, self.u, "g0", self.zeta * m, rate=True)
@@ -186,13 +184,12 @@ class Propulsion(Term, _Contact):
         return self.law.value(E), df
 
     def evaluate(self, s, jacobian):
-        out = Contribution()
         F = _kinematics(s, self.u)[0]
         m, dm = self._measure(s, F, jacobian)
         p = s.values[self.p]
         f, df = self._ftilde(s)
         mf = -(m * f)
-        out.add("f0", self.u, mf[..., None] * p)
+        out = Contribution(f0={self.u: mf[..., None] * p})
         if jacobian:
             out.add_g(self.u, self.p, "g0", mf)
             out.add_g(self.u, self.u, "g1", Factored("g1").add("outer", -(f[..., None] * p), dm))
@@ -246,10 +243,9 @@ class PolarisationRate(FlowTerm):
     """∫ m ṗ·ψ: the material rate of p per unit current measure."""
 
     def evaluate(self, s, jacobian):
-        out = Contribution()
         F, J, Finv, m, dm = self.measure_at(s, jacobian)
         pd = s.rates[self.p]
-        out.add("f0", self.p, m[..., None] * pd)
+        out = Contribution(f0={self.p: m[..., None] * pd})
         if jacobian:
             out.add_g(self.p, self.p, "g0", m, rate=True)
             if self.u:
@@ -265,14 +261,13 @@ class PolarisationDiffusion(FlowTerm):
         self.kappa = float(kappa)
 
     def evaluate(self, s, jacobian):
-        out = Contribution()
         F, J, Finv, m, dm = self.measure_at(s, jacobian)
         FinvT = Finv.swapaxes(-1, -2)
         Cinv = _mm(Finv, FinvT)                                     # matmul: 4× faster than einsum here
         G = s.grads[self.p]                                        # (c, q, i, M)
         k = self.kappa
         GC = _mm(G, Cinv)
-        out.add("f1", self.p, k * m[..., None, None] * GC)
+        out = Contribution(f1={self.p: k * m[..., None, None] * GC})
         if jacobian:
             out.add_g(self.p, self.p, "g3", k * m[..., None, None] * Cinv)   # compact: δ_il κ m C⁻¹_KM
             if self.u:
