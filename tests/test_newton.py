@@ -162,7 +162,7 @@ def test_a_field_that_stays_at_zero_converges_on_the_floor_and_the_jacobian_is_k
     for guess in ((1.2, 1e-3), (1.001, 1e-12), (0.999, 0.0), (1.0, 0.0)):
         Y.setArray(guess)
         assert n.solve(residual, jacobian, 1.0, Y)
-        n.next_step()
+        n.next_step(Y)
         y = Y.getArray()
         assert abs(y[0] - 1.0) <= 1e-8 and abs(y[1]) <= 1e-14
         first = calls["jacobians"] if first is None else first

@@ -344,7 +344,7 @@ class BDFStepper:
                     accept = True
                 if accept:
                     if self.newton is not None:
-                        self.newton.next_step()
+                        self.newton.next_step(Y)
                     next_h = self._cap_at_end(t1, h, next_h)
                     Y.copy(X)
                     self.t = t1

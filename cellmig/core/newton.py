@@ -79,8 +79,8 @@ class ModifiedNewton:
         self._starts2 = np.concatenate((self._starts, self._starts + self._order.size)).astype(np.intp)
         self._all_present = bool(self._present.all())
         self._size = np.zeros(self._nfields)    # each field's largest max |Y| over the accepted steps
+        self._zero_sized = True                 # some field's size is 0 yet (the same on every rank)
         self._local = np.zeros(2 * self._nfields)
-        self._iterate_size = self._size         # max |Y| per field of the last iterate measured
         self.assembled = 0                  # Jacobians assembled
         self.reshifted = 0                  # Jacobians moved to a new shift without assembling
         self.continued = 0                  # full Newton continued from a slow attempt's last iterate
@@ -109,11 +109,25 @@ class ModifiedNewton:
         self.ksp_iterations += int(ksp_iterations)
         self.rescued += 1
 
-    def next_step(self) -> None:
-        """A step was accepted (its stage converged last): the Jacobian in force is one step
-        older, and the fields' sizes include the step's."""
+    def next_step(self, Y: PETSc.Vec) -> None:
+        """A step was accepted with the solution Y: the Jacobian in force is one step older,
+        and the fields' sizes include the step's (measured here, once a step, not at every
+        iteration: see _weighted)."""
         self._age += 1
-        np.maximum(self._size, self._iterate_size, out=self._size)
+        np.maximum(self._size, self._maxima(Y), out=self._size)
+        self._zero_sized = bool((self._size == 0.0).any())     # global sizes: every rank decides alike
+
+    def _maxima(self, V: PETSc.Vec) -> np.ndarray:
+        """Each field's max |V| over the ranks (a field with no entries here: 0 on this rank)."""
+        nf = self._nfields
+        local = np.zeros(nf)
+        if self._order.size:
+            m = np.maximum.reduceat(np.abs(V.getArray(readonly=True)[self._order]), self._starts)
+            local[self._present] = m
+        if self.comm.Get_size() > 1:
+            local[~np.isfinite(local)] = np.inf
+            self.comm.Allreduce(MPI.IN_PLACE, local, op=MPI.MAX)
+        return local
 
     def _stale(self, shift: float) -> bool:
         return self._old() or abs(shift - self._shift) > SHIFT_RTOL * abs(self._shift)
@@ -125,35 +139,45 @@ class ModifiedNewton:
 
     def _weighted(self, Y: PETSc.Vec, D: PETSc.Vec) -> float:
         """max over fields of ‖D_f‖∞ / (tolerance · size_f), reduced over the ranks; nan where a
-        value is not finite on any rank. (Called once an iteration, on 1D strips at ~0.2 ms an
-        iteration: kept to one gather and one reduceat for D and Y together.)"""
+        value is not finite on any rank. A field's size is its largest over the accepted steps
+        (next_step measures it); only while some field's is still zero does the iterate's
+        own size stand in, and only then is Y measured here (on 1D strips this is called once
+        an iteration, at ~0.1 ms an iteration: D alone is one gather and one reduceat; D and
+        Y, one of each for both)."""
         nf = self._nfields
         local = self._local
+        both = self._zero_sized
         if self._order.size:
-            # each field's max |D| and max |Y| on this rank (a field with no entries here: 0);
+            # each field's max |D| (and max |Y|) on this rank (a field with no entries here: 0);
             # a NaN propagates through the maxima, and so does inf
-            dy = np.concatenate((D.getArray(readonly=True), Y.getArray(readonly=True)))
-            both = np.maximum.reduceat(np.abs(dy[self._order2]), self._starts2)
-            if self._all_present:
-                local[:] = both
+            if both:
+                dy = np.concatenate((D.getArray(readonly=True), Y.getArray(readonly=True)))
+                m = np.maximum.reduceat(np.abs(dy[self._order2]), self._starts2)
             else:
-                local[:nf][self._present] = both[:both.size // 2]
-                local[nf:][self._present] = both[both.size // 2:]
+                m = np.maximum.reduceat(np.abs(D.getArray(readonly=True)[self._order]), self._starts)
+            if self._all_present:
+                local[:m.size] = m
+            else:
+                local[:nf][self._present] = m[:self._present.sum()]
+                if both:
+                    local[nf:][self._present] = m[self._present.sum():]
+        n = 2 * nf if both else nf
         if self.comm.Get_size() > 1:
-            local[~np.isfinite(local)] = np.inf             # MPI's MAX need not propagate a NaN; inf it does
-            glob = np.empty_like(local)
-            self.comm.Allreduce(local, glob, op=MPI.MAX)
+            part = local[:n]
+            part[~np.isfinite(part)] = np.inf             # MPI's MAX need not propagate a NaN; inf it does
+            glob = np.empty(n)
+            self.comm.Allreduce(part, glob, op=MPI.MAX)
         else:
-            glob = local
+            glob = local[:n]
         values = glob.tolist()
         if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
             return math.nan     # (a finite sum is the common case; maxima that overflow it are not NaN)
-        # the sizes of accepted steps only: a diverging iterate must not loosen the test
-        self._iterate_size = np.array(values[nf:])
         worst = 0.0
-        for dk, accepted, yk in zip(values[:nf], self._size.tolist(), values[nf:]):
+        sizes = values[nf:] if both else None
+        for f, (dk, accepted) in enumerate(zip(values[:nf], self._size.tolist())):
             if dk > 0.0:
-                sk = max(accepted if accepted > 0.0 else yk, self.floor)
+                # the sizes of accepted steps: a diverging iterate must not loosen the test
+                sk = max(accepted if accepted > 0.0 else sizes[f], self.floor)
                 worst = max(worst, dk / (self.tolerance * sk) if sk > 0.0 else math.inf)
         return worst
 
@@ -206,7 +230,6 @@ class ModifiedNewton:
         self._slow = not ok or (self._measured is not None and self._measured > SLOW)
         if not ok:
             self._Y0.copy(Y)
-            self._iterate_size = self._size.copy()     # a failed iterate's sizes count for nothing
             return False
         if self.needs_final_residual:
             residual(Y, self._F)        # the internal variables' trial values at the solution
