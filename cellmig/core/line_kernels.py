@@ -303,15 +303,15 @@ class LineKernels:
         if plan is None or plan[0] is not R:
             plan = lr.residual_plan = self._residual_plan(lr, R)
         for H, W, Hc, B, Rg, fields in plan[1]:
-            for name, v0, v1, i0, i1 in fields:
+            for name, v0, v1 in fields:
                 a0, a1 = f0.get(name), f1.get(name)
                 # every slot written (a field without f0 or f1 gets zeros): no fill first
                 if a0 is not None:
-                    _sum_into(v0, a0, i0)
+                    _sum_into(v0, a0)
                 else:
                     v0[...] = 0.0
                 if a1 is not None:
-                    _sum_into(v1, a1, i1)
+                    _sum_into(v1, a1)
                 else:
                     v1[...] = 0.0
             H *= W
@@ -329,16 +329,18 @@ class LineKernels:
 
     def _residual_plan(self, lr, R):
         """Per field group: its loads H and weights W, H as the GEMM's rows, the group's table
-        B and block of R, and per field its two load slots with the index that takes a
-        term's f0/f1 to them (the component and gradient axes of length 1 dropped)."""
+        B and block of R, and per field its two load slots."""
         nc, nq = lr.nc, lr.nq
         groups, off = [], 0
         for gi, (name0, rows, K, D) in enumerate(self.fgroups):
             Rg = R[off:off + D.size].reshape(D.shape)
             off += D.size
             H, W, views = lr.loads(gi, rows, K)
-            fields = [(name, *views[name], (Ellipsis, 0) if k == 1 else Ellipsis,
-                       (Ellipsis, 0, 0) if k == 1 else (Ellipsis, 0)) for name, r0, k in rows]
+            # each slot shaped as a term's f0 (c, q, k) and f1 (c, q, k, 1): the sums go in as they are
+            fields = []
+            for name, r0, k in rows:
+                v0, v1 = views[name]
+                fields.append((name, v0[..., None] if k == 1 else v0, v1[..., None, None] if k == 1 else v1[..., None]))
             groups.append((H, W, H.reshape(nc * K, 2 * nq), lr.B[name0], Rg, fields))
         return R, groups
 
@@ -377,12 +379,12 @@ class LineKernels:
                 np.matmul(Gc, T, out=out)
                 written.add(key)
 
-def _sum_into(target, arrs, index):
-    """target[...] = Σ a[index] over arrs, the first two added straight into target (no
-    temporary of the sum, no copy of it)."""
+def _sum_into(target, arrs):
+    """target[...] = Σ arrs, the first two added straight into target (no temporary of the
+    sum, no copy of it)."""
     if len(arrs) == 1:
-        target[...] = arrs[0][index]
+        target[...] = arrs[0]
         return
-    np.add(arrs[0][index], arrs[1][index], out=target)
+    np.add(arrs[0], arrs[1], out=target)
     for a in arrs[2:]:
-        target += a[index]
+        target += a
