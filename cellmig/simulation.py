@@ -185,7 +185,7 @@ class Simulation:
             # a stop asked for on any rank and a NaN or inf anywhere in the solution, reduced
             # over the ranks in one call (on one rank none: a small strip's step is 0.3 ms)
             owned = Xv.getArray(readonly=True)
-            bad = not math.isfinite(owned.sum()) and not np.isfinite(owned).all()   # (a sum that overflows is not NaN)
+            bad = not math.isfinite(np.add.reduce(owned)) and not np.isfinite(owned).all()   # (a sum that overflows is not NaN)
             flags = np.array([float(self._stop), float(bad)])
             if self.comm.Get_size() > 1:
                 self.comm.Allreduce(MPI.IN_PLACE, flags, op=MPI.MAX)

@@ -80,6 +80,8 @@ class ModifiedNewton:
         self._all_present = bool(self._present.all())
         self._size = np.zeros(self._nfields)    # each field's largest max |Y| over the accepted steps
         self._zero_sized = True                 # some field's size is 0 yet (the same on every rank)
+        self._inverse_scale = None
+        self._single = comm.Get_size() == 1
         self._local = np.zeros(2 * self._nfields)
         self.assembled = 0                  # Jacobians assembled
         self.reshifted = 0                  # Jacobians moved to a new shift without assembling
@@ -115,7 +117,10 @@ class ModifiedNewton:
         iteration: see _weighted)."""
         self._age += 1
         np.maximum(self._size, self._maxima(Y), out=self._size)
-        self._zero_sized = bool((self._size == 0.0).any())     # global sizes: every rank decides alike
+        # global sizes: every rank decides alike
+        self._zero_sized = bool(self._size.size) and float(np.minimum.reduce(self._size)) == 0.0
+        # 1/(tolerance · size) per field, for _weighted's one-rank path
+        self._inverse_scale = 1.0 / (self.tolerance * np.maximum(self._size, self.floor))
 
     def _maxima(self, V: PETSc.Vec) -> np.ndarray:
         """Each field's max |V| over the ranks (a field with no entries here: 0 on this rank)."""
@@ -144,9 +149,16 @@ class ModifiedNewton:
         own size stand in, and only then is Y measured here (on 1D strips this is called once
         an iteration, at ~0.1 ms an iteration: D alone is one gather and one reduceat; D and
         Y, one of each for both)."""
+        both = self._zero_sized
+        if not both and self._single and self._all_present:
+            # one rank, every field sized: the weighted maxima in numpy, without the loop
+            # below (the same numbers: max_f ‖D_f‖∞ / (η max(size_f, floor)); a NaN or inf
+            # in D makes the result one, which the caller takes as a failure either way)
+            m = np.maximum.reduceat(np.abs(D.getArray(readonly=True)[self._order]), self._starts)
+            worst = float(np.maximum.reduce(m * self._inverse_scale))
+            return worst if math.isfinite(worst) else math.nan
         nf = self._nfields
         local = self._local
-        both = self._zero_sized
         if self._order.size:
             # each field's max |D| (and max |Y|) on this rank (a field with no entries here: 0);
             # a NaN propagates through the maxima, and so does inf

@@ -196,7 +196,7 @@ class Problem:
         try:
             R = self.assembler.residual(t, U, Ud)
             # a NaN or inf anywhere makes the sum one (a sum that overflows is checked whole)
-            bad = not math.isfinite(R.sum()) and not np.isfinite(R).all()
+            bad = not math.isfinite(np.add.reduce(R)) and not np.isfinite(R).all()
         except DomainError:
             R, bad = None, True
         self.residual_evaluations += 1
