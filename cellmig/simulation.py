@@ -182,8 +182,10 @@ class Simulation:
                 return False
             self.step = step0 + step
             self.t = t
-            # a stop asked for on any rank and a NaN or inf anywhere in the solution, reduced
-            # over the ranks in one call (on one rank none: a small strip's step is 0.3 ms)
+            # a stop asked for on any rank and a NaN or inf anywhere in the solution's owned
+            # unknowns, reduced over the ranks in one call (on one rank none: a small strip's
+            # step is 0.3 ms). Dirichlet values are not among them: a NaN from a boundary
+            # expression fails the step's residual instead (the step is cut, then StepFailure)
             owned = Xv.getArray(readonly=True)
             bad = not math.isfinite(np.add.reduce(owned)) and not np.isfinite(owned).all()   # (a sum that overflows is not NaN)
             flags = np.array([float(self._stop), float(bad)])
@@ -197,8 +199,7 @@ class Simulation:
             # record, a non-uniform substrate)
             reads = rec is not None or (self.mechanics and not self.parts.substrate.is_uniform)
             U = self.local_solution() if reads else None
-            state = self.problem.quadrature_state(t, U) if self.mechanics and (
-                rec is not None or not self.parts.substrate.is_uniform) else None
+            state = self.problem.quadrature_state(t, U) if self.mechanics and reads else None
             if state is not None:
                 self._check_substrate(state)
             if rec is not None:

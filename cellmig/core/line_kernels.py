@@ -114,7 +114,7 @@ class LineRule:
         self.T: dict = {}
         self.G: dict = {}
         self.H: dict = {}
-        self.field_buffers = None     # the residual's fields (LineKernels.fields_into)
+        self.field_buffers = {}       # the residual's fields, with rates and without (LineKernels.fields_into)
         self.residual_plan = None     # the residual's loads and blocks (LineKernels.residual_values)
 
     def loads(self, gi: int, rows, K: int):
@@ -260,13 +260,11 @@ class LineKernels:
         uses them at once, and everything that keeps a state (outputs, the Jacobian, the
         diagnostics) asks fields_at for its own arrays."""
         lr = self.rules[id(rule)]
-        bufs = lr.field_buffers
+        kind = Udot is not None                 # with rates or without (a steady residual)
+        bufs = lr.field_buffers.get(kind)
         if bufs is None:
-            bufs = lr.field_buffers = self._field_buffers(lr, Udot is not None)
+            bufs = lr.field_buffers[kind] = self._field_buffers(lr, kind)
         groups, views = bufs
-        if (Udot is None) != (views[2] is None):
-            # the other kind of call from the buffers' (rates or none): fresh arrays
-            return self.fields_at(rule, U, Udot)
         jinv = lr.jinv3
         for (name0, rows, K, D), (V, dV, Vd) in zip(self.fgroups, groups):
             np.matmul(U[D], lr.BT[name0], out=V)

@@ -80,8 +80,9 @@ class ModifiedNewton:
         self._all_present = bool(self._present.all())
         self._size = np.zeros(self._nfields)    # each field's largest max |Y| over the accepted steps
         self._zero_sized = True                 # some field's size is 0 yet (the same on every rank)
-        self._inverse_scale = None
+        self._scale = None
         self._single = comm.Get_size() == 1
+        self._converged = False                 # the last solve converged here (not by SNES)
         self._local = np.zeros(2 * self._nfields)
         self.assembled = 0                  # Jacobians assembled
         self.reshifted = 0                  # Jacobians moved to a new shift without assembling
@@ -114,13 +115,16 @@ class ModifiedNewton:
     def next_step(self, Y: PETSc.Vec) -> None:
         """A step was accepted with the solution Y: the Jacobian in force is one step older,
         and the fields' sizes include the step's (measured here, once a step, not at every
-        iteration: see _weighted)."""
+        iteration: see _weighted) where this Newton converged its stage — the same sizes as
+        its last iterate's, which were kept before; a stage SNES completed adds none."""
         self._age += 1
+        if not self._converged:
+            return          # a stage SNES completed: its sizes count for nothing (as they never did)
         np.maximum(self._size, self._maxima(Y), out=self._size)
         # global sizes: every rank decides alike
         self._zero_sized = bool(self._size.size) and float(np.minimum.reduce(self._size)) == 0.0
-        # 1/(tolerance · size) per field, for _weighted's one-rank path
-        self._inverse_scale = 1.0 / (self.tolerance * np.maximum(self._size, self.floor))
+        # η · max(size, floor) per field, for _weighted's one-rank path
+        self._scale = self.tolerance * np.maximum(self._size, self.floor)
 
     def _maxima(self, V: PETSc.Vec) -> np.ndarray:
         """Each field's max |V| over the ranks (a field with no entries here: 0 on this rank)."""
@@ -152,10 +156,11 @@ class ModifiedNewton:
         both = self._zero_sized
         if not both and self._single and self._all_present:
             # one rank, every field sized: the weighted maxima in numpy, without the loop
-            # below (the same numbers: max_f ‖D_f‖∞ / (η max(size_f, floor)); a NaN or inf
-            # in D makes the result one, which the caller takes as a failure either way)
+            # below (the same bits: max_f ‖D_f‖∞ / (η max(size_f, floor)), a division as
+            # there; a NaN or inf in D makes the result NaN, a failure as there;
+            # tests/test_newton.py compares the two paths)
             m = np.maximum.reduceat(np.abs(D.getArray(readonly=True)[self._order]), self._starts)
-            worst = float(np.maximum.reduce(m * self._inverse_scale))
+            worst = float(np.maximum.reduce(np.divide(m, self._scale)))
             return worst if math.isfinite(worst) else math.nan
         nf = self._nfields
         local = self._local
@@ -242,10 +247,12 @@ class ModifiedNewton:
         self._slow = not ok or (self._measured is not None and self._measured > SLOW)
         if not ok:
             self._Y0.copy(Y)
+            self._converged = False
             return False
         if self.needs_final_residual:
             residual(Y, self._F)        # the internal variables' trial values at the solution
             self.residuals += 1
+        self._converged = True
         return True
 
     def _iterate(self, residual, Y, iterations: int, reassemble=None, hint=None) -> bool:

@@ -81,8 +81,9 @@ class Problem:
     def solver_choice(self) -> tuple[str, dict]:
         """("direct" | "iterative", its PETSc options): the default for this system's size
         (core/solvers.py); `solver.petsc_options` and the command line win over it. Made
-        once: every time integrator of the problem asks (the accuracy request's runs make
-        several), and the answer depends on nothing that changes."""
+        once per problem, at its first time integrator (the size, the rank count and
+        CELLMIG_DIRECT_MAX_DOFS as they are then): every later integrator of the problem gets
+        the same answer."""
         if self._solver_choice is None:
             self._solver_choice = solvers.choose(self.mesh.comm.Get_size(), self.layout.nglobal, self.saddle,
                                                  [f.name for f in self.layout.fields])

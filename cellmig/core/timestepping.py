@@ -18,7 +18,6 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable
 
-import numpy as np
 from petsc4py import PETSc
 
 from . import options as petsc_options
