@@ -423,7 +423,11 @@ def markdown_peers(wp) -> list[str]:
             L.append(f"| {r['method']} | {r['cells']} | {r['rtol']:g} | {r['wall']:.3f} | {r['nfev']} | {r['njev']} | "
                      f"{r['edge_error']:.2e} |")
         L += ["", "At each error level the peer's cheapest run against cellmig's cheapest (hand-picked or the "
-              "run an accuracy request chose), time integration in process for both:", "",
+              "run an accuracy request chose), time integration in process for both. cellmig's side here is "
+              "this script's hand-picked set (fixed-step BDF2, P1) and the accuracy-driven runs, which bound "
+              "every reported quantity at T with Newton at 1e-4 T, each side timed as the median of 3 consecutive repeats; "
+              "issue 12's FD bar is benchmarks/fd_front.py's comparison, both sides' cheapest of their grids "
+              "in paired rounds (\"Issue 12's bars\" above):", "",
               "| error ≤ | peer | cheapest peer run | its error | wall s | cellmig's cheapest | its error | wall s | "
               "peer / cellmig |", "|---|---|---|---|---|---|---|---|---|"]
         for name, title in (("p1be", "numpy P1 BE"), ("fd", f"FD + {wp['fd_method']}")):
