@@ -11,7 +11,6 @@ the CSV/JSON files and prints.
 from __future__ import annotations
 
 import functools
-import math
 import os
 import time
 
@@ -21,6 +20,7 @@ from mpi4py import MPI
 from cellmig import diagnostics
 from cellmig.checkpointing import Checkpointer
 from cellmig.core import checkpoint
+from cellmig.core.problem import all_finite
 from cellmig.core.timestepping import StepFailure, TimeIntegrator, TimeSettings
 from cellmig.recorder import HISTORY_COLUMNS, PROFILE_COLUMNS, Recorder  # noqa: F401  (re-exported)
 from cellmig.scene import Scene
@@ -186,8 +186,7 @@ class Simulation:
             # unknowns, reduced over the ranks in one call (on one rank none: a small strip's
             # step is 0.3 ms). Dirichlet values are not among them: a NaN from a boundary
             # expression fails the step's residual instead (the step is cut, then StepFailure)
-            owned = Xv.getArray(readonly=True)
-            bad = not math.isfinite(np.add.reduce(owned)) and not np.isfinite(owned).all()   # (a sum that overflows is not NaN)
+            bad = not all_finite(Xv.getArray(readonly=True))
             flags = np.array([float(self._stop), float(bad)])
             if self.comm.Get_size() > 1:
                 self.comm.Allreduce(MPI.IN_PLACE, flags, op=MPI.MAX)

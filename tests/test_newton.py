@@ -516,10 +516,10 @@ def test_field_positions_are_the_field_decomposition_on_every_rank(dim):
     _check_field_positions(dim)
 
 
-def test_the_one_rank_weighted_update_is_the_general_one_bit_for_bit():
-    """_weighted's one-rank path (numpy, once every field has a size) gives the general
-    loop's numbers to the bit, NaN included: the Newton decisions are the same on one rank
-    as on several."""
+def test_the_weighted_update_of_sized_fields_is_the_loops_bit_for_bit():
+    """Once every field has a size, _weighted takes D's maxima and divides in numpy; that is
+    the general loop's max_f ‖D_f‖∞ / (η max(size_f, floor)) to the bit, NaN included, so
+    the Newton decisions are those of the loop."""
     from petsc4py import PETSc
     n, residual, jacobian, calls = _toy(1e-6, floor=1e-9)
     Y = PETSc.Vec().createSeq(2, comm=MPI.COMM_SELF)
@@ -530,14 +530,13 @@ def test_the_one_rank_weighted_update_is_the_general_one_bit_for_bit():
     assert n.solve(residual, jacobian, 1.0, Y)
     Y.setArray((1.0, 0.5))              # (the toy's b is 0 at its root: give it a size)
     n.next_step(Y)
-    assert not n._zero_sized and n._single
+    assert not n._zero_sized
+    sizes = n._size.tolist()
     rng = np.random.default_rng(3)
     for _ in range(200):
-        D.setArray(rng.normal(size=2) * 10.0 ** rng.uniform(-12, 2, size=2))
-        fast = n._weighted(Y, D)
-        n._single = False
-        slow = n._weighted(Y, D)
-        n._single = True
-        assert fast == slow
+        d = rng.normal(size=2) * 10.0 ** rng.uniform(-12, 2, size=2)
+        D.setArray(d)
+        loop = max(abs(dk) / (n.tolerance * max(sk, n.floor)) for dk, sk in zip(d.tolist(), sizes))
+        assert n._weighted(Y, D) == loop
     D.setArray((np.nan, 1.0))
     assert np.isnan(n._weighted(Y, D))

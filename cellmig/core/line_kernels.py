@@ -240,18 +240,10 @@ class LineKernels:
 
     # -- interpolation ---------------------------------------------------------------------
     def fields_at(self, rule, U, Udot):
+        """Values, reference gradients and rates of every field at the points of `rule`, in
+        arrays of their own (a state that may be kept: outputs, the Jacobian, diagnostics)."""
         lr = self.rules[id(rule)]
-        nc, nq = lr.nc, lr.nq
-        vals, grads, rates = {}, {}, {}
-        for name0, rows, K, D in self.fgroups:
-            V = (U[D] @ lr.BT[name0]).reshape(nc, K, 2, nq)
-            dV = V[:, :, 1, :] * lr.jinv[:, None, None]
-            Vd = (Udot[D] @ lr.phiT[name0]).reshape(nc, K, nq) if Udot is not None else None
-            for name, r0, k in rows:
-                vals[name] = V[:, r0:r0 + k, 0, :].transpose(0, 2, 1)
-                grads[name] = dV[:, r0:r0 + k, :].transpose(0, 2, 1)[..., None]
-                rates[name] = Vd[:, r0:r0 + k].transpose(0, 2, 1) if Vd is not None else np.zeros((nc, nq, k))
-        return vals, grads, rates
+        return self._interpolate(lr, U, Udot, self._field_buffers(lr, Udot is not None))
 
     def fields_into(self, rule, U, Udot):
         """fields_at for a residual: the same numbers, written into buffers kept per rule, and
@@ -264,16 +256,20 @@ class LineKernels:
         bufs = lr.field_buffers.get(kind)
         if bufs is None:
             bufs = lr.field_buffers[kind] = self._field_buffers(lr, kind)
-        groups, views = bufs
-        jinv = lr.jinv3
+        return self._interpolate(lr, U, Udot, bufs)
+
+    def _interpolate(self, lr, U, Udot, bufs):
+        """Fill the buffers of _field_buffers (one GEMM per field group for values and ∂/∂ξ,
+        one for rates) and return their views; without Udot, zero rates."""
+        groups, (vals, grads, rates) = bufs
         for (name0, rows, K, D), (V, dV, Vd) in zip(self.fgroups, groups):
             np.matmul(U[D], lr.BT[name0], out=V)
-            np.multiply(V.reshape(lr.nc, K, 2, lr.nq)[:, :, 1, :], jinv, out=dV)
+            np.multiply(V.reshape(lr.nc, K, 2, lr.nq)[:, :, 1, :], lr.jinv3, out=dV)
             if Vd is not None:
                 np.matmul(Udot[D], lr.phiT[name0], out=Vd)
-        vals, grads, rates = views
-        return vals, grads, rates if rates is not None else \
-            {name: np.zeros((lr.nc, lr.nq, k)) for _, rows, _, _ in self.fgroups for name, _, k in rows}
+        if rates is None:
+            rates = {name: np.zeros((lr.nc, lr.nq, k)) for _, rows, _, _ in self.fgroups for name, _, k in rows}
+        return vals, grads, rates
 
     def _field_buffers(self, lr, with_rates: bool):
         nc, nq = lr.nc, lr.nq

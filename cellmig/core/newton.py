@@ -80,8 +80,7 @@ class ModifiedNewton:
         self._all_present = bool(self._present.all())
         self._size = np.zeros(self._nfields)    # each field's largest max |Y| over the accepted steps
         self._zero_sized = True                 # some field's size is 0 yet (the same on every rank)
-        self._scale = None
-        self._single = comm.Get_size() == 1
+        self._scale = None                      # η · max(size, floor) per field, once every field has a size
         self._converged = False                 # the last solve converged here (not by SNES)
         self._local = np.zeros(2 * self._nfields)
         self.assembled = 0                  # Jacobians assembled
@@ -123,16 +122,18 @@ class ModifiedNewton:
         np.maximum(self._size, self._maxima(Y), out=self._size)
         # global sizes: every rank decides alike
         self._zero_sized = bool(self._size.size) and float(np.minimum.reduce(self._size)) == 0.0
-        # η · max(size, floor) per field, for _weighted's one-rank path
-        self._scale = self.tolerance * np.maximum(self._size, self.floor)
+        self._scale = self.tolerance * np.maximum(self._size, self.floor)      # (_weighted's)
 
     def _maxima(self, V: PETSc.Vec) -> np.ndarray:
         """Each field's max |V| over the ranks (a field with no entries here: 0 on this rank)."""
-        nf = self._nfields
-        local = np.zeros(nf)
-        if self._order.size:
-            m = np.maximum.reduceat(np.abs(V.getArray(readonly=True)[self._order]), self._starts)
-            local[self._present] = m
+        m = np.maximum.reduceat(np.abs(V.getArray(readonly=True)[self._order]), self._starts) \
+            if self._order.size else None
+        if m is not None and self._all_present:
+            local = m                   # one entry per field, in order
+        else:
+            local = np.zeros(self._nfields)
+            if m is not None:
+                local[self._present] = m
         if self.comm.Get_size() > 1:
             local[~np.isfinite(local)] = np.inf
             self.comm.Allreduce(MPI.IN_PLACE, local, op=MPI.MAX)
@@ -153,48 +154,38 @@ class ModifiedNewton:
         own size stand in, and only then is Y measured here (on 1D strips this is called once
         an iteration, at ~0.1 ms an iteration: D alone is one gather and one reduceat; D and
         Y, one of each for both)."""
-        both = self._zero_sized
-        if not both and self._single and self._all_present:
-            # one rank, every field sized: the weighted maxima in numpy, without the loop
-            # below (the same bits: max_f ‖D_f‖∞ / (η max(size_f, floor)), a division as
-            # there; a NaN or inf in D makes the result NaN, a failure as there;
-            # tests/test_newton.py compares the two paths)
-            m = np.maximum.reduceat(np.abs(D.getArray(readonly=True)[self._order]), self._starts)
-            worst = float(np.maximum.reduce(np.divide(m, self._scale)))
+        if not self._zero_sized:
+            # every field sized: D's maxima over the ranks against η · max(size, floor), a
+            # division as the loop below makes (the same bits; tests/test_newton.py); a NaN
+            # or inf in D makes the result NaN, a failure
+            worst = float(np.maximum.reduce(np.divide(self._maxima(D), self._scale)))
             return worst if math.isfinite(worst) else math.nan
         nf = self._nfields
         local = self._local
         if self._order.size:
-            # each field's max |D| (and max |Y|) on this rank (a field with no entries here: 0);
+            # each field's max |D| and max |Y| on this rank (a field with no entries here: 0);
             # a NaN propagates through the maxima, and so does inf
-            if both:
-                dy = np.concatenate((D.getArray(readonly=True), Y.getArray(readonly=True)))
-                m = np.maximum.reduceat(np.abs(dy[self._order2]), self._starts2)
-            else:
-                m = np.maximum.reduceat(np.abs(D.getArray(readonly=True)[self._order]), self._starts)
+            dy = np.concatenate((D.getArray(readonly=True), Y.getArray(readonly=True)))
+            m = np.maximum.reduceat(np.abs(dy[self._order2]), self._starts2)
             if self._all_present:
-                local[:m.size] = m
+                local[:] = m
             else:
-                local[:nf][self._present] = m[:self._present.sum()]
-                if both:
-                    local[nf:][self._present] = m[self._present.sum():]
-        n = 2 * nf if both else nf
+                local[:nf][self._present] = m[:m.size // 2]
+                local[nf:][self._present] = m[m.size // 2:]
         if self.comm.Get_size() > 1:
-            part = local[:n]
-            part[~np.isfinite(part)] = np.inf             # MPI's MAX need not propagate a NaN; inf it does
-            glob = np.empty(n)
-            self.comm.Allreduce(part, glob, op=MPI.MAX)
+            local[~np.isfinite(local)] = np.inf             # MPI's MAX need not propagate a NaN; inf it does
+            glob = np.empty_like(local)
+            self.comm.Allreduce(local, glob, op=MPI.MAX)
         else:
-            glob = local[:n]
+            glob = local
         values = glob.tolist()
         if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
             return math.nan     # (a finite sum is the common case; maxima that overflow it are not NaN)
         worst = 0.0
-        sizes = values[nf:] if both else None
-        for f, (dk, accepted) in enumerate(zip(values[:nf], self._size.tolist())):
+        for dk, accepted, yk in zip(values[:nf], self._size.tolist(), values[nf:]):
             if dk > 0.0:
                 # the sizes of accepted steps: a diverging iterate must not loosen the test
-                sk = max(accepted if accepted > 0.0 else sizes[f], self.floor)
+                sk = max(accepted if accepted > 0.0 else yk, self.floor)
                 worst = max(worst, dk / (self.tolerance * sk) if sk > 0.0 else math.inf)
         return worst
 

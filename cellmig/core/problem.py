@@ -34,6 +34,13 @@ def default_solver_options(comm_size: int, ndofs: int = 0, saddle: bool = False)
     return solvers.choose(comm_size, ndofs, saddle)[1]
 
 
+def all_finite(a: np.ndarray) -> bool:
+    """No NaN or inf in `a`: a NaN or inf anywhere makes the sum one, and a sum that
+    overflows is checked whole (np.add.reduce: ndarray.sum's Python wrapper, or isfinite's
+    temporary, was 1.6 % of a small strip's run, called every residual and every step)."""
+    return math.isfinite(np.add.reduce(a)) or bool(np.isfinite(a).all())
+
+
 class Problem:
     """F(t, U, U̇) = 0 on a field layout, for TS (transient) or SNES (steady)."""
 
@@ -196,8 +203,7 @@ class Problem:
         U, Ud = self.to_local(X, t, Xdot)
         try:
             R = self.assembler.residual(t, U, Ud)
-            # a NaN or inf anywhere makes the sum one (a sum that overflows is checked whole)
-            bad = not math.isfinite(np.add.reduce(R)) and not np.isfinite(R).all()
+            bad = not all_finite(R)
         except DomainError:
             R, bad = None, True
         self.residual_evaluations += 1
