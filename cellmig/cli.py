@@ -190,7 +190,7 @@ def cmd_run(a):
 
 
 def cmd_restart(a):
-    from cellmig.config import ConfigError, load_config
+    from cellmig.config import ConfigError, PluginRefused, load_config
     run = a.run_dir
     from cellmig.core.checkpoint import find
     ck = find(os.path.join(run, "checkpoints"))
@@ -201,6 +201,8 @@ def cmd_restart(a):
         return EXIT_CONFIG
     try:
         cfg, _ = load_config(cfgp)
+    except PluginRefused as exc:         # a shared folder's config names a module: not imported
+        return config_error(exc)
     except ConfigError as exc:
         missing = _missing_plugins(run)
         for m in missing:
@@ -331,12 +333,18 @@ def cmd_check(a):
     from cellmig.registries import load_builtins
     load_builtins()
     try:
-        import_plugins(a.plugin, {}, "--plugin")
+        import_plugins(a.plugin, {}, "--plugin", trusted=True)    # the user's own request
     except ConfigError as exc:
         return config_error(exc)
     ok, report = check_type(a.type, dims=a.dim)
     say(report)
     return 0 if ok else 1
+
+
+def _allow_plugin_argument(parser):
+    parser.add_argument("--allow-plugin", action="append", default=[], metavar="MODULE",
+                        help="let a config's plugins: import MODULE (and its submodules), which is not an installed "
+                             "cellmig plugin package; importing a module runs its code (repeatable)")
 
 
 def build_parser():
@@ -353,11 +361,13 @@ def build_parser():
     r.add_argument("--accuracy", metavar="TARGET",
                    help="requested relative error of what the run reports, e.g. 1e-4 (= --set accuracy.target=...): "
                         "cellmig chooses what the config leaves open and reports the error it estimates")
+    _allow_plugin_argument(r)
     r.set_defaults(fn=cmd_run)
 
     v = sub.add_parser("validate", help="check a config without running it")
     v.add_argument("config")
     v.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    _allow_plugin_argument(v)
     v.set_defaults(fn=cmd_validate)
 
     s = sub.add_parser("schema", help="the JSON Schema of the config (plugins included)")
@@ -375,6 +385,7 @@ def build_parser():
     sw.add_argument("-j", "--jobs", type=int, default=None, metavar="N",
                     help="run N points at once in local worker processes (0: one per core); under "
                          "`mpiexec -n K python -m mpi4py.futures -m cellmig sweep` on its K-1 workers instead")
+    _allow_plugin_argument(sw)
     sw.set_defaults(fn=cmd_sweep)
 
     pt = sub.add_parser("plot", help="figures of an existing run folder, or several runs (or a sweep) compared")
@@ -390,6 +401,7 @@ def build_parser():
     rs.add_argument("run_dir")
     rs.add_argument("--until", help="new end time, e.g. '10 h'")
     rs.add_argument("-q", "--quiet", action="store_true")
+    _allow_plugin_argument(rs)
     rs.set_defaults(fn=cmd_restart)
 
     ck = sub.add_parser("check", help="check the tangents of a registered type's terms")
@@ -397,6 +409,7 @@ def build_parser():
     ck.add_argument("--plugin", action="append", default=[], metavar="MODULE",
                     help="import MODULE first (as a config's plugins: list does), e.g. for a type it registers")
     ck.add_argument("--dim", type=int, action="append", help="dimensions to check (default 1 2 3)")
+    _allow_plugin_argument(ck)
     ck.set_defaults(fn=cmd_check)
 
     from cellmig.fit.command import add_parser as add_fit_parser
@@ -438,6 +451,8 @@ def main(argv=None):
     from cellmig.core import options as petsc_options
     argv, petsc_tokens = petsc_options.split_command_line(argv)
     args = build_parser().parse_args(argv)
+    from cellmig import trust
+    trust.allow(getattr(args, "allow_plugin", None) or ())   # before the companion worker forks
     if args.command == "run":
         from cellmig import companions
         companions.start_early(petsc_tokens)    # the second core's companion runs (companions.py)

@@ -414,7 +414,8 @@ def serve(inp, out, petsc_tokens: list[str]) -> None:
             break
         _, cfg, samples = msg
         try:
-            import_plugins(cfg.get("plugins") or [], {}, "plugins")   # the config's types, as the parent has them
+            # the config's types, as the parent has them (its load_config allowed the modules)
+            import_plugins(cfg.get("plugins") or [], {}, "plugins", trusted=True)
             answer = (True, accuracy.sample(cfg, MPI.COMM_WORLD, samples))
         except Exception as exc:                           # the parent runs it again itself
             answer = (False, f"{type(exc).__name__}: {exc}")

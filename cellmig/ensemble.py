@@ -95,7 +95,8 @@ def prepare_point(cfg: dict):
         from cellmig.config import import_plugins
         from cellmig.registries import load_builtins
         load_builtins()
-        import_plugins(cfg.get("plugins") or [], {}, "plugins")
+        # the parent's load_config let them through (installed, or --allow-plugin): the same here
+        import_plugins(cfg.get("plugins") or [], {}, "plugins", trusted=True)
     return own_comm()
 
 
@@ -129,6 +130,8 @@ def _init_worker(petsc_tokens: Sequence[str], local: bool) -> None:
             if (k.startswith(_LAUNCHER_PREFIXES) and k not in _KEEP) or k in _LAUNCHER_NAMES:
                 del os.environ[k]
     os.environ.update(THREAD_ENV)
+    from cellmig import trust
+    trust.drop_cwd_from_path()      # an mpi4py.futures worker's `python -m` put it there
     from mpi4py import MPI
     if "petsc4py.PETSc" not in sys.modules:
         import petsc4py

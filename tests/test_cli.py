@@ -408,7 +408,8 @@ def test_sweep_reruns_a_point_when_a_plugin_module_changed(tmp_path):
     cfg.write_text("plugins: [mylab]\ndomain: {type: interval, cells: 20}\nmodel:\n  material: {type: my_nh}\n"
                    "time: {end: 2 min}\noutput: {fields: false, figures: false}\n")
     env = dict(ENV, PYTHONPATH=str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    args = CELLMIG + ["sweep", str(cfg), "-o", str(tmp_path / "S"), "--param", "model.material.mu=2 kPa"]
+    args = CELLMIG + ["sweep", str(cfg), "-o", str(tmp_path / "S"), "--param", "model.material.mu=2 kPa",
+                      "--allow-plugin", "mylab"]
     run = lambda: subprocess.run(args, capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
     assert run().returncode == 0
     assert "completed earlier" in run().stdout

@@ -79,12 +79,12 @@ def test_config_named_module_registers_a_law(tmp_path):
     cfg = tmp_path / "c.yaml"
     cfg.write_text("plugins: [lab.laws]\nmodel:\n  material: {type: stiff_neo_hookean, mu: 4 kPa}\ntime: {end: 10 min}\n")
     env = dict(ENV, PYTHONPATH=str(tmp_path))
-    r = cellmig(env, "run", str(cfg), "-q", "-o", str(tmp_path / "run"))
+    r = cellmig(env, "run", str(cfg), "-q", "-o", str(tmp_path / "run"), "--allow-plugin", "lab.laws")
     assert r.returncode == 0, r.stderr
     resolved = (tmp_path / "run" / "config.resolved.yaml").read_text()
     assert "stiff_neo_hookean" in resolved and "4 kPa" in resolved
     cfg.write_text("plugins: [lab.no_such_module]\n")
-    r = cellmig(env, "validate", str(cfg))
+    r = cellmig(env, "validate", str(cfg), "--allow-plugin", "lab")
     assert r.returncode == 2 and "c.yaml:1: plugins.0: cannot import plugin module 'lab.no_such_module'" in r.stderr
 
 

@@ -342,7 +342,7 @@ def test_a_second_signal_ends_a_run_inside_a_long_step(tmp_path):
     cfg.write_text("plugins: [slow_substrate]\nmodel:\n  substrate: {type: slow}\ntime: {end: 8 h}\n")
     env = dict(ENV, PYTHONPATH=str(tmp_path) + os.pathsep + ROOT)
     d = tmp_path / "r"
-    p = subprocess.Popen(CELLMIG + ["run", str(cfg), "-o", str(d), "-q"], cwd=ROOT, env=env,
+    p = subprocess.Popen(CELLMIG + ["run", str(cfg), "-o", str(d), "-q", "--allow-plugin", "slow_substrate"], cwd=ROOT, env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 60
     while time.time() < deadline and not (d / "history.csv").exists():
@@ -379,7 +379,8 @@ def test_an_exception_on_one_rank_stops_both(tmp_path):
                    "  substrate: {type: rank_bomb, E: 20 kPa}\ntime: {end: 8 h}\n")
     env = dict(ENV, PYTHONPATH=str(tmp_path))
     t0 = time.time()
-    r = cellmig("run", str(cfg), "-o", str(tmp_path / "r"), "-q", mpi=True, env=env, timeout=120)
+    r = cellmig("run", str(cfg), "-o", str(tmp_path / "r"), "-q", "--allow-plugin", "rank_bomb", mpi=True, env=env,
+                timeout=120)
     assert time.time() - t0 < 30
     assert r.returncode != 0 and "bomb on rank 1" in r.stderr
 

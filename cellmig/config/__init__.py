@@ -38,13 +38,30 @@ def parse_set(item: str):
     return key.strip(), value
 
 
-def import_plugins(modules, lines, filename):
+class PluginRefused(ConfigError):
+    """A config names a plugin module the user has not allowed (cellmig/trust.py)."""
+
+
+def import_plugins(modules, lines, filename, trusted=False):
+    """Import a config's plugin modules. Each must be allowed first (cellmig.trust: an installed
+    plugin package, or --allow-plugin), unless `trusted` (the user named them on the command
+    line): a module refused is never imported, and the first refusal is the error."""
+    from cellmig import trust
+    for i, mod in enumerate(modules or []):
+        why = None if trusted or not isinstance(mod, str) else trust.refusal(mod)
+        if why is not None:
+            raise PluginRefused(filename, lines.get(f"plugins.{i}") or lines.get("plugins"), f"plugins.{i}", why)
     for i, mod in enumerate(modules or []):
         try:
             importlib.import_module(mod)
         except Exception as exc:
+            hint = ""
+            top = str(mod).split(".")[0]
+            if isinstance(exc, ModuleNotFoundError) and (os.path.exists(top + ".py") or os.path.isdir(top)):
+                hint = ("; cellmig does not import from the current directory: name it in PYTHONPATH "
+                        "(PYTHONPATH=. cellmig ...) or install it")
             raise ConfigError(filename, lines.get(f"plugins.{i}") or lines.get("plugins"), f"plugins.{i}",
-                              f"cannot import plugin module {mod!r}: {type(exc).__name__}: {exc}") from None
+                              f"cannot import plugin module {mod!r}: {type(exc).__name__}: {exc}{hint}") from None
 
 
 def load_config(path: str | None, sets=()) -> tuple[dict, str]:

@@ -96,6 +96,8 @@ def add_parser(sub):
     f.add_argument("--free", action="append", required=True, metavar="KEY[=LO..HI]",
                    help="a parameter to fit, e.g. model.flow_rule.gamma or model.traction.xi=\"1 Pa..20 Pa\"")
     f.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    f.add_argument("--allow-plugin", action="append", default=[], metavar="MODULE",
+                   help="let the config's plugins: import MODULE (not an installed cellmig plugin package)")
     f.add_argument("-o", "--output", help="fit folder (default runs/<config>-fit)")
     f.add_argument("--max-runs", type=int, default=40, help="at most this many model runs (default 40; per start)")
     f.add_argument("--starts", type=int, default=1, metavar="K",
