@@ -1,0 +1,447 @@
+"""Run, sweep and fit folders: what cellmig wrote into them, whether a command may write
+there, and which process is writing them.
+
+A folder is cellmig's as its record says: `run.json` (a run), `fit.json` (a fit), or a
+sweep's `summary.csv` beside its points' run folders. The record's `written` lists, relative
+to the folder, every file cellmig wrote there (and each directory it created, ending in `/`).
+Replacing a run or a fit removes those files one by one, and a directory only once it is
+empty; nothing else in the folder is touched. Inside a run folder the fixed names cellmig has
+always used (`RUN_NAMES` at the top, its own `.vtu`/`.pvtu` pieces in `fields/` and
+checkpoint files in `checkpoints/`) count as written too: a folder of an older cellmig has no
+`written`, and a run killed between two updates of its record wrote some of them unrecorded.
+Those names are cellmig's alone because a run never starts beside a file that bears one
+(`collision`).
+
+`.cellmig.lock` is held (fcntl.flock) by the process writing the folder for its whole life.
+The kernel releases it when that process ends, however it ends, so a lock left by a killed
+process never blocks the next one, and a live holder refuses a second process at once; the
+file also names its holder (pid, host, command, since) for that refusal.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import fcntl
+import json
+import os
+import re
+import socket
+import time
+from dataclasses import dataclass, field
+
+LOCK = ".cellmig.lock"
+KEY = "written"
+
+# what a run writes at its folder's top level under fixed names
+RUN_NAMES = ("run.json", "config.resolved.yaml", "fields.pvd", "history.csv", "profile.csv", "final_cells.npz",
+             "expansion.png", "profile.png", "monolayer.png", "shape.png", "petsc_log_view.txt")
+KEPT = ("run.log",)    # appended to by every run in the folder, so it tells the folder's whole story
+_TOP = re.compile("(" + "|".join(re.escape(n) for n in RUN_NAMES) + r")(\.tmp|\.rank\d+)?$")
+_INSIDE = {"fields": re.compile(r"fields_\d{6}(_\d+)?\.(vtu|pvtu)(\.tmp)?$"),
+           "checkpoints": re.compile(r"last\.(h5|npz)(\.tmp|\.tmp\.npz)?$")}
+# what a fit writes into its folder (besides best_run/, a run folder of its own)
+FIT_NAMES = ("fit.json", "fit.json.tmp", "fit.png")
+SWEEP_NAMES = ("summary.csv", "summary.csv.tmp", "profiles.png")
+
+
+class FolderRefused(Exception):
+    """A command may not write into this folder (exit status 2): the message says why and what to do."""
+
+
+class FolderBusy(FolderRefused):
+    """Another live process holds the folder's lock."""
+
+
+# -- the record of what cellmig wrote ---------------------------------------------------------
+
+def cellmig_named(rel: str) -> bool:
+    """Whether `rel` (relative to a run folder) is one of the names only a run writes."""
+    parts = rel.split("/")
+    if len(parts) == 1:
+        return bool(_TOP.match(parts[0])) or parts[0] in KEPT
+    return len(parts) == 2 and parts[0] in _INSIDE and bool(_INSIDE[parts[0]].match(parts[1]))
+
+
+def snapshot(path: str, walk=("fields", "checkpoints")) -> set[str]:
+    """The files under `path` (relative; directories end in `/`), without descending into
+    directories other than `walk`: what was there before a run, against which its own files
+    are told apart. A folder beside a user's big tree costs one listing, not a walk of it."""
+    return _entries(path, skip=lambda d: d not in walk)
+
+
+def _entries(path: str, skip) -> set[str]:
+    out: set[str] = set()
+    for root, dirs, files in os.walk(path):
+        rel = os.path.relpath(root, path)
+        rel = "" if rel == "." else rel.replace(os.sep, "/") + "/"
+        for d in dirs:
+            out.add(rel + d + "/")
+        if not rel:
+            dirs[:] = [d for d in dirs if not skip(d) and not os.path.islink(os.path.join(root, d))]
+        out.update(rel + f for f in files)
+    out.discard(LOCK)
+    return out
+
+
+def written(path: str, before: set[str], kept=(), always=()) -> list[str]:
+    """What cellmig wrote into `path` since `before` (a `snapshot`), with the earlier record
+    `kept` (a restart's) and the files it always writes (`always`: there before, or about to be)."""
+    known = {d[:-1] for d in before if d.endswith("/") and "/" not in d[:-1]}
+    skipped = {d for d in known if d not in ("fields", "checkpoints")}
+    now = _entries(path, skip=lambda d: d in skipped)
+    new = {e for e in now if e not in before}
+    return sorted(set(kept) | new | set(always))
+
+
+def _inside(root: str, rel: str) -> str | None:
+    """root/rel if rel names something inside root without `..`, an absolute path or a
+    symbolic link on the way (a record from someone else's folder must not reach outside)."""
+    rel = rel.rstrip("/")
+    if not rel or rel.startswith("/") or any(p in ("", ".", "..") for p in rel.split("/")):
+        return None
+    real = os.path.realpath(root)
+    p = os.path.join(root, *rel.split("/"))
+    if os.path.realpath(os.path.dirname(p)) != os.path.join(real, *rel.split("/")[:-1]).rstrip(os.sep):
+        return None
+    return p
+
+
+def remove_written(path: str, info: dict | None, own_names=cellmig_named) -> list[str]:
+    """Remove what the run (or fit) recorded in `info` wrote into `path`, and the files of
+    the names only it writes (`own_names`); then each directory it created (for a record
+    without `written`: fields/ and checkpoints/) once empty. Returns what was removed."""
+    info = info or {}
+    recorded = [e for e in (info.get(KEY) or []) if isinstance(e, str)]
+    entries = set(recorded) | {e for e in snapshot(path) if not e.endswith("/") and own_names(e)}
+    removed = []
+    for rel in sorted(e for e in entries if not e.endswith("/") and e not in KEPT):
+        p = _inside(path, rel)
+        if p is not None and os.path.lexists(p) and (os.path.islink(p) or not os.path.isdir(p)):
+            os.remove(p)
+            removed.append(rel)
+    dirs = {e for e in recorded if e.endswith("/")} if KEY in info else {"fields/", "checkpoints/"}
+    for rel in sorted(dirs, key=lambda d: -d.count("/")):
+        p = _inside(path, rel)
+        if p is not None and os.path.isdir(p) and not os.path.islink(p) and not os.listdir(p):
+            os.rmdir(p)
+            removed.append(rel)
+    return removed
+
+
+def collision(path: str, names=cellmig_named) -> str | None:
+    """A file in `path` that cellmig did not write but would overwrite (or append to)."""
+    for e in sorted(snapshot(path)):
+        if (not e.endswith("/") and names(e)) or e in ("fields", "checkpoints"):
+            return e
+    return None
+
+
+# -- what a folder holds ------------------------------------------------------------------------
+
+@dataclass
+class Found:
+    kind: str                  # "none" (absent or empty), "run", "fit", "sweep", "file", "other"
+    info: dict = field(default_factory=dict)
+    example: str | None = None  # for "other": a name in the folder that is not cellmig's
+
+    @property
+    def status(self):
+        return self.info.get("status")
+
+
+def _record(path: str, name: str) -> dict | None:
+    try:
+        with open(os.path.join(path, name)) as fh:
+            d = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    return d if isinstance(d, dict) else None
+
+
+def inspect(path: str) -> Found:
+    if not os.path.isdir(path):
+        return Found("file" if os.path.lexists(path) else "none")
+    names = sorted(n for n in os.listdir(path) if n != LOCK)
+    if not names:
+        return Found("none")
+    run = _record(path, "run.json") if "run.json" in names else None
+    if run is not None and "cellmig" in run and "status" in run:
+        return Found("run", run)
+    fit = _record(path, "fit.json") if "fit.json" in names else None
+    if fit is not None and "status" in fit:
+        return Found("fit", fit)
+    if _is_sweep(path, names):
+        return Found("sweep")
+    files = sorted(e for e in snapshot(path) if not e.endswith("/"))
+    return Found("other", example=(files or names)[0])
+
+
+def _is_sweep(path: str, names: list[str]) -> bool:
+    """summary.csv and profiles.png beside run folders (or folders a point has not yet written)."""
+    points = 0
+    for n in names:
+        p = os.path.join(path, n)
+        if n in SWEEP_NAMES:
+            continue
+        if not os.path.isdir(p) or os.path.islink(p):
+            return False
+        inner = inspect(p)
+        if inner.kind not in ("run", "none"):
+            return False
+        points += inner.kind == "run"
+    return points > 0 or "summary.csv" in names
+
+
+# -- which process holds a folder ---------------------------------------------------------------
+
+class Lock:
+    """The flock on a folder's LOCK file, held until release() or the process's end."""
+
+    def __init__(self, fd: int | None, path: str, warning: str | None = None):
+        self.fd, self.path, self.warning = fd, path, warning
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        try:
+            os.ftruncate(self.fd, 0)     # the holder's name goes with the hold
+        except OSError:
+            pass
+        os.close(self.fd)
+        self.fd = None
+
+    def __del__(self):      # a holder that forgets it (or an error path) lets go with the object
+        self.release()
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def lock(path: str, command) -> Lock:
+    """Create `path` if need be and take its lock, or raise FolderBusy (with the holder)."""
+    os.makedirs(path, exist_ok=True)
+    p = os.path.join(path, LOCK)
+    fd = os.open(p, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = _holder(fd)
+        os.close(fd)
+        raise FolderBusy(holder_text(holder))
+    except OSError as exc:     # a file system without locks (some network ones): go on, unguarded
+        return Lock(fd, p, warning=f"{path} cannot be locked ({exc.strerror or exc}): a second cellmig process "
+                                   "writing it at the same time would not be refused")
+    me = {"pid": os.getpid(), "host": socket.gethostname(), "command": " ".join(map(str, command)), "since": _now()}
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, json.dumps(me).encode(), 0)
+    return Lock(fd, p)
+
+
+def _holder(fd: int) -> dict:
+    """The holder's own record; it writes it just after taking the lock, so wait a moment."""
+    for _ in range(20):
+        try:
+            d = json.loads(os.pread(fd, 65536, 0).decode() or "null")
+            if isinstance(d, dict):
+                return d
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.05)
+    return {}
+
+
+def holder_text(h: dict) -> str:
+    if not h:
+        return "another cellmig process (it has not yet written its name)"
+    text = f"pid {h.get('pid')} on {h.get('host')} (`{h.get('command')}`, since {h.get('since')})"
+    if h.get("host") == socket.gethostname() and isinstance(h.get("pid"), int) and not _alive(h["pid"]):
+        text += "; that process has ended, a process it started still holds the folder"
+    return text
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        pass
+    return True
+
+
+# -- may a command write here -------------------------------------------------------------------
+
+def shown_config(path) -> str:
+    if path is None:
+        return "the default scene"
+    rel = os.path.relpath(path)
+    return rel if not rel.startswith("..") else path
+
+
+def _of(info: dict) -> str:
+    return f" of {shown_config(info['config'])}" if "config" in info else ""
+
+
+REPLACE = "only the files cellmig wrote there are removed"
+
+
+def _run_refusal(shown: str, found: Found) -> str | None:
+    """Why a new run may not replace the run in `shown` without --force (None: it may)."""
+    st, of = found.status, _of(found.info)
+    if st == "failed":
+        return None
+    if st == "running":     # the caller holds the lock: no process is writing it
+        return (f"{shown} holds a run{of} that ended without a word (run.json still says running and no process "
+                f"holds the folder: SIGKILL, power loss, OOM); `cellmig restart {shown}` continues it from its last "
+                f"checkpoint, or --force replaces it ({REPLACE})")
+    if st == "interrupted":
+        return (f"{shown} holds an interrupted run{of}; `cellmig restart {shown}` continues it, or choose another "
+                f"-o, or --force to replace it ({REPLACE})")
+    return f"{shown} holds a {st or 'cellmig'} run{of}; choose another -o, or --force to replace it ({REPLACE})"
+
+
+def _fit_refusal(shown: str, found: Found) -> str | None:
+    st, of = str(found.status), _of(found.info)
+    if st == "failed":
+        return None
+    if st == "running":
+        return (f"{shown} holds an interrupted fit{of}: it ended without a word (fit.json still says running and no "
+                f"process holds the folder: SIGKILL, power loss, OOM); its runs so far are in fit.json; choose "
+                f"another -o, or --force to replace it ({REPLACE})")
+    if st == "interrupted":
+        return f"{shown} holds an interrupted fit{of}; choose another -o, or --force to replace it ({REPLACE})"
+    return f"{shown} holds a finished fit{of} ({st}); choose another -o, or --force to replace it ({REPLACE})"
+
+
+def _foreign(shown: str, found: Found, kind: str) -> str:
+    if found.kind == "file":
+        return f"{shown} is a file, not a folder; choose another -o"
+    what = {"run": "a cellmig run", "fit": "a cellmig fit", "sweep": "a cellmig sweep"}.get(found.kind)
+    if what:
+        return (f"{shown} holds {what}, not a {kind}; choose another -o, or --force to write beside it: nothing "
+                "of it is removed")
+    return (f"{shown} holds files cellmig did not write (e.g. {found.example}); choose another -o, or --force to "
+            "write beside them: nothing of theirs is removed")
+
+
+def decide(shown: str, found: Found, kind: str, force=False, replace=False) -> tuple[str | None, str | None]:
+    """(refusal, note) for a `kind` ("run", "fit", "sweep") about to write into a folder
+    holding `found`; the caller holds its lock. A note says what is done (to the log)."""
+    if found.kind == "none":
+        return None, None
+    if found.kind != kind:
+        if found.kind == "file" or not force:
+            return _foreign(shown, found, kind), None
+        return None, f"{shown}: writing beside files cellmig did not write (--force); nothing of theirs is removed"
+    if kind == "sweep":
+        return None, None       # the sweep decides point by point (sweep.point_status)
+    why = (_run_refusal if kind == "run" else _fit_refusal)(shown, found)
+    if why is None:
+        return None, f"replacing the failed {kind} in {shown} ({found.info.get('reason') or 'no reason recorded'})"
+    if force or replace:
+        return None, f"replacing the {found.status} {kind} in {shown} ({'--force' if force else 'rerun'}; {REPLACE})"
+    return why, None
+
+
+def _acceptable_default(found: Found, kind: str, config) -> str | None:
+    """Why a default folder is not taken (None: it is): only an empty one, or a failed run
+    of the same config file, is written without being asked."""
+    if found.kind == "none":
+        return None
+    if found.kind != kind:
+        return "holds files cellmig did not write" if found.kind in ("other", "file") else f"holds a cellmig {found.kind}"
+    of = _of(found.info)
+    if found.info.get("config", False) != config:
+        return f"holds a {kind}{of}"
+    if found.status != "failed":
+        st = "an interrupted" if found.status in ("interrupted", "running") else f"a {found.status}"
+        return f"holds {st} {kind}{of}"
+    return None
+
+
+@dataclass
+class Claim:
+    path: str                         # the folder, as the user would type it
+    lock: Lock | None = None
+    note: str | None = None           # for the log: what was found and is done
+    said: str | None = None           # for the terminal: a default folder that was not taken
+    found: Found = field(default_factory=lambda: Found("none"))
+
+
+def claim(path: str, kind: str, command, force=False, replace=False, config=None, auto=False,
+          collides=cellmig_named) -> Claim:
+    """Lock `path` for a `kind` ("run", "restart", "fit", "sweep") and decide, under the
+    lock, whether it may write there; `auto`: `path` is the default folder, and the next free
+    `path-2`, `path-3`, ... is taken instead of refusing. Raises FolderRefused or FolderBusy
+    before anything is written (but the lock file in a cellmig folder or an absent one)."""
+    if auto:
+        return _claim_default(path, kind, command, config, collides)
+    first = inspect(path)
+    if kind != "restart" and first.kind in ("other", "file") and not force:
+        raise FolderRefused(_foreign(path, first, kind))     # nothing written into someone else's folder
+    try:
+        held = lock(path, command)
+    except FolderBusy as exc:
+        raise FolderBusy(f"{path} is in use by {exc}; wait for it to end, or choose another folder") from None
+    try:
+        found = inspect(path)
+        if kind == "restart":
+            return Claim(path, held, None, None, found)
+        why, note = decide(path, found, kind, force, replace)
+        if why is None and found.kind != kind and found.kind != "none":
+            hit = collision(path, collides)
+            if hit is not None:
+                why = (f"{path}/{hit} was not written by cellmig and a {kind} would overwrite it; move it or choose "
+                       "another -o")
+        if why is not None:
+            raise FolderRefused(why)
+    except BaseException:
+        held.release()
+        raise
+    return Claim(path, held, note, None, found)
+
+
+def _claim_default(path: str, kind: str, command, config, collides) -> Claim:
+    first_why = None
+    for n in range(1, 10000):
+        cand = path if n == 1 else f"{path}-{n}"
+        why = _acceptable_default(inspect(cand), kind, config)
+        if why is None:
+            try:
+                held = lock(cand, command)
+            except FolderBusy as exc:
+                why = f"is in use by {exc}"
+            else:
+                found = inspect(cand)
+                why = _acceptable_default(found, kind, config)
+                if why is None:
+                    note = (f"replacing the failed {kind} in {cand} ({found.info.get('reason') or 'no reason recorded'})"
+                            if found.kind == kind else None)
+                    said = f"{path} {first_why}; writing {cand}" if first_why else None
+                    return Claim(cand, held, note, said, found)
+                held.release()
+        first_why = first_why or why
+    raise FolderRefused(f"{path}: no free folder {path}-2 ... {path}-9999; choose one with -o")
+
+
+def claim_everywhere(comm, path: str, kind: str, command, **kw) -> Claim:
+    """claim() on rank 0, its outcome on every rank (the lock only on rank 0): every rank
+    raises the same FolderRefused, or PermissionError where the folder cannot be written."""
+    out = err = None
+    if comm.Get_rank() == 0:
+        try:
+            out = claim(path, kind, command, **kw)
+        except FolderRefused as exc:
+            err = ("busy" if isinstance(exc, FolderBusy) else "refused", str(exc))
+        except OSError as exc:
+            err = ("oserror", f"cannot write to the {kind if kind != 'restart' else 'run'} folder "
+                              f"{os.path.abspath(path)}: {exc.strerror or exc}")
+    err = comm.bcast(err, root=0) if comm.Get_size() > 1 else err
+    if err:
+        cls = {"busy": FolderBusy, "refused": FolderRefused, "oserror": PermissionError}[err[0]]
+        raise cls(err[1])
+    if comm.Get_size() > 1:
+        shared = comm.bcast((out.path, out.note, out.said) if out else None, root=0)
+        if out is None:
+            out = Claim(path=shared[0], note=shared[1], said=shared[2])
+    return out
