@@ -80,7 +80,12 @@ class GmshFile(Meshed):
 
     @classmethod
     def check(cls, values):
-        return [] if values.get("file") else [("file", "a gmsh domain needs a .geo or .msh file")]
+        if not values.get("file"):
+            return [("file", "a gmsh domain needs a .geo or .msh file")]
+        # a .geo is a program: one that runs commands or reads or writes other files is
+        # refused here (validate) as at the run (cellmig/core/gmsh_io.py)
+        from cellmig.core.gmsh_io import source_refusals
+        return [("file", why) for why in source_refusals(values["file"])]
 
     def symmetry_axis(self, region):
         return FILE_SYMMETRY_AXES.get(region)
