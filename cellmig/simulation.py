@@ -20,6 +20,7 @@ from mpi4py import MPI
 from cellmig import diagnostics
 from cellmig.checkpointing import Checkpointer
 from cellmig.core import checkpoint
+from cellmig.core import options as petsc_options
 from cellmig.core.problem import all_finite
 from cellmig.core.timestepping import StepFailure, TimeIntegrator, TimeSettings
 from cellmig.recorder import HISTORY_COLUMNS, PROFILE_COLUMNS, Recorder  # noqa: F401  (re-exported)
@@ -142,7 +143,8 @@ class Simulation:
             line_search=sc.get("line_search", "bt"), snes_rtol=float(sc.get("snes_rtol", 1e-10)),
             snes_atol=float(sc.get("snes_atol", 1e-10)), snes_max_it=int(sc.get("snes_max_it", 25)),
             update_tolerance=(float(sc["update_tolerance"]) if sc.get("update_tolerance") else None),
-            options=dict(sc.get("petsc_options", {}) or {}),
+            # a config's viewer files land in the run folder (none without one): core/options.py
+            options=petsc_options.confine(dict(sc.get("petsc_options", {}) or {}), self.outdir, self.comm),
         )
 
     @property

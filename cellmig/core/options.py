@@ -165,6 +165,177 @@ def release(prefix: str) -> None:
             db.delValue(key)
 
 
+# -- what a config may ask of PETSc ----------------------------------------------------------
+#
+# The command line is the user's and keeps PETSc's full freedom. A config (solver.petsc_options)
+# may come from someone else, so what it gives PETSc must not run programs, import code, read
+# other files or write outside the run folder. Option names are matched by the words in them,
+# whatever the prefix (`fieldsplit_0_ksp_view` is a `ksp_view`).
+_REFUSED_WORDS = (
+    ("debugger", "starts a debugger"), ("debug_terminal", "runs a terminal program"),
+    ("emacs", "runs an editor"), ("python", "imports Python code"),
+    ("options_file", "reads another file of options"), ("options_string", "gives PETSc further options unread"),
+    ("display", "opens an X display"), ("x_virtual", "starts an X server"), ("saws", "starts a web server"),
+    ("socket", "opens a network connection"), ("history", "writes a file of its own"),
+    ("viewer_", "sets where viewers write"), ("filename", "names a file"), ("dirname", "names a folder"),
+    ("tmpdir", "names a folder"), ("file_template", "names files"), ("trajectory", "writes files of its own"),
+)
+# options whose value is a file name (or a template of them), not a viewer
+_FILE_VALUED = ("info", "log_trace", "log_mpe", "malloc_dump")
+# viewer types a config may name, and for which a file name is a file (draw: no file)
+_FILE_VIEWERS = ("ascii", "binary", "hdf5", "vtk")
+_ALL_VIEWERS = ("ascii", "binary", "draw", "socket", "matlab", "saws", "vtk", "hdf5", "glvis", "exodusii",
+                "adios", "cgns", "pvtk", "mathematica", "string", "vu", "python")
+FOLDER_ONLY = "a config's viewers and files stay in the run folder (a relative name); the command line may say more"
+
+
+def _file_valued(key: str) -> bool:
+    return key in _FILE_VALUED or ("monitor" in key and key.endswith("_vtk"))
+
+
+def _viewer_valued(key: str) -> bool:
+    return "view" in key or "monitor" in key
+
+
+def config_option_refusals(options: dict) -> list[tuple[str, str]]:
+    """(key, why) for each option of a config's solver.petsc_options that it may not give:
+    one that runs a program, imports code, reads another file, or writes outside the run
+    folder (an absolute name, `..`). [] when every one may be given."""
+    out = []
+    for k, v in (options or {}).items():
+        why = _refusal(str(k).lstrip("-"), _text(v))
+        if why:
+            out.append((str(k), why))
+    return out
+
+
+def _refusal(key: str, value: str) -> str | None:
+    for word, why in _REFUSED_WORDS:
+        if word in key:
+            return f"{why}; not from a config (give -{key} on the command line)"
+    if value.strip().lower() in ("python", "shell"):
+        return f"type {value!r} runs code a config cannot give; not from a config"
+    if _file_valued(key):
+        return _name_refusal(value) if value else None
+    if _viewer_valued(key):
+        for part in value.split(","):
+            why = _viewer_refusal(part)
+            if why:
+                return why
+        return None
+    if "/" in value or "\\" in value or value.startswith("~"):
+        return f"{value!r} looks like a path; {FOLDER_ONLY}"
+    return None
+
+
+def _split_viewer(spec: str):
+    """(type, file name, format, mode) of PETSc's `[type][:name[:format[:mode]]]`; name None
+    when there is no first colon."""
+    vtype, sep, rest = spec.partition(":")
+    if not sep:
+        return vtype, None, "", ""
+    name, _, rest = rest.partition(":")
+    fmt, _, mode = rest.partition(":")
+    return vtype, name, fmt, mode
+
+
+def _viewer_refusal(spec: str) -> str | None:
+    spec = spec.strip()
+    vtype, name, _, _ = _split_viewer(spec)
+    vt = vtype.lower()
+    if name is None:
+        # a bare word: PETSc takes the viewer type it ends with (binary writes `binaryoutput`
+        # in the current folder, socket connects); a number or true/false is no viewer at all
+        known = next((t for t in _ALL_VIEWERS if vt.endswith(t)), None)
+        if known in (None, "ascii", "draw", "binary"):       # binary: confine() names its file
+            return None if "/" not in spec else f"{spec!r} looks like a path; {FOLDER_ONLY}"
+        if known in _FILE_VIEWERS:
+            return f"viewer {spec!r} needs a file name (e.g. {known}:out.{'h5' if known == 'hdf5' else known})"
+        return f"viewer {spec!r} ({known}) is not one a config may use (ascii, binary, hdf5, vtk to a file; draw)"
+    if vt == "draw":
+        return None if name in ("", "x", "null") else f"viewer {spec!r} writes a file of its own; not from a config"
+    if vt not in ("",) + _FILE_VIEWERS:
+        return f"viewer type {vtype!r} is not one a config may use (ascii, binary, hdf5, vtk to a file; draw)"
+    if name.startswith("daos"):
+        return f"viewer {spec!r} writes to an object store; not from a config"
+    if vt in ("", "ascii") and name in ("", "stdout", "stderr"):
+        return None
+    if not name:
+        return f"viewer {spec!r} needs a file name (e.g. {vt}:out.{'bin' if vt == 'binary' else vt})"
+    return _name_refusal(name)
+
+
+def _name_refusal(name: str) -> str | None:
+    if os.path.isabs(name) or name.startswith("~"):
+        return f"{name!r} is an absolute path; {FOLDER_ONLY}"
+    if ".." in name.replace("\\", "/").split("/"):
+        return f"{name!r} leaves the run folder; {FOLDER_ONLY}"
+    return None
+
+
+def confine(options: dict, folder: str | None, comm=None) -> dict:
+    """A config's options with every viewer's or file option's relative file name made the
+    path inside `folder` (PETSc would open it relative to the current directory). Without a
+    folder (a companion run, a library call) those options are left out. Raises ValueError
+    for an option config_option_refusals refuses, or a name that is a symbolic link or
+    reaches outside the folder through one. Rank 0 looks at the folder; every rank gets its
+    answer (a collective call on `comm`)."""
+    answer = None
+    if comm is None or comm.Get_rank() == 0:
+        try:
+            answer = (True, _confined(options or {}, folder))
+        except ValueError as exc:
+            answer = (False, str(exc))
+    if comm is not None and comm.Get_size() > 1:
+        answer = comm.bcast(answer, root=0)
+    ok, value = answer
+    if not ok:
+        raise ValueError(value)
+    return value
+
+
+def _confined(options: dict, folder: str | None) -> dict:
+    out = {}
+    root = os.path.realpath(folder) if folder else None
+    for k, v in options.items():
+        key, text = str(k).lstrip("-"), _text(v)
+        why = _refusal(key, text)
+        if why:
+            raise ValueError(f"solver.petsc_options.{k}: {why}")
+        if _file_valued(key) and text:
+            new = _inside(root, text, k)
+        elif _viewer_valued(key) and text:
+            parts = [_confined_viewer(root, p, k) for p in text.split(",")]
+            new = None if None in parts else ",".join(parts)
+        else:
+            new = v
+        if new is not None:
+            out[k] = new
+    return out
+
+
+def _confined_viewer(root, spec: str, key):
+    vtype, name, fmt, mode = _split_viewer(spec.strip())
+    if name is None and vtype.lower().endswith("binary"):     # PETSc's default: binaryoutput in the cwd
+        vtype, name = "binary", "binaryoutput"
+    if name is None or vtype.lower() == "draw" or (vtype.lower() in ("", "ascii") and name in ("", "stdout", "stderr")):
+        return spec
+    path = _inside(root, name, key)
+    return None if path is None else ":".join([vtype, path, fmt, mode]).rstrip(":")
+
+
+def _inside(root: str | None, name: str, key) -> str | None:
+    """`name` as a path inside the folder `root` (None without a folder)."""
+    if root is None:
+        return None
+    path = os.path.join(root, name)
+    real = os.path.realpath(path)
+    if os.path.islink(path) or os.path.commonpath([root, real]) != root:
+        raise ValueError(f"solver.petsc_options.{key}: {name!r} in the run folder is a symbolic link or "
+                         f"reaches outside it ({real}); {FOLDER_ONLY}")
+    return path
+
+
 def _text(v) -> str:
     if v is None or v is True:
         return ""
