@@ -19,10 +19,19 @@ one point would wait forever for the others. BLAS/OpenMP get one thread per work
 in `fn` becomes that point's `Outcome.error` (the others go on); so does a worker process
 that dies (a crash, the OOM killer) breaks a local pool for every point not yet finished:
 those are run again one by one, and the one whose process dies alone is reported as failed.
+
+`map_points(..., stop=Stop())` (a sweep): SIGINT/SIGTERM to this process stop the whole
+ensemble. No further point starts (`Outcome.started` False), the running points get the
+signal once (a run then ends `interrupted` with its checkpoint, runner.py) and report, and
+map_points returns; `stop.signum` says which signal came. Local workers are then in a process
+group of their own, so that Ctrl-C at a terminal reaches them once, through this process, and
+they end with it (Linux's parent-death signal) should this process die without a word. A
+second signal ends this process and the running points at once.
 """
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import time
 import traceback
@@ -40,6 +49,13 @@ _LAUNCHER_NAMES = ("MPI_LOCALNRANKS", "MPI_LOCALRANKID")
 _KEEP = ("OMPI_ALLOW_RUN_AS_ROOT", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM")
 
 _in_worker = False
+# in a worker started with a Stop: the signal that came (0: none), whether a point is running,
+# the parent's shared flag (local workers: set by the parent before it forwards a signal)
+_stop_mode = False
+_stop_signal = 0
+_in_point = False
+_parent_flag = None
+_parent_pid = None
 
 
 @dataclass
@@ -52,11 +68,117 @@ class Outcome:
     error: str | None = None
     detail: str | None = None
     seconds: float = 0.0
+    started: bool = True
+    interrupted: bool = False
 
 
 def in_worker() -> bool:
     """True in a worker process of `map_points` (local or mpi4py.futures)."""
     return _in_worker
+
+
+class Stop:
+    """SIGINT/SIGTERM handling for an ensemble (see the module's doc); a context manager
+    that installs it in this process (main thread only) and restores the handlers after.
+    `signum`: the first signal that came, None if none. `on_abort()`: called before this
+    process ends at once on a second signal (a last summary)."""
+
+    def __init__(self, on_abort: Callable[[int], None] | None = None):
+        self.signum: int | None = None
+        self.on_abort = on_abort
+        self._old: dict = {}
+        self._pids: Callable[[], list] = list
+        self._flag = None
+        self.in_point = False       # a point runs in this process (the serial ensemble)
+
+    def __enter__(self):
+        import threading
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.getsignal(sig)
+                signal.signal(sig, self._note)
+        return self
+
+    def __exit__(self, *exc):
+        for sig, h in self._old.items():
+            signal.signal(sig, h)
+        self._old = {}
+
+    def _note(self, signum, frame):
+        if self.signum is not None:
+            # a second signal: the user will not wait for the points' checkpoints
+            self._forward(signum)
+            if self.on_abort:
+                self.on_abort(signum)
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        self.note(signum)
+        if self.in_point and own_comm().Get_size() == 1:
+            # a point here, before its run took the signals over (runner.execute): stop it
+            raise KeyboardInterrupt(signum)
+
+    def note(self, signum: int) -> None:
+        """The ensemble is to stop (a signal here, or a point run here that one stopped)."""
+        if self.signum is None:
+            self.signum = signum
+            self._forward(signum)
+
+    def _forward(self, signum):
+        if self._flag is not None:
+            self._flag.value = signum      # first: no worker starts a point after this
+        for pid in self._pids():
+            try:
+                os.kill(pid, signum)
+            except OSError:
+                pass
+
+    def stopped(self, comm=None) -> bool:
+        """Whether to stop, agreed on by every rank of `comm` (a collective call when it has several)."""
+        if comm is None or comm.Get_size() == 1:
+            return self.signum is not None
+        from mpi4py import MPI
+        sig = comm.allreduce(self.signum or 0, op=MPI.MAX)
+        if sig and self.signum is None:
+            self.signum = sig
+        return bool(sig)
+
+
+def point_stopped_by(signum: int) -> None:
+    """Called in a worker when a signal stopped its point: under mpi4py.futures the launcher
+    gives a signal to every process, so that worker takes no further point (a local worker
+    is told by its parent's shared flag instead)."""
+    global _stop_signal
+    if _in_worker and _parent_flag is None:
+        _stop_signal = _stop_signal or signum
+
+
+def _worker_signal(signum, frame):
+    """A worker's SIGINT/SIGTERM outside a run (a run has its own: runner.execute)."""
+    global _stop_signal
+    if _parent_pid is not None and os.getppid() != _parent_pid:
+        os._exit(128 + signum)             # the parent is gone: no one to report to
+    _stop_signal = _stop_signal or signum
+    if _in_point:
+        raise KeyboardInterrupt(signum)
+
+
+def _detach(flag) -> None:
+    """A local worker of a Stop ensemble: a process group of its own (a terminal's Ctrl-C
+    reaches it through the parent, once), SIGTERM when the parent dies, and signals noted."""
+    global _parent_flag, _parent_pid
+    _parent_flag, _parent_pid = flag, os.getppid()
+    try:
+        os.setpgid(0, 0)
+    except OSError:
+        pass
+    try:
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)     # PR_SET_PDEATHSIG
+    except Exception:
+        pass
+    if os.getppid() != _parent_pid:
+        os._exit(1)
 
 
 def _futures_root() -> bool:
@@ -120,11 +242,18 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
-def _init_worker(petsc_tokens: Sequence[str], local: bool) -> None:
+def _init_worker(petsc_tokens: Sequence[str], local: bool, stop=False, flag=None) -> None:
     """Runs in each worker before any point: one thread, PETSc on COMM_SELF with the
-    command line's PETSc options (as the parent has them)."""
-    global _in_worker
+    command line's PETSc options (as the parent has them). `stop`: an ensemble with a Stop
+    (signals noted, local workers detached: _detach, with the parent's shared `flag`)."""
+    global _in_worker, _stop_mode
     _in_worker = True
+    if stop:
+        _stop_mode = True
+        if local:
+            _detach(flag)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, _worker_signal)
     if local:   # a process of our own, not one the launcher started
         for k in list(os.environ):
             if (k.startswith(_LAUNCHER_PREFIXES) and k not in _KEEP) or k in _LAUNCHER_NAMES:
@@ -140,49 +269,95 @@ def _init_worker(petsc_tokens: Sequence[str], local: bool) -> None:
     options.init(list(petsc_tokens))
 
 
-def _call(fn: Callable, index: int, point) -> Outcome:
+def _signal_name(signum) -> str:
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
+
+
+def _not_run(index: int, signum) -> Outcome:
+    return Outcome(index, False, error=f"{_signal_name(signum)} came before it started", started=False)
+
+
+def _call(fn: Callable, index: int, point, stop: Stop | None = None) -> Outcome:
+    """fn(point) as an Outcome. In a worker of a Stop ensemble (or with `stop`, here) a
+    point does not start once a signal came, and one that comes before its run takes the
+    signals over ends it as interrupted."""
+    global _in_point
+    catch = stop is not None or _stop_mode
+    early = stop.signum if stop is not None else (_stop_signal or (_parent_flag.value if _parent_flag is not None else 0))
+    if catch and early:
+        return _not_run(index, early)
     t0 = time.perf_counter()
+    if stop is not None:
+        stop.in_point = True
+    _in_point = True
     try:
         value = fn(point)
+    except KeyboardInterrupt as exc:
+        if not catch:
+            raise
+        signum = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
+        return Outcome(index, False, error=f"interrupted by {_signal_name(signum)} before its run started",
+                       seconds=time.perf_counter() - t0, interrupted=True)
     except Exception as exc:      # a point's error is that point's, not the ensemble's
         return Outcome(index, False, error=f"{type(exc).__name__}: {exc}", detail=traceback.format_exc(),
                        seconds=time.perf_counter() - t0)
+    finally:
+        _in_point = False
+        if stop is not None:
+            stop.in_point = False
+    if _parent_pid is not None and os.getppid() != _parent_pid:
+        os._exit(0)                # the parent died meanwhile: no one to report to
     return Outcome(index, True, value=value, seconds=time.perf_counter() - t0)
 
 
 def map_points(fn: Callable, points: Sequence, jobs: int = 1, petsc_options: Sequence[str] = (),
-               on_done: Callable[[Outcome], None] | None = None) -> list[Outcome]:
+               on_done: Callable[[Outcome], None] | None = None, stop: Stop | None = None) -> list[Outcome]:
     """[Outcome of fn(point) for point in points] in order, the points run concurrently where
     an executor is at hand (see the module's doc). `on_done(outcome)` is called in this
     process as each point ends (in completion order). `petsc_options`: the command line's
-    PETSc options, given to PETSc in every worker."""
+    PETSc options, given to PETSc in every worker. `stop`: a Stop, entered by the caller;
+    after a signal the points not started are Outcomes with `started` False (on_done is
+    called for them too)."""
     points = list(points)
     kind = executor_kind(jobs)
     if kind == "serial" or not points:
-        out = []
-        for i, p in enumerate(points):
-            o = _call(fn, i, p)
-            out.append(o)
-            if on_done:
-                on_done(o)
-        return out
+        return _run_here(fn, points, on_done, stop)
     if kind == "mpi4py.futures":
         from mpi4py.futures import MPIPoolExecutor
 
         def make(workers):
-            return MPIPoolExecutor(initializer=_init_worker, initargs=(tuple(petsc_options), False), env=THREAD_ENV)
+            return MPIPoolExecutor(initializer=_init_worker, initargs=(tuple(petsc_options), False, stop is not None),
+                                   env=THREAD_ENV)
     else:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
         ctx = multiprocessing.get_context("spawn")
+        flag = ctx.RawValue("i", 0) if stop is not None else None
+        if stop is not None:
+            stop._flag = flag
 
         def make(workers):
             return ProcessPoolExecutor(max_workers=workers or min(jobs, len(points)), mp_context=ctx, initializer=_init_worker,
-                                       initargs=(tuple(petsc_options), True))
-    return _run_pool(make, fn, points, on_done)
+                                       initargs=(tuple(petsc_options), True, stop is not None, flag))
+    return _run_pool(make, fn, points, on_done, stop)
 
 
-def _run_pool(make, fn, points, on_done) -> list[Outcome]:
+def _run_here(fn, points, on_done, stop) -> list[Outcome]:
+    """The serial ensemble: one point after another in this process (on every rank alike)."""
+    out = []
+    comm = own_comm() if stop is not None else None
+    for i, p in enumerate(points):
+        o = _not_run(i, stop.signum) if stop is not None and stop.stopped(comm) else _call(fn, i, p, stop)
+        out.append(o)
+        if on_done:
+            on_done(o)
+    return out
+
+
+def _run_pool(make, fn, points, on_done, stop=None) -> list[Outcome]:
     """All points on one pool. A worker that dies breaks the whole pool (every point not yet
     finished gets BrokenProcessPool, the bystanders too): those points are then run again
     one at a time, each on a fresh one-worker pool, so that the one that kills its process
@@ -193,23 +368,38 @@ def _run_pool(make, fn, points, on_done) -> list[Outcome]:
         results[o.index] = o
         if on_done:
             on_done(o)
-    broken = _submit_all(make(None), fn, list(range(len(points))), points, finished)
+    broken = _submit_all(make(None), fn, list(range(len(points))), points, finished, stop)
     for i in broken:
-        if _submit_all(make(1), fn, [i], points, finished):
+        if stop is not None and stop.signum is not None:
+            finished(Outcome(i, False, error=f"its worker process ended after {_signal_name(stop.signum)}",
+                             interrupted=True))
+        elif _submit_all(make(1), fn, [i], points, finished, stop):
             finished(Outcome(i, False, error="its worker process died (a crash, or the OOM killer)"))
     return results  # type: ignore[return-value]
 
 
-def _submit_all(ex, fn, indices, points, finished) -> list[int]:
-    """Run points[indices] on executor `ex`; the indices whose futures broke with the pool."""
+def _submit_all(ex, fn, indices, points, finished, stop=None) -> list[int]:
+    """Run points[indices] on executor `ex`; the indices whose futures broke with the pool.
+    After a signal (`stop`) the futures not yet started are cancelled; the running ones are
+    waited for (their points stop: the signal was forwarded to their processes)."""
     from concurrent.futures import FIRST_COMPLETED, wait
     from concurrent.futures.process import BrokenProcessPool
     broken = []
     try:
         futs = {ex.submit(_call, fn, i, points[i]): i for i in indices}
+        if stop is not None:
+            stop._pids = lambda: list(getattr(ex, "_processes", None) or ())
         pending = set(futs)
+        cancelled = False
         while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            if stop is not None and stop.signum is not None and not cancelled:
+                cancelled = True
+                for f in sorted(pending, key=futs.get):
+                    if f.cancel():
+                        pending.discard(f)
+                        finished(_not_run(futs[f], stop.signum))
+                continue
+            done, pending = wait(pending, timeout=0.1 if stop is not None else None, return_when=FIRST_COMPLETED)
             for f in sorted(done, key=futs.get):
                 i = futs[f]
                 try:
@@ -223,5 +413,8 @@ def _submit_all(ex, fn, indices, points, finished) -> list[int]:
     except BaseException:
         ex.shutdown(wait=False, cancel_futures=True)
         raise
+    finally:
+        if stop is not None:
+            stop._pids = list
     ex.shutdown(wait=True)
     return sorted(broken)

@@ -7,10 +7,17 @@ every MPI rank together under `mpiexec -n 2 cellmig sweep`), on `-j N` local wor
 processes, or on the workers of `mpiexec -n K python -m mpi4py.futures -m cellmig sweep`.
 Each point writes its own run folder from its worker; only this process writes
 summary.csv (after every point that ends) and profiles.png, and prints.
+
+Each point has a folder of its own, named after its values (point_names), the same from one
+invocation to the next. SIGINT/SIGTERM stop the whole sweep (ensemble.Stop): no point starts
+after it, the running ones end `interrupted` with their checkpoints, summary.csv says what
+became of every point (`not run` for those never started) and the exit status is 128 + the
+signal's number.
 """
 from __future__ import annotations
 
 import csv
+import hashlib
 import itertools
 import json
 import os
@@ -25,6 +32,43 @@ SUMMARY_COLUMNS = ["status", "t", "t_end", "x_min", "x_max", "x_centroid", "y_mi
 
 def _slug(s):
     return re.sub(r"[^A-Za-z0-9_.=+-]+", "_", s)
+
+
+# a value that _slug keeps apart from every other such value: words of these characters
+# with single spaces between them (each space becomes `_`, which they do not contain)
+_PLAIN = re.compile(r"[A-Za-z0-9.=+-]+( [A-Za-z0-9.=+-]+)*")
+
+
+def _short_hash(*texts) -> str:
+    return hashlib.sha256("\x00".join(texts).encode()).hexdigest()[:6]
+
+
+def point_names(points) -> list[str]:
+    """Each point's folder name, `xi=2_Pa_end=8_h`: a part per swept value. A value that is
+    not plain (_PLAIN: `2*3 h`, `2/3 h`, `a_b`) gets `~` and a short hash of the value as
+    given, so that two values never share a folder and a point's name depends on its own
+    values only (the same folder at the next invocation, whatever the other values). Names
+    alike all the same (axes whose keys end alike) get a hash of the whole point."""
+    def part(k, v):
+        s = _slug(f"{k.split('.')[-1]}={v}")
+        return s if _PLAIN.fullmatch(v) else f"{s}~{_short_hash(v)}"
+    names = ["_".join(part(k, v) for k, v in pt) for pt in points]
+    twice = {n for n in names if names.count(n) > 1}
+    return [f"{n}~{_short_hash(*(f'{k}={v}' for k, v in pt))}" if n in twice else n for n, pt in zip(names, points)]
+
+
+def same_points(points, cfgs) -> str | None:
+    """Why two points are one (their resolved configs alike: `2 h` and `120 min`), or None."""
+    from cellmig.config import resolved_yaml
+    seen = {}
+    for pt, cfg in zip(points, cfgs):
+        text = resolved_yaml(cfg)
+        if text in seen:
+            other = seen[text]
+            diff = [f"{k}: {v1!r} and {v2!r}" for (k, v1), (_, v2) in zip(other, pt) if v1 != v2]
+            return f"--param {'; '.join(diff)} are the same point (their resolved configs are identical): give each once"
+        seen[text] = pt
+    return None
 
 
 def sweep_axes(params):
@@ -83,7 +127,35 @@ def run_point(task) -> int:
     cfg, folder, argv = task
     from cellmig import ensemble
     ensemble.prepare_point(cfg)
-    return _execute(cfg, folder, True, argv=argv)
+    code = _execute(cfg, folder, True, argv=argv)
+    if code in _SIGNAL_EXITS:
+        ensemble.point_stopped_by(code - 128)
+    return code
+
+
+# a run stopped by SIGINT or SIGTERM returns 128 + its number (runner.execute)
+_SIGNAL_EXITS = (128 + 2, 128 + 15)
+NOT_RUN = "not run"
+
+
+def _signame(signum) -> str:
+    import signal
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
+
+
+def _status_in(folder):
+    try:
+        return json.load(open(os.path.join(folder, "run.json"))).get("status")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def _row(name, point, status, reason):
+    return [name] + [v for _, v in point] + [status if c == "status" else reason if c == "reason" else ""
+                                             for c in SUMMARY_COLUMNS]
 
 
 def _jobs(a) -> int:
@@ -121,26 +193,37 @@ def cmd_sweep(a):
         except ConfigError as exc:
             return config_error(exc)
         cfgs.append(cfg)
+    twice = same_points(points, cfgs)
+    if twice:
+        say(f"error: {twice}", err=True)
+        return EXIT_CONFIG
     base = os.path.abspath(a.output or os.path.join("runs", os.path.splitext(os.path.basename(a.config))[0] + "-sweep"))
     root = comm.Get_rank() == 0
     if root:
         os.makedirs(base, exist_ok=True)
     comm.Barrier()
     keys = [k for k, _ in axes]
-    names = ["_".join(_slug(f"{k.split('.')[-1]}={v}") for k, v in pt) for pt in points]
+    names = point_names(points)
     folders = [os.path.join(base, n) for n in names]
     rows: list = [None] * len(points)
 
-    def record(i, error=None):
-        """Point i's row of summary.csv from its run.json (rank 0), written at once."""
+    def record(i, o=None, status=None):
+        """Point i's row of summary.csv (rank 0), written at once: from its run.json, or
+        `status` and o.error where this sweep left none (a point not run, or stopped
+        before its run began)."""
         if not root:
             return
-        try:
-            info = json.load(open(os.path.join(folders[i], "run.json")))
-        except (OSError, ValueError):
-            info = {"status": "failed", "reason": error or "no run.json"}
-        if error and info.get("status") in (None, "running"):
-            info = {**info, "status": "failed", "reason": error}
+        if status is None and o is not None and o.interrupted:
+            status = "interrupted"
+        if status is not None:
+            info = {"status": status, "reason": o.error if o is not None else ""}
+        else:
+            try:
+                info = json.load(open(os.path.join(folders[i], "run.json")))
+            except (OSError, ValueError):
+                info = {"status": "failed", "reason": (o.error if o is not None else None) or "no run.json"}
+            if o is not None and not o.ok and info.get("status") in (None, "running"):
+                info = {**info, "status": "failed", "reason": o.error}
         s = info.get("summary") or {}
         vals = {"status": info.get("status"), "t": info.get("t"), "t_end": cfgs[i]["time"]["end"],
                 "wall_seconds": info.get("wall_seconds"), "reason": info.get("reason") or "",
@@ -168,14 +251,41 @@ def cmd_sweep(a):
     def on_done(o):
         i = todo[o.index]
         failed[0] |= (not o.ok) or o.value != 0
-        info = record(i, None if o.ok else o.error)
+        if kind == "serial" and o.ok and o.value in _SIGNAL_EXITS:
+            stop.note(o.value - 128)        # the point here was stopped by a signal: so is the sweep
+        if not o.started:
+            record(i, o, status=NOT_RUN)
+            return
+        info = record(i, o)
         if root:
             if info.get("status") == "completed":
-                say(f"[sweep] {names[i]}: completed in {o.seconds:.1f} s")
+                # the same number as summary.csv's wall_seconds (run.json's), and the whole point's
+                say(f"[sweep] {names[i]}: completed in {info.get('wall_seconds') or 0:.2f} s (the run's wall_seconds; "
+                    f"{o.seconds:.2f} s in all with its set-up and figures)")
             else:
                 say(f"[sweep] {names[i]}: {info.get('status')}: {info.get('reason') or o.error}")
 
-    ensemble.map_points(run_point, tasks, jobs=jobs, petsc_options=_petsc_tokens(), on_done=on_done)
+    def abort(signum):
+        """A second signal: the sweep ends at once; summary.csv says so first."""
+        for i in todo:
+            if root and rows[i] is None:
+                running = _status_in(folders[i]) == "running"
+                rows[i] = _row(names[i], points[i], "interrupted" if running else NOT_RUN,
+                               f"a second {_signame(signum)} ended the sweep at once")
+        if root:
+            write_summary(base, keys, rows, points, names)
+
+    with ensemble.Stop(on_abort=abort) as stop:
+        ensemble.map_points(run_point, tasks, jobs=jobs, petsc_options=_petsc_tokens(), on_done=on_done, stop=stop)
+    if stop.signum is not None:
+        if root:
+            write_summary(base, keys, rows, points, names)
+            states = [r[len(keys) + 1] for r in rows if r is not None]
+            counts = ", ".join(f"{states.count(s)} {s}" for s in ("completed", "interrupted", "failed", NOT_RUN)
+                               if states.count(s))
+            say(f"[sweep] interrupted by {_signame(stop.signum)} ({counts}); summary: "
+                f"{os.path.join(base, 'summary.csv')}", err=True)
+        return 128 + stop.signum
     if root:
         from cellmig.plotting import plot_sweep, sweep_points
         done_points = sweep_points(base)
@@ -192,7 +302,8 @@ def _petsc_tokens() -> list[str]:
 
 
 def write_summary(base, keys, rows, points=None, names=None):
-    """summary.csv: a row per point in grid order; points still to run: status `pending`."""
+    """summary.csv: a row per point in grid order; points still to run: status `pending`
+    (the sweep still runs: at its end every point has its true state)."""
     out = []
     for i, r in enumerate(rows):
         if r is None:

@@ -7,7 +7,7 @@ import os
 import yaml
 
 from .schema import SCHEMA, ConfigError, json_schema, resolve, with_units  # noqa: F401
-from .yamlio import YAMLError, dump, load
+from .yamlio import YAMLError, dump, load, read_text
 
 SET_MARK = "--set"
 
@@ -77,7 +77,7 @@ def load_config(path: str | None, sets=()) -> tuple[dict, str]:
         if os.path.isdir(path):
             raise ConfigError(path, None, "", "is a folder, not a config file")
         try:
-            text = open(path, encoding="utf-8").read()
+            text = read_text(path)      # a regular file of bounded size (yamlio.MAX_BYTES)
         except (OSError, UnicodeDecodeError) as exc:
             raise ConfigError(path, None, "", f"cannot read: {exc}") from None
         base = os.path.dirname(os.path.abspath(path))

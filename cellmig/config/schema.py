@@ -18,6 +18,11 @@ from cellmig.domains import domain_of
 from cellmig.registries import DOMAINS, FLOW_RULES, MATERIALS, REDUCTIONS, SUBSTRATES, TRACTIONS
 
 from .units import UnitError, to_internal, with_unit
+from .yamlio import check_regular_file
+
+# a data file a config names (a substrate's profile or image, a mesh file): a regular file of
+# at most this size, which holds a 3D image of 250 million float32 values
+DATA_FILE_LIMIT = 1_000_000_000
 
 
 class ConfigError(ValueError):
@@ -213,6 +218,10 @@ class Resolver:
                 full = v if os.path.isabs(v) else os.path.normpath(os.path.join(self.base_dir, v))
                 if not os.path.exists(full):
                     raise UnitError(f"file {v!r} does not exist (looked for {full})")
+                try:        # before anything opens it: a FIFO or /dev/zero would never end a read
+                    check_regular_file(full, DATA_FILE_LIMIT, "data file")
+                except OSError as exc:
+                    raise UnitError(f"file {v!r} {exc}") from None
                 return full
             elif kind == "list":
                 if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
@@ -345,6 +354,8 @@ def resolve(data: dict, lines: dict, filename: str, base_dir: str) -> dict:
     if not r.errors:
         _build_parts(r, cfg)
     if not r.errors:
+        _check_memory(r, cfg, dim)
+    if not r.errors:
         r.attempt(check_formulas_on_domain, r, cfg["model"], cfg["domain"])
     if r.errors:
         raise ConfigErrors(r.errors)
@@ -422,6 +433,16 @@ def _check_model(r: Resolver, cfg: dict, data: dict):
             r.record(r.error("model.reduction.type", f"reduction {m['reduction']['type']!r} is {red_dim}D but the "
                              f"domain {dom['type']!r} is {dim}D (use {DEFAULT_REDUCTION[dim]!r})"))
     return dim
+
+
+def _check_memory(r: Resolver, cfg: dict, dim: int):
+    """Refuse a mesh this host cannot hold, naming the estimate (config/resources.py): the
+    cells' key where the domain has one, else the domain."""
+    from .resources import too_large
+    msg = too_large(cfg, dim)
+    if msg is not None:
+        key = next((k for k in ("cells", "cell_size", "file") if k in cfg["domain"]), None)
+        r.record(r.error(f"domain.{key}" if key else "domain", msg))
 
 
 def _build_parts(r: Resolver, cfg: dict):

@@ -8,6 +8,7 @@ parameters, or as 0 (zero is zero in any unit).
 from __future__ import annotations
 
 import math
+import re
 from functools import lru_cache
 
 DIMENSION_NAMES = {
@@ -71,6 +72,7 @@ def to_internal(value, unit: str | None) -> float:
         raise UnitError(f"expected {dimension_name(unit)}, got {value!r}{_suggestion(value, unit)}") from None
     if not isinstance(q, pint.Quantity):
         q = ureg.Quantity(float(q), "")
+    _check_unit_scale(value, unit)
     try:
         out = float(q.to(unit).magnitude)
     except pint.errors.DimensionalityError:
@@ -80,6 +82,29 @@ def to_internal(value, unit: str | None) -> float:
     if not math.isfinite(out):
         raise UnitError(f"expected {dimension_name(unit)}, got {value!r}, which is not a finite number")
     return out
+
+
+_LEADING_NUMBER = re.compile(r"^\s*[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+
+
+def _check_unit_scale(value: str, unit: str) -> None:
+    """Refuse a unit whose own scale is 0, infinite or NaN ("um*0", "kPa*1e400"): it would
+    turn every value it multiplies into 0 or inf, and "3 um*0" is not "0 um" written oddly.
+    The unit is what follows the leading number, evaluated on its own."""
+    m = _LEADING_NUMBER.match(value)
+    rest = value[m.end():].strip() if m else value.strip()
+    if not rest:
+        return
+    import pint
+    try:
+        scale = float(registry().Quantity(rest).to_base_units().magnitude)
+    except (pint.errors.DimensionalityError, pint.errors.UndefinedUnitError, pint.errors.DefinitionSyntaxError):
+        return      # a unit of another dimension or a misspelling: the caller's messages say so
+    except (OverflowError, ValueError, TypeError, ZeroDivisionError, ArithmeticError, AttributeError):
+        scale = math.nan
+    if scale == 0.0 or not math.isfinite(scale):
+        raise UnitError(f"expected {dimension_name(unit)}, got {value!r}: its unit {rest!r} has the scale "
+                        f"{scale:g}; a unit must be a finite, non-zero multiple of {unit}")
 
 
 # the units a config of this tool uses; a misspelt or mis-cased one is matched against these

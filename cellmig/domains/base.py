@@ -70,6 +70,11 @@ class Domain:
         where the extent is known only once meshed."""
         return None
 
+    def node_count(self, degree: int) -> float | None:
+        """About how many Lagrange nodes of `degree` the mesh will have, without meshing (the
+        schema's memory estimate), or None where that is known only once meshed."""
+        return None
+
     @classmethod
     def describe_type(cls) -> dict:
         """What `cellmig plugins` shows besides the parameters."""

@@ -1,6 +1,8 @@
 """Shapes meshed by gmsh: a disc, a rounded rectangle, and any .geo/.msh file."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from cellmig.core.registry import Param
@@ -13,6 +15,18 @@ CELL_SIZE = length("cell_size", 10.0, "target element size for gmsh meshes")
 
 
 class Meshed(Domain):
+    def area(self) -> float | None:
+        """The shape's area in μm² (None: unknown before meshing)."""
+        return None
+
+    def node_count(self, degree):
+        """From the area: gmsh's triangles have sides of at most cell_size, and equilateral
+        ones of side h put 2/(√3 h²) vertices on a unit area; degree k has about k² times as many
+        nodes (a lower bound: gmsh's triangles are never larger)."""
+        a = self.area()
+        if a is None:
+            return None
+        return degree ** 2 * 2.0 / math.sqrt(3.0) * a / self.cell_size ** 2
     @property
     def generator(self):
         try:
@@ -34,6 +48,9 @@ class Disc(Meshed):
         from cellmig.core import gmsh_io
         return gmsh_io.load(comm, gmsh_io.disc(self.radius), 2, size=self.cell_size)
 
+    def area(self):
+        return math.pi * self.radius ** 2
+
     def sample_points(self):
         R = self.radius
         r, a = np.meshgrid(np.linspace(0.0, R, 21), np.linspace(0.0, 2 * np.pi, 64, endpoint=False))
@@ -54,6 +71,10 @@ class RoundedRectangle(Meshed):
         from cellmig.core import gmsh_io
         return gmsh_io.load(comm, gmsh_io.rounded_rectangle(self.length, self.width, self.corner_radius), 2,
                             size=self.cell_size)
+
+    def area(self):
+        rc = min(self.corner_radius, self.length / 2, self.width / 2)
+        return self.length * self.width - (4.0 - math.pi) * rc ** 2
 
     def sample_points(self):
         L, W = self.length, self.width
@@ -93,3 +114,35 @@ class GmshFile(Meshed):
     def build_mesh(self, comm):
         from cellmig.core import gmsh_io
         return gmsh_io.load(comm, self.file, self.dim, size=self.cell_size)
+
+    def node_count(self, degree):
+        """A .msh file's node count (its $Nodes header, ASCII formats 2 and 4) times degree^dim;
+        None for a .geo (meshed only when the run starts) or a header not read."""
+        n = msh_node_count(self.file) if self.file and str(self.file).endswith(".msh") else None
+        return None if n is None else float(n) * degree ** self.dim
+
+
+def msh_node_count(path: str) -> int | None:
+    """The number of nodes a gmsh .msh file declares (None where its header is not ASCII
+    gmsh 2/4). Reads line by line up to the $Nodes header, never the whole file."""
+    try:
+        with open(path, "rb") as fh:
+            version = None
+            for _ in range(1_000_000):
+                line = fh.readline(4096)
+                if not line:
+                    return None
+                tag = line.strip()
+                if tag == b"$MeshFormat":
+                    head = fh.readline(4096).split()
+                    version = head[0].decode() if head else None
+                    if len(head) > 1 and head[1] != b"0":       # binary: the counts are not text
+                        return None
+                elif tag == b"$Nodes":
+                    head = fh.readline(4096).split()
+                    if version and version.startswith("4"):
+                        return int(head[1])
+                    return int(head[0])
+    except (OSError, ValueError, IndexError, UnicodeDecodeError):
+        return None
+    return None

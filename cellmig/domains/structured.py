@@ -19,6 +19,12 @@ class Structured(Domain):
     def check(cls, values):
         return cells_per_axis(values, cls.dim, cls.type_name)
 
+    def node_count(self, degree):
+        """Exactly prod(degree·n + 1): the simplices of every cell (an interval's, a square's
+        two triangles, a cube's six Kuhn tetrahedra) put their P2 nodes on the grid of half cells."""
+        cells = self.cells if isinstance(self.cells, list) else [self.cells] * self.dim
+        return float(np.prod([degree * int(n) + 1.0 for n in cells]))
+
 
 @DOMAINS.register("interval")
 class Interval(Structured):

@@ -52,7 +52,12 @@ def cmd_fit(a) -> int:
             say("  start " + ", ".join(f"{k.split('.')[-1]} = {v:.4g}" for k, v in row["start"].items()) + ": "
                 + (f"chi2 = {row['chi2']:.6g} ({row['runs']} runs)" if "chi2" in row else f"failed: {row['error']}"))
     else:
-        record = fit(cfg, free, obs, comm=comm, log=say, max_evaluations=a.max_runs)
+        from .fitting import FitFailure
+        try:
+            record = fit(cfg, free, obs, comm=comm, log=say, max_evaluations=a.max_runs)
+        except FitFailure as exc:
+            say(f"error: {exc}", err=True)
+            return 1
     if a.check_gradient:
         from .independent import gradient_check
         theta = [record["parameters"][k]["value"] for k in keys]

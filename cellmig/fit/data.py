@@ -19,9 +19,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cellmig.config.units import UnitError, to_internal
+from cellmig.config.yamlio import read_text
 
 from .observables import CURVE_COLUMNS
 
+DATA_LIMIT = 100_000_000     # bytes: a few million observations; a FIFO or a device is refused at once
+# A value's residual (model − value)/sd is squared and summed into χ²: values and weights
+# 1/sd beyond these bounds (internal units) would overflow it (1e308) or leave no digits of
+# the model in it; no observation of a monolayer comes near them.
+MAX_VALUE = 1e100
+MAX_WEIGHT = 1e100
 _HEADER = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*(?:\[([^\]]*)\])?\s*$")
 
 
@@ -70,9 +77,22 @@ def _factor(path, line, name, unit, internal):
         raise DataError(path, line, f"column {name!r}: unit [{unit}]: {exc}") from None
 
 
+def _check_weighable(path, line, name, value, sd, unit):
+    """DataError where a value or its weight 1/sd (internal units) would overflow χ²."""
+    if not math.isnan(value) and abs(value) > MAX_VALUE:
+        raise DataError(path, line, f"column {name!r}: {value:g} {unit} is beyond what a fit can weigh: "
+                                    f"|value| must be <= {MAX_VALUE:g} {unit} (chi2 would overflow)")
+    if not math.isnan(sd) and sd > MAX_VALUE:
+        raise DataError(path, line, f"column {name}_sd: {sd:g} {unit} is beyond what a fit can weigh: "
+                                    f"a standard deviation must be <= {MAX_VALUE:g} {unit}")
+    if not math.isnan(sd) and sd > 0 and (1.0 / sd > MAX_WEIGHT or (not math.isnan(value) and abs(value) / sd > MAX_WEIGHT)):
+        raise DataError(path, line, f"column {name}_sd: {sd:g} {unit} weighs the residual by {1.0 / sd:.3g}: "
+                                    f"1/sd and |value|/sd must be <= {MAX_WEIGHT:g} (chi2 would overflow)")
+
+
 def read(path: str, t_end: float | None = None) -> Observations:
     try:
-        text = open(path, encoding="utf-8").read()
+        text = read_text(path, DATA_LIMIT, "fit data file")
     except FileNotFoundError:
         raise DataError(path, None, "no such data file") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -143,6 +163,7 @@ def read(path: str, t_end: float | None = None) -> Observations:
                 raise DataError(path, line, f"column {c}_sd given without a value of {c}")
             if not math.isnan(vi) and c + "_sd" in names and math.isnan(si):
                 raise DataError(path, line, f"column {c}_sd is empty where {c} has a value")
+            _check_weighable(path, line, c, vi, si, CURVE_COLUMNS[c])
         times.append(t)
         vals.append(v)
         sds.append(s)
@@ -193,6 +214,9 @@ def _read_profiles(path, hline, rows, names, factors, units, t_end) -> Observati
             raise DataError(path, line, f"t = {r[col['t']].strip()} is outside the run [0, {t_end:g}] s")
         if "sigma_xx_sd" in v and v["sigma_xx_sd"] <= 0:
             raise DataError(path, line, "column sigma_xx_sd: a standard deviation must be positive")
+        _check_weighable(path, line, "sigma_xx", v["sigma_xx"], v.get("sigma_xx_sd", math.nan), "kPa")
+        if abs(v["x"]) > MAX_VALUE:
+            raise DataError(path, line, f"column 'x': {v['x']:g} um is beyond any strip (|x| <= {MAX_VALUE:g} um)")
         recs.append((t, x, v["sigma_xx"], v.get("sigma_xx_sd", math.nan), line))
         last = (t, x)
     if not recs:

@@ -32,6 +32,11 @@ CORRELATION_LIMIT = 0.99
 SINGULAR_RCOND = 1e-10
 
 
+class FitFailure(RuntimeError):
+    """The fit cannot report a point: its χ² is not finite, or the model fails where the
+    optimiser ended (a message for the user, not a traceback)."""
+
+
 class Evaluator:
     """Residuals and their Jacobian in the optimiser's variables x, one run per point."""
 
@@ -114,13 +119,27 @@ def fit(cfg, free, obs, comm=None, log=None, max_evaluations: int = 40, x0=None)
     x0 = np.array([p.to_x(p.start) for p in free]) if x0 is None else np.asarray(x0, float)
     lo, hi = zip(*(p.x_bounds() for p in free))
     t0 = time.perf_counter()
-    res = least_squares(ev.fun, x0, jac=ev.jac, bounds=(np.array(lo), np.array(hi)), method="trf",
-                        x_scale=1.0, xtol=1e-6, ftol=1e-8, gtol=1e-8, max_nfev=max_evaluations)
+    with np.errstate(over="ignore", invalid="ignore"):
+        try:
+            res = least_squares(ev.fun, x0, jac=ev.jac, bounds=(np.array(lo), np.array(hi)), method="trf",
+                                x_scale=1.0, xtol=1e-6, ftol=1e-8, gtol=1e-8, max_nfev=max_evaluations)
+        except ValueError as exc:       # scipy's "Residuals are not finite in the initial point"
+            raise FitFailure(f"the fit cannot start: {exc} (chi2 at the start is {_chi2_at(ev, x0)})") from None
     wall = time.perf_counter() - t0
+    if not np.all(np.isfinite(res.x)):
+        raise FitFailure(f"the optimiser ended at a parameter that is not a number ({res.x.tolist()}): chi2 "
+                         f"overflowed or became NaN along the way ({res.message})")
     r, _, extra = ev.evaluate(res.x)
     th = ev.theta(res.x)
+    if extra is None:
+        raise FitFailure(f"the model run fails at the optimiser's last point ({ev._fmt(th)}); "
+                         f"{ev.failed} of {ev.runs + ev.failed} runs failed")
+    with np.errstate(over="ignore", invalid="ignore"):
+        chi2 = float(r @ r)
+    if not math.isfinite(chi2):
+        raise FitFailure(f"chi2 = {chi2} at {ev._fmt(th)}: the weighted residuals overflow float64 "
+                         "(data values or 1/sd too large)")
     Jt = extra["jac_theta"]
-    chi2 = float(r @ r)
     n, m = len(r), len(free)
     dof = n - m
     C, singular, rcond = covariance(Jt, [max(abs(t), p.scale) for p, t in zip(free, th)])
@@ -175,6 +194,15 @@ def fit(cfg, free, obs, comm=None, log=None, max_evaluations: int = 40, x0=None)
         "seconds": wall, "warnings": warnings,
         "model_at_data": at_data,
     }
+
+
+def _chi2_at(ev, x) -> str:
+    try:
+        r = ev.evaluate(x)[0]
+        with np.errstate(over="ignore", invalid="ignore"):
+            return f"{float(r @ r):g}"
+    except Exception:       # the message above is what matters; this number is a courtesy
+        return "unknown"
 
 
 def cost_in_runs(cfg, record, obs, comm=None) -> float:

@@ -1,0 +1,205 @@
+"""Bounded inputs (issue 30, items 10, 12, 14, 15 and the .vti message of 16): configs that
+expand or nest without end, data files that are FIFOs or devices, meshes the machine cannot
+hold, fit data at the edge of floating point, units of scale 0, steps below dt_min, a free
+parameter without effect, moduli where float64 keeps no digits, a .vti that is not one.
+
+Each test is a reproduction of the adversarial trial's command, and each ends in seconds.
+"""
+import json
+import os
+import time
+
+import numpy as np
+import pytest
+
+from conftest import PAPER, ROOT, run_cellmig
+
+from cellmig.config import ConfigError, load_config
+from cellmig.config.yamlio import YAMLError, load
+
+
+def _validate(path, *sets, timeout=60):
+    args = ["validate", str(path)]
+    for s in sets:
+        args += ["--set", s]
+    return run_cellmig(*args, timeout=timeout)
+
+
+def _one_line_error(r, *words):
+    assert r.returncode == 2, (r.returncode, r.stdout[-2000:], r.stderr[-2000:])
+    assert "Traceback" not in r.stderr, r.stderr[-3000:]
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    return lines[0]
+
+
+# -- item 10: unbounded inputs ------------------------------------------------------------------
+
+def _billion_laughs(levels=10):
+    lines = ['a0: &a0 ["lol","lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
+    for i in range(1, levels):
+        lines.append(f"a{i}: &a{i} [" + ",".join([f"*a{i - 1}"] * 10) + "]")
+    return "\n".join(lines) + "\n"
+
+
+def test_billion_laughs_is_refused_at_once(tmp_path):
+    """10 levels of ×10 anchors (1e10 values) under unknown keys: refused in about a second,
+    naming the file, the line and the bound, before anything is expanded."""
+    cfg = tmp_path / "laughs.yaml"
+    cfg.write_text("domain: {type: interval, cells: 20}\n" + _billion_laughs())
+    t0 = time.perf_counter()
+    r = _validate(cfg, timeout=30)
+    took = time.perf_counter() - t0
+    _one_line_error(r, "laughs.yaml:", "the config expands to more than 100000 values (YAML aliases)")
+    assert took < 10, took
+    # the same bound in the loader, without a process: well under a second
+    t0 = time.perf_counter()
+    with pytest.raises(YAMLError, match="expands to more than"):
+        load(_billion_laughs(), "x.yaml")
+    assert time.perf_counter() - t0 < 1.0
+
+
+def test_aliases_within_the_bound_still_load():
+    data, _ = load("base: &b {mu: 2 kPa}\nmodel: {material: *b}\n", "ok.yaml")
+    assert data["model"]["material"] == {"mu": "2 kPa"}
+
+
+@pytest.mark.parametrize("text", [
+    "x: " + "[" * 100_000 + "]" * 100_000,                      # 100 000 nested flow lists
+    "x: " + "{a: " * 5000 + "1" + "}" * 5000,                    # 5 000 nested flow maps
+    "".join("  " * i + f"k{i}:\n" for i in range(5000)) + "  " * 5000 + "v: 1\n",   # block maps
+])
+def test_deep_nesting_is_a_clean_error(tmp_path, text):
+    if len(text) > 1_000_000:       # the block maps are 25 MB: the size bound answers first
+        with pytest.raises(YAMLError, match="more than the 1000000"):
+            load(text, "deep.yaml")
+        text = "".join("  " * i + f"k{i}:\n" for i in range(200)) + "  " * 200 + "v: 1\n"
+    with pytest.raises(YAMLError, match="nested more than 64 levels deep"):
+        load(text, "deep.yaml")
+    cfg = tmp_path / "deep.yaml"
+    cfg.write_text(text)
+    _one_line_error(_validate(cfg), "deep.yaml:", "nested more than 64 levels deep")
+
+
+def test_an_alias_inside_its_own_node_is_refused():
+    with pytest.raises(YAMLError, match="refers to a node that contains it"):
+        load("a: &x [1, *x]\n", "cycle.yaml")
+
+
+def test_config_file_size_is_bounded(tmp_path):
+    cfg = tmp_path / "big.yaml"
+    cfg.write_text("domain: {type: interval, cells: 20}\n" + "#" * 1_100_000 + "\n")
+    _one_line_error(_validate(cfg), "big.yaml", "larger than the 1 MB")
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev_zero", "config_fifo"])
+def test_fifo_and_device_data_files_are_refused_at_once(tmp_path, kind):
+    """A substrate profile that is a FIFO (no writer: open() would block for ever) or
+    /dev/zero (endless): refused before it is opened, within seconds."""
+    fifo = tmp_path / "profile.csv"
+    os.mkfifo(fifo)
+    target = str(fifo) if kind != "dev_zero" else "/dev/zero"
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(f"domain: {{type: interval, cells: 20}}\nmodel:\n  substrate: {{type: profile, file: {target}}}\n")
+    t0 = time.perf_counter()
+    if kind == "config_fifo":
+        r = run_cellmig("validate", str(fifo), timeout=20)
+        _one_line_error(r, "is a FIFO")
+    else:
+        r = _validate(cfg, timeout=20)
+        _one_line_error(r, "c.yaml:3: model.substrate.file:", "not a regular file",
+                        "a FIFO" if kind == "fifo" else "a device")
+    assert time.perf_counter() - t0 < 15
+
+
+def test_data_file_size_is_bounded(tmp_path, monkeypatch):
+    from cellmig.config import schema
+    monkeypatch.setattr(schema, "DATA_FILE_LIMIT", 100)
+    prof = tmp_path / "p.csv"
+    prof.write_text("x,E\n" + "".join(f"{i},20\n" for i in range(100)))
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(f"domain: {{type: interval, cells: 20}}\nmodel:\n  substrate: {{type: profile, file: {prof}}}\n")
+    with pytest.raises(ConfigError, match=r"larger than the 0.0001 MB a data file may be"):
+        load_config(str(cfg))
+
+
+@pytest.mark.parametrize("sets, words", [
+    (["model.reduction=membrane", "domain={type: rectangle, cells: [100000, 100000]}"], ["domain.cells: about 4e+10 unknowns", "TB"]),
+    (["model.reduction=solid", "domain={type: box, cells: 1000}"], ["domain.cells: about 7e+09 unknowns", "TB"]),
+    (["model.reduction=membrane", "domain={type: disc, radius: 1 mm, cell_size: 0.02 um}"], ["domain.cell_size: about", "unknowns"]),
+])
+def test_a_mesh_the_machine_cannot_hold_is_refused_naming_the_estimate(sets, words):
+    r = _validate(PAPER, *sets)
+    line = _one_line_error(r, *words, "of memory on this host", "this machine has")
+
+
+@pytest.mark.parametrize("sets", [
+    [],
+    ["model.reduction=membrane", "domain={type: rectangle, length: 500 um, width: 20 um, cells: [2500, 100]}"],
+    ["model.reduction=solid", "domain={type: box, length: 500 um, width: 10 um, height: 6 um, cells: [160, 8, 8]}"],
+    ["model.reduction=membrane", "domain={type: disc, radius: 250 um, cell_size: 1 um}"],
+])
+def test_sizes_that_run_here_are_not_refused(sets):
+    """The benchmarks' largest sizes (docs/solvers.md: the 1e6-unknown membrane, the 5.3e5-unknown
+    slab) and a fine disc pass validate: the estimate is a lower bound."""
+    r = _validate(PAPER, *sets)
+    assert r.returncode == 0, r.stderr
+
+
+def test_memory_estimate_counts_the_unknowns():
+    from cellmig.config.resources import estimate
+    cfg, _ = load_config(os.path.join(ROOT, "configs", "membrane_strip.yaml"))
+    n, nbytes = estimate(cfg, 2)
+    nx, ny = cfg["domain"]["cells"]
+    assert n == 4 * (nx + 1) * (ny + 1)          # u and p, two components each, P1
+    cfg, _ = load_config(os.path.join(ROOT, "configs", "slab_strip.yaml"))
+    nx, ny, nz = cfg["domain"]["cells"]
+    deg = cfg["discretisation"]["degree"]
+    p2 = (deg * nx + 1) * (deg * ny + 1) * (deg * nz + 1)
+    p1 = (nx + 1) * (ny + 1) * (nz + 1)
+    assert estimate(cfg, 3)[0] == 6 * p2 + (p1 if cfg["model"]["reduction"]["pressure_degree"] == 1 else p2)
+
+
+# -- item 12: fit data at the edge of floating point --------------------------------------------
+
+FIT_SETS = ["domain.cells=10", "time.end=1 h", "time.dt=600 s", "output.fields=false", "output.figures=false"]
+
+
+@pytest.mark.parametrize("header, row, words", [
+    ("t [h],x_max", "0.5,1e308", "column 'x_max': 1e+308 um is beyond what a fit can weigh"),
+    ("t [h],x_max [mm]", "0.5,1e306", "column 'x_max': inf um is beyond what a fit can weigh"),
+    ("t [h],x_max,x_max_sd", "0.5,300,1e-300", "column x_max_sd: 1e-300 um weighs the residual by 1e+300"),
+    ("t [h],x_max [um*0]", "0.5,300", "column 'x_max': unit [um*0]:"),
+])
+def test_fit_data_that_would_overflow_chi2_is_refused_with_file_and_line(tmp_path, header, row, words):
+    d = tmp_path / "d.csv"
+    d.write_text(f"{header}\n{row}\n")
+    args = ["fit", os.path.join(ROOT, "configs", "gradient_i.yaml"), "--data", str(d), "--free",
+            "model.flow_rule.gamma", "-o", str(tmp_path / "fit")]
+    for s in FIT_SETS:
+        args += ["--set", s]
+    r = run_cellmig(*args, timeout=120)
+    line = _one_line_error(r, words)
+    assert f"{d}:{1 if 'um*0' in header else 2}:" in line, line
+
+
+def test_the_fitter_ends_a_non_finite_chi2_with_a_message():
+    """Observations beyond float64's reach (built without the reader's check): a FitFailure
+    naming chi2, never `TypeError: 'NoneType' object is not subscriptable`."""
+    from cellmig.fit.data import Observations
+    from cellmig.fit.fitting import FitFailure, fit
+    from cellmig.fit.parameters import parse_free
+    cfg, _ = load_config(os.path.join(ROOT, "configs", "gradient_i.yaml"), FIT_SETS)
+    times = np.array([1200.0, 2400.0, 3600.0])
+    obs = Observations("d.csv", times, ["x_max"], np.full((3, 1), 1e308), np.full((3, 1), 1e-300),
+                       np.array([2, 3, 4]))
+    with pytest.raises(FitFailure, match="chi2|not finite|not a number"):
+        fit(cfg, [parse_free(cfg, "model.flow_rule.gamma")], obs, max_evaluations=4)
+
+
+@pytest.mark.parametrize("value", ["2 kPa*0", "2 kPa*1e400", "2 kPa*nan"])
+def test_a_unit_of_scale_zero_inf_or_nan_is_refused_in_configs(value):
+    r = _validate(PAPER, f"model.material.mu={value}")
+    _one_line_error(r, "model.material.mu:", "a unit must be a finite, non-zero multiple of kPa")
