@@ -64,7 +64,8 @@ SCHEMA = {
     "name": Param("name", None, "homogeneous substrate, strip", kind="str", doc="a name for the scene"),
     "description": Param("description", None, "", kind="str", doc="free text"),
     "plugins": Param("plugins", None, [], kind="list",
-                     doc="modules to import before the run (each may register new types)"),
+                     doc="modules to import before the run (each may register new types): those of installed "
+                         "cellmig plugin packages, any other only with --allow-plugin NAME on the command line"),
     "domain": Typed(DOMAINS, "interval", "shape of the monolayer (a registered domain type)", common={
         "leading_edges": Param("leading_edges", None, None, kind="list",
                                doc="boundary regions where p = outward normal (default by shape)"),
@@ -119,7 +120,10 @@ SCHEMA = {
                                       "kept across steps while Newton contracts (core/newton.py; docs/solvers.md); "
                                       "unset: PETSc's SNES to snes_rtol/snes_atol, except under accuracy.target, "
                                       "which sets 1e-4 of the target"),
-        "petsc_options": Param("petsc_options", None, {}, kind="dict", doc="any PETSc options, e.g. {ksp_type: gmres}"),
+        "petsc_options": Param("petsc_options", None, {}, kind="dict",
+                               doc="PETSc options, e.g. {ksp_type: gmres}; a viewer's file is a relative name in the run "
+                                   "folder (ksp_view: ':ksp.txt'); options that start programs, import code or read "
+                                   "other files (debugger, python, options_file) only on the command line"),
     },
     "accuracy": {
         "target": Param("target", None, None, minimum=0.0, exclusive_minimum=True, maximum=0.5,
@@ -348,6 +352,7 @@ def resolve(data: dict, lines: dict, filename: str, base_dir: str) -> dict:
         except UnknownType as exc:
             r.record(r.error("output.writer", str(exc)))
     _check_petsc_options(r, cfg)
+    _check_petsc_options(r, cfg)
     t = cfg["time"]
     if not r.failed("time.dt", "time.end") and t["dt"] > t["end"]:
         r.record(r.error("time.dt", f"the step ({t['dt']:g} s) is longer than the run ({t['end']:g} s)"))
@@ -387,6 +392,20 @@ def _check_domain(r: Resolver, cfg: dict, data: dict):
                 straight = ", ".join(cls.sides) or "none"
                 r.record(r.error(f"domain.{key}.{i}", f"symmetry planes must be straight sides "
                                  f"(a {dom['type']}'s: {straight})"))
+
+
+def _check_petsc_options(r: Resolver, cfg: dict):
+    """A config's PETSc options may not run programs, import code, read other files or write
+    outside the run folder (core/options.py); the command line's are not checked."""
+    from cellmig.core.options import config_option_refusals
+    if r.failed("solver.petsc_options"):
+        return
+    given_by_set = "solver.petsc_options" in r.lines.get("__set__", ())
+    for key, why in config_option_refusals(cfg["solver"]["petsc_options"] or {}):
+        if given_by_set:
+            r.record(ConfigError("--set", None, "solver.petsc_options", f"{key}: {why}"))
+        else:
+            r.record(r.error(f"solver.petsc_options.{key}", why))
 
 
 def _check_petsc_options(r: Resolver, cfg: dict):

@@ -91,8 +91,14 @@ FILE_SYMMETRY_AXES = {"left": 0, "right": 0, "bottom": 1, "top": 1, "front": 1, 
 @DOMAINS.register("gmsh")
 class GmshFile(Meshed):
     """A gmsh .geo or .msh file; its physical groups of facets are the boundary regions
-    (symmetry planes are named by their normal: left/right for x, bottom/top/front/back for y)."""
-    params = (CELL_SIZE, Param("file", None, None, kind="path", doc="a gmsh .geo or .msh file"),
+    (symmetry planes are named by their normal: left/right for x, bottom/top/front/back for y).
+    A .geo is read only if it is plain geometry: one that runs a program or reads or writes
+    another file (SystemCall, Include, Merge, Save, Print, Printf to a file, OnelabRun, ...) is
+    refused with its line; a mesh from someone else can always be given as a .msh."""
+    params = (CELL_SIZE, Param("file", None, None, kind="path",
+                    doc="a gmsh .geo or .msh file; a .geo only if it is plain geometry (one that runs a program or "
+                        "reads or writes another file, e.g. SystemCall, Include, Merge, Save, Printf to a file, is "
+                        "refused with its line): a mesh from someone else can be given as a .msh"),
               Param("dim", None, 2, kind="int", choices=(1, 2, 3), doc="dimension of a gmsh mesh"))
 
     def __init__(self, **values):
