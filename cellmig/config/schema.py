@@ -352,7 +352,6 @@ def resolve(data: dict, lines: dict, filename: str, base_dir: str) -> dict:
         except UnknownType as exc:
             r.record(r.error("output.writer", str(exc)))
     _check_petsc_options(r, cfg)
-    _check_petsc_options(r, cfg)
     t = cfg["time"]
     if not r.failed("time.dt", "time.end") and t["dt"] > t["end"]:
         r.record(r.error("time.dt", f"the step ({t['dt']:g} s) is longer than the run ({t['end']:g} s)"))
@@ -392,20 +391,6 @@ def _check_domain(r: Resolver, cfg: dict, data: dict):
                 straight = ", ".join(cls.sides) or "none"
                 r.record(r.error(f"domain.{key}.{i}", f"symmetry planes must be straight sides "
                                  f"(a {dom['type']}'s: {straight})"))
-
-
-def _check_petsc_options(r: Resolver, cfg: dict):
-    """A config's PETSc options may not run programs, import code, read other files or write
-    outside the run folder (core/options.py); the command line's are not checked."""
-    from cellmig.core.options import config_option_refusals
-    if r.failed("solver.petsc_options"):
-        return
-    given_by_set = "solver.petsc_options" in r.lines.get("__set__", ())
-    for key, why in config_option_refusals(cfg["solver"]["petsc_options"] or {}):
-        if given_by_set:
-            r.record(ConfigError("--set", None, "solver.petsc_options", f"{key}: {why}"))
-        else:
-            r.record(r.error(f"solver.petsc_options.{key}", why))
 
 
 def _check_petsc_options(r: Resolver, cfg: dict):
