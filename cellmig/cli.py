@@ -480,4 +480,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
+    from cellmig import trust
+    trust.drop_cwd_from_path()       # `python -m cellmig.cli` put it first, as cellmig/__main__.py says
     main()
