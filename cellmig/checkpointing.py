@@ -4,9 +4,12 @@ A checkpoint (checkpoints/last.h5, or last.npz where PETSc has no HDF5; the cont
 cellmig.core.checkpoint's) holds the solution, the integrator's previous solutions and step
 state (so a restart continues the same step sequence), the internal variables at quadrature
 points, t, step and the entries of the field series. Reading is collective and raises the
-same CheckpointError on every rank for a file that does not fit the scene.
+same CheckpointError on every rank for a file that does not fit the scene or is damaged
+(every dataset's checksum is checked); a file written before checksums is read with a warning.
 """
 from __future__ import annotations
+
+import sys
 
 from cellmig.core import checkpoint
 from cellmig.core.checkpoint import CheckpointError  # noqa: F401  (callers catch it from here)
@@ -65,6 +68,10 @@ class Checkpointer:
         checked here, before any step."""
         shapes = {k: v.shape for k, v in self.problem.internal_variables().items()}
         meta, vectors, cells = checkpoint.read(path, self.comm, self.problem.layout, self.cell_keys(), shapes)
+        if not meta.get("verified", True) and self.comm.Get_rank() == 0:
+            sys.stderr.write(f"warning: checkpoint {path}: written without checksums (by an older cellmig), so "
+                             "its data cannot be verified\n")
+            sys.stderr.flush()
         try:
             self.problem.set_internal_variables(cells)
         except ValueError as exc:

@@ -171,8 +171,8 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
         msg = f"{exc.strerror or exc} while writing {exc.filename or folder.path}; the run stopped, files written before are intact"
         folder.finish("failed", msg)
         say(f"error: {msg}", err=True)
-        if comm.Get_size() > 1:
-            comm.Abort(1)
+        if comm.Get_size() > 1 and not getattr(exc, "on_every_rank", False):
+            comm.Abort(1)       # raised on some ranks only (a file rank 0 writes): end the others
         return 1
     except Exception as exc:
         if comm.Get_size() == 1:
@@ -428,7 +428,18 @@ WITHOUT_PETSC = ("validate", "schema", "plugins", "plot")
 # would need the daemon only to spawn processes; cellmig's local workers are started by
 # ProcessPoolExecutor, not MPI_Comm_spawn). Under mpiexec, and where the user set them,
 # nothing is changed.
-SINGLETON_MPI = {"OMPI_MCA_ess_singleton_isolated": "1", "OMPI_MCA_pml": "ob1", "OMPI_MCA_osc": "^ucx"}
+# Isolated singletons all get job family 0, so they share one session directory
+# (/tmp/ompi.HOST.UID/jf.0/1), which each removes when it ends. OMPIO's `sm` shared-file-
+# pointer component opens a file there at every MPI_File_open (an HDF5 checkpoint's), named
+# after the checkpoint (last.h5.tmp_cid--1-0.sm, the same in every process) and a POSIX
+# semaphore named after it too: with other singletons starting and ending (sweep workers, the
+# companion worker, other runs) the directory vanishes under a running process, which prints
+# "unable to open file for mmap" at each checkpoint and can fail H5Fcreate/H5Fopen. HDF5 never
+# moves a shared file pointer, so without `sm` OMPIO takes its `lockedfile` component (a
+# lock file beside the checkpoint, removed when it is closed): no state shared with other
+# processes, and no measurable cost at start-up or per checkpoint.
+SINGLETON_MPI = {"OMPI_MCA_ess_singleton_isolated": "1", "OMPI_MCA_pml": "ob1", "OMPI_MCA_osc": "^ucx",
+                 "OMPI_MCA_sharedfp": "^sm"}
 LAUNCHED = ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE", "HYDRA_CONTROL_FD")
 
 

@@ -17,22 +17,108 @@ Reading is collective and never a traceback for a bad file: rank 0 validates the
 file (zip structure, every array readable, the record, the fields and internal variables
 this problem needs, the mesh) and every rank raises the same `CheckpointError` naming the
 file and what is wrong.
+
+Integrity: from format version 3 (4 in HDF5) the record lists a checksum of every dataset
+(`checksum` below) and the record's own checksum is stored beside it, so a flipped bit in
+the data is an error on reading, not a restart that silently continues from other numbers.
+The sum runs over the datasets' global element indices, so the partial sums of the ranks
+of any partition add to the same number: a file written on 2 ranks is checked on 1 or 3.
+Files written before have no checksums: they are read, and `verified` is False in the
+record returned.
 """
 from __future__ import annotations
 
+import errno
 import json
 import os
+import stat
 import zipfile
 import zlib
 
 import numpy as np
 
 FORMAT = "cellmig-checkpoint"
-VERSION = 2
+VERSION = 3
+CHECKED_FROM = 3     # the first version (of the .npz; the HDF5 file's is one more) with checksums
 
 
 class CheckpointError(ValueError):
     """A checkpoint that cannot be used: truncated, foreign, or for another problem/mesh."""
+
+
+# -- checksums -----------------------------------------------------------------------------------
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1, _MIX2 = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
+_MOD = 1 << 64
+
+
+def _mix(z: np.ndarray) -> np.ndarray:
+    """SplitMix64's finaliser (in place, wrapping uint64 arithmetic): every input bit moves
+    about half the output bits, so one flipped bit changes the sum below."""
+    z ^= z >> np.uint64(30)
+    z *= _MIX1
+    z ^= z >> np.uint64(27)
+    z *= _MIX2
+    z ^= z >> np.uint64(31)
+    return z
+
+
+def checksum(values: np.ndarray, start: int = 0) -> int:
+    """Σ_i mix(mix(start + i) ^ word_i) mod 2^64 over the 8-byte words of `values` (a float64
+    array's bits), i its index in the whole dataset. A sum over global indices: the ranks'
+    partial sums, each from its own `start`, add (mod 2^64) to the whole array's."""
+    raw = np.ascontiguousarray(values).reshape(-1).view(np.uint8)
+    if raw.size % 8:
+        raw = np.concatenate([raw, np.zeros(8 - raw.size % 8, np.uint8)])
+    words = raw.view(np.uint64)
+    with np.errstate(over="ignore"):
+        z = np.arange(start, start + len(words), dtype=np.uint64)
+        z = _mix(z * _GOLDEN + _GOLDEN)
+        z ^= words
+        return int(_mix(z).sum(dtype=np.uint64))
+
+
+def total_checksums(comm, partials: list[int]) -> list[int]:
+    """The whole datasets' checksums from every rank's partial sums (one collective)."""
+    rows = comm.allgather([int(p) for p in partials]) if comm.Get_size() > 1 else [partials]
+    return [sum(col) % _MOD for col in zip(*rows)] if rows and rows[0] else []
+
+
+def as_hex(value: int) -> str:
+    return f"{int(value) % _MOD:016x}"
+
+
+def on_every_rank(exc: OSError) -> OSError:
+    """Mark an error raised alike on every rank (a decision rank 0 took and broadcast): the
+    ranks can end together, no rank needs to abort the others."""
+    exc.on_every_rank = True
+    return exc
+
+
+def no_room(path: str, need: int) -> OSError:
+    return on_every_rank(OSError(errno.ENOSPC, f"{os.strerror(errno.ENOSPC)} (the checkpoint needs about "
+                                               f"{need / 1e6:.3g} MB)", path))
+
+
+def free_bytes(directory: str) -> int | None:
+    """Bytes an unprivileged writer may still use on the file system of `directory`."""
+    try:
+        st = os.statvfs(directory)
+    except (OSError, AttributeError):
+        return None
+    return st.f_bavail * st.f_frsize
+
+
+def check_room(comm, path: str, need: int) -> None:
+    """Collective: raise OSError(ENOSPC) on every rank if the file system of `path` lacks
+    room for `need` bytes (rank 0 decides). A write that meets a full disk inside the HDF5
+    library may crash the process, so the space is looked at before."""
+    short = None
+    if comm.Get_rank() == 0:
+        free = free_bytes(os.path.dirname(path) or ".")
+        short = free is not None and free < need
+    if comm.bcast(short, root=0):
+        raise no_room(path, need)
 
 
 def default_path(directory: str) -> str:
@@ -46,16 +132,41 @@ def find(directory: str) -> str | None:
     return max(have, key=os.path.getmtime) if have else None
 
 
+def plain_file(path: str) -> None:
+    """Raise CheckpointError unless `path` is a regular file (a directory or a FIFO in its
+    place is named as such, and never opened: a FIFO would block the reader)."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint {path}: no such file") from None
+    except OSError as exc:
+        raise CheckpointError(f"checkpoint {path}: cannot be read ({exc.strerror})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise CheckpointError(f"checkpoint {path}: a directory, not a checkpoint file")
+    if not stat.S_ISREG(st.st_mode):
+        raise CheckpointError(f"checkpoint {path}: not a regular file")
+
+
 def _is_hdf5(path: str, comm) -> bool:
+    """Collective: which container `path` is. An HDF5 or a zip (.npz) signature decides;
+    a file with neither is read as its name says (last.h5 with a damaged first byte is a
+    damaged HDF5 file, not an .npz). Raises CheckpointError on every rank for no file."""
     from .checkpoint_h5 import SIGNATURE
-    kind = None
+    kind = err = None
     if comm.Get_rank() == 0:
         try:
+            plain_file(path)
             with open(path, "rb") as fh:
-                kind = fh.read(8) == SIGNATURE
-        except OSError:
-            kind = path.endswith(".h5")
-    return comm.bcast(kind, root=0)
+                head = fh.read(8)
+            kind = head == SIGNATURE or (not head.startswith(b"PK") and path.endswith(".h5"))
+        except CheckpointError as exc:
+            err = str(exc)
+        except OSError as exc:
+            err = f"checkpoint {path}: cannot be read ({exc.strerror})"
+    kind, err = comm.bcast((kind, err), root=0)
+    if err:
+        raise CheckpointError(err)
+    return kind
 
 
 def write(path: str, comm, layout, vectors: dict[str, np.ndarray], cell_data: dict[str, np.ndarray],
@@ -80,34 +191,56 @@ def write(path: str, comm, layout, vectors: dict[str, np.ndarray], cell_data: di
         if rank == 0:
             data[f"cell:{k}:x"] = np.vstack([c for c, _ in g])
             data[f"cell:{k}:v"] = np.concatenate([b for _, b in g])
-    out = None
+    err = None
     if rank == 0:
+        sums = {k: as_hex(checksum(a)) for k, a in data.items()}
         record = {"format": FORMAT, "version": VERSION, "vectors": sorted(vectors),
-                  "fields": [f.name for f in layout.fields], "cell_data": sorted(cell_data), **meta}
-        os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+                  "fields": [f.name for f in layout.fields], "cell_data": sorted(cell_data), "checksums": sums, **meta}
+        text = json.dumps(record)
         tmp = path + ".tmp.npz"
-        np.savez(tmp, meta=json.dumps(record), **data)
-        os.replace(tmp, path)
-        out = path
-    comm.Barrier()
-    return out
+        try:
+            os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+            np.savez(tmp, meta=text, meta_sum=np.array([checksum(_text_bytes(text))], dtype=np.uint64), **data)
+            os.replace(tmp, path)
+        except OSError as exc:
+            remove_quietly(tmp)
+            err = (exc.errno, exc.strerror, exc.filename or tmp)
+    err = comm.bcast(err, root=0)
+    if err:                 # on every rank alike: a full disk ends the run, not rank 0 alone
+        raise on_every_rank(OSError(*err))
+    return path if rank == 0 else None
+
+
+def _text_bytes(text: str) -> np.ndarray:
+    return np.frombuffer(text.encode(), dtype=np.uint8)
+
+
+def remove_quietly(path: str) -> None:
+    """Remove a file this module wrote beside a checkpoint (a partial .tmp)."""
+    try:
+        os.remove(path)
+    except OSError:
+        pass
 
 
 def _load_all(path: str) -> tuple[dict, dict]:
     """Rank 0: every array of the file and its record, or CheckpointError."""
-    if not os.path.exists(path):
-        raise CheckpointError(f"checkpoint {path}: no such file")
+    plain_file(path)
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError) as exc:
         raise CheckpointError(f"checkpoint {path}: unreadable ({type(exc).__name__}: {exc}); "
-                              "the file is truncated or is not a cellmig checkpoint") from None
+                              "the file is damaged, truncated or is not a cellmig checkpoint") from None
     if "meta" not in arrays:
         raise CheckpointError(f"checkpoint {path}: no 'meta' record, so not a cellmig checkpoint "
                               f"(it holds {', '.join(sorted(arrays)[:6]) or 'nothing'})")
+    text = str(arrays.pop("meta"))
+    meta_sum = arrays.pop("meta_sum", None)
+    if meta_sum is not None and (meta_sum.shape != (1,) or int(meta_sum[0]) != checksum(_text_bytes(text))):
+        raise damaged(path, "meta (the record)")
     try:
-        meta = json.loads(str(arrays.pop("meta")))
+        meta = json.loads(text)
         if not isinstance(meta, dict):
             raise ValueError("not an object")
     except ValueError as exc:
@@ -132,7 +265,28 @@ def _load_all(path: str) -> tuple[dict, dict]:
     for k in meta.get("cell_data", []):
         if f"cell:{k}:x" not in arrays or f"cell:{k}:v" not in arrays:
             raise CheckpointError(f"checkpoint {path}: internal variable {k!r} is listed but missing")
+    meta["verified"] = _verify_arrays(path, meta, meta_sum is not None, arrays)
     return meta, arrays
+
+
+def _verify_arrays(path: str, meta: dict, has_record_sum: bool, arrays: dict) -> bool:
+    """Check every array against the record's checksums; False for a file written before
+    checksums (nothing to check against)."""
+    if int(meta.get("version", 0)) < CHECKED_FROM:
+        return False
+    sums = meta.get("checksums")
+    if not has_record_sum or not isinstance(sums, dict):
+        raise CheckpointError(f"checkpoint {path}: format version {meta['version']} but no checksums: "
+                              "the file is damaged")
+    for name in sorted(arrays):
+        if sums.get(name) != as_hex(checksum(arrays[name])):
+            raise damaged(path, name)
+    return True
+
+
+def damaged(path: str, dataset: str) -> CheckpointError:
+    return CheckpointError(f"checkpoint {path}: dataset {dataset} is damaged: its checksum does not match the one "
+                           "written with it")
 
 
 def _upgrade_v1(meta: dict, arrays: dict) -> dict:
