@@ -23,6 +23,17 @@ def _span(lo, hi) -> str:
     return f"[{lo:.4g}, {hi:.4g}] um"
 
 
+def _why_not_positive(substrate) -> str:
+    """What E_s <= 0 means for this kind of substrate (each says it in its own words)."""
+    name = type(substrate).type_name
+    if name == "linear":
+        return "the linear gradient has left its physical range (use clipped_linear for a gel with ends)"
+    if name == "formula":
+        return (f"the formula {getattr(substrate, 'expression', '')!r} is not positive where the monolayer has "
+                "moved (it was checked > 0 on the reference domain only)")
+    return f"the {name} substrate's stiffness is not positive there"
+
+
 def at_start(sim) -> list[str]:
     out = []
     parts = sim.parts
@@ -52,8 +63,7 @@ def during_run(sim, s, given: set) -> list[str]:
     if "E_s<=0" not in given:
         E = parts.substrate.value(x)
         checks.append(("E_s<=0", bool(E.size and E.min() <= 0.0),
-                       f"E_s <= 0 under the monolayer at t = {sim.t:g} s: the linear gradient has left its physical "
-                       "range (use clipped_linear for a gel with ends)"))
+                       f"E_s <= 0 under the monolayer at t = {sim.t:g} s: {_why_not_positive(parts.substrate)}"))
     ext = parts.substrate.data_extent() if hasattr(parts.substrate, "data_extent") else {}
     for axis, (a, b) in sorted(ext.items()):
         key = f"beyond-data-{axis}"

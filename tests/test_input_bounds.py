@@ -203,3 +203,112 @@ def test_the_fitter_ends_a_non_finite_chi2_with_a_message():
 def test_a_unit_of_scale_zero_inf_or_nan_is_refused_in_configs(value):
     r = _validate(PAPER, f"model.material.mu={value}")
     _one_line_error(r, "model.material.mu:", "a unit must be a finite, non-zero multiple of kPa")
+
+
+# -- item 14: no step is accepted below dt_min, on 1 and 2 ranks alike ------------------------
+
+STEEP = ["model.substrate={type: formula, expression: 'where(x > 265, log(270 - x), 20)'}", "model.traction.xi=8 Pa",
+         "time.end=2 h", "output.fields=false", "output.figures=false", "accuracy.estimate=false"]
+
+
+def _run(tmp_path, name, sets, ranks=1):
+    args = ["run", PAPER, "-o", str(tmp_path / name)]
+    for s in sets:
+        args += ["--set", s]
+    return run_cellmig(*args, ranks=ranks, timeout=240)
+
+
+@pytest.mark.parametrize("ranks", [1, 2])
+def test_no_step_is_accepted_below_dt_min(tmp_path, ranks):
+    """The substrate's log(270 - x) steepens under the edge until Newton fails: the run ends
+    with "step failed at dt_min", status failed, exit 1, on 1 and on 2 ranks (before: a step of
+    1.1e-10 s accepted on 1 rank, far below dt_min = 6e-5 s)."""
+    import csv
+    r = _run(tmp_path, f"r{ranks}", STEEP, ranks)
+    assert r.returncode == 1, (r.returncode, r.stdout[-2000:], r.stderr[-3000:])
+    assert "cellmig: run failed: step failed at dt_min = 6e-05 s" in r.stderr, r.stderr[-3000:]
+    assert "error on rank" not in r.stderr and "Traceback" not in r.stderr, r.stderr[-3000:]
+    info = json.load(open(tmp_path / f"r{ranks}" / "run.json"))
+    assert info["status"] == "failed" and info["reason"].startswith("step failed at dt_min = 6e-05 s"), info["reason"]
+    t = [float(row["t"]) for row in csv.DictReader(open(tmp_path / f"r{ranks}" / "history.csv"))]
+    assert len(t) > 5 and min(np.diff(t)) >= 6e-5 * (1 - 1e-9), min(np.diff(t))
+
+
+@pytest.mark.parametrize("ranks", [1, 2])
+def test_a_solver_error_is_a_collective_step_failure(tmp_path, ranks):
+    """A PETSc error inside the step's solve (here the user's -ksp_error_if_not_converged on a
+    solve that cannot converge): a failed step with its words on every rank, exit 1, not an
+    exception on one rank and MPI_Abort."""
+    r = _run(tmp_path, f"k{ranks}", ["time.end=1 h", "output.fields=false", "output.figures=false",
+                                     "accuracy.estimate=false",
+                                     "solver.petsc_options={ksp_error_if_not_converged: true, ksp_type: gmres, "
+                                     "pc_type: none, ksp_max_it: 1}"], ranks)
+    assert r.returncode == 1, (r.returncode, r.stderr[-3000:])
+    assert "run failed: time step failed at t = 0 s" in r.stderr and "did not converge" in r.stderr, r.stderr[-3000:]
+    assert "error on rank" not in r.stderr and "MPI_ABORT" not in r.stderr, r.stderr[-3000:]
+    assert json.load(open(tmp_path / f"k{ranks}" / "run.json"))["status"] == "failed"
+
+
+# -- item 15: quantities that mean nothing -----------------------------------------------------
+
+def test_a_free_parameter_without_effect_is_warned(tmp_path):
+    """E0 of a linear gradient does not enter the model when xi = 0 (only the gradient does):
+    fit.json and the terminal say it is not identifiable (before: E0 = 20 +- 6e12 kPa, no word)."""
+    d = tmp_path / "d.csv"
+    d.write_text("t [h],x_max,x_max_sd\n0.5,252,0.1\n1,254,0.1\n")
+    args = ["fit", os.path.join(ROOT, "configs", "gradient_i.yaml"), "--data", str(d), "--free", "model.substrate.E0",
+            "-o", str(tmp_path / "fit")]
+    for s in FIT_SETS:
+        args += ["--set", s]
+    r = run_cellmig(*args, timeout=240)
+    assert r.returncode == 0, r.stderr[-3000:]
+    words = "model.substrate.E0 has no measurable effect on the data: not identifiable; its standard error is meaningless"
+    assert f"warning: {words}" in r.stderr, r.stderr[-3000:]
+    rec = json.load(open(tmp_path / "fit" / "fit.json"))
+    assert any(w.startswith(words) for w in rec["warnings"]), rec["warnings"]
+
+
+def test_unmeasurable_names_the_parameter_the_data_do_not_see():
+    from cellmig.fit.fitting import unmeasurable
+    from cellmig.fit.parameters import FreeParameter
+    free = [FreeParameter("model.a", None, 1.0, 0.0, 10.0, True, 1.0), FreeParameter("model.b", None, 1.0, 0.0, 10.0, True, 1.0)]
+    Jt = np.array([[1.0, 1e-13], [2.0, 0.0]])
+    out = unmeasurable(free, np.array([1.0, 1.0]), Jt, np.array([0.1, 1e12]))
+    assert len(out) == 1 and out[0].startswith("model.b has no measurable effect"), out
+    assert not unmeasurable(free, np.array([1.0, 1.0]), np.array([[1.0, 0.5], [2.0, 0.3]]), np.array([0.1, 0.2]))
+
+
+@pytest.mark.parametrize("expr, words", [
+    ("20 - 0.1*x", "model.substrate.expression: the formula is"),
+    ("-5", "model.substrate.expression: the formula is -5 at"),
+])
+def test_a_formula_stiffness_that_is_not_positive_is_refused(expr, words):
+    r = _validate(PAPER, f"model.substrate={{type: formula, expression: '{expr}'}}")
+    line = _one_line_error(r, words, "outside its range (> 0")
+
+
+def test_the_warning_about_e_below_zero_does_not_blame_a_linear_gradient():
+    from types import SimpleNamespace
+    from cellmig.scene_warnings import _why_not_positive
+    from cellmig.physics.substrates import Formula, Linear
+    assert "linear gradient" in _why_not_positive(Linear())
+    msg = _why_not_positive(Formula(expression="20 - x"))
+    assert "linear" not in msg and "formula '20 - x'" in msg
+
+
+@pytest.mark.parametrize("key", ["model.material.mu", "model.substrate.E"])
+def test_moduli_beyond_the_plausible_range_are_refused(key):
+    """mu = 1e300 kPa: the displacement underflows and the run reports sigma_xx max 0.0; a
+    modulus above 1e6 kPa is refused at validate, the bound named."""
+    r = _validate(PAPER, f"{key}=1e300 kPa")
+    _one_line_error(r, f"{key}: must be <= 1e+06 kPa, got '1e300 kPa'")
+
+
+# -- item 16 (third message): a .vti that is not one ------------------------------------------
+
+@pytest.mark.parametrize("content", [b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 4, os.urandom(2048)])
+def test_a_vti_that_is_not_a_vtk_image_says_so(tmp_path, content):
+    f = tmp_path / "stiffness.vti"
+    f.write_bytes(content)
+    r = _validate(PAPER, f"model.substrate={{type: image, file: {f}}}")
+    _one_line_error(r, "model.substrate.file:", "not a readable VTK image file")

@@ -490,9 +490,33 @@ def check_formulas_on_domain(r: Resolver, model: dict, dom: dict):
         for p in spec.registry.get(sec["type"]).params:
             if p.kind == "expr" and sec.get(p.name) is not None:
                 try:
-                    Expression(sec[p.name]).require_finite(pts, where="on the domain")
+                    v = Expression(sec[p.name]).require_finite(pts, where="on the domain")
                 except UnsafeExpression as exc:
                     raise r.error(f"model.{key}.{p.name}", str(exc)) from None
+                msg = _outside_range(p, v, pts)
+                if msg:
+                    raise r.error(f"model.{key}.{p.name}", msg)
+
+
+def _outside_range(p: Param, v, pts) -> str | None:
+    """A formula's values on the sample points against the parameter's own range (a
+    substrate's stiffness > 0, as a uniform E must be): the first point outside, or None."""
+    import numpy as np
+    v = np.asarray(v, float)
+    low = np.zeros(v.shape, bool) if p.minimum is None else (v <= p.minimum if p.exclusive_minimum else v < p.minimum)
+    high = np.zeros(v.shape, bool) if p.maximum is None else v > p.maximum
+    bad = low | high
+    if not bad.any():
+        return None
+    i = int(np.argmax(bad))
+    at = ", ".join(f"{n} = {pts[i, k]:.6g}" for k, n in enumerate("xyz") if k < pts.shape[1])
+    rng = []
+    if p.minimum is not None:
+        rng.append(f"{'>' if p.exclusive_minimum else '>='} {p.minimum:g}")
+    if p.maximum is not None:
+        rng.append(f"<= {p.maximum:g}")
+    return (f"the formula is {v[i]:.6g} at {at} um, outside its range ({' and '.join(rng)}; "
+            f"{int(bad.sum())} of {len(v)} sample points of the reference domain)")
 
 
 def with_units(cfg: dict) -> dict:

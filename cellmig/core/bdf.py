@@ -331,6 +331,11 @@ class BDFStepper:
                 ok = self._solve(t1, self.times[:self.k], self.vecs[:self.k], h, Y)
             if not ok:
                 self.h = h * self.scale_failed
+                if self.h < self.dt_min * (1 - 1e-9):
+                    # the next cut would be below the floor: the step fails here, never accepted below it
+                    self.rejections += 1
+                    self.reason = TS_DIVERGED_NONLINEAR_SOLVE
+                    return
             else:
                 next_h = h
                 if self.adaptive:

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+
+import numpy as np
 from typing import Callable
 
 from petsc4py import PETSc
@@ -53,6 +55,15 @@ class TimeSettings:
 
 class StepFailure(RuntimeError):
     pass
+
+
+# PETSc's error codes a step's solve may end with (petsc/include/petscsystypes.h), in words
+PETSC_ERRORS = {55: "out of memory (PETSc error 55)", 76: "an external library failed, e.g. MUMPS (PETSc error 76)",
+                71: "a zero pivot or singular matrix (PETSc error 71)",
+                72: "a floating-point exception (PETSc error 72)",
+                91: "an iterative solve did not converge (PETSc error 91, e.g. -ksp_error_if_not_converged)"}
+# how long a rank whose step raised waits for the others to agree on the step's outcome (s)
+AGREE_SECONDS = 60.0
 
 
 class TimeIntegrator:
@@ -283,24 +294,27 @@ class TimeIntegrator:
                 dt = 2.0 * regrow_from
             rejected_before = ts.getStepRejections()
             ts.setTimeStep(dt)
+            if ts is self.ts and not s.adaptive:
+                # PETSc cuts a failed step by scale_solve_failed with no floor of its own: as many
+                # cuts as keep the step at or above dt_min, and no more
+                ts.setMaxStepRejections(self._cuts_to_floor(dt))
+            failure = None
             try:
                 ts.step()
             except (PETSc.Error, DomainError) as exc:
-                # a callback's error reaches here through PETSc (SNES's callbacks) or directly
-                # (core/newton.py calls the problem itself)
-                err = exc if isinstance(exc, DomainError) else self.problem.callback_error
-                if err is not None:
-                    self.problem.callback_error = None
-                    if isinstance(err, DomainError):    # decided on every rank alike
-                        raise StepFailure(f"time step failed at t = {ts.getTime():.6g}: {err}") from None
-                    raise err from None
-                raise
+                failure = self._step_error(exc, ts, t, dt)
+            failure = self._agree(failure, t)
+            if failure is not None:
+                raise StepFailure(failure)
             reason = ts.getConvergedReason()
             if reason < 0:
-                raise StepFailure(
-                    f"time step failed at t = {ts.getTime():.6g} (dt = {ts.getTimeStep():.3g}, floor "
-                    f"{self.dt_min:.3g}); TS reason {int(reason)}")
+                raise StepFailure(self._floor_message(t, dt, f"TS reason {int(reason)}"))
             t_new = ts.getTime()
+            if t_new - t < self.dt_min * (1 - 1e-9) <= dt:
+                # a cut step below the floor (PETSc's adaptive TS cuts failed solves without
+                # one): not a step of this run
+                raise StepFailure(self._floor_message(t, dt, f"a step of {t_new - t:.3g} s was the only one "
+                                                             "that converged"))
             its = ts.last_iterations if ts is not self.ts else ts.getSNES().getIterationNumber()
             step += 1
             state["steps"] = step
@@ -321,6 +335,64 @@ class TimeIntegrator:
         state["rejected"] = ts.getStepRejections()
         state["snes_failures"] = ts.getSNESFailures()
         return state
+
+    def _cuts_to_floor(self, dt: float) -> int:
+        """The cut-backs (×scale_solve_failed) that keep a step of dt at or above dt_min,
+        at most the user's -ts_max_step_rejections; 0 where dt is at the floor already."""
+        scale = PETSc.Options().getReal(self.prefix + "ts_adapt_scale_solve_failed", 0.25)
+        if not 0.0 < scale < 1.0 or dt <= self.dt_min:
+            return 0
+        cuts = int(math.floor(math.log(dt / self.dt_min) / -math.log(scale) + 1e-9))
+        return max(0, min(cuts, self.max_reject)) if self.max_reject >= 0 else cuts
+
+    def _floor_message(self, t: float, dt: float, why: str) -> str:
+        return (f"step failed at dt_min = {self.dt_min:.3g} s: from t = {t:.6g} s no step of {dt:.3g} s or its "
+                f"cut-backs down to dt_min converged ({why})")
+
+    def _step_error(self, exc, ts, t: float, dt: float) -> str:
+        """The failure a step's exception means. A callback's error reaches here through
+        PETSc (SNES's callbacks) or directly (core/newton.py calls the problem itself); a
+        DomainError is a failed step, any other callback error is raised as it is; a PETSc
+        error of its own (a MUMPS factorisation or solve that failed) is a failed step."""
+        err = exc if isinstance(exc, DomainError) else self.problem.callback_error
+        if err is not None:
+            self.problem.callback_error = None
+            if isinstance(err, DomainError):
+                return f"time step failed at t = {ts.getTime():.6g}: {err}"
+            raise err from None
+        code = getattr(exc, "ierr", None)
+        what = PETSC_ERRORS.get(code, f"PETSc error {code}" if code is not None else str(exc))
+        return f"time step failed at t = {t:.6g} s (dt = {dt:.3g} s): the solver failed: {what}"
+
+    def _agree(self, failure: str | None, t: float) -> str | None:
+        """The step's outcome on every rank alike: a failure on any rank (a solver error on
+        one rank only, e.g. MUMPS) becomes every rank's, with the lowest failing rank's
+        message. A failing rank waits at most AGREE_SECONDS for the others (one stuck inside
+        a collective of the failed solve cannot answer): then its error ends the run as an
+        error on one rank does (runner.die_everywhere)."""
+        comm = self.problem.dm.getComm().tompi4py()
+        if comm.Get_size() == 1:
+            return failure
+        import time
+        from mpi4py import MPI
+        rank = comm.Get_rank()
+        mine = rank if failure is not None else comm.Get_size()
+        first = np.array([mine], dtype=np.int64)
+        out = np.zeros(1, dtype=np.int64)
+        req = comm.Iallreduce(first, out, op=MPI.MIN)
+        if failure is None:
+            req.Wait()
+        else:
+            deadline = time.monotonic() + AGREE_SECONDS
+            while not req.Test():
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"{failure} (on rank {rank}; the other ranks did not reach the end of the "
+                                       "step)")
+                time.sleep(0.001)
+        lead = int(out[0])
+        if lead >= comm.Get_size():
+            return None
+        return comm.bcast(failure if rank == lead else None, root=lead)
 
     def destroy(self):
         if self.modified_newton() is not None:

@@ -89,6 +89,10 @@ class Evaluator:
         self.log(f"  run {self.runs}: {self._fmt(th)}  chi2 = {float(r @ r):.6g}")
         return out
 
+    def format_point(self, th) -> str:
+        """The parameters θ as the log shows them ("gamma = 1e-05 um/(kPa*s), ...")."""
+        return self._fmt(th)
+
     def _fmt(self, th):
         return ", ".join(f"{p.key.split('.')[-1]} = {t:.6g} {p.unit or ''}".rstrip() for p, t in zip(self.free, th))
 
@@ -132,12 +136,12 @@ def fit(cfg, free, obs, comm=None, log=None, max_evaluations: int = 40, x0=None)
     r, _, extra = ev.evaluate(res.x)
     th = ev.theta(res.x)
     if extra is None:
-        raise FitFailure(f"the model run fails at the optimiser's last point ({ev._fmt(th)}); "
+        raise FitFailure(f"the model run fails at the optimiser's last point ({ev.format_point(th)}); "
                          f"{ev.failed} of {ev.runs + ev.failed} runs failed")
     with np.errstate(over="ignore", invalid="ignore"):
         chi2 = float(r @ r)
     if not math.isfinite(chi2):
-        raise FitFailure(f"chi2 = {chi2} at {ev._fmt(th)}: the weighted residuals overflow float64 "
+        raise FitFailure(f"chi2 = {chi2} at {ev.format_point(th)}: the weighted residuals overflow float64 "
                          "(data values or 1/sd too large)")
     Jt = extra["jac_theta"]
     n, m = len(r), len(free)
@@ -158,6 +162,7 @@ def fit(cfg, free, obs, comm=None, log=None, max_evaluations: int = 40, x0=None)
             if np.isfinite(corr[i, j]) and abs(corr[i, j]) > CORRELATION_LIMIT:
                 warnings.append(f"{free[i].key} and {free[j].key} are not separately identifiable: correlation "
                                 f"{corr[i, j]:+.4f} (|corr| > {CORRELATION_LIMIT})")
+    warnings += unmeasurable(free, th, Jt, se)
     if dof <= 0:
         warnings.append(f"{n} observations for {m} parameters: no degrees of freedom left")
     if not ev.absolute:
@@ -194,6 +199,32 @@ def fit(cfg, free, obs, comm=None, log=None, max_evaluations: int = 40, x0=None)
         "seconds": wall, "warnings": warnings,
         "model_at_data": at_data,
     }
+
+
+# a parameter whose doubling moves the weighted residuals by less than this (in standard
+# deviations, or internal units where the data give none) has no measurable effect on them;
+# and one whose standard error is this many times its own size is not constrained by them
+NO_EFFECT = 1e-6
+UNCONSTRAINED = 1e3
+
+
+def unmeasurable(free, th, Jt, se) -> list[str]:
+    """Warnings naming each parameter the data do not constrain: its sensitivity column
+    (scaled by the parameter's size) is ~0, absolutely or beside the others', or its standard
+    error is orders beyond its value. J^T J's singularity alone names no parameter, and a
+    single parameter is never "correlated": this is the warning that says which one."""
+    size = np.array([max(abs(t), p.scale) for p, t in zip(free, th)])
+    effect = np.linalg.norm(Jt, axis=0) * size if Jt.size else np.zeros(len(free))
+    top = float(effect.max()) if effect.size else 0.0
+    out = []
+    for k, p in enumerate(free):
+        if effect[k] <= NO_EFFECT or effect[k] <= 1e-8 * top:
+            out.append(f"{p.key} has no measurable effect on the data: not identifiable; its standard error is "
+                       f"meaningless (doubling it moves the weighted residuals by {effect[k]:.2g})")
+        elif not np.isfinite(se[k]) or se[k] > UNCONSTRAINED * size[k]:
+            out.append(f"{p.key} is not constrained by the data: its standard error {se[k]:.3g} {p.unit or ''} is "
+                       f"{se[k] / size[k]:.2g} times its size, so the value means nothing")
+    return out
 
 
 def _chi2_at(ev, x) -> str:

@@ -15,12 +15,19 @@ from .base import MaterialLaw, MaterialResponse
 _I4 = np.einsum("ik,jl->ijkl", np.eye(3), np.eye(3))
 
 
+# the stiffest modulus a scene may have (kPa): at 1e6 kPa the strip's edge moves 8.5e-5 um in
+# an hour (3e-7 of its half-length), at 1e9 kPa Newton cannot resolve the displacement and at
+# 1e300 kPa it underflows to 0 (sigma_xx max 0.0)
+MAX_MODULUS = 1e6
+
+
 @MATERIALS.register("neo_hookean")
 class NeoHookean(MaterialLaw):
     """Incompressible neo-Hookean solid, Ψ = μ/2 (tr FᵀF − 3)."""
 
-    params = (Param("mu", "kPa", 2.5, minimum=0.0, exclusive_minimum=True,
-                    doc="shear modulus of the cell continuum"),)
+    params = (Param("mu", "kPa", 2.5, minimum=0.0, exclusive_minimum=True, maximum=MAX_MODULUS,
+                    doc="shear modulus of the cell continuum (at most 1e6 kPa: stiffer, the displacement "
+                        "is below 1e-6 of the monolayer's size and float64 keeps none of its digits)"),)
 
     def __init__(self, mu: float = 2.5):
         self.mu = float(mu)

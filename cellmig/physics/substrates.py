@@ -15,6 +15,9 @@ from cellmig.core.expr import Expression
 from cellmig.core.registry import Param
 from cellmig.registries import SUBSTRATES
 
+# the stiffest substrate a scene may have (kPa), as the material's modulus (materials/neohookean.py)
+MAX_MODULUS = 1e6
+
 
 class Substrate:
     params = ()
@@ -46,7 +49,7 @@ class Substrate:
 @SUBSTRATES.register("uniform")
 class Uniform(Substrate):
     """Homogeneous substrate of Young's modulus E."""
-    params = (Param("E", "kPa", 20.0, minimum=0.0, exclusive_minimum=True, doc="Young's modulus"),)
+    params = (Param("E", "kPa", 20.0, minimum=0.0, exclusive_minimum=True, maximum=MAX_MODULUS, doc="Young's modulus"),)
     is_uniform = True
 
     def value(self, x):
@@ -60,7 +63,8 @@ class Uniform(Substrate):
 class Linear(Substrate):
     """E = E0 + g (x_axis − x0): an unbounded linear gradient (E may leave the physical range)."""
     params = (
-        Param("E0", "kPa", 20.0, minimum=0.0, exclusive_minimum=True, doc="E at x0 (the monolayer centre)"),
+        Param("E0", "kPa", 20.0, minimum=0.0, exclusive_minimum=True, maximum=MAX_MODULUS,
+              doc="E at x0 (the monolayer centre)"),
         Param("gradient", "kPa/um", 0.0575, doc="dE/dx along `axis` (57.5 kPa/mm = 0.0575 kPa/μm)"),
         Param("x0", "um", 0.0, doc="where E = E0"),
         Param("axis", None, 0, kind="int", minimum=0, maximum=2, doc="direction of the gradient"),
@@ -82,8 +86,9 @@ class Linear(Substrate):
 class ClippedLinear(Linear):
     """A gel's gradient with ends: the linear profile clipped to [E_min, E_max] (plateaus)."""
     params = Linear.params + (
-        Param("E_min", "kPa", 2.0, minimum=0.0, exclusive_minimum=True, doc="soft-end plateau"),
-        Param("E_max", "kPa", 50.0, minimum=0.0, exclusive_minimum=True, doc="stiff-end plateau"),
+        Param("E_min", "kPa", 2.0, minimum=0.0, exclusive_minimum=True, maximum=MAX_MODULUS, doc="soft-end plateau"),
+        Param("E_max", "kPa", 50.0, minimum=0.0, exclusive_minimum=True, maximum=MAX_MODULUS,
+              doc="stiff-end plateau"),
     )
 
     def value(self, x):
@@ -164,13 +169,18 @@ class Image(Substrate):
         from vtkmodules.vtkIOXML import vtkXMLImageDataReader
         if not os.path.exists(self.file):
             raise FileNotFoundError(self.file)
+        if not _is_vtk_image(self.file):
+            raise ValueError(f"{self.file}: not a readable VTK image file (.vti: XML VTKFile of type ImageData)")
         r = vtkXMLImageDataReader()
         r.SetFileName(self.file)
         r.Update()
         img = r.GetOutput()
+        if img is None or r.GetErrorCode() or img.GetNumberOfPoints() == 0:
+            raise ValueError(f"{self.file}: not a readable VTK image file (VTK's reader found no image in it)")
         arr = img.GetPointData().GetArray(self.array)
         if arr is None:
-            raise ValueError(f"{self.file}: no point array {self.array!r}")
+            names = [img.GetPointData().GetArrayName(i) for i in range(img.GetPointData().GetNumberOfArrays())]
+            raise ValueError(f"{self.file}: no point array {self.array!r} (it has: {', '.join(names) or 'none'})")
         dims = img.GetDimensions()
         origin, spacing = img.GetOrigin(), img.GetSpacing()
         data = vtk_to_numpy(arr).reshape(dims[::-1]).T        # (nx, ny, nz)
@@ -193,11 +203,26 @@ class Image(Substrate):
         return self.interp(pts.reshape(-1, len(self.keep))).reshape(x.shape[:-1])
 
 
+def _is_vtk_image(path: str) -> bool:
+    """Whether the file starts as a VTK XML image does (`<?xml` or `<VTKFile`, with
+    type="ImageData" in its first kilobytes): a PNG or random bytes are not, and VTK's reader
+    would only print errors and give an empty image."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4096)
+    except OSError:
+        return False
+    text = head.lstrip(b"\xef\xbb\xbf").lstrip()
+    return (text.startswith(b"<?xml") or text.startswith(b"<VTKFile")) and b"ImageData" in head
+
+
 @SUBSTRATES.register("formula")
 class Formula(Substrate):
     """E(x, y, z) in kPa from a formula in μm, through the safe evaluator (no eval)."""
     params = (Param("expression", None, None, kind="expr", required=True, example="clip(20 + 0.0575*x, 2, 50)",
-                    doc="e.g. '20 + 0.0575*x' or 'clip(20 + 0.0575*x, 2, 50)'"),)
+                    minimum=0.0, exclusive_minimum=True, maximum=MAX_MODULUS,
+                    doc="E in kPa, e.g. '20 + 0.0575*x' or 'clip(20 + 0.0575*x, 2, 50)'; > 0 (and <= 1e6) on the "
+                        "reference domain, checked at validate on sample points"),)
 
     def __init__(self, **kw):
         super().__init__(**kw)
