@@ -59,9 +59,7 @@ def test_billion_laughs_is_refused_at_once(tmp_path):
     with pytest.raises(YAMLError, match="expands to more than"):
         load(_billion_laughs(), "x.yaml")
     assert time.perf_counter() - t0 < 1.0
-
-
-def test_aliases_within_the_bound_still_load():
+    # aliases within the bound still load
     data, _ = load("base: &b {mu: 2 kPa}\nmodel: {material: *b}\n", "ok.yaml")
     assert data["model"]["material"] == {"mu": "2 kPa"}
 
@@ -135,20 +133,21 @@ def test_a_mesh_the_machine_cannot_hold_is_refused_naming_the_estimate(sets, wor
     line = _one_line_error(r, *words, "of memory on this host", "this machine has")
 
 
-@pytest.mark.parametrize("sets", [
+RUN_HERE = [
     [],
     ["model.reduction=membrane", "domain={type: rectangle, length: 500 um, width: 20 um, cells: [2500, 100]}"],
     ["model.reduction=solid", "domain={type: box, length: 500 um, width: 10 um, height: 6 um, cells: [160, 8, 8]}"],
     ["model.reduction=membrane", "domain={type: disc, radius: 250 um, cell_size: 1 um}"],
-])
-def test_sizes_that_run_here_are_not_refused(sets):
-    """The benchmarks' largest sizes (docs/solvers.md: the 1e6-unknown membrane, the 5.3e5-unknown
+]
+
+
+def test_memory_estimate_counts_the_unknowns_and_passes_what_runs_here():
+    """The estimate counts u and p (and the solid's pressure) on the mesh's nodes; the
+    benchmarks' largest sizes (docs/solvers.md: the 1e6-unknown membrane, the 5.3e5-unknown
     slab) and a fine disc pass validate: the estimate is a lower bound."""
-    r = _validate(PAPER, *sets)
-    assert r.returncode == 0, r.stderr
-
-
-def test_memory_estimate_counts_the_unknowns():
+    for sets in RUN_HERE:
+        r = _validate(PAPER, *sets)
+        assert r.returncode == 0, (sets, r.stderr)
     from cellmig.config.resources import estimate
     cfg, _ = load_config(os.path.join(ROOT, "configs", "membrane_strip.yaml"))
     n, nbytes = estimate(cfg, 2)
