@@ -299,7 +299,7 @@ def _call(fn: Callable, index: int, point, stop: Stop | None = None) -> Outcome:
         if not catch:
             raise
         signum = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
-        return Outcome(index, False, error=f"interrupted by {_signal_name(signum)} before its run started",
+        return Outcome(index, False, error=f"{_signal_name(signum)} before its run started",
                        seconds=time.perf_counter() - t0, interrupted=True)
     except Exception as exc:      # a point's error is that point's, not the ensemble's
         return Outcome(index, False, error=f"{type(exc).__name__}: {exc}", detail=traceback.format_exc(),
