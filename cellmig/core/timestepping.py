@@ -346,8 +346,8 @@ class TimeIntegrator:
         return max(0, min(cuts, self.max_reject)) if self.max_reject >= 0 else cuts
 
     def _floor_message(self, t: float, dt: float, why: str) -> str:
-        return (f"step failed at dt_min = {self.dt_min:.3g} s: from t = {t:.6g} s no step of {dt:.3g} s or its "
-                f"cut-backs down to dt_min converged ({why})")
+        return (f"step failed at dt_min = {self.dt_min:.3g} s: time step failed at t = {t:.6g} s, no step of "
+                f"{dt:.3g} s or its cut-backs down to dt_min converged ({why})")
 
     def _step_error(self, exc, ts, t: float, dt: float) -> str:
         """The failure a step's exception means. A callback's error reaches here through
