@@ -366,10 +366,11 @@ class TimeIntegrator:
 
     def _agree(self, failure: str | None, t: float) -> str | None:
         """The step's outcome on every rank alike: a failure on any rank (a solver error on
-        one rank only, e.g. MUMPS) becomes every rank's, with the lowest failing rank's
-        message. A failing rank waits at most AGREE_SECONDS for the others (one stuck inside
-        a collective of the failed solve cannot answer): then its error ends the run as an
-        error on one rank does (runner.die_everywhere)."""
+        one rank only, e.g. MUMPS) becomes every rank's; a rank that did not fail takes the
+        lowest failing rank's message, one that did keeps its own. A failing rank waits at
+        most AGREE_SECONDS for the others (one stuck inside a collective of the failed solve
+        cannot answer): then its error ends the run as an error on one rank does
+        (runner.die_everywhere)."""
         comm = self.problem.dm.getComm().tompi4py()
         if comm.Get_size() == 1:
             return failure
@@ -392,7 +393,8 @@ class TimeIntegrator:
         lead = int(out[0])
         if lead >= comm.Get_size():
             return None
-        return comm.bcast(failure if rank == lead else None, root=lead)
+        lead_msg = comm.bcast(failure if rank == lead else None, root=lead)
+        return failure if failure is not None else lead_msg      # a rank that failed keeps its own words
 
     def destroy(self):
         if self.modified_newton() is not None:
