@@ -164,11 +164,13 @@ def _sum_value(rows: np.ndarray) -> int | None:
 def _agreed(comm, path: str, need: int, fn):
     """Run a collective write step on every rank; an error on any rank (PETSc's, the HDF5
     library's, the file system's) becomes the same OSError on every rank: ENOSPC where the
-    file system has no room left for the checkpoint."""
+    file system has no room left for the checkpoint, else the file system's error or EIO."""
     try:
         out, err = fn(), None
-    except (PETSc.Error, OSError) as exc:
-        out, err = None, " ".join(str(exc).split())[-300:] or type(exc).__name__
+    except OSError as exc:
+        out, err = None, (exc.errno or errno.EIO, exc.strerror or str(exc))
+    except PETSc.Error as exc:
+        out, err = None, (errno.EIO, f"the checkpoint could not be written ({_petsc_message(exc)})")
     errs = [e for e in comm.allgather(err) if e] if comm.Get_size() > 1 else [e for e in [err] if e]
     if errs:
         full = None
@@ -177,7 +179,7 @@ def _agreed(comm, path: str, need: int, fn):
             full = free is not None and free < need
         if comm.bcast(full, root=0):
             raise no_room(path, need)
-        raise on_every_rank(OSError(errno.EIO, f"the checkpoint could not be written ({errs[0]})", path))
+        raise on_every_rank(OSError(errs[0][0], errs[0][1], path))
     return out
 
 
