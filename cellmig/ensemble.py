@@ -87,8 +87,8 @@ class Stop:
         self.signum: int | None = None
         self.on_abort = on_abort
         self._old: dict = {}
-        self._pids: Callable[[], list] = list
-        self._flag = None
+        self.worker_pids: Callable[[], list] = list
+        self.flag = None
         self.in_point = False       # a point runs in this process (the serial ensemble)
 
     def __enter__(self):
@@ -125,9 +125,9 @@ class Stop:
             self._forward(signum)
 
     def _forward(self, signum):
-        if self._flag is not None:
-            self._flag.value = signum      # first: no worker starts a point after this
-        for pid in self._pids():
+        if self.flag is not None:
+            self.flag.value = signum      # first: no worker starts a point after this
+        for pid in self.worker_pids():
             try:
                 os.kill(pid, signum)
             except OSError:
@@ -337,7 +337,7 @@ def map_points(fn: Callable, points: Sequence, jobs: int = 1, petsc_options: Seq
         ctx = multiprocessing.get_context("spawn")
         flag = ctx.RawValue("i", 0) if stop is not None else None
         if stop is not None:
-            stop._flag = flag
+            stop.flag = flag
 
         def make(workers):
             return ProcessPoolExecutor(max_workers=workers or min(jobs, len(points)), mp_context=ctx, initializer=_init_worker,
@@ -388,7 +388,7 @@ def _submit_all(ex, fn, indices, points, finished, stop=None) -> list[int]:
     try:
         futs = {ex.submit(_call, fn, i, points[i]): i for i in indices}
         if stop is not None:
-            stop._pids = lambda: list(getattr(ex, "_processes", None) or ())
+            stop.worker_pids = lambda: list(getattr(ex, "_processes", None) or ())
         pending = set(futs)
         cancelled = False
         while pending:
@@ -415,6 +415,6 @@ def _submit_all(ex, fn, indices, points, finished, stop=None) -> list[int]:
         raise
     finally:
         if stop is not None:
-            stop._pids = list
+            stop.worker_pids = list
     ex.shutdown(wait=True)
     return sorted(broken)
