@@ -220,15 +220,17 @@ def _run(tmp_path, name, sets, ranks=1):
 @pytest.mark.parametrize("ranks", [1, 2])
 def test_no_step_is_accepted_below_dt_min(tmp_path, ranks):
     """The substrate's log(270 - x) steepens under the edge until Newton fails: the run ends
-    with "step failed at dt_min", status failed, exit 1, on 1 and on 2 ranks (before: a step of
+    with "time step failed ... down to dt_min", status failed, exit 1, on 1 and on 2 ranks (before: a step of
     1.1e-10 s accepted on 1 rank, far below dt_min = 6e-5 s)."""
     import csv
     r = _run(tmp_path, f"r{ranks}", STEEP, ranks)
     assert r.returncode == 1, (r.returncode, r.stdout[-2000:], r.stderr[-3000:])
-    assert "cellmig: run failed: step failed at dt_min = 6e-05 s" in r.stderr, r.stderr[-3000:]
+    assert "cellmig: run failed: time step failed at t = " in r.stderr, r.stderr[-3000:]
+    assert "down to dt_min = 6e-05 s converged" in r.stderr, r.stderr[-3000:]
     assert "error on rank" not in r.stderr and "Traceback" not in r.stderr, r.stderr[-3000:]
     info = json.load(open(tmp_path / f"r{ranks}" / "run.json"))
-    assert info["status"] == "failed" and info["reason"].startswith("step failed at dt_min = 6e-05 s"), info["reason"]
+    assert info["status"] == "failed" and info["reason"].startswith("time step failed at t = ") \
+        and "down to dt_min = 6e-05 s converged" in info["reason"], info["reason"]
     t = [float(row["t"]) for row in csv.DictReader(open(tmp_path / f"r{ranks}" / "history.csv"))]
     assert len(t) > 5 and min(np.diff(t)) >= 6e-5 * (1 - 1e-9), min(np.diff(t))
 

@@ -8,7 +8,7 @@ TSBDF + TSAdapt basic whose previous steps can be exported into a checkpoint, wh
 cannot through petsc4py; `export_state` / `import_state` carry it across a restart.
 A failed Newton solve cuts the step (×¼ by PETSc) instead of ending the run; with fixed
 steps the nominal step is restored after a successful cut step, and a step that still
-fails at `dt_min` ends the run with reason `step failed at dt_min`. Every PETSc option is
+fails at `dt_min` ends the run with reason `time step failed at t = …: … down to dt_min = … converged`. Every PETSc option is
 reachable: `options` is a dict of PETSc options applied under the problem's prefix ("" for
 a run), and the command line wins over it (core/options.py).
 """
@@ -346,8 +346,8 @@ class TimeIntegrator:
         return max(0, min(cuts, self.max_reject)) if self.max_reject >= 0 else cuts
 
     def _floor_message(self, t: float, dt: float, why: str) -> str:
-        return (f"step failed at dt_min = {self.dt_min:.3g} s: time step failed at t = {t:.6g} s, no step of "
-                f"{dt:.3g} s or its cut-backs down to dt_min converged ({why})")
+        return (f"time step failed at t = {t:.6g} s: no step of {dt:.3g} s or its cut-backs down to "
+                f"dt_min = {self.dt_min:.3g} s converged ({why})")
 
     def _step_error(self, exc, ts, t: float, dt: float) -> str:
         """The failure a step's exception means. A callback's error reaches here through
