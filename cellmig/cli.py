@@ -115,16 +115,39 @@ def _run_folder(cfg, config_path, out):
     return os.path.join("runs", stem)
 
 
-def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
-    from cellmig.config import resolved_yaml
-    from cellmig.core.checkpoint import CheckpointError
+def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None, force=False, replace=False,
+             config=None, auto=False, claimed=None):
+    """Run `cfg` into `folder_path` (see runner.RunFolder for force, replace, config, auto and
+    claimed); the exit status. The folder is claimed before anything is computed or written,
+    and held until the run ends."""
     from cellmig.ensemble import own_comm
-    from cellmig.provenance import fingerprint
-    from cellmig.runner import RunFolder, die_everywhere, execute, ignore_sigpipe
-    from cellmig.simulation import Simulation
+    from cellmig.folders import FolderRefused
+    from cellmig.runner import RunFolder, ignore_sigpipe
     ignore_sigpipe()
     comm = own_comm()    # COMM_WORLD, but one process alone in an ensemble's worker
-    folder = RunFolder(folder_path, comm, quiet=quiet)
+    folder = RunFolder(folder_path, comm, quiet=quiet, force=force, replace=replace, config=config, auto=auto,
+                       claimed=claimed)
+    try:
+        folder.claim(restart=restart_from is not None, argv=argv)
+    except FolderRefused as exc:
+        say(f"error: {exc}", err=True)
+        return EXIT_CONFIG
+    except PermissionError as exc:
+        say(f"error: {exc}", err=True)
+        return 1
+    try:
+        return _execute_claimed(cfg, folder, t_end, restart_from, argv)
+    finally:
+        folder.release()
+
+
+def _execute_claimed(cfg, folder, t_end, restart_from, argv):
+    from cellmig.config import resolved_yaml
+    from cellmig.core.checkpoint import CheckpointError
+    from cellmig.provenance import fingerprint
+    from cellmig.runner import die_everywhere, execute
+    from cellmig.simulation import Simulation
+    comm = folder.comm
     from cellmig import accuracy
     chosen = speculation = None
     try:
@@ -166,10 +189,15 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
         say(f"error: {exc}", err=True)
         return EXIT_CONFIG
     except OSError as exc:
-        # a full disk or a vanished folder mid-run: what was written before is intact (every
-        # file is written beside and renamed, the history is appended row by row)
-        msg = f"{exc.strerror or exc} while writing {exc.filename or folder.path}; the run stopped, files written before are intact"
-        folder.finish("failed", msg)
+        # a full disk mid-run: what was written before is intact (every file is written
+        # beside and renamed, the history is appended row by row); a vanished folder is not
+        if not os.path.isdir(folder.path):
+            msg = (f"the run folder {folder.path} was removed while the run was writing "
+                   f"({exc.strerror or exc} at {exc.filename or folder.path}); the run stopped")
+        else:
+            msg = (f"{exc.strerror or exc} while writing {exc.filename or folder.path}; the run stopped, files "
+                   "written before are intact")
+            folder.finish("failed", msg)
         say(f"error: {msg}", err=True)
         if comm.Get_size() > 1 and not getattr(exc, "on_every_rank", False):
             comm.Abort(1)       # raised on some ranks only (a file rank 0 writes): end the others
@@ -186,11 +214,11 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None):
 def cmd_run(a):
     sets = list(a.set) + ([f"accuracy.target={a.accuracy}"] if a.accuracy is not None else [])
     cfg, _ = _load(a.config, sets)
-    return _execute(cfg, _run_folder(cfg, a.config, a.output), a.quiet)
+    return _execute(cfg, _run_folder(cfg, a.config, a.output), a.quiet, force=a.force,
+                    config=os.path.abspath(a.config) if a.config else None, auto=not a.output)
 
 
 def cmd_restart(a):
-    from cellmig.config import ConfigError, PluginRefused, load_config
     run = a.run_dir
     from cellmig.core.checkpoint import find
     ck = find(os.path.join(run, "checkpoints"))
@@ -199,6 +227,25 @@ def cmd_restart(a):
         say(f"error: {run}: no checkpoint to restart from (need checkpoints/last.h5 or last.npz, and "
             "config.resolved.yaml)", err=True)
         return EXIT_CONFIG
+    from cellmig import folders
+    from cellmig.ensemble import own_comm
+    try:      # held from here to the end: nothing else writes the folder meanwhile
+        claimed = folders.claim_everywhere(own_comm(), run, "restart", sys.argv)
+    except folders.FolderRefused as exc:
+        say(f"error: {exc}", err=True)
+        return EXIT_CONFIG
+    except PermissionError as exc:
+        say(f"error: {exc}", err=True)
+        return 1
+    try:
+        return _restart(a, run, ck, cfgp, claimed)
+    finally:
+        if claimed.lock is not None:
+            claimed.lock.release()
+
+
+def _restart(a, run, ck, cfgp, claimed):
+    from cellmig.config import ConfigError, PluginRefused, load_config
     try:
         cfg, _ = load_config(cfgp)
     except PluginRefused as exc:         # a shared folder's config names a module: not imported
@@ -235,7 +282,7 @@ def cmd_restart(a):
         if _rank() == 0:
             _note_warning(run, msg)
         return 0
-    return _execute(cfg, run, a.quiet, t_end=until, restart_from=ck)
+    return _execute(cfg, run, a.quiet, t_end=until, restart_from=ck, claimed=claimed)
 
 
 def _missing_plugins(run) -> list[str]:
@@ -358,6 +405,9 @@ def build_parser():
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. --set model.material.mu='5 kPa'")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress display")
+    r.add_argument("--force", action="store_true",
+                   help="write into a folder that holds a completed or interrupted run (its files are replaced) "
+                        "or files cellmig did not write (they are left alone)")
     r.add_argument("--accuracy", metavar="TARGET",
                    help="requested relative error of what the run reports, e.g. 1e-4 (= --set accuracy.target=...): "
                         "cellmig chooses what the config leaves open and reports the error it estimates")
@@ -382,6 +432,8 @@ def build_parser():
     sw.add_argument("--param", action="append", required=True, metavar="KEY=V1,V2,...")
     sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     sw.add_argument("-o", "--output", help="sweep folder (default runs/<config>-sweep)")
+    sw.add_argument("--force", action="store_true",
+                    help="write the sweep into a folder that holds files cellmig did not write (they are left alone)")
     sw.add_argument("-j", "--jobs", type=int, default=None, metavar="N",
                     help="run N points at once in local worker processes (0: one per core); under "
                          "`mpiexec -n K python -m mpi4py.futures -m cellmig sweep` on its K-1 workers instead")

@@ -176,7 +176,15 @@ def inspect(path: str) -> Found:
 
 
 def _is_sweep(path: str, names: list[str]) -> bool:
-    """summary.csv and profiles.png beside run folders (or folders a point has not yet written)."""
+    """A sweep's summary.csv (files beside it are someone's, as beside a run), or before
+    the first is written only run folders (or folders a point has not yet written)."""
+    if "summary.csv" in names:
+        try:
+            with open(os.path.join(path, "summary.csv")) as fh:
+                if fh.readline().startswith("point,"):
+                    return True
+        except (OSError, UnicodeDecodeError):
+            pass
     points = 0
     for n in names:
         p = os.path.join(path, n)
@@ -188,7 +196,7 @@ def _is_sweep(path: str, names: list[str]) -> bool:
         if inner.kind not in ("run", "none"):
             return False
         points += inner.kind == "run"
-    return points > 0 or "summary.csv" in names
+    return points > 0
 
 
 # -- which process holds a folder ---------------------------------------------------------------
@@ -231,7 +239,9 @@ def lock(path: str, command) -> Lock:
     except OSError as exc:     # a file system without locks (some network ones): go on, unguarded
         return Lock(fd, p, warning=f"{path} cannot be locked ({exc.strerror or exc}): a second cellmig process "
                                    "writing it at the same time would not be refused")
-    me = {"pid": os.getpid(), "host": socket.gethostname(), "command": " ".join(map(str, command)), "since": _now()}
+    # the command as typed (argv[0] is python's path to cellmig/cli.py or the cellmig script)
+    me = {"pid": os.getpid(), "host": socket.gethostname(), "command": " ".join(["cellmig", *map(str, command[1:])]),
+          "since": _now()}
     os.ftruncate(fd, 0)
     os.pwrite(fd, json.dumps(me).encode(), 0)
     return Lock(fd, p)
@@ -350,13 +360,11 @@ def _acceptable_default(found: Found, kind: str, config) -> str | None:
         return None
     if found.kind != kind:
         return "holds files cellmig did not write" if found.kind in ("other", "file") else f"holds a cellmig {found.kind}"
-    of = _of(found.info)
-    if found.info.get("config", False) != config:
-        return f"holds a {kind}{of}"
-    if found.status != "failed":
-        st = "an interrupted" if found.status in ("interrupted", "running") else f"a {found.status}"
-        return f"holds {st} {kind}{of}"
-    return None
+    if found.status == "failed" and found.info.get("config", False) == config:
+        return None
+    st = found.status
+    st = "an interrupted" if st in ("interrupted", "running") else f"a {st}" if isinstance(st, str) else "a"
+    return f"holds {st} {kind}{_of(found.info)}"
 
 
 @dataclass

@@ -61,22 +61,12 @@ def mpi_library() -> str:
     return MPI.Get_library_version().replace("\x00", "").strip()
 
 
-# what a run writes into its folder (run.log is appended to, never removed)
-OUTPUTS = ("fields.pvd", "fields", "history.csv", "profile.csv", "final_cells.npz", "checkpoints", "expansion.png",
-           "profile.png", "monolayer.png", "shape.png", "run.json")
-
-
-def clear_outputs(path: str, old_info: dict | None = None) -> None:
-    """Remove what an earlier run left in `path`, so that a new run's folder never mixes
-    its files with stale ones (a failed rerun must not leave the old profile behind)."""
-    import shutil
-    names = set(OUTPUTS) | set((old_info or {}).get("figures") or [])
-    for name in names:
-        p = os.path.join(path, os.path.basename(name))
-        if os.path.isdir(p) and not os.path.islink(p):
-            shutil.rmtree(p)
-        elif os.path.lexists(p):
-            os.remove(p)
+def clear_outputs(path: str, old_info: dict | None = None) -> list[str]:
+    """Remove what an earlier run recorded it wrote in `path` (and the names only a run
+    writes: cellmig.folders), so that a new run's folder never mixes its files with stale
+    ones; nothing else in the folder is touched. Returns what was removed."""
+    from cellmig import folders
+    return folders.remove_written(path, old_info)
 
 
 # set by MPI launchers: a rank's stdout is then a pseudo-terminal of the launcher even when
@@ -104,9 +94,23 @@ def ignore_sigpipe() -> None:
         signal.signal(signal.SIGPIPE, signal.SIG_IGN)
 
 
+# what every run writes, whether or not it was there before (run.log: appended to)
+ALWAYS_WRITTEN = ("run.json", "run.log", "config.resolved.yaml")
+KILLED = "ended without a word (SIGKILL, power loss, OOM): no final status was written"
+
+
 class RunFolder:
-    def __init__(self, path: str, comm=MPI.COMM_WORLD, quiet: bool = False):
+    """A run folder, claimed (cellmig.folders: the lock, and whether a run may write there)
+    before anything is written into it. `force`: replace a completed or interrupted run, or
+    write beside files cellmig did not write; `replace`: a sweep's own point, whose earlier
+    run it decided to rerun; `config`: the config file's absolute path (recorded, and what a
+    default folder is compared with); `auto`: `path` is the default folder (the next free
+    numbered one is taken instead); `claimed`: a folders.Claim already made (a restart)."""
+
+    def __init__(self, path: str, comm=MPI.COMM_WORLD, quiet: bool = False, force: bool = False,
+                 replace: bool = False, config: str | None = None, auto: bool = False, claimed=None):
         self.path = os.path.abspath(path)
+        self.shown = path
         self.comm = comm
         self.rank = comm.Get_rank()
         self.quiet = quiet
@@ -115,38 +119,61 @@ class RunFolder:
         self._tty = interactive_stdout()
         self._stdout_open = True
         self._last_progress = 0.0
+        self.force, self.replace, self.config, self.auto = force, replace, config, auto
+        self._claim = claimed
+        self._before: set = set()
+        self._kept: list = []
+
+    def claim(self, restart: bool = False, argv=None):
+        """Lock the folder and decide whether this run may write there (rank 0; every rank
+        raises the same folders.FolderRefused, or PermissionError)."""
+        if self._claim is not None:
+            return self._claim
+        from cellmig import folders
+        self._claim = folders.claim_everywhere(
+            self.comm, self.shown, "restart" if restart else "run", argv or sys.argv, force=self.force,
+            replace=self.replace, config=self.config, auto=self.auto and not restart)
+        self.path, self.shown = os.path.abspath(self._claim.path), self._claim.path
+        if self._claim.said and self.rank == 0:      # not progress: said under --quiet too
+            self._emit(self._claim.said + "\n")
+        return self._claim
+
+    def release(self):
+        """Let go of the folder's lock (the kernel does it too when the process ends)."""
+        lock = getattr(self._claim, "lock", None)
+        if lock is not None:
+            lock.release()
 
     def open(self, argv, cfg_text_resolved: str, restart: bool = False, fingerprint: dict | None = None):
-        err = None
-        if self.rank == 0:
-            try:
-                os.makedirs(self.path, exist_ok=True)
-                probe = os.path.join(self.path, ".write-test")
-                with open(probe, "w") as fh:
-                    fh.write("ok")
-                os.remove(probe)
-            except OSError as exc:
-                err = f"cannot write to the run folder {self.path}: {exc.strerror or exc}"
-        err = self.comm.bcast(err, root=0)
-        if err:
-            raise PermissionError(err)
+        from cellmig import folders
+        claim = self.claim(restart, argv)
         if self.rank == 0:
             old = self.read()
-            if not restart:
-                clear_outputs(self.path, old)
+            removed = [] if restart else folders.remove_written(self.path, old)
+            self._before = folders.snapshot(self.path)
+            self._kept = list(old.get(folders.KEY) or []) if restart else []
             self._logfh = open(os.path.join(self.path, "run.log"), "a")
+            if claim.said:       # printed when the folder was chosen
+                self.log(claim.said, echo=False)
+            for m in (claim.note, getattr(claim.lock, "warning", None)):
+                if m:
+                    self.log(m)
+            if removed:
+                self.log(f"removed {len(removed)} file(s) of the earlier run: " + ", ".join(removed[:5])
+                         + (", ..." if len(removed) > 5 else ""), echo=False)
+            claim.note = claim.said = None      # said once: a rechosen run opens the folder again
             # a restart to a later end rewrites it too: the file always says what the folder holds
             with open(os.path.join(self.path, "config.resolved.yaml"), "w") as fh:
                 fh.write(cfg_text_resolved)
             segment = {"command": argv, "start": _now(), "end": None, "mpi_size": self.comm.Get_size(),
                        "status": "running"}
             if restart:
-                segments = old.get("segments") or [_legacy_segment(old)]
+                segments = _mark_killed(old.get("segments") or [_legacy_segment(old)])
                 self.info = {**old, **versions(), "mpi_size": self.comm.Get_size(), "status": "running",
                              "reason": None, "command": old.get("command", argv), "segments": segments + [segment]}
             else:
-                self.info = {**versions(), "mpi_size": self.comm.Get_size(), "command": argv, "status": "running",
-                             "reason": None, "start": segment["start"], "segments": [segment]}
+                self.info = {**versions(), "mpi_size": self.comm.Get_size(), "command": argv, "config": self.config,
+                             "status": "running", "reason": None, "start": segment["start"], "segments": [segment]}
             if fingerprint is not None:
                 self.info["fingerprint"] = fingerprint
             self.info["end"] = None
@@ -165,7 +192,12 @@ class RunFolder:
             return {}
 
     def write(self):
+        from cellmig import folders
         from cellmig.core.output import _atomic_write
+        try:      # what this run wrote so far: the files a later run in this folder may remove
+            self.info[folders.KEY] = folders.written(self.path, self._before, self._kept, ALWAYS_WRITTEN)
+        except OSError:
+            pass
         _atomic_write(os.path.join(self.path, "run.json"), json.dumps(self.info, indent=2, default=str))
 
     def finish(self, status: str, reason: str | None = None, segment: dict | None = None, **extra):
@@ -253,6 +285,12 @@ def _legacy_segment(old: dict) -> dict:
     """A run.json written before segments existed: its one segment, from its top level."""
     return {k: old.get(k) for k in ("command", "start", "end", "mpi_size", "status", "reason", "t", "steps",
                                     *SUMMED)}
+
+
+def _mark_killed(segments: list) -> list:
+    """Earlier segments that still say `running` when the folder is restarted: no process
+    holds the folder (its lock was free), so each ended without writing its status."""
+    return [{**s, "status": "killed", "reason": KILLED} if s.get("status") == "running" else s for s in segments]
 
 
 def _totals(info: dict) -> None:
