@@ -127,7 +127,7 @@ def run_point(task) -> int:
     cfg, folder, argv = task
     from cellmig import ensemble
     ensemble.prepare_point(cfg)
-    code = _execute(cfg, folder, True, argv=argv)
+    code = _execute(cfg, folder, True, argv=argv, replace=True)    # the sweep decided to (re)run it: point_status
     if code in _SIGNAL_EXITS:
         ensemble.point_stopped_by(code - 128)
     return code
@@ -199,9 +199,18 @@ def cmd_sweep(a):
         return EXIT_CONFIG
     base = os.path.abspath(a.output or os.path.join("runs", os.path.splitext(os.path.basename(a.config))[0] + "-sweep"))
     root = comm.Get_rank() == 0
-    if root:
-        os.makedirs(base, exist_ok=True)
-    comm.Barrier()
+    from cellmig import folders as run_folders
+    try:    # held for the sweep's life (until `held` goes): a second sweep or run into `base` is refused
+        held = run_folders.claim_everywhere(comm, a.output or os.path.relpath(base), "sweep", sys.argv,
+                                            force=getattr(a, "force", False))
+    except run_folders.FolderRefused as exc:
+        say(f"error: {exc}", err=True)
+        return EXIT_CONFIG
+    except PermissionError as exc:
+        say(f"error: {exc}", err=True)
+        return 1
+    if held.note:
+        say(f"[sweep] {held.note}")
     keys = [k for k, _ in axes]
     names = point_names(points)
     folders = [os.path.join(base, n) for n in names]

@@ -6,13 +6,95 @@ import os
 EXIT_CONFIG = 2
 
 
+FIT_NAMES = ("fit.json", "fit.json.tmp", "fit.png")
+# a fit folder's own names (a run folder's fit.json would be overwritten; best_run/ is the fit's)
+_fit_named = lambda rel: rel in FIT_NAMES or rel in ("best_run", "best_run/")
+
+
+class FitInterrupted(KeyboardInterrupt):
+    """SIGTERM or SIGINT during a fit (its number in args[0])."""
+
+
+class Progress:
+    """fit.json while the fit runs: `running` from the start, each model run with its
+    parameters and χ² as it ends (rewritten beside and renamed, so a kill at any moment
+    leaves the previous version whole); at the end the fit's record. Rank 0 writes."""
+
+    def __init__(self, out: str, head: dict, root: bool):
+        self.path, self.root = os.path.join(out, "fit.json"), root
+        self.record = {**head, "status": "running", "runs": [], "written": ["fit.json"]}
+        self.write()
+
+    def write(self):
+        if not self.root:
+            return
+        import json
+        import math
+
+        from cellmig.core.output import _atomic_write
+        clean = lambda v: None if isinstance(v, float) and not math.isfinite(v) else v
+        _atomic_write(self.path, json.dumps(self.record, indent=2, default=clean) + "\n")
+
+    def run(self, theta: dict, chi2, error=None):
+        import math
+        entry = {"run": len(self.record["runs"]) + 1, "parameters": theta,
+                 "chi2": chi2 if chi2 is not None and math.isfinite(chi2) else None}
+        if error:
+            entry["error"] = error
+        self.record["runs"].append(entry)
+        self.write()
+
+    def start_done(self, row: dict):
+        self.record.setdefault("starts", []).append(row)
+        self.write()
+
+    def end(self, status: str, reason=None, **record):
+        import datetime as dt
+        self.record.update(record, status=status, reason=reason,
+                           end=dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"))
+        self.write()
+
+
+def _claim(a, comm, say):
+    """The fit folder, locked for the fit's life (cellmig.folders: a non-empty folder that is
+    not a fit is refused without --force, a finished or interrupted fit too; a failed one is
+    replaced); the old fit's files are removed now, so fit.json never shows a stale result."""
+    import sys
+
+    from cellmig import folders
+    out = a.output or os.path.join("runs", os.path.splitext(os.path.basename(a.config))[0] + "-fit")
+    claim = folders.claim_everywhere(comm, out, "fit", sys.argv, force=a.force, config=os.path.abspath(a.config),
+                                     auto=not a.output, collides=_fit_named)
+    if claim.said:
+        say(claim.said)
+    if comm.Get_rank() == 0:
+        if claim.found.kind == "fit":
+            folders.remove_written(claim.path, claim.found.info, own_names=lambda rel: rel in FIT_NAMES)
+            best = os.path.join(claim.path, "best_run")
+            old = folders.inspect(best)
+            if old.kind == "run":
+                folders.remove_written(best, old.info)
+                try:
+                    os.rmdir(best)      # only if empty: files beside the run stay
+                except OSError:
+                    pass
+        for m in (claim.note, getattr(claim.lock, "warning", None)):
+            if m:
+                say(m)
+    comm.Barrier()
+    return claim
+
+
 def cmd_fit(a) -> int:
+    import signal
+    import sys
+
     from mpi4py import MPI
 
+    from cellmig import folders
     from cellmig.cli import _load, say
     from . import data as data_mod
-    from .fitting import cost_in_runs, figure, fit, write_json
-    from .parameters import FreeParameterError, parse_free, with_values
+    from .parameters import FreeParameterError, parse_free
     from .sensitivity import NotDifferentiable, check_differentiable
     comm = MPI.COMM_WORLD
     cfg, _ = _load(a.config, a.set)
@@ -26,12 +108,6 @@ def cmd_fit(a) -> int:
     except (NotDifferentiable, FreeParameterError, data_mod.DataError) as exc:
         say(f"error: {exc}", err=True)
         return EXIT_CONFIG
-    out = a.output or os.path.join("runs", os.path.splitext(os.path.basename(a.config))[0] + "-fit")
-    if comm.Get_rank() == 0:
-        os.makedirs(out, exist_ok=True)
-    comm.Barrier()
-    what = ", ".join(obs.columns) + (f"sigma_xx at {len(obs.profile_x)} positions" if len(obs.profile_x) else "")
-    say(f"cellmig fit {cfg['name']!r}: {', '.join(keys)} to {obs.count} values of {what} in {a.data} -> {out}")
     jobs = a.jobs if a.jobs else 1
     if jobs == 0:
         from cellmig.ensemble import usable_cores
@@ -41,21 +117,75 @@ def cmd_fit(a) -> int:
         say(f"error: -j {jobs} under mpiexec with {comm.Get_size()} ranks: use `mpiexec -n K python -m "
             "mpi4py.futures -m cellmig fit ...` to spread a fit's independent runs over ranks", err=True)
         return EXIT_CONFIG
+    try:
+        claim = _claim(a, comm, say)
+    except folders.FolderRefused as exc:
+        say(f"error: {exc}", err=True)
+        return EXIT_CONFIG
+    except PermissionError as exc:
+        say(f"error: {exc}", err=True)
+        return 1
+    import datetime as dt
+
+    import cellmig
+    head = {"cellmig": cellmig.__version__, "command": list(sys.argv), "config": os.path.abspath(a.config),
+            "data": os.path.abspath(a.data), "sets": list(a.set), "free": list(a.free), "mpi_size": comm.Get_size(),
+            "start": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")}
+    got = {"sig": None}
+
+    def on_signal(signum, frame):
+        if got["sig"] is None:
+            got["sig"] = signum
+            raise FitInterrupted(signum)
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    progress = None
+    try:
+        progress = Progress(claim.path, head, comm.Get_rank() == 0)
+        return _fit(a, cfg, free, keys, obs, jobs, comm, claim.path, progress, say)
+    except BaseException as exc:
+        for sig in old:         # a second signal must not cut the record's last words
+            signal.signal(sig, signal.SIG_IGN)
+        if progress is None:
+            raise
+        if got["sig"] is None and not isinstance(exc, KeyboardInterrupt):
+            progress.end("failed", f"{type(exc).__name__}: {exc}")
+            raise
+        signum = got["sig"] or signal.SIGINT
+        name = signal.Signals(signum).name
+        n = len(progress.record["runs"])
+        progress.end("interrupted", f"{name} after {n} model run(s); the runs tried are in `runs`")
+        say(f"cellmig fit: interrupted by {name} after {n} model run(s); fit.json has the runs tried", err=True)
+        if comm.Get_size() > 1:
+            comm.Abort(128 + signum)     # the other ranks may wait in a collective call
+        return 128 + signum
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        if claim.lock is not None:
+            claim.lock.release()
+
+
+def _fit(a, cfg, free, keys, obs, jobs, comm, out, progress, say) -> int:
+    from .fitting import FitFailure, cost_in_runs, figure, fit
+    from .parameters import with_values
+    what = ", ".join(obs.columns) + (f"sigma_xx at {len(obs.profile_x)} positions" if len(obs.profile_x) else "")
+    say(f"cellmig fit {cfg['name']!r}: {', '.join(keys)} to {obs.count} values of {what} in {a.data} -> {out}")
+    from cellmig import ensemble
     from cellmig.sweep import _petsc_tokens
     petsc = _petsc_tokens()
     if a.starts > 1:
         from .independent import multi_start
         say(f"  {a.starts} starts, on {ensemble.executor_kind(jobs)}")
-        record, table = multi_start(cfg, free, obs, a.starts, jobs, a.max_runs, petsc)
+        record, table = multi_start(cfg, free, obs, a.starts, jobs, a.max_runs, petsc, on_start=progress.start_done)
         record["starts"] = table
         for row in table:
             say("  start " + ", ".join(f"{k.split('.')[-1]} = {v:.4g}" for k, v in row["start"].items()) + ": "
                 + (f"chi2 = {row['chi2']:.6g} ({row['runs']} runs)" if "chi2" in row else f"failed: {row['error']}"))
     else:
-        from .fitting import FitFailure
         try:
-            record = fit(cfg, free, obs, comm=comm, log=say, max_evaluations=a.max_runs)
+            record = fit(cfg, free, obs, comm=comm, log=say, max_evaluations=a.max_runs, on_run=progress.run)
         except FitFailure as exc:
+            progress.end("failed", str(exc))
             say(f"error: {exc}", err=True)
             return 1
     if a.check_gradient:
@@ -70,20 +200,24 @@ def cmd_fit(a) -> int:
     plain = cost_in_runs(cfg, record, obs, comm)
     record["plain_run_seconds"] = plain
     record["cost_run_equivalents"] = record["seconds"] / plain if plain > 0 else None
-    record["data"] = os.path.abspath(a.data)
-    record["config"] = os.path.abspath(a.config)
     best = with_values(cfg, keys, [record["parameters"][k]["value"] for k in keys])
     from cellmig.cli import _execute
     run_dir = os.path.join(out, "best_run")
-    code = _execute(best, run_dir, True, argv=["cellmig", "run", "(fit best point)", "-o", run_dir])
+    code = _execute(best, run_dir, True, argv=["cellmig", "run", "(fit best point)", "-o", run_dir], replace=True,
+                    config=os.path.abspath(a.config))
+    if code in (128 + 2, 128 + 15):        # a signal during the best run: it is interrupted
+        raise FitInterrupted(code - 128)
     record["best_run"] = os.path.abspath(run_dir)
-    record["status"] = ("converged" if record["optimiser"]["success"] else "not converged") + \
+    status = ("converged" if record["optimiser"]["success"] else "not converged") + \
         ("" if code == 0 else f"; the best run failed (exit {code})")
+    written = ["fit.json", "best_run/"]
     if comm.Get_rank() == 0:
-        write_json(os.path.join(out, "fit.json"), record)
         hist = os.path.join(run_dir, "history.csv")
         if code == 0 and os.path.exists(hist):
             figure(os.path.join(out, "fit.png"), obs, hist, record)
+            written.append("fit.png")
+    progress.end(status, None, **record, written=written)
+    record["status"] = status
     for key, v in record["parameters"].items():
         say(f"  {key} = {v['value']:.6g} +- {v['stderr']:.3g} {v['unit'] or ''}")
     say(f"  chi2 = {record['chi2']:.6g} for {record['dof']} degrees of freedom; {record['model_runs']} model runs, "
@@ -103,7 +237,11 @@ def add_parser(sub):
     f.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     f.add_argument("--allow-plugin", action="append", default=[], metavar="MODULE",
                    help="let the config's plugins: import MODULE (not an installed cellmig plugin package)")
-    f.add_argument("-o", "--output", help="fit folder (default runs/<config>-fit)")
+    f.add_argument("-o", "--output", help="fit folder (default runs/<config>-fit; if that holds a fit already, the "
+                                          "next free runs/<config>-fit-2, -3, ...)")
+    f.add_argument("--force", action="store_true",
+                   help="replace a finished or interrupted fit in the folder (only its files are removed), or write "
+                        "beside files cellmig did not write (they are left alone)")
     f.add_argument("--max-runs", type=int, default=40, help="at most this many model runs (default 40; per start)")
     f.add_argument("--starts", type=int, default=1, metavar="K",
                    help="fit from K starting points (the given start and K-1 spread over the bounds), keep the best")

@@ -40,7 +40,7 @@ class FitFailure(RuntimeError):
 class Evaluator:
     """Residuals and their Jacobian in the optimiser's variables x, one run per point."""
 
-    def __init__(self, cfg, free, obs, comm=None, log=None):
+    def __init__(self, cfg, free, obs, comm=None, log=None, on_run=None):
         self.cfg, self.free, self.obs, self.comm = cfg, free, obs, comm
         self.keys = [p.key for p in free]
         self.scales = [p.scale for p in free]
@@ -55,6 +55,8 @@ class Evaluator:
         self.failed = 0
         self.seconds = 0.0
         self.log = log or (lambda m: None)
+        # called after each model run with {parameter: value} and its chi2 (None: the run failed)
+        self.on_run = on_run or (lambda theta, chi2, error=None: None)
 
     def theta(self, x):
         return np.array([p.to_theta(float(v)) for p, v in zip(self.free, x)])
@@ -73,6 +75,7 @@ class Evaluator:
             # a trial point where the model fails: a huge residual, so the trust region shrinks
             self.failed += 1
             self.log(f"  model run failed at {self._fmt(th)}: {exc}")
+            self.on_run(dict(zip(self.keys, map(float, th))), None, error=str(exc))
             n = int(self.mask.sum())
             out = (np.full(n, 1e10), np.zeros((n, len(x))), None)
             self.cache[key] = out
@@ -87,6 +90,7 @@ class Evaluator:
         out = (r, Jx, {"theta": th, "values": vals, "jac_theta": Jt})
         self.cache[key] = out
         self.log(f"  run {self.runs}: {self._fmt(th)}  chi2 = {float(r @ r):.6g}")
+        self.on_run(dict(zip(self.keys, map(float, th))), float(r @ r))
         return out
 
     def format_point(self, th) -> str:
@@ -115,11 +119,11 @@ def covariance(Jt: np.ndarray, scales) -> tuple[np.ndarray, bool, float]:
     return D[:, None] * C * D[None, :], singular, rcond
 
 
-def fit(cfg, free, obs, comm=None, log=None, max_evaluations: int = 40, x0=None) -> dict:
+def fit(cfg, free, obs, comm=None, log=None, max_evaluations: int = 40, x0=None, on_run=None) -> dict:
     """Fit from x0 (the optimiser's variables; default: the parameters' starts); returns the
     fit.json record (without the best run)."""
     from scipy.optimize import least_squares
-    ev = Evaluator(cfg, free, obs, comm, log)
+    ev = Evaluator(cfg, free, obs, comm, log, on_run)
     x0 = np.array([p.to_x(p.start) for p in free]) if x0 is None else np.asarray(x0, float)
     lo, hi = zip(*(p.x_bounds() for p in free))
     t0 = time.perf_counter()

@@ -97,22 +97,29 @@ def starting_points(free, starts: int) -> list[np.ndarray]:
     return pts
 
 
-def multi_start(cfg, free, obs, starts: int, jobs: int = 1, max_evaluations: int = 40, petsc_options=()):
-    """(best record, [per start: start θ, χ², values, runs, status])."""
+def multi_start(cfg, free, obs, starts: int, jobs: int = 1, max_evaluations: int = 40, petsc_options=(),
+                on_start=None):
+    """(best record, [per start: start θ, χ², values, runs, status]); `on_start(row)` is
+    called with each start's row as it ends (a fit's progress record)."""
     from cellmig import ensemble
     tasks = [(cfg, free, obs, x0, max_evaluations) for x0 in starting_points(free, starts)]
-    outs = ensemble.map_points(_fit_from, tasks, jobs=jobs, petsc_options=petsc_options)
+
+    def row(o):
+        start = {p.key: p.to_theta(float(x)) for p, x in zip(free, tasks[o.index][3])}
+        if not o.ok:
+            return {"start": start, "error": o.error}
+        rec = o.value
+        return {"start": start, "chi2": rec["chi2"], "runs": rec["model_runs"],
+                "values": {k: v["value"] for k, v in rec["parameters"].items()}, "success": rec["optimiser"]["success"]}
+    outs = ensemble.map_points(_fit_from, tasks, jobs=jobs, petsc_options=petsc_options,
+                               on_done=(lambda o: on_start(row(o))) if on_start else None)
     table = []
     best = None
-    for o, (_, _, _, x0, _) in zip(outs, tasks):
-        start = {p.key: p.to_theta(float(x)) for p, x in zip(free, x0)}
+    for o in outs:
+        table.append(row(o))
         if not o.ok:
-            table.append({"start": start, "error": o.error})
             continue
         rec = o.value
-        table.append({"start": start, "chi2": rec["chi2"], "runs": rec["model_runs"],
-                      "values": {k: v["value"] for k, v in rec["parameters"].items()},
-                      "success": rec["optimiser"]["success"]})
         if best is None or rec["chi2"] < best["chi2"]:
             best = rec
     if best is None:
