@@ -1,5 +1,5 @@
 # cellmig: the two commands of the README.
-#   make demo   set up (once), then run the default scene into runs/demo
+#   make demo   set up (once), then run the default scene into runs/demo; --force: runs/demo is the demo's own folder, each demo replaces the last
 #   make test   set up (once), then the test suite: serially, then its MPI cases on 2 ranks
 VENV      := .venv
 PY        := $(VENV)/bin/python
@@ -12,7 +12,7 @@ setup:
 	bash scripts/setup.sh
 
 demo: setup
-	$(VENV)/bin/cellmig run -o runs/demo
+	$(VENV)/bin/cellmig run -o runs/demo --force
 
 test: setup
 	$(MAKE) test-serial test-mpi
