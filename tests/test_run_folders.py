@@ -172,7 +172,7 @@ def test_a_second_run_into_a_folder_in_use_is_refused_and_a_killed_holder_blocks
     try:
         assert _wait_for(_running_with_checkpoint(d))
         t0 = time.time()
-        r = run_cellmig("run", PAPER, "-o", d, *SHORT, "--force", "--set", "model.traction.f_ref=0.3 kPa")
+        r = run_cellmig("run", PAPER, "-o", d, *SHORT, "--set", "model.traction.f_ref=0.3 kPa")
         took = time.time() - t0
         assert r.returncode == 2, r.stdout + r.stderr
         line = r.stderr.strip()
@@ -199,7 +199,7 @@ def test_on_two_ranks_a_folder_in_use_is_refused_with_one_line(tmp_path):
     a = _start("run", PAPER, "-o", d, *LONG)
     try:
         assert _wait_for(_running_with_checkpoint(d))
-        r = run_cellmig("run", PAPER, "-o", d, *SHORT, "--force", ranks=2, timeout=120)
+        r = run_cellmig("run", PAPER, "-o", d, *SHORT, ranks=2, timeout=120)
         assert r.returncode == 2, r.stdout + r.stderr
         err = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
         assert len(err) == 1 and f"is in use by pid {a.pid}" in err[0], r.stderr
@@ -210,7 +210,7 @@ def test_on_two_ranks_a_folder_in_use_is_refused_with_one_line(tmp_path):
                          cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert _wait_for(_running_with_checkpoint(str(tmp_path / "two")), 120)
-        r = run_cellmig("run", PAPER, "-o", tmp_path / "two", "--force", *SHORT)
+        r = run_cellmig("run", PAPER, "-o", tmp_path / "two", *SHORT)
         assert r.returncode == 2 and "is in use by pid" in r.stderr, r.stderr
     finally:
         _end(b)
