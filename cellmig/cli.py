@@ -312,16 +312,20 @@ def _missing_plugins(run) -> list[str]:
 
 
 def _note_warning(run, msg):
-    """Add a warning to a run folder's run.json (and its log) without changing its status."""
+    """Add a warning to a run folder's run.json (and its log) without changing its status;
+    called by a restart holding the folder, so a segment still `running` was killed."""
     import datetime as dt
 
     from cellmig.core.output import _atomic_write
+    from cellmig.runner import _mark_killed
     p = os.path.join(run, "run.json")
     try:
         info = json.load(open(p))
     except (OSError, ValueError):
         return
     info.setdefault("warnings", []).append(msg)
+    if isinstance(info.get("segments"), list):
+        info["segments"] = _mark_killed(info["segments"])
     _atomic_write(p, json.dumps(info, indent=2, default=str))
     with open(os.path.join(run, "run.log"), "a") as fh:
         fh.write(f"{dt.datetime.now().strftime('%H:%M:%S')} warning: {msg}\n")
