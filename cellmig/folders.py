@@ -82,13 +82,15 @@ def _entries(path: str, skip) -> set[str]:
     return out
 
 
-def written(path: str, before: set[str], kept=(), always=()) -> list[str]:
+def written(path: str, before: set[str], kept=(), always=(), own=cellmig_named) -> list[str]:
     """What cellmig wrote into `path` since `before` (a `snapshot`), with the earlier record
-    `kept` (a restart's) and the files it always writes (`always`: there before, or about to be)."""
+    `kept` (a restart's) and the files it always writes (`always`: there before, or about to be).
+    A new file counts only if it bears one of cellmig's names (`own`) or lies in a directory
+    the run created: one a user drops beside a running run stays theirs."""
     known = {d[:-1] for d in before if d.endswith("/") and "/" not in d[:-1]}
     skipped = {d for d in known if d not in ("fields", "checkpoints")}
     now = _entries(path, skip=lambda d: d in skipped)
-    new = {e for e in now if e not in before}
+    new = {e for e in now if e not in before and (own(e) or e.split("/")[0] + "/" not in before and "/" in e)}
     return sorted(set(kept) | new | set(always))
 
 
