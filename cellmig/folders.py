@@ -379,11 +379,14 @@ class Claim:
 
 
 def claim(path: str, kind: str, command, force=False, replace=False, config=None, auto=False,
-          collides=cellmig_named) -> Claim:
+          collides=None) -> Claim:
     """Lock `path` for a `kind` ("run", "restart", "fit", "sweep") and decide, under the
     lock, whether it may write there; `auto`: `path` is the default folder, and the next free
     `path-2`, `path-3`, ... is taken instead of refusing. Raises FolderRefused or FolderBusy
-    before anything is written (but the lock file in a cellmig folder or an absent one)."""
+    before anything is written (but the lock file in a cellmig folder or an absent one).
+    `collides`: the names a `kind` writes, which a file not its own must not bear."""
+    if collides is None:
+        collides = (lambda rel: rel in SWEEP_NAMES) if kind == "sweep" else cellmig_named
     if auto:
         return _claim_default(path, kind, command, config, collides)
     first = inspect(path)
