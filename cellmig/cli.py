@@ -121,20 +121,14 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None, 
     claimed); the exit status. The folder is claimed before anything is computed or written,
     and held until the run ends."""
     from cellmig.ensemble import own_comm
-    from cellmig.folders import FolderRefused
     from cellmig.runner import RunFolder, ignore_sigpipe
     ignore_sigpipe()
     comm = own_comm()    # COMM_WORLD, but one process alone in an ensemble's worker
     folder = RunFolder(folder_path, comm, quiet=quiet, force=force, replace=replace, config=config, auto=auto,
                        claimed=claimed)
-    try:
-        folder.claim(restart=restart_from is not None, argv=argv)
-    except FolderRefused as exc:
-        say(f"error: {exc}", err=True)
-        return EXIT_CONFIG
-    except PermissionError as exc:
-        say(f"error: {exc}", err=True)
-        return 1
+    refused = folder.claim(restart=restart_from is not None, argv=argv)
+    if isinstance(refused, int):      # said on rank 0
+        return refused
     try:
         return _execute_claimed(cfg, folder, t_end, restart_from, argv)
     finally:
@@ -229,14 +223,10 @@ def cmd_restart(a):
         return EXIT_CONFIG
     from cellmig import folders
     from cellmig.ensemble import own_comm
-    try:      # held from here to the end: nothing else writes the folder meanwhile
-        claimed = folders.claim_everywhere(own_comm(), run, "restart", sys.argv)
-    except folders.FolderRefused as exc:
-        say(f"error: {exc}", err=True)
-        return EXIT_CONFIG
-    except PermissionError as exc:
-        say(f"error: {exc}", err=True)
-        return 1
+    # held from here to the end: nothing else writes the folder meanwhile
+    claimed = folders.claim_or_exit(own_comm(), run, "restart", sys.argv)
+    if isinstance(claimed, int):      # said on rank 0
+        return claimed
     try:
         return _restart(a, run, ck, cfgp, claimed)
     finally:
@@ -313,11 +303,11 @@ def _missing_plugins(run) -> list[str]:
 
 def _note_warning(run, msg):
     """Add a warning to a run folder's run.json (and its log) without changing its status;
-    called by a restart holding the folder, so a segment still `running` was killed."""
+    called by a restart holding the folder, so a run or segment still `running` was killed."""
     import datetime as dt
 
     from cellmig.core.output import _atomic_write
-    from cellmig.runner import _mark_killed
+    from cellmig.folders import KILLED, mark_killed
     p = os.path.join(run, "run.json")
     try:
         info = json.load(open(p))
@@ -325,7 +315,9 @@ def _note_warning(run, msg):
         return
     info.setdefault("warnings", []).append(msg)
     if isinstance(info.get("segments"), list):
-        info["segments"] = _mark_killed(info["segments"])
+        info["segments"] = mark_killed(info["segments"])
+    if info.get("status") == "running":
+        info.update(status="killed", reason=KILLED)
     _atomic_write(p, json.dumps(info, indent=2, default=str))
     with open(os.path.join(run, "run.log"), "a") as fh:
         fh.write(f"{dt.datetime.now().strftime('%H:%M:%S')} warning: {msg}\n")
@@ -493,7 +485,7 @@ WITHOUT_PETSC = ("validate", "schema", "plugins", "plot")
 # "unable to open file for mmap" at each checkpoint and can fail H5Fcreate/H5Fopen. HDF5 never
 # moves a shared file pointer, so without `sm` OMPIO takes its `lockedfile` component (a
 # lock file beside the checkpoint, removed when it is closed): no state shared with other
-# processes, and no measurable cost at start-up or per checkpoint.
+# processes (its cost: docs/solvers.md).
 SINGLETON_MPI = {"OMPI_MCA_ess_singleton_isolated": "1", "OMPI_MCA_pml": "ob1", "OMPI_MCA_osc": "^ucx",
                  "OMPI_MCA_sharedfp": "^sm"}
 LAUNCHED = ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE", "HYDRA_CONTROL_FD")

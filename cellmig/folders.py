@@ -25,6 +25,7 @@ import json
 import os
 import re
 import socket
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -201,6 +202,16 @@ def _is_sweep(path: str, names: list[str]) -> bool:
     return points > 0
 
 
+KILLED = "ended without a word (SIGKILL, power loss, OOM): no final status was written"
+
+
+def mark_killed(segments: list) -> list:
+    """A run's segments (run.json `segments`), those that still say `running` marked killed:
+    called by the holder of the folder's lock, so no process is writing them and each ended
+    without writing its status."""
+    return [{**s, "status": "killed", "reason": KILLED} if s.get("status") == "running" else s for s in segments]
+
+
 # -- which process holds a folder ---------------------------------------------------------------
 
 class Lock:
@@ -302,8 +313,8 @@ def _run_refusal(shown: str, found: Found) -> str | None:
     st, of = found.status, _of(found.info)
     if st == "failed":
         return None
-    if st == "running":     # the caller holds the lock: no process is writing it
-        return (f"{shown} holds a run{of} that ended without a word (run.json still says running and no process "
+    if st in ("running", "killed"):     # the caller holds the lock: no process is writing it
+        return (f"{shown} holds a run{of} that ended without a word (run.json has no final status and no process "
                 f"holds the folder: SIGKILL, power loss, OOM); `cellmig restart {shown}` continues it from its last "
                 f"checkpoint, or --force replaces it ({REPLACE})")
     if st == "interrupted":
@@ -365,7 +376,7 @@ def _acceptable_default(found: Found, kind: str, config) -> str | None:
     if found.status == "failed" and found.info.get("config", False) == config:
         return None
     st = found.status
-    st = "an interrupted" if st in ("interrupted", "running") else f"a {st}" if isinstance(st, str) else "a"
+    st = "an interrupted" if st in ("interrupted", "running", "killed") else f"a {st}" if isinstance(st, str) else "a"
     return f"holds {st} {kind}{_of(found.info)}"
 
 
@@ -437,24 +448,57 @@ def _claim_default(path: str, kind: str, command, config, collides) -> Claim:
     raise FolderRefused(f"{path}: no free folder {path}-2 ... {path}-9999; choose one with -o")
 
 
-def claim_everywhere(comm, path: str, kind: str, command, **kw) -> Claim:
+class ClaimFailed(Exception):
+    """Something other than a refusal or an unwritable folder went wrong while rank 0 examined
+    or prepared the folder (exit status 1): every rank raises it with rank 0's message."""
+
+
+def claim_everywhere(comm, path: str, kind: str, command, prepare=None, **kw) -> Claim:
     """claim() on rank 0, its outcome on every rank (the lock only on rank 0): every rank
-    raises the same FolderRefused, or PermissionError where the folder cannot be written."""
+    raises the same FolderRefused (FolderBusy), PermissionError where the folder cannot be
+    written, or ClaimFailed for any other error on rank 0, never leaving the others waiting.
+    `prepare(claim)`: run on rank 0 under the lock before the outcome is shared (e.g. removing
+    an old fit's files), so that its errors reach every rank too."""
     out = err = None
     if comm.Get_rank() == 0:
         try:
             out = claim(path, kind, command, **kw)
+            if prepare is not None:
+                try:
+                    prepare(out)
+                except BaseException:
+                    if out.lock is not None:
+                        out.lock.release()
+                    raise
         except FolderRefused as exc:
             err = ("busy" if isinstance(exc, FolderBusy) else "refused", str(exc))
         except OSError as exc:
             err = ("oserror", f"cannot write to the {kind if kind != 'restart' else 'run'} folder "
                               f"{os.path.abspath(path)}: {exc.strerror or exc}")
+        except Exception as exc:    # e.g. a RecursionError in a deep folder: the other ranks wait in bcast
+            err = ("failed", f"cannot use the {kind if kind != 'restart' else 'run'} folder {path}: "
+                             f"{type(exc).__name__}: {exc}")
     err = comm.bcast(err, root=0) if comm.Get_size() > 1 else err
     if err:
-        cls = {"busy": FolderBusy, "refused": FolderRefused, "oserror": PermissionError}[err[0]]
+        cls = {"busy": FolderBusy, "refused": FolderRefused, "oserror": PermissionError, "failed": ClaimFailed}[err[0]]
         raise cls(err[1])
     if comm.Get_size() > 1:
         shared = comm.bcast((out.path, out.note, out.said) if out else None, root=0)
         if out is None:
             out = Claim(path=shared[0], note=shared[1], said=shared[2])
     return out
+
+
+def claim_or_exit(comm, path: str, kind: str, command, **kw) -> Claim | int:
+    """claim_everywhere(), or the exit status after its one line `error: ...` on rank 0's
+    stderr: 2 for a refusal (the folder is someone else's, in use, or finished), 1 where the
+    folder cannot be written or examined."""
+    try:
+        return claim_everywhere(comm, path, kind, command, **kw)
+    except (FolderRefused, PermissionError, ClaimFailed) as exc:
+        if comm.Get_rank() == 0:
+            try:
+                print(f"error: {exc}", file=sys.stderr, flush=True)
+            except BrokenPipeError:
+                pass
+        return 2 if isinstance(exc, FolderRefused) else 1

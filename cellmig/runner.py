@@ -96,7 +96,6 @@ def ignore_sigpipe() -> None:
 
 # what every run writes, whether or not it was there before (run.log: appended to)
 ALWAYS_WRITTEN = ("run.json", "run.log", "config.resolved.yaml")
-KILLED = "ended without a word (SIGKILL, power loss, OOM): no final status was written"
 
 
 class RunFolder:
@@ -125,14 +124,17 @@ class RunFolder:
         self._kept: list = []
 
     def claim(self, restart: bool = False, argv=None):
-        """Lock the folder and decide whether this run may write there (rank 0; every rank
-        raises the same folders.FolderRefused, or PermissionError)."""
+        """Lock the folder and decide whether this run may write there (rank 0, shared with
+        every rank): the folders.Claim, or the exit status after the refusal's one line."""
         if self._claim is not None:
             return self._claim
         from cellmig import folders
-        self._claim = folders.claim_everywhere(
+        got = folders.claim_or_exit(
             self.comm, self.shown, "restart" if restart else "run", argv or sys.argv, force=self.force,
             replace=self.replace, config=self.config, auto=self.auto and not restart)
+        if isinstance(got, int):
+            return got
+        self._claim = got
         self.path, self.shown = os.path.abspath(self._claim.path), self._claim.path
         if self._claim.said and self.rank == 0:      # not progress: said under --quiet too
             self._emit(self._claim.said + "\n")
@@ -147,6 +149,8 @@ class RunFolder:
     def open(self, argv, cfg_text_resolved: str, restart: bool = False, fingerprint: dict | None = None):
         from cellmig import folders
         claim = self.claim(restart, argv)
+        if isinstance(claim, int):      # refused (said on rank 0, on every rank alike)
+            raise SystemExit(claim)
         if self.rank == 0:
             old = self.read()
             removed = [] if restart else folders.remove_written(self.path, old)
@@ -168,7 +172,7 @@ class RunFolder:
             segment = {"command": argv, "start": _now(), "end": None, "mpi_size": self.comm.Get_size(),
                        "status": "running"}
             if restart:
-                segments = _mark_killed(old.get("segments") or [_legacy_segment(old)])
+                segments = folders.mark_killed(old.get("segments") or [_legacy_segment(old)])
                 self.info = {**old, **versions(), "mpi_size": self.comm.Get_size(), "status": "running",
                              "reason": None, "command": old.get("command", argv), "segments": segments + [segment]}
             else:
@@ -285,12 +289,6 @@ def _legacy_segment(old: dict) -> dict:
     """A run.json written before segments existed: its one segment, from its top level."""
     return {k: old.get(k) for k in ("command", "start", "end", "mpi_size", "status", "reason", "t", "steps",
                                     *SUMMED)}
-
-
-def _mark_killed(segments: list) -> list:
-    """Earlier segments that still say `running` when the folder is restarted: no process
-    holds the folder (its lock was free), so each ended without writing its status."""
-    return [{**s, "status": "killed", "reason": KILLED} if s.get("status") == "running" else s for s in segments]
 
 
 def _totals(info: dict) -> None:

@@ -6,9 +6,11 @@ import os
 EXIT_CONFIG = 2
 
 
-FIT_NAMES = ("fit.json", "fit.json.tmp", "fit.png")
-# a fit folder's own names (a run folder's fit.json would be overwritten; best_run/ is the fit's)
-_fit_named = lambda rel: rel in FIT_NAMES or rel in ("best_run", "best_run/")
+
+def _fit_named(rel: str) -> bool:
+    """A fit folder's own names (a run folder's fit.json would be overwritten; best_run/ is the fit's)."""
+    from cellmig.folders import FIT_NAMES
+    return rel in FIT_NAMES or rel in ("best_run", "best_run/")
 
 
 class FitInterrupted(KeyboardInterrupt):
@@ -58,31 +60,39 @@ class Progress:
 def _claim(a, comm, say):
     """The fit folder, locked for the fit's life (cellmig.folders: a non-empty folder that is
     not a fit is refused without --force, a finished or interrupted fit too; a failed one is
-    replaced); the old fit's files are removed now, so fit.json never shows a stale result."""
+    replaced); the old fit's files are removed now, so fit.json never shows a stale result.
+    The folders.Claim, or the exit status after the refusal's one line (every rank alike)."""
     import sys
 
     from cellmig import folders
     out = a.output or os.path.join("runs", os.path.splitext(os.path.basename(a.config))[0] + "-fit")
-    claim = folders.claim_everywhere(comm, out, "fit", sys.argv, force=a.force, config=os.path.abspath(a.config),
-                                     auto=not a.output, collides=_fit_named)
+    claim = folders.claim_or_exit(comm, out, "fit", sys.argv, force=a.force, config=os.path.abspath(a.config),
+                                  auto=not a.output, collides=_fit_named, prepare=_clear_old_fit)
+    if isinstance(claim, int):
+        return claim
     if claim.said:
         say(claim.said)
     if comm.Get_rank() == 0:
-        if claim.found.kind == "fit":
-            folders.remove_written(claim.path, claim.found.info, own_names=lambda rel: rel in FIT_NAMES)
-            best = os.path.join(claim.path, "best_run")
-            old = folders.inspect(best)
-            if old.kind == "run":
-                folders.remove_written(best, old.info)
-                try:
-                    os.rmdir(best)      # only if empty: files beside the run stay
-                except OSError:
-                    pass
         for m in (claim.note, getattr(claim.lock, "warning", None)):
             if m:
                 say(m)
-    comm.Barrier()
     return claim
+
+
+def _clear_old_fit(claim) -> None:
+    """Rank 0, under the lock: the files an old fit in the folder wrote, and its best run's."""
+    from cellmig import folders
+    if claim.found.kind != "fit":
+        return
+    folders.remove_written(claim.path, claim.found.info, own_names=lambda rel: rel in folders.FIT_NAMES)
+    best = os.path.join(claim.path, "best_run")
+    old = folders.inspect(best)
+    if old.kind == "run":
+        folders.remove_written(best, old.info)
+        try:
+            os.rmdir(best)      # only if empty: files beside the run stay
+        except OSError:
+            pass
 
 
 def cmd_fit(a) -> int:
@@ -91,7 +101,6 @@ def cmd_fit(a) -> int:
 
     from mpi4py import MPI
 
-    from cellmig import folders
     from cellmig.cli import _load, say
     from . import data as data_mod
     from .parameters import FreeParameterError, parse_free
@@ -117,14 +126,9 @@ def cmd_fit(a) -> int:
         say(f"error: -j {jobs} under mpiexec with {comm.Get_size()} ranks: use `mpiexec -n K python -m "
             "mpi4py.futures -m cellmig fit ...` to spread a fit's independent runs over ranks", err=True)
         return EXIT_CONFIG
-    try:
-        claim = _claim(a, comm, say)
-    except folders.FolderRefused as exc:
-        say(f"error: {exc}", err=True)
-        return EXIT_CONFIG
-    except PermissionError as exc:
-        say(f"error: {exc}", err=True)
-        return 1
+    claim = _claim(a, comm, say)
+    if isinstance(claim, int):
+        return claim
     import datetime as dt
 
     import cellmig
