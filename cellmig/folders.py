@@ -41,7 +41,9 @@ _INSIDE = {"fields": re.compile(r"fields_\d{6}(_\d+)?\.(vtu|pvtu)(\.tmp)?$"),
            "checkpoints": re.compile(r"last\.(h5|npz)(\.tmp|\.tmp\.npz)?$")}
 # what a fit writes into its folder (besides best_run/, a run folder of its own)
 FIT_NAMES = ("fit.json", "fit.json.tmp", "fit.png")
-SWEEP_NAMES = ("summary.csv", "summary.csv.tmp", "profiles.png")
+# a sweep's record: which config file the sweep folder belongs to (its points are that config's)
+SWEEP_RECORD = "sweep.json"
+SWEEP_NAMES = ("summary.csv", "summary.csv.tmp", "profiles.png", SWEEP_RECORD, SWEEP_RECORD + ".tmp")
 
 
 class FolderRefused(Exception):
@@ -172,8 +174,11 @@ def inspect(path: str) -> Found:
     fit = _record(path, "fit.json") if "fit.json" in names else None
     if fit is not None and "status" in fit:
         return Found("fit", fit)
+    sweep = _record(path, SWEEP_RECORD) if SWEEP_RECORD in names else None
+    if sweep is not None and "config" in sweep:
+        return Found("sweep", sweep)
     if _is_sweep(path, names):
-        return Found("sweep")
+        return Found("sweep", _points_config(path, names))
     files = sorted(e for e in snapshot(path) if not e.endswith("/"))
     return Found("other", example=(files or names)[0])
 
@@ -210,6 +215,27 @@ def mark_killed(segments: list) -> list:
     called by the holder of the folder's lock, so no process is writing them and each ended
     without writing its status."""
     return [{**s, "status": "killed", "reason": KILLED} if s.get("status") == "running" else s for s in segments]
+
+
+def _points_config(path: str, names: list[str]) -> dict:
+    """The owner of a sweep folder without its record (written before there was one): the
+    config file its points' run.json name, if one does; else {} (unknown)."""
+    for n in names:
+        info = _record(os.path.join(path, n), "run.json") if not os.path.islink(os.path.join(path, n)) else None
+        if info is not None and isinstance(info.get("config"), str):
+            return {"config": info["config"]}
+    return {}
+
+
+def write_sweep_record(path: str, config: str | None, command) -> None:
+    """The sweep folder's record (SWEEP_RECORD): which config file its points belong to."""
+    from cellmig import __version__
+    rec = {"cellmig": __version__, "kind": "sweep", "config": config,
+           "command": " ".join(["cellmig", *map(str, command[1:])]), "since": _now()}
+    tmp = os.path.join(path, SWEEP_RECORD + ".tmp")
+    with open(tmp, "w") as fh:
+        json.dump(rec, fh, indent=1)
+    os.replace(tmp, os.path.join(path, SWEEP_RECORD))
 
 
 # -- which process holds a folder ---------------------------------------------------------------
@@ -347,9 +373,26 @@ def _foreign(shown: str, found: Found, kind: str) -> str:
             "write beside them: nothing of theirs is removed")
 
 
-def decide(shown: str, found: Found, kind: str, force=False, replace=False) -> tuple[str | None, str | None]:
+def _sweep_decision(shown: str, found: Found, config, force) -> tuple[str | None, str | None]:
+    """A sweep of `config` into a sweep folder: its own (or one whose config is unknown) is
+    taken, the sweep deciding point by point (sweep.point_status); another config's only
+    with --force, since its points that differ would be rerun and their runs replaced."""
+    owner = found.info.get("config")
+    if owner is None or config is None or owner == config:
+        return None, None
+    if not force:
+        return (f"{shown} holds a sweep of {shown_config(owner)}, not of {shown_config(config)}; choose another -o, "
+                f"or --force to sweep into it (a point of the same name whose config differs is then rerun: "
+                f"{REPLACE})"), None
+    return None, (f"{shown}: sweeping {shown_config(config)} into the sweep of {shown_config(owner)} (--force): a "
+                  f"point of the same name whose config differs is rerun ({REPLACE})")
+
+
+def decide(shown: str, found: Found, kind: str, force=False, replace=False,
+           config=None) -> tuple[str | None, str | None]:
     """(refusal, note) for a `kind` ("run", "fit", "sweep") about to write into a folder
-    holding `found`; the caller holds its lock. A note says what is done (to the log)."""
+    holding `found`; the caller holds its lock. A note says what is done (to the log).
+    `config`: the command's config file (a sweep's is checked against its folder's)."""
     if found.kind == "none":
         return None, None
     if found.kind != kind:
@@ -357,7 +400,7 @@ def decide(shown: str, found: Found, kind: str, force=False, replace=False) -> t
             return _foreign(shown, found, kind), None
         return None, f"{shown}: writing beside files cellmig did not write (--force); nothing of theirs is removed"
     if kind == "sweep":
-        return None, None       # the sweep decides point by point (sweep.point_status)
+        return _sweep_decision(shown, found, config, force)
     why = (_run_refusal if kind == "run" else _fit_refusal)(shown, found)
     if why is None:
         return None, f"replacing the failed {kind} in {shown} ({found.info.get('reason') or 'no reason recorded'})"
@@ -373,6 +416,8 @@ def _acceptable_default(found: Found, kind: str, config) -> str | None:
         return None
     if found.kind != kind:
         return "holds files cellmig did not write" if found.kind in ("other", "file") else f"holds a cellmig {found.kind}"
+    if kind == "sweep":     # its own config's sweep is continued; one whose config is unknown too (older cellmig)
+        return None if found.info.get("config") in (None, config) else f"holds a sweep{_of(found.info)}"
     if found.status == "failed" and found.info.get("config", False) == config:
         return None
     st = found.status
@@ -411,7 +456,7 @@ def claim(path: str, kind: str, command, force=False, replace=False, config=None
         found = inspect(path)
         if kind == "restart":
             return Claim(path, held, None, None, found)
-        why, note = decide(path, found, kind, force, replace)
+        why, note = decide(path, found, kind, force, replace, config=config)
         if why is None and found.kind != kind and found.kind != "none":
             hit = collision(path, collides)
             if hit is not None:
@@ -440,7 +485,7 @@ def _claim_default(path: str, kind: str, command, config, collides) -> Claim:
                 why = _acceptable_default(found, kind, config)
                 if why is None:
                     note = (f"replacing the failed {kind} in {cand} ({found.info.get('reason') or 'no reason recorded'})"
-                            if found.kind == kind else None)
+                            if found.kind == kind and found.status == "failed" else None)
                     said = f"{path} {first_why}; writing {cand}" if first_why else None
                     return Claim(cand, held, note, said, found)
                 held.release()

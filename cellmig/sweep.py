@@ -121,13 +121,14 @@ def point_status(d, cfg) -> tuple[bool, str]:
 
 
 def run_point(task) -> int:
-    """One point, in whatever process the ensemble gives it: (cfg, folder, argv) -> exit
+    """One point, in whatever process the ensemble gives it: (cfg, folder, argv, config) -> exit
     status. In a worker the config's plugin modules are imported first (their types must be
     registered there too) and the run spans this process alone (ensemble.own_comm)."""
-    cfg, folder, argv = task
+    cfg, folder, argv, config = task
     from cellmig import ensemble
     ensemble.prepare_point(cfg)
-    code = _execute(cfg, folder, True, argv=argv, replace=True)    # the sweep decided to (re)run it: point_status
+    # the sweep decided to (re)run it (point_status); its run.json names the sweep's config file
+    code = _execute(cfg, folder, True, argv=argv, replace=True, config=config)
     if code in _SIGNAL_EXITS:
         ensemble.point_stopped_by(code - 128)
     return code
@@ -164,144 +165,227 @@ def _jobs(a) -> int:
     return usable_cores() if j == 0 else j
 
 
-def cmd_sweep(a):
-    from cellmig import ensemble
-    from cellmig.config import ConfigError, load_config
-    try:
-        axes = sweep_axes(a.param)
-    except ValueError as exc:
-        say(f"error: {exc}", err=True)
-        return EXIT_CONFIG
-    if (getattr(a, "jobs", None) or 0) < 0:
-        say(f"error: -j {a.jobs}: expected a number of worker processes (0: one per core)", err=True)
-        return EXIT_CONFIG
-    jobs = _jobs(a)
-    comm = ensemble.own_comm()
-    kind = ensemble.executor_kind(jobs)
-    if kind == "processes" and comm.Get_size() > 1:
-        say(f"error: -j {jobs} under mpiexec with {comm.Get_size()} ranks: either every point on all ranks "
-            "(no -j), or the points spread over the ranks with `mpiexec -n K python -m mpi4py.futures -m cellmig "
-            "sweep ...`", err=True)
-        return EXIT_CONFIG
-    points = list(itertools.product(*[[(k, v) for v in vs] for k, vs in axes]))
-    # validate every point before running any
-    cfgs = []
-    for pt in points:
-        sets = list(a.set) + [f"{k}={v}" for k, v in pt]
-        try:
-            cfg, _ = load_config(a.config, sets)
-        except ConfigError as exc:
-            return config_error(exc)
-        cfgs.append(cfg)
-    twice = same_points(points, cfgs)
-    if twice:
-        say(f"error: {twice}", err=True)
-        return EXIT_CONFIG
-    base = os.path.abspath(a.output or os.path.join("runs", os.path.splitext(os.path.basename(a.config))[0] + "-sweep"))
-    root = comm.Get_rank() == 0
-    from cellmig import folders as run_folders
-    try:    # held for the sweep's life (until `held` goes): a second sweep or run into `base` is refused
-        held = run_folders.claim_everywhere(comm, a.output or os.path.relpath(base), "sweep", sys.argv,
-                                            force=getattr(a, "force", False))
-    except run_folders.FolderRefused as exc:
-        say(f"error: {exc}", err=True)
-        return EXIT_CONFIG
-    except PermissionError as exc:
-        say(f"error: {exc}", err=True)
-        return 1
-    if held.note:
-        say(f"[sweep] {held.note}")
-    keys = [k for k, _ in axes]
-    names = point_names(points)
-    folders = [os.path.join(base, n) for n in names]
-    rows: list = [None] * len(points)
+class Ended(Exception):
+    """The sweep ends before its points run, with exit status `code`; its one line is said."""
 
-    def record(i, o=None, status=None):
+    def __init__(self, code: int):
+        super().__init__(code)
+        self.code = code
+
+
+def _refuse(message: str, code: int = EXIT_CONFIG) -> Ended:
+    say(f"error: {message}", err=True)
+    return Ended(code)
+
+
+class Sweep:
+    """One `cellmig sweep` (the command line `a`), step by step: its points (parse), its folder
+    (claim), which points run (plan), running them and recording each row of summary.csv
+    (run, record), and its end (report). Rank 0 decides, reads and writes; every rank runs
+    the steps in the same order."""
+
+    def __init__(self, a):
+        from cellmig import ensemble
+        self.a = a
+        self.comm = ensemble.own_comm()
+        self.root = self.comm.Get_rank() == 0
+        self.held = self.stop = None
+        self.failed = False
+        self.tasks, self.todo = [], []
+
+    # -- the points: every one validated before any runs
+    def parse(self):
+        try:
+            axes = sweep_axes(self.a.param)
+        except ValueError as exc:
+            raise _refuse(str(exc)) from None
+        self._executor()
+        self.keys = [k for k, _ in axes]
+        self.points = list(itertools.product(*[[(k, v) for v in vs] for k, vs in axes]))
+        self.cfgs = [self._load(pt) for pt in self.points]
+        twice = same_points(self.points, self.cfgs)
+        if twice:
+            raise _refuse(twice)
+        self.names = point_names(self.points)
+        self.rows: list = [None] * len(self.points)
+
+    def _executor(self):
+        from cellmig import ensemble
+        a = self.a
+        if (getattr(a, "jobs", None) or 0) < 0:
+            raise _refuse(f"-j {a.jobs}: expected a number of worker processes (0: one per core)")
+        self.jobs = _jobs(a)
+        self.kind = ensemble.executor_kind(self.jobs)
+        if self.kind == "processes" and self.comm.Get_size() > 1:
+            raise _refuse(f"-j {self.jobs} under mpiexec with {self.comm.Get_size()} ranks: either every point on all "
+                          "ranks (no -j), or the points spread over the ranks with `mpiexec -n K python -m "
+                          "mpi4py.futures -m cellmig sweep ...`")
+
+    def _load(self, pt):
+        from cellmig.config import ConfigError, load_config
+        try:
+            cfg, _ = load_config(self.a.config, list(self.a.set) + [f"{k}={v}" for k, v in pt])
+        except ConfigError as exc:
+            raise Ended(config_error(exc)) from None
+        return cfg
+
+    # -- the folder: held for the sweep's life, so a second sweep or run into it is refused
+    def claim(self):
+        from cellmig import folders
+        a = self.a
+        self.config = os.path.abspath(a.config)
+        default = os.path.join("runs", os.path.splitext(os.path.basename(a.config))[0] + "-sweep")
+        # without -o: runs/<stem>-sweep, or the next free -2, -3, ... if it holds another config's sweep
+        held = folders.claim_or_exit(self.comm, a.output or default, "sweep", sys.argv,
+                                     force=getattr(a, "force", False), config=self.config, auto=not a.output,
+                                     prepare=self._own)
+        if isinstance(held, int):
+            raise Ended(held)
+        self.held = held
+        self.base = os.path.abspath(held.path)
+        self.folders = [os.path.join(self.base, n) for n in self.names]
+        for m in (held.said, held.note):
+            if m:
+                say(f"[sweep] {m}")
+
+    def release(self):
+        if self.held is not None and self.held.lock is not None:
+            self.held.lock.release()
+
+    def _own(self, claim):
+        """Under the lock, on rank 0 (folders.claim_everywhere's prepare): refuse a point folder
+        that is a symbolic link (its run would replace whatever it points to, even with
+        --force), then record whose sweep the folder is (folders.SWEEP_RECORD)."""
+        from cellmig import folders
+        base = os.path.abspath(claim.path)
+        for name in self.names:
+            d = os.path.join(base, name)
+            if os.path.islink(d):
+                raise folders.FolderRefused(
+                    f"{os.path.join(claim.path, name)} is a symbolic link (to {os.readlink(d)}): a sweep writes a "
+                    "point only into a folder of its own, never through a link; move the link away, or choose "
+                    "another -o")
+        folders.write_sweep_record(base, self.config, sys.argv)
+
+    # -- which points run: those not completed with this very config and versions
+    def plan(self):
+        from cellmig import ensemble
+        for i, cfg in enumerate(self.cfgs):
+            done, why = point_status(self.folders[i], cfg) if self.root else (None, None)
+            done, why = self.comm.bcast((done, why), root=0)
+            say(f"[sweep] {self.names[i]}: {why}")
+            if done:
+                self.record(i)
+            else:
+                self.todo.append(i)
+                self.tasks.append((cfg, self.folders[i], list(sys.argv), self.config))
+        if self.tasks and self.kind != "serial":
+            where = (f"the {ensemble.futures_workers()} workers of mpi4py.futures" if self.kind == "mpi4py.futures"
+                     else f"{min(self.jobs, len(self.tasks))} local worker processes")
+            say(f"[sweep] {len(self.tasks)} point(s) on {where}")
+
+    # -- summary.csv, a row per point, written at once
+    def record(self, i, o=None, status=None):
         """Point i's row of summary.csv (rank 0), written at once: from its run.json, or
         `status` and o.error where this sweep left none (a point not run, or stopped
         before its run began)."""
-        if not root:
-            return
+        if not self.root:
+            return None
+        info = self._info(i, o, status)
+        s = info.get("summary") or {}
+        vals = {"status": info.get("status"), "t": info.get("t"), "t_end": self.cfgs[i]["time"]["end"],
+                "wall_seconds": info.get("wall_seconds"), "reason": info.get("reason") or "",
+                "warnings": " | ".join(info.get("warnings") or [])}
+        self.rows[i] = ([self.names[i]] + [v for _, v in self.points[i]]
+                        + [vals[c] if c in vals else s.get(c) for c in SUMMARY_COLUMNS])
+        self.write()
+        return info
+
+    def _info(self, i, o, status):
         if status is None and o is not None and o.interrupted:
             status = "interrupted"
         if status is not None:
-            info = {"status": status, "reason": o.error if o is not None else ""}
-        else:
-            try:
-                info = json.load(open(os.path.join(folders[i], "run.json")))
-            except (OSError, ValueError):
-                info = {"status": "failed", "reason": (o.error if o is not None else None) or "no run.json"}
-            if o is not None and not o.ok and info.get("status") in (None, "running"):
-                info = {**info, "status": "failed", "reason": o.error}
-        s = info.get("summary") or {}
-        vals = {"status": info.get("status"), "t": info.get("t"), "t_end": cfgs[i]["time"]["end"],
-                "wall_seconds": info.get("wall_seconds"), "reason": info.get("reason") or "",
-                "warnings": " | ".join(info.get("warnings") or [])}
-        rows[i] = [names[i]] + [v for _, v in points[i]] + [vals[c] if c in vals else s.get(c) for c in SUMMARY_COLUMNS]
-        write_summary(base, keys, rows, points, names)
+            return {"status": status, "reason": o.error if o is not None else ""}
+        try:
+            info = json.load(open(os.path.join(self.folders[i], "run.json")))
+        except (OSError, ValueError):
+            return {"status": "failed", "reason": (o.error if o is not None else None) or "no run.json"}
+        if o is not None and not o.ok and info.get("status") in (None, "running"):
+            info = {**info, "status": "failed", "reason": o.error}
         return info
 
-    tasks, todo = [], []
-    for i, cfg in enumerate(cfgs):
-        done, why = point_status(folders[i], cfg) if root else (None, None)
-        done, why = comm.bcast((done, why), root=0)
-        say(f"[sweep] {names[i]}: {why}")
-        if done:
-            record(i)
-        else:
-            todo.append(i)
-            tasks.append((cfg, folders[i], list(sys.argv)))
-    if tasks and kind != "serial":
-        where = (f"the {ensemble.futures_workers()} workers of mpi4py.futures" if kind == "mpi4py.futures"
-                 else f"{min(jobs, len(tasks))} local worker processes")
-        say(f"[sweep] {len(tasks)} point(s) on {where}")
-    failed = [False]
+    def write(self):
+        write_summary(self.base, self.keys, self.rows, self.points, self.names)
 
-    def on_done(o):
-        i = todo[o.index]
-        failed[0] |= (not o.ok) or o.value != 0
-        if kind == "serial" and o.ok and o.value in _SIGNAL_EXITS:
-            stop.note(o.value - 128)        # the point here was stopped by a signal: so is the sweep
+    # -- running them
+    def run(self) -> int:
+        from cellmig import ensemble
+        with ensemble.Stop(on_abort=self.abort) as self.stop:
+            ensemble.map_points(run_point, self.tasks, jobs=self.jobs, petsc_options=_petsc_tokens(),
+                                on_done=self.on_done, stop=self.stop)
+        return self.report()
+
+    def on_done(self, o):
+        i = self.todo[o.index]
+        self.failed |= (not o.ok) or o.value != 0
+        if self.kind == "serial" and o.ok and o.value in _SIGNAL_EXITS:
+            self.stop.note(o.value - 128)        # the point here was stopped by a signal: so is the sweep
         if not o.started:
-            record(i, o, status=NOT_RUN)
+            self.record(i, o, status=NOT_RUN)
             return
-        info = record(i, o)
-        if root:
-            if info.get("status") == "completed":
-                # the same number as summary.csv's wall_seconds (run.json's), and the whole point's
-                say(f"[sweep] {names[i]}: completed in {info.get('wall_seconds') or 0:.2f} s (the run's wall_seconds; "
-                    f"{o.seconds:.2f} s in all with its set-up and figures)")
-            else:
-                say(f"[sweep] {names[i]}: {info.get('status')}: {info.get('reason') or o.error}")
+        info = self.record(i, o)
+        if not self.root:
+            return
+        if info.get("status") == "completed":
+            # the same number as summary.csv's wall_seconds (run.json's), and the whole point's
+            say(f"[sweep] {self.names[i]}: completed in {info.get('wall_seconds') or 0:.2f} s (the run's wall_seconds; "
+                f"{o.seconds:.2f} s in all with its set-up and figures)")
+        else:
+            say(f"[sweep] {self.names[i]}: {info.get('status')}: {info.get('reason') or o.error}")
 
-    def abort(signum):
+    def abort(self, signum):
         """A second signal: the sweep ends at once; summary.csv says so first."""
-        for i in todo:
-            if root and rows[i] is None:
-                running = _status_in(folders[i]) == "running"
-                rows[i] = _row(names[i], points[i], "interrupted" if running else NOT_RUN,
-                               f"a second {_signame(signum)} ended the sweep at once")
-        if root:
-            write_summary(base, keys, rows, points, names)
+        if not self.root:
+            return
+        for i in self.todo:
+            if self.rows[i] is None:
+                running = _status_in(self.folders[i]) == "running"
+                self.rows[i] = _row(self.names[i], self.points[i], "interrupted" if running else NOT_RUN,
+                                    f"a second {_signame(signum)} ended the sweep at once")
+        self.write()
 
-    with ensemble.Stop(on_abort=abort) as stop:
-        ensemble.map_points(run_point, tasks, jobs=jobs, petsc_options=_petsc_tokens(), on_done=on_done, stop=stop)
-    if stop.signum is not None:
-        if root:
-            write_summary(base, keys, rows, points, names)
-            states = [r[len(keys) + 1] for r in rows if r is not None]
-            counts = ", ".join(f"{states.count(s)} {s}" for s in ("completed", "interrupted", "failed", NOT_RUN)
-                               if states.count(s))
-            say(f"[sweep] interrupted by {_signame(stop.signum)} ({counts}); summary: "
-                f"{os.path.join(base, 'summary.csv')}", err=True)
-        return 128 + stop.signum
-    if root:
-        from cellmig.plotting import plot_sweep, sweep_points
-        done_points = sweep_points(base)
-        if plot_sweep(base, done_points):
-            say(f"[sweep] profiles.png: {', '.join(label for label, _ in done_points)}")
-        say(f"[sweep] summary: {os.path.join(base, 'summary.csv')}")
-    return 1 if failed[0] else 0
+    # -- the end
+    def report(self) -> int:
+        if self.stop.signum is not None:
+            if self.root:
+                self.write()
+                states = [r[len(self.keys) + 1] for r in self.rows if r is not None]
+                counts = ", ".join(f"{states.count(s)} {s}" for s in ("completed", "interrupted", "failed", NOT_RUN)
+                                   if states.count(s))
+                say(f"[sweep] interrupted by {_signame(self.stop.signum)} ({counts}); summary: "
+                    f"{os.path.join(self.base, 'summary.csv')}", err=True)
+            return 128 + self.stop.signum
+        if self.root:
+            from cellmig.plotting import plot_sweep, sweep_points
+            done_points = sweep_points(self.base)
+            if plot_sweep(self.base, done_points):
+                say(f"[sweep] profiles.png: {', '.join(label for label, _ in done_points)}")
+            say(f"[sweep] summary: {os.path.join(self.base, 'summary.csv')}")
+        return 1 if self.failed else 0
+
+
+def cmd_sweep(a):
+    sweep = Sweep(a)
+    try:
+        sweep.parse()
+        sweep.claim()
+        try:
+            sweep.plan()
+            return sweep.run()
+        finally:
+            sweep.release()
+    except Ended as end:
+        return end.code
 
 
 def _petsc_tokens() -> list[str]:

@@ -155,3 +155,69 @@ def test_sigterm_to_mpiexec_of_an_mpi4py_futures_sweep_stops_it_whole(tmp_path):
     assert code != 0 and not left, (code, left, stderr)
     assert "interrupted by SIGTERM" in stderr and str(base / "summary.csv") in stderr, stderr
     _check_states(base, "SIGTERM")
+
+
+# a one-point sweep of a few seconds
+QUICK = ["--set", "time.end=10 min", "--set", "domain.cells=20", "--set", "output.fields=false",
+         "--set", "output.figures=false", "--param", "model.traction.xi=2 Pa"]
+
+
+def _files(d):
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file() and p.name != ".cellmig.lock"}
+
+
+def test_a_sweep_of_another_config_of_the_same_name_does_not_replace_its_points(tmp_path):
+    """The issue's a/scene.yaml and b/scene.yaml (E changed): both default to runs/scene-sweep.
+    b's sweep goes to runs/scene-sweep-2 and says so, and is refused with -o runs/scene-sweep
+    without --force; a's completed point stays as it was; a's own sweep, even changed, still
+    reruns its changed point in its folder."""
+    text = open(PAPER).read()
+    assert "E: 20 kPa" in text
+    for sub, t in (("a", text), ("b", text.replace("E: 20 kPa", "E: 30 kPa"))):
+        (tmp_path / sub).mkdir()
+        (tmp_path / sub / "scene.yaml").write_text(t)
+    sweep = lambda cfg, *extra: run_cellmig("sweep", cfg, *QUICK, *extra, cwd=tmp_path)
+    run_cellmig("sweep", "a/scene.yaml", *QUICK, cwd=tmp_path, check=True)
+    a_dir = tmp_path / "runs" / "scene-sweep"
+    a_files = _files(a_dir / "xi=2_Pa")
+    assert json.loads(a_files["run.json"])["status"] == "completed"
+    r = sweep("b/scene.yaml")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "runs/scene-sweep holds a sweep of a/scene.yaml; writing runs/scene-sweep-2" in r.stdout, r.stdout
+    b_info = json.loads((tmp_path / "runs" / "scene-sweep-2" / "xi=2_Pa" / "run.json").read_text())
+    assert b_info["status"] == "completed" and b_info["config"] == str(tmp_path / "b" / "scene.yaml")
+    assert _files(a_dir / "xi=2_Pa") == a_files
+    r = sweep("b/scene.yaml", "-o", "runs/scene-sweep")
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1, r.stdout + r.stderr
+    assert lines[0].startswith("error: runs/scene-sweep holds a sweep of a/scene.yaml, not of b/scene.yaml"), lines
+    assert _files(a_dir / "xi=2_Pa") == a_files
+    # a's own sweep: its folder, its point skipped; a changed a/scene.yaml reruns it there
+    r = sweep("a/scene.yaml")
+    assert r.returncode == 0 and "skipped" in r.stdout and "writing" not in r.stdout, r.stdout + r.stderr
+    (tmp_path / "a" / "scene.yaml").write_text(text.replace("E: 20 kPa", "E: 25 kPa"))
+    r = sweep("a/scene.yaml")
+    assert r.returncode == 0 and "xi=2_Pa: rerun: the config changed" in r.stdout, r.stdout + r.stderr
+    assert f"summary: {a_dir / 'summary.csv'}" in r.stdout
+    # with --force, b's sweep goes into a's folder, saying what it does
+    r = sweep("b/scene.yaml", "-o", "runs/scene-sweep", "--force")
+    assert r.returncode == 0 and "sweeping b/scene.yaml into the sweep of a/scene.yaml (--force)" in r.stdout, r.stdout
+
+
+def test_a_point_folder_that_is_a_symbolic_link_is_refused(tmp_path):
+    """A point's folder that links to a completed run elsewhere: the sweep that would rerun
+    the point is refused, with or without --force, and the run the link points to is intact."""
+    base = tmp_path / "S"
+    run_cellmig("sweep", PAPER, "-o", base, *QUICK, check=True)
+    precious = tmp_path / "precious"
+    (base / "xi=2_Pa").rename(precious)
+    (base / "xi=2_Pa").symlink_to(precious)
+    kept = _files(precious)
+    for extra in ([], ["--force"]):
+        r = run_cellmig("sweep", PAPER, "-o", base, "--set", "time.end=20 min", *QUICK[2:], *extra)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1, r.stdout + r.stderr
+        assert lines[0] == (f"error: {base}/xi=2_Pa is a symbolic link (to {precious}): a sweep writes a point only "
+                            "into a folder of its own, never through a link; move the link away, or choose another -o")
+        assert _files(precious) == kept
+        assert (base / "xi=2_Pa").is_symlink()
