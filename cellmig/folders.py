@@ -116,14 +116,19 @@ def remove_written(path: str, info: dict | None, own_names=cellmig_named) -> lis
     without `written`: fields/ and checkpoints/) once empty. Returns what was removed."""
     info = info or {}
     recorded = [e for e in (info.get(KEY) or []) if isinstance(e, str)]
-    entries = set(recorded) | {e for e in snapshot(path) if not e.endswith("/") and own_names(e)}
+    dirs = {e for e in recorded if e.endswith("/")} if KEY in info else {"fields/", "checkpoints/"}
+    # a record is believed only as far as `written` could have made it: a file of cellmig's
+    # names, or one in a directory the run created other than fields/ and checkpoints/, where
+    # cellmig's own files bear its names (an edited or shared run.json naming a user's file,
+    # or one dropped there after the run, does not make it removable)
+    ours = lambda rel: own_names(rel) or any(rel.startswith(d) and d[:-1] not in RUN_DIRS for d in dirs)
+    entries = {e for e in recorded if ours(e)} | {e for e in snapshot(path) if not e.endswith("/") and own_names(e)}
     removed = []
     for rel in sorted(e for e in entries if not e.endswith("/") and e not in KEPT):
         p = _inside(path, rel)
         if p is not None and os.path.lexists(p) and (os.path.islink(p) or not os.path.isdir(p)):
             os.remove(p)
             removed.append(rel)
-    dirs = {e for e in recorded if e.endswith("/")} if KEY in info else {"fields/", "checkpoints/"}
     for rel in sorted(dirs, key=lambda d: -d.count("/")):
         p = _inside(path, rel)
         if p is not None and os.path.isdir(p) and not os.path.islink(p) and not os.listdir(p):
@@ -132,12 +137,48 @@ def remove_written(path: str, info: dict | None, own_names=cellmig_named) -> lis
     return removed
 
 
-def collision(path: str, names=cellmig_named) -> str | None:
-    """A file in `path` that cellmig did not write but would overwrite (or append to)."""
+RUN_DIRS = ("fields", "checkpoints")
+
+
+def collision(path: str, names=cellmig_named, dirs=RUN_DIRS) -> str | None:
+    """A file in `path` that cellmig did not write but would overwrite (or append to), or a
+    file where it makes one of its directories `dirs`; a user's own directory of that name
+    is written beside (its files are not cellmig's names)."""
     for e in sorted(snapshot(path)):
-        if (not e.endswith("/") and names(e)) or e in ("fields", "checkpoints"):
+        name = e.rstrip("/")
+        if name in dirs:
+            p = os.path.join(path, name)
+            if os.path.islink(p) or not os.path.isdir(p):
+                return name
+        elif not e.endswith("/") and names(e):
             return e
     return None
+
+
+def symlink(path: str, names=cellmig_named, dirs=RUN_DIRS) -> str | None:
+    """A symbolic link in `path` where a command writes: the lock file, a name it writes
+    (`names`), one of its directories (`dirs`) or a name it writes inside one. Writing
+    through it would write (or, replacing a run, remove) outside the folder, in whatever
+    it points to. The folder itself may be a link (an -o on scratch): only what is inside."""
+    try:
+        top = os.listdir(path)
+    except (FileNotFoundError, NotADirectoryError):
+        return None
+    for n in sorted(top):
+        if (n == LOCK or n in dirs or names(n)) and os.path.islink(os.path.join(path, n)):
+            return n
+    for d in dirs:
+        inside = os.path.join(path, d)
+        if d in top and os.path.isdir(inside):
+            for n in sorted(os.listdir(inside)):
+                if names(f"{d}/{n}") and os.path.islink(os.path.join(inside, n)):
+                    return f"{d}/{n}"
+    return None
+
+
+def _link_refusal(path: str, hit: str, kind: str) -> str:
+    return (f"{path}/{hit} is a symbolic link (to {os.readlink(os.path.join(path, hit))}): a {kind} writes there and "
+            "would write outside the folder through it; remove the link or choose another folder")
 
 
 # -- what a folder holds ------------------------------------------------------------------------
@@ -268,7 +309,7 @@ def lock(path: str, command) -> Lock:
     """Create `path` if need be and take its lock, or raise FolderBusy (with the holder)."""
     os.makedirs(path, exist_ok=True)
     p = os.path.join(path, LOCK)
-    fd = os.open(p, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    fd = os.open(p, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW, 0o644)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -443,22 +484,29 @@ def claim(path: str, kind: str, command, force=False, replace=False, config=None
     `collides`: the names a `kind` writes, which a file not its own must not bear."""
     if collides is None:
         collides = (lambda rel: rel in SWEEP_NAMES) if kind == "sweep" else cellmig_named
+    dirs = RUN_DIRS if kind in ("run", "restart") else ()
     if auto:
-        return _claim_default(path, kind, command, config, collides)
+        return _claim_default(path, kind, command, config, collides, dirs)
     first = inspect(path)
     if kind != "restart" and first.kind in ("other", "file") and not force:
         raise FolderRefused(_foreign(path, first, kind))     # nothing written into someone else's folder
+    hit = symlink(path, collides, dirs)       # even --force: the link's target is not in the folder
+    if hit is not None:
+        raise FolderRefused(_link_refusal(path, hit, kind))
     try:
         held = lock(path, command)
     except FolderBusy as exc:
         raise FolderBusy(f"{path} is in use by {exc}; wait for it to end, or choose another folder") from None
     try:
         found = inspect(path)
+        hit = symlink(path, collides, dirs)   # again under the lock: made meanwhile
+        if hit is not None:
+            raise FolderRefused(_link_refusal(path, hit, kind))
         if kind == "restart":
             return Claim(path, held, None, None, found)
         why, note = decide(path, found, kind, force, replace, config=config)
         if why is None and found.kind != kind and found.kind != "none":
-            hit = collision(path, collides)
+            hit = collision(path, collides, dirs)
             if hit is not None:
                 why = (f"{path}/{hit} was not written by cellmig and a {kind} would overwrite it; move it or choose "
                        "another -o")
@@ -470,11 +518,13 @@ def claim(path: str, kind: str, command, force=False, replace=False, config=None
     return Claim(path, held, note, None, found)
 
 
-def _claim_default(path: str, kind: str, command, config, collides) -> Claim:
+def _claim_default(path: str, kind: str, command, config, collides, dirs) -> Claim:
     first_why = None
     for n in range(1, 10000):
         cand = path if n == 1 else f"{path}-{n}"
         why = _acceptable_default(inspect(cand), kind, config)
+        if why is None and symlink(cand, collides, dirs) is not None:
+            why = f"holds a symbolic link {symlink(cand, collides, dirs)}"
         if why is None:
             try:
                 held = lock(cand, command)
@@ -483,6 +533,8 @@ def _claim_default(path: str, kind: str, command, config, collides) -> Claim:
             else:
                 found = inspect(cand)
                 why = _acceptable_default(found, kind, config)
+                if why is None and symlink(cand, collides, dirs) is not None:    # made meanwhile
+                    why = f"holds a symbolic link {symlink(cand, collides, dirs)}"
                 if why is None:
                     note = (f"replacing the failed {kind} in {cand} ({found.info.get('reason') or 'no reason recorded'})"
                             if found.kind == kind and found.status == "failed" else None)

@@ -336,3 +336,109 @@ def test_a_second_fit_into_a_folder_in_use_is_refused(tmp_path):
         assert r.returncode == 2 and f"is in use by pid {p.pid}" in r.stderr, r.stderr
     finally:
         _end(p)
+
+
+# -- review of the change: links, forged records, signals in a fit's best run, killed runs, MPI ---------
+
+def _completed(d, *more):
+    r = run_cellmig("run", PAPER, "-o", d, *SHORT, "--set", "output.checkpoint_every=1", *more)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_symbolic_links_inside_a_run_folder_are_refused_for_run_and_restart(tmp_path):
+    """Review P1: `run --force` beside a fields -> elsewhere link wrote its .vtu files there; a
+    restart wrote through checkpoints/ and history.csv links; a failed run's replacement
+    appended through a run.log link."""
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "keep.txt").write_text("k")
+    d = tmp_path / "s1"
+    d.mkdir()
+    (d / "notes.txt").write_text("n")
+    os.symlink(outside, d / "fields")
+    r = run_cellmig("run", PAPER, "-o", d, *SHORT, "--force")
+    assert r.returncode == 2 and f"{d}/fields is a symbolic link" in r.stderr, r.stdout + r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and sorted(os.listdir(outside)) == ["keep.txt"]
+    # restart: a completed run whose history.csv is made a link to someone's file
+    k = tmp_path / "k"
+    _completed(k)
+    victim = tmp_path / "victim.csv"
+    victim.write_text("theirs\n")
+    os.remove(k / "history.csv")
+    os.symlink(victim, k / "history.csv")
+    r = run_cellmig("restart", k, "--until", "2 h", "-q")
+    assert r.returncode == 2 and f"{k}/history.csv is a symbolic link" in r.stderr, r.stdout + r.stderr
+    assert victim.read_text() == "theirs\n"
+    # a failed run (replaced without --force) whose run.log is a link
+    f = tmp_path / "f"
+    _completed(f)
+    info = json.load(open(f / "run.json"))
+    json.dump({**info, "status": "failed", "reason": "test"}, open(f / "run.json", "w"))
+    os.remove(f / "run.log")
+    os.symlink(victim, f / "run.log")
+    r = run_cellmig("run", PAPER, "-o", f, *SHORT)
+    assert r.returncode == 2 and f"{f}/run.log is a symbolic link" in r.stderr, r.stdout + r.stderr
+    assert victim.read_text() == "theirs\n"
+    # the folder itself may be a link (the user's -o on scratch)
+    os.symlink(outside, tmp_path / "scratch")
+    r = run_cellmig("run", PAPER, "-o", tmp_path / "scratch" / "run", *SHORT)
+    assert r.returncode == 0 and (outside / "run" / "run.json").exists(), r.stdout + r.stderr
+
+
+def test_a_forged_written_record_does_not_remove_a_users_file(tmp_path):
+    """Review P3: fig/thesis.tex added to an old run.json's `written` was removed by `run --force`."""
+    d = tmp_path / "run"
+    _completed(d)
+    (d / "fig").mkdir()
+    (d / "fig" / "thesis.tex").write_text("tex")
+    (d / "thesis.tex").write_text("top")
+    (d / "fields" / "mine.tif").write_text("tif")
+    info = json.load(open(d / "run.json"))
+    info["written"] += ["fig/thesis.tex", "thesis.tex", "fields/mine.tif"]
+    json.dump(info, open(d / "run.json", "w"))
+    r = run_cellmig("run", PAPER, "-o", d, *SHORT, "--force")
+    assert r.returncode == 0, r.stdout + r.stderr
+    _intact(d, {"fig/thesis.tex": "tex", "thesis.tex": "top", "fields/mine.tif": "tif"})
+
+
+def test_a_restart_with_nothing_to_run_after_a_sigkill_marks_the_run_killed(tmp_path):
+    """Review P7: the segment was marked killed, the top-level status stayed `running`."""
+    d = tmp_path / "run"
+    p = _start("run", PAPER, "-o", d, *LONG)
+    assert _wait_for(_running_with_checkpoint(d))
+    _end(p, signal.SIGKILL)
+    r = run_cellmig("restart", d, "--until", "1 s", "-q")
+    assert r.returncode == 0 and "nothing to run" in r.stderr, r.stdout + r.stderr
+    info = json.load(open(d / "run.json"))
+    assert info["segments"][0]["status"] == "killed" and info["status"] == "killed", info
+    assert "SIGKILL" in info["reason"]
+    r = run_cellmig("run", PAPER, "-o", d, *SHORT)       # still said to be continued by a restart
+    assert r.returncode == 2 and "ended without a word" in r.stderr and f"cellmig restart {d}" in r.stderr, r.stderr
+
+
+def test_sigterm_during_a_fits_best_run_is_sigterm_and_keeps_the_fitted_parameters(tmp_path):
+    """Review P4: SIGTERM in the best run was reported as SIGINT (exit 130) and fit.json had
+    no parameters, standard errors or covariance."""
+    out = tmp_path / "fit"
+    p = _start(*_fit_args(tmp_path, out, slow=True))
+    assert _wait_for(lambda: _status(out / "best_run") == "running", 240), _end(p)
+    _, err = _end(p, signal.SIGTERM)
+    assert p.returncode == 143, err
+    assert "interrupted by SIGTERM" in err and "SIGINT" not in err, err
+    rec = _fit_record(out)
+    assert rec["status"] == "interrupted" and "SIGTERM" in rec["reason"], rec
+    gamma = rec["parameters"]["model.flow_rule.gamma"]
+    assert gamma["value"] > 0 and gamma["stderr"] >= 0 and rec["covariance"], rec
+
+
+@pytest.mark.parametrize("ranks", [1, 2])
+def test_an_unexpected_error_while_claiming_reaches_every_rank(tmp_path, ranks):
+    """Review, MPI: an exception on rank 0 inside claim() other than a refusal (a RecursionError
+    in a folder of deeply nested empty directories) left rank 1 waiting in a broadcast."""
+    d = tmp_path / "deep"
+    os.makedirs(os.path.join(d, *["a"] * 700))
+    r = run_cellmig("run", PAPER, "-o", d, *SHORT, ranks=ranks, timeout=60)
+    err = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]      # mpiexec adds its own words
+    assert r.returncode == 1 and len(err) == 1 and err[0].startswith(f"error: cannot use the run folder {d}"), \
+        r.stdout + r.stderr
+    assert "Traceback" not in r.stderr

@@ -154,11 +154,15 @@ def cmd_fit(a) -> int:
         if got["sig"] is None and not isinstance(exc, KeyboardInterrupt):
             progress.end("failed", f"{type(exc).__name__}: {exc}")
             raise
-        signum = got["sig"] or signal.SIGINT
+        # a signal during the best run is handled by its run (runner.execute): its number
+        # comes back in FitInterrupted's argument, not through on_signal
+        signum = got["sig"] or (exc.args[0] if isinstance(exc, FitInterrupted) and exc.args else signal.SIGINT)
         name = signal.Signals(signum).name
         n = len(progress.record["runs"])
-        progress.end("interrupted", f"{name} after {n} model run(s); the runs tried are in `runs`")
-        say(f"cellmig fit: interrupted by {name} after {n} model run(s); fit.json has the runs tried", err=True)
+        during = " during the best run, the fitted parameters recorded," if "parameters" in progress.record else ""
+        progress.end("interrupted", f"{name}{during} after {n} model run(s); the runs tried are in `runs`")
+        say(f"cellmig fit: interrupted by {name}{during} after {n} model run(s); fit.json has the runs tried",
+            err=True)
         if comm.Get_size() > 1:
             comm.Abort(128 + signum)     # the other ranks may wait in a collective call
         return 128 + signum
@@ -207,6 +211,10 @@ def _fit(a, cfg, free, keys, obs, jobs, comm, out, progress, say) -> int:
     best = with_values(cfg, keys, [record["parameters"][k]["value"] for k in keys])
     from cellmig.cli import _execute
     run_dir = os.path.join(out, "best_run")
+    # the fit's result (parameters, standard errors, covariance) is kept whatever becomes of
+    # the best run: fit.json still says running until the best run ends
+    progress.record.update(record, written=["fit.json", "best_run/"])
+    progress.write()
     code = _execute(best, run_dir, True, argv=["cellmig", "run", "(fit best point)", "-o", run_dir], replace=True,
                     config=os.path.abspath(a.config))
     if code in (128 + 2, 128 + 15):        # a signal during the best run: it is interrupted
