@@ -400,6 +400,8 @@ def serve(inp, out, petsc_tokens: list[str]) -> None:
     os.environ.update({k: v for k, v in THREAD_ENV.items() if k not in os.environ})
     from mpi4py import MPI
     from cellmig.core import options
+    if "petsc4py.PETSc" not in sys.modules:      # not the current folder's .petscrc (the parent said so)
+        options.start_petsc("cellmig-companion", petsc_tokens, comm=MPI.COMM_SELF, warn=False)
     options.init(list(petsc_tokens))
     signal.signal(signal.SIGPIPE, signal.SIG_IGN)          # a parent gone: a write error, not PETSc's abort
     from cellmig import accuracy

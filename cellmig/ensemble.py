@@ -262,10 +262,9 @@ def _init_worker(petsc_tokens: Sequence[str], local: bool, stop=False, flag=None
     from cellmig import trust
     trust.drop_cwd_from_path()      # an mpi4py.futures worker's `python -m` put it there
     from mpi4py import MPI
-    if "petsc4py.PETSc" not in sys.modules:
-        import petsc4py
-        petsc4py.init(["cellmig-worker"] + list(petsc_tokens), comm=MPI.COMM_SELF)
     from cellmig.core import options
+    if "petsc4py.PETSc" not in sys.modules:      # not the current folder's .petscrc (the parent said so)
+        options.start_petsc("cellmig-worker", petsc_tokens, comm=MPI.COMM_SELF, warn=False)
     options.init(list(petsc_tokens))
 
 

@@ -183,3 +183,29 @@ def test_sweep_workers_import_the_modules_the_user_allowed(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     summary = (tmp_path / "S" / "summary.csv").read_text()
     assert summary.count("completed") == 2, summary
+
+
+# -- what the folder a run starts in may set: PETSc's start-up files (review P5) ------------------
+
+def test_a_petscrc_in_the_current_folder_is_not_read_but_the_users_own_is(tmp_path):
+    here, home = tmp_path / "shared", tmp_path / "home"
+    here.mkdir()
+    home.mkdir()
+    (here / ".petscrc").write_text(f"-snes_monitor ascii:{tmp_path / 'x.txt'}\n")
+    (here / "petscrc").write_text(f"-ksp_view ascii:{tmp_path / 'y.txt'}\n")
+    (home / ".petscrc").write_text(f"-snes_converged_reason ascii:{tmp_path / 'mine.txt'}\n")
+    env = dict(ENV, HOME=str(home))
+    r = run_cellmig("run", PAPER, "-o", tmp_path / "r", *SHORT, ranks=2, env=env, cwd=here)
+    assert r.returncode == 0, r.stderr
+    assert not (tmp_path / "x.txt").exists() and not (tmp_path / "y.txt").exists()
+    said = [line for line in r.stderr.splitlines() if "was not read" in line]
+    assert len(said) == 2 and "./.petscrc" in said[0] and "./petscrc" in said[1], r.stderr
+    assert "on the command line" in said[0]
+    assert "converged" in (tmp_path / "mine.txt").read_text()        # ~/.petscrc is the user's own
+    # PETSC_OPTIONS wins over ~/.petscrc, as in PETSc; sweep workers read the folder's files no more
+    env["PETSC_OPTIONS"] = f"-snes_converged_reason ascii:{tmp_path / 'env.txt'}"
+    r = run_cellmig("sweep", PAPER, "-o", tmp_path / "S", *SHORT, "--param", "model.substrate.E=20 kPa,30 kPa",
+                    "-j", "2", env=env, cwd=here)
+    assert r.returncode == 0, r.stderr
+    assert "converged" in (tmp_path / "env.txt").read_text()
+    assert not (tmp_path / "x.txt").exists() and not (tmp_path / "y.txt").exists()

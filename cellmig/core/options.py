@@ -109,8 +109,7 @@ def init(petsc_tokens: list[str], comm=None) -> dict[str, str]:
             raise ValueError(f"-{k}: the run's time steps and span are the config's; use "
                              f"--set {CONFIG_OWNED[k]}=VALUE (with its unit), or cellmig restart --until")
     if "petsc4py.PETSc" not in sys.modules:
-        import petsc4py
-        petsc4py.init([sys.argv[0] if sys.argv else "cellmig"] + list(petsc_tokens), comm=comm)
+        start_petsc(sys.argv[0] if sys.argv else "cellmig", petsc_tokens, comm)
     from petsc4py import PETSc
     db = PETSc.Options()
     for k, v in opts.items():
@@ -120,6 +119,53 @@ def init(petsc_tokens: list[str], comm=None) -> dict[str, str]:
     _user.update(opts)
     _tokens[:] = list(petsc_tokens)
     return opts
+
+
+# PETSc reads these of the current directory at start-up, after ~/.petscrc: a folder one
+# cds into (someone else's) would set any option, a debugger or a file to write included
+CWD_RC = (".petscrc", "petscrc")
+
+
+def start_petsc(program: str, petsc_tokens, comm=None, warn=True) -> None:
+    """petsc4py.init with PETSc's own option sources but the current directory's: the user's
+    ~/.petscrc and PETSC_OPTIONS are read as PETSc reads them, in its order (~/.petscrc, then
+    PETSC_OPTIONS, then the command line), and ./.petscrc, ./petscrc are not (said on stderr,
+    rank 0, when `warn`). A collective call on `comm` (default MPI.COMM_WORLD)."""
+    import petsc4py
+    from mpi4py import MPI
+    comm = MPI.COMM_WORLD if comm is None else comm
+    home = os.path.join(os.path.expanduser("~"), ".petscrc")
+    # PETSc reads an options file on rank 0 only: rank 0 decides whether there is one
+    found = comm.bcast(_start_files(home) if comm.Get_rank() == 0 else None, root=0)
+    args = [program, "-skip_petscrc"]
+    if found["home"]:
+        args += ["-options_file", home]
+    env = os.environ.get("PETSC_OPTIONS", "").strip()
+    if found["home"] and env:
+        # -options_file is read with the command line, after PETSC_OPTIONS: said again after it
+        args += _env_tokens(env)
+    petsc4py.init(args + list(petsc_tokens), comm=comm)
+    if warn and comm.Get_rank() == 0:
+        for name in found["skipped"]:
+            sys.stderr.write(f"warning: ./{name} in the current folder was not read (PETSc options from a "
+                             f"folder could be anyone's); give them on the command line: cellmig ... -- "
+                             f"$(grep -v '^#' {name})\n")
+
+
+def _start_files(home: str) -> dict:
+    skipped = []
+    for name in CWD_RC:
+        if os.path.isfile(name) and not (os.path.isfile(home) and os.path.samefile(name, home)):
+            skipped.append(name)
+    return {"home": os.path.isfile(home), "skipped": skipped}
+
+
+def _env_tokens(env: str) -> list[str]:
+    import shlex
+    try:
+        return shlex.split(env)
+    except ValueError:
+        return env.split()
 
 
 def command_line_tokens() -> list[str]:
