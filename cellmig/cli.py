@@ -427,9 +427,11 @@ def build_parser():
     sw.add_argument("config")
     sw.add_argument("--param", action="append", required=True, metavar="KEY=V1,V2,...")
     sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    sw.add_argument("-o", "--output", help="sweep folder (default runs/<config>-sweep)")
+    sw.add_argument("-o", "--output", help="sweep folder (default runs/<config>-sweep, or the next free "
+                                           "runs/<config>-sweep-2, ... if it holds another config file's sweep)")
     sw.add_argument("--force", action="store_true",
-                    help="write the sweep into a folder that holds files cellmig did not write (they are left alone)")
+                    help="write the sweep into a folder that holds files cellmig did not write (they are left alone), "
+                         "or another config file's sweep (its points of the same name are rerun where they differ)")
     sw.add_argument("-j", "--jobs", type=int, default=None, metavar="N",
                     help="run N points at once in local worker processes (0: one per core); under "
                          "`mpiexec -n K python -m mpi4py.futures -m cellmig sweep` on its K-1 workers instead")
