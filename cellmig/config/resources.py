@@ -15,10 +15,9 @@ from __future__ import annotations
 
 import os
 
-# bytes per unknown, by mesh dimension: lower bounds of the measured peaks (all ranks) over
-# the unknowns. 1D strip: 2.2 kB at 4e5 unknowns (two backward-Euler steps; the accuracy
-# estimate's companion runs, on by default in 1D, 4.7–5.9 kB); 2D membrane: 6.8–7.4 kB at
-# 1.6e5–1e6 (direct and iterative); 3D slab: 30–36 kB at 3.5e4–5.3e5
+# bytes per unknown, by mesh dimension: below every measured peak (all ranks) per unknown, so
+# that an estimate never refuses what runs; the measurements are in docs/solvers.md, "Memory
+# at validate"
 BYTES_PER_UNKNOWN = {1: 1.5e3, 2: 6.0e3, 3: 25.0e3}
 
 

@@ -33,7 +33,7 @@ import numpy as np
 from petsc4py import PETSc
 
 from .checkpoint import (CHECKED_FROM, FORMAT, VERSION, CheckpointError, as_hex, check_record, check_room, checksum,
-                         damaged, free_bytes, no_room, on_every_rank, plain_file, remove_quietly, total_checksums)
+                         damaged, on_every_rank, plain_file, remove_quietly, total_checksums)
 
 SIGNATURE = b"\x89HDF\r\n\x1a\n"
 
@@ -173,12 +173,7 @@ def _agreed(comm, path: str, need: int, fn):
         out, err = None, (errno.EIO, f"the checkpoint could not be written ({_petsc_message(exc)})")
     errs = [e for e in comm.allgather(err) if e] if comm.Get_size() > 1 else [e for e in [err] if e]
     if errs:
-        full = None
-        if comm.Get_rank() == 0:
-            free = free_bytes(os.path.dirname(path) or ".")
-            full = free is not None and free < need
-        if comm.bcast(full, root=0):
-            raise no_room(path, need)
+        check_room(comm, path, need)      # ENOSPC where the disk filled during the write
         raise on_every_rank(OSError(errs[0][0], errs[0][1], path))
     return out
 
