@@ -209,3 +209,28 @@ def test_a_petscrc_in_the_current_folder_is_not_read_but_the_users_own_is(tmp_pa
     assert r.returncode == 0, r.stderr
     assert "converged" in (tmp_path / "env.txt").read_text()
     assert not (tmp_path / "x.txt").exists() and not (tmp_path / "y.txt").exists()
+
+
+# -- a .geo that changes the process environment; where a --set's file is named (review P8) ------
+
+@pytest.mark.parametrize("line, word", [('SetEnv("OMP_NUM_THREADS", "64");', "SetEnv changes the process environment"),
+                                        ('home = GetEnv("HOME");', "GetEnv reads the process environment")])
+def test_a_geo_that_sets_or_reads_the_environment_is_refused(tmp_path, line, word):
+    """The environment outlives the mesh: programs started later (solvers, compilers) inherit it."""
+    cfg = _gmsh_scene(tmp_path, RECTANGLE + line + "\n")
+    for args in (["validate", cfg], ["run", cfg, "-o", tmp_path / "r", "-q", *SHORT]):
+        r = run_cellmig(*args, cwd=tmp_path)
+        assert r.returncode == 2 and f"mesh.geo:5: {word}" in r.stderr, r.stderr
+    assert not (tmp_path / "r" / "history.csv").exists()
+
+
+@pytest.mark.parametrize("given", ["model.substrate={type: profile, file: FILE}",
+                                   "model={substrate: {type: profile, file: FILE}}"])
+def test_a_fifo_or_device_given_by_set_is_named_as_set(tmp_path, given):
+    fifo = tmp_path / "profile.csv"
+    os.mkfifo(fifo)
+    for target in (fifo, "/dev/zero"):
+        r = run_cellmig("validate", PAPER, "--set", given.replace("FILE", str(target)), timeout=20)
+        assert r.returncode == 2, r.stderr
+        assert r.stderr.startswith("error: --set: model.substrate.file: file "), r.stderr
+        assert "not a regular file" in r.stderr and os.path.basename(PAPER) not in r.stderr, r.stderr

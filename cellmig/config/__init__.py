@@ -23,8 +23,19 @@ def _set_path(data: dict, dotted: str, value, lines: dict):
             raise ConfigError(SET_MARK, None, dotted, f"{k} is not a section")
         cur = nxt
     cur[keys[-1]] = value
-    lines[dotted] = None
-    lines.setdefault("__set__", set()).add(dotted)
+    # the value replaces the config's: its keys (a mapping given whole) are --set's, none the file's
+    for k in [k for k in lines if k.startswith(dotted + ".")]:
+        del lines[k]
+    for p in _dotted_paths(dotted, value):
+        lines[p] = None
+        lines.setdefault("__set__", set()).add(p)
+
+
+def _dotted_paths(dotted: str, value):
+    yield dotted
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for k, v in items:
+        yield from _dotted_paths(f"{dotted}.{k}", v)
 
 
 def parse_set(item: str):

@@ -108,6 +108,9 @@ _GEO_FORBIDDEN = {
                      "FileName"), "reads another file"),
     **dict.fromkeys(("Save", "Print", "CreateDir", "DeleteFile", "RenameFile", "RemoveFile"), "writes files"),
     "Sleep": "pauses the process", "Exit": "ends the process", "Plugin": "runs a gmsh plugin",
+    # the environment is the process's: programs started later (solvers, compilers) inherit it
+    "SetEnv": "changes the process environment", "GetEnv": "reads the process environment",
+    **dict.fromkeys(("GetValue", "GetStringValue"), "asks for input on the terminal"),
     "S2N": "makes a name from a string (it could name any command)",
     "StringToName": "makes a name from a string (it could name any command)",
 }
