@@ -198,8 +198,10 @@ class RunFolder:
     def write(self):
         from cellmig import folders
         from cellmig.core.output import _atomic_write
-        try:      # what this run wrote so far: the files a later run in this folder may remove
-            self.info[folders.KEY] = folders.written(self.path, self._before, self._kept, ALWAYS_WRITTEN)
+        from cellmig.core.options import viewer_files
+        try:      # what this run wrote so far (its config's viewer files too): what a later run here may remove
+            self.info[folders.KEY] = folders.written(self.path, self._before, self._kept,
+                                                     ALWAYS_WRITTEN + tuple(viewer_files(self.path)))
         except OSError:
             pass
         _atomic_write(os.path.join(self.path, "run.json"), json.dumps(self.info, indent=2, default=str))

@@ -17,7 +17,7 @@ import time
 import numpy as np
 from mpi4py import MPI
 
-from cellmig import diagnostics
+from cellmig import diagnostics, trust
 from cellmig.checkpointing import Checkpointer
 from cellmig.core import checkpoint
 from cellmig.core import options as petsc_options
@@ -143,8 +143,10 @@ class Simulation:
             line_search=sc.get("line_search", "bt"), snes_rtol=float(sc.get("snes_rtol", 1e-10)),
             snes_atol=float(sc.get("snes_atol", 1e-10)), snes_max_it=int(sc.get("snes_max_it", 25)),
             update_tolerance=(float(sc["update_tolerance"]) if sc.get("update_tolerance") else None),
-            # a config's viewer files land in the run folder (none without one): core/options.py
-            options=petsc_options.confine(dict(sc.get("petsc_options", {}) or {}), self.outdir, self.comm),
+            # a config's viewer files land in the run folder (none without one), never on cellmig's
+            # own files there nor on one the run did not write: core/options.py
+            options=petsc_options.confine(dict(sc.get("petsc_options", {}) or {}), self.outdir, self.comm,
+                                          reserved=trust.cellmig_file, own=lambda: _recorded(self.outdir)),
         )
 
     @property
@@ -310,3 +312,15 @@ class Simulation:
         self.checkpoints.forget()
         self.X.destroy()
         self.problem.destroy()
+
+
+def _recorded(folder: str) -> list[str]:
+    """What the run folder's record (run.json `written`) says this run wrote there: a restart's
+    earlier segments' files, which its viewers may write again."""
+    import json
+    try:
+        with open(os.path.join(folder, "run.json")) as fh:
+            written = json.load(fh).get("written") or []
+    except (OSError, ValueError, AttributeError):
+        return []
+    return [e for e in written if isinstance(e, str)]

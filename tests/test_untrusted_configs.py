@@ -211,6 +211,33 @@ def test_a_petscrc_in_the_current_folder_is_not_read_but_the_users_own_is(tmp_pa
     assert not (tmp_path / "x.txt").exists() and not (tmp_path / "y.txt").exists()
 
 
+
+# -- a config's viewers and cellmig's own files in the run folder (review P6) ---------------------
+
+def test_config_viewers_cannot_overwrite_cellmigs_files_or_ones_already_in_the_folder(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("solver:\n  petsc_options:\n    snes_monitor: 'ascii:run.json'\n    ksp_view: ':history.csv'\n"
+                   "    ksp_monitor: ':.cellmig.lock'\n    snes_view: ':./fields/fields_000001.vtu'\n")
+    r = run_cellmig("validate", cfg)
+    assert r.returncode == 2, r.stderr
+    for line, key in [(3, "snes_monitor"), (4, "ksp_view"), (5, "ksp_monitor"), (6, "snes_view")]:
+        assert f"c.yaml:{line}: solver.petsc_options.{key}:" in r.stderr, (key, r.stderr)
+    assert r.stderr.count("is one of cellmig's own files in the run folder") == 4, r.stderr
+    # a file beside the run (--force writes beside it) is not a viewer's to overwrite
+    run = tmp_path / "r"
+    run.mkdir()
+    (run / "thesis.tex").write_text("mine\n")
+    r = run_cellmig("run", PAPER, "-o", run, "--force", "-q", *SHORT,
+                    "--set", "solver.petsc_options={ksp_view: ':thesis.tex'}")
+    assert r.returncode != 0 and "'thesis.tex' was in the run folder before this run" in r.stderr, r.stderr
+    assert (run / "thesis.tex").read_text() == "mine\n"
+    # the run's own viewer file, written again by its restart, is the run's
+    opts = ["--set", "solver.petsc_options={ksp_view: ':ksp.txt'}", "--set", "output.checkpoint_every=5"]
+    run_cellmig("run", PAPER, "-o", tmp_path / "r2", "-q", *SHORT, *opts, check=True)
+    assert "ksp.txt" in (tmp_path / "r2" / "run.json").read_text()
+    run_cellmig("restart", tmp_path / "r2", "--until", "20 min", "-q", check=True)
+    assert "KSP Object" in (tmp_path / "r2" / "ksp.txt").read_text()
+
 # -- a .geo that changes the process environment; where a --set's file is named (review P8) ------
 
 @pytest.mark.parametrize("line, word", [('SetEnv("OMP_NUM_THREADS", "64");', "SetEnv changes the process environment"),

@@ -233,6 +233,9 @@ _FILE_VIEWERS = ("ascii", "binary", "hdf5", "vtk")
 _ALL_VIEWERS = ("ascii", "binary", "draw", "socket", "matlab", "saws", "vtk", "hdf5", "glvis", "exodusii",
                 "adios", "cgns", "pvtk", "mathematica", "string", "vu", "python")
 FOLDER_ONLY = "a config's viewers and files stay in the run folder (a relative name); the command line may say more"
+OWN_FILES = "a config's viewers write files of their own there"
+# folder (real path) -> the names a config's viewers were given there (`confine`), for the run's record
+_viewer_files: dict[str, set[str]] = {}
 
 
 def _file_valued(key: str) -> bool:
@@ -243,16 +246,46 @@ def _viewer_valued(key: str) -> bool:
     return "view" in key or "monitor" in key
 
 
-def config_option_refusals(options: dict) -> list[tuple[str, str]]:
+def config_option_refusals(options: dict, reserved=None) -> list[tuple[str, str]]:
     """(key, why) for each option of a config's solver.petsc_options that it may not give:
     one that runs a program, imports code, reads another file, or writes outside the run
-    folder (an absolute name, `..`). [] when every one may be given."""
+    folder (an absolute name, `..`), or, with `reserved(name)` (a name relative to the run
+    folder), onto a file the caller keeps for itself. [] when every one may be given."""
     out = []
     for k, v in (options or {}).items():
-        why = _refusal(str(k).lstrip("-"), _text(v))
+        key, text = str(k).lstrip("-"), _text(v)
+        why = _refusal(key, text)
+        if why is None and reserved is not None:
+            why = next((_reserved_refusal(n) for n in _file_names(key, text) if reserved(_relative(n))), None)
         if why:
             out.append((str(k), why))
     return out
+
+
+def _file_names(key: str, text: str) -> list[str]:
+    """The file names an option (one `_refusal` lets through) makes PETSc write, relative to the run folder."""
+    if not text:
+        return []
+    if _file_valued(key):
+        return [text]
+    if not _viewer_valued(key):
+        return []
+    names = []
+    for part in text.split(","):
+        vtype, name, _, _ = _split_viewer(part.strip())
+        if name is None and vtype.lower().endswith("binary"):
+            name = "binaryoutput"
+        if name and not (vtype.lower() == "draw" or (vtype.lower() in ("", "ascii") and name in ("stdout", "stderr"))):
+            names.append(name)
+    return names
+
+
+def _relative(name: str) -> str:
+    return os.path.normpath(name).replace(os.sep, "/")
+
+
+def _reserved_refusal(name: str) -> str:
+    return f"{name!r} is one of cellmig's own files in the run folder; {OWN_FILES} (another name)"
 
 
 def _refusal(key: str, value: str) -> str | None:
@@ -319,17 +352,18 @@ def _name_refusal(name: str) -> str | None:
     return None
 
 
-def confine(options: dict, folder: str | None, comm=None) -> dict:
+def confine(options: dict, folder: str | None, comm=None, reserved=None, own=None) -> dict:
     """A config's options with every viewer's or file option's relative file name made the
     path inside `folder` (PETSc would open it relative to the current directory). Without a
     folder (a companion run, a library call) those options are left out. Raises ValueError
-    for an option config_option_refusals refuses, or a name that is a symbolic link or
-    reaches outside the folder through one. Rank 0 looks at the folder; every rank gets its
-    answer (a collective call on `comm`)."""
+    for an option config_option_refusals refuses, a name that is a symbolic link or reaches
+    outside the folder through one, a name `reserved(rel)` keeps, or a file already in the
+    folder that `own()` (the names this run may overwrite: its record) does not list. Rank 0
+    looks at the folder; every rank gets its answer (a collective call on `comm`)."""
     answer = None
     if comm is None or comm.Get_rank() == 0:
         try:
-            answer = (True, _confined(options or {}, folder))
+            answer = (True, _confined(options or {}, folder, _Guard(reserved, own)))
         except ValueError as exc:
             answer = (False, str(exc))
     if comm is not None and comm.Get_size() > 1:
@@ -340,8 +374,35 @@ def confine(options: dict, folder: str | None, comm=None) -> dict:
     return value
 
 
-def _confined(options: dict, folder: str | None) -> dict:
+class _Guard:
+    """What a config's file name in the run folder may not be: a name the caller keeps
+    (cellmig's own files), or a file there before the run that is not the run's own."""
+
+    def __init__(self, reserved=None, own=None):
+        self.reserved, self.own, self._own = reserved, own, None
+
+    def check(self, root: str, path: str, name: str, key) -> None:
+        rel = _relative(os.path.relpath(path, root))
+        if self.reserved is not None and self.reserved(rel):
+            raise ValueError(f"solver.petsc_options.{key}: {_reserved_refusal(name)}")
+        if os.path.lexists(path):
+            if self._own is None:
+                self._own = set(self.own() if self.own else ())
+            if rel not in self._own and rel not in _viewer_files.get(root, ()):   # nor this process's run
+                raise ValueError(f"solver.petsc_options.{key}: {name!r} was in the run folder before this run "
+                                 f"and is not the run's; {OWN_FILES} (another name, or give the option "
+                                 f"on the command line)")
+        _viewer_files.setdefault(root, set()).add(rel)
+
+
+def viewer_files(folder: str) -> list[str]:
+    """The names (relative to `folder`) a config's viewers were given there, on rank 0: files the run writes."""
+    return sorted(_viewer_files.get(os.path.realpath(folder), ()))
+
+
+def _confined(options: dict, folder: str | None, guard=None) -> dict:
     out = {}
+    guard = guard or _Guard()
     root = os.path.realpath(folder) if folder else None
     for k, v in options.items():
         key, text = str(k).lstrip("-"), _text(v)
@@ -349,9 +410,9 @@ def _confined(options: dict, folder: str | None) -> dict:
         if why:
             raise ValueError(f"solver.petsc_options.{k}: {why}")
         if _file_valued(key) and text:
-            new = _inside(root, text, k)
+            new = _inside(root, text, k, guard)
         elif _viewer_valued(key) and text:
-            parts = [_confined_viewer(root, p, k) for p in text.split(",")]
+            parts = [_confined_viewer(root, p, k, guard) for p in text.split(",")]
             new = None if None in parts else ",".join(parts)
         else:
             new = v
@@ -360,18 +421,18 @@ def _confined(options: dict, folder: str | None) -> dict:
     return out
 
 
-def _confined_viewer(root, spec: str, key):
+def _confined_viewer(root, spec: str, key, guard):
     vtype, name, fmt, mode = _split_viewer(spec.strip())
     if name is None and vtype.lower().endswith("binary"):     # PETSc's default: binaryoutput in the cwd
         vtype, name = "binary", "binaryoutput"
     if name is None or vtype.lower() == "draw" or (vtype.lower() in ("", "ascii") and name in ("", "stdout", "stderr")):
         return spec
-    path = _inside(root, name, key)
+    path = _inside(root, name, key, guard)
     return None if path is None else ":".join([vtype, path, fmt, mode]).rstrip(":")
 
 
-def _inside(root: str | None, name: str, key) -> str | None:
-    """`name` as a path inside the folder `root` (None without a folder)."""
+def _inside(root: str | None, name: str, key, guard) -> str | None:
+    """`name` as a path inside the folder `root` (None without a folder), as `guard` allows."""
     if root is None:
         return None
     path = os.path.join(root, name)
@@ -379,6 +440,7 @@ def _inside(root: str | None, name: str, key) -> str | None:
     if os.path.islink(path) or os.path.commonpath([root, real]) != root:
         raise ValueError(f"solver.petsc_options.{key}: {name!r} in the run folder is a symbolic link or "
                          f"reaches outside it ({real}); {FOLDER_ONLY}")
+    guard.check(root, path, name, key)
     return path
 
 
