@@ -138,6 +138,7 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None, 
 def _execute_claimed(cfg, folder, t_end, restart_from, argv):
     from cellmig.config import resolved_yaml
     from cellmig.core.checkpoint import CheckpointError
+    from cellmig.core.options import OptionRefused
     from cellmig.provenance import fingerprint
     from cellmig.runner import die_everywhere, execute
     from cellmig.simulation import Simulation
@@ -178,7 +179,7 @@ def _execute_claimed(cfg, folder, t_end, restart_from, argv):
     except PermissionError as exc:
         say(f"error: {exc}", err=True)
         return 1
-    except CheckpointError as exc:       # raised on every rank alike (a checkpoint for another mesh)
+    except (CheckpointError, OptionRefused) as exc:   # raised on every rank alike (a checkpoint for another mesh)
         folder.finish("failed", str(exc))
         say(f"error: {exc}", err=True)
         return EXIT_CONFIG

@@ -229,7 +229,8 @@ def test_config_viewers_cannot_overwrite_cellmigs_files_or_ones_already_in_the_f
     (run / "thesis.tex").write_text("mine\n")
     r = run_cellmig("run", PAPER, "-o", run, "--force", "-q", *SHORT,
                     "--set", "solver.petsc_options={ksp_view: ':thesis.tex'}")
-    assert r.returncode != 0 and "'thesis.tex' was in the run folder before this run" in r.stderr, r.stderr
+    assert r.returncode == 2 and "'thesis.tex' was in the run folder before this run" in r.stderr, r.stderr
+    assert r.stderr.startswith("error: solver.petsc_options.ksp_view:") and len(r.stderr.strip().splitlines()) == 1
     assert (run / "thesis.tex").read_text() == "mine\n"
     # the run's own viewer file, written again by its restart, is the run's
     opts = ["--set", "solver.petsc_options={ksp_view: ':ksp.txt'}", "--set", "output.checkpoint_every=5"]

@@ -370,8 +370,12 @@ def confine(options: dict, folder: str | None, comm=None, reserved=None, own=Non
         answer = comm.bcast(answer, root=0)
     ok, value = answer
     if not ok:
-        raise ValueError(value)
+        raise OptionRefused(value)
     return value
+
+
+class OptionRefused(ValueError):
+    """A config's PETSc option refused when the run starts: raised on every rank alike."""
 
 
 class _Guard:
