@@ -394,8 +394,8 @@ class _Guard:
                 self._own = set(self.own() if self.own else ())
             if rel not in self._own and rel not in _viewer_files.get(root, ()):   # nor this process's run
                 raise ValueError(f"solver.petsc_options.{key}: {name!r} was in the run folder before this run "
-                                 f"and is not the run's; {OWN_FILES} (another name, or give the option "
-                                 f"on the command line)")
+                                 f"and is not the run's ({OWN_FILES}): remove it, choose another name, "
+                                 f"or give the option on the command line")
         _viewer_files.setdefault(root, set()).add(rel)
 
 
