@@ -278,7 +278,9 @@ def _fit_args(tmp_path, out, slow=False):
     vals = run_with_sensitivities(cfg, [], [], times, ["x_min", "x_max"])[0]
     d = tmp_path / "d.csv"
     data.write(str(d), times, ["x_min", "x_max"], vals, np.full_like(vals, 0.1), time_unit="h")
-    sets = FIT_SETS + (["domain.cells=400", "time.dt=20 s"] if slow else [])
+    # slow: every use stops the fit by a signal after its first model run; the rest must still be
+    # running then, also on a loaded machine
+    sets = FIT_SETS + (["domain.cells=400", "time.dt=5 s"] if slow else [])
     return ["fit", os.path.join(ROOT, "configs/gradient_i.yaml"), *sum((["--set", s] for s in sets), []),
             "--set", "model.flow_rule.gamma=2e-5 um/(kPa*s)", "--data", d,
             "--free", "model.flow_rule.gamma=1e-7 um/(kPa*s)..1e-3 um/(kPa*s)", "-o", out]
