@@ -184,19 +184,7 @@ def _execute_claimed(cfg, folder, t_end, restart_from, argv):
         say(f"error: {exc}", err=True)
         return EXIT_CONFIG
     except OSError as exc:
-        # a full disk mid-run: what was written before is intact (every file is written
-        # beside and renamed, the history is appended row by row); a vanished folder is not
-        if not os.path.isdir(folder.path):
-            msg = (f"the run folder {folder.path} was removed while the run was writing "
-                   f"({exc.strerror or exc} at {exc.filename or folder.path}); the run stopped")
-        else:
-            msg = (f"{exc.strerror or exc} while writing {exc.filename or folder.path}; the run stopped, files "
-                   "written before are intact")
-            folder.finish("failed", msg)
-        say(f"error: {msg}", err=True)
-        if comm.Get_size() > 1 and not getattr(exc, "on_every_rank", False):
-            comm.Abort(1)       # raised on some ranks only (a file rank 0 writes): end the others
-        return 1
+        return _write_failed(folder, exc)
     except Exception as exc:
         if comm.Get_size() == 1:
             folder.finish("failed", f"{type(exc).__name__}: {exc}")
@@ -204,6 +192,23 @@ def _execute_claimed(cfg, folder, t_end, restart_from, argv):
             return 1
         die_everywhere(comm, folder, exc)
         return 1
+
+
+def _write_failed(folder, exc: OSError) -> int:
+    """A run stopped by a failed write: said, and recorded where the folder still exists."""
+    # a full disk mid-run: what was written before is intact (every file is written
+    # beside and renamed, the history is appended row by row); a vanished folder is not
+    if not os.path.isdir(folder.path):
+        msg = (f"the run folder {folder.path} was removed while the run was writing "
+               f"({exc.strerror or exc} at {exc.filename or folder.path}); the run stopped")
+    else:
+        msg = (f"{exc.strerror or exc} while writing {exc.filename or folder.path}; the run stopped, files "
+               "written before are intact")
+        folder.finish("failed", msg)
+    say(f"error: {msg}", err=True)
+    if folder.comm.Get_size() > 1 and not getattr(exc, "on_every_rank", False):
+        folder.comm.Abort(1)       # raised on some ranks only (a file rank 0 writes): end the others
+    return 1
 
 
 def cmd_run(a):
