@@ -444,3 +444,15 @@ def test_an_unexpected_error_while_claiming_reaches_every_rank(tmp_path, ranks):
     assert r.returncode == 1 and len(err) == 1 and err[0].startswith(f"error: cannot use the run folder {d}"), \
         r.stdout + r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_a_refit_with_force_over_a_converged_fit_runs_its_best_run(tmp_path):
+    """A refit with --force over a converged fit removed the old best run's files but its
+    run.log, and the new best run then refused best_run/ as a folder of other files (exit 2)."""
+    out = tmp_path / "fit"
+    args = _fit_args(tmp_path, out)
+    run_cellmig(*args, check=True)
+    (out / "best_run" / "mine.txt").write_text("m")       # a user's file beside the best run stays
+    r = run_cellmig(*args, "--force")
+    assert r.returncode == 0 and _fit_record(out)["status"] == "converged", r.stdout + r.stderr
+    assert _status(out / "best_run") == "completed" and (out / "best_run" / "mine.txt").read_text() == "m"

@@ -89,6 +89,12 @@ def _clear_old_fit(claim) -> None:
     old = folders.inspect(best)
     if old.kind == "run":
         folders.remove_written(best, old.info)
+        # its log too: every run in a folder appends to run.log, so remove_written keeps it, but
+        # this best run is the old fit's own (best_run/ is in its record) and goes with it; left
+        # alone it would make best_run/ a folder of other files to the new fit's best run
+        for n in folders.KEPT:
+            if os.path.isfile(os.path.join(best, n)) and not os.path.islink(os.path.join(best, n)):
+                os.remove(os.path.join(best, n))
         try:
             os.rmdir(best)      # only if empty: files beside the run stay
         except OSError:
@@ -215,8 +221,9 @@ def _fit(a, cfg, free, keys, obs, jobs, comm, out, progress, say) -> int:
     # the best run: fit.json still says running until the best run ends
     progress.record.update(record, written=["fit.json", "best_run/"])
     progress.write()
+    # the fit's --force reaches its best run: files a user put in best_run/ are written beside
     code = _execute(best, run_dir, True, argv=["cellmig", "run", "(fit best point)", "-o", run_dir], replace=True,
-                    config=os.path.abspath(a.config))
+                    config=os.path.abspath(a.config), force=a.force)
     if code in (128 + 2, 128 + 15):        # a signal during the best run: it is interrupted
         raise FitInterrupted(code - 128)
     record["best_run"] = os.path.abspath(run_dir)
