@@ -215,7 +215,7 @@ def cmd_run(a):
     sets = list(a.set) + ([f"accuracy.target={a.accuracy}"] if a.accuracy is not None else [])
     cfg, _ = _load(a.config, sets)
     return _execute(cfg, _run_folder(cfg, a.config, a.output), a.quiet, force=a.force,
-                    config=os.path.abspath(a.config) if a.config else None, auto=not a.output)
+                    config=os.path.realpath(a.config) if a.config else None, auto=not a.output)
 
 
 def cmd_restart(a):

@@ -139,6 +139,24 @@ def remove_written(path: str, info: dict | None, own_names=cellmig_named) -> lis
 
 RUN_DIRS = ("fields", "checkpoints")
 
+# run.json's list of the files a run's config viewers (solver.petsc_options) wrote
+VIEWERS_KEY = "viewer_files"
+
+
+def viewer_files_left(path: str, info: dict | None) -> list[str]:
+    """The replaced run's viewer files (`info`: its run.json) still in `path`: remove_written
+    leaves them (they bear no cellmig name), and the run replacing it may write them again.
+    Only the names the record lists both as written and as viewer files, inside the folder
+    and not through a link."""
+    info = info or {}
+    written_ = set(e for e in info.get(KEY) or [] if isinstance(e, str))
+    out = []
+    for rel in info.get(VIEWERS_KEY) or []:
+        p = _inside(path, rel) if isinstance(rel, str) and rel in written_ else None
+        if p is not None and os.path.isfile(p) and not os.path.islink(p):
+            out.append(rel)
+    return sorted(out)
+
 
 def collision(path: str, names=cellmig_named, dirs=RUN_DIRS) -> str | None:
     """A file in `path` that cellmig did not write but would overwrite (or append to), or a

@@ -155,7 +155,10 @@ class RunFolder:
             old = self.read()
             removed = [] if restart else folders.remove_written(self.path, old)
             self._before = folders.snapshot(self.path)
-            self._kept = list(old.get(folders.KEY) or []) if restart else []
+            # a restart keeps its record; a run replacing another takes over the replaced run's
+            # own viewer files (its config's, which remove_written leaves: not cellmig's names),
+            # so that the same config's viewers may write them again
+            self._kept = list(old.get(folders.KEY) or []) if restart else folders.viewer_files_left(self.path, old)
             self._logfh = open(os.path.join(self.path, "run.log"), "a")
             if claim.said:       # printed when the folder was chosen
                 self.log(claim.said, echo=False)
@@ -200,8 +203,10 @@ class RunFolder:
         from cellmig.core.output import _atomic_write
         from cellmig.core.options import viewer_files
         try:      # what this run wrote so far (its config's viewer files too): what a later run here may remove
-            self.info[folders.KEY] = folders.written(self.path, self._before, self._kept,
-                                                     ALWAYS_WRITTEN + tuple(viewer_files(self.path)))
+            viewers = tuple(viewer_files(self.path))
+            self.info[folders.KEY] = folders.written(self.path, self._before, self._kept, ALWAYS_WRITTEN + viewers)
+            if viewers:
+                self.info[folders.VIEWERS_KEY] = sorted(set(viewers) | set(self.info.get(folders.VIEWERS_KEY) or ()))
         except OSError:
             pass
         _atomic_write(os.path.join(self.path, "run.json"), json.dumps(self.info, indent=2, default=str))

@@ -233,7 +233,7 @@ class Sweep:
     def claim(self):
         from cellmig import folders
         a = self.a
-        self.config = os.path.abspath(a.config)
+        self.config = os.path.realpath(a.config)
         default = os.path.join("runs", os.path.splitext(os.path.basename(a.config))[0] + "-sweep")
         # without -o: runs/<stem>-sweep, or the next free -2, -3, ... if it holds another config's sweep
         held = folders.claim_or_exit(self.comm, a.output or default, "sweep", sys.argv,

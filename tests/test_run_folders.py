@@ -456,3 +456,31 @@ def test_a_refit_with_force_over_a_converged_fit_runs_its_best_run(tmp_path):
     r = run_cellmig(*args, "--force")
     assert r.returncode == 0 and _fit_record(out)["status"] == "converged", r.stdout + r.stderr
     assert _status(out / "best_run") == "completed" and (out / "best_run" / "mine.txt").read_text() == "m"
+
+
+def test_a_rerun_with_a_config_viewer_replaces_its_own_run(tmp_path):
+    """A config viewer's file (`ksp_view: ':ksp.txt'`) is the run's: `--force` over that run,
+    and a sweep's rerun of a changed point, write it again and complete (they removed the old
+    run first and then refused its viewer file as someone else's). A user's file of that name
+    in a folder is still refused."""
+    viewer = ["--set", "solver.petsc_options={ksp_view: ':ksp.txt'}"]
+    d = tmp_path / "v1"
+    r = run_cellmig("run", PAPER, "-o", d, *SHORT, *viewer)
+    assert r.returncode == 0 and (d / "ksp.txt").exists(), r.stdout + r.stderr
+    first = (d / "ksp.txt").stat().st_mtime_ns
+    r = run_cellmig("run", PAPER, "-o", d, *SHORT, *viewer, "--force")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert json.load(open(d / "run.json"))["status"] == "completed"
+    assert (d / "ksp.txt").stat().st_mtime_ns != first and (d / "checkpoints").is_dir()
+    sw = tmp_path / "sw"
+    for end in ("1 h", "2 h"):
+        r = run_cellmig("sweep", PAPER, "--set", f"time.end={end}", "--set", "output.figures=false", *viewer,
+                        "--param", "model.traction.xi=8 Pa", "-o", sw)
+        assert r.returncode == 0, r.stdout + r.stderr
+    assert json.load(open(sw / "xi=8_Pa" / "run.json"))["t"] == 7200
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "ksp.txt").write_text("my notes")
+    r = run_cellmig("run", PAPER, "-o", mine, *SHORT, *viewer, "--force")
+    assert r.returncode == 2 and "ksp.txt" in r.stderr, r.stdout + r.stderr
+    assert (mine / "ksp.txt").read_text() == "my notes"

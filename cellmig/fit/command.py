@@ -66,7 +66,7 @@ def _claim(a, comm, say):
 
     from cellmig import folders
     out = a.output or os.path.join("runs", os.path.splitext(os.path.basename(a.config))[0] + "-fit")
-    claim = folders.claim_or_exit(comm, out, "fit", sys.argv, force=a.force, config=os.path.abspath(a.config),
+    claim = folders.claim_or_exit(comm, out, "fit", sys.argv, force=a.force, config=os.path.realpath(a.config),
                                   auto=not a.output, collides=_fit_named, prepare=_clear_old_fit)
     if isinstance(claim, int):
         return claim
@@ -138,7 +138,7 @@ def cmd_fit(a) -> int:
     import datetime as dt
 
     import cellmig
-    head = {"cellmig": cellmig.__version__, "command": list(sys.argv), "config": os.path.abspath(a.config),
+    head = {"cellmig": cellmig.__version__, "command": list(sys.argv), "config": os.path.realpath(a.config),
             "data": os.path.abspath(a.data), "sets": list(a.set), "free": list(a.free), "mpi_size": comm.Get_size(),
             "start": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")}
     got = {"sig": None}
