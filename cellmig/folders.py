@@ -290,7 +290,7 @@ def write_sweep_record(path: str, config: str | None, command) -> None:
     """The sweep folder's record (SWEEP_RECORD): which config file its points belong to."""
     from cellmig import __version__
     rec = {"cellmig": __version__, "kind": "sweep", "config": config,
-           "command": " ".join(["cellmig", *map(str, command[1:])]), "since": _now()}
+           "command": " ".join(["cellmig", *map(str, command[1:])]), "since": now()}
     tmp = os.path.join(path, SWEEP_RECORD + ".tmp")
     with open(tmp, "w") as fh:
         json.dump(rec, fh, indent=1)
@@ -319,7 +319,8 @@ class Lock:
         self.release()
 
 
-def _now() -> str:
+def now() -> str:
+    """The time now in UTC, to the second: how run.json, fit.json and the lock say when."""
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
@@ -339,7 +340,7 @@ def lock(path: str, command) -> Lock:
                                    "writing it at the same time would not be refused")
     # the command as typed (argv[0] is python's path to cellmig/cli.py or the cellmig script)
     me = {"pid": os.getpid(), "host": socket.gethostname(), "command": " ".join(["cellmig", *map(str, command[1:])]),
-          "since": _now()}
+          "since": now()}
     os.ftruncate(fd, 0)
     os.pwrite(fd, json.dumps(me).encode(), 0)
     return Lock(fd, p)

@@ -21,10 +21,7 @@ import traceback
 from mpi4py import MPI
 
 import cellmig
-
-
-def _now():
-    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+from cellmig.folders import now as _now
 
 
 @functools.lru_cache(maxsize=1)

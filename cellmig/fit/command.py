@@ -6,7 +6,6 @@ import os
 EXIT_CONFIG = 2
 
 
-
 def _fit_named(rel: str) -> bool:
     """A fit folder's own names (a run folder's fit.json would be overwritten; best_run/ is the fit's)."""
     from cellmig.folders import FIT_NAMES
@@ -51,9 +50,8 @@ class Progress:
         self.write()
 
     def end(self, status: str, reason=None, **record):
-        import datetime as dt
-        self.record.update(record, status=status, reason=reason,
-                           end=dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"))
+        from cellmig.folders import now
+        self.record.update(record, status=status, reason=reason, end=now())
         self.write()
 
 
@@ -135,12 +133,11 @@ def cmd_fit(a) -> int:
     claim = _claim(a, comm, say)
     if isinstance(claim, int):
         return claim
-    import datetime as dt
-
     import cellmig
+    from cellmig.folders import now
     head = {"cellmig": cellmig.__version__, "command": list(sys.argv), "config": os.path.realpath(a.config),
             "data": os.path.abspath(a.data), "sets": list(a.set), "free": list(a.free), "mpi_size": comm.Get_size(),
-            "start": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")}
+            "start": now()}
     got = {"sig": None}
 
     def on_signal(signum, frame):
