@@ -65,7 +65,7 @@ def phase_run(args):
     from mpi4py import MPI
 
     from cellmig.core import checkpoint_h5
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     comm = MPI.COMM_WORLD
     if args.container == "npz":
         checkpoint_h5.available = lambda: False
@@ -97,7 +97,7 @@ def phase_restore(args):
     from mpi4py import MPI
 
     from cellmig.core import checkpoint
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     comm = MPI.COMM_WORLD
     cfg = _config(args.cells, args.steps)
     reset_peak()

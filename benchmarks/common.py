@@ -10,7 +10,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from cellmig.config import load_config  # noqa: E402
-from cellmig.simulation import Simulation  # noqa: E402
+from cellmig.model.simulation import Simulation  # noqa: E402
 
 CONFIGS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")
 HOUR = 3600.0

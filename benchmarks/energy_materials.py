@@ -39,8 +39,8 @@ def measure(material: str, cells, repeat: int, seed: int = 0, dt: float = 600.0)
     from mpi4py import MPI
 
     from cellmig.config import load_config
-    from cellmig.mechanics import momentum_term
-    from cellmig.simulation import Simulation
+    from cellmig.model.mechanics import momentum_term
+    from cellmig.model.simulation import Simulation
     cfg, _ = load_config(os.path.join(os.path.dirname(HERE), "configs", "slab_strip.yaml"),
                          [f"domain.cells=[{','.join(str(c) for c in cells)}]", f"model.material.type={material}",
                           "output.fields=false", "output.figures=false"])

@@ -20,7 +20,7 @@ def _tv_excess(p):
 def crank_nicolson(quick):
     """θ = ½ with the jump of p at the edges: oscillations that backward Euler damps."""
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     out = {}
     for method in ("cn", "beuler"):
         cfg, _ = load_config(os.path.join(CONFIGS, "homogeneous.yaml"),
@@ -40,7 +40,7 @@ def crank_nicolson(quick):
 def explicit_diffusion(quick):
     """Forward Euler on the p-equation (lumped P1 mass): stable only for Δt ≤ h²/(2κ)."""
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     cfg, _ = load_config(None, ["model.mechanics=false", "domain.cells=100", "output.fields=false"])
     sim = Simulation(cfg, None, MPI.COMM_SELF)
     prob = sim.problem
@@ -94,7 +94,7 @@ def mixed_pairs(quick):
     import test_reductions as tr
     out = {"inf_sup": {"P2-P1": [tr.inf_sup(n, 2) for n in (2, 3, 4)], "P1-P1": [tr.inf_sup(n, 1) for n in (2, 3, 4)]}}
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     for name, deg in (("P2-P1", 2), ("P1-P1", 1)):
         cfg, _ = load_config(os.path.join(CONFIGS, "slab_strip.yaml"),
                              [f"discretisation.degree={deg}", "domain.cells=[40, 2, 2]", "time.end=1 h",
@@ -128,7 +128,7 @@ def runaway(quick):
 def coarse_boundary_layer(quick):
     """A mesh coarser than √(κ t) early in the run: the edge positions at 1 h, and the warning."""
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     # quick (the test suite's): a coarser reference and two meshes, the same table
     dt = "10 s" if quick else "5 s"
     ref = run_scene("homogeneous.yaml", [f"domain.cells={400 if quick else 1000}", f"time.dt={dt}", "time.end=1 h"],

@@ -48,7 +48,7 @@ QUICK = [
 ]
 # the solver's counters, and where an extreme lies: on a symmetric scene a maximum is taken
 # at mirror-image points alike, and which one a rank reports first is not an answer (not
-# yet tie-broken in cellmig/diagnostics.py: benchmarks/results/rank_agreement.json keeps them)
+# yet tie-broken in cellmig/model/diagnostics.py: benchmarks/results/rank_agreement.json keeps them)
 IGNORED = {"newton_its"}
 LOCATIONS = {"sigma_xx_max_x", "sigma_xx_max_y", "sigma_xx_min_x", "sigma_xx_min_y", "propulsive_traction_max_x",
              "propulsive_traction_max_y"}

@@ -53,7 +53,7 @@ def worker(scene, cells, steps, dt, solver):
         os.environ["CELLMIG_DIRECT_MAX_DOFS"] = SOLVER_ENV[solver]
     from common import CONFIGS
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     comm = MPI.COMM_WORLD
     cfg, _ = load_config(os.path.join(CONFIGS, scene), [f"domain.cells={cells}", f"time.dt={dt} s",
                                                          f"time.end={dt * steps} s", "output.fields=false",

@@ -67,7 +67,7 @@ def ours(cells, repeat, seed=0):
     from mpi4py import MPI
 
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     t0 = time.perf_counter()
     cfg, _ = load_config(os.path.join(ROOT, "configs", "slab_strip.yaml"),
                          [f"domain.cells=[{','.join(map(str, cells))}]", "output.fields=false", "output.figures=false"])

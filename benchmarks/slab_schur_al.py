@@ -37,7 +37,7 @@ def dump(cells, base):
 
     from cellmig.config import load_config
     from cellmig.core import solvers
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     cfg, _ = load_config(os.path.join(ROOT, "configs", "slab_strip.yaml"),
                          [f"domain.cells={cells}", "time.dt=10 min", "time.end=10 min", "output.fields=false",
                           "output.figures=false"])

@@ -48,7 +48,7 @@ EXTRA: list[str] = []     # --set overrides of the command line (e.g. solver.lin
 def make(scene: str, end: str | None = None):
     from mpi4py import MPI
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     path, sets = SCENES[scene]
     sets = COMMON + sets + ([f"time.end={end}"] if end else []) + EXTRA
     cfg, _ = load_config(os.path.join(ROOT, path) if path else None, sets)

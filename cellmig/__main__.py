@@ -1,5 +1,5 @@
 """`python -m cellmig ...`: the `cellmig` command (also `python -m mpi4py.futures -m cellmig sweep ...`)."""
-from cellmig import trust
+from cellmig.config import trust
 
 # `python -m` put the current directory first on sys.path, where a module beside a config
 # (or a shared run folder) would be imported by name; mpi4py.futures' workers run this

@@ -45,7 +45,7 @@ import time
 
 import numpy as np
 
-from cellmig import companions
+from cellmig.app import companions
 
 SERIES = ("disp_left", "disp_right", "centroid", "sigma_xx_max")
 PROFILES = ("profile_sigma_xx", "profile_u_x")
@@ -79,7 +79,7 @@ class RunSampler:
     def result(self, sim, comm, wall: float, steps: int, profile_points: int = 201) -> dict | None:
         if not self.fresh or len(self.rows) != len(self.marks):
             return None
-        from cellmig import diagnostics
+        from cellmig.model import diagnostics
         prof = diagnostics.profile(sim, sim.local_solution(), points=comparison_points(sim, profile_points))
         prof = comm.bcast(None if prof is None else np.asarray(prof), root=0)
         r = np.asarray(self.rows, float)
@@ -95,7 +95,7 @@ class RunSampler:
 def sample(cfg: dict, comm, samples: int = DEFAULT_SAMPLES, profile_points: int = 201) -> dict:
     """Run the scene without outputs; the reported quantities at the report times and the
     final midline profile (on every rank: gathered from rank 0)."""
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     cfg = copy.deepcopy(cfg)
     t_end = float(cfg["time"]["end"])
     sim = Simulation(cfg, None, comm)
@@ -821,7 +821,7 @@ class Rechoose(Exception):
 
 class Speculation:
     """The choice's first candidate run as the run itself while the companion worker runs the
-    candidate's companions (cellmig/companions.py): where the first round meets the target
+    candidate's companions (cellmig/app/companions.py): where the first round meets the target
     (the default scene; homogeneous.yaml at 1e-2 … 1e-5), the run and its companions take the
     time of the longer of the two instead of their sum. `confirm` makes the choice (its first
     round from the worker's companions) after the run: the same discretisation keeps the run;

@@ -120,8 +120,8 @@ def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None, 
     """Run `cfg` into `folder_path` (see runner.RunFolder for force, replace, config, auto and
     claimed); the exit status. The folder is claimed before anything is computed or written,
     and held until the run ends."""
-    from cellmig.ensemble import own_comm
-    from cellmig.runner import RunFolder, ignore_sigpipe
+    from cellmig.app.executor import own_comm
+    from cellmig.app.runner import RunFolder, ignore_sigpipe
     ignore_sigpipe()
     comm = own_comm()    # COMM_WORLD, but one process alone in an ensemble's worker
     folder = RunFolder(folder_path, comm, quiet=quiet, force=force, replace=replace, config=config, auto=auto,
@@ -139,9 +139,9 @@ def _execute_claimed(cfg, folder, t_end, restart_from, argv):
     from cellmig.config import resolved_yaml
     from cellmig.core.checkpoint import CheckpointError
     from cellmig.core.options import OptionRefused
-    from cellmig.provenance import fingerprint
-    from cellmig.runner import die_everywhere, execute
-    from cellmig.simulation import Simulation
+    from cellmig.post.provenance import fingerprint
+    from cellmig.app.runner import die_everywhere, execute
+    from cellmig.model.simulation import Simulation
     comm = folder.comm
     from cellmig import accuracy
     chosen = speculation = None
@@ -170,7 +170,7 @@ def _execute_claimed(cfg, folder, t_end, restart_from, argv):
         try:
             if speculation is None:
                 return run(cfg, chosen, None)
-            from cellmig import companions
+            from cellmig.app import companions
             with companions.pool(comm).one_thread():     # the worker computes meanwhile
                 return run(cfg, chosen, speculation.confirm)
         except accuracy.Rechoose as again:
@@ -227,8 +227,8 @@ def cmd_restart(a):
         say(f"error: {run}: no checkpoint to restart from (need checkpoints/last.h5 or last.npz, and "
             "config.resolved.yaml)", err=True)
         return EXIT_CONFIG
-    from cellmig import folders
-    from cellmig.ensemble import own_comm
+    from cellmig.app import folders
+    from cellmig.app.executor import own_comm
     # held from here to the end: nothing else writes the folder meanwhile
     claimed = folders.claim_or_exit(own_comm(), run, "restart", sys.argv)
     if isinstance(claimed, int):      # said on rank 0
@@ -252,7 +252,7 @@ def _restart(a, run, ck, cfgp, claimed):
             say(f"error: {run}: cannot restart: {m}", err=True)
         return EXIT_CONFIG if missing else config_error(exc)
     from cellmig.core.checkpoint import CheckpointError, inspect
-    from cellmig.ensemble import own_comm
+    from cellmig.app.executor import own_comm
     try:
         record = inspect(ck, own_comm())   # a truncated or foreign file: one line, before any mesh exists
     except CheckpointError as exc:
@@ -313,7 +313,7 @@ def _note_warning(run, msg):
     import datetime as dt
 
     from cellmig.core.output import _atomic_write
-    from cellmig.folders import KILLED, mark_killed
+    from cellmig.app.folders import KILLED, mark_killed
     p = os.path.join(run, "run.json")
     try:
         info = json.load(open(p))
@@ -343,7 +343,7 @@ def _is_sweep(d):
 
 
 def cmd_plot(a):
-    from cellmig.plotting import plot_compare, plot_run, run_labels, sweep_points
+    from cellmig.post.plotting import plot_compare, plot_run, run_labels, sweep_points
     for d in a.run_dir:
         if not os.path.isdir(d) or not (os.path.exists(os.path.join(d, "history.csv")) or _is_sweep(d)):
             say(f"error: {d}: not a run folder (no history.csv) nor a sweep folder (no summary.csv)", err=True)
@@ -372,12 +372,12 @@ def cmd_plot(a):
 
 
 def cmd_sweep(a):
-    from cellmig.sweep import cmd_sweep as sweep
+    from cellmig.app.sweep import cmd_sweep as sweep
     return sweep(a)
 
 
 def cmd_check(a):
-    from cellmig.checking import check_type
+    from cellmig.model.checking import check_type
     from cellmig.config import ConfigError, import_plugins
     from cellmig.registries import load_builtins
     load_builtins()
@@ -468,7 +468,7 @@ def build_parser():
     _allow_plugin_argument(ck)
     ck.set_defaults(fn=cmd_check)
 
-    from cellmig.fit.command import add_parser as add_fit_parser
+    from cellmig.app.fit import add_parser as add_fit_parser
     add_fit_parser(sub)
     return p
 
@@ -518,19 +518,19 @@ def main(argv=None):
     from cellmig.core import options as petsc_options
     argv, petsc_tokens = petsc_options.split_command_line(argv)
     args = build_parser().parse_args(argv)
-    from cellmig import trust
+    from cellmig.config import trust
     trust.allow(getattr(args, "allow_plugin", None) or ())   # before the companion worker forks
     if args.command == "run":
-        from cellmig import companions
+        from cellmig.app import companions
         companions.start_early(petsc_tokens)    # the second core's companion runs (companions.py)
     if petsc_tokens or args.command not in WITHOUT_PETSC:
-        from cellmig.ensemble import petsc_comm
+        from cellmig.app.executor import petsc_comm
         try:
             petsc_options.init(petsc_tokens, comm=petsc_comm())
         except ValueError as exc:
             say(f"error: {exc}", err=True)
             if args.command == "run":
-                from cellmig import companions
+                from cellmig.app import companions
                 companions.stop()
             sys.exit(EXIT_CONFIG)
     try:
@@ -541,12 +541,12 @@ def main(argv=None):
         code = 130
     finally:
         if args.command == "run":
-            from cellmig import companions
+            from cellmig.app import companions
             companions.stop()
     sys.exit(code)
 
 
 if __name__ == "__main__":
-    from cellmig import trust
+    from cellmig.config import trust
     trust.drop_cwd_from_path()       # `python -m cellmig.cli` put it first, as cellmig/__main__.py says
     main()

@@ -77,7 +77,7 @@ def test_check_an_unimportable_plugin_module_is_a_clear_error(tmp_path):
 
 
 def test_check_switches_on_terms_that_defaults_leave_out():
-    from cellmig.checking import terms_of
+    from cellmig.model.checking import terms_of
     from cellmig.physics.flow_rules import DiffusionDurotaxis
     from cellmig.registries import FLOW_RULES
     FLOW_RULES.register("durotaxis_off_by_default", source="tests")(type("Off", (DiffusionDurotaxis,), {}))

@@ -275,7 +275,7 @@ def test_the_npz_fallback_checks_its_checksums_too(tmp_path, monkeypatch):
 
     from cellmig.config import load_config
     from cellmig.core import checkpoint, checkpoint_h5
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     monkeypatch.setattr(checkpoint_h5, "available", lambda: False)
     cfg, _ = load_config(PAPER, ["time.end=5 min", "output.figures=false"])
     sim = Simulation(cfg, str(tmp_path / "run"))

@@ -441,8 +441,8 @@ def test_progress_eta_of_a_graded_fixed_step_run_counts_steps_not_the_share_of_t
     said 871 s for a 3 s run)."""
     from mpi4py import MPI
 
-    from cellmig.runner import RunFolder
-    monkeypatch.setattr("cellmig.runner.interactive_stdout", lambda: False)
+    from cellmig.app.runner import RunFolder
+    monkeypatch.setattr("cellmig.app.runner.interactive_stdout", lambda: False)
     f = RunFolder(str(tmp_path), MPI.COMM_SELF)
     f.progress(7.03, 28800.0, 7.03, 3, 1, 0.05, steps_done=1, dt_nominal=450.0)
     f.progress(7.03, 28800.0, 7.03, 3, 1, 0.05)             # adaptive: the share of time

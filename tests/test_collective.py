@@ -52,7 +52,7 @@ def test_failing_steps_are_the_same_on_1_2_and_3_ranks(tmp_path):
 @pytest.mark.mpi
 def test_a_domain_error_on_one_rank_only_cuts_the_step_on_all(comm):
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     cfg, _ = load_config(os.path.join(ROOT, "configs", "gradient_ii.yaml"), SOFT + ["output.fields=false"])
     sim = Simulation(cfg, None, comm=comm)
     info = sim.run()
@@ -78,7 +78,7 @@ def test_a_jacobian_domain_error_on_one_rank_is_handled_alike_on_all(comm):
     as without the fault (to the Newton tolerance)."""
     from cellmig.config import load_config
     from cellmig.core.problem import DomainError
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     out = []
     for fault in (False, True):
         cfg, _ = load_config(None, ["time.end=30 min", "output.fields=false"])
@@ -106,7 +106,7 @@ def test_a_first_jacobian_domain_error_on_one_rank_fails_the_run_on_all(comm):
     from cellmig.config import load_config
     from cellmig.core.problem import DomainError
     from cellmig.core.timestepping import StepFailure
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     cfg, _ = load_config(None, ["time.end=30 min", "output.fields=false"])
     sim = Simulation(cfg, None, comm=comm)
     orig = sim.problem.assembler.jacobian_values

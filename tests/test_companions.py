@@ -1,4 +1,4 @@
-"""The error estimate's companions on the second core (cellmig/companions.py): the worker
+"""The error estimate's companions on the second core (cellmig/app/companions.py): the worker
 changes no number, and whatever goes wrong with it, this process runs the companion itself."""
 import json
 import os
@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-from cellmig import companions
-from cellmig.companions import Pool, cost
+from cellmig.app import companions
+from cellmig.app.companions import Pool, cost
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -234,7 +234,8 @@ def test_runs_with_and_without_the_worker_are_the_same(tmp_path, sets, rechosen)
 
 WORKER_SCRIPT = r"""
 import os, sys, json
-from cellmig import cli, companions
+from cellmig import cli
+from cellmig.app import companions
 cli.quick_singleton_mpi()             # as the command does
 companions.start_early([])
 w = companions._pool["worker"]

@@ -99,7 +99,7 @@ def test_a_fixed_step_whose_newton_fails_once_is_cut_and_taken():
     from mpi4py import MPI
 
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     sets = ["model.material.mu=1 kPa", "model.flow_rule.kappa=1 um^2/s", "model.traction.f_ref=0.4 kPa",
             "domain.cells=344", "discretisation.degree=2", "time.method=bdf", "time.order=3", "time.dt=300 s",
             "time.grading=2", "time.grading_span=7200 s", "time.end=1200 s", "output.fields=false", "output.figures=false"]

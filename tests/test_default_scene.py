@@ -12,7 +12,7 @@ from mpi4py import MPI
 
 from cellmig import accuracy
 from cellmig.config import load_config
-from cellmig.simulation import graded_start
+from cellmig.model.simulation import graded_start
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
@@ -87,7 +87,7 @@ def test_a_graded_start_is_nested_and_ends_on_its_span():
 def test_the_run_sampled_as_it_steps_is_the_sampled_run():
     """RunSampler (the run with outputs as the estimate's main run) takes the values
     `sample` takes from a run of its own."""
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     cfg, _ = load_config(None, ["time.end=1 h", "domain.cells=24", "discretisation.degree=2", "time.method=bdf",
                                 "time.order=3", "time.grading=2", "time.grading_span=450 s", "time.dt=28.125 s",
                                 "output.fields=false", "output.figures=false"])

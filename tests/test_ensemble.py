@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from cellmig import ensemble
+from cellmig.app import executor
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
@@ -21,13 +21,13 @@ def square_or_fail(x):
     if x == 5:
         os._exit(7)
     from petsc4py import PETSc
-    return x * x, os.getpid(), ensemble.own_comm().Get_size(), PETSc.COMM_WORLD.getSize(), \
+    return x * x, os.getpid(), executor.own_comm().Get_size(), PETSc.COMM_WORLD.getSize(), \
         os.environ.get("OPENBLAS_NUM_THREADS")
 
 
 def test_map_points_serial_keeps_order_and_errors():
     seen = []
-    out = ensemble.map_points(square_or_fail, [2, 3, 4], jobs=1, on_done=lambda o: seen.append(o.index))
+    out = executor.map_points(square_or_fail, [2, 3, 4], jobs=1, on_done=lambda o: seen.append(o.index))
     assert seen == [0, 1, 2]
     assert [o.ok for o in out] == [True, False, True]
     assert out[0].value[0] == 4 and out[2].value[0] == 16 and out[0].value[1] == os.getpid()
@@ -39,7 +39,7 @@ def test_map_points_on_workers_in_order_with_a_failing_point_and_a_dying_one():
     process that dies fails its point only (the others, bystanders of the broken pool,
     are run again); each worker is a process of its own, on COMM_SELF, one BLAS thread."""
     done = []
-    out = ensemble.map_points(square_or_fail, [0, 1, 2, 3, 4, 5], jobs=2, on_done=lambda o: done.append(o.index))
+    out = executor.map_points(square_or_fail, [0, 1, 2, 3, 4, 5], jobs=2, on_done=lambda o: done.append(o.index))
     assert sorted(done) == list(range(6))
     assert [o.index for o in out] == list(range(6))
     ok = {i: o.value for i, o in enumerate(out) if o.ok}
@@ -121,8 +121,8 @@ def test_sweep_negative_jobs_is_an_error(tmp_path, jobs):
 
 @pytest.mark.slow
 def test_ensemble_benchmark_quick(tmp_path):
-    """benchmarks/ensemble.py --quick (serial and -j 2; mpi4py.futures is compared above)."""
-    r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "ensemble.py"), "--quick", "--mpi", "0",
+    """benchmarks/executor.py --quick (serial and -j 2; mpi4py.futures is compared above)."""
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "executor.py"), "--quick", "--mpi", "0",
                         "--out", str(tmp_path)], capture_output=True, text=True, env=ENV, timeout=300)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     res = json.load(open(tmp_path / "ensemble_quick.json"))

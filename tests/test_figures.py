@@ -48,8 +48,8 @@ def test_commands_that_need_no_petsc_start_without_it(args, strip_run):
 
 
 def test_round_off_is_not_drawn_as_a_signal():
-    from cellmig.charts import Panel, nice_ticks
-    from cellmig.plotting import MIN_SPAN, expansion_panels
+    from cellmig.post.charts import Panel, nice_ticks
+    from cellmig.post.plotting import MIN_SPAN, expansion_panels
     flat = Panel("net migration", "t [h]", "centroid x [μm]", MIN_SPAN["um"])
     flat.line([0, 1, 2], [3e-14, -3e-14, 1e-14])
     lo, hi = flat.ylim()
@@ -68,7 +68,7 @@ def test_round_off_is_not_drawn_as_a_signal():
 
 def test_clamp_span_of_the_matplotlib_figures():
     """The comparison and sweep figures (matplotlib) clamp a flat panel the same way."""
-    from cellmig.plotting import MIN_SPAN, _figure, clamp_span
+    from cellmig.post.plotting import MIN_SPAN, _figure, clamp_span
     fig, ((ax, bx),) = _figure(1, 2)
     ax.plot([0, 1, 2], [3e-14, -3e-14, 1e-14])
     clamp_span(ax, [3e-14, -3e-14, 1e-14], MIN_SPAN["um"])
@@ -80,7 +80,7 @@ def test_clamp_span_of_the_matplotlib_figures():
 
 
 def test_chart_ticks_and_labels():
-    from cellmig.charts import nice_ticks, tick_labels
+    from cellmig.post.charts import nice_ticks, tick_labels
     assert nice_ticks(0.0, 8.0) == [0, 2, 4, 6, 8]
     assert nice_ticks(-0.4, 8.4) == [0, 2, 4, 6, 8]
     assert nice_ticks(-420.0, 420.0) == [-400, -200, 0, 200, 400]
@@ -95,7 +95,7 @@ def test_chart_ticks_and_labels():
     assert [float(s.replace("−", "-")) for s in tick_labels(ticks)] == pytest.approx(ticks, rel=0, abs=1e-9)
     near = tick_labels(nice_ticks(99990.0, 100010.0))                  # ticks near 1e5 stay apart
     assert len(set(near)) == len(near) == 5
-    from cellmig.charts import limits
+    from cellmig.post.charts import limits
     lo, hi = limits([1e16], 1e-3)                                       # a span the floats can hold
     assert hi > lo
 
@@ -103,7 +103,7 @@ def test_chart_ticks_and_labels():
 def test_chart_png_is_a_valid_image_of_its_size(tmp_path):
     from PIL import Image
 
-    from cellmig.charts import DPI, Panel, png_bytes, render
+    from cellmig.post.charts import DPI, Panel, png_bytes, render
     p = tmp_path / "raw.png"
     rgb = bytes([255, 0, 0, 0, 255, 0, 0, 0, 255, 10, 20, 30])       # 2 × 2 pixels
     p.write_bytes(png_bytes(rgb, 2, 2))
@@ -125,7 +125,7 @@ def test_1d_stress_profile_is_the_cells_values(strip_run):
     """final_cells.npz holds every cell's σ; the figure's profile is those values at the
     cells' current centres, and each node of profile.csv carries the mean of its two cells'
     values (the end nodes: their one cell's)."""
-    from cellmig.plotting import cell_profile
+    from cellmig.post.plotting import cell_profile
     with np.load(strip_run / "final_cells.npz") as z:
         fs = {k: z[k] for k in z.files}
     assert fs["X"].shape == (20, 2, 1) and fs["sigma"].shape == (20, 3, 3)
@@ -144,7 +144,7 @@ def test_1d_stress_profile_is_the_cells_values(strip_run):
 
 
 def test_2d_run_has_the_monolayer_map_with_outlines_over_time(tmp_path):
-    from cellmig.final_cells import OUTLINES
+    from cellmig.model.final_cells import OUTLINES
     d = tmp_path / "m"
     nx, ny = 12, 2
     cellmig("run", "configs/membrane_strip.yaml", "-o", str(d), "--set", f"domain.cells=[{nx}, {ny}]",

@@ -74,7 +74,7 @@ def test_membrane_sensitivities_match_central_differences():
 
 def test_observables_are_history_columns():
     """The fitted values are history.csv's (diagnostics.summary) at the same state."""
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     for path, sets in (("configs/gradient_i.yaml", STRIP), ("configs/membrane_strip.yaml", MEMBRANE)):
         sim = Simulation(_cfg(path, sets), None)
         sim.run(t_end=900.0)
@@ -261,7 +261,7 @@ def test_assembler_matrices_made_twice_are_the_same():
     create_matrix passed copies."""
     from petsc4py import PETSc
 
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     sim = Simulation(_cfg("configs/gradient_i.yaml", ["domain.cells=4"]), None)
     a = sim.problem.assembler
     U = sim.local_solution() + 0.01

@@ -290,7 +290,7 @@ def test_a_formula_stiffness_that_is_not_positive_is_refused(expr, words):
 
 def test_the_warning_about_e_below_zero_does_not_blame_a_linear_gradient():
     from types import SimpleNamespace
-    from cellmig.scene_warnings import _why_not_positive
+    from cellmig.model.scene_warnings import _why_not_positive
     from cellmig.physics.substrates import Formula, Linear
     assert "linear gradient" in _why_not_positive(Linear())
     msg = _why_not_positive(Formula(expression="20 - x"))

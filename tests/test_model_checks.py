@@ -16,7 +16,7 @@ from cellmig.physics.reductions import Membrane, Solid, Strip
 from cellmig.physics.terms import Friction, Momentum, Propulsion
 from cellmig.physics.traction_laws import LinearStiffness
 from cellmig.physics.substrates import Uniform
-from cellmig.simulation import Simulation
+from cellmig.model.simulation import Simulation
 
 CONFIGS = os.path.join(os.path.dirname(__file__), "..", "configs")
 L, KAPPA = 250.0, 0.3

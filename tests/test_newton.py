@@ -210,7 +210,7 @@ def test_a_viscoelastic_strip_keeps_its_internal_variables_consistent():
     import os
 
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "plugins", "cellmig-lab",
                         "configs", "maxwell_strip.yaml")
     base = ["time.end=40 min", "time.dt=60 s", "domain.cells=60", "time.method=bdf", "time.order=2",
@@ -260,7 +260,7 @@ def test_a_moved_jacobian_moves_the_augmented_preconditioning_matrix_too(monkeyp
 def _check_reshift(config, sets, run_first=False):
     import os
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     here = os.path.dirname(os.path.abspath(__file__))
     cfg, _ = load_config(os.path.join(here, "..", "configs", config),
                          sets + ["output.fields=false", "output.figures=false"])
@@ -311,7 +311,7 @@ def _strip_edges(sets):
     """The homogeneous strip's edge displacements at the hour marks, and the Newton record."""
     import os
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     here = os.path.dirname(os.path.abspath(__file__))
     cfg, _ = load_config(os.path.join(here, "..", "configs", "homogeneous.yaml"),
                          sets + ["output.fields=false", "output.figures=false"])
@@ -461,7 +461,7 @@ def test_full_newton_continuing_a_contracting_attempt_keeps_its_jacobian_for_the
 def _slab(sets):
     import os
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     here = os.path.dirname(os.path.abspath(__file__))
     cfg, _ = load_config(os.path.join(here, "..", "configs", "slab_strip.yaml"),
                          ["domain.cells=[6, 1, 1]", "time.end=30 min", "time.method=bdf", "time.order=2",

@@ -23,7 +23,7 @@ def test_reported_stress_of_a_held_maxwell_stretch_follows_its_closed_form():
     A_n = C + (I − C)(1 + Δt/τ)^−n (backward Euler, exact), so the reported Cauchy stress is
     σ_xx = μ(λ² − λ⁻²) + μ_v(λ²/A_xx − λ⁻²/A_zz), relaxing to the spring's μ(λ² − λ⁻²)."""
     import cellmig_lab.maxwell as cellmig_lab          # installed by the set-up with cellmig
-    from cellmig import diagnostics
+    from cellmig.model import diagnostics
     from cellmig.core import mesh as meshes
     from cellmig.core.fields import DirichletBC, Field, FieldLayout
     from cellmig.core.problem import Problem

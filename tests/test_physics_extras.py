@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from cellmig.checking import check_type
+from cellmig.model.checking import check_type
 from cellmig.config import load_config
-from cellmig.model import build_parts, terms_for
+from cellmig.model.parts import build_parts, terms_for
 from cellmig.physics.substrates import Image, Profile
 from cellmig.physics.terms import Durotaxis, Propulsion
 from cellmig.registries import ALL, load_builtins

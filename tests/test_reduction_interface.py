@@ -99,7 +99,7 @@ def test_a_reduction_outside_cellmig_changes_the_scene_without_editing_it():
     summary use them (what a plugin reduction relies on)."""
     from cellmig.config import load_config
     from cellmig.core.fields import DirichletBC
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
 
     class PinnedStrip(Strip):
         def own_conditions(self):
@@ -111,7 +111,7 @@ def test_a_reduction_outside_cellmig_changes_the_scene_without_editing_it():
     cfg, _ = load_config(None, ["domain.cells=20", "time.end=10 min", "time.dt=5 min"])
     sim = Simulation(cfg, None)
     sim.parts.reduction.__class__ = PinnedStrip          # the same scene, the subclass's answers
-    from cellmig.model import conditions
+    from cellmig.model.parts import conditions
     bcs = conditions(sim.mesh, cfg["domain"], sim.parts)
     assert any(b.field == "u" and b.region == "left" for b in bcs)
     s = sim.summary()
@@ -128,7 +128,7 @@ def test_a_reduction_refuses_a_parameter_it_does_not_have():
 
 def test_check_names_the_kind_of_a_type_without_terms():
     """`cellmig check disc`: a domain is registered but has no tangents to check; say so."""
-    from cellmig.checking import reduction_for
+    from cellmig.model.checking import reduction_for
     with pytest.raises(KeyError, match="'disc' is one of the domains"):
         reduction_for("disc", 2)
     with pytest.raises(KeyError, match="no registered type 'no_such_type'"):

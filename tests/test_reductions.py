@@ -16,7 +16,7 @@ from cellmig.core.problem import Problem
 from cellmig.materials.neohookean import NeoHookean
 from cellmig.physics.reductions import Solid
 from cellmig.physics.terms import Momentum
-from cellmig.simulation import Simulation
+from cellmig.model.simulation import Simulation
 
 CONFIGS = os.path.join(os.path.dirname(__file__), "..", "configs")
 COMMON = ["time.dt=20 min", "discretisation.degree=2"]

@@ -264,7 +264,7 @@ def test_builtin_shape_with_a_wrong_region_is_a_config_error(tmp_path):
 
 def test_inverted_element_in_a_newton_iterate_cuts_the_step():
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     cfg, _ = load_config(os.path.join(ROOT, "configs", "gradient_ii.yaml"),
                          ["model.material.mu=0.05 kPa", "time.dt=8 h", "solver.line_search=basic", "time.dt_min=1 s",
                           "solver.snes_max_it=50", "output.fields=false"])
@@ -395,7 +395,7 @@ def _rss_mb():
 @pytest.mark.slow
 def test_ten_thousand_steps_with_flat_memory(tmp_path):
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     # a coarse strip: every step runs the same code as a fine one (callbacks, recorder,
     # checkpoints) at a fraction of the assembly cost
     cfg, _ = load_config(None, ["domain.cells=20", "time.dt=10 s", "time.end=100000 s", "output.every=1000",
@@ -417,7 +417,7 @@ def test_ten_thousand_steps_with_flat_memory(tmp_path):
 
 def test_bitwise_reproducible_on_one_rank():
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     out = []
     for _ in range(2):
         cfg, _ = load_config(os.path.join(ROOT, "configs", "gradient_ii_gamma.yaml"), ["time.end=2 h", "output.fields=false"])

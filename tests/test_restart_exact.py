@@ -61,7 +61,7 @@ def _fields(sim):
 
 
 def _run(cfg, outdir, stop_after=None, restart=False):
-    from cellmig.simulation import Interrupted, Simulation
+    from cellmig.model.simulation import Interrupted, Simulation
     sim = Simulation(cfg, outdir)
     if restart:
         sim.restore(find(os.path.join(outdir, "checkpoints")))
@@ -151,7 +151,7 @@ def test_bdf_restart_used_to_restart_the_history(tmp_path, comm):
     """The old behaviour (a new TSBDF after the restart: order 1, half step) differs from the
     uninterrupted run: the checkpoint's integrator state is what makes the difference."""
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     path, extra = SCHEMES["bdf2_adaptive"]
     cfg, _ = load_config(path, BASE + extra)
     (fa, _), _ = _run(cfg, str(tmp_path / "full"))

@@ -22,7 +22,7 @@ def _sim(scene, sets, petsc_options=None, comm=None):
     from mpi4py import MPI
 
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     cfg, _ = load_config(os.path.join(CONFIGS, scene), sets + ["output.fields=false", "output.figures=false"])
     if petsc_options is not None:
         cfg.setdefault("solver", {})["petsc_options"] = petsc_options

@@ -50,14 +50,14 @@ def parse_set(item: str):
 
 
 class PluginRefused(ConfigError):
-    """A config names a plugin module the user has not allowed (cellmig/trust.py)."""
+    """A config names a plugin module the user has not allowed (cellmig/config/trust.py)."""
 
 
 def import_plugins(modules, lines, filename, trusted=False):
-    """Import a config's plugin modules. Each must be allowed first (cellmig.trust: an installed
+    """Import a config's plugin modules. Each must be allowed first (cellmig.config.trust: an installed
     plugin package, or --allow-plugin), unless `trusted` (the user named them on the command
     line): a module refused is never imported, and the first refusal is the error."""
-    from cellmig import trust
+    from cellmig.config import trust
     for i, mod in enumerate(modules or []):
         why = None if trusted or not isinstance(mod, str) else trust.refusal(mod)
         if why is not None:

@@ -397,7 +397,7 @@ def _check_petsc_options(r: Resolver, cfg: dict):
     """A config's PETSc options may not run programs, import code, read other files or write
     outside the run folder (core/options.py); the command line's are not checked."""
     from cellmig.core.options import config_option_refusals
-    from cellmig.trust import cellmig_file
+    from cellmig.config.trust import cellmig_file
     if r.failed("solver.petsc_options"):
         return
     given_by_set = "solver.petsc_options" in r.lines.get("__set__", ())

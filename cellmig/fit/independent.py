@@ -1,13 +1,13 @@
-"""A fit's independent evaluations, on the ensemble's executor (cellmig/ensemble.py):
+"""A fit's independent evaluations, on the ensemble's executor (cellmig/app/executor.py):
 
 - `gradient_check`: the forward sensitivities at a point against central differences of
   whole runs (θ_k ± h_k, 2 runs per parameter, all independent);
 - `multi_start`: least-squares fits from several starting points (the user's start and
   points spread over the bounds), the one with the least χ² kept.
 
-Both go through `ensemble.map_points`, so `-j N` spreads them over N local processes and
+Both go through `executor.map_points`, so `-j N` spreads them over N local processes and
 `python -m mpi4py.futures -m cellmig fit ...` over an MPI pool; each evaluation then runs
-on one process (`ensemble.own_comm`). The functions given to the executor are module-level
+on one process (`executor.own_comm`). The functions given to the executor are module-level
 and take plain data (picklable)."""
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ RELATIVE_STEP = 1e-4      # central differences: truncation ~h², round-off ~ Ne
 
 
 def _prepare(cfg):
-    from cellmig.ensemble import prepare_point
+    from cellmig.app.executor import prepare_point
     return prepare_point(cfg)
 
 
@@ -41,12 +41,12 @@ def gradient_check(cfg, free, obs, theta, jobs: int = 1, comm=None, petsc_option
     """Largest relative difference, per parameter, between the sensitivities at θ and
     central differences of whole runs, relative to the largest sensitivity of that
     parameter over the observations."""
-    from cellmig import ensemble
+    from cellmig.app import executor
     from .sensitivity import run_with_sensitivities
     keys = [p.key for p in free]
     theta = np.asarray(theta, float)
     _, ders, _ = run_with_sensitivities(cfg, keys, theta, obs.times, obs.columns, [p.scale for p in free],
-                                        comm or ensemble.own_comm(), obs.profile_x)
+                                        comm or executor.own_comm(), obs.profile_x)
     steps = [RELATIVE_STEP * max(abs(t), p.scale) for p, t in zip(free, theta)]
     tasks = []
     for k, h in enumerate(steps):
@@ -54,7 +54,7 @@ def gradient_check(cfg, free, obs, theta, jobs: int = 1, comm=None, petsc_option
             v = theta.copy()
             v[k] += sign * h
             tasks.append((cfg, keys, v, obs.times, obs.columns, obs.profile_x))
-    outs = ensemble.map_points(_observe, tasks, jobs=jobs, petsc_options=petsc_options)
+    outs = executor.map_points(_observe, tasks, jobs=jobs, petsc_options=petsc_options)
     failed = [o.error for o in outs if not o.ok]
     if failed:
         return {"ok": False, "error": failed[0]}
@@ -101,7 +101,7 @@ def multi_start(cfg, free, obs, starts: int, jobs: int = 1, max_evaluations: int
                 on_start=None):
     """(best record, [per start: start θ, χ², values, runs, status]); `on_start(row)` is
     called with each start's row as it ends (a fit's progress record)."""
-    from cellmig import ensemble
+    from cellmig.app import executor
     tasks = [(cfg, free, obs, x0, max_evaluations) for x0 in starting_points(free, starts)]
 
     def row(o):
@@ -111,7 +111,7 @@ def multi_start(cfg, free, obs, starts: int, jobs: int = 1, max_evaluations: int
         rec = o.value
         return {"start": start, "chi2": rec["chi2"], "runs": rec["model_runs"],
                 "values": {k: v["value"] for k, v in rec["parameters"].items()}, "success": rec["optimiser"]["success"]}
-    outs = ensemble.map_points(_fit_from, tasks, jobs=jobs, petsc_options=petsc_options,
+    outs = executor.map_points(_fit_from, tasks, jobs=jobs, petsc_options=petsc_options,
                                on_done=(lambda o: on_start(row(o))) if on_start else None)
     table = []
     best = None

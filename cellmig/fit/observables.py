@@ -1,6 +1,6 @@
 """The fitted quantities of a state (the history.csv columns) and their derivatives.
 
-Values are computed exactly as cellmig.diagnostics.summary computes them (a test checks
+Values are computed exactly as cellmig.model.diagnostics.summary computes them (a test checks
 that they equal history.csv). For a derivative the location of an extreme is frozen where it
 is in the unperturbed state — the edge node of x_min / x_max, the quadrature point of
 σ_xx,max — and the directional derivative dg/dU·s is taken on the frozen quantity with a
@@ -17,7 +17,8 @@ from __future__ import annotations
 import numpy as np
 from mpi4py import MPI
 
-from cellmig import diagnostics, mechanics
+from cellmig.model import diagnostics
+from cellmig.model import mechanics
 
 CURVE_COLUMNS = {"x_min": "um", "x_max": "um", "x_centroid": "um", "sigma_xx_max": "kPa"}
 STENCIL = ((-2.0, 1.0 / 12), (-1.0, -8.0 / 12), (1.0, 8.0 / 12), (2.0, -1.0 / 12))   # f'(0) ≈ Σ w f(c ε)/ε

@@ -36,7 +36,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from cellmig.core.assembler import Assembler
-from cellmig.model import FREE_BOUNDARY, build_parts, terms_for
+from cellmig.model.parts import FREE_BOUNDARY, build_parts, terms_for
 
 from .observables import STENCIL, Observer
 from .parameters import get_value, with_values
@@ -86,7 +86,7 @@ class SensitivityRun:
     sampled at `times` (linear interpolation between the steps around each time)."""
 
     def __init__(self, cfg: dict, keys, scales, times, columns, comm=MPI.COMM_WORLD, profile_x=None):
-        from cellmig.simulation import Simulation
+        from cellmig.model.simulation import Simulation
         check_differentiable(cfg)
         self.cfg, self.keys, self.comm = cfg, list(keys), comm
         self.times = np.asarray(sorted(set(float(t) for t in times)))

@@ -1,7 +1,7 @@
 """Kinematic reductions: strip (1D), membrane (2D plane stress), solid (3D mixed u–Π).
 
 A reduction is a registered type (`cellmig.reductions` entry points) that tells the scene
-builder (cellmig/model.py), the diagnostics (diagnostics.py, mechanics.py), the momentum
+builder (cellmig/model/parts.py), the diagnostics (diagnostics.py, mechanics.py), the momentum
 term and the term checker everything that depends on how the cell layer is reduced — so
 that none of them branches on a type name, on `mixed` or on the dimension. `Reduction`
 below is that interface, method by method (in the spirit of MOOSE's registered objects

@@ -164,7 +164,7 @@ class Propulsion(Term, _Contact):
         and time (a uniform substrate, or a law that does not read E_s): made once, from the
         first state's points (on the strip the points' E_s and f̃ were 8 % of a residual).
         A law that says so wrongly raises on the rank that sees it (the command's handler
-        ends every rank with the message: cellmig/runner.py)."""
+        ends every rank with the message: cellmig/app/runner.py)."""
         if not self.position_dependent:
             if self._f_constant is None:
                 x = _position(s, self.u).reshape(-1, s.dim)

@@ -5,9 +5,9 @@ import os
 import numpy as np
 import pytest
 
-from cellmig.checking import assert_type_tangents
+from cellmig.model.checking import assert_type_tangents
 from cellmig.config import load_config
-from cellmig.simulation import Simulation
+from cellmig.model.simulation import Simulation
 
 HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ISLAND = os.path.join(HERE, "configs", "island_homogeneous.yaml")
@@ -78,7 +78,7 @@ def test_island_agrees_with_a_coarse_membrane_disc():
 
 
 def test_rejects_a_flow_rule_it_has_no_radial_form_of():
-    from cellmig.model import build_parts
+    from cellmig.model.parts import build_parts
     from cellmig.physics.flow_rules import DiffusionDurotaxis
     cfg, _ = load_config(ISLAND, [])
     parts = build_parts(cfg["model"])

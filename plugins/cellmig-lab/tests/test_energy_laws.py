@@ -5,7 +5,7 @@ import pytest
 from mpi4py import MPI
 
 import cellmig_lab.psi_twins  # noqa: F401  (registers neo_hookean_psi, maxwell_psi)
-from cellmig.checking import assert_type_tangents
+from cellmig.model.checking import assert_type_tangents
 from cellmig.core.termcheck import check_term, random_state
 from cellmig.materials.neohookean import NeoHookean
 from cellmig.physics.reductions import Membrane, Solid, Strip
@@ -122,7 +122,7 @@ def test_a_run_with_the_maxwell_twin_is_the_hand_written_run():
     import os
 
     from cellmig.config import load_config
-    from cellmig.simulation import Simulation
+    from cellmig.model.simulation import Simulation
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     out = {}
     for law in ("maxwell_neo_hookean", "maxwell_psi"):

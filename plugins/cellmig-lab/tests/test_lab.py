@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from cellmig.checking import assert_type_tangents
+from cellmig.model.checking import assert_type_tangents
 from cellmig.config import load_config
-from cellmig.simulation import Simulation
+from cellmig.model.simulation import Simulation
 
 HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENES = sorted(f for f in os.listdir(os.path.join(HERE, "configs")) if f.endswith(".yaml"))

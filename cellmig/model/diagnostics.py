@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from mpi4py import MPI
 
-from cellmig import mechanics
+from cellmig.model import mechanics
 from cellmig.core.probe import Probe, octant_shifts
 
 

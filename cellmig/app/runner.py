@@ -8,61 +8,25 @@ run.json and the log by that rank, then MPI_Abort ends every rank at once.
 from __future__ import annotations
 
 import datetime as _dt
-import functools
 import json
 import math
 import os
 import signal
-import subprocess
 import sys
 import time
 import traceback
 
 from mpi4py import MPI
 
-import cellmig
-from cellmig.folders import now as _now
-
-
-@functools.lru_cache(maxsize=1)
-def git_revision() -> str | None:
-    """The revision of the cellmig source this process imported (once per process: two git
-    calls for every point of a sweep otherwise)."""
-    here = os.path.dirname(os.path.abspath(cellmig.__file__))
-    try:
-        out = subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
-        if out.returncode == 0:
-            dirty = subprocess.run(["git", "-C", here, "status", "--porcelain", "--untracked-files=no"],
-                                   capture_output=True, text=True, timeout=5).stdout.strip()
-            return out.stdout.strip() + ("-dirty" if dirty else "")
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return None
-
-
-def versions() -> dict:
-    import mpi4py
-    import numpy
-    import petsc4py
-    from petsc4py import PETSc
-    return {"cellmig": cellmig.__version__, "git": git_revision(),
-            "petsc": ".".join(map(str, PETSc.Sys.getVersion())), "petsc4py": petsc4py.__version__,
-            "mpi4py": mpi4py.__version__, "numpy": numpy.__version__,
-            "mpi": mpi_library(), "mpi_standard": "{}.{}".format(*MPI.Get_version()),
-            "python": sys.version.split()[0]}
-
-
-def mpi_library() -> str:
-    """The MPI library's own version string, as mpi4py gives it less the C string's NUL
-    terminator (OpenMPI's ends in one) and surrounding white space."""
-    return MPI.Get_library_version().replace("\x00", "").strip()
+from cellmig.app.folders import now as _now
+from cellmig.post.provenance import versions
 
 
 def clear_outputs(path: str, old_info: dict | None = None) -> list[str]:
     """Remove what an earlier run recorded it wrote in `path` (and the names only a run
-    writes: cellmig.folders), so that a new run's folder never mixes its files with stale
+    writes: cellmig.app.folders), so that a new run's folder never mixes its files with stale
     ones; nothing else in the folder is touched. Returns what was removed."""
-    from cellmig import folders
+    from cellmig.app import folders
     return folders.remove_written(path, old_info)
 
 
@@ -96,7 +60,7 @@ ALWAYS_WRITTEN = ("run.json", "run.log", "config.resolved.yaml")
 
 
 class RunFolder:
-    """A run folder, claimed (cellmig.folders: the lock, and whether a run may write there)
+    """A run folder, claimed (cellmig.app.folders: the lock, and whether a run may write there)
     before anything is written into it. `force`: replace a completed or interrupted run, or
     write beside files cellmig did not write; `replace`: a sweep's own point, whose earlier
     run it decided to rerun; `config`: the config file's absolute path (recorded, and what a
@@ -125,7 +89,7 @@ class RunFolder:
         every rank): the folders.Claim, or the exit status after the refusal's one line."""
         if self._claim is not None:
             return self._claim
-        from cellmig import folders
+        from cellmig.app import folders
         got = folders.claim_or_exit(
             self.comm, self.shown, "restart" if restart else "run", argv or sys.argv, force=self.force,
             replace=self.replace, config=self.config, auto=self.auto and not restart)
@@ -144,7 +108,7 @@ class RunFolder:
             lock.release()
 
     def open(self, argv, cfg_text_resolved: str, restart: bool = False, fingerprint: dict | None = None):
-        from cellmig import folders
+        from cellmig.app import folders
         claim = self.claim(restart, argv)
         if isinstance(claim, int):      # refused (said on rank 0, on every rank alike)
             raise SystemExit(claim)
@@ -196,7 +160,7 @@ class RunFolder:
             return {}
 
     def write(self):
-        from cellmig import folders
+        from cellmig.app import folders
         from cellmig.core.output import _atomic_write
         from cellmig.core.options import viewer_files
         try:      # what this run wrote so far (its config's viewer files too): what a later run here may remove
@@ -338,10 +302,10 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     is the choice's first candidate (accuracy.Speculation): called after the run for the
     choice, which raises accuracy.Rechoose if it is another discretisation."""
     from cellmig.core.timestepping import StepFailure
-    from cellmig.plotting import plot_run
-    from cellmig.simulation import Interrupted
-
-    from cellmig import final_cells, provenance
+    from cellmig.post.plotting import plot_run
+    from cellmig.model.simulation import Interrupted
+    from cellmig.model import final_cells
+    from cellmig.post import provenance
     comm = folder.comm
     provenance.start_event_log()
     events0 = provenance.event_seconds(comm)

@@ -97,7 +97,7 @@ def write(sim, folder: str, outlines: Outlines | None = None) -> str | None:
     """final_cells.npz in `folder` (collective; rank 0 writes). None when left out."""
     if not wanted(sim):
         return None
-    from cellmig import mechanics
+    from cellmig.model import mechanics
     U = sim.local_solution()
     sig = mechanics.cell_arrays(sim, U)["sigma [kPa]"].reshape(-1, 3, 3)
     comm = sim.comm

@@ -1,7 +1,7 @@
 """The set-up of a scene: from a resolved config to the discrete problem and its initial state.
 
 domain type → mesh; registered parts (reduction, material, traction, flow rule,
-substrate); the fields the reduction needs, the scene's conditions and terms (cellmig.model);
+substrate); the fields the reduction needs, the scene's conditions and terms (cellmig.model.parts);
 the Problem; and the initial solution. Collective: every rank builds the same scene.
 """
 from __future__ import annotations
@@ -12,7 +12,7 @@ from petsc4py import PETSc
 from cellmig.core.fields import FieldLayout
 from cellmig.core.problem import Problem
 from cellmig.domains import domain_of
-from cellmig.model import build_parts, check_substrate_finite, conditions, fields_for, free_boundary, terms_for
+from cellmig.model.parts import build_parts, check_substrate_finite, conditions, fields_for, free_boundary, terms_for
 
 
 class Scene:

@@ -43,7 +43,7 @@ def terms_of(name: str, dims=(1, 2, 3), switched: list | None = None):
     """(dim, term) pairs for every term built with `name` in the default model, with every
     part's off-by-default parameters switched on (listed in `switched`)."""
     from cellmig.config import load_config
-    from cellmig.model import build_parts, terms_for
+    from cellmig.model.parts import build_parts, terms_for
     kind, reg = _find(name)
     cls = reg.get(name)
     switched = [] if switched is None else switched

@@ -7,7 +7,7 @@
     monolayer.png   2D runs: the final deformed monolayer coloured by σ_xx, p as arrows,
                     and its outline at several times
 
-expansion.png and profile.png are line charts drawn with Pillow (cellmig/charts.py: no
+expansion.png and profile.png are line charts drawn with Pillow (cellmig/post/charts.py: no
 matplotlib, whose import alone was 0.73 s of a 1 s default run); the map, the comparison
 and the sweep figures with matplotlib's Agg canvas directly (no pyplot, no layout engine:
 fixed margins). An axis whose data vary by less than a physically meaningful span
@@ -83,7 +83,7 @@ def _final_cells(run_dir):
 
 
 def plot_run(run_dir: str) -> list[str]:
-    """The run folder's figures: expansion.png and profile.png (cellmig/charts.py, no
+    """The run folder's figures: expansion.png and profile.png (cellmig/post/charts.py, no
     matplotlib), and for a 2D run monolayer.png (matplotlib)."""
     out = []
     hist = os.path.join(run_dir, "history.csv")
@@ -104,7 +104,7 @@ def plot_run(run_dir: str) -> list[str]:
 
 def expansion_panels(h) -> list:
     """expansion.png's three panels from history.csv's columns."""
-    from cellmig.charts import Panel
+    from cellmig.post.charts import Panel
     t = [x / 3600.0 for x in h["t"]]
     edges = Panel("expansion of both edges", "t [h]", "edge displacement [μm]", MIN_SPAN["um"])
     edges.line(t, [-v for v in h["disp_left"]], label="left edge (towards −x)")
@@ -117,7 +117,7 @@ def expansion_panels(h) -> list:
 
 
 def plot_expansion(h, path):
-    from cellmig.charts import render
+    from cellmig.post.charts import render
     return render(expansion_panels(h), path)
 
 
@@ -140,7 +140,7 @@ def cell_profile(fs):
 def profile_panels(pr, fs) -> list:
     """profile.png's two panels: the cells' σ_xx at their centres (or, without
     final_cells.npz, profile.csv's points as a line) and p_x."""
-    from cellmig.charts import Panel
+    from cellmig.post.charts import Panel
     sig = Panel("final stress along the midline", "x [μm]", "σ_xx [kPa]", MIN_SPAN["kPa"])
     if fs is not None:
         xc, sc = cell_profile(fs)
@@ -153,7 +153,7 @@ def profile_panels(pr, fs) -> list:
 
 
 def plot_profile(pr, fs, path):
-    from cellmig.charts import render
+    from cellmig.post.charts import render
     return render(profile_panels(pr, fs), path)
 
 
@@ -213,7 +213,7 @@ def run_labels(dirs: list[str]) -> list[str]:
     (`model.material.mu = 5 kPa`), or the folder name where they do not."""
     import yaml
 
-    from cellmig.provenance import flatten
+    from cellmig.post.provenance import flatten
     cfgs = []
     for d in dirs:
         try:

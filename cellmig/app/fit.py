@@ -8,7 +8,7 @@ EXIT_CONFIG = 2
 
 def _fit_named(rel: str) -> bool:
     """A fit folder's own names (a run folder's fit.json would be overwritten; best_run/ is the fit's)."""
-    from cellmig.folders import FIT_NAMES
+    from cellmig.app.folders import FIT_NAMES
     return rel in FIT_NAMES or rel in ("best_run", "best_run/")
 
 
@@ -50,19 +50,19 @@ class Progress:
         self.write()
 
     def end(self, status: str, reason=None, **record):
-        from cellmig.folders import now
+        from cellmig.app.folders import now
         self.record.update(record, status=status, reason=reason, end=now())
         self.write()
 
 
 def _claim(a, comm, say):
-    """The fit folder, locked for the fit's life (cellmig.folders: a non-empty folder that is
+    """The fit folder, locked for the fit's life (cellmig.app.folders: a non-empty folder that is
     not a fit is refused without --force, a finished or interrupted fit too; a failed one is
     replaced); the old fit's files are removed now, so fit.json never shows a stale result.
     The folders.Claim, or the exit status after the refusal's one line (every rank alike)."""
     import sys
 
-    from cellmig import folders
+    from cellmig.app import folders
     out = a.output or os.path.join("runs", os.path.splitext(os.path.basename(a.config))[0] + "-fit")
     claim = folders.claim_or_exit(comm, out, "fit", sys.argv, force=a.force, config=os.path.realpath(a.config),
                                   auto=not a.output, collides=_fit_named, prepare=_clear_old_fit)
@@ -79,7 +79,7 @@ def _claim(a, comm, say):
 
 def _clear_old_fit(claim) -> None:
     """Rank 0, under the lock: the files an old fit in the folder wrote, and its best run's."""
-    from cellmig import folders
+    from cellmig.app import folders
     if claim.found.kind != "fit":
         return
     folders.remove_written(claim.path, claim.found.info, own_names=lambda rel: rel in folders.FIT_NAMES)
@@ -106,9 +106,9 @@ def cmd_fit(a) -> int:
     from mpi4py import MPI
 
     from cellmig.cli import _load, say
-    from . import data as data_mod
-    from .parameters import FreeParameterError, parse_free
-    from .sensitivity import NotDifferentiable, check_differentiable
+    from cellmig.fit import data as data_mod
+    from cellmig.fit.parameters import FreeParameterError, parse_free
+    from cellmig.fit.sensitivity import NotDifferentiable, check_differentiable
     comm = MPI.COMM_WORLD
     cfg, _ = _load(a.config, a.set)
     try:
@@ -123,10 +123,10 @@ def cmd_fit(a) -> int:
         return EXIT_CONFIG
     jobs = a.jobs if a.jobs else 1
     if jobs == 0:
-        from cellmig.ensemble import usable_cores
+        from cellmig.app.executor import usable_cores
         jobs = usable_cores()
-    from cellmig import ensemble
-    if ensemble.executor_kind(jobs) == "processes" and comm.Get_size() > 1:
+    from cellmig.app import executor
+    if executor.executor_kind(jobs) == "processes" and comm.Get_size() > 1:
         say(f"error: -j {jobs} under mpiexec with {comm.Get_size()} ranks: use `mpiexec -n K python -m "
             "mpi4py.futures -m cellmig fit ...` to spread a fit's independent runs over ranks", err=True)
         return EXIT_CONFIG
@@ -134,7 +134,7 @@ def cmd_fit(a) -> int:
     if isinstance(claim, int):
         return claim
     import cellmig
-    from cellmig.folders import now
+    from cellmig.app.folders import now
     head = {"cellmig": cellmig.__version__, "command": list(sys.argv), "config": os.path.realpath(a.config),
             "data": os.path.abspath(a.data), "sets": list(a.set), "free": list(a.free), "mpi_size": comm.Get_size(),
             "start": now()}
@@ -177,16 +177,16 @@ def cmd_fit(a) -> int:
 
 
 def _fit(a, cfg, free, keys, obs, jobs, comm, out, progress, say) -> int:
-    from .fitting import FitFailure, cost_in_runs, figure, fit
-    from .parameters import with_values
+    from cellmig.fit.fitting import FitFailure, cost_in_runs, figure, fit
+    from cellmig.fit.parameters import with_values
     what = ", ".join(obs.columns) + (f"sigma_xx at {len(obs.profile_x)} positions" if len(obs.profile_x) else "")
     say(f"cellmig fit {cfg['name']!r}: {', '.join(keys)} to {obs.count} values of {what} in {a.data} -> {out}")
-    from cellmig import ensemble
-    from cellmig.sweep import _petsc_tokens
+    from cellmig.app import executor
+    from cellmig.app.sweep import _petsc_tokens
     petsc = _petsc_tokens()
     if a.starts > 1:
-        from .independent import multi_start
-        say(f"  {a.starts} starts, on {ensemble.executor_kind(jobs)}")
+        from cellmig.fit.independent import multi_start
+        say(f"  {a.starts} starts, on {executor.executor_kind(jobs)}")
         record, table = multi_start(cfg, free, obs, a.starts, jobs, a.max_runs, petsc, on_start=progress.start_done)
         record["starts"] = table
         for row in table:
@@ -200,7 +200,7 @@ def _fit(a, cfg, free, keys, obs, jobs, comm, out, progress, say) -> int:
             say(f"error: {exc}", err=True)
             return 1
     if a.check_gradient:
-        from .independent import gradient_check
+        from cellmig.fit.independent import gradient_check
         theta = [record["parameters"][k]["value"] for k in keys]
         record["gradient_check"] = gc = gradient_check(cfg, free, obs, theta, jobs, comm, petsc)
         if gc.get("ok"):

@@ -84,9 +84,9 @@ def drop_cwd_from_path() -> None:
 
 def cellmig_file(rel: str) -> bool:
     """Whether `rel` (relative to a run folder) names one of the files or folders cellmig keeps
-    there (cellmig/folders.py: a run's, a fit's, a sweep's, the lock): a config's PETSc viewer
+    there (cellmig/app/folders.py: a run's, a fit's, a sweep's, the lock): a config's PETSc viewer
     may not write it."""
-    from cellmig import folders
+    from cellmig.app import folders
     rel = os.path.normpath(rel).replace(os.sep, "/")
     return (folders.cellmig_named(rel) or rel in (folders.LOCK, *folders.FIT_NAMES, *folders.SWEEP_NAMES)
             or rel in ("fields", "checkpoints", "best_run"))

@@ -10,9 +10,13 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import os
+import subprocess
 import sys
 from functools import lru_cache
 from importlib import metadata
+
+from mpi4py import MPI
 
 import cellmig
 
@@ -103,7 +107,6 @@ def _version_of(origin: dict) -> str:
 
 
 def fingerprint(cfg: dict, resolved_text: str) -> dict:
-    from cellmig.runner import git_revision
     return {"config_sha256": config_sha256(resolved_text), "cellmig": cellmig.__version__, "git": git_revision(),
             "plugins": {sec: _version_of(o) for sec, o in type_origins(cfg).items()}}
 
@@ -242,3 +245,37 @@ def resolved_defaults(sim, dt_min: float | None) -> dict:
     if dt_min is not None:
         out["time.dt_min"] = with_unit(float(dt_min), "s")
     return out
+
+
+@lru_cache(maxsize=1)
+def git_revision() -> str | None:
+    """The revision of the cellmig source this process imported (once per process: two git
+    calls for every point of a sweep otherwise)."""
+    here = os.path.dirname(os.path.abspath(cellmig.__file__))
+    try:
+        out = subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        if out.returncode == 0:
+            dirty = subprocess.run(["git", "-C", here, "status", "--porcelain", "--untracked-files=no"],
+                                   capture_output=True, text=True, timeout=5).stdout.strip()
+            return out.stdout.strip() + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return None
+
+
+def versions() -> dict:
+    import mpi4py
+    import numpy
+    import petsc4py
+    from petsc4py import PETSc
+    return {"cellmig": cellmig.__version__, "git": git_revision(),
+            "petsc": ".".join(map(str, PETSc.Sys.getVersion())), "petsc4py": petsc4py.__version__,
+            "mpi4py": mpi4py.__version__, "numpy": numpy.__version__,
+            "mpi": mpi_library(), "mpi_standard": "{}.{}".format(*MPI.Get_version()),
+            "python": sys.version.split()[0]}
+
+
+def mpi_library() -> str:
+    """The MPI library's own version string, as mpi4py gives it less the C string's NUL
+    terminator (OpenMPI's ends in one) and surrounding white space."""
+    return MPI.Get_library_version().replace("\x00", "").strip()

@@ -325,7 +325,7 @@ _pool = {"pool": None, "worker": None}
 def wanted() -> bool:
     """A worker for this process's runs: one process, no launcher, two usable cores."""
     from cellmig.cli import LAUNCHED
-    from cellmig.ensemble import in_worker, usable_cores
+    from cellmig.app.executor import in_worker, usable_cores
     return (os.environ.get(ENV_SWITCH, "1") != "0" and not any(k in os.environ for k in LAUNCHED)
             and not in_worker() and usable_cores() >= 2)
 
@@ -396,7 +396,7 @@ def serve(inp, out, petsc_tokens: list[str]) -> None:
         threadpool_limits(1)
     except Exception:
         pass
-    from cellmig.ensemble import THREAD_ENV
+    from cellmig.app.executor import THREAD_ENV
     os.environ.update({k: v for k, v in THREAD_ENV.items() if k not in os.environ})
     from mpi4py import MPI
     from cellmig.core import options
@@ -407,7 +407,7 @@ def serve(inp, out, petsc_tokens: list[str]) -> None:
     from cellmig import accuracy
     from cellmig.config import import_plugins
     from cellmig.registries import load_builtins
-    import cellmig.simulation  # noqa: F401   (imported before the first companion)
+    import cellmig.model.simulation  # noqa: F401   (imported before the first companion)
     load_builtins()
     while True:
         try:

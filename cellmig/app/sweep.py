@@ -2,14 +2,14 @@
 
 Every point is validated before any runs. A point whose folder holds a run completed with
 the same fingerprint (resolved config, cellmig and plugin versions: provenance.py) is
-skipped; the others run through `cellmig.ensemble.map_points` — here one after another (on
+skipped; the others run through `cellmig.app.executor.map_points` — here one after another (on
 every MPI rank together under `mpiexec -n 2 cellmig sweep`), on `-j N` local worker
 processes, or on the workers of `mpiexec -n K python -m mpi4py.futures -m cellmig sweep`.
 Each point writes its own run folder from its worker; only this process writes
 summary.csv (after every point that ends) and profiles.png, and prints.
 
 Each point has a folder of its own, named after its values (point_names), the same from one
-invocation to the next. SIGINT/SIGTERM stop the whole sweep (ensemble.Stop): no point starts
+invocation to the next. SIGINT/SIGTERM stop the whole sweep (executor.Stop): no point starts
 after it, the running ones end `interrupted` with their checkpoints, summary.csv says what
 became of every point (`not run` for those never started) and the exit status is 128 + the
 signal's number.
@@ -93,7 +93,7 @@ def point_status(d, cfg) -> tuple[bool, str]:
     import yaml
 
     from cellmig.config import resolved_yaml, with_units
-    from cellmig.provenance import config_changes, fingerprint, fingerprint_changes
+    from cellmig.post.provenance import config_changes, fingerprint, fingerprint_changes
     try:
         info = json.load(open(os.path.join(d, "run.json")))
     except FileNotFoundError:
@@ -123,14 +123,14 @@ def point_status(d, cfg) -> tuple[bool, str]:
 def run_point(task) -> int:
     """One point, in whatever process the ensemble gives it: (cfg, folder, argv, config) -> exit
     status. In a worker the config's plugin modules are imported first (their types must be
-    registered there too) and the run spans this process alone (ensemble.own_comm)."""
+    registered there too) and the run spans this process alone (executor.own_comm)."""
     cfg, folder, argv, config = task
-    from cellmig import ensemble
-    ensemble.prepare_point(cfg)
+    from cellmig.app import executor
+    executor.prepare_point(cfg)
     # the sweep decided to (re)run it (point_status); its run.json names the sweep's config file
     code = _execute(cfg, folder, True, argv=argv, replace=True, config=config)
     if code in _SIGNAL_EXITS:
-        ensemble.point_stopped_by(code - 128)
+        executor.point_stopped_by(code - 128)
     return code
 
 
@@ -160,7 +160,7 @@ def _row(name, point, status, reason):
 
 
 def _jobs(a) -> int:
-    from cellmig.ensemble import usable_cores
+    from cellmig.app.executor import usable_cores
     j = getattr(a, "jobs", 1) or 1
     return usable_cores() if j == 0 else j
 
@@ -185,9 +185,9 @@ class Sweep:
     the steps in the same order."""
 
     def __init__(self, a):
-        from cellmig import ensemble
+        from cellmig.app import executor
         self.a = a
-        self.comm = ensemble.own_comm()
+        self.comm = executor.own_comm()
         self.root = self.comm.Get_rank() == 0
         self.held = self.stop = None
         self.failed = False
@@ -210,12 +210,12 @@ class Sweep:
         self.rows: list = [None] * len(self.points)
 
     def _executor(self):
-        from cellmig import ensemble
+        from cellmig.app import executor
         a = self.a
         if (getattr(a, "jobs", None) or 0) < 0:
             raise _refuse(f"-j {a.jobs}: expected a number of worker processes (0: one per core)")
         self.jobs = _jobs(a)
-        self.kind = ensemble.executor_kind(self.jobs)
+        self.kind = executor.executor_kind(self.jobs)
         if self.kind == "processes" and self.comm.Get_size() > 1:
             raise _refuse(f"-j {self.jobs} under mpiexec with {self.comm.Get_size()} ranks: either every point on all "
                           "ranks (no -j), or the points spread over the ranks with `mpiexec -n K python -m "
@@ -231,7 +231,7 @@ class Sweep:
 
     # -- the folder: held for the sweep's life, so a second sweep or run into it is refused
     def claim(self):
-        from cellmig import folders
+        from cellmig.app import folders
         a = self.a
         self.config = os.path.realpath(a.config)
         default = os.path.join("runs", os.path.splitext(os.path.basename(a.config))[0] + "-sweep")
@@ -256,7 +256,7 @@ class Sweep:
         """Under the lock, on rank 0 (folders.claim_everywhere's prepare): refuse a point folder
         that is a symbolic link (its run would replace whatever it points to, even with
         --force), then record whose sweep the folder is (folders.SWEEP_RECORD)."""
-        from cellmig import folders
+        from cellmig.app import folders
         base = os.path.abspath(claim.path)
         for name in self.names:
             d = os.path.join(base, name)
@@ -269,7 +269,7 @@ class Sweep:
 
     # -- which points run: those not completed with this very config and versions
     def plan(self):
-        from cellmig import ensemble
+        from cellmig.app import executor
         for i, cfg in enumerate(self.cfgs):
             done, why = point_status(self.folders[i], cfg) if self.root else (None, None)
             done, why = self.comm.bcast((done, why), root=0)
@@ -280,7 +280,7 @@ class Sweep:
                 self.todo.append(i)
                 self.tasks.append((cfg, self.folders[i], list(sys.argv), self.config))
         if self.tasks and self.kind != "serial":
-            where = (f"the {ensemble.futures_workers()} workers of mpi4py.futures" if self.kind == "mpi4py.futures"
+            where = (f"the {executor.futures_workers()} workers of mpi4py.futures" if self.kind == "mpi4py.futures"
                      else f"{min(self.jobs, len(self.tasks))} local worker processes")
             say(f"[sweep] {len(self.tasks)} point(s) on {where}")
 
@@ -319,9 +319,9 @@ class Sweep:
 
     # -- running them
     def run(self) -> int:
-        from cellmig import ensemble
-        with ensemble.Stop(on_abort=self.abort) as self.stop:
-            ensemble.map_points(run_point, self.tasks, jobs=self.jobs, petsc_options=_petsc_tokens(),
+        from cellmig.app import executor
+        with executor.Stop(on_abort=self.abort) as self.stop:
+            executor.map_points(run_point, self.tasks, jobs=self.jobs, petsc_options=_petsc_tokens(),
                                 on_done=self.on_done, stop=self.stop)
         return self.report()
 
@@ -366,7 +366,7 @@ class Sweep:
                     f"{os.path.join(self.base, 'summary.csv')}", err=True)
             return 128 + self.stop.signum
         if self.root:
-            from cellmig.plotting import plot_sweep, sweep_points
+            from cellmig.post.plotting import plot_sweep, sweep_points
             done_points = sweep_points(self.base)
             if plot_sweep(self.base, done_points):
                 say(f"[sweep] profiles.png: {', '.join(label for label, _ in done_points)}")

@@ -1,10 +1,10 @@
 """One run of a scene: the façade over set-up, time stepping, recording and checkpoints.
 
 The path of a run (docs/architecture.md): resolved config → Scene (mesh, fields,
-conditions, terms, Problem; cellmig.scene) → TimeIntegrator (cellmig.core.timestepping);
+conditions, terms, Problem; cellmig.model.scene) → TimeIntegrator (cellmig.core.timestepping);
 after each accepted step a history row (appended, flushed), fields every `output.every`
-steps (.pvd rewritten each time; cellmig.recorder), a checkpoint every
-`output.checkpoint_every` steps (cellmig.checkpointing), and at the end the midline
+steps (.pvd rewritten each time; cellmig.post.recorder), a checkpoint every
+`output.checkpoint_every` steps (cellmig.model.checkpointing), and at the end the midline
 profile. Every rank makes the same collective calls in the same order; only rank 0 writes
 the CSV/JSON files and prints.
 """
@@ -17,14 +17,15 @@ import time
 import numpy as np
 from mpi4py import MPI
 
-from cellmig import diagnostics, trust
-from cellmig.checkpointing import Checkpointer
+from cellmig.model import diagnostics
+from cellmig.config import trust
+from cellmig.model.checkpointing import Checkpointer
 from cellmig.core import checkpoint
 from cellmig.core import options as petsc_options
 from cellmig.core.problem import all_finite
 from cellmig.core.timestepping import StepFailure, TimeIntegrator, TimeSettings
-from cellmig.recorder import HISTORY_COLUMNS, PROFILE_COLUMNS, Recorder  # noqa: F401  (re-exported)
-from cellmig.scene import Scene
+from cellmig.post.recorder import HISTORY_COLUMNS, PROFILE_COLUMNS, Recorder  # noqa: F401  (re-exported)
+from cellmig.model.scene import Scene
 
 
 class Interrupted(RuntimeError):
@@ -86,7 +87,7 @@ class Simulation:
         self._stop = False
         self._warned: set = set()
         self.warnings = sc.resolution_warnings(cfg["time"])   # the runner logs them
-        from cellmig import scene_warnings
+        from cellmig.model import scene_warnings
         self.warnings += scene_warnings.at_start(self)
 
     # -- messages ------------------------------------------------------------------------
@@ -101,7 +102,7 @@ class Simulation:
         """Warn once per kind when the monolayer leaves the substrate's physical range or its data."""
         if not self.mechanics:
             return
-        from cellmig import scene_warnings
+        from cellmig.model import scene_warnings
         for w in scene_warnings.during_run(self, s, self._warned):
             self.warnings.append(w)
             self.log("warning: " + w)
@@ -231,7 +232,7 @@ class Simulation:
             raise StepFailure(f"{exc} (after step {self.step})") from None
         finally:
             # what PETSc actually used, read from its objects before they go (run.json)
-            from cellmig.provenance import solver_info
+            from cellmig.post.provenance import solver_info
             self.solver_info = solver_info(ts.ts)
             self.solver_info["choice"] = ts.solver_record     # direct or iterative by size (core/solvers.py)
             self.krylov_iterations = krylov_before + int(ts.stepper.getKSPIterations())
@@ -263,7 +264,7 @@ class Simulation:
         U = self.local_solution() if U is None else U
         extras = None
         if self.mechanics:
-            from cellmig import mechanics
+            from cellmig.model import mechanics
 
             def extras(series):
                 return mechanics.point_arrays(self, U, series), mechanics.cell_arrays(self, U)
@@ -285,7 +286,7 @@ class Simulation:
     # -- checkpoints ---------------------------------------------------------------------
     @_timed_output
     def checkpoint(self) -> str | None:
-        """Write checkpoints/last.h5 (last.npz where PETSc has no HDF5): see cellmig.checkpointing."""
+        """Write checkpoints/last.h5 (last.npz where PETSc has no HDF5): see cellmig.model.checkpointing."""
         path = checkpoint.default_path(os.path.join(self.outdir, "checkpoints")) if self.outdir else None
         series = self.recorder.series_entries() if self.recorder else []
         return self.checkpoints.write(path, self.local_solution(), self.t, self.step, series)

@@ -259,7 +259,7 @@ def _init_worker(petsc_tokens: Sequence[str], local: bool, stop=False, flag=None
             if (k.startswith(_LAUNCHER_PREFIXES) and k not in _KEEP) or k in _LAUNCHER_NAMES:
                 del os.environ[k]
     os.environ.update(THREAD_ENV)
-    from cellmig import trust
+    from cellmig.config import trust
     trust.drop_cwd_from_path()      # an mpi4py.futures worker's `python -m` put it there
     from mpi4py import MPI
     from cellmig.core import options

@@ -1,0 +1,1 @@
+"""What a run writes and shows: the recorder, provenance, figures."""
