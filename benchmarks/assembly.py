@@ -49,11 +49,11 @@ def ours(n, repeat, comm=None, length=1.0):
     for _ in range(repeat):
         comm.Barrier()
         t = time.perf_counter()
-        prob._residual_into(0.0, X, Xd, F)
+        prob.assemble_residual(0.0, X, Xd, F)
         comm.Barrier()
         tr.append(time.perf_counter() - t)
         t = time.perf_counter()
-        prob._jacobian_into(0.0, X, Xd, 10.0, prob.J)
+        prob.assemble_jacobian(0.0, X, Xd, 10.0, prob.J)
         comm.Barrier()
         tj.append(time.perf_counter() - t)
     return {"dofs": int(lay.nglobal), "cells": int(mesh.global_num_cells()), "setup_s": setup,

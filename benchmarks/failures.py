@@ -50,8 +50,8 @@ def explicit_diffusion(quick):
     one = X0.duplicate()
     one.set(1.0)
     R0, R1 = X0.duplicate(), X0.duplicate()
-    prob._residual_into(0.0, X0, X0, R0)
-    prob._residual_into(0.0, X0, one, R1)
+    prob.assemble_residual(0.0, X0, X0, R0)
+    prob.assemble_residual(0.0, X0, one, R1)
     ML = R1.getArray() - R0.getArray()                       # row sums of the mass matrix
     res = {"limit_dt": limit}
     for factor in (0.9, 1.1):
@@ -63,7 +63,7 @@ def explicit_diffusion(quick):
         nsteps = int(round(3600.0 / dt))
         growth = []
         for n in range(nsteps):
-            prob._residual_into(0.0, X, zero, F)
+            prob.assemble_residual(0.0, X, zero, F)
             X.setArray(X.getArray() - dt * F.getArray() / ML)
             if n % max(1, nsteps // 20) == 0:
                 growth.append(float(np.abs(X.getArray()).max()))

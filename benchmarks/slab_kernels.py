@@ -6,7 +6,7 @@
 Ours: configs/slab_strip.yaml (solid, u P2 – Π P1 Taylor–Hood, polarisation p P2, the
 14-point degree-5 tetrahedron rule) at a perturbed state (random displacement and rates,
 a step of 10 min); residual = gather + terms + scatter + localToGlobal, Jacobian = terms +
-element matrices + setValuesCOO + assemble (Problem._residual_into / _jacobian_into).
+element matrices + setValuesCOO + assemble (Problem.assemble_residual / assemble_jacobian).
 
 Theirs: FElupe's `SolidBodyNearlyIncompressible` (u–p–J, p and J̄ cell-wise and condensed)
 with its hand-written NeoHooke (μ = 2.5 kPa, bulk 5000 kPa) on the same box (500 × 10 × 6
@@ -81,12 +81,12 @@ def ours(cells, repeat, seed=0):
     Xd.setArray(0.01 * rng.standard_normal(X.getLocalSize()))
     R = X.duplicate()
     a.dt = 600.0
-    prob._residual_into(0.0, X, Xd, R)                              # warm-up (and constant caches)
-    prob._jacobian_into(0.0, X, Xd, 10.0, prob.J)
+    prob.assemble_residual(0.0, X, Xd, R)                              # warm-up (and constant caches)
+    prob.assemble_jacobian(0.0, X, Xd, 10.0, prob.J)
     out = {"cells": list(cells), "tets": int(a.nc), "dofs": int(sim.layout.nglobal), "setup_s": setup,
            "points": int(len(a.main.quad.weights)),
-           "residual_s": median_time(lambda: prob._residual_into(0.0, X, Xd, R), repeat),
-           "jacobian_s": median_time(lambda: prob._jacobian_into(0.0, X, Xd, 10.0, prob.J), repeat)}
+           "residual_s": median_time(lambda: prob.assemble_residual(0.0, X, Xd, R), repeat),
+           "jacobian_s": median_time(lambda: prob.assemble_jacobian(0.0, X, Xd, 10.0, prob.J), repeat)}
     sim.destroy()
     return out
 

@@ -257,8 +257,8 @@ def test_line_kernels_give_the_general_path_on_two_ranks():
         X.setArray(0.05 * np.sin(np.arange(lo, hi) * 1.3))        # the same numbers on both paths
         Xd = X.copy()
         F = X.duplicate()
-        prob._residual_into(1.0, X, Xd, F)
-        prob._jacobian_into(1.0, X, Xd, 3.0, prob.J)
+        prob.assemble_residual(1.0, X, Xd, F)
+        prob.assemble_jacobian(1.0, X, Xd, 3.0, prob.J)
         out.append((F.copy(), prob.J.copy()))
     (F1, J1), (F0, J0) = out
     F1.axpy(-1.0, F0)

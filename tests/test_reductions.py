@@ -53,7 +53,7 @@ def _blocks(n, degree_u):
     lay = FieldLayout(mesh, [Field("u", 3, degree_u), Field("Pi", 1, 1)], [DirichletBC("u", f, 0.0) for f in faces])
     prob = Problem(lay, [Momentum(Solid(), NeoHookean(1.0), 1.0), Rate("Pi")])
     X = prob.create_global()
-    prob._jacobian_into(0.0, X, X.duplicate(), 1.0, prob.J)   # shift 1: the Rate term is Π's mass matrix
+    prob.assemble_jacobian(0.0, X, X.duplicate(), 1.0, prob.J)   # shift 1: the Rate term is Π's mass matrix
     ai, aj, av = prob.J.getValuesCSR()
     K = sps.csr_matrix((av, aj, ai)).toarray()
     gidx = {}

@@ -271,13 +271,13 @@ def test_inverted_element_in_a_newton_iterate_cuts_the_step():
     sim = Simulation(cfg, None)
     a = sim.problem.assembler
     hits = {"domain": 0}
-    orig = sim.problem._residual_into
+    orig = sim.problem.assemble_residual
 
     def counting(t, X, Xd, F):
         orig(t, X, Xd, F)
         if np.isnan(F.getArray()).any():
             hits["domain"] += 1
-    sim.problem._residual_into = counting
+    sim.problem.assemble_residual = counting
     info = sim.run()
     assert info["rejected"] > 0 and hits["domain"] > 0         # NaN residuals met, steps cut
     s = a.state(sim.t, sim.local_solution(), None)

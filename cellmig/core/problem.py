@@ -199,7 +199,9 @@ class Problem:
         comm = self.mesh.comm
         return bool(comm.allreduce(bool(flag), op=MPI.LOR)) if comm.Get_size() > 1 else bool(flag)
 
-    def _residual_into(self, t, X, Xdot, F):
+    def assemble_residual(self, t, X, Xdot, F):
+        """F(t, X, Ẋ) into the global vector F: the residual TS and SNES call (collective; a
+        NaN residual on every rank where a term met an inadmissible state)."""
         U, Ud = self.to_local(X, t, Xdot)
         try:
             R = self.assembler.residual(t, U, Ud)
@@ -227,7 +229,8 @@ class Problem:
         self.assembler.commit()
         self.committed_rates = self._Udl.getArray().copy()
 
-    def _jacobian_into(self, t, X, Xdot, shift, A, P=None):
+    def assemble_jacobian(self, t, X, Xdot, shift, A, P=None):
+        """∂F/∂X + shift ∂F/∂Ẋ into A (and the preconditioning matrix P when it is another one)."""
         separate = self._separate(A, P)
         U, Ud = self.to_local(X, t, Xdot)
         rates = np.zeros(self.assembler.nvalues) if self._keep_rate_part else None
@@ -308,14 +311,14 @@ class Problem:
     def ifunction(self, ts, t, X, Xdot, F):
         try:
             self.assembler.set_time_step(ts.getTimeStep())
-            self._residual_into(t, X, Xdot, F)
+            self.assemble_residual(t, X, Xdot, F)
         except BaseException as exc:
             self.callback_error = exc
             raise
 
     def ijacobian(self, ts, t, X, Xdot, shift, A, P):
         try:
-            self._jacobian_into(t, X, Xdot, shift, A, P)
+            self.assemble_jacobian(t, X, Xdot, shift, A, P)
         except BaseException as exc:
             self.callback_error = exc
             raise
@@ -335,8 +338,8 @@ class Problem:
         F = X.duplicate()
         zero = X.duplicate()
         zero.set(0.0)
-        snes.setFunction(lambda s, Xv, Fv: self._residual_into(t, Xv, zero, Fv), F)
-        jac = lambda s, Xv, A, P: self._jacobian_into(t, Xv, zero, 0.0, A, P)  # noqa: E731
+        snes.setFunction(lambda s, Xv, Fv: self.assemble_residual(t, Xv, zero, Fv), F)
+        jac = lambda s, Xv, A, P: self.assemble_jacobian(t, Xv, zero, 0.0, A, P)  # noqa: E731
         snes.setJacobian(jac, self.J, self.J)
         snes.setFromOptions()
         self.configure_solver(snes.getKSP(), self.prefix + "steady_")
