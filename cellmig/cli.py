@@ -68,14 +68,15 @@ def cmd_validate(a):
 
 def cmd_schema(a):
     from cellmig.config import json_schema
-    from cellmig.registries import load_builtins
+    from cellmig.config import load_builtins
     load_builtins()
     say(json.dumps(json_schema(), indent=2, default=str))
     return 0
 
 
 def cmd_plugins(a):
-    from cellmig.registries import ALL, load_builtins
+    from cellmig.config import load_builtins
+    from cellmig.registries import ALL
     load_builtins()
     out = {}
     for kind, reg in ALL.items():
@@ -379,7 +380,7 @@ def cmd_sweep(a):
 def cmd_check(a):
     from cellmig.model.checking import check_type
     from cellmig.config import ConfigError, import_plugins
-    from cellmig.registries import load_builtins
+    from cellmig.config import load_builtins
     load_builtins()
     try:
         import_plugins(a.plugin, {}, "--plugin", trusted=True)    # the user's own request

@@ -1,5 +1,8 @@
 """The registries of cellmig's physics, one per kind, each with its entry-point group.
 
+The built-in types register themselves when their packages are imported
+(`cellmig.config.load_builtins`, a layer above: the registries import no physics).
+
 Third-party packages add types with, in their pyproject.toml:
 
     [project.entry-points."cellmig.materials"]
@@ -24,16 +27,6 @@ ALL = {"materials": MATERIALS, "reductions": REDUCTIONS, "tractions": TRACTIONS,
 # pyproject.toml's entry points) declares it, found among the plugin sources next to this
 # cellmig (plugins/ of a checkout) or in CELLMIG_PLUGIN_PATH. cellmig itself names none.
 PLUGIN_SOURCES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "plugins")
-
-
-def load_builtins() -> None:
-    """Import the built-in physics and shapes so that their decorators register them."""
-    import cellmig.materials  # noqa: F401
-    import cellmig.physics  # noqa: F401
-    import cellmig.domains  # noqa: F401
-    if not WRITERS.is_registered("vtk"):
-        from cellmig.core.output import VTKSeries
-        WRITERS.register("vtk")(VTKSeries)
 
 
 set_plugin_sources([PLUGIN_SOURCES])

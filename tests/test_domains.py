@@ -12,7 +12,8 @@ import pytest
 
 from cellmig.config import load_config
 from cellmig.config.schema import ConfigError
-from cellmig.registries import DOMAINS, load_builtins
+from cellmig.config import load_builtins
+from cellmig.registries import DOMAINS
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SHAPES = os.path.join(ROOT, "plugins", "cellmig-shapes")

@@ -7,7 +7,8 @@ from cellmig.config import load_config
 from cellmig.model.parts import build_parts, terms_for
 from cellmig.physics.substrates import Image, Profile
 from cellmig.physics.terms import Durotaxis, Propulsion
-from cellmig.registries import ALL, load_builtins
+from cellmig.config import load_builtins
+from cellmig.registries import ALL
 
 
 def test_csv_profile_substrate(tmp_path):
@@ -44,7 +45,7 @@ def test_vtk_image_substrate(tmp_path):
 
 def _terms(sets):
     cfg, _ = load_config(None, sets)
-    return terms_for(build_parts(cfg["model"]), 1)
+    return terms_for(build_parts(cfg["model"]))
 
 
 def test_terms_a_scene_does_not_need_are_left_out():

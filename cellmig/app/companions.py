@@ -406,7 +406,7 @@ def serve(inp, out, petsc_tokens: list[str]) -> None:
     signal.signal(signal.SIGPIPE, signal.SIG_IGN)          # a parent gone: a write error, not PETSc's abort
     from cellmig import accuracy
     from cellmig.config import import_plugins
-    from cellmig.registries import load_builtins
+    from cellmig.config import load_builtins
     import cellmig.model.simulation  # noqa: F401   (imported before the first companion)
     load_builtins()
     while True:

@@ -215,7 +215,7 @@ def prepare_point(cfg: dict):
     communicator the point's run spans (own_comm)."""
     if _in_worker:
         from cellmig.config import import_plugins
-        from cellmig.registries import load_builtins
+        from cellmig.config import load_builtins
         load_builtins()
         # the parent's load_config let them through (installed, or --allow-plugin): the same here
         import_plugins(cfg.get("plugins") or [], {}, "plugins", trusted=True)

@@ -185,7 +185,7 @@ def _fit(a, cfg, free, keys, obs, jobs, comm, out, progress, say) -> int:
     from cellmig.app.sweep import _petsc_tokens
     petsc = _petsc_tokens()
     if a.starts > 1:
-        from cellmig.fit.independent import multi_start
+        from cellmig.app.fit_independent import multi_start
         say(f"  {a.starts} starts, on {executor.executor_kind(jobs)}")
         record, table = multi_start(cfg, free, obs, a.starts, jobs, a.max_runs, petsc, on_start=progress.start_done)
         record["starts"] = table
@@ -200,7 +200,7 @@ def _fit(a, cfg, free, keys, obs, jobs, comm, out, progress, say) -> int:
             say(f"error: {exc}", err=True)
             return 1
     if a.check_gradient:
-        from cellmig.fit.independent import gradient_check
+        from cellmig.app.fit_independent import gradient_check
         theta = [record["parameters"][k]["value"] for k in keys]
         record["gradient_check"] = gc = gradient_check(cfg, free, obs, theta, jobs, comm, petsc)
         if gc.get("ok"):

@@ -23,28 +23,15 @@ import datetime as _dt
 import fcntl
 import json
 import os
-import re
 import socket
 import sys
 import time
 from dataclasses import dataclass, field
 
-LOCK = ".cellmig.lock"
+from cellmig.config.run_files import (FIT_NAMES, KEPT, LOCK, RUN_NAMES, SWEEP_NAMES, SWEEP_RECORD,  # noqa: F401
+                                      cellmig_named)
+
 KEY = "written"
-
-# what a run writes at its folder's top level under fixed names
-RUN_NAMES = ("run.json", "config.resolved.yaml", "fields.pvd", "history.csv", "profile.csv", "final_cells.npz",
-             "expansion.png", "profile.png", "monolayer.png", "shape.png", "petsc_log_view.txt")
-KEPT = ("run.log",)    # appended to by every run in the folder, so it tells the folder's whole story
-_TOP = re.compile("(" + "|".join(re.escape(n) for n in RUN_NAMES) + r")(\.tmp|\.rank\d+)?$")
-_INSIDE = {"fields": re.compile(r"fields_\d{6}(_\d+)?\.(vtu|pvtu)(\.tmp)?$"),
-           "checkpoints": re.compile(r"last\.(h5|npz)(\.tmp|\.tmp\.npz)?$")}
-# what a fit writes into its folder (besides best_run/, a run folder of its own)
-FIT_NAMES = ("fit.json", "fit.json.tmp", "fit.png")
-# a sweep's record: which config file the sweep folder belongs to (its points are that config's)
-SWEEP_RECORD = "sweep.json"
-SWEEP_NAMES = ("summary.csv", "summary.csv.tmp", "profiles.png", SWEEP_RECORD, SWEEP_RECORD + ".tmp")
-
 
 class FolderRefused(Exception):
     """A command may not write into this folder (exit status 2): the message says why and what to do."""
@@ -55,14 +42,6 @@ class FolderBusy(FolderRefused):
 
 
 # -- the record of what cellmig wrote ---------------------------------------------------------
-
-def cellmig_named(rel: str) -> bool:
-    """Whether `rel` (relative to a run folder) is one of the names only a run writes."""
-    parts = rel.split("/")
-    if len(parts) == 1:
-        return bool(_TOP.match(parts[0])) or parts[0] in KEPT
-    return len(parts) == 2 and parts[0] in _INSIDE and bool(_INSIDE[parts[0]].match(parts[1]))
-
 
 def snapshot(path: str, walk=("fields", "checkpoints")) -> set[str]:
     """The files under `path` (relative; directories end in `/`), without descending into

@@ -75,9 +75,19 @@ def import_plugins(modules, lines, filename, trusted=False):
                               f"cannot import plugin module {mod!r}: {type(exc).__name__}: {exc}{hint}") from None
 
 
+def load_builtins() -> None:
+    """Import the built-in physics and shapes so that their decorators register them."""
+    import cellmig.materials  # noqa: F401
+    import cellmig.physics  # noqa: F401
+    import cellmig.domains  # noqa: F401
+    from cellmig.registries import WRITERS
+    if not WRITERS.is_registered("vtk"):
+        from cellmig.core.output import VTKSeries
+        WRITERS.register("vtk")(VTKSeries)
+
+
 def load_config(path: str | None, sets=()) -> tuple[dict, str]:
     """Validated config from a file (None: the default scene) with --set overrides."""
-    from cellmig.registries import load_builtins
     load_builtins()
     if path is None:
         filename, text, base = "<default scene>", "", os.getcwd()

@@ -44,7 +44,7 @@ def _typed_section(key: str, spec: Typed) -> list[str]:
 
 
 def markdown() -> str:
-    from cellmig.registries import load_builtins
+    from cellmig.config import load_builtins
     load_builtins()
     out = ["# Config reference", "",
            "Generated from the schema by `python -m cellmig.config.reference` (a test keeps it current).",

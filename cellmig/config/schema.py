@@ -397,11 +397,11 @@ def _check_petsc_options(r: Resolver, cfg: dict):
     """A config's PETSc options may not run programs, import code, read other files or write
     outside the run folder (core/options.py); the command line's are not checked."""
     from cellmig.core.options import config_option_refusals
-    from cellmig.config.trust import cellmig_file
+    from cellmig.config.run_files import reserved
     if r.failed("solver.petsc_options"):
         return
     given_by_set = "solver.petsc_options" in r.lines.get("__set__", ())
-    for key, why in config_option_refusals(cfg["solver"]["petsc_options"] or {}, reserved=cellmig_file):
+    for key, why in config_option_refusals(cfg["solver"]["petsc_options"] or {}, reserved=reserved):
         if given_by_set:
             r.record(ConfigError("--set", None, "solver.petsc_options", f"{key}: {why}"))
         else:

@@ -80,13 +80,3 @@ def drop_cwd_from_path() -> None:
     if sys.path and (sys.path[0] == "" or os.path.realpath(sys.path[0]) == cwd):
         del sys.path[0]
     sys.path[:] = [p for p in sys.path if p != ""]
-
-
-def cellmig_file(rel: str) -> bool:
-    """Whether `rel` (relative to a run folder) names one of the files or folders cellmig keeps
-    there (cellmig/app/folders.py: a run's, a fit's, a sweep's, the lock): a config's PETSc viewer
-    may not write it."""
-    from cellmig.app import folders
-    rel = os.path.normpath(rel).replace(os.sep, "/")
-    return (folders.cellmig_named(rel) or rel in (folders.LOCK, *folders.FIT_NAMES, *folders.SWEEP_NAMES)
-            or rel in ("fields", "checkpoints", "best_run"))

@@ -10,7 +10,8 @@ import numpy as np
 
 from cellmig.core.termcheck import check_term, random_state
 from cellmig.core.terms import UndeclaredCoupling
-from cellmig.registries import ALL, load_builtins
+from cellmig.config import load_builtins
+from cellmig.registries import ALL
 
 DEFAULTS = {"materials": "material", "reductions": "reduction", "tractions": "traction",
             "flow_rules": "flow_rule", "substrates": "substrate"}
@@ -68,7 +69,7 @@ def terms_of(name: str, dims=(1, 2, 3), switched: list | None = None):
                 _switch_on(spec, ALL[part_cls].get(spec["type"]), part, here)
         switched += [w for w in here if w not in switched]
         parts = build_parts(model)
-        out += [(dim, t) for t in terms_for(parts, dim, free_region="free boundary")]
+        out += [(dim, t) for t in terms_for(parts, free_region="free boundary")]
     return out
 
 

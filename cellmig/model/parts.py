@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 
 from cellmig.domains import domain_of
-from cellmig.registries import FLOW_RULES, MATERIALS, REDUCTIONS, SUBSTRATES, TRACTIONS, load_builtins
+from cellmig.config import load_builtins
+from cellmig.registries import FLOW_RULES, MATERIALS, REDUCTIONS, SUBSTRATES, TRACTIONS
 
 load_builtins()
 
@@ -21,11 +22,6 @@ def make(registry, spec: dict):
     spec = dict(spec)
     cls = registry.get(spec.pop("type"))
     return cls(**spec)
-
-
-def build_mesh(comm, dom: dict):
-    """The mesh of a resolved domain section: its registered type builds it."""
-    return domain_of(dom).build_mesh(comm)
 
 
 @dataclass
@@ -49,8 +45,8 @@ def build_parts(model: dict) -> ModelParts:
     )
 
 
-def fields_for(parts: ModelParts, dim: int, degree: int, pressure_degree: int | None = None):
-    """The reduction's fields (u, p; Π for the solid); `dim` is the mesh's (the reduction's own)."""
+def fields_for(parts: ModelParts, degree: int, pressure_degree: int | None = None):
+    """The reduction's fields (u, p; Π for the solid)."""
     return parts.reduction.fields(degree, pressure_degree)
 
 
@@ -152,8 +148,7 @@ def free_boundary(mesh, dom: dict, reduction) -> str | None:
     return FREE_BOUNDARY
 
 
-def terms_for(parts: ModelParts, dim: int | None = None, mechanics: bool = True, free_region: str | None = None):
+def terms_for(parts: ModelParts, mechanics: bool = True, free_region: str | None = None):
     """The scene's terms (Reduction.terms); `free_region` (see free_boundary) receives the
-    boundary integrals of terms integrated by parts (their `boundary_term(region)`). `dim`
-    is not used (the reduction knows its own): kept for callers that pass it."""
+    boundary integrals of terms integrated by parts (their `boundary_term(region)`)."""
     return parts.reduction.terms(parts, mechanics, free_region)

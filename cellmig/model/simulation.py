@@ -18,13 +18,13 @@ import numpy as np
 from mpi4py import MPI
 
 from cellmig.model import diagnostics
-from cellmig.config import trust
+from cellmig.config import run_files
 from cellmig.model.checkpointing import Checkpointer
 from cellmig.core import checkpoint
 from cellmig.core import options as petsc_options
 from cellmig.core.problem import all_finite
 from cellmig.core.timestepping import StepFailure, TimeIntegrator, TimeSettings
-from cellmig.post.recorder import HISTORY_COLUMNS, PROFILE_COLUMNS, Recorder  # noqa: F401  (re-exported)
+from cellmig.post.recorder import Recorder
 from cellmig.model.scene import Scene
 
 
@@ -147,7 +147,7 @@ class Simulation:
             # a config's viewer files land in the run folder (none without one), never on cellmig's
             # own files there nor on one the run did not write: core/options.py
             options=petsc_options.confine(dict(sc.get("petsc_options", {}) or {}), self.outdir, self.comm,
-                                          reserved=trust.cellmig_file, own=lambda: _recorded(self.outdir)),
+                                          reserved=run_files.reserved, own=lambda: _recorded(self.outdir)),
         )
 
     @property

@@ -36,7 +36,8 @@ class Recorder:
     def open_series(self):
         """The registered field writer of `output.writer` (None when `output.fields` is off)."""
         if self.series is None and self.cfg.get("fields", True):
-            from cellmig.registries import WRITERS, load_builtins
+            from cellmig.config import load_builtins
+            from cellmig.registries import WRITERS
             load_builtins()
             self.series = WRITERS.get(self.cfg.get("writer", "vtk"))(self.outdir, self.layout)
             params = inspect.signature(self.series.write).parameters

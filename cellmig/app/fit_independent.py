@@ -1,4 +1,4 @@
-"""A fit's independent evaluations, on the ensemble's executor (cellmig/app/executor.py):
+"""A fit's independent evaluations, on the executor (cellmig/app/executor.py):
 
 - `gradient_check`: the forward sensitivities at a point against central differences of
   whole runs (θ_k ± h_k, 2 runs per parameter, all independent);
@@ -26,14 +26,14 @@ def _prepare(cfg):
 def _observe(task):
     """Observations of one plain run: (cfg, keys, values, times, columns, profile_x)."""
     cfg, keys, values, times, columns, profile_x = task
-    from .sensitivity import run_observations
+    from cellmig.fit.sensitivity import run_observations
     return run_observations(cfg, keys, values, times, columns, comm=_prepare(cfg), profile_x=profile_x)
 
 
 def _fit_from(task):
     """One least-squares fit from x0: (cfg, free, obs, x0, max_evaluations) -> its record."""
     cfg, free, obs, x0, max_evaluations = task
-    from .fitting import fit
+    from cellmig.fit.fitting import fit
     return fit(cfg, free, obs, comm=_prepare(cfg), max_evaluations=max_evaluations, x0=x0)
 
 
@@ -42,7 +42,7 @@ def gradient_check(cfg, free, obs, theta, jobs: int = 1, comm=None, petsc_option
     central differences of whole runs, relative to the largest sensitivity of that
     parameter over the observations."""
     from cellmig.app import executor
-    from .sensitivity import run_with_sensitivities
+    from cellmig.fit.sensitivity import run_with_sensitivities
     keys = [p.key for p in free]
     theta = np.asarray(theta, float)
     _, ders, _ = run_with_sensitivities(cfg, keys, theta, obs.times, obs.columns, [p.scale for p in free],
