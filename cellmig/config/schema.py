@@ -150,6 +150,110 @@ SCHEMA = {
 }
 
 
+# -- one converter per parameter kind: (resolver, param, value) -> internal value --------------
+
+def _float(r, p, v):
+    return to_internal(v, p.unit)
+
+
+def _int(r, p, v):
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise UnitError(f"expected a whole number, got {v!r}")
+    if abs(v) > 2**31 - 1:
+        raise UnitError(f"{v} is too large")
+    return v
+
+
+def _bool(r, p, v):
+    if not isinstance(v, bool):
+        raise UnitError(f"expected true or false, got {v!r}")
+    return v
+
+
+def _str(r, p, v):
+    if not isinstance(v, str):
+        raise UnitError(f"expected text, got {v!r}")
+    return v
+
+
+def _expr(r, p, v):
+    from cellmig.core.expr import Expression, UnsafeExpression
+    _str(r, p, v)
+    try:
+        Expression(v)
+    except UnsafeExpression as exc:
+        raise UnitError(str(exc)) from None
+    return v
+
+
+def _path(r, p, v):
+    if not isinstance(v, str):
+        raise UnitError(f"expected a file path, got {v!r}")
+    full = v if os.path.isabs(v) else os.path.normpath(os.path.join(r.base_dir, v))
+    if not os.path.exists(full):
+        raise UnitError(f"file {v!r} does not exist (looked for {full})")
+    try:        # before anything opens it: a FIFO or /dev/zero would never end a read
+        check_regular_file(full, DATA_FILE_LIMIT, "data file")
+    except OSError as exc:
+        raise UnitError(f"file {v!r} {exc}") from None
+    return full
+
+
+def _names(r, p, v):
+    if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+        raise UnitError(f"expected a list of names, got {v!r}")
+    return list(v)
+
+
+def _cells(r, p, v):
+    vals = v if isinstance(v, list) else [v]
+    if not vals or not all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in vals):
+        raise UnitError(f"expected a positive whole number of cells (or a list of them), got {v!r}")
+    if max(vals) > 10_000_000:
+        raise UnitError(f"{max(vals)} cells along an axis is more than this tool can mesh")
+    return v
+
+
+def _mapping(r, p, v):
+    if not isinstance(v, dict):
+        raise UnitError(f"expected a mapping, got {v!r}")
+    for k, x in v.items():
+        if isinstance(x, (dict, list)):
+            raise UnitError(f"option {k!r}: expected a plain value")
+    return dict(v)
+
+
+def _unknown_kind(r, p, v):
+    raise UnitError(f"unknown parameter kind {p.kind}")
+
+
+# kind -> (converter, whether choices and bounds apply)
+_KINDS = {"float": (_float, True), "int": (_int, True), "str": (_str, True), "expr": (_expr, True),
+          "bool": (_bool, False), "path": (_path, False), "list": (_names, False), "cells": (_cells, False),
+          "dict": (_mapping, False)}
+
+
+def _choice_refusal(p: Param, out) -> str | None:
+    if p.choices is None or out in p.choices:
+        return None
+    close = difflib.get_close_matches(str(out), [str(c) for c in p.choices], n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    return f"expected one of {', '.join(map(str, p.choices))}, got {out!r}{hint}"
+
+
+def _bound_refusal(p: Param, out, given) -> str | None:
+    if not isinstance(out, (int, float)) or isinstance(out, bool):
+        return None
+    unit = f" {p.unit}" if p.unit else ""
+    if p.minimum is not None and ((p.exclusive_minimum and out <= p.minimum) or out < p.minimum):
+        op = ">" if p.exclusive_minimum else ">="
+        return f"must be {op} {p.minimum:g}{unit}, got {given!r}"
+    if p.maximum is not None and out > p.maximum:
+        return f"must be <= {p.maximum:g}{unit}, got {given!r}"
+    return None
+
+
+
 class Resolver:
     """Validates section by section and keeps going after an error, so that one pass names
     every mistake; a value in error resolves to None and the checks that need it are skipped."""
@@ -192,75 +296,15 @@ class Resolver:
             if p.required or p.default is not None:   # null only where "none" is a meaning
                 raise self.error(path, "a value is required (got null)")
             return None
-        kind = p.kind
+        convert, checked = _KINDS.get(p.kind, (_unknown_kind, False))
         try:
-            if kind == "float":
-                out = to_internal(v, p.unit)
-            elif kind == "int":
-                if isinstance(v, bool) or not isinstance(v, int):
-                    raise UnitError(f"expected a whole number, got {v!r}")
-                if abs(v) > 2**31 - 1:
-                    raise UnitError(f"{v} is too large")
-                out = v
-            elif kind == "bool":
-                if not isinstance(v, bool):
-                    raise UnitError(f"expected true or false, got {v!r}")
-                return v
-            elif kind in ("str", "expr"):
-                if not isinstance(v, str):
-                    raise UnitError(f"expected text, got {v!r}")
-                out = v
-                if kind == "expr":
-                    from cellmig.core.expr import Expression, UnsafeExpression
-                    try:
-                        Expression(v)
-                    except UnsafeExpression as exc:
-                        raise UnitError(str(exc)) from None
-            elif kind == "path":
-                if not isinstance(v, str):
-                    raise UnitError(f"expected a file path, got {v!r}")
-                full = v if os.path.isabs(v) else os.path.normpath(os.path.join(self.base_dir, v))
-                if not os.path.exists(full):
-                    raise UnitError(f"file {v!r} does not exist (looked for {full})")
-                try:        # before anything opens it: a FIFO or /dev/zero would never end a read
-                    check_regular_file(full, DATA_FILE_LIMIT, "data file")
-                except OSError as exc:
-                    raise UnitError(f"file {v!r} {exc}") from None
-                return full
-            elif kind == "list":
-                if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
-                    raise UnitError(f"expected a list of names, got {v!r}")
-                return list(v)
-            elif kind == "cells":
-                vals = v if isinstance(v, list) else [v]
-                if not vals or not all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in vals):
-                    raise UnitError(f"expected a positive whole number of cells (or a list of them), got {v!r}")
-                if max(vals) > 10_000_000:
-                    raise UnitError(f"{max(vals)} cells along an axis is more than this tool can mesh")
-                return v
-            elif kind == "dict":
-                if not isinstance(v, dict):
-                    raise UnitError(f"expected a mapping, got {v!r}")
-                for k, x in v.items():
-                    if isinstance(x, (dict, list)):
-                        raise UnitError(f"option {k!r}: expected a plain value")
-                return dict(v)
-            else:
-                raise UnitError(f"unknown parameter kind {kind}")
+            out = convert(self, p, v)
         except UnitError as exc:
             raise self.error(path, str(exc)) from None
-        if p.choices is not None and out not in p.choices:
-            close = difflib.get_close_matches(str(out), [str(c) for c in p.choices], n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise self.error(path, f"expected one of {', '.join(map(str, p.choices))}, got {out!r}{hint}")
-        if isinstance(out, (int, float)) and not isinstance(out, bool):
-            unit = f" {p.unit}" if p.unit else ""
-            if p.minimum is not None:
-                if (p.exclusive_minimum and out <= p.minimum) or out < p.minimum:
-                    op = ">" if p.exclusive_minimum else ">="
-                    raise self.error(path, f"must be {op} {p.minimum:g}{unit}, got {v!r}")
-            if p.maximum is not None and out > p.maximum:
-                raise self.error(path, f"must be <= {p.maximum:g}{unit}, got {v!r}")
+        if checked:     # a number or a word: its choices and bounds
+            why = _choice_refusal(p, out) or _bound_refusal(p, out, v)
+            if why:
+                raise self.error(path, why)
         return out
 
     def section(self, schema: dict, data, path):
