@@ -23,7 +23,7 @@ from .terms import Contribution, Factored, QuadState, Term, check_declared
 
 
 def _at_points(phi: np.ndarray, Ue: np.ndarray) -> np.ndarray:
-    """Σ_b φ_qb U_cbk: (nc, nq, k), as one GEMM over all cells (einsum is 5× slower here)."""
+    """Σ_b φ_qb U_cbk: (nc, nq, k), as one GEMM over all cells (faster here than einsum)."""
     nc, nb, k = Ue.shape
     out = phi @ Ue.transpose(1, 0, 2).reshape(nb, nc * k)
     return out.reshape(len(phi), nc, k).transpose(1, 0, 2)
@@ -41,7 +41,7 @@ class _Rule:
         for f in layout.fields:
             phi, dref = layout.elements[f.name].tabulate(q.points)
             self.phi[f.name] = phi
-            # contiguous: batched matmuls over (cells, points) with it are 5× slower otherwise
+            # contiguous: batched matmuls over (cells, points) with it are much slower otherwise
             self.dphi[f.name] = np.ascontiguousarray(np.einsum("qbr,cri->cqbi", dref, Jinv, optimize=True))
         self._dl: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self.kron_cache: dict = {}   # element matrices of factored parts that do not vary (Assembler._kron)
@@ -211,8 +211,8 @@ class Assembler:
                          internal=internal, weights=rule.wdet)
 
     #: cells per block of the residual and Jacobian: the (cells × points) temporaries of a
-    #: block stay in cache (measured on the 3D slab at [80, 6, 6]: blocks of 512–2048 cells assemble
-    #: the Jacobian in 2.45–2.5 s, one block of 17 280 cells in 3.25 s; the peak is that of a block)
+    #: block stay in cache, and the peak memory is that of a block (the block sizes tried:
+    #: docs/solvers.md, "Numbers behind the code")
     chunk_cells = 1024
 
     def _blocks(self):

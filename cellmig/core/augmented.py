@@ -13,27 +13,27 @@ applied as: u by CG on A_γ (applied matrix-free: A_uu x + γ Bᵀ(W⁻¹(B x)))
 by GAMG on A_s = A_uu + γ Σ_K B_Kᵀ W_K⁻¹ B_K, the element-wise form of the augmentation (on
 the Jacobian's own sparsity; the preconditioning matrix P that TS hands the solver is J with
 that u–u block, `ElementAugmentation`); then r by GMRES + GAMG on A_rr with the right-hand
-side less A_ru y_u; then m from the Schur complement. Why each piece (docs/solvers.md, "The
-slab's Schur preconditioner", measured on the thin slab):
+side less A_ru y_u; then m from the Schur complement. Why each piece (the thin slab's numbers: docs/solvers.md, "The
+slab's Schur preconditioner" and "The augmented-Lagrangian preconditioner"):
 
 - without augmentation the pressure mass matrix models the thin slab's Schur complement
-  worse and worse as the mesh resolves the thickness (34 → 139 iterations from 707 to 15 203
-  unknowns with an exact {u, p} block); with it, ~45 at every size;
+  worse and worse as the mesh resolves the thickness (the iterations grow with the mesh, even
+  with an exact {u, p} block); with it they stay the same at every size;
 - A_uu alone is indefinite (the −Π part of the stress); A_γ is positive from γ ≈ 0.4 of the
   scale below, so CG and GAMG apply;
-- GAMG on the assembled A_γ (its Bᵀ W⁻¹ B couples neighbouring elements' nodes) costs 8× the
-  set-up of GAMG on A_s, and converges no faster;
+- GAMG on the assembled A_γ (its Bᵀ W⁻¹ B couples neighbouring elements' nodes) costs several times
+  the set-up of GAMG on A_s, and converges no faster;
 - the polarisation block is strongly anisotropic on a thin slab (diffusion across the
-  thickness, the mass along it): one GAMG V-cycle is far from its inverse (342 outer
-  iterations against 47 with the inner GMRES); GAMG's threshold 0.05 halves its iterations.
+  thickness, the mass along it): one GAMG V-cycle is far from its inverse (many times the
+  outer iterations of the inner GMRES); GAMG's threshold 0.05 cuts its iterations.
 
 γ is scale-free: GAMMA_FACTOR × |the sum of A_uu's element diagonals| over the sum of the
 element-wise augmentation's, set at the first Jacobian (reduced over the ranks) and kept. The
 inner solves are PETSc objects under the outer solver's prefix + "al_u_" and "al_r_": their
 defaults are core/solvers.py's options (CG 0.3 and GMRES 0.1, GAMG), and every option reaches
 them (e.g. -al_u_ksp_rtol 1e-3). A_uu is not quite symmetric (friction and propulsion
-tangents), so CG on A_γ is an approximation the outer FGMRES absorbs (measured: 5–7 CG
-iterations per application at rtol 0.3 on the slab meshes tried).
+tangents), so CG on A_γ is an approximation the outer FGMRES absorbs (CG still converges
+in a few iterations per application: docs/solvers.md, "Numbers behind the code").
 """
 from __future__ import annotations
 
@@ -41,17 +41,15 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-# γ against A_uu's scale (the slab: the ratio is 13.2–13.7 at every mesh, so γ ≈ 2.7 kPa ≈ μ)
+# γ against A_uu's scale (on the slab γ comes out about μ at every mesh: docs/solvers.md)
 GAMMA_FACTOR = 0.2
-# the Schur complement's scale: −W/(SCHUR γ); measured on the slab, [20, 2, 2], exact
-# inner solves: 96 / 71 / 53 / 42 / 46 outer iterations for 0.5 / 1 / 2 / 4 / 8
+# the Schur complement's scale: −W/(SCHUR γ), the value with the fewest outer iterations on
+# the slab (docs/solvers.md, "Numbers behind the code")
 SCHUR = 4.0
-# the inner solves' relative tolerances: loose, the outer FGMRES makes up for them. Measured
-# on the slab, one 10-min step, [20, 2, 2] (outer iterations per Newton step, inner per
-# application, linear-solve seconds): u 1e-2 / r 1e-3: 28.5, 21 + 11, 5.4 s; 1e-1 / 1e-2:
-# 33, 11 + 7, 3.6 s; 0.3 / 0.1: 45, 5.7 + 3.6, 3.0 s; one V-cycle each (preonly): 242, 4.2 s.
-# [40, 4, 4] with 0.3 / 0.1: 50.5 outer, 37.5 s (60 s with 1e-2 / 1e-3). They are core/solvers.py's
-# option defaults (al_u_ksp_rtol, al_r_ksp_rtol); these are the fall-backs of a PC made otherwise.
+# the inner solves' relative tolerances: loose, the outer FGMRES makes up for them, and the
+# linear solve is fastest so (docs/solvers.md: "The augmented-Lagrangian preconditioner" and
+# "Numbers behind the code"). They are core/solvers.py's option defaults (al_u_ksp_rtol,
+# al_r_ksp_rtol); these are the fall-backs of a PC made otherwise.
 U_RTOL = 0.3
 R_RTOL = 0.1
 
@@ -123,8 +121,6 @@ class AugmentedLagrangianPC:
         self.bound = False
         self.Auu = self.As = self.Arr = self.Aru = self.B = self.Bt = None
         self.ku = self.kr = None
-        self.applications = 0
-        self.inner_iterations = {"u": 0, "r": 0}
 
     def bind(self, is_u, is_r, is_m, nullspace, w: PETSc.Vec, augmentation: ElementAugmentation, prefix: str):
         self.is_u, self.is_r, self.is_m = is_u, is_r, is_m
@@ -196,9 +192,6 @@ class AugmentedLagrangianPC:
             sub = y.getSubVector(iset)
             v.copy(sub)
             y.restoreSubVector(iset, sub)
-        self.applications += 1
-        self.inner_iterations["u"] += self.ku.getIterationNumber()
-        self.inner_iterations["r"] += self.kr.getIterationNumber()
 
     def view(self, pc, viewer=None):
         pass

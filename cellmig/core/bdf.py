@@ -34,8 +34,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-TS_DIVERGED_NONLINEAR_SOLVE = -1
-TS_DIVERGED_STEP_REJECTED = -2
+_REASON = PETSc.TS.ConvergedReason
 _SQRT_EPS = math.sqrt(np.finfo(float).eps)
 
 
@@ -334,7 +333,7 @@ class BDFStepper:
                 if self.h < self.dt_min * (1 - 1e-9):
                     # the next cut would be below the floor: the step fails here, never accepted below it
                     self.rejections += 1
-                    self.reason = TS_DIVERGED_NONLINEAR_SOLVE
+                    self.reason = _REASON.DIVERGED_NONLINEAR_SOLVE
                     return
             else:
                 next_h = h
@@ -362,7 +361,7 @@ class BDFStepper:
             accept = False
             rejections += 1
             if rejections > self.max_reject >= 0:
-                self.reason = TS_DIVERGED_STEP_REJECTED
+                self.reason = _REASON.DIVERGED_STEP_REJECTED
                 return
 
     # -- previous solutions------------------------------------------------------------------------

@@ -32,8 +32,8 @@ import struct
 import numpy as np
 from petsc4py import PETSc
 
-from .checkpoint import (CHECKED_FROM, FORMAT, VERSION, CheckpointError, as_hex, check_record, check_room, checksum,
-                         damaged, on_every_rank, plain_file, remove_quietly, total_checksums)
+from .checkpoint_base import (CHECKED_FROM, FORMAT, VERSION, CheckpointError, as_hex, check_record, check_room, checksum,
+                              damaged, on_every_rank, plain_file, remove_quietly, total_checksums)
 
 SIGNATURE = b"\x89HDF\r\n\x1a\n"
 

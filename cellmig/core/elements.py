@@ -106,7 +106,7 @@ def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
     """The n-point Gauss–Legendre rule on [−1, 1] (Golub–Welsch: the eigenvalues of the Jacobi
     matrix of the Legendre recurrence, the weights from the first components of its
     eigenvectors). Not numpy.polynomial.legendre.leggauss: importing numpy.polynomial is
-    18 ms of every run's start (measured); the two agree to round-off (tests/test_quadrature.py)."""
+    a cost at every run's start; the two agree to round-off (tests/test_quadrature.py)."""
     k = np.arange(1, n)
     beta = k / np.sqrt(4.0 * k * k - 1.0)
     x, V = np.linalg.eigh(np.diag(beta, 1) + np.diag(beta, -1))

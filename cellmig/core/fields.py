@@ -9,8 +9,7 @@ rates) can be written into every local vector at time t.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 from petsc4py import PETSc
@@ -140,7 +139,7 @@ class FieldLayout:
         self.bc_tables = []
         for bc in self.bcs:
             f = self.fields[self.index[bc.field]]
-            # (return_counts: plain np.unique imports numpy.ma to test for a mask, 20 ms of a start)
+            # (return_counts: plain np.unique imports numpy.ma to test for a mask, a cost at every start)
             pts = np.unique(self._carrier_points(f, self.mesh.region_points(bc.region)), return_counts=True)[0]
             comps = np.arange(f.ncomp) if bc.components is None else np.asarray(bc.components, int)
             off = self.point_offsets(f.name, pts)

@@ -63,7 +63,7 @@ def region_normals(mesh: Mesh, region: str):
     xu = np.zeros((len(uniq), dim))
     xu[inv] = allx
     nsum /= np.linalg.norm(nsum, axis=1, keepdims=True)
-    from scipy.spatial import cKDTree   # 0.3 s to import: only where needed
+    from scipy.spatial import cKDTree   # slow to import: only where needed
     tree = cKDTree(xu)
 
     def normal_at(x, t=0.0):

@@ -96,8 +96,8 @@ class LineRule:
 
     def __init__(self, layout, rule, Jinv):
         q = rule.quad
-        self.nq = nq = len(q.weights)
-        self.nc = nc = rule.wdet.shape[0]
+        self.nq = len(q.weights)
+        self.nc = rule.wdet.shape[0]
         self.jinv = Jinv[:, 0, 0].copy()                                      # (nc,)
         w = rule.wdet
         wj = w * self.jinv[:, None]

@@ -48,19 +48,19 @@ def _reset_ptscotch_random() -> None:
     gets the same partition whatever the process partitioned before.
 
     Threads: Debian's Scotch 7 is built with threads and without SCOTCH_DETERMINISTIC, and by
-    default starts one thread per core; the threads' race made 1-5 of 200 partitions of the
-    same mesh differ on 2 ranks (measured; a CI run failed on it). Scotch reads
-    SCOTCH_PTHREAD_NUMBER at each call, so it is set here, over any value from outside: the
-    ranks already hold the cores, and the graph partitioned is the whole mesh on rank 0. (It
+    default starts one thread per core; the threads' race makes a few partitions in a
+    hundred of the same mesh differ on 2 ranks (docs/solvers.md, "Numbers behind the code").
+    Scotch reads SCOTCH_PTHREAD_NUMBER at each call, so it is set here, over any value from
+    outside: the ranks already hold the cores, and the graph partitioned is the whole mesh on rank 0. (It
     stays set for the process and its children, so other Scotch users in it — MUMPS's
     orderings where a build has them — run on one thread too. Partitions differ from those
-    of the threaded runs before 2026-12-14.)
+    of a threaded Scotch.)
 
     Random generator: PT-Scotch draws from one random generator per process, so the partition of a mesh
     depended on what the process had partitioned before: a run and its restart in one process
     (or two runs of the same config) could get different partitions on 3 ranks, sums in another
-    order, and an adaptive step controller turned that round-off into 1.8e-11 differences
-    (tests/test_restart_exact.py, measured). Resetting the generator before each partition (a
+    order, and an adaptive step controller turned that round-off into differences a
+    restart must not have (tests/test_restart_exact.py). Resetting the generator before each partition (a
     local call on every rank) gives the same mesh the same partition whatever ran before."""
     os.environ["SCOTCH_PTHREAD_NUMBER"] = "1"
     reset = _ptscotch_random_reset()
@@ -255,14 +255,6 @@ def interval(comm, n: int, lower: float = 0.0, upper: float = 1.0, **kw) -> Mesh
     x = np.linspace(lower, upper, n + 1)[:, None]
     cells = np.stack([np.arange(n), np.arange(1, n + 1)], axis=1)
     return from_cell_list(comm, 1, cells, x, _box_predicates(1, [lower], [upper]), **kw)
-
-
-def graded_interval(comm, nodes: np.ndarray, **kw) -> Mesh:
-    """An interval with given node positions (sorted); regions `left`, `right`."""
-    x = np.sort(np.asarray(nodes, float))[:, None]
-    n = len(x) - 1
-    cells = np.stack([np.arange(n), np.arange(1, n + 1)], axis=1)
-    return from_cell_list(comm, 1, cells, x, _box_predicates(1, [x[0, 0]], [x[-1, 0]]), **kw)
 
 
 def rectangle(comm, nx: int, ny: int, lower=(0.0, 0.0), upper=(1.0, 1.0), diagonal: str = "crossed", **kw) -> Mesh:

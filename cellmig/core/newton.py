@@ -2,7 +2,7 @@
 
 PETSc's SNES stops on the residual (`snes_rtol`, `snes_atol` of 1e-10 by default) and, with
 its line search, evaluates the residual once more after the last update: on the paper's 1D
-strip a step then costs 3.3 residuals and 2.3 Jacobians, and assembly is 85 % of the run
+strip a step then costs several residuals and Jacobians, and assembly is most of the run
 (docs/solvers.md, "BDF steps: Newton stopped on its update"). A step's own discretisation error is far larger than such a
 tolerance. This solver instead
 
@@ -151,9 +151,8 @@ class ModifiedNewton:
         """max over fields of ‖D_f‖∞ / (tolerance · size_f), reduced over the ranks; nan where a
         value is not finite on any rank. A field's size is its largest over the accepted steps
         (next_step measures it); only while some field's is still zero does the iterate's
-        own size stand in, and only then is Y measured here (on 1D strips this is called once
-        an iteration, at ~0.1 ms an iteration: D alone is one gather and one reduceat; D and
-        Y, one of each for both)."""
+        own size stand in, and only then is Y measured here (this is called once an iteration:
+        D alone is one gather and one reduceat; D and Y, one of each for both)."""
         if not self._zero_sized:
             # every field sized: D's maxima over the ranks against η · max(size, floor), a
             # division as the loop below makes (the same bits; tests/test_newton.py); a NaN
@@ -252,8 +251,8 @@ class ModifiedNewton:
         FULL_NEWTON_ABOVE (`hint`, if given, stands for the contraction before the second
         iteration, where none is measured yet: the contraction of the modified attempt that
         full Newton continues, measured on an older Jacobian — the new one usually contracts
-        faster, and where it does not the third iteration assembles; fd_front's runs: 2–6 %
-        faster, tests/test_newton.py's hard start still agrees with SNES). The contraction
+        faster, and where it does not the third iteration assembles: docs/solvers.md, "BDF steps";
+        tests/test_newton.py's hard start still agrees with SNES). The contraction
         kept for the next solve (`_rate`) is one measured
         on the Jacobian that stays in force (1 if none was: a quadratic full-Newton rate must
         not pass the next step's first iteration)."""

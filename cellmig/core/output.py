@@ -65,15 +65,15 @@ def _compressed(data: bytes) -> bytes:
 
 def quoteattr(text: str) -> str:
     """An XML attribute value, quoted (xml.sax.saxutils.quoteattr's escapes for our names; that
-    module imports urllib and ssl: 14 ms of a short run's start, measured)."""
+    module imports urllib and ssl, a cost at every run's start)."""
     return '"' + (text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
                   .replace('"', "&quot;").replace("\n", "&#10;").replace("\r", "&#13;").replace("\t", "&#9;")) + '"'
 
 
 def _write_vtu(path: str, xyz: np.ndarray, conn: np.ndarray, cell_type: int, point: list, cell: list) -> None:
-    """A VTK XML unstructured grid (.vtu), appended raw zlib-compressed data: what vtk's
-    vtkXMLUnstructuredGridWriter wrote here before, without importing vtk (0.3 s of a
-    short run's whole process). Written beside and renamed."""
+    """A VTK XML unstructured grid (.vtu), appended raw zlib-compressed data: the file vtk's
+    vtkXMLUnstructuredGridWriter writes, without importing vtk (its import alone
+    would be a large part of a short run). Written beside and renamed."""
     nc, nn = conn.shape
     arrays = []              # (xml attributes, bytes)
 

@@ -16,11 +16,11 @@ from .fields import FieldLayout
 
 
 def _interval_candidates(Xv: np.ndarray, P: np.ndarray, tol: float, side: str = "left") -> np.ndarray:
-    """1D cells holding the points, found by sorting instead of a k-d tree (scipy.spatial
-    takes 0.3–0.7 s to import: longer than a companion run of the error estimate).
+    """1D cells holding the points, found by sorting instead of a k-d tree (importing
+    scipy.spatial takes longer than a companion run of the error estimate).
     Columns: the cells to try in order. A point on a vertex lies in two cells: the one on
-    `side` of it comes first ("left": the cell ending there). (The k-d tree used here before
-    took the nearer centre and broke ties in its own order: either side about as often.)"""
+    `side` of it comes first ("left": the cell ending there). (A k-d tree takes
+    the nearer centre and breaks ties in its own order: either side about as often.)"""
     lo, hi = Xv[:, :, 0].min(axis=1), Xv[:, :, 0].max(axis=1)
     order = np.argsort(lo)
     left = lo[order]
@@ -49,7 +49,7 @@ def _on_side(Xv: np.ndarray, cell: np.ndarray, P: np.ndarray, side: str, tol: fl
 
 def _box_candidates(Xv: np.ndarray, T: np.ndarray, rows: np.ndarray, tol: float) -> np.ndarray | None:
     # (a brute-force pass over the cells per row: `rows` are only points near this rank's
-    # cells, see Probe: ≈ 7e-8 s per cell and row)
+    # cells, see Probe, so the pass stays short)
     """Candidates (n, w) where the rows `rows` get every cell whose bounding box holds their
     point (padded with the first; the other rows: cell 0, whose test fails or is harmless as
     they are found already), or None if no box holds any."""
@@ -104,7 +104,7 @@ def _geometry(m) -> dict:
         if len(Xv):
             g["Jinv"] = np.linalg.inv(np.transpose(Xv[:, 1:] - Xv[:, :1], (0, 2, 1)))
             if m.dim > 1:
-                from scipy.spatial import cKDTree   # 0.3 s to import: only where needed
+                from scipy.spatial import cKDTree   # slow to import: only where needed
                 centres = Xv.mean(axis=1)
                 g["tree"] = cKDTree(centres)
                 g["reach"] = float(np.sqrt(((Xv - centres[:, None]) ** 2).sum(axis=-1)).max()) * (1 + 1e-6)
@@ -121,7 +121,7 @@ class Probe:
     of that cell at the point itself: a point on a face or an edge then has one cell, the
     one on the side of `shift`, whatever the partition (without it, the first cell found
     on the lowest rank holding the point: a discontinuous field such as σ_xx of P1 then
-    depended on the number of ranks, 30 % on the membrane's midline)."""
+    depended on the number of ranks, by far more than round-off on the membrane's midline)."""
     def __init__(self, layout: FieldLayout, points: np.ndarray, tol: float = 1e-9, side: str = "left",
                  shift: np.ndarray | None = None):
         self.layout = layout

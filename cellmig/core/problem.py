@@ -24,20 +24,10 @@ from .fields import FieldLayout
 from .terms import DomainError, Term  # noqa: F401  (DomainError: raised by terms, named here too)
 
 
-# the linear solver's choice lives in core/solvers.py; these names are kept for their users
-has_external_package = solvers.has_external_package
-
-
-def default_solver_options(comm_size: int, ndofs: int = 0, saddle: bool = False) -> dict[str, str]:
-    """The default linear solver's PETSc options for a system of `ndofs` unknowns
-    (core/solvers.py: direct up to a measured size, block-preconditioned Krylov above)."""
-    return solvers.choose(comm_size, ndofs, saddle)[1]
-
-
 def all_finite(a: np.ndarray) -> bool:
     """No NaN or inf in `a`: a NaN or inf anywhere makes the sum one, and a sum that
-    overflows is checked whole (np.add.reduce: ndarray.sum's Python wrapper, or isfinite's
-    temporary, was 1.6 % of a small strip's run, called every residual and every step)."""
+    overflows is checked whole (np.add.reduce: neither ndarray.sum's Python wrapper nor isfinite's
+    temporary, for a check made at every residual and every step)."""
     return math.isfinite(np.add.reduce(a)) or bool(np.isfinite(a).all())
 
 
@@ -102,8 +92,8 @@ class Problem:
         local dofs through the DM's local-to-global map, those this rank owns (constrained
         dofs map to negative indices). The same indices as the DM's field decomposition
         (core/solvers.field_index_sets; tests/test_newton.py compares them on 1 and 2 ranks),
-        without its sub-DMs: 0.3 ms, a twentieth of a small strip's run, when each time
-        integrator made them. Local: no collective call."""
+        without its sub-DMs, whose making is a visible part of a small strip's run
+        (docs/solvers.md, "Numbers behind the code"). Local: no collective call."""
         lgmap = self.layout.lgmap
         start, end = self.J.getOwnershipRange()
         positions = {}
@@ -245,11 +235,11 @@ class Problem:
             # The tangent failed where the residual did not (a term whose Jacobian path alone
             # meets an inadmissible state): every rank keeps the last Jacobian — a lagged
             # Newton step; if Newton then fails, TS cuts the step. A zero matrix would make
-            # MUMPS fail this factorisation and every later one (FACTOR_OUTMEMORY, measured).
+            # MUMPS fail this factorisation and every later one (FACTOR_OUTMEMORY).
             self.jacobian_domain_errors += 1
             if not self._jacobian_set or (separate and not self._P_set):
                 # no Jacobian to keep; a stand-in (the identity) would spoil MUMPS's analysis for
-                # the rest of the run (measured: FACTOR_OUTMEMORY / ZEROPIVOT ever after)
+                # the rest of the run (FACTOR_OUTMEMORY / ZEROPIVOT ever after)
                 raise DomainError("the Jacobian meets an inadmissible state before any Jacobian was formed"
                                   + (f" (on this rank: {exc_text})" if exc_text else " (on another rank)"))
         else:

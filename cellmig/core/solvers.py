@@ -1,5 +1,5 @@
 """The linear solver of a Newton step: direct for small systems, block-preconditioned Krylov
-for large ones, chosen by size (measured: benchmarks/scaling.py, docs/accuracy-vs-speed.md).
+for large ones, chosen by size (the sizes where one overtakes the other: docs/solvers.md).
 
 - below `direct_max_dofs` unknowns: LU (MUMPS where it exists; PETSc's own for small serial
   systems without a saddle point);
@@ -30,14 +30,11 @@ import os
 import numpy as np
 from petsc4py import PETSc
 
-# Above this many global unknowns the default is iterative (benchmarks/scaling.py, measured on
-# this 2-core machine, docs/solvers.md). Membrane, per step: on 2 ranks the iterative solve is
-# already 7 % faster at 4e4 unknowns and 11 % at 1.6e5; on 1 rank MUMPS is 5 % faster at 1.6e5
-# and its factor costs about the iterative solve at ~5e5. The saddle point (solid): Schur +
-# GAMG needs ~270 Krylov iterations per Newton step on the thin slab (6x slower than MUMPS at
-# 3.5e4; the augmented-Lagrangian preconditioner that replaced it needs ~50 at every size,
-# but with its inner solves it is still 4.2x slower than MUMPS at 1.5e5 on 1 rank, docs/solvers.md),
-# so MUMPS stays to 2e5 (its factorisation grows like N², the iterative step like N).
+# Above this many global unknowns the default is iterative: about where the iterative solve
+# of a membrane step overtakes MUMPS (sooner on 2 ranks than on 1). The saddle point (solid)
+# stays direct to 2e5: its preconditioner's inner solves keep the iterative solve slower than
+# MUMPS far beyond the membrane's crossing, and only MUMPS's factorisation grows like N² (the
+# iterative step like N). The measurements: docs/solvers.md, "Numbers behind the code".
 # CELLMIG_DIRECT_MAX_DOFS overrides it (tests: a small threshold instead of a big mesh).
 DIRECT_MAX_DOFS = {("plain", 1): 500_000, ("plain", 2): 50_000, ("saddle", 1): 200_000, ("saddle", 2): 200_000}
 
@@ -88,8 +85,8 @@ def _prefixed(prefix: str, opts: dict) -> dict:
 
 
 # the Jacobian is rebuilt every second Newton iteration, across steps too: assembly is most
-# of a large step's cost, and the lagged Newton needs ~10 % more iterations (measured:
-# membrane, 1e4 unknowns, 10 steps: 0.46 → 0.36 s per step)
+# of a large step's cost, and the few more iterations a lagged Newton needs cost less than
+# the assemblies it saves (docs/solvers.md, below its first table)
 _LAG = {"snes_lag_jacobian": "2", "snes_lag_jacobian_persists": "true"}
 # the outer Krylov solve's restart and tolerances (iterative_options's docstring)
 _KRYLOV = {"ksp_gmres_restart": "100", "ksp_rtol": "1e-9", "ksp_atol": "1e-14", "ksp_max_it": "1000"}
@@ -106,13 +103,13 @@ def _up_fieldsplit() -> dict[str, str]:
 def iterative_options(saddle: bool) -> dict[str, str]:
     """Block-preconditioned Krylov (module docstring). The relative tolerance is tight
     (1e-9): Newton's own tolerances (1e-10) are absolute and relative to the residual, and
-    a looser linear solve costs more Newton iterations than it saves Krylov ones (measured)."""
+    a looser linear solve costs more Newton iterations than it saves Krylov ones."""
     if not saddle:
         return {"ksp_type": "gmres", **_KRYLOV, **_up_fieldsplit(), **_LAG}
     # the saddle point: FGMRES (the preconditioner has inner Krylov solves) + the
     # augmented-Lagrangian block preconditioner (core/augmented.py)
     return {"ksp_type": "fgmres", **_KRYLOV, "pc_type": "python", "pc_python_type": AUGMENTED_PC,
-            # its inner solves (measured tolerances: core/augmented.py)
+            # its inner solves (their tolerances: core/augmented.py)
             "al_u_ksp_type": "cg", "al_u_ksp_rtol": "0.3", "al_u_ksp_max_it": "100", "al_u_pc_type": "gamg",
             "al_r_ksp_type": "gmres", "al_r_ksp_rtol": "0.1", "al_r_ksp_max_it": "100", "al_r_pc_type": "gamg",
             "al_r_pc_gamg_threshold": "0.05", **_LAG}
@@ -400,17 +397,15 @@ def _bind_augmented(pc, layout, prefix: str, assembler, augmentation=None) -> Sp
 # factorised) when the residual norm fell by less than REUSE_CONTRACTION over the last
 # iteration, when the shift of the time scheme (α/Δt) moved by more than REUSE_SHIFT_RTOL
 # since the Jacobian in force was made, and at the first Newton iteration ever. The
-# tolerances of Newton stay as they are: only the path to them changes (measured:
-# benchmarks/slab_step.py, docs/solvers.md).
+# tolerances of Newton stay as they are: only the path to them changes (docs/solvers.md,
+# "Newton in 3D").
 REUSE_CONTRACTION = 0.5
 REUSE_SHIFT_RTOL = 0.25
 # the line search of `solver.line_search: auto` where the policy is in force: none (full
 # steps). A modified Newton's full step is the one to take: bt's monotone test on ||F||
 # rejects good full steps of the slab (its fields' residuals are of unlike scales; the
 # incompressibility residual jumps at the first step) and its damped steps then contract so
-# poorly that the policy refactorises at every one (measured: [40, 4, 4], 3 steps: 4
-# Jacobians with bt, 2 with none; [20, 2, 2] with 2 h steps: 25 Jacobians and 37 Newton
-# iterations with bt, 3 and 20 with none)
+# poorly that the policy refactorises at every one (docs/solvers.md, "Numbers behind the code")
 REUSE_LINE_SEARCH = "basic"
 DEFAULT_LINE_SEARCH = "bt"
 # PETSc's own lagging: a value other than 1 keeps an older Jacobian (or preconditioner)

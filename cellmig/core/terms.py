@@ -33,8 +33,6 @@ from typing import Any
 
 import numpy as np
 
-BLOCKS = ("g0", "g1", "g2", "g3")
-
 
 
 class DomainError(ArithmeticError):

@@ -62,10 +62,6 @@ class Observations:
     def count(self) -> int:
         return int(self.mask.sum())
 
-    def has_sd(self, col) -> bool:
-        k = self.columns.index(col)
-        return bool((~np.isnan(self.sd[self.mask[:, k], k])).all())
-
 
 def _factor(path, line, name, unit, internal):
     """Multiplier from the header's unit to the internal one."""

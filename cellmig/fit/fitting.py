@@ -19,7 +19,6 @@ none its values weigh 1 in internal units (μm, kPa) and the covariance is scale
 """
 from __future__ import annotations
 
-import json
 import math
 import time
 
@@ -248,12 +247,6 @@ def cost_in_runs(cfg, record, obs, comm=None) -> float:
     run_with_sensitivities(with_values(cfg, keys, vals), [], [], obs.times, obs.columns, comm=comm,
                            profile_x=obs.profile_x)
     return time.perf_counter() - t0
-
-
-def write_json(path, record):
-    with open(path, "w") as fh:
-        json.dump(record, fh, indent=2, default=lambda v: None if isinstance(v, float) and not math.isfinite(v) else v)
-        fh.write("\n")
 
 
 def figure(path, obs, history_csv, record):

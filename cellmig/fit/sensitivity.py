@@ -102,7 +102,6 @@ class SensitivityRun:
         self.obs = Observer(sim, columns, profile_x)
         self.nobs, self.npar = self.obs.size, len(self.keys)
         region = FREE_BOUNDARY if sim.mesh.dm.hasLabel(FREE_BOUNDARY) else None
-        dim = sim.mesh.dim
         # the scene's terms at θ_j + c h_j: ∂R/∂θ_j from their residuals
         self.variants, self.explicit = [], []
         for j, key in enumerate(self.keys):
@@ -112,7 +111,7 @@ class SensitivityRun:
             for c, w in STENCIL:
                 cj = with_values(cfg, [key], [th + c * h])
                 parts = build_parts(cj["model"])
-                A = Assembler(sim.layout, terms_for(parts, dim, sim.mechanics, region), a.qdeg)
+                A = Assembler(sim.layout, terms_for(parts, sim.mechanics, region), a.qdeg)
                 A.set_internal_variables(a.internal_variables())
                 asm.append((A, w / h))
                 parts_w.append((parts, w / h))
@@ -176,7 +175,7 @@ class SensitivityRun:
             ksp = sim.integrator.linear_solver()
             if its == 0 or not sim.integrator.jacobian_is_current():
                 # no Newton iteration, or a Newton that keeps its Jacobian: the step's KSP
-                # holds an older matrix (measured: 1e-3 relative errors with a lag of 3)
+                # holds an older matrix (its derivatives would miss the 1e-5 the check asks by far)
                 ksp = self._fresh_ksp(own_ksp, v1)
             for j in range(self.npar):
                 Rj = np.zeros(prob.layout.nlocal)

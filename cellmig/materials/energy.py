@@ -37,8 +37,8 @@ not evolve, which is how outputs get the stress of the committed state (material
 Cost: a hand-written law is a few numpy expressions; here every operation also carries
 the 6 first and 36 second variations. Structural zeros cut it down: where Ψ is linear in C
 (the neo-Hookean spring) the Hessian is never formed and A is δ_ik S_JL alone, and a
-stress that does not vary over the batch is broadcast. benchmarks/energy_materials.py
-compares both routes on the 3D slab (docs/plugins.md has the numbers).
+stress that does not vary over the batch is broadcast. docs/plugins.md compares both routes
+on the 3D slab.
 
 Why tensortrax (FElupe's AD library): pure Python on numpy only (no compiled code, ~0.4 MB
 installed), batches on trailing axes like our (cells × points) arrays, hyper-dual numbers
@@ -95,7 +95,7 @@ class EnergyLaw(MaterialLaw):
     """Base of laws given by their strain energy Ψ(C; ξ) (or Ψ(F; ξ)) alone."""
 
     variable = "C"          # "C": psi(C, iv), 6 varied entries; "F": psi(F, iv), 9
-    chunk = 4096            # points per tensortrax evaluation (cache blocking; measured best)
+    chunk = 4096            # points per tensortrax evaluation (cache blocking: docs/plugins.md)
 
     def __init__(self, **kw):
         """Parameters from `params` (defaults filled in), as attributes of the same names."""

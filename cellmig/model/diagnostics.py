@@ -57,8 +57,8 @@ def summary(sim, U: np.ndarray, s=None) -> dict:
     quadrature state, if the caller has it already.
 
     Three collective calls in all (one MAX, one SUM, one gather of the extremes' candidate
-    positions): a history row per step was ≈ 1 ms of a 1D step with one call per number."""
-    lay, comm, dim = sim.layout, sim.mesh.comm, sim.mesh.dim
+    positions), not one per number: a history row is made at every step."""
+    lay, comm = sim.layout, sim.mesh.comm
     # every local quantity first, the reductions after: an error in a plugin's law on one
     # rank is raised before this rank enters any collective call (no rank left waiting)
     idx, X, _ = lay.field_slices_of_local("u")

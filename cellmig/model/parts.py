@@ -124,8 +124,7 @@ def free_boundary(mesh, dom: dict, reduction) -> str | None:
     integral there. On leading edges and symmetry planes ψ = 0 or ψ·n = 0 and it vanishes;
     on the slab's top and base it does not (F⁻ᵀN tilts), but p is a field of the substrate
     plane and those faces are no edges of the monolayer in it, so it is left out by design
-    (with it, a slab with durotaxis drifts 43.0 μm in 8 h instead of the membrane's 50.2;
-    without it 50.9: measured by an independent review)."""
+    (with it a slab with durotaxis would drift far less than the membrane: docs/model.md)."""
     import numpy as np
     from petsc4py import PETSc
     dm = mesh.dm
@@ -136,7 +135,7 @@ def free_boundary(mesh, dom: dict, reduction) -> str | None:
             if dm.getStratumSize(tmp, 1) else np.empty(0, np.int64))
     dm.removeLabel(tmp)
     drop = [mesh.region_points(r) for r in excluded if r in mesh.boundary_regions]
-    # (not np.setdiff1d: it imports numpy.ma, 20 ms of a start; the stratum is sorted and unique)
+    # (not np.setdiff1d: it imports numpy.ma, a cost at every start; the stratum is sorted and unique)
     keep = allf[~np.isin(allf, np.concatenate(drop) if drop else np.empty(0, np.int64))]
     if mesh.comm.allreduce(len(keep)) == 0:
         return None

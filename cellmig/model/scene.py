@@ -33,12 +33,12 @@ class Scene:
                              f"but the domain is {dim}D")
         self.mechanics = model.get("mechanics", True)
         self.degree = int(disc.get("degree", 1))
-        fields = fields_for(self.parts, dim, self.degree, disc.get("pressure_degree"))
+        fields = fields_for(self.parts, self.degree, disc.get("pressure_degree"))
         if not self.mechanics:
             fields = [f for f in fields if f.name == "p"]
         bcs = [bc for bc in conditions(self.mesh, dom, self.parts) if any(f.name == bc.field for f in fields)]
         self.layout = FieldLayout(self.mesh, fields, bcs)
-        terms = terms_for(self.parts, dim, self.mechanics, free_boundary(self.mesh, dom, self.parts.reduction))
+        terms = terms_for(self.parts, self.mechanics, free_boundary(self.mesh, dom, self.parts.reduction))
         self.problem = Problem(self.layout, terms, disc.get("quadrature_degree"))
 
     def initial_solution(self) -> PETSc.Vec:

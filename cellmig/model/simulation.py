@@ -36,7 +36,7 @@ def graded_start(tc: dict, t_from: float, t_end: float, samples: int = 8) -> lis
     """The step times of a graded start (time.grading > 1, fixed steps): t_k = span·(k/m)^γ,
     m = round(γ·span/dt), so that the last graded step is about dt. After a jump at t = 0
     (the polarisation at the leading edges) uniform steps lose the scheme's order; graded
-    ones keep it (measured on the strip: BDF3 at order 3). Halving m (dt × 2) keeps every
+    ones keep it (on the strip BDF3 keeps order 3). Halving m (dt × 2) keeps every
     second time: the coarsened companions of the error estimate are nested. The report times
     k·end/samples inside the span are steps too (the estimate samples there), so that a run
     with outputs steps as its companions do."""
@@ -189,8 +189,9 @@ class Simulation:
             self.t = t
             # a stop asked for on any rank and a NaN or inf anywhere in the solution's owned
             # unknowns, reduced over the ranks in one call (on one rank none: a small strip's
-            # step is 0.3 ms). Dirichlet values are not among them: a NaN from a boundary
-            # expression fails the step's residual instead (the step is cut, then StepFailure)
+            # step is short enough for a call to count). Dirichlet values are not among them: a
+            # NaN from a boundary expression fails the step's residual instead (the step is
+            # cut, then StepFailure)
             bad = not all_finite(Xv.getArray(readonly=True))
             flags = np.array([float(self._stop), float(bad)])
             if self.comm.Get_size() > 1:

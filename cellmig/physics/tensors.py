@@ -15,7 +15,7 @@ def det_inv(F: np.ndarray):
         J = a * e - b * c
         inv = np.stack([np.stack([e, -b], -1), np.stack([-c, a], -1)], -2) / J[..., None, None]
         return J, inv
-    # cofactor expansion: 5× faster than np.linalg.det + inv on (cells × points) batches
+    # cofactor expansion: faster than np.linalg.det + inv on (cells × points) batches
     a, b, c = F[..., 0, 0], F[..., 0, 1], F[..., 0, 2]
     d, e, f = F[..., 1, 0], F[..., 1, 1], F[..., 1, 2]
     g, h, i = F[..., 2, 0], F[..., 2, 1], F[..., 2, 2]

@@ -92,7 +92,7 @@ class Momentum(Term):
     def evaluate(self, s: QuadState, jacobian: bool) -> Contribution:
         kin = _kinematics(s, self.u)
         J = kin[1]
-        if J.size and not np.minimum.reduce(J, axis=None) > 0:     # NaN too; (J > 0).all() costs 2×
+        if J.size and not np.minimum.reduce(J, axis=None) > 0:     # NaN too; cheaper than (J > 0).all()
             # an element turned inside out: outside the domain of the law. The residual
             # becomes NaN, SNES fails, and TS cuts the step (or the line search backtracks).
             raise DomainError(f"det F <= 0 at {(J <= 0).sum()} quadrature point(s) (min {J.min():.3g})")
@@ -162,7 +162,7 @@ class Propulsion(Term, _Contact):
     def _ftilde(self, s):
         """(f̃, ∂f̃/∂x) at the points; (one number, None) where f̃ is the same at every point
         and time (a uniform substrate, or a law that does not read E_s): made once, from the
-        first state's points (on the strip the points' E_s and f̃ were 8 % of a residual).
+        first state's points (evaluated at every point they are a visible part of a strip's residual).
         A law that says so wrongly raises on the rank that sees it (the command's handler
         ends every rank with the message: cellmig/app/runner.py)."""
         if not self.position_dependent:
@@ -263,7 +263,7 @@ class PolarisationDiffusion(FlowTerm):
     def evaluate(self, s, jacobian):
         F, J, Finv, m, dm = self.measure_at(s, jacobian)
         FinvT = Finv.swapaxes(-1, -2)
-        Cinv = _mm(Finv, FinvT)                                     # matmul: 4× faster than einsum here
+        Cinv = _mm(Finv, FinvT)                                     # matmul: faster than einsum here
         G = s.grads[self.p]                                        # (c, q, i, M)
         k = self.kappa
         GC = _mm(G, Cinv)

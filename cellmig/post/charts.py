@@ -1,11 +1,10 @@
 """Line charts to PNG with Pillow alone: the run's expansion.png and profile.png.
 
-Why not matplotlib for these two: importing it takes 0.73 s on this machine and drawing the
-two figures another 0.2–0.3 s, which made the figures the largest part of a default
-`cellmig run` (1.35 s whole process; issue 12). Pillow (a dependency of matplotlib, so
-present wherever matplotlib is) imports in 0.04 s and draws both figures in a few tens of
-milliseconds. matplotlib stays for what needs it: the 2D monolayer map and the comparison
-and sweep figures.
+Why not matplotlib for these two: importing it and drawing the two figures would be the
+largest part of a default `cellmig run`. Pillow (a dependency of matplotlib, so present
+wherever matplotlib is) imports and draws both in a small part of that (docs/solvers.md,
+"Numbers behind the code"). matplotlib stays for what needs it: the 2D monolayer map and
+the comparison and sweep figures.
 
 What a panel has: a frame, "nice" ticks (1, 2, 2.5, 5 × 10ⁿ) with labels, axis labels, a
 title, lines (optionally with dot markers), a legend. Drawn at SUPERSAMPLE × the size and
@@ -241,7 +240,7 @@ def render(panels: list[Panel], path: str, width_in: float = 4.6, height_in: flo
 
 def png_bytes(rgb: bytes, width: int, height: int, level: int = 1) -> bytes:
     """An 8-bit RGB PNG of the raw rows (no filter, zlib `level`). Written here rather than by
-    Image.save, which first imports Pillow's BMP, GIF, JPEG and PPM plugins (30 ms)."""
+    Image.save, which first imports Pillow's BMP, GIF, JPEG and PPM plugins (a cost at every run)."""
     import struct
     import zlib
 

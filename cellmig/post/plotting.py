@@ -8,7 +8,7 @@
                     and its outline at several times
 
 expansion.png and profile.png are line charts drawn with Pillow (cellmig/post/charts.py: no
-matplotlib, whose import alone was 0.73 s of a 1 s default run); the map, the comparison
+matplotlib, whose import alone would be most of a default run); the map, the comparison
 and the sweep figures with matplotlib's Agg canvas directly (no pyplot, no layout engine:
 fixed margins). An axis whose data vary by less than a physically meaningful span
 (`MIN_SPAN`: 1 μm for positions, 1 Pa for stresses) is shown over that span, so that
@@ -44,7 +44,7 @@ def _figure(nrows, ncols, width=4.6, height=3.6, right_in=0.25):
 
 def _save(fig, path):
     tmp = path + ".tmp.png"
-    # zlib level 1: ~10 ms less per figure than the default level 6 (measured), files ~1.2× larger
+    # zlib level 1: faster than the default level 6, for files slightly larger
     fig.savefig(tmp, dpi=100, pil_kwargs={"compress_level": 1})
     os.replace(tmp, path)
     return path
