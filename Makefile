@@ -23,11 +23,12 @@ test-serial:
 test-mpi:
 	$(MPIEXEC) -n 2 $(PY) -m mpi4py -m pytest -p no:cacheprovider --color=no -q -m mpi tests
 
+# the benchmark suite (benchmarks/README.md): every member, docs/accuracy-vs-speed.md made whole
 bench: setup
 	$(PY) benchmarks/run.py
 
 bench-quick: setup
-	$(PY) benchmarks/run.py --quick
+	$(PY) benchmarks/run.py --quick --out runs/bench-quick --doc runs/bench-quick/accuracy-vs-speed.md
 
 clean:
 	rm -rf runs .pytest_cache

@@ -1,24 +1,144 @@
-"""Shared helpers of the benchmarks: timed runs of a scene, edge trajectories, errors."""
+"""What every benchmark shares: writing a result file, timing a run, and running a scene.
+
+- `write_result(path, result, key=None)`: the one writer of benchmarks/results/*.json. Every
+  file carries `stamp()`: the git revision of the code measured, the machine (hostname, CPU
+  model, cores) and the date.
+- `timed(fn, runs)`: the one timing rule (below, `TIMING_RULE`).
+- `run_scene`, `edge_error`, `profile_error`: a scene run in process and its errors.
+
+cellmig is imported inside the functions that need it (a scene run, a stamp), so that a
+script may import this module before it sets up its own environment.
+"""
 from __future__ import annotations
 
+import contextlib
+import json
 import os
+import platform
+import statistics
 import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from cpu_lock import held
 
-from cellmig.config import load_config  # noqa: E402
-from cellmig.model.simulation import Simulation  # noqa: E402
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
 
-CONFIGS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")
+CONFIGS = os.path.join(ROOT, "configs")
 HOUR = 3600.0
+
+TIMING_RULE = (
+    "A time is the median of N whole runs (N = `runs`; a benchmark says its N), each run under the "
+    "machine's CPU lock when CELLMIG_CPU_LOCK is set. A run's time is what fn measures itself when it "
+    "returns a dict with a \"wall\" (a scene run's time integration alone, `run_scene`), else the "
+    "whole call. Warm-up: `warmup` uncounted calls first (default 0: a whole process, or a scene run "
+    "that builds its own objects, starts cold on purpose; 1 where a kept object is called again, such "
+    "as an assembly, whose first call fills caches). A run longer than LONG_RUN seconds is not "
+    "repeated: its spread is small against its length and repeating it costs minutes.")
+LONG_RUN = 2.0
+
+
+def once(fn, lock: bool = True):
+    """(seconds, fn()) of one run of fn under the CPU lock (lock=False: a run on several MPI
+    ranks, which must not queue for the one lock each), by TIMING_RULE's measure."""
+    with (held() if lock else contextlib.nullcontext()):
+        t0 = time.perf_counter()
+        r = fn()
+        wall = time.perf_counter() - t0
+    if isinstance(r, dict) and "wall" in r:
+        wall = r["wall"]
+    return wall, r
+
+
+def timed(fn, runs: int = 3, warmup: int = 0, lock: bool = True):
+    """fn timed by TIMING_RULE: (median seconds, every run's seconds, the last result)."""
+    for _ in range(warmup):
+        fn()
+    walls, r = [], None
+    for _ in range(runs):
+        w, r = once(fn, lock)
+        walls.append(w)
+        if w > LONG_RUN:
+            break
+    return statistics.median(walls), walls, r
+
+
+def timed_run(fn, runs: int = 3, warmup: int = 0) -> dict:
+    """timed() of a run returning a dict: that dict with "wall" the median and "walls" the runs."""
+    med, walls, r = timed(fn, runs, warmup)
+    r["wall"], r["walls"] = med, walls
+    return r
+
+
+def plain(o, drop_private: bool = False):
+    """o with numpy arrays and scalars as lists and floats, dict keys as strings (and, with
+    drop_private, the keys starting with "_" left out: a study's working data)."""
+    if isinstance(o, dict):
+        return {str(k): plain(v, drop_private) for k, v in o.items() if not (drop_private and str(k).startswith("_"))}
+    if isinstance(o, (list, tuple)):
+        return [plain(v, drop_private) for v in o]
+    if isinstance(o, np.ndarray):
+        return plain(o.tolist(), drop_private)
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    return o
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def stamp() -> dict:
+    """Where and when a result was measured: the code's git revision (cellmig's own
+    provenance.git_revision, "-dirty" when the tree has changes), the machine and the date."""
+    from cellmig.post.provenance import git_revision
+    return {"revision": git_revision(), "date": time.strftime("%Y-%m-%d %H:%M"),
+            "machine": {"hostname": platform.node(), "cpu": cpu_model(), "cores": os.cpu_count()}}
+
+
+def write_result(path: str, result: dict, key: str | None = None) -> dict:
+    """result, made JSON-ready and stamped, into `path`: the whole file, or (with `key`, such as
+    "quick" or "full") that key of it with its other keys kept. Returns what was written."""
+    result = dict(plain(result, drop_private=True), **stamp())
+    store = result
+    if key is not None:
+        store = {}
+        if os.path.exists(path):
+            try:
+                with open(path) as fh:
+                    store = json.load(fh)
+            except ValueError:
+                store = {}
+        store[key] = result
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as fh:
+        json.dump(store, fh, indent=1, default=float)
+    return result
+
+
+def machine_line(res: dict) -> str:
+    """"hostname (CPU, n cores), date, revision R" of a stamped result, for a report."""
+    m = res.get("machine")
+    if isinstance(m, dict):
+        m = f"{m['hostname']} ({m['cpu']}, {m['cores']} cores)"
+    return f"{m or 'an unrecorded machine'}, {res.get('date', 'an unrecorded date')}, revision {res.get('revision') or 'unrecorded'}"
 
 
 def run_scene(config: str, sets: list[str], comm=None, sample_every: float = HOUR):
     """Run a scene; returns dict(wall, steps, newton, dofs, times, disp_left, disp_right, profile)."""
     from mpi4py import MPI
+
+    from cellmig.config import load_config
+    from cellmig.model.simulation import Simulation
     cfg, _ = load_config(os.path.join(CONFIGS, config), sets + ["output.fields=false", "output.figures=false"])
     sim = Simulation(cfg, None, comm or MPI.COMM_WORLD)
     times, left, right = [0.0], [0.0], [0.0]

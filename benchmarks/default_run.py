@@ -26,18 +26,17 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 
 import peers  # noqa: E402
-from common import edge_error, run_scene  # noqa: E402
-from cpu_lock import held  # noqa: E402
+from common import edge_error, machine_line, once, run_scene, write_result  # noqa: E402
 
 BAR = 0.5            # the issue's bar: cellmig's whole process ≤ 0.5× the peer's
 ERROR_BAR = 1e-3
+ACCURACY_TARGET, ACCURACY_SECONDS = 1e-5, 2.0    # and `cellmig run --accuracy 1e-5` ≤ 2 s, whole process
 
 
 def peer_params_match(cfg) -> list[str]:
@@ -58,10 +57,8 @@ def peer_params_match(cfg) -> list[str]:
 
 
 def whole(cmd, cwd, env):
-    with held():                     # the clock starts once the lock is held
-        t0 = time.perf_counter()
-        p = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
-        wall = time.perf_counter() - t0
+    """One whole process, timed (common.once: the clock starts once the lock is held)."""
+    wall, p = once(lambda: subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True))
     if p.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{p.stdout[-2000:]}{p.stderr[-2000:]}")
     return wall, p.stdout
@@ -74,7 +71,7 @@ def markdown(res) -> str:
     c, p = res["cellmig"], res["peer"]
     ch = c["chosen"]
     L = [HEADING, "",
-         f"`python benchmarks/default_run.py` ({res['date']}): the default `cellmig run` (no config: the homogeneous "
+         f"`python benchmarks/default_run.py` ({machine_line(res)}): the default `cellmig run` (no config: the homogeneous "
          "strip, 8 h; a whole process with every file and both figures) against the independent numpy P1 + "
          "backward-Euler peer (`python benchmarks/peers.py p1be`, a whole process writing its edge trajectory and "
          "final profile, no figure) at its cheapest (cells, dt) of a grid reaching the default run's 8 h edge "
@@ -93,17 +90,12 @@ def markdown(res) -> str:
             "error, the peer row is its most accurate one") + "); against the peer with a figure "
          f"{c['median'] / p['with_figure']['median']:.2f}. The peer's time integration alone: "
          f"{p['in_process']:.3f} s; the default run's, run again in process: {c['in_process_run']:.3f} s.", ""]
-    return "\n".join(L)
-
-
-def splice_doc(doc, text, before="## Cost against size"):
-    lines = open(doc).read().split("\n")
-    if HEADING in lines:
-        i = lines.index(HEADING)
-        j = next((k for k in range(i + 1, len(lines)) if lines[k].startswith("## ")), len(lines))
-    else:
-        i = j = lines.index(before)
-    open(doc, "w").write("\n".join(lines[:i] + text.rstrip("\n").split("\n") + [""] + lines[j:]))
+    acc = res.get("accuracy_run")
+    if acc:
+        L += [f"`cellmig run --accuracy {acc['target']:g}` ({acc['command']}), the same repeats, whole process "
+              f"with every file: median **{acc['median']:.2f} s** (runs " + ", ".join(f"{x:.2f}" for x in acc["walls"])
+              + f"; the issue's bar: ≤ {acc['bar_seconds']:g} s: {'met' if acc['meets_bar'] else 'not met'}).", ""]
+    return L
 
 
 def main(argv=None):
@@ -111,7 +103,6 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="1 h scene, small grid, 1 repeat: the machinery only")
     ap.add_argument("--repeats", type=int, default=None, help="alternating whole-process repeats (default 5)")
     ap.add_argument("--out", default=None)
-    ap.add_argument("--doc", help="splice the result into this markdown file (docs/accuracy-vs-speed.md)")
     a = ap.parse_args(argv)
     repeats = a.repeats or (1 if a.quick else 5)
     out = a.out or os.path.join(HERE, "results", "default_run_quick.json" if a.quick else "default_run.json")
@@ -141,11 +132,9 @@ def main(argv=None):
                   "method": rcfg["time"]["method"], "dt": rcfg["time"]["dt"], "adaptive": rcfg["time"]["adaptive"]}
         log(f"reference (P2, BDF2{', quick' if a.quick else ''})")
         nref, dtref = (200, 15) if a.quick else (800, 5)
-        with held():
-            ref = run_scene(resolved, ["discretisation.degree=2", "time.method=bdf", "time.adaptive=false",
-                                       f"domain.cells={nref}", f"time.dt={dtref} s"])
-        with held():
-            again = run_scene(resolved, [])
+        ref = once(lambda: run_scene(resolved, ["discretisation.degree=2", "time.method=bdf", "time.adaptive=false",
+                                                f"domain.cells={nref}", f"time.dt={dtref} s"]))[1]
+        again = once(lambda: run_scene(resolved, []))[1]
         err_cellmig = edge_error(again, ref)
         log(f"the default run chose {chosen}: edge error {err_cellmig:.2e} (in-process run {again['wall']:.3f} s)")
         log("the peer over a grid of (cells, dt)")
@@ -158,8 +147,7 @@ def main(argv=None):
             for dt in dts:
                 if t_end / dt * (4e-4 + 2e-6 * n) * 1.6 > 6.0:
                     continue
-                with held():
-                    r = peers.p1be_strip(n, dt, t_end=t_end)
+                r = once(lambda: peers.p1be_strip(n, dt, t_end=t_end))[1]
                 grid.append({"cells": n, "dt": dt, "wall": r["wall"], "edge_error": edge_error(r, ref)})
         ok = [g for g in grid if g["edge_error"] <= err_cellmig]
         reaches = bool(ok)
@@ -170,17 +158,25 @@ def main(argv=None):
             log(f"no peer run of the grid reaches {err_cellmig:.2e}: timing its most accurate one instead")
         log(f"the peer at ≤ {err_cellmig:.2e}: {pick['cells']} cells, dt {pick['dt']:g} s, error "
             f"{pick['edge_error']:.2e}, {pick['wall']:.3f} s in process")
-        tc, tp, tpf = [first_wall], [], []          # the first run is the first repeat
+        target = 1e-3 if a.quick else ACCURACY_TARGET
+        acc_cmd = lambda k: cell_cmd(f"acc{k}") + ["--accuracy", f"{target:g}"]
+        tc, tp, tpf, ta = [first_wall], [], [], []          # the first run is the first repeat
         for k in range(repeats):
             if k:
                 tc.append(whole(cell_cmd(k), tmp, env)[0])
+            ta.append(whole(acc_cmd(k), tmp, env)[0])
             tp.append(whole(peer_cmd(k, pick["cells"], pick["dt"]), tmp, env)[0])
             tpf.append(whole(peer_cmd(f"f{k}", pick["cells"], pick["dt"]) + ["--figures"], tmp, env)[0])
             log(f"repeat {k + 1}/{repeats}: cellmig {tc[-1]:.3f} s, peer {tp[-1]:.3f} s, peer with a figure "
                 f"{tpf[-1]:.3f} s")
         files = sorted(os.listdir(run_dir))
     mc, mp = statistics.median(tc), statistics.median(tp)
-    res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick, "end_h": end_h, "repeats": repeats,
+    ma = statistics.median(ta)
+    res = {"quick": a.quick, "end_h": end_h, "repeats": repeats,
+           "accuracy_run": {"target": target, "walls": ta, "median": ma, "bar_seconds": ACCURACY_SECONDS,
+                            "command": "python -m cellmig run -o DIR --accuracy " + f"{target:g}"
+                            + (f" --set time.end={end_h:g}h" if a.quick else ""),
+                            "meets_bar": bool(ma <= ACCURACY_SECONDS)},
            "cellmig": {"command": "python -m cellmig run -o DIR" + (f" --set time.end={end_h:g}h" if a.quick else ""),
                        "chosen": chosen, "edge_error": err_cellmig,
                        "estimated_error": (info.get("error_estimate") or {}).get("largest"),
@@ -201,12 +197,8 @@ def main(argv=None):
           f"{pick['edge_error']:14.2e} {mp:9.3f}  " + " ".join(f"{x:.2f}" for x in tp))
     print(f"cellmig / peer = {mc / mp:.2f} (bar ≤ {BAR}, error ≤ {ERROR_BAR:g}): "
           f"{'met' if res['meets_bar'] else 'NOT met'}")
-    os.makedirs(os.path.dirname(out), exist_ok=True)
-    with open(out, "w") as fh:
-        json.dump(res, fh, indent=1, default=float)
-    if a.doc:
-        splice_doc(a.doc, markdown(res))
-    return res
+    print(f"cellmig run --accuracy {target:g}: median {ma:.2f} s (bar ≤ {ACCURACY_SECONDS:g} s)")
+    return write_result(out, res)
 
 
 if __name__ == "__main__":

@@ -48,9 +48,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
-from common import CONFIGS, edge_error, run_scene  # noqa: E402
-from cpu_lock import held  # noqa: E402
-from results_io import plain  # noqa: E402
+from common import CONFIGS, edge_error, once, run_scene, timed_run, write_result  # noqa: E402
 from workprecision import front as pareto  # noqa: E402
 
 LEVELS = (1e-2, 1e-3, 1e-4, 1e-5)
@@ -79,17 +77,12 @@ PEER_RTOLS = (1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6)
 PEER_QUICK = ([71, 141], (1e-3, 3e-4))
 
 
-def timed(fn, repeats=5):
-    walls, r = [], None
-    for _ in range(repeats):
-        with held():
-            r = fn()
-        walls.append(r["wall"])
-        if r["wall"] > 1.0 and len(walls) >= 3:
-            break
-    r["wall"] = statistics.median(walls)
-    r["walls"] = walls
-    return r
+RUNS = 5
+
+
+def timed(fn):
+    """fn's run timed by the one rule (common.TIMING_RULE), RUNS runs."""
+    return timed_run(fn, RUNS)
 
 
 # the sides' last comparison: their cheapest candidates at a level timed in interleaved rounds
@@ -114,8 +107,7 @@ def paired(sides, rounds=PAIRED_ROUNDS):
     for r in range(rounds):
         k = r % len(flat)
         for side, label, fn in flat[k:] + flat[:k]:
-            with held():
-                walls[(side, label)].append(fn()["wall"])
+            walls[(side, label)].append(once(fn)[0])
     out = {}
     for side, cands in sides.items():
         best = min(cands, key=lambda c: statistics.median(walls[(side, c[0])]))[0]
@@ -136,20 +128,23 @@ def cheapest(rows, key, bound, n=CANDIDATES):
 
 
 # hand-picked: Newton stopped on its update (solver.update_tolerance, core/newton.py) at this
-# fraction of the error the a-priori model gives (n, dt); the error is measured all the same
-NEWTON_FRACTION = 0.01
+# fraction of the error the a-priori model gives (n, dt); the error is measured all the same.
+# Not cellmig's own fraction of a target (1e-4): a hand-picked configuration is what a user
+# could set by hand, and 1e-2 of the modelled error is the loosest that kept each run's error
+# the same as with SNES's own stop, so the hand-picked side is not handicapped.
+HAND_NEWTON_FRACTION = 0.01
 
 
 def graded_sets(n, dt, grading=2.0, span=None):
     """The chosen scheme at (n, dt) (or with another grading exponent and span), its Newton
-    stopped on its update at NEWTON_FRACTION of the error accuracy's a-priori model gives
+    stopped on its update at HAND_NEWTON_FRACTION of the error accuracy's a-priori model gives
     this (n, dt)."""
     from cellmig.accuracy import C_H, C_T, grading_span
     modelled = C_H / n ** 2 + C_T * (dt / 3600.0) ** 3
     span = grading_span(dt, 3600.0) if span is None else span
     return [f"domain.cells={n}", "discretisation.degree=2", "time.method=bdf", "time.order=3", f"time.dt={dt} s",
             f"time.grading={grading:g}", f"time.grading_span={span:g} s",
-            f"solver.update_tolerance={NEWTON_FRACTION * modelled:.3g}"]
+            f"solver.update_tolerance={HAND_NEWTON_FRACTION * modelled:.3g}"]
 
 
 def searched_label(n, dt, grading, span):
@@ -199,8 +194,7 @@ def search(ref_all, points, log):
         if span < 2 * dt or (n, dt, g, span) in seen:
             continue
         seen.add((n, dt, g, span))
-        with held():
-            r = sampled(graded_sets(n, dt, g, span))
+        r = once(lambda: sampled(graded_sets(n, dt, g, span)))[1]     # a grid point is run once
         rows.append({"label": searched_label(n, dt, g, span), "cells": n, "dt": dt, "grading": g, "span": span,
                      "wall": r["wall"], "steps": r["steps"], "edge_error": edge_error(edges_of(r), ref),
                      "error": error_of(r, ref_all)})
@@ -287,8 +281,7 @@ def main(argv=None):
     t0 = time.perf_counter()
     log = lambda m: print(f"[fd_front {time.perf_counter() - t0:6.1f} s] {m}", flush=True)
     nref, dtref = (200, 30) if a.quick else (800, 5)
-    with held():
-        ref_all = sampled(bdf2_sets(nref, dtref))
+    ref_all = once(lambda: sampled(bdf2_sets(nref, dtref)))[1]
     ref = edges_of(ref_all)
     log(f"reference P2 n={nref} dt={dtref}s: {ref_all['wall']:.1f} s")
     front, method = peer_front(a.grid)
@@ -300,8 +293,7 @@ def main(argv=None):
                       log)
         grid["peer_rows"] = peer_search(ref, method, PEER_CELLS, PEER_RTOLS, log)
         grid.update(date=time.strftime("%Y-%m-%d %H:%M"), reference={"cells": nref, "dt": dtref})
-        with open(a.ours, "w") as fh:
-            json.dump(plain(grid), fh, indent=1)
+        write_result(a.ours, grid)
     else:
         grid = json.load(open(a.ours)) if os.path.exists(a.ours) else {"front": [], "peer_rows": []}
     # the peer's front over both its grids (workprecision.py's and the refined one)
@@ -349,7 +341,7 @@ def main(argv=None):
         log(f"level {t['level']:g}: peer / cellmig {t['paired']['peer_over_ours']:.3f} (paired rounds; "
             f"{t['paired']['peer']} against {t['paired']['ours']})")
     driven = accuracy_driven(ref_all, grid.get("rows", []), LEVELS[:2] if a.quick else LEVELS, log)
-    res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick, "fd_method": method,
+    res = {"quick": a.quick, "fd_method": method,
            "reference": {"cells": nref, "dt": dtref, "wall": ref_all["wall"]}, "peer": peer_rows, "ours": ours,
            "ours_grid": {"points": len(grid.get("rows", [])), "date": grid.get("date"), "front": len(grid["front"]),
                          "peer_points": len(grid.get("peer_rows", []))},
@@ -360,29 +352,46 @@ def main(argv=None):
                                   "run at <= its error in every reported quantity)",
            "accuracy_driven_meets_bar": all(d["ratio_error"] is not None and d["ratio_error"] <= 2 for d in driven)}
     out = a.out or os.path.join(HERE, "results", "fd_front_quick.json" if a.quick else "fd_front.json")
-    os.makedirs(os.path.dirname(out), exist_ok=True)
-    with open(out, "w") as fh:
-        json.dump(plain(res), fh, indent=1)
-    print("| error level | FD + solve_ivp cheapest | s | cellmig cheapest | s | peer / cellmig (paired) |")
-    print("|---|---|---|---|---|---|")
+    res = write_result(out, res)
+    print("\n".join(markdown(res)))
+    return res
+
+
+def markdown(res) -> list[str]:
+    """The section of docs/accuracy-vs-speed.md this script's result makes."""
+    from common import machine_line
+    table, driven = res["table"], res["accuracy_driven"]
+    peer_rows, ours = res["peer"], res["ours"]
+    L = ["## FD + solve_ivp at its best, and the accuracy-driven runs", "",
+         f"`python benchmarks/fd_front.py` ({machine_line(res)}; cellmig's grid of {res['ours_grid']['points']} "
+         f"configurations from `--search`, {res['ours_grid'].get('date')}). At each level each side's "
+         f"{CANDIDATES} cheapest runs at ≤ that error, timed in {PAIRED_ROUNDS} interleaved rounds, the median of "
+         "the rounds' ratios (issue 12's bar: peer / cellmig ≥ 1 at every level: "
+         f"{'met' if res['meets_bar'] else 'not met'}).", ""]
+    L += ["| error level | FD + solve_ivp cheapest | s | cellmig cheapest | s | peer / cellmig (paired) |",
+          "|---|---|---|---|---|---|"]
+    err = {r["label"]: r["edge_error"] for r in peer_rows + ours}
     for t in table:
         pt = t["paired"] or {}
-        err = {r["label"]: r["edge_error"] for r in peer_rows + ours}
         f = (lambda x, s="{:.4f}": "—" if x is None else s.format(x))
-        print(f"| {t['level']:g} | {pt.get('peer', '—')} ({f(err.get(pt.get('peer')), '{:.1e}')}) | "
+        L.append(f"| {t['level']:g} | {pt.get('peer', '—')} ({f(err.get(pt.get('peer')), '{:.1e}')}) | "
               f"{f(pt.get('peer_wall'))} | {pt.get('ours', '—')} ({f(err.get(pt.get('ours')), '{:.1e}')}) | "
               f"{f(pt.get('ours_wall'))} | {f(pt.get('peer_over_ours'), '{:.3f}')} |")
-    print()
-    print("| T | chosen | error (every quantity) | edges | s | cheapest hand-picked at ≤ that error | s | ratio |"
-          " cheapest at ≤ its edge error | s | ratio |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    L += ["", "The accuracy-driven runs (`accuracy.choose` at each T, run as a request runs them) against the "
+          "cheapest run of cellmig's grid at ≤ their error, in every reported quantity and in the edges alone "
+          "(issue 12's bar: ≤ 2× in every quantity: " + ("met" if res["accuracy_driven_meets_bar"] else "not met")
+          + "):", "",
+          "| T | chosen | error (every quantity) | edges | s | cheapest hand-picked at ≤ that error | s | ratio |"
+          " cheapest at ≤ its edge error | s | ratio |",
+          "|---|---|---|---|---|---|---|---|---|---|---|"]
     for d in driven:
         he, hg = d["hand_error"] or {}, d["hand_edge_error"] or {}
-        print(f"| {d['target']:g} | {d['chosen']} | {d['error']:.2e} | {d['edge_error']:.2e} | "
+        L.append(f"| {d['target']:g} | {d['chosen']} | {d['error']:.2e} | {d['edge_error']:.2e} | "
               f"{_f((d['hand_error'] or {}).get('chosen_wall', d['wall']), '{:.4f}')} | "
               f"{he.get('label', '—')} | {_f(he.get('wall'), '{:.4f}')} | {_f(d['ratio_error'])} | "
               f"{hg.get('label', '—')} | {_f(hg.get('wall'), '{:.4f}')} | {_f(d['ratio_edge_error'])} |")
-    return res
+    L.append("")
+    return L
 
 
 if __name__ == "__main__":

@@ -385,7 +385,7 @@ def ours_membrane_assembly(n: int, repeat: int = 3):
     """The same on cellmig (serial), through the assembly benchmark's own measurement."""
     from mpi4py import MPI
 
-    from assembly import ours
+    from studies.assembly import ours   # the same assembly timing as the study (benchmarks/studies/assembly.py)
     r = ours(n, repeat, comm=MPI.COMM_SELF, length=500.0)
     return {"dofs": r["dofs"], "residual_s": r["residual_s"], "jacobian_s": r["jacobian_s"]}
 

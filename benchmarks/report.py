@@ -1,4 +1,4 @@
-"""docs/accuracy-vs-speed.md from the runner's results (the numbers are the run's own)."""
+"""The accuracy member's sections of docs/accuracy-vs-speed.md (benchmarks/run.py), from its result."""
 from __future__ import annotations
 
 
@@ -7,10 +7,7 @@ def _f(x, fmt="{:.3g}"):
 
 
 def markdown(res: dict, figdir: str) -> str:
-    L = ["# Accuracy against speed", "",
-         f"Produced by `python benchmarks/run.py` on {res['machine']}, {res['date']} "
-         f"(total {res['wall_total_s']:.0f} s). Times are wall-clock seconds of the time integration "
-         "alone (no output), single runs on a shared 2-core machine: read ratios, not digits.", ""]
+    L = []
     L += ["## Work–precision", "",
           "Error = the largest relative error of the two edge displacements, sampled every hour of the 8 h "
           "scene, against a fine reference (P2, BDF2) whose own error is estimated by Richardson "
@@ -91,18 +88,3 @@ def markdown(res: dict, figdir: str) -> str:
     L.append("")
     return "\n".join(L)
 
-
-if __name__ == "__main__":
-    # re-render a report from a saved run: python benchmarks/report.py RESULTS.json DOC.md
-    import json
-    import os
-    import sys
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    import workprecision
-    res = json.load(open(sys.argv[1]))
-    for wp in res["workprecision"]:
-        wp["speedups"] = workprecision.speedups(wp["rows"])
-    out = sys.argv[2]
-    with open(out, "w") as fh:
-        fh.write(markdown(res, os.path.relpath(os.path.dirname(os.path.abspath(sys.argv[1])),
-                                               os.path.dirname(os.path.abspath(out)))))

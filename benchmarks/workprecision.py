@@ -30,26 +30,18 @@ import time
 
 import numpy as np
 
-from common import edge_error, profile_error, run_scene
-from cpu_lock import held
-from results_io import plain
+from common import edge_error, once, profile_error, run_scene, timed_run, write_result
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 
 
-def timed(fn, repeats: int = 3, below: float = 2.0):
-    """fn() → dict with 'wall' (under the CPU lock); repeated when cheap, wall = the median."""
-    with held():
-        r = fn()
-    walls = [r["wall"]]
-    if r["wall"] < below:
-        for _ in range(repeats - 1):
-            with held():
-                walls.append(fn()["wall"])
-    r["wall"] = statistics.median(walls)
-    r["walls"] = walls
-    return r
+RUNS = 3
+
+
+def timed(fn, runs=None):
+    """fn's run timed by the one rule (common.TIMING_RULE), RUNS runs."""
+    return timed_run(fn, runs or RUNS)
 
 
 def configurations(quick: bool, two_d: bool = False):
@@ -75,12 +67,10 @@ def configurations(quick: bool, two_d: bool = False):
 def study(scene: str, quick: bool, two_d: bool = False):
     paper, bdf, adapt, (nref, dtref) = configurations(quick, two_d)
     cells = (lambda n: f"[{n}, 1]") if two_d else (lambda n: str(n))
-    with held():
-        ref = run_scene(scene, [f"domain.cells={cells(nref)}", "discretisation.degree=2", "time.method=bdf",
-                                f"time.dt={dtref} s"])
-    with held():
-        coarse = run_scene(scene, [f"domain.cells={cells(nref // 2)}", "discretisation.degree=2", "time.method=bdf",
-                                   f"time.dt={2 * dtref} s"])
+    ref = once(lambda: run_scene(scene, [f"domain.cells={cells(nref)}", "discretisation.degree=2", "time.method=bdf",
+                                f"time.dt={dtref} s"]))[1]
+    coarse = once(lambda: run_scene(scene, [f"domain.cells={cells(nref // 2)}", "discretisation.degree=2", "time.method=bdf",
+                                   f"time.dt={2 * dtref} s"]))[1]
     ref_err = edge_error(coarse, ref) / 3.0            # Richardson, order 2: e(ref) ≈ |ref − coarse| / (2² − 1)
     rows = []
 
@@ -202,11 +192,9 @@ def fd_grid(ref, quick: bool, method: str = "LSODA", budget: float = 20.0, cells
 
 
 def _cli(args, cwd, env):
-    with held():                     # the clock starts once the lock is held
-        t0 = time.perf_counter()
-        p = subprocess.run([sys.executable, "-m", "cellmig", "run", "-q"] + args, cwd=cwd, env=env,
-                           capture_output=True, text=True)
-        wall = time.perf_counter() - t0
+    """One whole `cellmig run` process, timed (common.once: the clock starts once the lock is held)."""
+    wall, p = once(lambda: subprocess.run([sys.executable, "-m", "cellmig", "run", "-q"] + args, cwd=cwd, env=env,
+                                          capture_output=True, text=True))
     if p.returncode != 0:
         raise RuntimeError(f"cellmig run {' '.join(args)} failed:\n{p.stdout[-2000:]}{p.stderr[-2000:]}")
     return wall
@@ -375,15 +363,6 @@ def markdown_scene(wp) -> list[str]:
     return L + markdown_peers(wp)
 
 
-def splice(doc: str, start: str, stop: str, text: str):
-    """Replace the part of a markdown file from the line `start` up to (not including) the line
-    `stop` (a heading; the end of the file when absent) by text."""
-    lines = open(doc).read().split("\n")
-    i = lines.index(start)
-    j = next((k for k in range(i + 1, len(lines)) if lines[k] == stop), len(lines))
-    open(doc, "w").write("\n".join(lines[:i] + text.rstrip("\n").split("\n") + [""] + lines[j:]))
-
-
 def markdown_peers(wp) -> list[str]:
     """Markdown of the peers at their best and of the accuracy-driven runs (homogeneous strip)."""
     L = []
@@ -427,7 +406,7 @@ def markdown_peers(wp) -> list[str]:
               "this script's hand-picked set (fixed-step BDF2, P1) and the accuracy-driven runs, which bound "
               "every reported quantity at T with Newton at 1e-4 T, each side timed as the median of 3 consecutive repeats; "
               "issue 12's FD bar is benchmarks/fd_front.py's comparison, both sides' cheapest of their grids "
-              "in paired rounds (\"Issue 12's bars\" above):", "",
+              "in paired rounds (its section above):", "",
               "| error ≤ | peer | cheapest peer run | its error | wall s | cellmig's cheapest | its error | wall s | "
               "peer / cellmig |", "|---|---|---|---|---|---|---|---|---|"]
         for name, title in (("p1be", "numpy P1 BE"), ("fd", f"FD + {wp['fd_method']}")):
@@ -446,17 +425,13 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=os.path.join(HERE, "results"))
-    ap.add_argument("--doc", help="splice the homogeneous strip's section into this markdown file "
-                                  "(docs/accuracy-vs-speed.md)")
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
     t0 = time.perf_counter()
     log = lambda m: print(f"[workprecision {time.perf_counter() - t0:6.1f} s] {m}", flush=True)
     log("homogeneous strip: cellmig configurations and reference")
     wp = homogeneous_with_peers(a.quick, log)
-    import platform
-    res = {"date": time.strftime("%Y-%m-%d %H:%M"), "machine": f"{platform.node()} ({os.cpu_count()} cores)",
-           "quick": a.quick, "wall_total_s": time.perf_counter() - t0, "workprecision": [wp]}
+    res = {"quick": a.quick, "wall_total_s": time.perf_counter() - t0, "workprecision": [wp]}
     stem = "workprecision_quick" if a.quick else "workprecision"
     # the other scenes' panels from the last full runner's results (benchmarks/run.py), when there
     saved = os.path.join(HERE, "results", "accuracy.json")
@@ -466,13 +441,10 @@ def main(argv=None):
         others = [dict(w, scene=f"{w['scene']} (benchmarks/run.py, {full.get('date', '?')})")
                   for w in full.get("workprecision", []) if w["scene"] != "homogeneous.yaml"]
     plot([wp] + others, os.path.join(a.out, stem + ".png"))
-    with open(os.path.join(a.out, stem + ".json"), "w") as fh:
-        json.dump(plain(res, drop_private=True), fh, indent=1)
+    write_result(os.path.join(a.out, stem + ".json"), res)
     md = "\n".join(markdown_scene(wp)) + "\n"
     with open(os.path.join(a.out, stem + ".md"), "w") as fh:
         fh.write(md)
-    if a.doc:
-        splice(a.doc, "### homogeneous.yaml", "### gradient_i.yaml", md)
     for name, tab in wp["peer_tables"].items():
         for r in tab:
             log(f"{name} at ≤{r['level']:g}: peer {r['peer']} {r['peer_wall']} s; ours {r['ours']} {r['ours_wall']} s; "

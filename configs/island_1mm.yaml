@@ -5,7 +5,7 @@
 # first step, sqrt(kappa dt) = sqrt(0.3 um^2/s * 300 s) = 9.5 um, against a cell size of 6 um.
 # 1.0e5 unknowns: above the direct solver's measured threshold on 2 ranks, so the default there
 # is the iterative one (docs/solvers.md). Measured: 2 ranks, 217 s wall for the 8 h (96 steps,
-# 3.9 Newton and 11 Krylov iterations per step); benchmarks/island_1mm.py, results in
+# 3.9 Newton and 11 Krylov iterations per step); benchmarks/studies/island_1mm.py, results in
 # benchmarks/results/island_1mm.json.
 # Accuracy (Richardson over 12/6/3 um and dt 5/2.5 min, docs/solvers.md): edge displacements
 # to 0.25 % (space 0.17 %, time 0.07 %), the centroid's drift to 1.1 % (time 0.8 %: halve dt for it).

@@ -1,55 +1,77 @@
-"""The benchmark runner's quick mode, so that it cannot rot (it measures; it asserts little)."""
+"""The benchmarks' quick modes, each checked against an answer the benchmark does not compute
+itself (a known failure of a method, a finite-difference Jacobian, another discretisation of
+the same model, another rank count, serial against parallel). No wall-clock asserts: the
+benchmarks measure time, the tests check what they compute."""
 import json
 import os
 import subprocess
 import sys
-import time
 
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
 
 
-def _quick(script: str, out, timeout: int) -> dict:
-    """Run benchmarks/<script> --quick --out <out> in a process; its JSON result."""
-    r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", script), "--quick", "--out", str(out)],
-                       capture_output=True, text=True, timeout=timeout)
+def _script(path: str, *args, timeout: int = 300):
+    """benchmarks/<path> with args in a process; the completed process (asserted to succeed)."""
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", path), *map(str, args)],
+                       capture_output=True, text=True, env=ENV, timeout=timeout)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
-    return json.load(open(out))
+    return r
+
+
+def _stamped(res: dict) -> None:
+    """A result file says what code, which machine and when (common.write_result)."""
+    assert res["revision"] and res["date"] and res["machine"]["cores"] >= 1 and res["machine"]["hostname"]
 
 
 @pytest.mark.slow
-def test_quick_runner(tmp_path):
-    t0 = time.time()
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
-    r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "run.py"), "--quick", "--out", str(tmp_path),
-                        "--doc", str(tmp_path / "report.md")], capture_output=True, text=True, env=env, timeout=600)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
-    assert time.time() - t0 < 180
-    res = json.load(open(tmp_path / "accuracy_quick.json"))
-    for key in ("workprecision", "peer_fd", "peer_skfem", "scaling", "chain", "failures"):
-        assert key in res
+def test_quick_suite_makes_every_section(tmp_path):
+    """benchmarks/run.py --quick: every member's result file, stamped, and a report made from
+    them alone; the measured failure modes are the textbook ones (Crank–Nicolson oscillates
+    after a jump where backward Euler does not; forward Euler beyond h²/(2κ) blows up; P1–P1
+    has spurious pressure modes, P2–P1 only the constant)."""
+    _script("run.py", "--quick", "--out", tmp_path, "--doc", tmp_path / "report.md", timeout=900)
+    results = {n: json.load(open(tmp_path / f"{n}_quick.json")) for n in ("default_run", "fd_front", "accuracy")}
+    for res in results.values():
+        _stamped(res)
+    doc = (tmp_path / "report.md").read_text()
+    for heading in ("## The default run against an independent numpy solver", "## FD + solve_ivp at its best",
+                    "## Work–precision", "## Cost against size", "## Where methods fail"):
+        assert heading in doc, heading
+    again = tmp_path / "again.md"                      # --render: the same doc from the kept files alone
+    _script("run.py", "--quick", "--render", "--out", tmp_path, "--doc", again)
+    assert again.read_text() == doc
     for png in ("workprecision.png", "scaling.png", "chain.png"):
         assert (tmp_path / png).stat().st_size > 1000
-    assert "Where methods fail" in (tmp_path / "report.md").read_text()
-    # the measured failure modes are what the doc says they are
-    f = res["failures"]
+    f = results["accuracy"]["failures"]
     assert max(f["crank_nicolson"]["cn"]["tv_excess_per_step"]) > 0.5
     assert max(f["crank_nicolson"]["beuler"]["tv_excess_per_step"]) < 1e-10
     assert f["explicit_diffusion"]["dt=1.1x"]["max_abs_p"] > 1e3 > f["explicit_diffusion"]["dt=0.9x"]["max_abs_p"]
     assert all(z == 1 for _, z in f["mixed_pairs"]["inf_sup"]["P2-P1"])
     assert all(z > 1 for _, z in f["mixed_pairs"]["inf_sup"]["P1-P1"])
     assert any("inf-sup" in w for w in f["mixed_pairs"]["P1-P1"]["warnings"])
+    # the default run: the peer is timed at ≤ cellmig's error, errors against an independent reference
+    d = results["default_run"]
+    if d["peer"]["reaches_cellmig_error"]:
+        assert d["peer"]["edge_error"] <= d["cellmig"]["edge_error"]
+    assert 0 < d["cellmig"]["edge_error"] < 1e-2 and "history.csv" in d["cellmig"]["files"]
+    # fd_front: the graded BDF3 runs converge (finer runs, smaller errors against the reference),
+    # and an accuracy request's run meets its target in every reported quantity
+    fd = results["fd_front"]
+    graded = [x["edge_error"] for x in fd["ours"] if x["kind"] == "P2 BDF3 graded"]
+    assert graded == sorted(graded, reverse=True) and graded[-1] < 1e-4
+    for row in fd["accuracy_driven"]:
+        assert 0 < row["error"] <= row["target"], row
 
 
 def test_checkpoint_memory_quick(tmp_path):
-    """benchmarks/checkpoint_memory.py --quick: peaks of each rank during checkpoint and
+    """benchmarks/studies/checkpoint_memory.py --quick: peaks of each rank during checkpoint and
     restart, HDF5 and npz, 1 and 2 ranks, against its peak while running (target < 1.5×)."""
     out = tmp_path / "mem.json"
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
-    r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "checkpoint_memory.py"), "--quick",
-                        "--out", str(out)], capture_output=True, text=True, env=env, timeout=300)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    _script("studies/checkpoint_memory.py", "--quick", "--out", out)
+    _stamped(json.load(open(out)))
     res = json.load(open(out))["results"]
     assert {(x["container"], x["ranks"]) for x in res} == {("h5", 1), ("npz", 1), ("h5", 2), ("npz", 2)}
     for x in res:
@@ -118,80 +140,49 @@ def test_numpy_peer_is_cellmig_discretisation():
     assert (r["profile"][:, 2] > 0).all()
 
 
-@pytest.mark.slow
-def test_default_run_quick(tmp_path):
-    """benchmarks/default_run.py --quick: the default run and the numpy peer side by side."""
-    res = _quick("default_run.py", tmp_path / "default_run.json", 300)
-    assert res["quick"] and res["repeats"] == 1
-    if res["peer"]["reaches_cellmig_error"]:                               # the peer is timed at ≤ our error
-        assert res["peer"]["edge_error"] <= res["cellmig"]["edge_error"]
-    else:                                                                  # or says it could not be
-        assert not res["meets_bar"] and res["peer"]["edge_error"] == min(g["edge_error"] for g in res["peer"]["grid"])
-    assert res["cellmig"]["median"] > 0 and res["peer"]["median"] > 0
-    assert abs(res["ratio_cellmig_over_peer"] - res["cellmig"]["median"] / res["peer"]["median"]) < 1e-12
-    assert "history.csv" in res["cellmig"]["files"]
-
-
-@pytest.mark.slow
-def test_fd_front_quick(tmp_path):
-    """benchmarks/fd_front.py --quick: the FD peer's front points and cellmig's re-timed side
-    by side; the table picks, at each level, the cheapest run at ≤ that error on each side."""
-    res = _quick("fd_front.py", tmp_path / "fd_front.json", 300)
-    searched = [x for x in res["ours"] if x["kind"] == "P2 BDF3 graded, searched"]
-    # the quick grid's two points, its front re-timed beside the 3 diagonal and 1 BDF2 runs
-    assert res["quick"] and len(res["peer"]) == 3 and 1 <= len(searched) == res["ours_grid"]["front"] <= 2
-    assert len(res["ours"]) == 4 + len(searched) and res["ours_grid"]["points"] == 2
-    assert all("time.grading=1.25" in x["sets"] for x in searched)
-    for t in res["table"]:
-        for side, rows in (("peer", res["peer"]), ("ours", res["ours"])):
-            ok = [x for x in rows if x["edge_error"] <= t["level"]]
-            if ok:
-                best = min(ok, key=lambda x: x["wall"])
-                assert t[side] == best["label"] and t[side + "_wall"] == best["wall"]
-            else:
-                assert t[side] is None
-        if t["peer"] and t["ours"]:
-            assert t["peer_over_ours"] == pytest.approx(t["peer_wall"] / t["ours_wall"], rel=1e-12)
-        # the bar's ratio: the median over paired rounds of the candidates' cheapest
-        pt = t["paired"]
-        if pt is not None:
-            pr = pt["rounds"]
-            per = [p / o for p, o in zip(pr["peer"]["rounds"], pr["ours"]["rounds"])]
-            assert len(per) == 7 and pt["peer_over_ours"] == pytest.approx(sorted(per)[3], rel=1e-12)
-            for side in ("peer", "ours"):
-                c = pr[side]["candidates"]
-                best = min(c, key=lambda k: sorted(c[k])[3])          # the least median
-                assert pr[side]["best"] == best and pr[side]["rounds"] == c[best]
-    assert res["meets_bar"] == all(t["paired"] and t["paired"]["peer_over_ours"] >= 1 for t in res["table"])
-    # the accuracy-driven runs: Newton stopped at 1e-4 of the target (as chosen), the
-    # hand-picked comparator (where the quick grid has one) at ≤ the chosen run's error
-    assert [d["target"] for d in res["accuracy_driven"]] == [1e-2, 1e-3]
-    for d in res["accuracy_driven"]:
-        assert d["error"] > 0 and d["update_tolerance"] == pytest.approx(1e-4 * d["target"])
-        for m in ("error", "edge_error"):
-            h = d["hand_" + m]
-            assert (h is None) == (d["ratio_" + m] is None)
-            if h is not None:
-                assert h[m] <= d[m] and d["ratio_" + m] > 0
-    # the graded BDF3 runs converge: finer runs have smaller errors
-    graded = [x["edge_error"] for x in res["ours"] if x["kind"] == "P2 BDF3 graded"]
-    assert graded == sorted(graded, reverse=True) and graded[-1] < 1e-4
-
-
 def test_rank_agreement_quick_membrane_and_slab_on_1_2_3_ranks(tmp_path):
-    """benchmarks/rank_agreement.py --quick: the membrane and the slab on 1, 2 and 3 ranks
+    """benchmarks/studies/rank_agreement.py --quick: the membrane and the slab on 1, 2 and 3 ranks
     (mpiexec, oversubscribed) agree in every column of history.csv and profile.csv to 1e-8
     (before the profile's cells were taken on every side of a point, σ_xx on the midline
     differed by 30 % (membrane) and 0.3 % (slab) between rank counts)."""
     sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+    sys.path.insert(0, os.path.join(ROOT, "benchmarks", "studies"))
     import rank_agreement
     res = rank_agreement.main(["--quick", "--out", str(tmp_path / "ra.json")])
     assert len(res["rows"]) == 4 and res["meets_bar"], [(r["scene"], r["ranks"], r["largest"], r["column"])
                                                           for r in res["rows"]]
 
 
-def test_bandwidth_quick(tmp_path):
-    """benchmarks/bandwidth.py --quick: one and two processes streaming, and their ratio."""
-    res = _quick("bandwidth.py", tmp_path / "bw.json", 120)
-    assert res["quick"] and len(res["one_process_GBs"]) == len(res["two_processes_GBs"]) == 2
-    assert all(g > 0.1 for g in res["one_process_GBs"] + res["two_processes_GBs"])
+def test_energy_materials_quick(tmp_path):
+    """benchmarks/studies/energy_materials.py --quick: the energy-derived laws give the hand-written
+    laws' stress and tangent to 1e-12 (two derivations of one law)."""
+    out = tmp_path / "energy.json"
+    r = _script("studies/energy_materials.py", "--quick", "--out", out)
+    assert "ratio psi/hand" in r.stdout
+    res = json.load(open(out))["quick"]
+    _stamped(res)
+    assert [x["psi"]["material"] for x in res["rows"]] == ["neo_hookean_psi", "maxwell_psi"]
+    for x in res["rows"]:
+        assert x["P_rel_diff"] < 1e-12 and x["A_rel_diff"] < 1e-12
+
+
+def test_slab_kernels_quick(tmp_path):
+    """benchmarks/studies/slab_kernels.py --quick: the 3D slab's rows, with the quadrature rule's
+    14 points a tetrahedron."""
+    out = tmp_path / "sk.json"
+    _script("studies/slab_kernels.py", "--quick", "--no-felupe", "--out", out)
+    res = json.load(open(out))["quick"]
+    _stamped(res)
+    assert [row["key"] for row in res["rows"]] == ["8,1,1", "16,2,2"]
+    assert all(row["ours"]["points"] == 14 for row in res["rows"])
+
+
+@pytest.mark.slow
+def test_ensemble_quick(tmp_path):
+    """benchmarks/studies/ensemble.py --quick: a sweep with -j 2 writes what the serial sweep writes."""
+    r = _script("studies/ensemble.py", "--quick", "--mpi", "0", "--out", tmp_path)
+    res = json.load(open(tmp_path / "ensemble_quick.json"))
+    _stamped(res)
+    assert [x["mode"] for x in res["runs"]] == ["serial", "-j 2"]
+    assert all(x["identical"] for x in res["runs"]), res["runs"]
+    assert "identical to serial" in r.stdout

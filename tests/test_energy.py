@@ -178,22 +178,3 @@ def test_parameters_and_errors():
             return 1.0
     with pytest.raises(TypeError, match="tensortrax tensor"):
         Numeric().evaluate(np.array([I3]), False)
-
-
-def test_benchmark_quick(tmp_path):
-    """benchmarks/energy_materials.py --quick: the table and JSON, and the pairs agree."""
-    import json
-    import os
-    import subprocess
-    import sys
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    out = tmp_path / "energy.json"
-    r = subprocess.run([sys.executable, os.path.join(root, "benchmarks", "energy_materials.py"), "--quick",
-                        "--out", str(out)], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
-    assert "ratio psi/hand" in r.stdout
-    rows = json.load(open(out))["quick"]["rows"]
-    assert [x["psi"]["material"] for x in rows] == ["neo_hookean_psi", "maxwell_psi"]
-    for x in rows:
-        assert x["P_rel_diff"] < 1e-12 and x["A_rel_diff"] < 1e-12
-        assert x["hand"]["jacobian_s"] > 0 and x["psi"]["jacobian_s"] > 0

@@ -117,15 +117,3 @@ def test_sweep_negative_jobs_is_an_error(tmp_path, jobs):
                         "-o", str(tmp_path / "S"), "-j", jobs, "--param", "model.traction.xi=2 Pa"],
                        capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=120)
     assert r.returncode == 2 and "-j -1" in r.stderr, r.stdout + r.stderr
-
-
-@pytest.mark.slow
-def test_ensemble_benchmark_quick(tmp_path):
-    """benchmarks/executor.py --quick (serial and -j 2; mpi4py.futures is compared above)."""
-    r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "executor.py"), "--quick", "--mpi", "0",
-                        "--out", str(tmp_path)], capture_output=True, text=True, env=ENV, timeout=300)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
-    res = json.load(open(tmp_path / "ensemble_quick.json"))
-    assert [x["mode"] for x in res["runs"]] == ["serial", "-j 2"]
-    assert all(x["identical"] for x in res["runs"]), res["runs"]
-    assert "identical to serial" in r.stdout

@@ -115,7 +115,7 @@ FIT = ["domain.cells=20", "time.end=2 h", "time.dt=300 s"]
 def test_recovers_gamma_alone(tmp_path):
     cfg = _cfg("configs/gradient_i.yaml", FIT + ["model.flow_rule.gamma=2e-5 um/(kPa*s)"])
     rec = _fit(tmp_path, cfg, ["model.flow_rule.gamma"], [1e-5], ["x_min", "x_max"], np.array([0.2, 0.2]), 3)
-    assert rec["model_runs"] <= 10           # the cost of a one-parameter fit (benchmarks/fit_recovery.py: time)
+    assert rec["model_runs"] <= 10           # the cost of a one-parameter fit (benchmarks/studies/fit_recovery.py: time)
 
 
 def test_recovers_xi_alone(tmp_path):
@@ -225,7 +225,7 @@ def test_cli_fit(tmp_path):
 
 
 def test_fit_recovery_benchmark_quick(tmp_path):
-    """benchmarks/fit_recovery.py --quick cannot rot; the cost of a one-parameter fit stays
+    """benchmarks/studies/fit_recovery.py --quick cannot rot; the cost of a one-parameter fit stays
     within 15 model-run equivalents (the full benchmark: 8.1 at the paper's resolution)."""
     out = tmp_path / "fit.json"
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")

@@ -1,7 +1,7 @@
 """configs/island_1mm.yaml is the scene issue 11 asks for: a 1 mm circular island (membrane),
 a clipped gradient, hypothesis (i), 8 h, the mesh finer than the polarisation boundary layer
 at the edge (its thinnest, the first step's: sqrt(κ Δt)). Its run (217 s on 2 ranks) and its
-mesh convergence are measured in benchmarks/island_1mm.py (docs/solvers.md)."""
+mesh convergence are measured in benchmarks/studies/island_1mm.py (docs/solvers.md)."""
 import math
 import os
 

@@ -95,7 +95,7 @@ def test_the_slab_terms_give_the_plain_jacobian_and_blocks_of_cells_change_nothi
     assert np.abs(vf - vp).max() < 1e-13 * np.abs(vp).max()
     assert np.array_equal(fast.jacobian_values(0.0, U, Ud, 3.0), vf)      # the cached μ ∇φ·∇φ: same again
     rf = fast.residual(0.0, U, Ud)
-    fast.chunk_cells = 5                                                     # 36 cells in 8 blocks
+    fast.chunk_cells = 5                                                     # 36 cells in 8 chunks
     assert np.abs(fast.jacobian_values(0.0, U, Ud, 3.0) - vf).max() < 1e-14 * np.abs(vf).max()
     assert np.abs(fast.residual(0.0, U, Ud) - rf).max() < 1e-14 * np.abs(rf).max()
 
@@ -155,20 +155,3 @@ def test_residuals_do_not_compute_the_contact_derivative(monkeypatch):
     assert np.array_equal(a.residual(0.0, U, U), r)
     with pytest.raises(AssertionError, match="∂m/∂F"):
         a.jacobian_values(0.0, U, U, 1.0)
-
-
-def test_slab_kernels_benchmark_quick(tmp_path):
-    """benchmarks/slab_kernels.py --quick: runs, and writes the rows (it measures; asserts little)."""
-    import json
-    import os
-    import subprocess
-    import sys
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    out = tmp_path / "sk.json"
-    r = subprocess.run([sys.executable, os.path.join(root, "benchmarks", "slab_kernels.py"), "--quick", "--no-felupe",
-                        "--out", str(out)], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
-    rows = json.load(open(out))["quick"]["rows"]
-    assert [row["key"] for row in rows] == ["8,1,1", "16,2,2"]
-    for row in rows:
-        assert row["ours"]["points"] == 14 and row["ours"]["residual_s"] > 0 and row["ours"]["jacobian_s"] > 0

@@ -2,7 +2,7 @@
 
 They exist to show that the energy route (cellmig.materials.energy) gives the hand-written
 laws' P and tangent (to round-off, tests/test_energy.py) and to time it against them
-(benchmarks/energy_materials.py). They register only when this module is imported
+(benchmarks/studies/energy_materials.py). They register only when this module is imported
 (`plugins: [cellmig_lab.psi_twins]` in a config, `cellmig check --plugin cellmig_lab.psi_twins
 maxwell_psi`), so that `cellmig plugins` does not list every law twice.
 

@@ -1,8 +1,8 @@
 """Per-step cost of 1D runs in the generic assembler (issue 12): in-process ms per step.
 
-    python benchmarks/step_cost.py [--repeat 5] [--label after] [--quick]
-    python benchmarks/step_cost.py --profile a        # cProfile of one run, sorted by tottime
-    python benchmarks/step_cost.py --set solver.line_search=basic --label basic   # a variant
+    python benchmarks/studies/step_cost.py [--repeat 5] [--label after] [--quick]
+    python benchmarks/studies/step_cost.py --profile a        # cProfile of one run, sorted by tottime
+    python benchmarks/studies/step_cost.py --set solver.line_search=basic --label basic   # a variant
 
 Two scenes, both the homogeneous strip over 8 h as `cellmig run` chooses them:
   (a) the default scene's discretisation (`cellmig run`, target 1e-3): P2, 40 cells, BDF3,
@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-HERE = os.path.dirname(os.path.abspath(__file__))
+HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # benchmarks/ (studies/ is inside it)
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 sys.path.insert(0, HERE)
@@ -149,17 +149,8 @@ def main(argv=None):
               flush=True)
     if a.quick:
         return
-    store = {}
-    if os.path.exists(a.out):
-        with open(a.out) as fh:
-            store = json.load(fh)
-    store[a.label] = result
-    if "before" in store and "after" in store:
-        store["speed-up"] = {sc: store["before"][sc]["ms_per_step"] / store["after"][sc]["ms_per_step"]
-                             for sc in SCENES if sc in store["before"] and sc in store["after"]}
-    os.makedirs(os.path.dirname(a.out), exist_ok=True)
-    with open(a.out, "w") as fh:
-        json.dump(store, fh, indent=2)
+    from common import write_result
+    write_result(a.out, result, a.label)
 
 
 if __name__ == "__main__":

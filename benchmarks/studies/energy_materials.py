@@ -1,6 +1,6 @@
 """Cost of a material written as an energy (tensortrax AD) against the hand-written law.
 
-    python benchmarks/energy_materials.py [--cells 40 4 4] [--repeat 5] [--quick]
+    python benchmarks/studies/energy_materials.py [--cells 40 4 4] [--repeat 5] [--quick]
 
 On the 3D slab (configs/slab_strip.yaml: solid, Taylor–Hood P2–P1, mixed u–Π), at a
 perturbed state (random displacement, a step of 10 min, random committed Maxwell metric),
@@ -19,17 +19,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
-import time
 
 import numpy as np
 
-HERE = os.path.dirname(os.path.abspath(__file__))
+HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # benchmarks/ (studies/ is inside it)
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 
-from results_io import median_time, store_result  # noqa: E402
+from common import timed, write_result  # noqa: E402
 
 PAIRS = (("neo_hookean", "neo_hookean_psi"), ("maxwell_neo_hookean", "maxwell_psi"))
 
@@ -62,14 +60,11 @@ def measure(material: str, cells, repeat: int, seed: int = 0, dt: float = 600.0)
     F = (s.grads["u"] + np.eye(3)).reshape(-1, 3, 3)
     hist = {k: a.internal[k] for k in term.internal_variables}
     law = sim.parts.material
-    law.evaluate(F, True, hist, dt)                                  # warm-up (imports, caches)
-    t_mat = median_time(lambda: law.evaluate(F, True, hist, dt), repeat)
+    t_mat = timed(lambda: law.evaluate(F, True, hist, dt), repeat, warmup=1)[0]
     res = law.evaluate(F, True, hist, dt)
     R = X.duplicate()
-    prob.assemble_residual(0.0, X, Xd, R)
-    prob.assemble_jacobian(0.0, X, Xd, 10.0, prob.J)
-    t_res = median_time(lambda: prob.assemble_residual(0.0, X, Xd, R), repeat)
-    t_jac = median_time(lambda: prob.assemble_jacobian(0.0, X, Xd, 10.0, prob.J), repeat)
+    t_res = timed(lambda: prob.assemble_residual(0.0, X, Xd, R), repeat, warmup=1)[0]
+    t_jac = timed(lambda: prob.assemble_jacobian(0.0, X, Xd, 10.0, prob.J), repeat, warmup=1)[0]
     out = {"material": material, "points": int(F.shape[0]), "dofs": int(sim.layout.nglobal),
            "material_s": t_mat, "jacobian_s": t_jac, "residual_s": t_res}
     sim.destroy()
@@ -104,9 +99,8 @@ def main(argv=None):
             diff = (f"{r['P_rel_diff']:>9.1e} {r['A_rel_diff']:>9.1e}" if side == "psi" else "")
             print(f"{m['material']:>22} {m['material_s']:>11.4f} {m['jacobian_s']:>11.4f} {m['residual_s']:>11.4f} {diff}")
         print(f"{'ratio psi/hand':>22} {r['material_ratio']:>11.2f} {r['jacobian_ratio']:>11.2f} {r['residual_ratio']:>11.2f}")
-    result = {"cells": list(cells), "repeat": repeat, "rows": rows, "machine": platform.node(),
-              "date": time.strftime("%Y-%m-%d %H:%M")}
-    store_result(a.out, "quick" if a.quick else "full", result)
+    result = {"cells": list(cells), "repeat": repeat, "rows": rows}
+    write_result(a.out, result, "quick" if a.quick else "full")
     return result
 
 

@@ -1,9 +1,9 @@
 """Prototype: an augmented-Lagrangian Schur preconditioner for the slab (docs/solvers.md).
 
-    python benchmarks/slab_schur_al.py --dump CELLS BASE        e.g. --dump "[20,2,2]" /tmp/s20
-    python benchmarks/slab_schur_al.py BASE GAMMA [--split] [PETSc options]
-    python benchmarks/slab_schur_al.py --eig BASE           (small dumps: dense eigenvalues)
-    python benchmarks/slab_schur_al.py --slices BASE NSUB OVERLAP_UM     (Schwarz, no Schur split)
+    python benchmarks/studies/slab_schur_al.py --dump CELLS BASE        e.g. --dump "[20,2,2]" /tmp/s20
+    python benchmarks/studies/slab_schur_al.py BASE GAMMA [--split] [PETSc options]
+    python benchmarks/studies/slab_schur_al.py --eig BASE           (small dumps: dense eigenvalues)
+    python benchmarks/studies/slab_schur_al.py --slices BASE NSUB OVERLAP_UM     (Schwarz, no Schur split)
 
 --dump runs configs/slab_strip.yaml at CELLS for one 10-min step (full Newton, direct) and
 writes its last Jacobian (BASE.mat), the P1 mass matrix of Π (BASE.mp) and the global
@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 MU = 2.5        # kPa, configs/slab_strip.yaml's neo-Hookean shear modulus
 
 

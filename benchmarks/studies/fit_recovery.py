@@ -8,20 +8,19 @@ reported standard error (they should agree within 30 %). Then the cost of a one-
 fit at the paper's resolution (250 cells, 8 h, dt = 60 s) in model-run equivalents: the fit's
 wall time over a plain run's (no sensitivities), measured back to back in one process.
 
-    python benchmarks/fit_recovery.py            # 20 seeds, the paper-resolution cost (~5 min)
-    python benchmarks/fit_recovery.py --quick    # 3 seeds, a coarse cost (~20 s): the test runs it
+    python benchmarks/studies/fit_recovery.py            # 20 seeds, the paper-resolution cost (~5 min)
+    python benchmarks/studies/fit_recovery.py --quick    # 3 seeds, a coarse cost (~20 s): the test runs it
 """
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 from cellmig.config import load_config  # noqa: E402
 from cellmig.fit import data  # noqa: E402
@@ -29,7 +28,7 @@ from cellmig.fit.fitting import fit  # noqa: E402
 from cellmig.fit.parameters import parse_free, with_values  # noqa: E402
 from cellmig.fit.sensitivity import run_with_sensitivities  # noqa: E402
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 COARSE = ["domain.cells=20", "time.end=2 h", "time.dt=300 s"]
 CASES = {
     "gamma": dict(config="configs/gradient_i.yaml", start=["model.flow_rule.gamma=2e-5 um/(kPa*s)"],
@@ -125,9 +124,9 @@ def main(argv=None):
             res["cost"] = cost(a.quick, tmp)
     out = a.out or os.path.join(ROOT, "benchmarks", "results", "fit_recovery_quick.json" if a.quick
                                 else "fit_recovery.json")
-    with open(out, "w") as fh:
-        json.dump(res, fh, indent=2)
-        fh.write("\n")
+    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+    from common import write_result
+    write_result(out, res)
     print(f"wrote {out}")
 
 

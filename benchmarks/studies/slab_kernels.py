@@ -1,6 +1,6 @@
 """3D slab assembly kernels: residual and Jacobian of cellmig against FElupe, side by side.
 
-    python benchmarks/slab_kernels.py [--cells 40,4,4 80,6,6] [--repeat 3] [--run] [--quick]
+    python benchmarks/studies/slab_kernels.py [--cells 40,4,4 80,6,6] [--repeat 3] [--run] [--quick]
                                       [--no-felupe] [--no-install] [--out ...] [--png ...]
 
 Ours: configs/slab_strip.yaml (solid, u P2 – Π P1 Taylor–Hood, polarisation p P2, the
@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -37,12 +36,12 @@ import time
 
 import numpy as np
 
-HERE = os.path.dirname(os.path.abspath(__file__))
+HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # benchmarks/ (studies/ is inside it)
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 sys.path.insert(0, HERE)
 
-from results_io import median_time, store_result  # noqa: E402
+from common import timed, write_result  # noqa: E402
 
 FELUPE = "felupe==11.3.0"
 PEER_VENV = os.path.expanduser("~/.cache/cellmig/peer-venvs/felupe")
@@ -81,12 +80,10 @@ def ours(cells, repeat, seed=0):
     Xd.setArray(0.01 * rng.standard_normal(X.getLocalSize()))
     R = X.duplicate()
     a.dt = 600.0
-    prob.assemble_residual(0.0, X, Xd, R)                              # warm-up (and constant caches)
-    prob.assemble_jacobian(0.0, X, Xd, 10.0, prob.J)
     out = {"cells": list(cells), "tets": int(a.nc), "dofs": int(sim.layout.nglobal), "setup_s": setup,
            "points": int(len(a.main.quad.weights)),
-           "residual_s": median_time(lambda: prob.assemble_residual(0.0, X, Xd, R), repeat),
-           "jacobian_s": median_time(lambda: prob.assemble_jacobian(0.0, X, Xd, 10.0, prob.J), repeat)}
+           "residual_s": timed(lambda: prob.assemble_residual(0.0, X, Xd, R), repeat, warmup=1)[0],
+           "jacobian_s": timed(lambda: prob.assemble_jacobian(0.0, X, Xd, 10.0, prob.J), repeat, warmup=1)[0]}
     sim.destroy()
     return out
 
@@ -242,15 +239,14 @@ def main(argv=None):
             print(f"[{key}] FElupe {th['felupe']}: {th['u_dofs']} u dofs (+{th['cell_dofs']} condensed), vector "
                   f"{th['residual_s']:.3f} s, matrix {th['jacobian_s']:.3f} s, {th['dofs_per_s']:.3g} unknowns/s; "
                   f"ours/FElupe per unknown {row['ours_per_unknown_vs_felupe']:.2f}", flush=True)
-    result = {"rows": rows, "baseline": BASELINE, "repeat": repeat, "machine": platform.node(),
-              "numpy": np.__version__, "date": time.strftime("%Y-%m-%d %H:%M")}
+    result = {"rows": rows, "baseline": BASELINE, "repeat": repeat, "numpy": np.__version__}
     if a.run and not a.quick:
         result["run"] = slab_run()
         r = result["run"]
         print(f"[run 40,4,4] {r['steps']} steps, {r['newton']} Newton: {r['per_step_s']:.2f} s/step (was "
               f"{BASELINE['run_40,4,4']['per_step_s']:.2f}); assembly {r['assembly_s']:.2f} s, "
               f"factorisation {r['factorisation_s']:.2f} s, solve {r['linear_solve_s']:.2f} s", flush=True)
-    store_result(a.out, "quick" if a.quick else "full", result)
+    write_result(a.out, result, "quick" if a.quick else "full")
     png = a.png or (None if a.quick else os.path.join(os.path.dirname(a.out), "slab_kernels.png"))
     if png:
         chart(rows, png)

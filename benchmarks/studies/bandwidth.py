@@ -1,6 +1,6 @@
 """How much memory bandwidth a second rank adds on this machine (a STREAM-like `add`).
 
-    python benchmarks/bandwidth.py [--quick] [--out benchmarks/results/bandwidth.json]
+    python benchmarks/studies/bandwidth.py [--quick] [--out benchmarks/results/bandwidth.json]
 
 A sparse matrix–vector product streams the matrix from memory once per product; where the
 matrix does not fit in the caches, its speed is the memory bandwidth the ranks share. This
@@ -12,34 +12,30 @@ allows (docs/solvers.md, "What limits the slab's 2-rank speed-up").
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing as mp
 import os
 import statistics
 import sys
-import time
 
 import numpy as np
 
-HERE = os.path.dirname(os.path.abspath(__file__))
+HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # benchmarks/ (studies/ is inside it)
 sys.path.insert(0, HERE)
+
+from common import timed, write_result  # noqa: E402
 
 
 def _add_rate(n: int, repeats: int, start, out):
-    """Best a = b + c rate in GB/s (3 arrays of 8-byte numbers: 2 read, 1 written)."""
+    """The a = b + c rate in GB/s (3 arrays of 8-byte numbers: 2 read, 1 written), the median
+    of `repeats` runs (common.TIMING_RULE; one uncounted run first touches the pages)."""
     a, b, c = np.empty(n), np.ones(n), np.ones(n)
-    np.add(b, c, out=a)                     # touch the pages first
-    best = np.inf
-    for _ in range(repeats):
-        start.wait()                        # every repeat with all processes at once
-        best = min(best, _timed(lambda: np.add(b, c, out=a)))
-    out.put(24.0 * n / best / 1e9)
+    np.add(b, c, out=a)                     # the warm-up: touch the pages first
 
+    def one():
+        start.wait()                        # every run with all processes at once
+        return np.add(b, c, out=a)
 
-def _timed(fn) -> float:
-    t = time.perf_counter()
-    fn()
-    return time.perf_counter() - t
+    out.put(24.0 * n / timed(one, repeats)[0] / 1e9)
 
 
 def measure(processes: int, n: int, repeats: int) -> float:
@@ -68,17 +64,14 @@ def main(argv=None):
         for _ in range(rounds):                 # interleaved: the machine is shared
             one.append(measure(1, n, repeats))
             two.append(measure(2, n, repeats))
-    res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick, "array_MB": 8 * n / 1e6,
+    res = {"quick": a.quick, "array_MB": 8 * n / 1e6,
            "one_process_GBs": one, "two_processes_GBs": two,
            "one_median": statistics.median(one), "two_median": statistics.median(two),
            "ratio": statistics.median(two) / statistics.median(one)}
     print(f"memory bandwidth (a = b + c, {res['array_MB']:.0f} MB arrays): 1 process {res['one_median']:.1f} GB/s, "
           f"2 processes {res['two_median']:.1f} GB/s together: {res['ratio']:.2f}x")
     out = a.out or os.path.join(HERE, "results", "bandwidth_quick.json" if a.quick else "bandwidth.json")
-    os.makedirs(os.path.dirname(out), exist_ok=True)
-    with open(out, "w") as fh:
-        json.dump(res, fh, indent=1)
-    return res
+    return write_result(out, res)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """1, 2 and 3 ranks give the same answer: the membrane and the slab, run on each, compared.
 
-    python benchmarks/rank_agreement.py [--quick] [--ranks 1,2,3] [--out benchmarks/results/rank_agreement.json]
+    python benchmarks/studies/rank_agreement.py [--quick] [--ranks 1,2,3] [--out benchmarks/results/rank_agreement.json]
 
 Each scene is run as a user runs it (`mpiexec -n R cellmig run CONFIG`, its default solvers:
 direct below CELLMIG_DIRECT_MAX_DOFS' threshold, iterative above it on several ranks, see
@@ -26,11 +26,11 @@ import time
 
 import numpy as np
 
-HERE = os.path.dirname(os.path.abspath(__file__))
+HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # benchmarks/ (studies/ is inside it)
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 
-from results_io import plain  # noqa: E402
+from common import write_result  # noqa: E402
 
 BAR = 1e-8
 QUIET = ["output.figures=false", "output.fields=false", "accuracy.estimate=false"]
@@ -130,10 +130,8 @@ def main(argv=None):
                 print(f"{label:46s} {n} vs {ranks[0]} ranks: largest relative difference {worst:.1e} ({worst_col}); "
                       f"wall {walls[n]:.1f} s ({walls[ranks[0]]:.1f} s)", flush=True)
     meets = all(r["largest"] <= BAR for r in rows)
-    res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick, "bar": BAR, "meets_bar": meets, "rows": rows}
-    os.makedirs(os.path.dirname(out_path), exist_ok=True)
-    with open(out_path, "w") as fh:
-        json.dump(plain(res), fh, indent=1)
+    res = {"quick": a.quick, "bar": BAR, "meets_bar": meets, "rows": rows}
+    res = write_result(out_path, res)
     print(f"every column within {BAR:g}: {meets} -> {out_path}")
     return res
 

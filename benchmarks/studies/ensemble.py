@@ -3,8 +3,8 @@
 starts; wall times against the serial one, and whether every point's history.csv and
 profile.csv are byte for byte those of the serial sweep.
 
-    flock /tmp/cellmig-cpu.lock python benchmarks/ensemble.py     # the paper's Fig. 5 sweep, 8 points
-    python benchmarks/ensemble.py --quick                          # 4 tiny points; the test suite runs it
+    flock /tmp/cellmig-cpu.lock python benchmarks/studies/ensemble.py     # the paper's Fig. 5 sweep, 8 points
+    python benchmarks/studies/ensemble.py --quick                          # 4 tiny points; the test suite runs it
 
 Prints a table and writes ensemble.json (ensemble_quick.json) into benchmarks/results/ (or --out).
 """
@@ -12,16 +12,14 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import os
-import platform
 import shutil
 import subprocess
 import sys
 import tempfile
 import time
 
-HERE = os.path.dirname(os.path.abspath(__file__))
+HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # benchmarks/ (studies/ is inside it)
 ROOT = os.path.dirname(HERE)
 ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
            OMPI_MCA_rmaps_base_oversubscribe="1",
@@ -99,8 +97,7 @@ def main(argv=None):
             r["differences"] = differences(r.pop("_folder"), ref) if r["mode"] != "serial" else []
             r["identical"] = not r["differences"]
         npoints = len(spec["param"].split("=", 1)[1].split(","))
-        res = {"date": time.strftime("%Y-%m-%d %H:%M"), "quick": a.quick,
-               "machine": f"{platform.node()} ({os.cpu_count()} cores)", "points": npoints,
+        res = {"quick": a.quick, "points": npoints,
                "config": spec["config"], "sets": spec["sets"], "param": spec["param"], "runs": rows}
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -110,8 +107,9 @@ def main(argv=None):
         print(f"{r['mode']:<30} {r['wall_s']:9.2f} {r['ratio_to_serial']:9.3f}  "
               f"{'yes' if r['identical'] else 'NO: ' + ', '.join(r['differences'])}")
     path = os.path.join(a.out, "ensemble_quick.json" if a.quick else "ensemble.json")
-    with open(path, "w") as fh:
-        json.dump(res, fh, indent=1)
+    sys.path.insert(0, HERE)
+    from common import write_result
+    write_result(path, res)
     print(path)
     return res
 

@@ -1,7 +1,7 @@
 """configs/island_1mm.yaml on 2 ranks: wall time, and its edge displacements against a run at
 another cell size (the mesh-convergence check of the scene).
 
-    python benchmarks/island_1mm.py [--sizes 6,3] [--end "8 h"] [--ranks 2] [--out results/island_1mm.json]
+    python benchmarks/studies/island_1mm.py [--sizes 6,3] [--end "8 h"] [--ranks 2] [--out results/island_1mm.json]
 
 Each size is one `cellmig run` under mpiexec; the edge displacements (disp_left, disp_right,
 x_centroid at the end, from history.csv) of the coarser runs are compared with the finest
@@ -17,7 +17,7 @@ import subprocess
 import sys
 import time
 
-HERE = os.path.dirname(os.path.abspath(__file__))
+HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # benchmarks/ (studies/ is inside it)
 ROOT = os.path.dirname(HERE)
 
 
@@ -57,6 +57,6 @@ if __name__ == "__main__":
     fine = min(res, key=lambda r: r["cell_um"])
     for r in res:
         r["vs_finest"] = {k: abs(r[k] - fine[k]) / max(abs(fine[k]), 1e-12) for k in ("disp_left", "disp_right")}
-    os.makedirs(os.path.dirname(a.out), exist_ok=True)
-    with open(a.out, "w") as f:
-        json.dump({"config": "configs/island_1mm.yaml", "end": a.end, "ranks": a.ranks, "runs": res}, f, indent=1)
+    sys.path.insert(0, HERE)
+    from common import write_result
+    write_result(a.out, {"config": "configs/island_1mm.yaml", "end": a.end, "ranks": a.ranks, "runs": res})

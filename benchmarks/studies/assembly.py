@@ -1,8 +1,8 @@
 """Assembly throughput: our nonlinear residual + Jacobian against scikit-fem's linear
 elasticity matrix, on the same 2D P1 vector mesh, in the same run.
 
-    python benchmarks/assembly.py [--n 320] [--repeat 5] [--quick]
-    mpiexec -n 2 python benchmarks/assembly.py ...      (the 2-rank row; skfem runs on 1)
+    python benchmarks/studies/assembly.py [--n 320] [--repeat 5] [--quick]
+    mpiexec -n 2 python benchmarks/studies/assembly.py ...      (the 2-rank row; skfem runs on 1)
 
 Ours: the neo-Hookean membrane momentum term plus friction (a nonlinear vector problem),
 residual F(U, U̇) = gather + terms + bincount + localToGlobal, Jacobian = terms + element
@@ -12,16 +12,17 @@ scipy COO → CSR conversion). Medians of `repeat` timings; dofs/s = global dofs
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import sys
 import time
 
 import numpy as np
 from mpi4py import MPI
 
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from common import timed, write_result  # noqa: E402
 
 
 def ours(n, repeat, comm=None, length=1.0):
@@ -45,19 +46,14 @@ def ours(n, repeat, comm=None, length=1.0):
     Xd = X.duplicate()
     Xd.setArray(0.01 * rng.standard_normal(X.getLocalSize()))
     F = X.duplicate()
-    tr, tj = [], []
-    for _ in range(repeat):
-        comm.Barrier()
-        t = time.perf_counter()
-        prob.assemble_residual(0.0, X, Xd, F)
-        comm.Barrier()
-        tr.append(time.perf_counter() - t)
-        t = time.perf_counter()
-        prob.assemble_jacobian(0.0, X, Xd, 10.0, prob.J)
-        comm.Barrier()
-        tj.append(time.perf_counter() - t)
+
+    def together(fn):                # every rank starts and ends a run at once
+        return lambda: (comm.Barrier(), fn(), comm.Barrier())
+
+    res_s = timed(together(lambda: prob.assemble_residual(0.0, X, Xd, F)), repeat, lock=False)[0]
+    jac_s = timed(together(lambda: prob.assemble_jacobian(0.0, X, Xd, 10.0, prob.J)), repeat, lock=False)[0]
     return {"dofs": int(lay.nglobal), "cells": int(mesh.global_num_cells()), "setup_s": setup,
-            "residual_s": float(np.median(tr)), "jacobian_s": float(np.median(tj))}
+            "residual_s": res_s, "jacobian_s": jac_s}
 
 
 def skfem_elasticity(n, repeat):
@@ -66,12 +62,8 @@ def skfem_elasticity(n, repeat):
     m = skfem.MeshTri.init_tensor(np.linspace(0, 1, n + 1), np.linspace(0, 1, n + 1))
     ib = skfem.Basis(m, skfem.ElementVector(skfem.ElementTriP1()), intorder=2)
     form = linear_elasticity(*lame_parameters(1.0, 0.3))
-    ts = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        K = skfem.asm(form, ib)
-        ts.append(time.perf_counter() - t)
-    return {"dofs": int(ib.N), "cells": int(m.t.shape[1]), "matrix_s": float(np.median(ts)), "nnz": int(K.nnz)}
+    matrix_s, _, K = timed(lambda: skfem.asm(form, ib), repeat)
+    return {"dofs": int(ib.N), "cells": int(m.t.shape[1]), "matrix_s": matrix_s, "nnz": int(K.nnz)}
 
 
 def main():
@@ -79,7 +71,7 @@ def main():
     ap.add_argument("--n", type=int, default=320)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="a small mesh, to keep the script from rotting")
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "assembly.json"))
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "results", "assembly.json"))
     a = ap.parse_args()
     n = 40 if a.quick else a.n
     comm = MPI.COMM_WORLD
@@ -93,21 +85,13 @@ def main():
     row = {"ranks": size, "n": n, **me, "ours_residual_plus_jacobian_s": ours_total,
            "ours_dofs_per_s": dofs / ours_total, "skfem": peer,
            "skfem_dofs_per_s": peer["dofs"] / peer["matrix_s"],
-           "ratio_ours_vs_skfem": peer["matrix_s"] / ours_total,
-           "machine": platform.node(), "date": time.strftime("%Y-%m-%d %H:%M")}
+           "ratio_ours_vs_skfem": peer["matrix_s"] / ours_total}
     print(f"{'ranks':>5} {'dofs':>8} {'residual s':>11} {'jacobian s':>11} {'ours dofs/s':>12} "
           f"{'skfem K s':>10} {'skfem dofs/s':>13} {'ours/skfem':>10}")
     print(f"{size:>5} {dofs:>8} {me['residual_s']:>11.4f} {me['jacobian_s']:>11.4f} {row['ours_dofs_per_s']:>12.3g} "
           f"{peer['matrix_s']:>10.4f} {row['skfem_dofs_per_s']:>13.3g} {row['ratio_ours_vs_skfem']:>10.2f}")
-    res = {}
-    if os.path.exists(a.out):
-        try:
-            res = json.load(open(a.out))
-        except ValueError:
-            res = {}
-    res[f"{'quick' if a.quick else 'full'}_{size}rank"] = row
-    os.makedirs(os.path.dirname(a.out), exist_ok=True)
-    json.dump(res, open(a.out, "w"), indent=2)
+    if MPI.COMM_WORLD.rank == 0:
+        write_result(a.out, row, f"{'quick' if a.quick else 'full'}_{size}rank")
 
 
 if __name__ == "__main__":

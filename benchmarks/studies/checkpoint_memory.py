@@ -1,7 +1,7 @@
 """Peak memory of a rank while checkpointing and restarting, against its peak while running.
 
-    python benchmarks/checkpoint_memory.py [--cells 800 208] [--quick] [--container h5|npz|both]
-    mpiexec -n 2 python benchmarks/checkpoint_memory.py ...
+    python benchmarks/studies/checkpoint_memory.py [--cells 800 208] [--quick] [--container h5|npz|both]
+    mpiexec -n 2 python benchmarks/studies/checkpoint_memory.py ...
 
 The scene is the membrane strip (P1 u, p: 3 unknowns per vertex) on a crossed rectangle;
 the default 980 × 255 cells give about 1.0e6 unknowns. Peaks are the kernel's high-water
@@ -25,7 +25,7 @@ import subprocess
 import sys
 import time
 
-HERE = os.path.dirname(os.path.abspath(__file__))
+HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # benchmarks/ (studies/ is inside it)
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
@@ -168,14 +168,13 @@ def main(argv=None):
                 f"({x['restore_ratio']:.2f}x, {x['restore_s']:.2f} s)" for x in rows), flush=True)
     out = args.out or os.path.join(HERE, "results", "checkpoint_memory" + ("_quick" if args.quick else "") + ".json")
     os.makedirs(os.path.dirname(out), exist_ok=True)
-    import platform
     if args.append and os.path.exists(out):
         old = json.load(open(out))["results"]
         keep = {(r["container"], r["ranks"]) for r in results}
         results = [r for r in old if (r["container"], r["ranks"]) not in keep] + results
-    with open(out, "w") as fh:
-        json.dump({"machine": platform.node(), "date": time.strftime("%Y-%m-%d %H:%M"), "cells": args.cells,
-                   "steps": args.steps, "results": results}, fh, indent=2)
+    sys.path.insert(0, HERE)
+    from common import write_result
+    write_result(out, {"cells": args.cells, "steps": args.steps, "results": results})
     return results
 
 

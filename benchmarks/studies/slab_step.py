@@ -1,7 +1,7 @@
 """The slab's step cost: wall time per step, Newton iterations and factorisations of the
 3-step slab run, for the Newton/Jacobian policies side by side (docs/solvers.md).
 
-    python benchmarks/slab_step.py [--quick] [--cells 40,4,4] [--end "30 min"] [--repeat 2]
+    python benchmarks/studies/slab_step.py [--quick] [--cells 40,4,4] [--end "30 min"] [--repeat 2]
                                    [--variants full,reuse,...] [--out FILE]
 
 Each case is the run a user starts, `cellmig run configs/slab_strip.yaml --set
@@ -27,12 +27,12 @@ import time
 
 import numpy as np
 
-HERE = os.path.dirname(os.path.abspath(__file__))
+HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # benchmarks/ (studies/ is inside it)
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 
 from cpu_lock import held  # noqa: E402
-from results_io import plain, store_result  # noqa: E402
+from common import write_result  # noqa: E402
 
 # name -> (PETSc options on the command line, environment, what it is)
 VARIANTS = {
@@ -156,5 +156,4 @@ if __name__ == "__main__":
     repeat = a.repeat or (1 if a.quick else 2)
     res = measure(cells, end, a.variants.split(","), repeat)
     print(table(res))
-    store_result(a.out, "quick" if a.quick else "full",
-                 plain({"cells": list(cells), "end": end, "repeat": repeat, "variants": res}))
+    write_result(a.out, ({"cells": list(cells), "end": end, "repeat": repeat, "variants": res}))
