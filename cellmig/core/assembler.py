@@ -48,7 +48,7 @@ class _Rule:
         self._chunks: dict = {}
 
     def chunk(self, cells: slice) -> "_Rule":
-        """The rule on a block of consecutive cells (views of the tables; cached)."""
+        """The rule on a chunk of consecutive cells (views of the tables; cached)."""
         key = (cells.start, cells.stop)
         if key == (0, len(self.wdet)):
             return self
@@ -58,7 +58,7 @@ class _Rule:
         return self._chunks[key]
 
     def restricted_to(self, cells: slice, layouts: dict) -> "_Rule":
-        """This (shallow) copy made the rule of the block `cells`: the per-cell tables become
+        """This (shallow) copy made the rule of the chunk `cells`: the per-cell tables become
         views, the basis tables stay shared; layouts: the full rule's grad_layouts."""
         self.Xq, self.wdet = self.Xq[cells], self.wdet[cells]
         self.dphi = {k: d[cells] for k, d in self.dphi.items()}
@@ -182,8 +182,8 @@ class Assembler:
     # -- interpolation -------------------------------------------------------------------
     def state(self, t: float, U: np.ndarray, Udot: np.ndarray | None, rule: _Rule | None = None,
               cells: slice | None = None) -> QuadState:
-        """The fields at the points of `rule` (of the block of cells `cells`: then `rule` is
-        already that block's, see _Rule.chunk)."""
+        """The fields at the points of `rule` (of the chunk of cells `cells`: then `rule` is
+        already that chunk's, see _Rule.chunk)."""
         rule = rule or self.main
         if self.line is not None and (cells is None or (cells.start == 0 and cells.stop == self.nc)):
             vals, grads, rates = self.line.fields_at(rule, U, Udot)
@@ -210,12 +210,12 @@ class Assembler:
         return QuadState(t=t, X=rule.Xq, values=vals, grads=grads, rates=rates, dt=self.dt,
                          internal=internal, weights=rule.wdet)
 
-    #: cells per block of the residual and Jacobian: the (cells × points) temporaries of a
-    #: block stay in cache, and the peak memory is that of a block (the block sizes tried:
+    #: cells per chunk of the residual and Jacobian: the (cells × points) temporaries of a
+    #: chunk stay in cache, and the peak memory is that of a chunk (the chunk sizes tried:
     #: docs/solvers.md, "Numbers behind the code")
     chunk_cells = 1024
 
-    def _blocks(self):
+    def _cell_chunks(self):
         n = max(int(self.chunk_cells), 1)
         return [slice(i, min(i + n, self.nc)) for i in range(0, max(self.nc, 1), n)]
 
@@ -243,7 +243,7 @@ class Assembler:
         out = np.zeros(self.layout.nlocal)
         self.trial_internal = {}
         for full, terms in self.groups:
-            for cells in self._blocks():
+            for cells in self._cell_chunks():
                 rule = full.chunk(cells)
                 nc = rule.wdet.shape[0]
                 s = self.state(t, U, Udot, rule, cells)
@@ -260,7 +260,7 @@ class Assembler:
                         continue
                     nb = rule.phi[name].shape[1]
                     R = np.zeros((nc, nb, f.ncomp))
-                    if name in c.f0:   # Σ_q φ_qb (w f0)_cqk, one GEMM over the block's cells
+                    if name in c.f0:   # Σ_q φ_qb (w f0)_cqk, one GEMM over the chunk's cells
                         f0w = (c.f0[name] * w[:, :, None]).transpose(1, 0, 2).reshape(nq, -1)
                         R += (rule.phi[name].T @ f0w).reshape(nb, nc, f.ncomp).transpose(1, 0, 2)
                     if name in c.f1:
@@ -522,7 +522,7 @@ class Assembler:
         Ks = self.pair_views(vals)
         Kr = self.pair_views(rates) if rates is not None else None
         for full, terms in self.groups:
-            for cells in self._blocks():
+            for cells in self._cell_chunks():
                 rule = full.chunk(cells)
                 s = self.state(t, U, Udot, rule, cells)
                 c = self.contributions(s, terms, jacobian=True)

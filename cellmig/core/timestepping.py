@@ -261,7 +261,8 @@ class TimeIntegrator:
         """Integrate from X (overwritten) to t_end. monitor(step, t, dt_taken, X, newton_its)
         after every accepted step; it returns True to stop the run there (a signal, a
         detected fault). `stops`: times the steps must land on (outputs, samples), also
-        when adaptive. Returns a summary dict; raises StepFailure if a step fails at the
+        when adaptive. Returns the run's outcome (steps, Newton iterations, stopped, PETSc's
+        reason, t, rejections, SNES failures); raises StepFailure if a step fails at the
         floor.
 
         We drive TS one TSStep at a time rather than with TSSolve: the loop then owns
@@ -273,7 +274,7 @@ class TimeIntegrator:
         ts.setSolution(X)
         ts.setUp()
         t = ts.getTime()
-        state = {"steps": 0, "newton": 0, "stopped": False}
+        outcome = {"steps": 0, "newton": 0, "stopped": False}
         if monitor is not None:
             monitor(0, t, 0.0, X, 0)
         eps = 1e-9 * s.dt
@@ -317,8 +318,8 @@ class TimeIntegrator:
                                                              "that converged"))
             its = ts.last_iterations if ts is not self.ts else ts.getSNES().getIterationNumber()
             step += 1
-            state["steps"] = step
-            state["newton"] += its
+            outcome["steps"] = step
+            outcome["newton"] += its
             self.problem.commit()
             if self.modified_newton() is not None:      # current for anything that reads it mid-run
                 self.solver_record["jacobian_reuse"] = self.modified_newton().record()
@@ -327,14 +328,14 @@ class TimeIntegrator:
                 regrow_from = taken if (ts.getStepRejections() > rejected_before or capped) else None
             self.ts.monitor(step, t, X)       # PETSc's own monitors (-ts_monitor, ...): the loop owns TSStep
             if monitor is not None and monitor(step, t, taken, X, its):
-                state["stopped"] = True
+                outcome["stopped"] = True
                 break
         self.ts.viewFromOptions("-ts_view")
-        state["reason"] = int(ts.getConvergedReason())
-        state["t"] = ts.getTime()
-        state["rejected"] = ts.getStepRejections()
-        state["snes_failures"] = ts.getSNESFailures()
-        return state
+        outcome["reason"] = int(ts.getConvergedReason())
+        outcome["t"] = ts.getTime()
+        outcome["rejected"] = ts.getStepRejections()
+        outcome["snes_failures"] = ts.getSNESFailures()
+        return outcome
 
     def _cuts_to_floor(self, dt: float) -> int:
         """The cut-backs (×scale_solve_failed) that keep a step of dt at or above dt_min,

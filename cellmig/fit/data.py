@@ -87,6 +87,16 @@ def _check_weighable(path, line, name, value, sd, unit):
 
 
 def read(path: str, t_end: float | None = None) -> Observations:
+    rows = _rows(path)
+    hline, header = rows[0]
+    names, factors, units = _header(path, hline, header)
+    if any(n in PROFILE_COLUMNS for n in names):
+        return _read_profiles(path, hline, rows, names, factors, units, t_end)
+    return _read_curves(path, hline, rows, names, factors, units, t_end)
+
+
+def _rows(path: str) -> list:
+    """(line number, cells) of every line that is neither blank nor a comment; at least one."""
     try:
         text = read_text(path, DATA_LIMIT, "fit data file")
     except FileNotFoundError:
@@ -97,7 +107,11 @@ def read(path: str, t_end: float | None = None) -> Observations:
             if r and not (len(r) == 1 and not r[0].strip()) and not r[0].lstrip().startswith("#")]
     if not rows:
         raise DataError(path, None, "empty: expected a header line such as `t [h],x_max [um],x_max_sd [um]`")
-    hline, header = rows[0]
+    return rows
+
+
+def _header(path: str, hline: int, header: list) -> tuple[list, list, dict]:
+    """The header's column names, their factors to internal units and the units given."""
     known = {"t": "s", **CURVE_COLUMNS, **{f"{c}_sd": u for c, u in CURVE_COLUMNS.items()},
              **PROFILE_COLUMNS}
     names, factors, units = [], [], {}
@@ -118,8 +132,48 @@ def read(path: str, t_end: float | None = None) -> Observations:
             units[name] = unit
     if "t" not in names:
         raise DataError(path, hline, "no column `t` (the observation times, e.g. `t [h]`)")
-    if any(n in PROFILE_COLUMNS for n in names):
-        return _read_profiles(path, hline, rows, names, factors, units, t_end)
+    return names, factors, units
+
+
+def _check_in_run(path, line, t: float, shown: str, t_end: float | None) -> None:
+    if t < 0 or (t_end is not None and t > t_end * (1 + 1e-12)):
+        raise DataError(path, line, f"t = {shown} is outside the run [0, {t_end:g}] s")
+
+
+def _curve_numbers(path, line, r: list, names: list, factors: list) -> list[float]:
+    """A history row's values in internal units; NaN for an empty cell (not observed)."""
+    if len(r) != len(names):
+        raise DataError(path, line, f"{len(r)} values, but the header has {len(names)} columns")
+    nums = []
+    for name, cell, f in zip(names, r, factors):
+        cell = cell.strip()
+        if cell == "" and name != "t":
+            nums.append(math.nan)      # not observed at this time
+            continue
+        try:
+            v = float(cell)
+        except ValueError:
+            raise DataError(path, line, f"column {name!r}: {cell!r} is not a number") from None
+        if not math.isfinite(v):
+            raise DataError(path, line, f"column {name!r}: {cell!r} is not a finite number "
+                                        "(leave the cell empty for a value not observed)")
+        nums.append(v * f)
+    return nums
+
+
+def _check_curve_values(path, line, cols: list, names: list, v: list, s: list) -> None:
+    for c, vi, si in zip(cols, v, s):
+        if not math.isnan(si) and si <= 0:
+            raise DataError(path, line, f"column {c}_sd: a standard deviation must be positive")
+        if math.isnan(vi) and not math.isnan(si):
+            raise DataError(path, line, f"column {c}_sd given without a value of {c}")
+        if not math.isnan(vi) and c + "_sd" in names and math.isnan(si):
+            raise DataError(path, line, f"column {c}_sd is empty where {c} has a value")
+        _check_weighable(path, line, c, vi, si, CURVE_COLUMNS[c])
+
+
+def _read_curves(path, hline, rows, names, factors, units, t_end) -> Observations:
+    """History columns (x_max, ...; each with an optional `_sd`) at increasing times."""
     cols = [n for n in names if n in CURVE_COLUMNS]
     if not cols:
         raise DataError(path, hline, f"no observed column; expected one of {', '.join(CURVE_COLUMNS)}")
@@ -129,37 +183,14 @@ def read(path: str, t_end: float | None = None) -> Observations:
     ti = names.index("t")
     times, vals, sds, lines = [], [], [], []
     for line, r in rows[1:]:
-        if len(r) != len(names):
-            raise DataError(path, line, f"{len(r)} values, but the header has {len(names)} columns")
-        nums = []
-        for name, cell, f in zip(names, r, factors):
-            cell = cell.strip()
-            if cell == "" and name != "t":
-                nums.append(math.nan)      # not observed at this time
-                continue
-            try:
-                v = float(cell)
-            except ValueError:
-                raise DataError(path, line, f"column {name!r}: {cell!r} is not a number") from None
-            if not math.isfinite(v):
-                raise DataError(path, line, f"column {name!r}: {cell!r} is not a finite number "
-                                            "(leave the cell empty for a value not observed)")
-            nums.append(v * f)
+        nums = _curve_numbers(path, line, r, names, factors)
         t = nums[ti]
         if times and t <= times[-1]:
             raise DataError(path, line, f"t = {r[ti].strip()} is not after the previous time: times must increase")
-        if t < 0 or (t_end is not None and t > t_end * (1 + 1e-12)):
-            raise DataError(path, line, f"t = {r[ti].strip()} is outside the run [0, {t_end:g}] s")
+        _check_in_run(path, line, t, r[ti].strip(), t_end)
         v = [nums[names.index(c)] for c in cols]
         s = [nums[names.index(c + "_sd")] if c + "_sd" in names else math.nan for c in cols]
-        for c, vi, si in zip(cols, v, s):
-            if not math.isnan(si) and si <= 0:
-                raise DataError(path, line, f"column {c}_sd: a standard deviation must be positive")
-            if math.isnan(vi) and not math.isnan(si):
-                raise DataError(path, line, f"column {c}_sd given without a value of {c}")
-            if not math.isnan(vi) and c + "_sd" in names and math.isnan(si):
-                raise DataError(path, line, f"column {c}_sd is empty where {c} has a value")
-            _check_weighable(path, line, c, vi, si, CURVE_COLUMNS[c])
+        _check_curve_values(path, line, cols, names, v, s)
         times.append(t)
         vals.append(v)
         sds.append(s)
@@ -176,6 +207,31 @@ def read(path: str, t_end: float | None = None) -> Observations:
 PROFILE_COLUMNS = {"x": "um", "sigma_xx": "kPa", "sigma_xx_sd": "kPa"}
 
 
+def _profile_numbers(path, line, r: list, names: list, factors: list) -> dict[str, float]:
+    """A profile row's values in internal units, by column name (every cell a number)."""
+    if len(r) != len(names):
+        raise DataError(path, line, f"{len(r)} values, but the header has {len(names)} columns")
+    v = {}
+    for n, cell, f in zip(names, r, factors):
+        cell = cell.strip()
+        try:
+            x = float(cell)
+        except ValueError:
+            raise DataError(path, line, f"column {n!r}: {cell!r} is not a number") from None
+        if not math.isfinite(x):
+            raise DataError(path, line, f"column {n!r}: {cell!r} is not a finite number")
+        v[n] = x * f
+    return v
+
+
+def _check_profile_row(path, line, v: dict) -> None:
+    if "sigma_xx_sd" in v and v["sigma_xx_sd"] <= 0:
+        raise DataError(path, line, "column sigma_xx_sd: a standard deviation must be positive")
+    _check_weighable(path, line, "sigma_xx", v["sigma_xx"], v.get("sigma_xx_sd", math.nan), "kPa")
+    if abs(v["x"]) > MAX_VALUE:
+        raise DataError(path, line, f"column 'x': {v['x']:g} um is beyond any strip (|x| <= {MAX_VALUE:g} um)")
+
+
 def _read_profiles(path, hline, rows, names, factors, units, t_end) -> Observations:
     """`t, x, sigma_xx[, sigma_xx_sd]`: σ_xx at current positions x along the strip, at given
     times (rows of one time together, x increasing within it)."""
@@ -190,33 +246,22 @@ def _read_profiles(path, hline, rows, names, factors, units, t_end) -> Observati
     recs = []
     last = None
     for line, r in rows[1:]:
-        if len(r) != len(names):
-            raise DataError(path, line, f"{len(r)} values, but the header has {len(names)} columns")
-        v = {}
-        for n, cell, f in zip(names, r, factors):
-            cell = cell.strip()
-            try:
-                x = float(cell)
-            except ValueError:
-                raise DataError(path, line, f"column {n!r}: {cell!r} is not a number") from None
-            if not math.isfinite(x):
-                raise DataError(path, line, f"column {n!r}: {cell!r} is not a finite number")
-            v[n] = x * f
+        v = _profile_numbers(path, line, r, names, factors)
         t, x = v["t"], v["x"]
         if last is not None and (t < last[0] or (t == last[0] and x <= last[1])):
             raise DataError(path, line, f"t = {r[col['t']].strip()}, x = {r[col['x']].strip()}: rows must be "
                                         "ordered by t, and by increasing x within a time")
-        if t < 0 or (t_end is not None and t > t_end * (1 + 1e-12)):
-            raise DataError(path, line, f"t = {r[col['t']].strip()} is outside the run [0, {t_end:g}] s")
-        if "sigma_xx_sd" in v and v["sigma_xx_sd"] <= 0:
-            raise DataError(path, line, "column sigma_xx_sd: a standard deviation must be positive")
-        _check_weighable(path, line, "sigma_xx", v["sigma_xx"], v.get("sigma_xx_sd", math.nan), "kPa")
-        if abs(v["x"]) > MAX_VALUE:
-            raise DataError(path, line, f"column 'x': {v['x']:g} um is beyond any strip (|x| <= {MAX_VALUE:g} um)")
+        _check_in_run(path, line, t, r[col['t']].strip(), t_end)
+        _check_profile_row(path, line, v)
         recs.append((t, x, v["sigma_xx"], v.get("sigma_xx_sd", math.nan), line))
         last = (t, x)
     if not recs:
         raise DataError(path, hline, "no data rows after the header")
+    return _profile_grid(path, recs, units)
+
+
+def _profile_grid(path, recs: list, units: dict) -> Observations:
+    """The profile rows as a (times × positions) grid, NaN where a time lacks a position."""
     times = np.unique([r[0] for r in recs])
     xs = np.unique([r[1] for r in recs])
     vals = np.full((len(times), len(xs)), np.nan)

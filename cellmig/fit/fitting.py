@@ -155,35 +155,8 @@ def fit(cfg, free, obs, comm=None, log=None, max_evaluations: int = 40, x0=None,
     se = np.sqrt(np.clip(np.diag(C), 0.0, None))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = C / np.outer(se, se)
-    warnings = []
-    if singular:
-        warnings.append(f"the parameters are not identifiable from these data: J^T J is singular "
-                        f"(reciprocal condition {rcond:.2g}); the standard errors of the combinations it cannot "
-                        "see are left out (pseudo-inverse)")
-    for i in range(m):
-        for j in range(i + 1, m):
-            if np.isfinite(corr[i, j]) and abs(corr[i, j]) > CORRELATION_LIMIT:
-                warnings.append(f"{free[i].key} and {free[j].key} are not separately identifiable: correlation "
-                                f"{corr[i, j]:+.4f} (|corr| > {CORRELATION_LIMIT})")
-    warnings += unmeasurable(free, th, Jt, se)
-    if dof <= 0:
-        warnings.append(f"{n} observations for {m} parameters: no degrees of freedom left")
-    if not ev.absolute:
-        warnings.append("some columns have no _sd: their values weigh 1 in internal units (um, kPa) and the "
-                        "covariance is scaled by chi2/dof")
-    for p, t in zip(free, th):
-        # atol: a bound of 0 is reached only approximately (log scaling never gets there)
-        near = 1e-6 * p.scale
-        if np.isclose(t, p.lower, rtol=1e-6, atol=near) or np.isclose(t, p.upper, rtol=1e-6, atol=near):
-            warnings.append(f"{p.key} = {t:.6g} is at a bound: its standard error is not meaningful")
-    model = extra["values"]
-    at_data = []
-    for i, k in zip(*np.nonzero(obs.mask)):
-        row = {"t": float(obs.times[i]), "column": obs.names[k], "data": float(obs.values[i, k]),
-               "model": float(model[i, k])}
-        if not np.isnan(obs.sd[i, k]):
-            row["sd"] = float(obs.sd[i, k])
-        at_data.append(row)
+    warnings = fit_warnings(free, th, Jt, se, corr, singular, rcond, n, ev.absolute)
+    at_data = model_at_data(obs, extra["values"])
     params = {}
     for k, (p, t) in enumerate(zip(free, th)):
         params[p.key] = {"value": float(t), "stderr": float(se[k]), "unit": p.unit, "start": p.start,
@@ -202,6 +175,46 @@ def fit(cfg, free, obs, comm=None, log=None, max_evaluations: int = 40, x0=None,
         "seconds": wall, "warnings": warnings,
         "model_at_data": at_data,
     }
+
+
+def fit_warnings(free, th, Jt, se, corr, singular: bool, rcond: float, n: int, absolute: bool) -> list[str]:
+    """What limits the fitted values: a singular JᵀJ, correlated or unmeasurable parameters,
+    no degrees of freedom, columns without _sd, parameters at a bound."""
+    m = len(free)
+    warnings = []
+    if singular:
+        warnings.append(f"the parameters are not identifiable from these data: J^T J is singular "
+                        f"(reciprocal condition {rcond:.2g}); the standard errors of the combinations it cannot "
+                        "see are left out (pseudo-inverse)")
+    for i in range(m):
+        for j in range(i + 1, m):
+            if np.isfinite(corr[i, j]) and abs(corr[i, j]) > CORRELATION_LIMIT:
+                warnings.append(f"{free[i].key} and {free[j].key} are not separately identifiable: correlation "
+                                f"{corr[i, j]:+.4f} (|corr| > {CORRELATION_LIMIT})")
+    warnings += unmeasurable(free, th, Jt, se)
+    if n - m <= 0:
+        warnings.append(f"{n} observations for {m} parameters: no degrees of freedom left")
+    if not absolute:
+        warnings.append("some columns have no _sd: their values weigh 1 in internal units (um, kPa) and the "
+                        "covariance is scaled by chi2/dof")
+    for p, t in zip(free, th):
+        # atol: a bound of 0 is reached only approximately (log scaling never gets there)
+        near = 1e-6 * p.scale
+        if np.isclose(t, p.lower, rtol=1e-6, atol=near) or np.isclose(t, p.upper, rtol=1e-6, atol=near):
+            warnings.append(f"{p.key} = {t:.6g} is at a bound: its standard error is not meaningful")
+    return warnings
+
+
+def model_at_data(obs, model) -> list[dict]:
+    """The fitted model beside every observed value (with its sd where the data give one)."""
+    at_data = []
+    for i, k in zip(*np.nonzero(obs.mask)):
+        row = {"t": float(obs.times[i]), "column": obs.names[k], "data": float(obs.values[i, k]),
+               "model": float(model[i, k])}
+        if not np.isnan(obs.sd[i, k]):
+            row["sd"] = float(obs.sd[i, k])
+        at_data.append(row)
+    return at_data
 
 
 # a parameter whose doubling moves the weighted residuals by less than this (in standard

@@ -177,6 +177,22 @@ class EnergyLaw(MaterialLaw):
     def _evaluate_chunk(self, F, tangent, internal, dt):
         n = F.shape[0]
         sym = self.variable == "C"
+        g, h, new_internal = self._variations(F, tangent, internal, dt)
+        # batch-constant: the variations kept their trailing axis of 1 (or are structural zeros)
+        # (in C, a batch-constant S also needs a vanishing Hessian: 4 Mᵀ H M varies with F)
+        constant = n > 1 and all(not isinstance(d, np.ndarray) or d.shape[-1] == 1 for d in (g, h)) \
+            and not (sym and isinstance(h, np.ndarray))
+        m = 1 if constant else n
+        P, S, spread = _stress(F, g, sym, constant, m)
+        if not tangent:
+            return P, None, new_internal, spread
+        return P, _tangent(F, h, S, sym, constant, m), new_internal, spread
+
+    def _variations(self, F, tangent, internal, dt):
+        """Ψ's first (and, for a tangent, second) variations at the chunk's F through
+        tensortrax, and the internal variables evolved over dt."""
+        n = F.shape[0]
+        sym = self.variable == "C"
         if sym:
             C = np.einsum("nki,nkj->ijn", F, F)
             T = tr.Tensor(x=C[_IU], ntrax=1)
@@ -197,36 +213,39 @@ class EnergyLaw(MaterialLaw):
         if not isinstance(W, tr.Tensor):
             raise TypeError(f"{type(self).__name__}.psi must return a tensortrax tensor of its argument")
         new_internal = {k: _batch(tr.f(v) if isinstance(v, tr.Tensor) else v, tuple(internal[k].shape[1:]), n)
-                    for k, v in new.items()}
-        g, h = tr.δ(W), tr.Δδ(W) if tangent else None
-        # batch-constant: the variations kept their trailing axis of 1 (or are structural zeros)
-        # (in C, a batch-constant S also needs a vanishing Hessian: 4 Mᵀ H M varies with F)
-        constant = n > 1 and all(not isinstance(d, np.ndarray) or d.shape[-1] == 1 for d in (g, h)) \
-            and not (sym and isinstance(h, np.ndarray))
-        m = 1 if constant else n
-        gshape = (6,) if sym else (3, 3)
-        g = np.zeros((m,) + gshape) if not isinstance(g, np.ndarray) else _batch(g, gshape, m)
-        if sym:
-            S = np.empty((m, 3, 3))
-            S[:, _IU[0], _IU[1]] = 2.0 * g
-            S[:, _IU[1], _IU[0]] = 2.0 * g
-            P = F @ S
-            spread = (lambda Fa: (Fa.reshape(-1, 3) @ S[0]).reshape(Fa.shape)) if constant else None   # one GEMM
-        else:
-            P = np.broadcast_to(g, (n, 3, 3))
-            spread = (lambda Fa: np.broadcast_to(g, Fa.shape).copy()) if constant else None
-        if not tangent:
-            return P, None, new_internal, spread
-        if sym:
-            A = np.zeros((m, 9, 9))
-            if isinstance(h, np.ndarray):             # else a structural zero: Ψ linear in C
-                H = _batch(h, (6, 6), m)
-                M = _voigt_map(F[:m] if constant else F)
-                A += 4.0 * (np.swapaxes(M, 1, 2) @ (H @ M))
-            A = A.reshape(m, 3, 3, 3, 3)
-            for i in range(3):
-                A[:, i, :, i, :] += S
-        else:
-            A = (np.zeros((m, 3, 3, 3, 3)) if not isinstance(h, np.ndarray)
-                 else _batch(h, (3, 3, 3, 3), m).copy())
-        return P, A, new_internal, spread
+                        for k, v in new.items()}
+        return tr.δ(W), (tr.Δδ(W) if tangent else None), new_internal
+
+
+def _stress(F, g, sym: bool, constant: bool, m: int):
+    """(P, S (None in F), spread) from Ψ's first variation g: m = 1 rows where it is the same
+    over the batch (`spread` then applies it to other F), else one per point."""
+    n = F.shape[0]
+    gshape = (6,) if sym else (3, 3)
+    g = np.zeros((m,) + gshape) if not isinstance(g, np.ndarray) else _batch(g, gshape, m)
+    if sym:
+        S = np.empty((m, 3, 3))
+        S[:, _IU[0], _IU[1]] = 2.0 * g
+        S[:, _IU[1], _IU[0]] = 2.0 * g
+        P = F @ S
+        spread = (lambda Fa: (Fa.reshape(-1, 3) @ S[0]).reshape(Fa.shape)) if constant else None   # one GEMM
+        return P, S, spread
+    P = np.broadcast_to(g, (n, 3, 3))
+    spread = (lambda Fa: np.broadcast_to(g, Fa.shape).copy()) if constant else None
+    return P, None, spread
+
+
+def _tangent(F, h, S, sym: bool, constant: bool, m: int) -> np.ndarray:
+    """A = ∂²Ψ/∂F∂F (m, 3, 3, 3, 3) from Ψ's second variation h (in C: 4 Mᵀ H M + δ_ik S_JL)."""
+    if not sym:
+        return (np.zeros((m, 3, 3, 3, 3)) if not isinstance(h, np.ndarray)
+                else _batch(h, (3, 3, 3, 3), m).copy())
+    A = np.zeros((m, 9, 9))
+    if isinstance(h, np.ndarray):             # else a structural zero: Ψ linear in C
+        H = _batch(h, (6, 6), m)
+        M = _voigt_map(F[:m] if constant else F)
+        A += 4.0 * (np.swapaxes(M, 1, 2) @ (H @ M))
+    A = A.reshape(m, 3, 3, 3, 3)
+    for i in range(3):
+        A[:, i, :, i, :] += S
+    return A

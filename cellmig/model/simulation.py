@@ -163,14 +163,7 @@ class Simulation:
         ocfg = self.cfg.get("output", {})
         every = int(ocfg.get("every", 10))
         ck_every = int(ocfg.get("checkpoint_every", 0) or 0)
-        rec = self.recorder
-        if rec is not None:
-            rec.open_series()
-        if rec is not None and self.step == 0:
-            rec.open_history(fresh=True)
-            self._record(0, 0.0, 0, self.local_solution())
-            if rec.series:
-                self._write_fields()
+        self._open_outputs()
         stops = list(stops) + graded_start(self.cfg["time"], self.t, t_end,
                                            int((self.cfg.get("accuracy") or {}).get("samples") or 8))
         ts = TimeIntegrator(self.problem, self.time_settings(t_end))
@@ -185,43 +178,61 @@ class Simulation:
             """After each accepted step; returns True to stop the run."""
             if step == 0:
                 return False
-            self.step = step0 + step
-            self.t = t
-            # a stop asked for on any rank and a NaN or inf anywhere in the solution's owned
-            # unknowns, reduced over the ranks in one call (on one rank none: a small strip's
-            # step is short enough for a call to count). Dirichlet values are not among them: a
-            # NaN from a boundary expression fails the step's residual instead (the step is
-            # cut, then StepFailure)
-            bad = not all_finite(Xv.getArray(readonly=True))
-            flags = np.array([float(self._stop), float(bad)])
-            if self.comm.Get_size() > 1:
-                self.comm.Allreduce(MPI.IN_PLACE, flags, op=MPI.MAX)
-            if flags[1]:
-                # stop at this step; the failure is reported once the integrator returns
-                self._failure = f"NaN or inf in the solution at step {self.step} (t = {t:.6g} s)"
-                return True
-            # the local solution and the quadrature state only where something reads them (a
-            # record, a non-uniform substrate)
-            reads = rec is not None or (self.mechanics and not self.parts.substrate.is_uniform)
-            U = self.local_solution() if reads else None
-            state = self.problem.quadrature_state(t, U) if self.mechanics and reads else None
-            if state is not None:
-                self._check_substrate(state)
-            if rec is not None:
-                self._record(self.step, dt, its, U, state)
-                last = abs(t - t_end) <= 1e-9 * max(1.0, abs(t_end))
-                if rec.series and (self.step % every == 0 or last):
-                    self._write_fields(U)
-                if ck_every and self.step % ck_every == 0:
-                    self.checkpoint()
-            if on_step:
-                on_step(self, self.step, t, dt, its)
-            if flags[0]:
-                self._interrupted = True
-                return True
-            return False
+            return self._after_step(step0 + step, t, dt, Xv, its, t_end, every, ck_every, on_step)
 
         self._interrupted = False
+        info = self._integrate(ts, monitor, stops)
+        info["wall"] = time.perf_counter() - start
+        info["steps_taken"] = self.step - step0
+        if self._failure:
+            raise StepFailure(self._failure)
+        if self._interrupted:
+            raise Interrupted("stopped by a signal")
+        return info
+
+    def _after_step(self, step, t, dt, Xv, its, t_end, every, ck_every, on_step) -> bool:
+        """What follows an accepted step of run (step: the run's whole count): the checks, the
+        outputs, on_step; True stops the run."""
+        self.step = step
+        self.t = t
+        rec = self.recorder
+        # a stop asked for on any rank and a NaN or inf anywhere in the solution's owned
+        # unknowns, reduced over the ranks in one call (on one rank none: a small strip's
+        # step is short enough for a call to count). Dirichlet values are not among them: a
+        # NaN from a boundary expression fails the step's residual instead (the step is
+        # cut, then StepFailure)
+        bad = not all_finite(Xv.getArray(readonly=True))
+        flags = np.array([float(self._stop), float(bad)])
+        if self.comm.Get_size() > 1:
+            self.comm.Allreduce(MPI.IN_PLACE, flags, op=MPI.MAX)
+        if flags[1]:
+            # stop at this step; the failure is reported once the integrator returns
+            self._failure = f"NaN or inf in the solution at step {self.step} (t = {t:.6g} s)"
+            return True
+        # the local solution and the quadrature state only where something reads them (a
+        # record, a non-uniform substrate)
+        reads = rec is not None or (self.mechanics and not self.parts.substrate.is_uniform)
+        U = self.local_solution() if reads else None
+        state = self.problem.quadrature_state(t, U) if self.mechanics and reads else None
+        if state is not None:
+            self._check_substrate(state)
+        if rec is not None:
+            self._record(self.step, dt, its, U, state)
+            last = abs(t - t_end) <= 1e-9 * max(1.0, abs(t_end))
+            if rec.series and (self.step % every == 0 or last):
+                self._write_fields(U)
+            if ck_every and self.step % ck_every == 0:
+                self.checkpoint()
+        if on_step:
+            on_step(self, self.step, t, dt, its)
+        if flags[0]:
+            self._interrupted = True
+            return True
+        return False
+
+    def _integrate(self, ts, monitor, stops) -> dict:
+        """ts.run with what PETSc used kept for run.json and the integrator's state kept for a
+        checkpoint; a failed step names the run's step count."""
         self._failure = None
         krylov_before = self.krylov_iterations
         collective_end = False
@@ -245,13 +256,18 @@ class Simulation:
                 self.checkpoints.keep(ts)
                 self.checkpoints.live = None
                 ts.destroy()
-        info["wall"] = time.perf_counter() - start
-        info["steps_taken"] = self.step - step0
-        if self._failure:
-            raise StepFailure(self._failure)
-        if self._interrupted:
-            raise Interrupted("stopped by a signal")
         return info
+    def _open_outputs(self):
+        """The field writer, and at the run's start a fresh history with its row 0 (and fields)."""
+        rec = self.recorder
+        if rec is not None:
+            rec.open_series()
+        if rec is not None and self.step == 0:
+            rec.open_history(fresh=True)
+            self._record(0, 0.0, 0, self.local_solution())
+            if rec.series:
+                self._write_fields()
+
 
     # -- outputs -------------------------------------------------------------------------
     @_timed_output
