@@ -1,7 +1,7 @@
 """Accuracy on request: does a run asked for an error get it, and does it say so truthfully?
 
 For each scene (the paper's, and parameter sets no test is tuned to) and each target
-1e-2 … 1e-5: `accuracy.choose` picks the discretisation; the run's reported quantities
+1e-2 … 1e-5: `accuracy_runs.choose` picks the discretisation; the run's reported quantities
 are compared with a converged reference (the chosen scheme — P2, BDF3, graded start — on
 4× the finest chosen mesh at 1/4 of its smallest step). Reported per run and quantity: estimated and true error, their ratio; per
 target: whether the true error met it, and the cost (the chosen run alone and with its
@@ -22,6 +22,7 @@ from mpi4py import MPI
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from cellmig import accuracy  # noqa: E402
+from cellmig.app import accuracy_runs  # noqa: E402
 from cellmig.config import load_config  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -61,7 +62,7 @@ def main():
         for target in targets:
             cfg = scene_cfg(name, [], end)
             t0 = time.perf_counter()
-            out, est, rounds = accuracy.choose(cfg, comm, target, set())
+            out, est, rounds = accuracy_runs.choose(cfg, comm, target, set())
             chosen[target] = (out, est, rounds, time.perf_counter() - t0)
         # one reference per scene, finer than every chosen run
         nmax = max(o["domain"]["cells"] for o, *_ in chosen.values())
@@ -73,9 +74,9 @@ def main():
         ref_cfg = scene_cfg(name, ["discretisation.degree=2", "time.method=bdf", "time.order=3", "time.grading=2",
                                    f"time.grading_span={accuracy.grading_span(dtmin / 4, interval)} s",
                                    f"domain.cells={4 * nmax}", f"time.dt={dtmin / 4} s"], end)
-        ref = accuracy.sample(ref_cfg, comm)
+        ref = accuracy_runs.sample(ref_cfg, comm)
         for target, (out, est, rounds, wall) in chosen.items():
-            main_run = accuracy.sample(out, comm)
+            main_run = accuracy_runs.sample(out, comm)
             true = accuracy.difference(main_run, ref, accuracy.scales(ref))
             for q in accuracy.QUANTITIES:
                 e = est["quantities"][q]["total"]

@@ -163,8 +163,8 @@ def sampled(sets):
     """The homogeneous strip run as an accuracy request's runs are (accuracy.sample: every
     reported quantity at the report times, the final midline profile; no outputs)."""
     from mpi4py import MPI
-    from cellmig import accuracy
-    return accuracy.sample(strip_config(sets), MPI.COMM_WORLD)
+    from cellmig.app import accuracy_runs
+    return accuracy_runs.sample(strip_config(sets), MPI.COMM_WORLD)
 
 
 def edges_of(s):
@@ -209,19 +209,19 @@ def accuracy_driven(ref_all, rows, levels, log, candidates=CANDIDATES):
     alone: the grid's `candidates` cheapest at that error (it timed each once) and the
     chosen run in paired rounds (`paired`), the ratio the median of the rounds'."""
     from mpi4py import MPI
-    from cellmig import accuracy
+    from cellmig.app import accuracy_runs
     ref = edges_of(ref_all)
     out = []
     for T in levels:
-        chosen, est, rounds = accuracy.choose(strip_config(), MPI.COMM_WORLD, T, set())
-        r = timed(lambda: accuracy.sample(chosen, MPI.COMM_WORLD))
+        chosen, est, rounds = accuracy_runs.choose(strip_config(), MPI.COMM_WORLD, T, set())
+        r = timed(lambda: accuracy_runs.sample(chosen, MPI.COMM_WORLD))
         tc = chosen["time"]
         row = {"target": T, "chosen": f"P2 n={chosen['domain']['cells']} dt={tc['dt']:.4g}s gamma={tc['grading']:g} "
                                       f"span={tc['grading_span'] / 3600:g} h",
                "update_tolerance": chosen["solver"].get("update_tolerance"), "rounds": len(rounds),
                "wall": r["wall"], "walls": r["walls"], "error": error_of(r, ref_all),
                "edge_error": edge_error(edges_of(r), ref), "estimated": est["largest"]}
-        chosen_fn = (row["chosen"], lambda: accuracy.sample(chosen, MPI.COMM_WORLD))
+        chosen_fn = (row["chosen"], lambda: accuracy_runs.sample(chosen, MPI.COMM_WORLD))
         for measure in ("error", "edge_error"):
             ok = cheapest(rows, measure, row[measure], candidates)
             key = "hand_" + measure

@@ -11,52 +11,8 @@ import json
 import os
 import sys
 
-EXIT_CONFIG = 2
-
-
-# set by MPI launchers to the process's rank (before MPI is initialised)
-_RANK_VARS = ("OMPI_COMM_WORLD_RANK", "PMI_RANK", "PMIX_RANK", "SLURM_PROCID")
-
-
-def _rank():
-    """This process's rank in MPI.COMM_WORLD, without initialising MPI for it (a command that
-    needs no MPI, such as `validate`, starts faster): the launcher's variable until MPI is up."""
-    if "mpi4py.MPI" not in sys.modules:
-        for v in _RANK_VARS:
-            if os.environ.get(v, "").isdigit():
-                return int(os.environ[v])
-        return 0
-    try:
-        from mpi4py import MPI
-        return MPI.COMM_WORLD.Get_rank()
-    except Exception:  # pragma: no cover
-        return 0
-
-
-def say(msg, err=False):
-    if _rank() == 0:
-        try:
-            print(msg, file=sys.stderr if err else sys.stdout, flush=True)
-        except BrokenPipeError:     # `cellmig ... | head`: the reader has what it wanted
-            pass
-
-
-def config_error(exc) -> int:
-    """Print every error of a ConfigError (one line each, then their count); exit status 2."""
-    errors = getattr(exc, "errors", None) or [exc]
-    for e in errors:
-        say(f"error: {e}", err=True)
-    if len(errors) > 1:
-        say(f"{errors[0].filename}: {len(errors)} errors", err=True)
-    return EXIT_CONFIG
-
-
-def _load(path, sets):
-    from cellmig.config import ConfigError, load_config
-    try:
-        return load_config(path, sets)
-    except ConfigError as exc:
-        raise SystemExit(config_error(exc))
+from cellmig.app.messages import EXIT_CONFIG, config_error, rank as _rank, say  # noqa: F401
+from cellmig.app.messages import load as _load
 
 
 def cmd_validate(a):
@@ -116,107 +72,12 @@ def _run_folder(cfg, config_path, out):
     return os.path.join("runs", stem)
 
 
-def _execute(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None, force=False, replace=False,
-             config=None, auto=False, claimed=None):
-    """Run `cfg` into `folder_path` (see runner.RunFolder for force, replace, config, auto and
-    claimed); the exit status. The folder is claimed before anything is computed or written,
-    and held until the run ends."""
-    from cellmig.app.executor import own_comm
-    from cellmig.app.runner import RunFolder, ignore_sigpipe
-    ignore_sigpipe()
-    comm = own_comm()    # COMM_WORLD, but one process alone in an ensemble's worker
-    folder = RunFolder(folder_path, comm, quiet=quiet, force=force, replace=replace, config=config, auto=auto,
-                       claimed=claimed)
-    refused = folder.claim(restart=restart_from is not None, argv=argv)
-    if isinstance(refused, int):      # said on rank 0
-        return refused
-    try:
-        return _execute_claimed(cfg, folder, t_end, restart_from, argv)
-    finally:
-        folder.release()
-
-
-def _execute_claimed(cfg, folder, t_end, restart_from, argv):
-    from cellmig.config import resolved_yaml
-    from cellmig.core.checkpoint import CheckpointError
-    from cellmig.core.options import OptionRefused
-    from cellmig.post.provenance import fingerprint
-    from cellmig.app.runner import die_everywhere, execute
-    from cellmig.model.simulation import Simulation
-    comm = folder.comm
-    from cellmig import accuracy
-    chosen = speculation = None
-    try:
-        if restart_from is None:
-            # with a companion worker: the choice's first candidate is run at once, beside its
-            # companions (accuracy.Speculation); else the choice first, then the run
-            speculation = accuracy.speculate(cfg, comm)
-            if speculation is not None:
-                cfg = speculation.cfg
-            else:
-                chosen = accuracy.choose_for_run(cfg, comm)
-                if chosen:
-                    cfg = chosen.cfg
-
-        def run(cfg, chosen, confirm, notes=()):
-            text = resolved_yaml(cfg)
-            fp = fingerprint(cfg, text) if comm.Get_rank() == 0 else None
-            folder.open(argv or sys.argv, text, restart=restart_from is not None, fingerprint=fp)
-            folder.log(f"cellmig {cfg['name']!r} -> {folder.path}")
-            for m in [*notes, *(chosen.messages if chosen else speculation.messages if confirm else ())]:
-                folder.log(m)
-            factory = lambda: Simulation(cfg, folder.path, comm, quiet=True, log=lambda m: folder.log(m))
-            return execute(factory, folder, float(t_end if t_end is not None else cfg["time"]["end"]), cfg,
-                           restart_from=restart_from, chosen=chosen, confirm=confirm)
-        try:
-            if speculation is None:
-                return run(cfg, chosen, None)
-            from cellmig.app import companions
-            with companions.pool(comm).one_thread():     # the worker computes meanwhile
-                return run(cfg, chosen, speculation.confirm)
-        except accuracy.Rechoose as again:
-            # the candidate run was not the choice: the folder is cleared and the choice run
-            return run(again.chosen.cfg, again.chosen, None, notes=[str(again)])
-    except PermissionError as exc:
-        say(f"error: {exc}", err=True)
-        return 1
-    except (CheckpointError, OptionRefused) as exc:   # raised on every rank alike (a checkpoint for another mesh)
-        folder.finish("failed", str(exc))
-        say(f"error: {exc}", err=True)
-        return EXIT_CONFIG
-    except OSError as exc:
-        return _write_failed(folder, exc)
-    except Exception as exc:
-        if comm.Get_size() == 1:
-            folder.finish("failed", f"{type(exc).__name__}: {exc}")
-            say(f"error: {type(exc).__name__}: {exc}", err=True)
-            return 1
-        die_everywhere(comm, folder, exc)
-        return 1
-
-
-def _write_failed(folder, exc: OSError) -> int:
-    """A run stopped by a failed write: said, and recorded where the folder still exists."""
-    # a full disk mid-run: what was written before is intact (every file is written
-    # beside and renamed, the history is appended row by row); a vanished folder is not
-    if not os.path.isdir(folder.path):
-        msg = (f"the run folder {folder.path} was removed while the run was writing "
-               f"({exc.strerror or exc} at {exc.filename or folder.path}); the run stopped")
-    else:
-        msg = (f"{exc.strerror or exc} while writing {exc.filename or folder.path}; the run stopped, files "
-               "written before are intact")
-        folder.finish("failed", msg)
-    say(f"error: {msg}", err=True)
-    if folder.comm.Get_size() > 1 and not getattr(exc, "on_every_rank", False):
-        folder.comm.Abort(1)       # raised on some ranks only (a file rank 0 writes): end the others
-    return 1
-
-
 def cmd_run(a):
     sets = list(a.set) + ([f"accuracy.target={a.accuracy}"] if a.accuracy is not None else [])
     cfg, _ = _load(a.config, sets)
-    return _execute(cfg, _run_folder(cfg, a.config, a.output), a.quiet, force=a.force,
-                    config=os.path.realpath(a.config) if a.config else None, auto=not a.output)
+    from cellmig.app.runner import run_config
+    return run_config(cfg, _run_folder(cfg, a.config, a.output), a.quiet, force=a.force,
+                      config=os.path.realpath(a.config) if a.config else None, auto=not a.output)
 
 
 def cmd_restart(a):
@@ -279,7 +140,8 @@ def _restart(a, run, ck, cfgp, claimed):
         if _rank() == 0:
             _note_warning(run, msg)
         return 0
-    return _execute(cfg, run, a.quiet, t_end=until, restart_from=ck, claimed=claimed)
+    from cellmig.app.runner import run_config
+    return run_config(cfg, run, a.quiet, t_end=until, restart_from=ck, claimed=claimed)
 
 
 def _missing_plugins(run) -> list[str]:
@@ -497,12 +359,12 @@ WITHOUT_PETSC = ("validate", "schema", "plugins", "plot")
 # processes (its cost: docs/solvers.md).
 SINGLETON_MPI = {"OMPI_MCA_ess_singleton_isolated": "1", "OMPI_MCA_pml": "ob1", "OMPI_MCA_osc": "^ucx",
                  "OMPI_MCA_sharedfp": "^sm"}
-LAUNCHED = ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE", "HYDRA_CONTROL_FD")
 
 
 def quick_singleton_mpi(environ=os.environ) -> bool:
     """Set SINGLETON_MPI (as defaults) when this process will start MPI alone; True if it did."""
-    if "mpi4py.MPI" in sys.modules or any(k in environ for k in LAUNCHED):
+    from cellmig.core.launcher import launched
+    if "mpi4py.MPI" in sys.modules or launched(environ):
         return False
     for k, v in SINGLETON_MPI.items():
         environ.setdefault(k, v)
@@ -520,30 +382,24 @@ def main(argv=None):
     argv, petsc_tokens = petsc_options.split_command_line(argv)
     args = build_parser().parse_args(argv)
     from cellmig.config import trust
-    trust.allow(getattr(args, "allow_plugin", None) or ())   # before the companion worker forks
+    trust.allow(getattr(args, "allow_plugin", None) or ())   # before the early worker forks
+    from cellmig.app import executor
     if args.command == "run":
-        from cellmig.app import companions
-        companions.start_early(petsc_tokens)    # the second core's companion runs (companions.py)
-    if petsc_tokens or args.command not in WITHOUT_PETSC:
-        from cellmig.app.executor import petsc_comm
-        try:
-            petsc_options.init(petsc_tokens, comm=petsc_comm())
-        except ValueError as exc:
-            say(f"error: {exc}", err=True)
-            if args.command == "run":
-                from cellmig.app import companions
-                companions.stop()
-            sys.exit(EXIT_CONFIG)
+        executor.start_early_worker(petsc_tokens)     # the error estimate's companions on the second core
     try:
+        if petsc_tokens or args.command not in WITHOUT_PETSC:
+            try:
+                petsc_options.init(petsc_tokens, comm=executor.petsc_comm())
+            except ValueError as exc:
+                say(f"error: {exc}", err=True)
+                sys.exit(EXIT_CONFIG)
         code = args.fn(args)
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else 1
     except KeyboardInterrupt:
         code = 130
     finally:
-        if args.command == "run":
-            from cellmig.app import companions
-            companions.stop()
+        executor.stop_early_worker()
     sys.exit(code)
 
 

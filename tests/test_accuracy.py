@@ -14,6 +14,8 @@ import pytest
 from mpi4py import MPI
 
 from cellmig import accuracy
+from cellmig.accuracy import choice, companions
+from cellmig.app import accuracy_runs
 from cellmig.config import load_config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -65,6 +67,14 @@ def _power_law_runs(cfg, A, B, p, q, n_points=21):
     return runs, run(n, dt), exact
 
 
+def estimate_of(cfg, runs, main=None, target=None):
+    """The pure estimate of `cfg` from `runs` (every companion), with the dt/2 companion
+    where finer_time asks for it."""
+    plan = accuracy.plan(cfg)
+    assert not accuracy.missing(plan, runs, predict=main is None)
+    return accuracy.estimate(plan, runs, main, accuracy.finer_time(plan, runs, main, target))
+
+
 def test_the_estimate_is_exact_on_power_laws_whose_parts_cancel():
     """Space and time errors of opposite signs (as on the strips, where their sum is up to
     5× smaller than the sum of their sizes): the signed parts added per report time give
@@ -79,7 +89,7 @@ def test_the_estimate_is_exact_on_power_laws_whose_parts_cancel():
     p, q = accuracy.nominal_orders(cfg)
     assert (p["disp_left"], p["sigma_xx_max"], p["profile_sigma_xx"], q) == (4.0, 3.0, 2.0, 3.0)
     runs, main, exact = _power_law_runs(cfg, A, B, p, q)
-    est, _ = accuracy.estimate(cfg, MPI.COMM_SELF, main=main, runs=runs)
+    est = estimate_of(cfg, runs, main)
     sc = accuracy.scales(main)
     true = {quant: accuracy.measure(quant, main[quant] - exact[quant], sc[quant]) for quant in accuracy.QUANTITIES}
     cancelled = 0
@@ -95,7 +105,7 @@ def test_the_estimate_is_exact_on_power_laws_whose_parts_cancel():
     t2 = copy.deepcopy(cfg)
     t2["time"]["dt"] = 2 * cfg["time"]["dt"]
     sc2 = accuracy.scales(runs[accuracy.companion_key(t2)])
-    pred, _ = accuracy.estimate(cfg, MPI.COMM_SELF, runs=runs, predict=True)
+    pred = estimate_of(cfg, runs)
     for quant in accuracy.QUANTITIES:
         true2 = accuracy.measure(quant, main[quant] - exact[quant], sc2[quant])
         assert pred["quantities"][quant]["total"] == pytest.approx(true2, rel=1e-6), quant
@@ -107,7 +117,7 @@ def test_the_estimate_is_exact_on_power_laws_whose_parts_cancel():
     r2 = runs[accuracy.companion_key(t2)]
     for quant in accuracy.QUANTITIES:
         r4[quant] = r2[quant] + 0.5 * (r2[quant] - main[quant])
-    est, _ = accuracy.estimate(cfg, MPI.COMM_SELF, main=main, runs=runs)
+    est = estimate_of(cfg, runs, main)
     assert est["time_refined"]
     for quant in accuracy.QUANTITIES:
         assert est["quantities"][quant]["total"] == pytest.approx(true[quant], rel=1e-6), quant
@@ -126,27 +136,33 @@ def test_two_steps_per_report_interval_take_the_time_triple_around_the_run(monke
     B = [-1e-9, 2e-9, 3e-10, -1e-9, 1e-9, 5e-10]
     p, q = accuracy.nominal_orders(cfg)
     runs, main, exact = _power_law_runs(cfg, A, B, p, q)
-    time_triple, space, _ = accuracy.companion_triples(cfg)
-    assert [c if c is accuracy.MAIN else c["time"]["dt"] for c in time_triple] == [900.0, accuracy.MAIN, 3600.0]
-    assert [c if c is accuracy.MAIN else (c["domain"]["cells"], c["time"]["dt"]) for c in space] == \
-        [(64, 1800.0), accuracy.MAIN, (16, 1800.0)]
+    plan = accuracy.plan(cfg)
+    assert ["run" if plan.is_run(c) else c["time"]["dt"] for c in plan.time] == [900.0, "run", 3600.0]
+    assert ["run" if plan.is_run(c) else (c["domain"]["cells"], c["time"]["dt"]) for c in plan.space] == \
+        [(64, 1800.0), "run", (16, 1800.0)]
+    # the companions to run, derived from the triples: the run itself only where it is to be made
+    assert [(c["domain"]["cells"], c["time"]["dt"]) for c in plan.companions()] == [(32, 3600.0), (32, 900.0),
+                                                                                    (16, 1800.0), (64, 1800.0)]
+    assert plan.companions(with_run=True)[0] is cfg
     sc = accuracy.scales(main)
     true = {quant: accuracy.measure(quant, main[quant] - exact[quant], sc[quant]) for quant in accuracy.QUANTITIES}
-    est, _ = accuracy.estimate(cfg, MPI.COMM_SELF, main=main, runs=runs)
+    est = estimate_of(cfg, runs, main)
     assert est["time_refined"]
     for quant in accuracy.QUANTITIES:
         assert est["quantities"][quant]["total"] == pytest.approx(true[quant], rel=1e-6), quant
     # the rounds' estimate (predict) measures the time part from the run made as a
     # companion: the same numbers; and neither it nor the estimate after it runs anything
     # that is in `runs` (the main run included)
-    monkeypatch.setattr(accuracy, "sample", lambda *a, **k: pytest.fail("ran a run already made"))
+    monkeypatch.setattr(accuracy_runs, "sample", lambda *a, **k: pytest.fail("ran a run already made"))
     for kw in ({"predict": True}, {}):
-        again, _ = accuracy.estimate(cfg, MPI.COMM_SELF, runs=dict(runs), **kw)
+        made = accuracy_runs.Companions(MPI.COMM_SELF)
+        made.runs = dict(runs)
+        again = accuracy_runs.estimated(cfg, made, **kw)
         for quant in accuracy.QUANTITIES:
             assert again["quantities"][quant]["total"] == pytest.approx(true[quant], rel=1e-6), (kw, quant)
     # the steps a choice may take: 2 per interval, or a multiple of 4; the graded span long
     # enough for 8 graded steps of the coarsest time companion (2 dt at 2 per interval)
-    assert [accuracy._divides(3600.0, h) for h in (5000.0, 1800.0, 1700.0, 900.0, 800.0)] == \
+    assert [choice.divides(3600.0, h) for h in (5000.0, 1800.0, 1700.0, 900.0, 800.0)] == \
         [1800.0, 1800.0, 900.0, 900.0, 450.0]
     assert [accuracy.grading_span(h, 3600.0) for h in (1800.0, 900.0, 450.0, 150.0)] == \
         [14400.0, 14400.0, 7200.0, 3600.0]
@@ -157,11 +173,11 @@ def test_a_loose_target_starts_at_two_steps_per_interval():
     interval, 26 steps where dt 900 s takes 50), met in its first round with its time part
     from (900, 1800, 3600 s); at 1e-3 the cube's dt 450 s as before."""
     cfg, _ = load_config(os.path.join(ROOT, "configs", "homogeneous.yaml"), QUIET)
-    out, est, rounds = accuracy.choose(cfg, MPI.COMM_SELF, 1e-2, set())
+    out, est, rounds = accuracy_runs.choose(cfg, MPI.COMM_SELF, 1e-2, set())
     assert [(r["cells"], r["dt"]) for r in rounds] == [(16, 1800.0)]
     assert est["time_refined"] and est["largest"] <= 0.5e-2
     assert out["time"]["grading_span"] == 14400.0 and out["solver"]["update_tolerance"] == pytest.approx(1e-6)
-    first, _, _ = accuracy.choose(cfg, MPI.COMM_SELF, 1e-3, set(), max_rounds=0, final=False)
+    first = accuracy.Choice(cfg, 1e-3, set()).cfg
     assert (first["domain"]["cells"], first["time"]["dt"]) == (40, 450.0)
 
 
@@ -170,18 +186,19 @@ def test_the_speculative_run_is_the_rounds_companion_at_two_steps(monkeypatch):
     choice; confirm(main=...) hands that run to the choice's round, which needs it as its
     middle companion: it is not made again, and the choice is the run made."""
     cfg, _ = load_config(os.path.join(ROOT, "configs", "homogeneous.yaml"), QUIET + ["accuracy.target=1e-2"])
-    first, _, _ = accuracy.choose(cfg, MPI.COMM_SELF, 1e-2, set(cfg["_given"]), max_rounds=0, final=False)
+    first = accuracy.Choice(cfg, 1e-2, set(cfg["_given"])).cfg
     assert accuracy.two_steps_per_interval(first)
-    main = accuracy.sample(first, MPI.COMM_SELF)
-    key, real = accuracy.companion_key(first), accuracy.sample
+    main = accuracy_runs.sample(first, MPI.COMM_SELF)
+    key, real = accuracy.companion_key(first), accuracy_runs.sample
 
     def sample(c, *a, **k):
         assert accuracy.companion_key(c) != key, "the run made was made again"
         return real(c, *a, **k)
-    monkeypatch.setattr(accuracy, "sample", sample)
+    monkeypatch.setattr(accuracy_runs, "sample", sample)
     first["_given"] = sorted(set(cfg["_given"]) | set(accuracy.CHOSEN_KEYS))
-    chosen = accuracy.Speculation(cfg, first, MPI.COMM_SELF).confirm(main=main)
-    assert chosen.cfg == first and chosen.runs[key] is main
+    made = accuracy_runs.Companions(MPI.COMM_SELF)
+    chosen = accuracy_runs.Speculation(cfg, first, made).confirm(main=main)
+    assert chosen.cfg == first and chosen.rerun is None and made.runs[key] is main
 
 
 def test_the_choice_refines_by_the_nominal_order_where_a_triple_is_not_asymptotic():
@@ -191,17 +208,17 @@ def test_the_choice_refines_by_the_nominal_order_where_a_triple_is_not_asymptoti
     est = {"quantities": {"a": {"space": 3e-4, "time": 1e-5}, "b": {"space": 1e-5, "time": 9e-5}},
            "space_order": {"a": 1.0, "b": 2.6}, "time_order": {"a": 2.2, "b": 2.9},
            "part_asymptotic": {"space": {"a": True, "b": True}, "time": {"a": True, "b": True}}}
-    assert accuracy._order(est, "space", 1.0, 4.0, 2.0) == 1.0           # a's, observed
-    assert accuracy._order(est, "time", 0.5, 3.0, 3.0) == 2.9            # b's, observed
+    assert choice.order_of(est, "space", 1.0, 4.0, 2.0) == 1.0           # a's, observed
+    assert choice.order_of(est, "time", 0.5, 3.0, 3.0) == 2.9            # b's, observed
     est["part_asymptotic"]["space"]["a"] = False
-    assert accuracy._order(est, "space", 1.0, 4.0, 2.0) == 2.0           # a's triple: nominal
+    assert choice.order_of(est, "space", 1.0, 4.0, 2.0) == 2.0           # a's triple: nominal
     est["part_asymptotic"]["space"]["b"] = False                          # not the worst: no say
     est["part_asymptotic"]["space"]["a"] = True
-    assert accuracy._order(est, "space", 1.0, 4.0, 2.0) == 1.0
+    assert choice.order_of(est, "space", 1.0, 4.0, 2.0) == 1.0
     est["space_order"]["a"] = 9.0
-    assert accuracy._order(est, "space", 1.0, 4.0, 2.0) == 4.0           # clamped
+    assert choice.order_of(est, "space", 1.0, 4.0, 2.0) == 4.0           # clamped
     est["part_asymptotic"]["space"]["a"] = False                          # one nominal order per quantity
-    assert accuracy._order(est, "space", 1.0, 4.0, {"a": 1.0, "b": 2.0}) == 1.0
+    assert choice.order_of(est, "space", 1.0, 4.0, {"a": 1.0, "b": 2.0}) == 1.0
 
 
 def test_companions_are_told_apart_by_every_discretisation_setting():
@@ -235,11 +252,11 @@ def test_the_time_order_is_one_for_all_quantities():
 
 def test_companions_coarsen_what_can_be_coarsened():
     cfg, _ = load_config(None, ["domain.cells=48", "time.dt=150 s"])
-    assert accuracy.coarsened_space(cfg, 4)["domain"]["cells"] == 12
-    assert accuracy.coarsened_space(cfg, 5)["domain"]["cells"] == 10       # rounded
-    assert accuracy.coarsened_space({"domain": {"type": "interval", "cells": 6}}, 4) is None   # too few
-    assert accuracy.coarsened_time(cfg, 2)["time"]["dt"] == 300.0
-    assert accuracy.coarsened_space({"domain": {"type": "rectangle", "cells": [40, 1]}}, 2)["domain"]["cells"] == [20, 1]
+    assert companions.coarsened_space(cfg, 4)["domain"]["cells"] == 12
+    assert companions.coarsened_space(cfg, 5)["domain"]["cells"] == 10       # rounded
+    assert companions.coarsened_space({"domain": {"type": "interval", "cells": 6}}, 4) is None   # too few
+    assert companions.coarsened_time(cfg, 2)["time"]["dt"] == 300.0
+    assert companions.coarsened_space({"domain": {"type": "rectangle", "cells": [40, 1]}}, 2)["domain"]["cells"] == [20, 1]
 
 
 def _within(path, base, run_sets, ref_sets, factor):
@@ -248,8 +265,9 @@ def _within(path, base, run_sets, ref_sets, factor):
     of a symmetric scene, round-off on both sides, left out). Returns the estimate."""
     ref_cfg, _ = load_config(path, base + ref_sets)
     cfg, _ = load_config(path, base + run_sets)
-    ref = accuracy.sample(ref_cfg, MPI.COMM_SELF)
-    est, main = accuracy.estimate(cfg, MPI.COMM_SELF)
+    ref = accuracy_runs.sample(ref_cfg, MPI.COMM_SELF)
+    main = accuracy_runs.sample(cfg, MPI.COMM_SELF)
+    est = accuracy_runs.estimated(cfg, accuracy_runs.Companions(MPI.COMM_SELF), main=main)
     true = accuracy.difference(main, ref, accuracy.scales(ref))
     for q in accuracy.QUANTITIES:
         e = est["quantities"][q]["total"]
@@ -329,8 +347,8 @@ def test_a_fixed_discretisation_that_misses_the_target_is_a_warning(tmp_path):
 def test_the_estimate_on_two_ranks_is_the_serial_one(comm):
     cfg, _ = load_config(None, QUIET + ["time.end=1 h", "domain.cells=32", "discretisation.degree=2",
                                         "time.method=bdf", "time.dt=112.5 s"])
-    par, _ = accuracy.estimate(cfg, comm)
-    ser, _ = accuracy.estimate(cfg, MPI.COMM_SELF)
+    par = accuracy_runs.estimated(cfg, accuracy_runs.Companions(comm))
+    ser = accuracy_runs.estimated(cfg, accuracy_runs.Companions(MPI.COMM_SELF))
     for q in accuracy.QUANTITIES:
         for part in ("space", "time"):
             assert par["quantities"][q][part] == pytest.approx(ser["quantities"][q][part], rel=1e-6, abs=1e-13), (q, part)

@@ -1,194 +1,143 @@
-"""The error estimate's companions on the second core (cellmig/app/companions.py): the worker
-changes no number, and whatever goes wrong with it, this process runs the companion itself."""
+"""The error estimate's companions on the second core (accuracy_runs.Companions on an
+executor.EarlyWorker): the worker changes no number, and whatever goes wrong with it (it
+fails, dies, does not answer, Ctrl-C), this process runs the companion itself."""
 import json
 import os
 import subprocess
 import sys
+from concurrent.futures import Future
 
 import pytest
+from mpi4py import MPI
 
-from cellmig.app import companions
-from cellmig.app.companions import Pool, cost
+from cellmig.accuracy import Failed, companion_key
+from cellmig.app import accuracy_runs
+from cellmig.app.accuracy_runs import Companions, weight
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+LAUNCHER = ("OMPI_COMM_WORLD_SIZE", "OMPI_COMM_WORLD_RANK", "PMIX_RANK", "PMI_RANK", "PMI_SIZE", "HYDRA_CONTROL_FD",
+            "MPI_LOCALNRANKS", "SLURM_STEP_ID")
 
 
 class FakeWorker:
-    """A worker in process: answers in the order given; `fail` keys answer not-ok, and after
-    `break_after` answers it is broken (as a worker that died)."""
+    """An EarlyWorker in process: its futures answer `fn(cfg)` in the order given; `fail`
+    (by cells) raise; `dead` (after that many answers) and `stuck` (cells) answer None as a
+    worker that died or did not answer in time does."""
 
-    def __init__(self, fn, fail=(), break_after=None, stuck=()):
-        self.fn, self.fail, self.break_after, self.stuck = fn, set(fail), break_after, set(stuck)
-        self.pending, self.given, self.broken, self.answers = [], [], False, 0
-        self.timeouts = []                   # the timeout of each take
-        self.timed_out = False
+    def __init__(self, fail=(), dead=None, stuck=()):
+        self.fail, self.dead, self.stuck = set(fail), dead, set(stuck)
+        self.given, self.timeouts, self.answers = [], [], 0
+        self.broken = self.timed_out = False
 
-    def give(self, key, cfg, samples):
-        if self.broken:
-            return False
-        self.pending.append(key)
-        self.given.append(key)
-        self._cfg = getattr(self, "_cfg", {})
-        self._cfg[key] = cfg
-        return True
+    def submit(self, fn, cfg, samples):
+        self.given.append(cfg["domain"]["cells"])
+        f = Future()
+        f.cfg = cfg
+        return f
 
-    def take(self, timeout=None):
-        key = self.pending.pop(0)
+    def result(self, future, timeout):
         self.timeouts.append(timeout)
-        if key in self.stuck:                # never answers: only a timeout gets past it
+        cells = future.cfg["domain"]["cells"]
+        if cells in self.stuck:
             assert timeout is not None, "would wait forever"
             self.broken = self.timed_out = True
-            return key, False, None
-        if self.break_after is not None and self.answers >= self.break_after:
+            return None
+        if self.dead is not None and self.answers >= self.dead:
             self.broken = True
-            return key, False, None
+            return None
         self.answers += 1
-        if key in self.fail:
-            return key, False, None
-        return key, True, ("worker", self.fn(self._cfg[key]))
-
-    def close(self):
-        pass
+        return None if cells in self.fail else ("worker", value(future.cfg))
 
 
 def cfg_of(cells, dt):
     return {"domain": {"cells": cells}, "time": {"end": 28800.0, "dt": dt}}
 
 
-ITEMS = [("t2", cfg_of(40, 900.0), 8), ("t4", cfg_of(40, 1800.0), 8), ("coarse", cfg_of(20, 900.0), 8),
-         ("fine", cfg_of(80, 900.0), 8)]
+CFGS = [cfg_of(40, 1800.0), cfg_of(40, 3600.0), cfg_of(20, 1800.0), cfg_of(80, 1800.0)]
 
 
 def value(cfg):
     return cfg["domain"]["cells"] * 1000 + cfg["time"]["dt"]
 
 
-def here(cfg, samples):
-    return ("here", value(cfg))
+@pytest.fixture
+def here(monkeypatch):
+    """accuracy_runs.sample replaced: ("here", value), logged; cells 99 fail as a StepFailure."""
+    from cellmig.core.timestepping import StepFailure
+    ran = []
 
-
-def test_cost_counts_steps_and_cells():
-    assert cost(cfg_of(40, 900.0)) == pytest.approx(32 * 1.2)
-    assert cost(cfg_of([100, 10], 60.0)) == pytest.approx(480 * 6.0)
-
-
-def test_without_a_worker_everything_runs_here():
-    pool = Pool(None)
-    pool.prefetch(ITEMS)
-    for key, c, n in ITEMS:
-        assert pool.result(key, c, n, here) == ("here", value(c))
-    assert pool.from_worker == 0
-
-
-def test_the_worker_takes_the_last_companions_up_to_half_the_cost():
-    w = FakeWorker(value)
-    pool = Pool(w)
-    pool.prefetch(ITEMS)
-    # costs 38.4, 19.2, 35.2, 44.8 (total 137.6): the worker gets fine and coarse (80.0)
-    assert w.given == ["fine", "coarse"]
-    got = {key: pool.result(key, c, n, here) for key, c, n in ITEMS}
-    assert got == {"t2": ("here", 40900.0), "t4": ("here", 41800.0), "coarse": ("worker", 20900.0),
-                   "fine": ("worker", 80900.0)}
-    assert pool.from_worker == 2
-    pool.prefetch(ITEMS[:2])                     # a new estimate's companions: shared out anew
-    assert w.given == ["fine", "coarse", "t4"]
-
-
-def test_a_new_estimate_drops_what_an_earlier_one_queued_and_did_not_ask_for():
-    w = FakeWorker(value)
-    pool = Pool(w)
-    pool.prefetch(ITEMS)                         # this process's share: t2, t4
-    assert [k for k, _, _ in pool.queue] == ["t2", "t4"]
-    pool.prefetch([("other", cfg_of(16, 900.0), 8)])
-    assert [k for k, _, _ in pool.queue] == ["other"]          # t2 and t4 dropped (too cheap to give away)
-
-
-def test_a_queued_companion_that_fails_while_waiting_fails_when_it_is_asked_for():
-    """While this process waits for the worker's companion it runs its own queued ones; one
-    of them failing (a StepFailure) is not the waited one's failure: the waited one comes
-    back, and the failing one raises when the estimate asks for it."""
-    class Failure(Exception):
-        pass
-
-    def here_failing_t4(cfg, samples):
-        if cfg["time"]["dt"] == 1800.0:
-            raise Failure("t4 failed")
+    def sample(cfg, comm, samples):
+        ran.append(cfg["domain"]["cells"])
+        if cfg["domain"]["cells"] == 99:
+            raise StepFailure("step 3 failed")
         return ("here", value(cfg))
-    w = FakeWorker(value)
-    pool = Pool(w)
-    pool.prefetch(ITEMS)
-    assert pool.result("fine", ITEMS[3][1], 8, here_failing_t4) == ("worker", 80900.0)
-    assert pool.result("t2", ITEMS[0][1], 8, here_failing_t4) == ("here", 40900.0)
-    with pytest.raises(Failure):
-        pool.result("t4", ITEMS[1][1], 8, here_failing_t4)
-    pool.prefetch(ITEMS)                         # a failed companion is not given to the worker again
-    assert w.given.count("t4") == 0
+    monkeypatch.setattr(accuracy_runs, "sample", sample)
+    return ran
 
 
-def test_a_companion_the_worker_fails_is_run_here():
-    w = FakeWorker(value, fail={"fine"})
-    pool = Pool(w)
-    pool.prefetch(ITEMS)
-    got = {key: pool.result(key, c, n, here) for key, c, n in ITEMS}
-    assert got["fine"] == ("here", 80900.0) and got["coarse"] == ("worker", 20900.0)
+def test_weight_counts_steps_and_cells():
+    assert weight(cfg_of(40, 900.0)) == pytest.approx(32 * 1.2)
+    assert weight(cfg_of([100, 10], 60.0)) == pytest.approx(480 * 6.0)
 
 
-def test_a_worker_that_dies_costs_time_not_answers():
-    w = FakeWorker(value, break_after=0)
-    pool = Pool(w)
-    pool.prefetch(ITEMS)
-    got = {key: pool.result(key, c, n, here) for key, c, n in ITEMS}
-    assert all(v == ("here", value(c)) for (key, c, _), v in zip(ITEMS, got.values()))
-    pool.prefetch(ITEMS)                         # a broken worker is given nothing more
-    assert w.given == ["fine", "coarse"]
+def test_without_a_worker_everything_runs_here(here):
+    c = Companions(MPI.COMM_SELF)
+    c.share(CFGS, 8)
+    assert [c.get(x, 8) for x in CFGS] == [("here", value(x)) for x in CFGS] and c.in_worker == 0
 
 
-def test_a_worker_that_does_not_answer_in_time_is_given_up():
-    """A stuck worker costs a bounded wait: this process runs that companion and the worker's
-    others itself, with the same answers."""
-    w = FakeWorker(value, stuck={"fine"})
-    pool = Pool(w)
-    pool.prefetch(ITEMS)
-    assert w.given == ["fine", "coarse"]
-    got = {key: pool.result(key, c, n, here) for key, c, n in ITEMS}
-    assert got == {key: ("here", value(c)) for key, c, _ in ITEMS}
-    assert w.broken and w.timed_out and pool.from_worker == 0
-    # the wait was bounded by this process's own rate (t2 and t4 were run here first, in
-    # microseconds): the slack, and not much more
-    assert w.timeouts == [pytest.approx(companions.WAIT_SLACK, abs=0.5)]
+def test_the_worker_takes_the_last_companions_up_to_half_the_weight(here):
+    w = FakeWorker()
+    c = Companions(MPI.COMM_SELF, w)
+    c.share(CFGS, 8)
+    # weights 19.2, 9.6, 17.6, 22.4 (total 68.8): the worker gets 80 and 20 cells (40.0)
+    assert w.given == [80, 20]
+    got = [c.get(x, 8) for x in CFGS]
+    assert [g[0] for g in got] == ["here", "here", "worker", "worker"] and c.in_worker == 2
+    assert here == [40, 40]
+    c.share(CFGS, 8)                               # known: nothing given again
+    assert w.given == [80, 20]
 
 
-def test_the_wait_for_the_worker_follows_this_process_s_own_rate():
-    pool = Pool(FakeWorker(value))
-    pool.prefetch(ITEMS)
-    assert pool.wait_limit("fine") is None           # nothing timed here yet: no limit
-    pool.here_cost, pool.here_seconds = 100.0, 0.5    # 5 ms per unit of cost
-    c = cost(ITEMS[3][1])
-    assert pool.wait_limit("fine") == pytest.approx(companions.WAIT_FACTOR * 0.005 * c + companions.WAIT_SLACK)
+def test_while_the_worker_runs_this_process_does_its_own_share_first(here):
+    c = Companions(MPI.COMM_SELF, FakeWorker())
+    c.share(CFGS, 8)
+    assert c.get(CFGS[3], 8) == ("worker", value(CFGS[3]))      # asked for the worker's first
+    assert here == [40, 40]                                      # ... after this process's share
 
 
-def test_while_the_worker_runs_this_process_does_its_own_share_first():
-    order = []
-
-    def here_logged(cfg, samples):
-        order.append(value(cfg))
-        return ("here", value(cfg))
-    w = FakeWorker(value)
-    pool = Pool(w)
-    pool.prefetch(ITEMS)
-    # asked for the worker's companion first: this process runs its queued ones meanwhile
-    assert pool.result("fine", ITEMS[3][1], 8, here_logged) == ("worker", 80900.0)
-    assert order == [40900.0, 41800.0]
-    assert pool.result("t2", ITEMS[0][1], 8, here_logged) == ("here", 40900.0)
-    assert order == [40900.0, 41800.0]
+def test_a_companion_the_worker_fails_is_run_here(here):
+    c = Companions(MPI.COMM_SELF, FakeWorker(fail={80}))
+    c.share(CFGS, 8)
+    got = {x["domain"]["cells"]: c.get(x, 8) for x in CFGS[2:]}
+    assert got == {20: ("worker", value(CFGS[2])), 80: ("here", value(CFGS[3]))}
 
 
-def test_key_names_the_whole_config():
-    a, b = cfg_of(40, 900.0), cfg_of(40, 900.0)
-    assert companions.key_of(a, 8) == companions.key_of(b, 8)
-    b["physics"] = {"xi": 2.0}
-    assert companions.key_of(a, 8) != companions.key_of(b, 8)
-    assert companions.key_of(a, 8) != companions.key_of(a, 4)
+def test_a_worker_that_dies_costs_time_not_answers(here):
+    w = FakeWorker(dead=0)
+    c = Companions(MPI.COMM_SELF, w)
+    c.share(CFGS, 8)
+    assert [c.get(x, 8) for x in CFGS] == [("here", value(x)) for x in CFGS] and c.in_worker == 0
+    c.share([cfg_of(160, 1800.0)], 8)              # a broken worker is given nothing more
+    assert w.given == [80, 20]
+
+
+def test_a_stuck_worker_costs_a_bounded_wait(here):
+    w = FakeWorker(stuck={80})
+    c = Companions(MPI.COMM_SELF, w)
+    c.share(CFGS, 8)
+    got = [c.get(x, 8) for x in reversed(CFGS)]
+    assert got == [("here", value(x)) for x in reversed(CFGS)]
+    assert w.broken and w.timed_out and c.in_worker == 0
+    # bounded by this process's own rate: its two companions took microseconds
+    assert w.timeouts == [pytest.approx(accuracy_runs.WAIT_SLACK, abs=0.5)]
+
+
+def test_a_failed_companion_is_recorded_once(here):
+    c = Companions(MPI.COMM_SELF)
+    bad = cfg_of(99, 1800.0)
+    assert c.get(bad, 8) == Failed("step 3 failed") and c.get(bad, 8) == Failed("step 3 failed")
+    assert here == [99] and isinstance(c.runs[companion_key(bad)], Failed)
 
 
 @pytest.mark.parametrize("sets, rechosen", [
@@ -198,11 +147,10 @@ def test_key_names_the_whole_config():
 ])
 def test_runs_with_and_without_the_worker_are_the_same(tmp_path, sets, rechosen):
     """End to end: `cellmig run` forks the worker, runs the choice's first candidate beside its
-    companions and confirms it after (accuracy.Speculation), or makes the chosen run again;
-    the history and every number of the estimate are those of the run without the worker
-    (bit for bit)."""
+    companions and confirms it after, or makes the chosen run again; the history and every
+    number of the estimate are those of the run without the worker (bit for bit)."""
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
-    for k in ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE", "HYDRA_CONTROL_FD"):
+    for k in LAUNCHER:
         env.pop(k, None)
     out, hist, logs = {}, {}, {}
     for w in ("0", "1"):
@@ -233,62 +181,69 @@ def test_runs_with_and_without_the_worker_are_the_same(tmp_path, sets, rechosen)
 
 
 WORKER_SCRIPT = r"""
-import os, sys, json
+import json, os, signal, sys, time
 from cellmig import cli
-from cellmig.app import companions
+from cellmig.app import executor
 cli.quick_singleton_mpi()             # as the command does
-companions.start_early([])
-w = companions._pool["worker"]
+executor.start_early_worker([])
+w = executor.early_worker()
 assert w is not None, "no worker"
-
-class Comm:
-    def Get_size(self):
-        return 1
-
-pool = companions.pool(Comm())
+pid = w.processes[0].pid
+from mpi4py import MPI
+from cellmig.app import accuracy_runs
 mode = sys.argv[1]
-items = [("a", {"domain": {"cells": 8}, "time": {"end": 100.0, "dt": 10.0}}, 8),
-         ("b", {"domain": {"cells": 8}, "time": {"end": 100.0, "dt": 10.0}, "nonsense": 1}, 8)]
+c = accuracy_runs.Companions(MPI.COMM_SELF, w)
+cfgs = [{"domain": {"cells": 8}, "time": {"end": 100.0, "dt": 10.0}},
+        {"domain": {"cells": 8}, "time": {"end": 100.0, "dt": 20.0}, "nonsense": 1}]
+accuracy_runs.sample = lambda cfg, comm, n: ("here", cfg["time"]["dt"])
 if mode == "killed":
-    os.kill(w.pid, 9)
-    os.waitpid(w.pid, 0)
-    w.pid = os.getpid() + 10 ** 6     # (reaped here: close() must not wait for it again)
+    os.kill(pid, 9)
 if mode == "stuck":
-    os.kill(w.pid, 19)                # SIGSTOP: alive, never answering
-    pool.here_cost, pool.here_seconds = 1.0, 0.001   # as if this process had timed a companion
-import time
+    os.kill(pid, 19)                  # SIGSTOP: alive, never answering
+    c.here = [1.0, 0.001]             # as if this process had timed a companion
 t0 = time.monotonic()
-pool.prefetch(items, busy=1e9)        # everything to the worker
-got = [pool.result(k, c, n, lambda c, n: ("here", c["domain"]["cells"])) for k, c, n in items]
+c.share(cfgs, 8, busy=1e9)            # everything to the worker
+if mode == "interrupt":
+    w.submit(time.sleep, 60)
+    try:
+        os.killpg(0, signal.SIGINT)   # Ctrl-C at a terminal: the whole process group
+        time.sleep(30)
+    except KeyboardInterrupt:
+        pass
+    executor.stop_early_worker()
+    print(json.dumps({"pid": pid, "waited": time.monotonic() - t0}))
+    sys.exit(0)
+got = [c.get(x, 8) for x in cfgs]
 waited = time.monotonic() - t0
-pid, broken, answered, timed_out = w.pid, w.broken, pool.from_worker, w.timed_out
-companions.stop()
-print(json.dumps({"got": got, "pid": pid, "broken": broken, "from_worker": answered, "timed_out": timed_out,
-                  "waited": waited}))
+out = {"got": got, "pid": pid, "broken": w.broken, "in_worker": c.in_worker, "timed_out": w.timed_out,
+       "waited": waited}
+executor.stop_early_worker()
+print(json.dumps(out))
 """
 
 
-@pytest.mark.parametrize("mode", ["failing", "killed", "stuck"])
-def test_a_real_worker_that_fails_or_dies_leaves_the_answers_to_this_process(mode):
-    """The forked worker: companions it cannot run (a config that is no scene), a worker
-    killed before it answers and one stopped (alive, silent) are run here; the command then
-    ends with no worker left."""
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", PYTHONPATH=ROOT)
-    for k in ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE", "HYDRA_CONTROL_FD", "CELLMIG_COMPANION_WORKER"):
-        env.pop(k, None)
+@pytest.mark.parametrize("mode", ["failing", "killed", "stuck", "interrupt"])
+def test_a_real_worker_that_fails_dies_or_is_interrupted_leaves_the_answers_here(mode):
+    """The forked worker: a companion it cannot run (a config that is no scene), a worker
+    killed before it answers and one stopped (alive, silent) are run here; Ctrl-C ends the
+    command, not the worker's answer, and no worker is left after it."""
     if len(os.sched_getaffinity(0)) < 2:
         pytest.skip("the worker is used with two usable cores")
-    r = subprocess.run([sys.executable, "-c", WORKER_SCRIPT, mode], env=env, cwd=ROOT, capture_output=True, text=True,
-                       timeout=120)
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", PYTHONPATH=ROOT)
+    for k in (*LAUNCHER, "CELLMIG_COMPANION_WORKER"):
+        env.pop(k, None)
+    r = subprocess.run([sys.executable, "-c", WORKER_SCRIPT, mode], env=env, cwd=ROOT, capture_output=True,
+                       text=True, timeout=120, start_new_session=True)
     assert r.returncode == 0, r.stdout + r.stderr
+    assert "Traceback" not in r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
-    assert out["got"] == [["here", 8], ["here", 8]]
-    assert out["from_worker"] == 0
-    # failing: the worker answered (not ok) and is well; killed, stuck: it is known broken
+    assert not os.path.exists(f"/proc/{out['pid']}")             # ended and reaped
+    if mode == "interrupt":
+        assert out["waited"] < 10.0                               # the 60 s task was not waited for
+        return
+    # neither config is a scene: the worker fails them ("failing"), and they are run here
+    assert out["got"] == [["here", 10.0], ["here", 20.0]] and out["in_worker"] == 0
     assert out["broken"] == (mode != "failing")
     assert out["timed_out"] == (mode == "stuck")
-    assert "Traceback" not in r.stderr
     if mode == "stuck":          # one bounded wait (the slack), then the rest without waiting
-        assert companions.WAIT_SLACK <= out["waited"] < companions.WAIT_SLACK + 3.0
-    if mode != "killed":
-        assert not os.path.exists(f"/proc/{out['pid']}")          # ended and reaped
+        assert accuracy_runs.WAIT_SLACK <= out["waited"] < accuracy_runs.WAIT_SLACK + 3.0

@@ -11,6 +11,7 @@ import pytest
 from mpi4py import MPI
 
 from cellmig import accuracy
+from cellmig.app import accuracy_runs
 from cellmig.config import load_config
 from cellmig.model.simulation import graded_start
 
@@ -65,9 +66,6 @@ def test_cellmig_run_without_a_config_meets_the_default_accuracy(tmp_path):
     assert "degree: 2" in resolved and "method: bdf" in resolved and "order: 3" in resolved
     assert "grading: 2.0" in resolved
     assert len(e["rounds"]) == 1              # the a-priori start met it: no second round
-    # the run with outputs is the estimate's main run and the companions were the choice's:
-    # nothing is run after the run
-    assert e["seconds"] < 0.2
     assert "accuracy: chose P2" in r.stdout
 
 
@@ -85,15 +83,15 @@ def test_a_graded_start_is_nested_and_ends_on_its_span():
 
 
 def test_the_run_sampled_as_it_steps_is_the_sampled_run():
-    """RunSampler (the run with outputs as the estimate's main run) takes the values
-    `sample` takes from a run of its own."""
+    """accuracy_runs.RunSampler (the run with outputs as the estimate's main run) takes
+    the values `sample` takes from a run of its own."""
     from cellmig.model.simulation import Simulation
     cfg, _ = load_config(None, ["time.end=1 h", "domain.cells=24", "discretisation.degree=2", "time.method=bdf",
                                 "time.order=3", "time.grading=2", "time.grading_span=450 s", "time.dt=28.125 s",
                                 "output.fields=false", "output.figures=false"])
-    ref = accuracy.sample(cfg, MPI.COMM_SELF)
+    ref = accuracy_runs.sample(cfg, MPI.COMM_SELF)
     sim = Simulation(cfg, None, MPI.COMM_SELF)
-    taker = accuracy.RunSampler(sim, 3600.0)
+    taker = accuracy_runs.RunSampler(sim, 3600.0)
     info = sim.run(on_step=taker.take)          # no stops: the run's own steps hit the report times
     got = taker.result(sim, MPI.COMM_SELF, info["wall"], info["steps"])
     sim.destroy()

@@ -1,4 +1,5 @@
-"""Independent runs (sweep points, a fit's independent evaluations) on an existing executor.
+"""Independent runs (sweep points, a fit's independent evaluations, an estimate's companions)
+on concurrent.futures / mpi4py.futures.
 
 `map_points(fn, points, jobs)` calls `fn(point)` for every point and returns one `Outcome`
 per point, in the order of `points`, whatever order they finish in. Where they run:
@@ -27,6 +28,10 @@ map_points returns; `stop.signum` says which signal came. Local workers are then
 group of their own, so that Ctrl-C at a terminal reaches them once, through this process, and
 they end with it (Linux's parent-death signal) should this process die without a word. A
 second signal ends this process and the running points at once.
+
+`EarlyWorker` (an estimate's companions beside `cellmig run`): one local worker process,
+forked when the command starts, before MPI and PETSc start in it, so that it is ready
+when the first companion comes; `start_early_worker`, `early_worker`, `stop_early_worker`.
 """
 from __future__ import annotations
 
@@ -42,11 +47,6 @@ from typing import Any, Callable, Sequence
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
               "BLIS_NUM_THREADS": "1", "VECLIB_MAXIMUM_THREADS": "1", "NUMEXPR_NUM_THREADS": "1"}
 
-# what an MPI launcher (mpiexec, srun) puts into its processes' environment; a local worker
-# that inherited it would take itself for the launcher's rank 0 and fail in MPI_Init
-_LAUNCHER_PREFIXES = ("OMPI_", "PMIX_", "PMI_", "HYDRA_", "I_MPI_HYDRA", "MPIR_")
-_LAUNCHER_NAMES = ("MPI_LOCALNRANKS", "MPI_LOCALRANKID")
-_KEEP = ("OMPI_ALLOW_RUN_AS_ROOT", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM")
 
 _in_worker = False
 # in a worker started with a Stop: the signal that came (0: none), whether a point is running,
@@ -255,9 +255,8 @@ def _init_worker(petsc_tokens: Sequence[str], local: bool, stop=False, flag=None
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, _worker_signal)
     if local:   # a process of our own, not one the launcher started
-        for k in list(os.environ):
-            if (k.startswith(_LAUNCHER_PREFIXES) and k not in _KEEP) or k in _LAUNCHER_NAMES:
-                del os.environ[k]
+        from cellmig.core.launcher import forget_launcher
+        forget_launcher()
     os.environ.update(THREAD_ENV)
     from cellmig.config import trust
     trust.drop_cwd_from_path()      # an mpi4py.futures worker's `python -m` put it there
@@ -417,3 +416,120 @@ def _submit_all(ex, fn, indices, points, finished, stop=None) -> list[int]:
             stop.worker_pids = list
     ex.shutdown(wait=True)
     return sorted(broken)
+
+
+# -- the early worker ------------------------------------------------------------------
+ENV_SWITCH = "CELLMIG_COMPANION_WORKER"     # "0": no early worker
+_early: dict = {"worker": None}
+
+
+def _init_early(petsc_tokens: Sequence[str], parent: int) -> None:
+    """The early worker's start: it ends with its parent (however that ends), leaves Ctrl-C
+    to the command, writes nothing to the command's stdout/stderr (a failure is answered
+    and run again there), and starts MPI (a singleton) and PETSc on one BLAS thread."""
+    try:
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)     # PR_SET_PDEATHSIG
+    except Exception:
+        pass                             # elsewhere: the closed queue ends it after its companion
+    if os.getppid() != parent:
+        os._exit(0)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
+    os.environ[ENV_SWITCH] = "0"         # a worker starts no worker of its own
+    os.environ.update({k: v for k, v in THREAD_ENV.items() if k not in os.environ})
+    try:
+        from threadpoolctl import threadpool_limits
+        threadpool_limits(1)
+    except Exception:
+        pass
+    from multiprocessing import util
+    from mpi4py import MPI
+    from cellmig.core import options
+    if "petsc4py.PETSc" not in sys.modules:      # not the current folder's .petscrc (the parent said so)
+        options.start_petsc("cellmig-companion", petsc_tokens, comm=MPI.COMM_SELF, warn=False)
+    options.init(list(petsc_tokens))
+    util.Finalize(None, MPI.Finalize, exitpriority=0)     # no session files of Open MPI's left behind
+    from cellmig.config import load_builtins
+    import cellmig.model.simulation  # noqa: F401   (imported before the first companion)
+    load_builtins()
+
+
+class EarlyWorker:
+    """One forked worker process (a ProcessPoolExecutor of one, 'fork' context: its process
+    starts at the first submit, made here). `result(future, timeout)` is the future's value,
+    or None where it failed, the worker died or did not answer in time (then it is ended:
+    `broken`, and `timed_out` for the last)."""
+
+    def __init__(self, petsc_tokens: Sequence[str]):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        self.pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork"),
+                                        initializer=_init_early, initargs=(tuple(petsc_tokens), os.getpid()))
+        self.pool.submit(int)                       # forks the worker now
+        self.processes = list(self.pool._processes.values())     # (no public handle on them)
+        self.broken = self.timed_out = False
+        self.futures: list = []
+
+    def submit(self, fn: Callable, *args):
+        self.futures.append(self.pool.submit(fn, *args))
+        return self.futures[-1]
+
+    def result(self, future, timeout: float | None):
+        from concurrent.futures import TimeoutError as Timeout
+        from concurrent.futures.process import BrokenProcessPool
+        try:
+            return future.result(timeout)
+        except Timeout:
+            self.timed_out = True
+            self.close()                            # its core back to this process
+        except BrokenProcessPool:
+            self.close()
+        except Exception:                           # the companion's own failure: run again here
+            pass
+        return None
+
+    def close(self) -> None:
+        """End the worker: at once where it is computing, else it finalises MPI and exits
+        (killed if not gone within 0.2 s)."""
+        idle = not self.broken and all(f.done() for f in self.futures)
+        self.broken = True
+        if not idle:
+            for p in self.processes:
+                p.kill()
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        for p in self.processes:
+            p.join(0.2)
+            if p.is_alive():
+                p.kill()
+                p.join()
+
+
+def start_early_worker(petsc_tokens: Sequence[str]) -> None:
+    """Start the early worker where it helps and cannot interfere: no launcher (under
+    mpiexec every rank is busy), two usable cores, not in a worker, MPI not yet started
+    here, and not with CELLMIG_COMPANION_WORKER=0."""
+    from cellmig.core.launcher import launched
+    if _early["worker"] is not None or os.environ.get(ENV_SWITCH, "1") == "0" or launched() or _in_worker \
+            or usable_cores() < 2 or "mpi4py.MPI" in sys.modules or "petsc4py.PETSc" in sys.modules:
+        return
+    import numpy  # noqa: F401   (imported once, for both processes)
+
+    import cellmig.accuracy  # noqa: F401
+    import cellmig.config  # noqa: F401
+    try:
+        _early["worker"] = EarlyWorker(petsc_tokens)
+    except OSError:                         # no fork (process limits): everything runs here
+        _early["worker"] = None
+
+
+def early_worker() -> EarlyWorker | None:
+    return _early["worker"]
+
+
+def stop_early_worker() -> None:
+    if _early["worker"] is not None:
+        _early["worker"].close()
+        _early["worker"] = None

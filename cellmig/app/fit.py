@@ -105,7 +105,7 @@ def cmd_fit(a) -> int:
 
     from mpi4py import MPI
 
-    from cellmig.cli import _load, say
+    from cellmig.app.messages import load as _load, say
     from cellmig.fit import data as data_mod
     from cellmig.fit.parameters import FreeParameterError, parse_free
     from cellmig.fit.sensitivity import NotDifferentiable, check_differentiable
@@ -212,7 +212,7 @@ def _fit(a, cfg, free, keys, obs, jobs, comm, out, progress, say) -> int:
     record["plain_run_seconds"] = plain
     record["cost_run_equivalents"] = record["seconds"] / plain if plain > 0 else None
     best = with_values(cfg, keys, [record["parameters"][k]["value"] for k in keys])
-    from cellmig.cli import _execute
+    from cellmig.app.runner import run_config as _execute
     run_dir = os.path.join(out, "best_run")
     # the fit's result (parameters, standard errors, covariance) is kept whatever becomes of
     # the best run: fit.json still says running until the best run ends

@@ -30,11 +30,6 @@ def clear_outputs(path: str, old_info: dict | None = None) -> list[str]:
     return folders.remove_written(path, old_info)
 
 
-# set by MPI launchers: a rank's stdout is then a pseudo-terminal of the launcher even when
-# the launcher's own stdout is a pipe or a file, so isatty() cannot be believed
-LAUNCHER_VARS = ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_RANK", "MPI_LOCALNRANKS", "SLURM_STEP_ID")
-
-
 def interactive_stdout() -> bool:
     """True only where a one-line progress display (carriage returns, ANSI erase) is safe:
     a real terminal, not 'dumb', not behind an MPI launcher."""
@@ -44,7 +39,10 @@ def interactive_stdout() -> bool:
         return False
     if not tty or os.environ.get("TERM", "dumb") == "dumb":
         return False
-    return not any(v in os.environ for v in LAUNCHER_VARS)
+    # behind a launcher a rank's stdout is a pseudo-terminal of the launcher even when the
+    # launcher's own stdout is a pipe or a file, so isatty() cannot be believed
+    from cellmig.core.launcher import launched
+    return not launched()
 
 
 def ignore_sigpipe() -> None:
@@ -295,18 +293,172 @@ def die_everywhere(comm, folder: RunFolder | None, exc: BaseException):
         comm.Abort(1)
 
 
+class _Execution:
+    """One run of a Simulation in its folder: its step hook, its counts, its endings."""
+
+    def __init__(self, sim, folder: RunFolder, t_end: float, cfg: dict, events0: dict, sampler):
+        self.sim, self.folder, self.t_end, self.cfg, self.events0, self.sampler = sim, folder, t_end, cfg, events0, sampler
+        self.comm = folder.comm
+        self.received = None               # the signal that came
+        from cellmig.model import final_cells
+        self.outlines = final_cells.Outlines(sim, t_end)
+        tc = cfg["time"]
+        self.dt_nominal = None if tc.get("adaptive") else float(tc["dt"])
+        self.step_first = sim.step
+        self.wall0 = time.perf_counter()
+        self.old = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+
+    def on_step(self, s, step, t, dt, its):
+        self.folder.progress(t, self.t_end, dt, its, step, time.perf_counter() - self.wall0,
+                             steps_done=step - self.step_first, dt_nominal=self.dt_nominal)
+        self.outlines.take(s)
+        if self.sampler is not None:
+            self.sampler.take(s, step, t)
+
+    def note(self, signum, frame):
+        if self.received is not None:
+            # a second signal: the user will not wait for the step to end (a long Newton
+            # solve, a step cut many times): die now, as without a handler
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        self.received = signum
+        self.sim.request_stop()
+
+    def segment(self, info=None) -> dict:
+        """This segment's counts and measured times (collective: PETSc's event times)."""
+        from cellmig.post import provenance
+        ev = provenance.event_seconds(self.comm)
+        timing = {k: round(ev[k] - self.events0[k], 6) for k in ev}
+        timing["output_seconds"] = round(getattr(self.sim, "output_seconds", 0.0), 6)
+        if info is not None:
+            timing["time_stepping_seconds"] = round(info["wall"], 6)
+        out = {"t": self.sim.t, "steps": self.sim.step, "wall_seconds": round(time.perf_counter() - self.wall0, 3),
+               "krylov_iterations": getattr(self.sim, "krylov_iterations", None), "timing": timing}
+        if info is not None:
+            out.update(newton_iterations=info.get("newton"), rejected_steps=info.get("rejected"))
+        return out
+
+    def provenance_after(self):
+        from cellmig.post import provenance
+        if self.comm.Get_rank() == 0 and hasattr(self.sim, "solver_info"):
+            self.folder.info["solver"] = self.sim.solver_info
+            rd = provenance.resolved_defaults(self.sim, getattr(self.sim, "dt_min", None))
+            self.folder.info["resolved_defaults"] = rd
+            _note_resolved_defaults(self.folder.path, rd)
+
+    def petsc_log(self):
+        # -log_view: PETSc's performance summary in the run folder too (a collective call,
+        # made on the paths every rank takes alike)
+        from cellmig.core.options import write_log_view
+        return write_log_view(os.path.join(self.folder.path, "petsc_log_view.txt"), self.sim.problem.dm.getComm())
+
+    def completed(self, info, chosen, speculation, companions) -> int:
+        """After the steps: outputs, figures, the choice's confirmation and the estimate."""
+        from cellmig.app import accuracy_runs
+        from cellmig.post.plotting import plot_run
+        from cellmig.model import final_cells
+        sim, folder, cfg = self.sim, self.folder, self.cfg
+        sim.write_profile(int(cfg["output"].get("profile_points", 201)))
+        final_cells.write(sim, folder.path, self.outlines)
+        sim.checkpoint()
+        sim.close()
+        self.petsc_log()
+        seg = self.segment(info)     # the run's own counts and times; the estimate's are in error_estimate
+        # the steps are done: on one process a signal from here on (or one that came during
+        # the outputs) ends the choice's confirmation or the error estimate, not a step. On
+        # several ranks the signal stays noted and unused: acting on it on the rank that got
+        # it, in the middle of the estimate's collectives, would leave the other ranks waiting
+        serial = self.comm.Get_size() == 1
+        if serial:
+            raise_on_signals(self.old)
+        figs = []
+        try:
+            if serial and self.received is not None:
+                raise KeyboardInterrupt(self.received)
+            main = self.sampler.result(sim, self.comm, info["wall"], info["steps"]) if self.sampler else None
+            # the figures first: they read the run's files, not its estimate, and are drawn
+            # while the worker still runs the choice's companions
+            figs = plot_run(folder.path) if cfg["output"].get("figures", True) and self.comm.Get_rank() == 0 else []
+            if speculation is not None:
+                chosen = speculation.confirm(main)
+                if chosen.rerun is not None:
+                    return 0              # the caller runs the choice (speculation.chosen)
+                for m in chosen.messages:
+                    folder.log(m)
+            error = accuracy_runs.report_for_run(cfg, companions, self.t_end, sim, chosen, folder.log, main=main)
+        except KeyboardInterrupt as exc:
+            return self.interrupted_after_steps(exc, seg, figs, speculation is not None and chosen is None)
+        self.provenance_after()
+        folder.finish("completed", None, segment=seg, summary=getattr(sim, "last_summary", {}), warnings=sim.warnings,
+                      petsc_options=getattr(sim, "petsc_options", {}),
+                      figures=[os.path.basename(f) for f in figs], error_estimate=error)
+        return 0
+
+    def interrupted_after_steps(self, exc, seg, figs, unconfirmed: bool) -> int:
+        for sig in self.old:                 # a second signal must not cut the folder's last words
+            signal.signal(sig, signal.SIG_IGN)
+        signum = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
+        self.provenance_after()
+        if unconfirmed:
+            self.sim.warnings.append("interrupted after its steps, before the accuracy choice confirmed this "
+                                     "discretisation (its first candidate); run it again for the choice and the "
+                                     "estimate")
+        self.folder.finish("interrupted", f"{signal.Signals(signum).name} after the run's steps; its outputs are "
+                           "complete, its error estimate is not", segment=seg, warnings=self.sim.warnings,
+                           figures=[os.path.basename(f) for f in figs])
+        return 128 + signum
+
+    def interrupted(self, speculative: bool) -> int:
+        sim = self.sim
+        sim.checkpoint()
+        sim.close()
+        self.petsc_log()
+        name = signal.Signals(self.received).name if self.received else "signal"
+        seg = self.segment()
+        self.provenance_after()
+        if speculative:
+            # the choice was not made: a restart continues this candidate and reports its error
+            sim.warnings.append("interrupted before the accuracy choice confirmed this discretisation (its first "
+                                "candidate); a restart continues it and reports its estimated error")
+        self.folder.finish("interrupted", f"{name} at t = {sim.t:g} s (step {sim.step}); checkpoint written",
+                           segment=seg, t=sim.t, steps=sim.step, warnings=sim.warnings)
+        return 128 + (self.received or signal.SIGTERM)
+
+    def failed(self, exc, speculation) -> int:
+        sim = self.sim
+        sim.close()
+        self.petsc_log()
+        if speculation is not None and self.received is None:
+            raise_on_signals(self.old)    # a signal now ends the choice: the failure stands
+            try:
+                if speculation.confirm(failed=True).rerun is not None:
+                    return 1              # the caller runs the choice (speculation.chosen)
+            except KeyboardInterrupt:
+                pass
+            for sig, h in self.old.items():
+                signal.signal(sig, h)
+        seg = self.segment()
+        self.provenance_after()
+        self.folder.finish("failed", str(exc), segment=seg, t=sim.t, steps=sim.step, warnings=sim.warnings)
+        if self.comm.Get_rank() == 0:
+            sys.stderr.write(f"cellmig: run failed: {exc}\n")
+        return 1
+
+
 def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_from: str | None = None,
-            chosen=None, confirm=None) -> int:
+            chosen=None, speculation=None, companions=None) -> int:
     """Run a Simulation to t_end in `folder`; returns the exit status. `chosen`: the
-    discretisation accuracy.choose_for_run picked, with its error estimate. `confirm`: the run
-    is the choice's first candidate (accuracy.Speculation): called after the run for the
-    choice, which raises accuracy.Rechoose if it is another discretisation."""
+    discretisation accuracy_runs.choose_for_run picked, with its rounds. `speculation`: the
+    run is the choice's first candidate (accuracy_runs.Speculation), confirmed after the
+    run; where the choice is another discretisation, `speculation.chosen.rerun` says so
+    and the caller runs that one (the status returned is then the candidate's)."""
     from cellmig.core.timestepping import StepFailure
-    from cellmig.post.plotting import plot_run
     from cellmig.model.simulation import Interrupted
-    from cellmig.model import final_cells
     from cellmig.post import provenance
+    from cellmig.app import accuracy_runs
     comm = folder.comm
+    companions = companions if companions is not None else accuracy_runs.Companions(comm)
     provenance.start_event_log()
     events0 = provenance.event_seconds(comm)
     sim = sim_factory()
@@ -323,147 +475,25 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
         folder.segment["t_from"] = sim.t
         folder.write()
     folder.log(f"mesh: {mesh['cells']} cells, {mesh['unknowns']} unknowns on {comm.Get_size()} rank(s)")
-    wall0 = time.perf_counter()
-    received = {"sig": None}
-
-    outlines = final_cells.Outlines(sim, t_end)
-
     from cellmig import accuracy
     # the run's own reported quantities at the report times: the error estimate's main run
-    sampler = accuracy.RunSampler(sim, t_end, int(cfg["accuracy"].get("samples") or accuracy.DEFAULT_SAMPLES)) \
-        if accuracy.wanted(cfg) else None
-
-    tc = cfg["time"]
-    dt_nominal = None if tc.get("adaptive") else float(tc["dt"])
-    step_first = sim.step
-
-    def on_step(s, step, t, dt, its):
-        folder.progress(t, t_end, dt, its, step, time.perf_counter() - wall0, steps_done=step - step_first,
-                        dt_nominal=dt_nominal)
-        outlines.take(s)
-        if sampler is not None:
-            sampler.take(s, step, t)
-
-    def segment(info=None):
-        """This segment's counts and measured times (collective: PETSc's event times)."""
-        ev = provenance.event_seconds(comm)
-        timing = {k: round(ev[k] - events0[k], 6) for k in ev}
-        timing["output_seconds"] = round(getattr(sim, "output_seconds", 0.0), 6)
-        if info is not None:
-            timing["time_stepping_seconds"] = round(info["wall"], 6)
-        out = {"t": sim.t, "steps": sim.step, "wall_seconds": round(time.perf_counter() - wall0, 3),
-               "krylov_iterations": getattr(sim, "krylov_iterations", None), "timing": timing}
-        if info is not None:
-            out.update(newton_iterations=info.get("newton"), rejected_steps=info.get("rejected"))
-        return out
-
-    def provenance_after():
-        if comm.Get_rank() == 0 and hasattr(sim, "solver_info"):
-            folder.info["solver"] = sim.solver_info
-            folder.info["resolved_defaults"] = rd = provenance.resolved_defaults(sim, getattr(sim, "dt_min", None))
-            _note_resolved_defaults(folder.path, rd)
-
-    old = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
-
-    def note(signum, frame):
-        if received["sig"] is not None:
-            # a second signal: the user will not wait for the step to end (a long Newton
-            # solve, a step cut many times): die now, as without a handler
-            signal.signal(signum, signal.SIG_DFL)
-            os.kill(os.getpid(), signum)
-            return
-        received["sig"] = signum
-        sim.request_stop()
-    for sig in old:
-        signal.signal(sig, note)
-    from cellmig.core.options import write_log_view
-
-    def petsc_log():
-        # -log_view: PETSc's performance summary in the run folder too (a collective call,
-        # made on the paths every rank takes alike)
-        return write_log_view(os.path.join(folder.path, "petsc_log_view.txt"), sim.problem.dm.getComm())
+    samples = int(cfg["accuracy"].get("samples") or accuracy.DEFAULT_SAMPLES)
+    sampler = accuracy_runs.RunSampler(sim, t_end, samples) if accuracy.estimate_requested(cfg) else None
+    run = _Execution(sim, folder, t_end, cfg, events0, sampler)
+    for sig in run.old:
+        signal.signal(sig, run.note)
     try:
-        # under speculation the run stops at the report times as accuracy.sample's runs do
+        # under speculation the run stops at the report times as a sampled companion does
         # (the choice takes its sample for the companion it would make: the same numbers)
-        info = sim.run(t_end, on_step=on_step,
-                       stops=sampler.marks[:-1] if confirm is not None and sampler is not None else ())
-        sim.write_profile(int(cfg["output"].get("profile_points", 201)))
-        final_cells.write(sim, folder.path, outlines)
-        sim.checkpoint()
-        sim.close()
-        petsc_log()
-        seg = segment(info)     # the run's own counts and times; the estimate's are in error_estimate
-        # the steps are done: on one process a signal from here on (or one that came during
-        # the outputs) ends the choice's confirmation or the error estimate, not a step. On
-        # several ranks the signal stays noted and unused, as during the steps' last
-        # collective calls: acting on it on the rank that got it, in the middle of the
-        # estimate's collectives, would leave the other ranks waiting
-        serial = comm.Get_size() == 1
-        if serial:
-            raise_on_signals(old)
-        figs = []
-        try:
-            if serial and received["sig"] is not None:
-                raise KeyboardInterrupt(received["sig"])
-            main = sampler.result(sim, comm, info["wall"], info["steps"]) if sampler is not None else None
-            # the figures first: they read the run's files, not its estimate, and are drawn
-            # while the companion worker still runs the choice's companions (speculate
-            # counts them in this process's share)
-            figs = plot_run(folder.path) if cfg["output"].get("figures", True) and comm.Get_rank() == 0 else []
-            if confirm is not None:
-                chosen = confirmed(confirm, folder, main)
-            error = accuracy.report_for_run(cfg, comm, t_end, sim, chosen, folder.log, main=main)
-        except KeyboardInterrupt as exc:
-            for sig in old:                  # a second signal must not cut the folder's last words
-                signal.signal(sig, signal.SIG_IGN)
-            signum = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
-            provenance_after()
-            if confirm is not None and chosen is None:
-                sim.warnings.append("interrupted after its steps, before the accuracy choice confirmed this "
-                                    "discretisation (its first candidate); run it again for the choice and the estimate")
-            folder.finish("interrupted", f"{signal.Signals(signum).name} after the run's steps; its outputs are "
-                          "complete, its error estimate is not", segment=seg, warnings=sim.warnings,
-                          figures=[os.path.basename(f) for f in figs])
-            return 128 + signum
-        provenance_after()
-        folder.finish("completed", None, segment=seg, summary=getattr(sim, "last_summary", {}), warnings=sim.warnings,
-                      petsc_options=getattr(sim, "petsc_options", {}),
-                      figures=[os.path.basename(f) for f in figs], error_estimate=error)
-        return 0
+        info = sim.run(t_end, on_step=run.on_step,
+                       stops=sampler.marks[:-1] if speculation is not None and sampler is not None else ())
+        return run.completed(info, chosen, speculation, companions)
     except Interrupted:
-        sim.checkpoint()
-        sim.close()
-        petsc_log()
-        name = signal.Signals(received["sig"]).name if received["sig"] else "signal"
-        seg = segment()
-        provenance_after()
-        if confirm is not None:
-            # the choice was not made: a restart continues this candidate and reports its error
-            # (with a warning if that is above the target)
-            sim.warnings.append("interrupted before the accuracy choice confirmed this discretisation (its first "
-                                "candidate); a restart continues it and reports its estimated error")
-        folder.finish("interrupted", f"{name} at t = {sim.t:g} s (step {sim.step}); checkpoint written",
-                      segment=seg, t=sim.t, steps=sim.step, warnings=sim.warnings)
-        return 128 + (received["sig"] or signal.SIGTERM)
+        return run.interrupted(speculation is not None)
     except StepFailure as exc:
-        sim.close()
-        petsc_log()
-        if confirm is not None and received["sig"] is None:
-            raise_on_signals(old)    # a signal now ends the choice: the failure stands
-            try:
-                confirm(failed=True)     # another choice: raises Rechoose (and the choice is run)
-            except KeyboardInterrupt:
-                pass
-            for sig, h in old.items():
-                signal.signal(sig, h)
-        seg = segment()
-        provenance_after()
-        folder.finish("failed", str(exc), segment=seg, t=sim.t, steps=sim.step, warnings=sim.warnings)
-        if comm.Get_rank() == 0:
-            sys.stderr.write(f"cellmig: run failed: {exc}\n")
-        return 1
+        return run.failed(exc, speculation)
     finally:
-        for sig, h in old.items():
+        for sig, h in run.old.items():
             signal.signal(sig, h)
         folder.close()
 
@@ -478,21 +508,100 @@ def raise_on_signals(handlers: dict) -> None:
         signal.signal(sig, stop)
 
 
-def confirmed(confirm, folder: RunFolder, main: dict | None = None):
-    """The choice after a speculative run (accuracy.Speculation.confirm), its messages
-    logged; None where a companion failure the estimate does not absorb left the choice
-    unmade (the run's estimate is then report_for_run's, from companions of its own).
-    accuracy.Rechoose and KeyboardInterrupt (a signal, raise_on_signals) go to the caller."""
-    from cellmig.core.timestepping import StepFailure
+def run_config(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None, force=False, replace=False,
+               config=None, auto=False, claimed=None) -> int:
+    """Run `cfg` into `folder_path` (see RunFolder for force, replace, config, auto and
+    claimed); the exit status. The folder is claimed before anything is computed or written,
+    and held until the run ends."""
+    from cellmig.app.executor import own_comm
+    ignore_sigpipe()
+    comm = own_comm()    # COMM_WORLD, but one process alone in an ensemble's worker
+    folder = RunFolder(folder_path, comm, quiet=quiet, force=force, replace=replace, config=config, auto=auto,
+                       claimed=claimed)
+    refused = folder.claim(restart=restart_from is not None, argv=argv)
+    if isinstance(refused, int):      # said on rank 0
+        return refused
     try:
-        chosen = confirm(main=main)
-    except StepFailure as exc:
-        folder.log(f"warning: the accuracy choice could not be confirmed ({exc}); the run's error is estimated "
-                   "by its own companion runs")
-        return None
-    for m in chosen.messages:
+        return _run_claimed(cfg, folder, t_end, restart_from, argv)
+    finally:
+        folder.release()
+
+
+def _run_in_folder(cfg, folder, t_end, restart_from, argv, companions, chosen=None, speculation=None, notes=()):
+    """Open the folder for `cfg` and execute it there."""
+    from cellmig.config import resolved_yaml
+    from cellmig.model.simulation import Simulation
+    from cellmig.post.provenance import fingerprint
+    comm = folder.comm
+    text = resolved_yaml(cfg)
+    fp = fingerprint(cfg, text) if comm.Get_rank() == 0 else None
+    folder.open(argv or sys.argv, text, restart=restart_from is not None, fingerprint=fp)
+    folder.log(f"cellmig {cfg['name']!r} -> {folder.path}")
+    for m in [*notes, *(chosen.messages if chosen else speculation.messages if speculation else ())]:
         folder.log(m)
-    return chosen
+    factory = lambda: Simulation(cfg, folder.path, comm, quiet=True, log=lambda m: folder.log(m))
+    return execute(factory, folder, float(t_end if t_end is not None else cfg["time"]["end"]), cfg,
+                   restart_from=restart_from, chosen=chosen, speculation=speculation, companions=companions)
+
+
+def _run_claimed(cfg, folder, t_end, restart_from, argv) -> int:
+    """choose → run → estimate: with the early worker the choice's first candidate is run at
+    once beside its companions (accuracy_runs.Speculation), else the choice first."""
+    from cellmig.app import accuracy_runs
+    from cellmig.app.executor import early_worker
+    from cellmig.app.messages import EXIT_CONFIG, say
+    from cellmig.core.checkpoint import CheckpointError
+    from cellmig.core.options import OptionRefused
+    comm = folder.comm
+    companions = accuracy_runs.Companions(comm, early_worker())
+    try:
+        speculation = accuracy_runs.speculate(cfg, companions) if restart_from is None else None
+        chosen = accuracy_runs.choose_for_run(cfg, companions) if restart_from is None and speculation is None \
+            else None
+        run_cfg = speculation.cfg if speculation else chosen.cfg if chosen else cfg
+        if speculation is None:
+            return _run_in_folder(run_cfg, folder, t_end, restart_from, argv, companions, chosen)
+        with companions.one_thread():     # the worker computes meanwhile
+            code = _run_in_folder(run_cfg, folder, t_end, restart_from, argv, companions, speculation=speculation)
+        again = speculation.chosen
+        if again is None or again.rerun is None:
+            return code
+        # the candidate was not the choice: the folder is cleared and the choice run
+        return _run_in_folder(again.cfg, folder, t_end, restart_from, argv, companions, again, notes=[again.rerun])
+    except PermissionError as exc:
+        say(f"error: {exc}", err=True)
+        return 1
+    except (CheckpointError, OptionRefused) as exc:   # raised on every rank alike (a checkpoint for another mesh)
+        folder.finish("failed", str(exc))
+        say(f"error: {exc}", err=True)
+        return EXIT_CONFIG
+    except OSError as exc:
+        return write_failed(folder, exc)
+    except Exception as exc:
+        if comm.Get_size() == 1:
+            folder.finish("failed", f"{type(exc).__name__}: {exc}")
+            say(f"error: {type(exc).__name__}: {exc}", err=True)
+            return 1
+        die_everywhere(comm, folder, exc)
+        return 1
+
+
+def write_failed(folder, exc: OSError) -> int:
+    """A run stopped by a failed write: said, and recorded where the folder still exists."""
+    from cellmig.app.messages import say
+    # a full disk mid-run: what was written before is intact (every file is written
+    # beside and renamed, the history is appended row by row); a vanished folder is not
+    if not os.path.isdir(folder.path):
+        msg = (f"the run folder {folder.path} was removed while the run was writing "
+               f"({exc.strerror or exc} at {exc.filename or folder.path}); the run stopped")
+    else:
+        msg = (f"{exc.strerror or exc} while writing {exc.filename or folder.path}; the run stopped, files "
+               "written before are intact")
+        folder.finish("failed", msg)
+    say(f"error: {msg}", err=True)
+    if folder.comm.Get_size() > 1 and not getattr(exc, "on_every_rank", False):
+        folder.comm.Abort(1)       # raised on some ranks only (a file rank 0 writes): end the others
+    return 1
 
 
 def _note_resolved_defaults(path: str, rd: dict) -> None:

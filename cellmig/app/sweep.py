@@ -24,7 +24,8 @@ import os
 import re
 import sys
 
-from cellmig.cli import EXIT_CONFIG, _execute, config_error, say
+from cellmig.app.messages import EXIT_CONFIG, config_error, say
+from cellmig.app.runner import run_config as _execute
 
 SUMMARY_COLUMNS = ["status", "t", "t_end", "x_min", "x_max", "x_centroid", "y_min", "y_max", "y_centroid",
                    "sigma_xx_max", "wall_seconds", "warnings", "reason"]
