@@ -17,8 +17,11 @@ demo: setup
 test: setup
 	$(MAKE) test-serial test-mpi
 
+# two pytest-xdist workers for the serial tests (each test owns its tmp_path); then, by itself, the
+# test that uninstalls a plugin package for a while
 test-serial:
-	$(PYTEST) -q tests plugins/cellmig-lab/tests plugins/cellmig-axisym/tests
+	$(PYTEST) -q -n 2 --dist worksteal -m "not alone" tests plugins/cellmig-lab/tests plugins/cellmig-axisym/tests
+	$(PYTEST) -q -m alone tests
 
 test-mpi:
 	$(MPIEXEC) -n 2 $(PY) -m mpi4py -m pytest -p no:cacheprovider --color=no -q -m mpi tests

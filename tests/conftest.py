@@ -1,10 +1,27 @@
+import contextlib
+import json
 import os
+import signal
+import subprocess
 import sys
 
 import pytest
 
 os.environ.setdefault("OMPI_ALLOW_RUN_AS_ROOT", "1")
 os.environ.setdefault("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+# Starting MPI writes the singleton's PMIX_*/OMPI_MCA_* variables into this process's
+# environment. A pytest-xdist worker inherits them from the controller, and with them its own MPI
+# start and every mpiexec it launches take themselves for a part of the controller's singleton
+# and fail without a word. So the controller hands down its environment from before MPI in one
+# variable, and a worker puts that environment back before it starts MPI.
+if "CELLMIG_TEST_ENV" in os.environ:
+    _BEFORE_MPI = json.loads(os.environ["CELLMIG_TEST_ENV"])
+    for _k in [k for k in os.environ if k not in _BEFORE_MPI and not k.startswith(("PYTEST_", "CELLMIG_TEST_ENV"))]:
+        del os.environ[_k]
+    os.environ.update(_BEFORE_MPI)
+else:
+    _BEFORE_MPI = dict(os.environ)
+    os.environ["CELLMIG_TEST_ENV"] = json.dumps(_BEFORE_MPI)
 
 from mpi4py import MPI  # noqa: E402
 
@@ -35,20 +52,37 @@ def comm():
 # -- one way to call the `cellmig` command from a test ---------------------------------------
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# the paper's scheme: what `cellmig run` without a config ran before it asked for an accuracy
+# the paper's scheme: a fixed scheme (no accuracy asked), the scene most command tests run
 PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
 CELLMIG = [sys.executable, "-m", "cellmig.cli"]
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-           OMPI_MCA_rmaps_base_oversubscribe="1")
+ENV = dict(_BEFORE_MPI, OMPI_MCA_rmaps_base_oversubscribe="1")
 
 
-def run_cellmig(*args, ranks=1, timeout=300, env=None, cwd=ROOT, check=False, **popen):
+def run_cellmig(*args, ranks=1, timeout=300, env=None, cwd=ROOT, check=False, **run):
     """`cellmig ARGS` as a user types it (under `mpiexec -n RANKS` when ranks > 1): the
-    CompletedProcess, text output. check=True: an exit status other than 0 fails the test
-    with both streams."""
-    import subprocess
+    CompletedProcess, text output. env: the whole environment (default ENV); cwd: where it
+    runs; timeout: seconds until a hung command fails the test; check=True: an exit status
+    other than 0 fails the test with both streams; anything else (input=...) goes to
+    subprocess.run."""
     cmd = (["mpiexec", "-n", str(ranks)] if ranks > 1 else []) + CELLMIG + [str(a) for a in args]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env or ENV, cwd=cwd, **popen)
+    if "input" not in run:        # mpiexec forwards stdin: never the test runner's (xdist talks over it)
+        run["stdin"] = subprocess.DEVNULL
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env or ENV, cwd=cwd, **run)
     if check and r.returncode != 0:
         raise AssertionError(f"{' '.join(cmd)} -> {r.returncode}\n{r.stdout}\n{r.stderr}")
     return r
+
+
+@contextlib.contextmanager
+def hang_guard(seconds):
+    """Fail the test if the block has not ended after `seconds` (a hang, not a timing: the
+    bound is far above what the block takes)."""
+    def hung(*_):
+        raise AssertionError(f"still running after {seconds} s")
+    old = signal.signal(signal.SIGALRM, hung)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)

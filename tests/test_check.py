@@ -1,12 +1,9 @@
 """`cellmig check`: every term a type takes part in, also those off at default parameters,
 and types registered by a module (`--plugin`)."""
 import os
-import subprocess
-import sys
 import textwrap
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+from conftest import ENV, run_cellmig
 
 FLOW = """
     import numpy as np
@@ -49,8 +46,7 @@ FLOW = """
 def check(tmp_path, *args):
     (tmp_path / "my_flows.py").write_text(textwrap.dedent(FLOW))
     env = dict(ENV, PYTHONPATH=str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.run([sys.executable, "-m", "cellmig.cli", "check", *args], capture_output=True, text=True,
-                          env=env, cwd=ROOT, timeout=300)
+    return run_cellmig("check", *args, env=env)
 
 
 def test_check_a_type_registered_by_a_module(tmp_path):
@@ -65,8 +61,7 @@ def test_check_a_type_registered_by_a_module(tmp_path):
 def test_check_finds_a_wrong_tangent_in_a_module_type(tmp_path):
     (tmp_path / "my_flows.py").write_text(textwrap.dedent(FLOW).replace('Param("wrong", None, False', 'Param("wrong", None, True'))
     env = dict(ENV, PYTHONPATH=str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    r = subprocess.run([sys.executable, "-m", "cellmig.cli", "check", "--plugin", "my_flows", "cubic_drag", "--dim", "1"],
-                       capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
+    r = run_cellmig("check", "--plugin", "my_flows", "cubic_drag", "--dim", "1", env=env)
     assert r.returncode == 1 and "FAIL 1D Drag" in r.stdout, r.stdout
 
 

@@ -9,22 +9,10 @@ import time
 
 import numpy as np
 import pytest
+from conftest import CELLMIG, ENV, PAPER, ROOT, run_cellmig
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# the paper's scheme: what `cellmig run` without a config ran before it asked for an accuracy
-PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
 BAD = os.path.join(ROOT, "tests", "bad_configs")
-CELLMIG = [sys.executable, "-m", "cellmig.cli"]
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMPI_MCA_rmaps_base_oversubscribe="1")
 SHORT = ["--set", "time.end=1 h", "--set", "output.every=10", "--set", "output.checkpoint_every=20"]
-
-
-def cellmig(*args, timeout=300, mpi=False, check=False):
-    cmd = (["mpiexec", "-n", "2"] if mpi else []) + CELLMIG + list(args)
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=ENV, cwd=ROOT)
-    if check and r.returncode != 0:
-        raise AssertionError(r.stdout + r.stderr)
-    return r
 
 
 # file, line, what the message must say
@@ -62,7 +50,7 @@ def test_bad_config_is_named_with_file_and_line(name, line, message, capsys):
 
 
 def test_bad_config_via_the_command_is_exit_2_without_traceback(tmp_path):
-    r = cellmig("run", os.path.join(BAD, "wrong_units.yaml"), "-o", str(tmp_path / "r"))
+    r = run_cellmig("run", os.path.join(BAD, "wrong_units.yaml"), "-o", str(tmp_path / "r"))
     assert r.returncode == 2
     assert "wrong_units.yaml:5: model.material.mu: expected a pressure" in r.stderr
     assert "Traceback" not in r.stderr
@@ -80,11 +68,11 @@ def test_set_overrides_with_units_and_their_errors(capsys):
 
 
 def test_schema_and_plugins():
-    r = cellmig("schema", check=True)
+    r = run_cellmig("schema", check=True)
     schema = json.loads(r.stdout)
     mats = schema["properties"]["model"]["properties"]["material"]["oneOf"]
     assert any(m["title"] == "neo_hookean" and "mu" in m["properties"] for m in mats)
-    r = cellmig("plugins", check=True)
+    r = run_cellmig("plugins", check=True)
     assert "neo_hookean" in r.stdout and "kPa" in r.stdout and "[built-in]" in r.stdout
 
 
@@ -95,7 +83,7 @@ def _rows(path):
 
 def test_run_writes_a_complete_folder(tmp_path):
     d = tmp_path / "run"
-    cellmig("run", PAPER, "-o", str(d), "--quiet", *SHORT, check=True)
+    run_cellmig("run", PAPER, "-o", str(d), "--quiet", *SHORT, check=True)
     for f in ("fields.pvd", "history.csv", "profile.csv", "run.json", "config.resolved.yaml", "run.log",
               "expansion.png", "profile.png", "checkpoints/last.h5"):
         assert (d / f).exists(), f
@@ -110,15 +98,15 @@ def test_run_writes_a_complete_folder(tmp_path):
     # which discretisation keys the user wrote differs (the resolved file writes them all)
     a.pop("_given"), b.pop("_given")
     assert a == b
-    r = cellmig("plot", str(d), check=True)
+    r = run_cellmig("plot", str(d), check=True)
     assert "expansion.png" in r.stdout
 
 
 def test_restart_gives_the_uninterrupted_result(tmp_path):
     full, part = tmp_path / "full", tmp_path / "part"
-    cellmig("run", PAPER, "-o", str(full), "-q", "--set", "time.end=2 h", "--set", "output.checkpoint_every=60", check=True)
-    cellmig("run", PAPER, "-o", str(part), "-q", "--set", "time.end=1 h", check=True)
-    cellmig("restart", str(part), "--until", "2 h", "-q", check=True)
+    run_cellmig("run", PAPER, "-o", str(full), "-q", "--set", "time.end=2 h", "--set", "output.checkpoint_every=60", check=True)
+    run_cellmig("run", PAPER, "-o", str(part), "-q", "--set", "time.end=1 h", check=True)
+    run_cellmig("restart", str(part), "--until", "2 h", "-q", check=True)
     a, b = _rows(full / "profile.csv"), _rows(part / "profile.csv")
     ua = np.array([float(r["u_x"]) for r in a])
     ub = np.array([float(r["u_x"]) for r in b])
@@ -157,28 +145,28 @@ def test_sweep_runs_records_failures_and_skips_done_points(tmp_path):
     args = ["sweep", os.path.join(ROOT, "configs", "gradient_i.yaml"), "-o", str(base),
             "--set", "time.end=30 min", "--set", "time.dt_min=60 s", "--set", "solver.snes_rtol=1e-14",
             "--set", "solver.snes_atol=1e-30", "--param", "solver.snes_max_it=1,25"]
-    r = cellmig(*args)
+    r = run_cellmig(*args)
     assert r.returncode == 1                      # one point failed, the other ran on
     rows = {row["point"]: row for row in _rows(base / "summary.csv")}
     assert rows["snes_max_it=1"]["status"] == "failed" and "time step failed" in rows["snes_max_it=1"]["reason"]
     assert rows["snes_max_it=25"]["status"] == "completed"
-    r2 = cellmig(*args)
+    r2 = run_cellmig(*args)
     assert "snes_max_it=25: completed earlier with the same config and versions, skipped" in r2.stdout
     assert "snes_max_it=1: rerun: the earlier run is failed" in r2.stdout
 
 
 def test_sweep_and_run_under_mpi(tmp_path):
     base = tmp_path / "mpisweep"
-    r = cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(base), "--set", "time.end=1 h",
-                "--param", "model.traction.xi=4 Pa,8 Pa", mpi=True, timeout=600)
+    r = run_cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(base), "--set", "time.end=1 h",
+                "--param", "model.traction.xi=4 Pa,8 Pa", ranks=2, timeout=600)
     assert r.returncode == 0, r.stderr
     rows = _rows(base / "summary.csv")
     assert [row["status"] for row in rows] == ["completed", "completed"]
     assert float(rows[1]["x_centroid"]) > float(rows[0]["x_centroid"]) > 0
     assert r.stdout.count("summary:") == 1       # only rank 0 prints
     d = tmp_path / "mpirun"
-    cellmig("run", os.path.join(ROOT, "configs", "membrane_strip.yaml"), "-o", str(d), "-q",
-            "--set", "time.end=30 min", mpi=True, check=True)
+    run_cellmig("run", os.path.join(ROOT, "configs", "membrane_strip.yaml"), "-o", str(d), "-q",
+            "--set", "time.end=30 min", ranks=2, check=True)
     info = json.loads((d / "run.json").read_text())
     assert info["status"] == "completed" and info["mpi_size"] == 2
     assert (d / "fields" / "fields_000000_1.vtu").exists()
@@ -187,9 +175,9 @@ def test_sweep_and_run_under_mpi(tmp_path):
 def test_restart_on_two_ranks(tmp_path):
     full, part = tmp_path / "full", tmp_path / "part"
     cfg = os.path.join(ROOT, "configs", "membrane_strip.yaml")
-    cellmig("run", cfg, "-o", str(full), "-q", "--set", "time.end=40 min", mpi=True, check=True)
-    cellmig("run", cfg, "-o", str(part), "-q", "--set", "time.end=20 min", mpi=True, check=True)
-    cellmig("restart", str(part), "--until", "40 min", "-q", mpi=True, check=True)
+    run_cellmig("run", cfg, "-o", str(full), "-q", "--set", "time.end=40 min", ranks=2, check=True)
+    run_cellmig("run", cfg, "-o", str(part), "-q", "--set", "time.end=20 min", ranks=2, check=True)
+    run_cellmig("restart", str(part), "--until", "40 min", "-q", ranks=2, check=True)
     a, b = _rows(full / "profile.csv"), _rows(part / "profile.csv")
     ua = np.array([float(r["u_x"]) for r in a])
     ub = np.array([float(r["u_x"]) for r in b])
@@ -197,11 +185,10 @@ def test_restart_on_two_ranks(tmp_path):
 
 
 def test_error_on_one_rank_ends_all_ranks_promptly(tmp_path):
-    t0 = time.time()
-    r = cellmig("run", PAPER, "-o", str(tmp_path / "r"), "-q", "--set", "time.end=1 h", "--set",
-                "solver.petsc_options={pc_type: no_such_pc}", mpi=True, timeout=120)
+    # a rank left waiting in a collective would hang: the timeout fails the test then
+    r = run_cellmig("run", PAPER, "-o", str(tmp_path / "r"), "-q", "--set", "time.end=1 h", "--set",
+                    "solver.petsc_options={pc_type: no_such_pc}", ranks=2, timeout=60)
     assert r.returncode != 0
-    assert time.time() - t0 < 60
     assert "no_such_pc" in (r.stderr + r.stdout)
 
 
@@ -213,9 +200,9 @@ def test_sweep_reruns_a_point_whose_resolved_config_changed(tmp_path):
     base = tmp_path / "S"
     args = ["sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(base), *TINY,
             "--param", "model.traction.xi=2 Pa,4 Pa"]
-    cellmig(*args, "--set", "time.end=10 min", check=True)
+    run_cellmig(*args, "--set", "time.end=10 min", check=True)
     short = {r["point"]: float(r["x_centroid"]) for r in _rows(base / "summary.csv")}
-    r = cellmig(*args, "--set", "time.end=20 min", check=True)
+    r = run_cellmig(*args, "--set", "time.end=20 min", check=True)
     assert "skipped" not in r.stdout
     assert "xi=2_Pa: rerun: the config changed (time.end: 600 s -> 1200 s)" in r.stdout, r.stdout
     rows = _rows(base / "summary.csv")
@@ -224,20 +211,20 @@ def test_sweep_reruns_a_point_whose_resolved_config_changed(tmp_path):
         assert float(row["t_end"]) == 1200.0
     info = json.loads((base / "xi=2_Pa" / "run.json").read_text())
     assert info["t"] == 1200.0
-    r = cellmig(*args, "--set", "time.end=20 min", check=True)
+    r = run_cellmig(*args, "--set", "time.end=20 min", check=True)
     assert r.stdout.count("completed earlier with the same config and versions, skipped") == 2, r.stdout
     assert [float(row["x_centroid"]) for row in _rows(base / "summary.csv")] == [float(row["x_centroid"]) for row in rows]
     # a changed cellmig version also reruns: pretend the point ran under another version
     info["fingerprint"]["cellmig"] = "0.0.0-other"
     (base / "xi=2_Pa" / "run.json").write_text(json.dumps(info))
-    r = cellmig(*args, "--set", "time.end=20 min", check=True)
+    r = run_cellmig(*args, "--set", "time.end=20 min", check=True)
     assert "xi=2_Pa: rerun: cellmig 0.0.0-other -> " in r.stdout, r.stdout
     assert "xi=4_Pa: completed earlier" in r.stdout
 
 
 @pytest.mark.parametrize("param", ["model.traction.xi=", "model.traction.xi= , ", "model.traction.xi"])
 def test_sweep_with_no_values_is_an_error(tmp_path, param):
-    r = cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(tmp_path / "S"), "--param", param)
+    r = run_cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(tmp_path / "S"), "--param", param)
     assert r.returncode == 2, r.stdout + r.stderr
     assert "--param" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "S").exists()
@@ -245,7 +232,7 @@ def test_sweep_with_no_values_is_an_error(tmp_path, param):
 
 def test_gamma_on_a_uniform_substrate_is_a_warning_not_a_silent_no_op(tmp_path):
     d = tmp_path / "r"
-    cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=2 min",
+    run_cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=2 min",
             "--set", "model.flow_rule.gamma=0.01 um/(MPa*s)", check=True)
     info = json.loads((d / "run.json").read_text())
     w = [x for x in info["warnings"] if "gamma" in x]
@@ -260,14 +247,14 @@ def test_a_profile_substrate_narrower_than_the_monolayer_is_a_warning(tmp_path):
                    "model:\n  substrate: {type: profile, file: E.csv}\n"
                    "time: {end: 2 min, dt: 60 s}\noutput: {fields: false, figures: false}\n")
     d = tmp_path / "r"
-    cellmig("run", str(cfg), "-o", str(d), "-q", check=True)
+    run_cellmig("run", str(cfg), "-o", str(d), "-q", check=True)
     w = json.loads((d / "run.json").read_text())["warnings"]
     assert any("E.csv covers x in [-100, 100] um" in x and "[-150, 150] um" in x for x in w), w
 
 
 def test_substrate_leaving_its_physical_range_is_in_summary_csv(tmp_path):
     base = tmp_path / "S"
-    cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(base), *TINY, "--set", "time.end=2 min",
+    run_cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(base), *TINY, "--set", "time.end=2 min",
             "--param", "model.substrate.E0=5 kPa,30 kPa", check=True)
     rows = {r["point"]: r for r in _rows(base / "summary.csv")}
     assert "E_s <= 0 under the monolayer" in rows["E0=5_kPa"]["warnings"]
@@ -276,9 +263,9 @@ def test_substrate_leaving_its_physical_range_is_in_summary_csv(tmp_path):
 
 def test_restart_until_not_after_the_checkpoint_warns_and_records_it(tmp_path):
     d = tmp_path / "r"
-    cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=20 min", check=True)
+    run_cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=20 min", check=True)
     hist = (d / "history.csv").read_text()
-    r = cellmig("restart", str(d), "--until", "10 min", "-q")
+    r = run_cellmig("restart", str(d), "--until", "10 min", "-q")
     assert r.returncode == 0
     assert "warning: restart --until 600 s is not after the checkpoint at t = 1200 s: nothing to run" in r.stderr, r.stderr
     info = json.loads((d / "run.json").read_text())
@@ -290,7 +277,7 @@ def test_restart_until_not_after_the_checkpoint_warns_and_records_it(tmp_path):
 def test_progress_to_a_pipe_has_no_carriage_returns_or_ansi_codes(tmp_path):
     """Under mpiexec the ranks' stdout is a pseudo-terminal even when mpiexec's is a pipe."""
     for mpi in (False, True):
-        r = cellmig("run", PAPER, "-o", str(tmp_path / f"r{mpi}"), *TINY, "--set", "time.end=10 min", mpi=mpi, check=True)
+        r = run_cellmig("run", PAPER, "-o", str(tmp_path / f"r{mpi}"), *TINY, "--set", "time.end=10 min", ranks=2 if mpi else 1, check=True)
         assert "\r" not in r.stdout and "\x1b" not in r.stdout, repr(r.stdout[:300])
         assert "status: completed" in r.stdout
 
@@ -334,11 +321,11 @@ def test_restart_from_a_bad_checkpoint_says_which_file_and_what(tmp_path):
     """Truncated, foreign, garbage or other-mesh checkpoints: one line naming the file, exit 2."""
     import shutil
     good = tmp_path / "good"
-    cellmig("run", PAPER, "-o", str(good), "-q", "--set", "time.end=10 min", "--set", "output.figures=false", check=True)
+    run_cellmig("run", PAPER, "-o", str(good), "-q", "--set", "time.end=10 min", "--set", "output.figures=false", check=True)
     ck = good / "checkpoints" / "last.h5"
     blob = ck.read_bytes()
     other = tmp_path / "other"
-    cellmig("run", PAPER, "-o", str(other), "-q", "--set", "time.end=10 min", "--set", "domain.cells=40",
+    run_cellmig("run", PAPER, "-o", str(other), "-q", "--set", "time.end=10 min", "--set", "domain.cells=40",
             "--set", "output.figures=false", check=True)
 
     def damaged(name, write):
@@ -368,33 +355,33 @@ def test_restart_from_a_bad_checkpoint_says_which_file_and_what(tmp_path):
     }
     for name, (write, says) in cases.items():
         d = damaged(name, write)
-        r = cellmig("restart", str(d), "--until", "20 min", "-q")
+        r = run_cellmig("restart", str(d), "--until", "20 min", "-q")
         assert r.returncode == 2, (name, r.stdout, r.stderr)
         assert str(d / "checkpoints" / "last.h5") in r.stderr and says in r.stderr, (name, r.stderr)
         assert "Traceback" not in r.stderr + r.stdout and len(r.stderr.strip().splitlines()) == 1, (name, r.stderr)
     # the untouched run still restarts
-    cellmig("restart", str(good), "--until", "20 min", "-q", check=True)
+    run_cellmig("restart", str(good), "--until", "20 min", "-q", check=True)
 
 
 def test_plot_compare_overlays_runs_labelled_by_what_differs(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     for d, mu in ((a, "2.5 kPa"), (b, "5 kPa")):
-        cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=10 min", "--set", f"model.material.mu={mu}",
+        run_cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=10 min", "--set", f"model.material.mu={mu}",
                 check=True)
     out = tmp_path / "cmp.png"
-    r = cellmig("plot", "--compare", str(a), str(b), "-o", str(out), check=True)
+    r = run_cellmig("plot", "--compare", str(a), str(b), "-o", str(out), check=True)
     assert out.exists() and out.stat().st_size > 10000
     assert "model.material.mu = 2.5 kPa" in r.stdout and "model.material.mu = 5 kPa" in r.stdout, r.stdout
-    r = cellmig("plot", "--compare", str(a), str(tmp_path / "nothing"))
+    r = run_cellmig("plot", "--compare", str(a), str(tmp_path / "nothing"))
     assert r.returncode == 2 and "not a run folder" in r.stderr
 
 
 def test_plot_compare_of_a_sweep_uses_the_swept_values(tmp_path):
     base = tmp_path / "S"
-    r = cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(base), *TINY,
+    r = run_cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(base), *TINY,
                 "--set", "time.end=10 min", "--param", "model.traction.xi=2 Pa,4 Pa", check=True)
     assert "profiles.png: xi = 2 Pa, xi = 4 Pa" in r.stdout, r.stdout
-    r = cellmig("plot", "--compare", str(base), check=True)
+    r = run_cellmig("plot", "--compare", str(base), check=True)
     assert (base / "compare.png").exists()
     assert "xi = 2 Pa" in r.stdout and "xi = 4 Pa" in r.stdout
 
@@ -408,9 +395,8 @@ def test_sweep_reruns_a_point_when_a_plugin_module_changed(tmp_path):
     cfg.write_text("plugins: [mylab]\ndomain: {type: interval, cells: 20}\nmodel:\n  material: {type: my_nh}\n"
                    "time: {end: 2 min}\noutput: {fields: false, figures: false}\n")
     env = dict(ENV, PYTHONPATH=str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    args = CELLMIG + ["sweep", str(cfg), "-o", str(tmp_path / "S"), "--param", "model.material.mu=2 kPa",
-                      "--allow-plugin", "mylab"]
-    run = lambda: subprocess.run(args, capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
+    args = ["sweep", cfg, "-o", tmp_path / "S", "--param", "model.material.mu=2 kPa", "--allow-plugin", "mylab"]
+    run = lambda: run_cellmig(*args, env=env, timeout=120)
     assert run().returncode == 0
     assert "completed earlier" in run().stdout
     lab.write_text(src + "# a changed law\n")
@@ -428,7 +414,7 @@ def test_a_run_without_mpiexec_starts_mpi_as_a_quick_singleton_and_leaves_launch
             "print(c.quick_singleton_mpi()); from mpi4py import MPI; "
             "print(MPI.COMM_WORLD.Get_size(), MPI.COMM_WORLD.allreduce(3), os.environ['OMPI_MCA_pml']); "
             "print(c.quick_singleton_mpi())")
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_MCA_pml", "OMPI_MCA_osc", "OMPI_MCA_ess",
+    env = {k: v for k, v in ENV.items() if not k.startswith(("OMPI_MCA_pml", "OMPI_MCA_osc", "OMPI_MCA_ess",
                                                                       "OMPI_COMM_WORLD", "PMIX_", "PMI_"))}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
     assert out.returncode == 0, out.stderr

@@ -7,26 +7,19 @@ error skipped the collective scatter of the residual and the 2-rank run hung at 
 (the 1-rank run finishes in 5 steps).
 """
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-           OMPI_MCA_rmaps_base_oversubscribe="1")
+from conftest import ROOT, run_cellmig
 SOFT = ["model.material.mu=0.05 kPa", "time.dt=8 h", "solver.line_search=bt"]
 
 
 def _run(tmp_path, ranks):
     out = tmp_path / f"r{ranks}"
-    cmd = ["mpiexec", "-n", str(ranks), sys.executable, "-m", "cellmig.cli", "run",
-           os.path.join(ROOT, "configs", "gradient_ii.yaml"), "-o", str(out), "-q",
-           "--set", "output.fields=false", "--set", "output.figures=false"]
-    for s in SOFT:
-        cmd += ["--set", s]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=90, env=ENV, cwd=ROOT)
+    sets = sum((["--set", s] for s in SOFT), [])
+    r = run_cellmig("run", os.path.join(ROOT, "configs", "gradient_ii.yaml"), "-o", out, "-q", "--set", "output.fields=false",
+                    "--set", "output.figures=false", *sets, ranks=ranks, timeout=90)
     assert r.returncode == 0, r.stdout + r.stderr
     hist = np.genfromtxt(out / "history.csv", delimiter=",", names=True)
     prof = np.genfromtxt(out / "profile.csv", delimiter=",", names=True)

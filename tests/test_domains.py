@@ -14,16 +14,10 @@ from cellmig.config import load_config
 from cellmig.config.schema import ConfigError
 from cellmig.config import load_builtins
 from cellmig.registries import DOMAINS
+from conftest import ENV, ROOT, run_cellmig
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SHAPES = os.path.join(ROOT, "plugins", "cellmig-shapes")
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
 BUILTIN = ("interval", "rectangle", "box", "disc", "rounded_rectangle", "gmsh")
-
-
-def cellmig(env, *args, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "cellmig.cli", *args], capture_output=True, text=True,
-                          env=env, cwd=cwd, timeout=300)
 
 
 @pytest.fixture(scope="module")
@@ -162,12 +156,12 @@ def test_an_uninstalled_plugin_type_is_named_by_the_plugins_own_metadata(tmp_pat
                                         '[project.entry-points."cellmig.domains"]\nridge = "ridge:Ridge"\n')
     cfg = tmp_path / "c.yaml"
     cfg.write_text("domain: {type: ridge}\n")
-    r = cellmig(dict(ENV, CELLMIG_PLUGIN_PATH=str(tmp_path / "sources")), "validate", str(cfg))
+    r = run_cellmig("validate", str(cfg), env=dict(ENV, CELLMIG_PLUGIN_PATH=str(tmp_path / "sources")))
     assert r.returncode == 2
     assert (f"c.yaml:1: domain.type: domain type 'ridge' is provided by the package ridge-shapes "
             f"(pip install {src}), which is not installed") in r.stderr, r.stderr
     cfg.write_text("domain: {type: ridge}\nmodel: {material: {type: no_such_law}}\n")
-    r = cellmig(ENV, "validate", str(cfg))          # without the source: an unknown type, no package named
+    r = run_cellmig("validate", str(cfg), env=ENV)          # without the source: an unknown type, no package named
     assert "unknown domain type 'ridge'" in r.stderr and "provided by" not in r.stderr, r.stderr
 
 
@@ -191,18 +185,18 @@ def _last(folder):
 
 
 def test_the_wound_plugin_installs_is_listed_validated_and_runs_as_two_strips(shapes_env, tmp_path):
-    r = cellmig(shapes_env, "plugins", "--json")
+    r = run_cellmig("plugins", "--json", env=shapes_env)
     assert r.returncode == 0, r.stderr
     wound = next(d for d in json.loads(r.stdout)["domains"] if d["type"] == "wound")
     assert wound["source"] == "cellmig-shapes" and wound["dim"] == 2
     assert wound["regions"] == ["wound", "outer", "bottom", "top"] and wound["leading_edges"] == ["wound"]
-    schema = json.loads(cellmig(shapes_env, "schema").stdout)
+    schema = json.loads(run_cellmig("schema", env=shapes_env).stdout)
     assert "wound" in [v["title"] for v in schema["properties"]["domain"]["oneOf"]]
-    r = cellmig(shapes_env, "validate", os.path.join(SHAPES, "configs", "wound.yaml"))
+    r = run_cellmig("validate", os.path.join(SHAPES, "configs", "wound.yaml"), env=shapes_env)
     assert r.returncode == 0, r.stderr
     bad = tmp_path / "bad.yaml"
     bad.write_text("domain: {type: wound, length: 100 um, gap: 200 um, symmetry: [outer]}\n")
-    r = cellmig(shapes_env, "validate", str(bad))
+    r = run_cellmig("validate", str(bad), env=shapes_env)
     assert r.returncode == 2
     assert "domain.gap: the gap (200 um) must be narrower than the length (100 um)" in r.stderr, r.stderr
     assert "domain.symmetry.0: symmetry planes must be straight sides (a wound's: bottom, top)" in r.stderr
@@ -211,7 +205,7 @@ def test_the_wound_plugin_installs_is_listed_validated_and_runs_as_two_strips(sh
     (tmp_path / "w.yaml").write_text(WOUND)
     (tmp_path / "s.yaml").write_text(STRIP)
     for name in ("w", "s"):
-        r = cellmig(shapes_env, "run", "-q", "-o", str(tmp_path / name), str(tmp_path / f"{name}.yaml"))
+        r = run_cellmig("run", "-q", "-o", str(tmp_path / name), str(tmp_path / f"{name}.yaml"), env=shapes_env)
         assert r.returncode == 0, r.stderr
     w, s = _last(tmp_path / "w"), _last(tmp_path / "s")
     assert s["disp_right"] == pytest.approx(23.17, rel=2e-3)

@@ -8,25 +8,15 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import ENV, PAPER, ROOT, run_cellmig
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# the paper's scheme: what `cellmig run` without a config ran before it asked for an accuracy
-PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
 QUIET = ["--set", "output.fields=false", "-q"]
-
-
-def cellmig(*args):
-    r = subprocess.run([sys.executable, "-m", "cellmig", *args], capture_output=True, text=True, env=ENV, cwd=ROOT,
-                       timeout=300)
-    assert r.returncode == 0, r.stdout + r.stderr
-    return r
 
 
 @pytest.fixture(scope="module")
 def strip_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("strip") / "r"
-    cellmig("run", PAPER, "-o", str(d), "--set", "domain.cells=20", "--set", "time.end=20 min", *QUIET)
+    run_cellmig("run", PAPER, "-o", str(d), "--set", "domain.cells=20", "--set", "time.end=20 min", *QUIET, check=True)
     return d
 
 
@@ -147,8 +137,8 @@ def test_2d_run_has_the_monolayer_map_with_outlines_over_time(tmp_path):
     from cellmig.model.final_cells import OUTLINES
     d = tmp_path / "m"
     nx, ny = 12, 2
-    cellmig("run", "configs/membrane_strip.yaml", "-o", str(d), "--set", f"domain.cells=[{nx}, {ny}]",
-            "--set", "time.end=30 min", *QUIET)
+    run_cellmig("run", "configs/membrane_strip.yaml", "-o", str(d), "--set", f"domain.cells=[{nx}, {ny}]",
+            "--set", "time.end=30 min", *QUIET, check=True)
     info = json.loads((d / "run.json").read_text())
     assert "monolayer.png" in info["figures"] and (d / "monolayer.png").stat().st_size > 10000
     with np.load(d / "final_cells.npz") as z:

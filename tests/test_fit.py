@@ -17,6 +17,7 @@ from cellmig.fit.fitting import fit
 from cellmig.fit.observables import Observer
 from cellmig.fit.parameters import parse_free, with_values
 from cellmig.fit.sensitivity import NotDifferentiable, check_differentiable, run_with_sensitivities
+from conftest import ENV, run_cellmig
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 COLS = ["x_min", "x_max", "x_centroid", "sigma_xx_max"]
@@ -184,8 +185,8 @@ def test_adaptive_and_other_schemes_are_refused():
         check_differentiable(_cfg("configs/gradient_i.yaml", ["time.method=bdf"]))
 
 
-CLI_ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
-CLI_FIT = [sys.executable, "-m", "cellmig.cli", "fit", os.path.join(ROOT, "configs/gradient_i.yaml")]
+CLI_ENV = ENV
+CLI_FIT = ["fit", os.path.join(ROOT, "configs/gradient_i.yaml")]
 
 
 def _edge_data(tmp_path, sets):
@@ -206,9 +207,8 @@ def test_cli_fit(tmp_path):
     env, base = CLI_ENV, CLI_FIT
     sargs = sum((["--set", s] for s in sets), [])
     out = tmp_path / "fit"
-    r = subprocess.run(base + sargs + ["--set", "model.flow_rule.gamma=2e-5 um/(kPa*s)", "--data", str(d),
-                                       "--free", "model.flow_rule.gamma=1e-7 um/(kPa*s)..1e-3 um/(kPa*s)",
-                                       "-o", str(out)], capture_output=True, text=True, env=env, timeout=300)
+    r = run_cellmig(*base, *sargs, "--set", "model.flow_rule.gamma=2e-5 um/(kPa*s)", "--data", d,
+                    "--free", "model.flow_rule.gamma=1e-7 um/(kPa*s)..1e-3 um/(kPa*s)", "-o", out, env=env)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     rec = json.load(open(out / "fit.json"))
     g = rec["parameters"]["model.flow_rule.gamma"]
@@ -219,8 +219,7 @@ def test_cli_fit(tmp_path):
     assert json.load(open(out / "best_run" / "run.json"))["status"] == "completed"
     bad = tmp_path / "bad.csv"
     bad.write_text("t [h],x_max\n0.5,300\n0.25,301\n")
-    r = subprocess.run(base + sargs + ["--data", str(bad), "--free", "model.flow_rule.gamma"],
-                       capture_output=True, text=True, env=env, timeout=120)
+    r = run_cellmig(*base, *sargs, "--data", bad, "--free", "model.flow_rule.gamma", env=env, timeout=120)
     assert r.returncode == 2 and f"{bad}:3: t = 0.25 is not after the previous time" in r.stderr, r.stderr
 
 
@@ -330,8 +329,7 @@ def test_fit_starts_and_gradient_check_run_on_workers_and_match_serial(tmp_path)
     recs = []
     for jobs in ("1", "2"):
         out = tmp_path / f"fit{jobs}"
-        r = subprocess.run(base + args + ["-j", jobs, "-o", str(out)], capture_output=True, text=True, env=env,
-                           timeout=300)
+        r = run_cellmig(*base, *args, "-j", jobs, "-o", out, env=env)
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         recs.append(json.load(open(out / "fit.json")))
     ser, par = recs

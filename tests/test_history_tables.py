@@ -2,22 +2,17 @@
 traction extremes with where they are."""
 import csv
 import math
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+from conftest import run_cellmig
 
 
 def run(tmp_path, *args):
     d = tmp_path / "r"
-    r = subprocess.run([sys.executable, "-m", "cellmig.cli", "run", "-o", str(d), "-q", "--set", "accuracy.target=null", "--set", "output.fields=false",
-                        "--set", "output.figures=false", *args], capture_output=True, text=True, env=ENV, cwd=ROOT,
-                       timeout=300)
+    r = run_cellmig("run", "-o", d, "-q", "--set", "accuracy.target=null", "--set", "output.fields=false",
+                    "--set", "output.figures=false", *args)
     assert r.returncode == 0, r.stderr
     with open(d / "history.csv") as fh:
         return list(csv.DictReader(fh))

@@ -5,17 +5,13 @@ report the committed state: for a viscoelastic law, its relaxed branch.
 """
 import json
 import os
-import subprocess
-import sys
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from mpi4py import MPI
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-           OMPI_MCA_rmaps_base_oversubscribe="1")
+from conftest import ROOT, run_cellmig
 
 
 def test_reported_stress_of_a_held_maxwell_stretch_follows_its_closed_form():
@@ -70,12 +66,9 @@ def test_reported_stress_of_a_held_maxwell_stretch_follows_its_closed_form():
 
 def _run(tmp_path, name, ranks, *sets):
     d = tmp_path / name
-    cmd = (["mpiexec", "-n", str(ranks)] if ranks > 1 else []) + [sys.executable, "-m", "cellmig.cli", "run"]
-    cmd += [os.path.join(ROOT, "configs", "membrane_strip.yaml"), "-o", str(d), "-q", "--set", "time.end=30 min",
-            "--set", "output.figures=false", "--set", "domain.cells=[50, 3]"]
-    for s in sets:
-        cmd += ["--set", s]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=180, env=ENV, cwd=ROOT)
+    more = sum((["--set", s] for s in sets), [])
+    r = run_cellmig("run", os.path.join(ROOT, "configs", "membrane_strip.yaml"), "-o", d, "-q", "--set", "time.end=30 min",
+                    "--set", "output.figures=false", "--set", "domain.cells=[50, 3]", *more, ranks=ranks, timeout=180)
     assert r.returncode == 0, r.stdout + r.stderr
     return d
 

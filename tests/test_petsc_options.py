@@ -1,20 +1,10 @@
 """PETSc's conventions: options from the command line reach PETSc and win over the config."""
 import json
-import os
-import subprocess
-import sys
 
 from cellmig.core import options as petsc_options
+from conftest import PAPER, ROOT, run_cellmig
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# the paper's scheme: what `cellmig run` without a config ran before it asked for an accuracy
-PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
 SHORT = ["--set", "time.end=10 min", "--set", "output.figures=false", "--set", "output.fields=false"]
-
-
-def cellmig(*args):
-    return subprocess.run([sys.executable, "-m", "cellmig.cli", *args], capture_output=True, text=True,
-                          timeout=120, cwd=ROOT)
 
 
 def test_command_line_is_split_between_cellmig_and_petsc():
@@ -32,7 +22,7 @@ def test_command_line_is_split_between_cellmig_and_petsc():
 def test_snes_monitor_and_a_krylov_solver_from_the_command_line_take_effect(tmp_path):
     d = tmp_path / "r"
     # the config asks for a direct solve; the command line wins
-    r = cellmig("run", PAPER, "-o", str(d), "-q", *SHORT, "--set", "solver.petsc_options={ksp_type: preonly, pc_type: lu}",
+    r = run_cellmig("run", PAPER, "-o", str(d), "-q", *SHORT, "--set", "solver.petsc_options={ksp_type: preonly, pc_type: lu}",
                 "-snes_monitor", "-ksp_type", "gmres", "-pc_type", "ilu", "-ksp_view")
     assert r.returncode == 0, r.stderr
     assert "SNES Function norm" in r.stdout
@@ -43,7 +33,7 @@ def test_snes_monitor_and_a_krylov_solver_from_the_command_line_take_effect(tmp_
     assert po["ksp_type"] == {"value": "gmres", "from": "user"} and po["pc_type"]["value"] == "ilu"
     assert po["ts_type"] == {"value": "beuler", "from": "cellmig"}
     # the same answer as the direct solve (GMRES+ILU converges to the solver tolerance)
-    r2 = cellmig("run", PAPER, "-o", str(tmp_path / "direct"), "-q", *SHORT)
+    r2 = run_cellmig("run", PAPER, "-o", str(tmp_path / "direct"), "-q", *SHORT)
     a = json.loads((d / "run.json").read_text())["summary"]
     b = json.loads((tmp_path / "direct" / "run.json").read_text())["summary"]
     assert r2.returncode == 0 and abs(a["x_max"] - b["x_max"]) < 1e-6
@@ -51,7 +41,7 @@ def test_snes_monitor_and_a_krylov_solver_from_the_command_line_take_effect(tmp_
 
 def test_log_view_lands_in_the_run_folder(tmp_path):
     d = tmp_path / "r"
-    r = cellmig("run", PAPER, "-o", str(d), "-q", *SHORT, "--", "-log_view")
+    r = run_cellmig("run", PAPER, "-o", str(d), "-q", *SHORT, "--", "-log_view")
     assert r.returncode == 0, r.stderr
     text = (d / "petsc_log_view.txt").read_text()
     assert "PETSc Performance Summary" in text and "SNESSolve" in text and "TSStep" in text
@@ -85,9 +75,9 @@ def test_a_flag_before_a_positional_path_does_not_take_it():
 
 def test_ts_monitor_and_view_work_and_the_time_span_stays_the_configs(tmp_path):
     d = tmp_path / "r"
-    r = cellmig("run", PAPER, "-o", str(d), "-q", *SHORT, "-ts_monitor", "-ts_view", "-ts_max_step_rejections", "3")
+    r = run_cellmig("run", PAPER, "-o", str(d), "-q", *SHORT, "-ts_monitor", "-ts_view", "-ts_max_step_rejections", "3")
     assert r.returncode == 0, r.stderr
     assert "TS dt 60. time 600." in r.stdout                 # PETSc's monitor line of the 10th step
     assert "TS Object: 1 MPI process" in r.stdout and "maximum number of step rejections=3" in r.stdout
-    r = cellmig("run", PAPER, "-o", str(tmp_path / "x"), "-q", *SHORT, "-ts_max_time", "60")
+    r = run_cellmig("run", PAPER, "-o", str(tmp_path / "x"), "-q", *SHORT, "-ts_max_time", "60")
     assert r.returncode == 2 and "--set time.end=VALUE" in r.stderr and "Traceback" not in r.stderr

@@ -7,11 +7,8 @@ import sys
 import textwrap
 
 import pytest
+from conftest import ENV, PAPER, ROOT, run_cellmig
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# the paper's scheme: what `cellmig run` without a config ran before it asked for an accuracy
-PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
 
 
 def fake_distribution(tmp_path, name, module_src, entry_points):
@@ -27,23 +24,18 @@ def fake_distribution(tmp_path, name, module_src, entry_points):
     return dict(ENV, PYTHONPATH=str(site))
 
 
-def cellmig(env, *args):
-    return subprocess.run([sys.executable, "-m", "cellmig.cli", *args], capture_output=True, text=True, env=env,
-                          cwd=ROOT, timeout=120)
-
-
 def test_broken_plugin_is_reported_and_the_rest_works(tmp_path):
     env = fake_distribution(tmp_path, "broken-lab", "raise ImportError('this plugin is broken on purpose')\n",
                             "[cellmig.materials]\nbroken_law = broken_lab:Law\n")
-    r = cellmig(env, "plugins")
+    r = run_cellmig("plugins", env=env)
     assert r.returncode == 0
     assert "broken_law" in r.stdout and "FAILED to load from broken-lab" in r.stdout
     assert "neo_hookean" in r.stdout
-    r = cellmig(env, "run", PAPER, "-q", "-o", str(tmp_path / "ok"), "--set", "time.end=10 min")
+    r = run_cellmig("run", PAPER, "-q", "-o", str(tmp_path / "ok"), "--set", "time.end=10 min", env=env)
     assert r.returncode == 0, r.stderr                          # a run that does not ask for it goes on
     cfg = tmp_path / "c.yaml"
     cfg.write_text("model:\n  material: {type: broken_law}\n")
-    r = cellmig(env, "validate", str(cfg))
+    r = run_cellmig("validate", str(cfg), env=env)
     assert r.returncode == 2
     assert "c.yaml:2: model.material.type: material type 'broken_law' is provided by broken-lab, which failed to load" in r.stderr
     assert "broken on purpose" in r.stderr and "Traceback" not in r.stderr
@@ -57,7 +49,7 @@ def test_incompatible_plugin_api_gets_a_clear_message(tmp_path):
         """, "[cellmig.materials]\nfuture_law = future_lab:Law\n")
     cfg = tmp_path / "c.yaml"
     cfg.write_text("model:\n  material: {type: future_law}\n")
-    r = cellmig(env, "validate", str(cfg))
+    r = run_cellmig("validate", str(cfg), env=env)
     assert r.returncode == 2
     assert "written for cellmig plugin API 99; this cellmig has API 1" in r.stderr
 
@@ -79,28 +71,29 @@ def test_config_named_module_registers_a_law(tmp_path):
     cfg = tmp_path / "c.yaml"
     cfg.write_text("plugins: [lab.laws]\nmodel:\n  material: {type: stiff_neo_hookean, mu: 4 kPa}\ntime: {end: 10 min}\n")
     env = dict(ENV, PYTHONPATH=str(tmp_path))
-    r = cellmig(env, "run", str(cfg), "-q", "-o", str(tmp_path / "run"), "--allow-plugin", "lab.laws")
+    r = run_cellmig("run", str(cfg), "-q", "-o", str(tmp_path / "run"), "--allow-plugin", "lab.laws", env=env)
     assert r.returncode == 0, r.stderr
     resolved = (tmp_path / "run" / "config.resolved.yaml").read_text()
     assert "stiff_neo_hookean" in resolved and "4 kPa" in resolved
     cfg.write_text("plugins: [lab.no_such_module]\n")
-    r = cellmig(env, "validate", str(cfg), "--allow-plugin", "lab")
+    r = run_cellmig("validate", str(cfg), "--allow-plugin", "lab", env=env)
     assert r.returncode == 2 and "c.yaml:1: plugins.0: cannot import plugin module 'lab.no_such_module'" in r.stderr
 
 
 @pytest.mark.slow
+@pytest.mark.alone      # uninstalls cellmig-lab for a while: no other test may run meanwhile
 def test_without_the_lab_package_cellmig_works_and_names_it(tmp_path):
     pip = [sys.executable, "-m", "pip", "-q"]
     subprocess.run(pip + ["uninstall", "-y", "cellmig-lab"], check=True, capture_output=True)
     try:
-        r = cellmig(ENV, "run", PAPER, "-q", "-o", str(tmp_path / "run"), "--set", "time.end=10 min")
+        r = run_cellmig("run", PAPER, "-q", "-o", str(tmp_path / "run"), "--set", "time.end=10 min", env=ENV)
         assert r.returncode == 0, r.stderr
-        r = cellmig(ENV, "validate", os.path.join(ROOT, "plugins", "cellmig-lab", "configs", "maxwell_strip.yaml"))
+        r = run_cellmig("validate", os.path.join(ROOT, "plugins", "cellmig-lab", "configs", "maxwell_strip.yaml"), env=ENV)
         assert r.returncode == 2
         assert "maxwell_strip.yaml:7: model.material.type: material type 'maxwell_neo_hookean' is provided by the package cellmig-lab" in r.stderr
         assert "not installed" in r.stderr
     finally:
         subprocess.run(pip + ["install", "--no-deps", "--no-build-isolation", "-e", os.path.join(ROOT, "plugins", "cellmig-lab")],
                        check=True, capture_output=True)
-    r = cellmig(ENV, "plugins", "--json")
+    r = run_cellmig("plugins", "--json", env=ENV)
     assert any(d["type"] == "maxwell_neo_hookean" and d["source"] == "cellmig-lab" for d in json.loads(r.stdout)["materials"])

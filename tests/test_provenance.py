@@ -1,31 +1,19 @@
 """run.json as a methods section cites it: solver, mesh, code, plugins, work done, time spent."""
 import json
 import os
-import subprocess
-import sys
 
 import pytest
 
 from test_plugins import fake_distribution
+from conftest import PAPER, ROOT, run_cellmig
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# the paper's scheme: what `cellmig run` without a config ran before it asked for an accuracy
-PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMPI_MCA_rmaps_base_oversubscribe="1")
 TINY = ["--set", "domain.cells=50", "--set", "output.figures=false", "--set", "output.every=5"]
-
-
-def cellmig(*args, mpi=False, env=ENV):
-    cmd = (["mpiexec", "-n", "2"] if mpi else []) + [sys.executable, "-m", "cellmig.cli", *args]
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
-    assert r.returncode == 0, r.stdout + r.stderr
-    return r
 
 
 def test_krylov_iterations_are_counted_for_cellmigs_bdf_stepper_too(tmp_path):
     """BDF steps with cellmig's BDFStepper (the TS is not stepped): its linear solves count."""
     d = tmp_path / "r"
-    cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=10 min", "--set", "time.method=bdf")
+    run_cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=10 min", "--set", "time.method=bdf", check=True)
     info = json.loads((d / "run.json").read_text())
     assert info["solver"]["ts_type"] == "bdf"
     # preonly: one per Newton iteration, of accepted and rejected solves alike
@@ -34,7 +22,7 @@ def test_krylov_iterations_are_counted_for_cellmigs_bdf_stepper_too(tmp_path):
 
 def test_run_json_names_solver_mesh_code_and_time(tmp_path):
     d = tmp_path / "r"
-    cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=10 min")
+    run_cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=10 min", check=True)
     info = json.loads((d / "run.json").read_text())
     # the solver as PETSc set it up: a 200-unknown strip on 1 rank is PETSc's own LU
     assert info["solver"]["ksp_type"] == "preonly" and info["solver"]["pc_type"] == "lu"
@@ -62,8 +50,8 @@ def test_run_json_names_solver_mesh_code_and_time(tmp_path):
 
 def test_two_ranks_record_mumps_and_the_gmsh_version(tmp_path):
     d = tmp_path / "r"
-    cellmig("run", os.path.join(ROOT, "configs", "disc_gradient.yaml"), "-o", str(d), "-q",
-            "--set", "domain.cell_size=50 um", "--set", "time.end=10 min", "--set", "output.figures=false", mpi=True)
+    run_cellmig("run", os.path.join(ROOT, "configs", "disc_gradient.yaml"), "-o", str(d), "-q",
+            "--set", "domain.cell_size=50 um", "--set", "time.end=10 min", "--set", "output.figures=false", ranks=2, check=True)
     info = json.loads((d / "run.json").read_text())
     assert info["solver"]["factor_solver_type"] == "mumps" and info["mpi_size"] == 2
     import gmsh
@@ -73,9 +61,9 @@ def test_two_ranks_record_mumps_and_the_gmsh_version(tmp_path):
 
 def test_a_restart_adds_a_segment(tmp_path):
     d = tmp_path / "r"
-    cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=10 min")
+    run_cellmig("run", PAPER, "-o", str(d), "-q", *TINY, "--set", "time.end=10 min", check=True)
     first = json.loads((d / "run.json").read_text())
-    cellmig("restart", str(d), "--until", "20 min", "-q")
+    run_cellmig("restart", str(d), "--until", "20 min", "-q", check=True)
     info = json.loads((d / "run.json").read_text())
     segs = info["segments"]
     assert len(segs) == 2
@@ -98,11 +86,10 @@ def test_restart_without_the_plugin_names_its_package(tmp_path):
     cfg.write_text("domain: {type: interval, cells: 20}\nmodel:\n  material: {type: soft_neo_hookean}\n"
                    "time: {end: 2 min}\noutput: {fields: false, figures: false}\n")
     d = tmp_path / "r"
-    cellmig("run", str(cfg), "-o", str(d), "-q", env=env)
+    run_cellmig("run", str(cfg), "-o", str(d), "-q", env=env, check=True)
     info = json.loads((d / "run.json").read_text())
     assert info["types"]["model.material"]["package"] == "soft-lab"
     assert info["types"]["model.material"]["version"] == "1.0"
-    r = subprocess.run([sys.executable, "-m", "cellmig.cli", "restart", str(d), "--until", "4 min"],
-                       capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=120)
+    r = run_cellmig("restart", d, "--until", "4 min", timeout=120)
     assert r.returncode == 2
     assert "model.material type 'soft_neo_hookean' came from the package soft-lab 1.0, which is not installed" in r.stderr, r.stderr

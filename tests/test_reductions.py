@@ -1,6 +1,5 @@
 """The reduction chain (strip = membrane = thin slab) and the stability of the mixed solid."""
 import os
-import time
 
 import numpy as np
 import pytest
@@ -25,9 +24,8 @@ COMMON = ["time.dt=20 min", "discretisation.degree=2"]
 def _run(name, sets):
     cfg, _ = load_config(os.path.join(CONFIGS, name), COMMON + sets)
     sim = Simulation(cfg, None)
-    t0 = time.perf_counter()
     sim.run()
-    return sim.summary(), time.perf_counter() - t0, sim.layout.nglobal
+    return sim.summary(), sim.layout.nglobal
 
 
 @pytest.mark.slow
@@ -40,9 +38,6 @@ def test_strip_membrane_and_thin_slab_agree():
         for k in ("x_min", "x_max"):
             assert abs(other[k] / ref[k] - 1) < 5e-3, (k, other[k], ref[k])
         assert abs((other["x_max"] - 250) / (ref["x_max"] - 250) - 1) < 5e-3   # the displacement itself
-    print("\nreduction chain (8 h, dt 20 min, P2): "
-          + ", ".join(f"{n}: x_max {r[0]['x_max']:.3f} um, {r[1]:.2f} s, {r[2]} dofs"
-                      for n, r in (("strip", strip), ("membrane", memb), ("slab", slab))))
 
 
 def _blocks(n, degree_u):

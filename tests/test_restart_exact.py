@@ -13,7 +13,7 @@ import pytest
 
 from cellmig.core.checkpoint import find
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from conftest import ROOT, run_cellmig
 MAXWELL = os.path.join(ROOT, "plugins", "cellmig-lab", "configs", "maxwell_strip.yaml")
 
 BASE = ["time.end=40 min", "time.dt=60 s", "domain.cells=60", "output.every=7", "output.figures=false",
@@ -166,17 +166,6 @@ def test_bdf_restart_used_to_restart_the_history(tmp_path, comm):
     assert not np.array_equal(fa["u"][1], fb["u"][1])
 
 
-def _cli(n, *args):
-    import subprocess
-    import sys
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMPI_MCA_rmaps_base_oversubscribe="1")
-    cmd = ["mpiexec", "-n", str(n), sys.executable, "-m", "cellmig.cli"] + list(args)
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
-    assert r.returncode == 0, r.stdout + r.stderr
-    return r
-
-
 @pytest.mark.parametrize("ranks", [(2, 1), (1, 3)], ids=["2to1", "1to3"])
 def test_restart_on_another_number_of_ranks(tmp_path, ranks):
     """Checkpoint on n ranks (BDF2: history and internal state), continue on m: the
@@ -186,10 +175,10 @@ def test_restart_on_another_number_of_ranks(tmp_path, ranks):
     for s in BASE[1:] + ["time.method=bdf", "time.order=2", "model.material.tau=10 min"]:
         sets += ["--set", s]
     full, part = tmp_path / "full", tmp_path / "part"
-    _cli(m, "run", MAXWELL, "-o", str(full), "-q", "--set", "time.end=40 min", *sets)
-    _cli(n, "run", MAXWELL, "-o", str(part), "-q", "--set", "time.end=20 min", *sets)
+    run_cellmig("run", MAXWELL, "-o", str(full), "-q", "--set", "time.end=40 min", *sets, ranks=m, check=True)
+    run_cellmig("run", MAXWELL, "-o", str(part), "-q", "--set", "time.end=20 min", *sets, ranks=n, check=True)
     assert (part / "checkpoints" / "last.h5").exists()
-    _cli(m, "restart", str(part), "--until", "40 min", "-q")
+    run_cellmig("restart", str(part), "--until", "40 min", "-q", ranks=m, check=True)
     _, ha = _history(full / "history.csv")
     _, hb = _history(part / "history.csv")
     assert ha.shape == hb.shape

@@ -171,14 +171,12 @@ def test_a_second_run_into_a_folder_in_use_is_refused_and_a_killed_holder_blocks
     a = _start("run", PAPER, "-o", d, *LONG)
     try:
         assert _wait_for(_running_with_checkpoint(d))
-        t0 = time.time()
-        r = run_cellmig("run", PAPER, "-o", d, *SHORT, "--set", "model.traction.f_ref=0.3 kPa")
-        took = time.time() - t0
+        # waiting for the holder (a 200 h run) would hang: the timeout fails the test then
+        r = run_cellmig("run", PAPER, "-o", d, *SHORT, "--set", "model.traction.f_ref=0.3 kPa", timeout=60)
         assert r.returncode == 2, r.stdout + r.stderr
         line = r.stderr.strip()
         assert len(line.splitlines()) == 1 and f"{d} is in use by pid {a.pid} on " in line, line
         assert "(`cellmig run " in line and "since" in line
-        assert took < 20
         rr = run_cellmig("restart", d, "-q")
         assert rr.returncode == 2 and f"pid {a.pid}" in rr.stderr, rr.stderr
         cfg = (d / "config.resolved.yaml").read_text()

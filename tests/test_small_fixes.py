@@ -1,23 +1,17 @@
 """Small things that were wrong (issue: one rank's trouble is every rank's, item 7)."""
 import json
-import os
-import subprocess
-import sys
 
 import pytest
 
 from cellmig.config import ConfigError, load_config
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# the paper's scheme: what `cellmig run` without a config ran before it asked for an accuracy
-PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
+from conftest import PAPER, run_cellmig
 
 
 def test_run_json_mpi_string_is_the_library_version_without_nul(tmp_path):
     from mpi4py import MPI
-    r = subprocess.run([sys.executable, "-m", "cellmig.cli", "run", PAPER, "-o", str(tmp_path / "r"), "-q",
-                        "--set", "time.end=10 min", "--set", "output.figures=false"],
-                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    r = run_cellmig("run", PAPER, "-o", tmp_path / "r", "-q", "--set", "time.end=10 min", "--set", "output.figures=false",
+                    timeout=120)
     assert r.returncode == 0, r.stderr
     info = json.loads((tmp_path / "r" / "run.json").read_text())
     assert "\x00" not in info["mpi"]

@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from conftest import ENV, ROOT
 CONFIGS = os.path.join(ROOT, "configs")
 MEMBRANE = ("membrane_strip.yaml", ["domain.cells=[40, 4]", "time.dt=60 s", "time.end=180 s"])
 SLAB = ("slab_strip.yaml", ["domain.cells=[10, 1, 1]", "time.dt=10 min", "time.end=20 min"])
@@ -285,9 +285,7 @@ def _worker(out):
 
 
 def test_one_two_three_ranks_agree(tmp_path):
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMPI_MCA_rmaps_base_oversubscribe="1",
-               PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(ENV, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.pop("CELLMIG_DIRECT_MAX_DOFS", None)
     res = {}
     for n in (1, 2, 3):

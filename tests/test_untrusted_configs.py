@@ -1,12 +1,10 @@
 """A config, or a run folder, from someone else: it must not run code or write files outside
 its run unless the user asked for that on the command line (issue 30, items 1-3)."""
 import os
-import subprocess
-import sys
 
 import pytest
 
-from conftest import ENV, PAPER, ROOT, run_cellmig
+from conftest import ENV, PAPER, run_cellmig
 
 SHORT = ["--set", "time.end=10 min", "--set", "output.figures=false"]
 
@@ -147,8 +145,7 @@ def test_a_module_beside_the_config_is_not_imported_under_python_m_cellmig(tmp_p
     if os.environ.get("PYTHONPATH"):      # the tree under test, never the config's folder
         env["PYTHONPATH"] = os.environ["PYTHONPATH"]
     for extra in ([], ["--allow-plugin", "beside"]):
-        r = subprocess.run([sys.executable, "-m", "cellmig", "validate", "c.yaml", *extra], cwd=tmp_path, env=env,
-                           capture_output=True, text=True, timeout=120)
+        r = run_cellmig("validate", "c.yaml", *extra, cwd=tmp_path, env=env, timeout=120)
         assert r.returncode == 2 and not (tmp_path / "MARK").exists(), (extra, r.stdout, r.stderr)
     # allowed, but the current directory is not on sys.path: the module is not found, and said so
     assert "No module named 'beside'" in r.stderr and "PYTHONPATH=." in r.stderr, r.stderr
