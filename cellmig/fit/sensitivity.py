@@ -35,6 +35,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from cellmig.config.settings import section
 from cellmig.core.assembler import Assembler
 from cellmig.model.parts import FREE_BOUNDARY, build_parts, terms_for
 
@@ -47,12 +48,12 @@ class NotDifferentiable(ValueError):
 
 
 def check_differentiable(cfg: dict) -> None:
-    tc = cfg["time"]
-    method = str(tc.get("method", "beuler")).lower()
+    tc = section(cfg, "time")
+    method = tc.method.lower()
     if method not in ("beuler", "backward_euler", "be"):
         raise NotDifferentiable(f"time.method {method!r}: cellmig fit differentiates fixed-step backward Euler "
                                 "only (the paper's scheme); use --set time.method=beuler")
-    if tc.get("adaptive"):
+    if tc.adaptive:
         raise NotDifferentiable("time.adaptive is true: adaptive steps make the fitted quantities jump with the "
                                 "parameters (the accepted step sizes change discontinuously), so their gradients "
                                 "are not defined; fit with fixed steps (--set time.adaptive=false) and a dt that "

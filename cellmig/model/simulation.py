@@ -19,6 +19,7 @@ from mpi4py import MPI
 
 from cellmig.model import diagnostics
 from cellmig.config import run_files
+from cellmig.config.settings import settings, typed_section
 from cellmig.model.checkpointing import Checkpointer
 from cellmig.core import checkpoint
 from cellmig.core import options as petsc_options
@@ -32,7 +33,7 @@ class Interrupted(RuntimeError):
     pass
 
 
-def graded_start(tc: dict, t_from: float, t_end: float, samples: int = 8) -> list[float]:
+def graded_start(time: dict, t_from: float, t_end: float, samples: int = 8) -> list[float]:
     """The step times of a graded start (time.grading > 1, fixed steps): t_k = span·(k/m)^γ,
     m = round(γ·span/dt), so that the last graded step is about dt. After a jump at t = 0
     (the polarisation at the leading edges) uniform steps lose the scheme's order; graded
@@ -40,13 +41,14 @@ def graded_start(tc: dict, t_from: float, t_end: float, samples: int = 8) -> lis
     second time: the coarsened companions of the error estimate are nested. The report times
     k·end/samples inside the span are steps too (the estimate samples there), so that a run
     with outputs steps as its companions do."""
-    g = float(tc.get("grading", 1.0) or 1.0)
-    if g <= 1.0 or tc.get("adaptive"):
+    tc = typed_section("time", time)
+    g = tc.grading or 1.0
+    if g <= 1.0 or tc.adaptive:
         return []
-    span = float(tc.get("grading_span") or float(tc["end"]) / 8.0)
-    m = max(1, round(g * span / float(tc["dt"])))
+    span = tc.grading_span or tc.end / 8.0
+    m = max(1, round(g * span / tc.dt))
     # span itself too: the uniform steps after it start there
-    end = float(tc["end"])
+    end = tc.end
     marks = [end * k / samples for k in range(1, samples) if end * k / samples < span]
     return [x for x in [span * (k / m) ** g for k in range(1, m + 1)] + marks if t_from < x < t_end]
 
@@ -134,19 +136,16 @@ class Simulation:
 
     # -- run -----------------------------------------------------------------------------
     def time_settings(self, t_end: float) -> TimeSettings:
-        tc = self.cfg["time"]
-        sc = self.cfg.get("solver", {})
+        typed = settings(self.cfg)
+        tc, sc = typed.time, typed.solver
         return TimeSettings(
-            t_start=self.t, t_end=t_end, dt=float(tc["dt"]), method=tc.get("method", "beuler"),
-            order=int(tc.get("order", 2)), theta=float(tc.get("theta", 0.5)),
-            adaptive=bool(tc.get("adaptive", False)), atol=float(tc.get("atol", 1e-4)),
-            rtol=float(tc.get("rtol", 1e-4)), dt_min=tc.get("dt_min"), dt_max=tc.get("dt_max"),
-            line_search=sc.get("line_search", "bt"), snes_rtol=float(sc.get("snes_rtol", 1e-10)),
-            snes_atol=float(sc.get("snes_atol", 1e-10)), snes_max_it=int(sc.get("snes_max_it", 25)),
-            update_tolerance=(float(sc["update_tolerance"]) if sc.get("update_tolerance") else None),
+            t_start=self.t, t_end=t_end, dt=tc.dt, method=tc.method, order=tc.order, theta=tc.theta,
+            adaptive=tc.adaptive, atol=tc.atol, rtol=tc.rtol, dt_min=tc.dt_min, dt_max=tc.dt_max,
+            line_search=sc.line_search, snes_rtol=sc.snes_rtol, snes_atol=sc.snes_atol, snes_max_it=sc.snes_max_it,
+            update_tolerance=sc.update_tolerance or None,
             # a config's viewer files land in the run folder (none without one), never on cellmig's
             # own files there nor on one the run did not write: core/options.py
-            options=petsc_options.confine(dict(sc.get("petsc_options", {}) or {}), self.outdir, self.comm,
+            options=petsc_options.confine(sc.petsc_options or {}, self.outdir, self.comm,
                                           reserved=run_files.reserved, own=lambda: _recorded(self.outdir)),
         )
 
@@ -181,6 +180,7 @@ class Simulation:
             return self._after_step(step0 + step, t, dt, Xv, its, t_end, every, ck_every, on_step)
 
         self._interrupted = False
+        self._failure = None
         info = self._integrate(ts, monitor, stops)
         info["wall"] = time.perf_counter() - start
         info["steps_taken"] = self.step - step0
@@ -233,7 +233,6 @@ class Simulation:
     def _integrate(self, ts, monitor, stops) -> dict:
         """ts.run with what PETSc used kept for run.json and the integrator's state kept for a
         checkpoint; a failed step names the run's step count."""
-        self._failure = None
         krylov_before = self.krylov_iterations
         collective_end = False
         try:
@@ -257,6 +256,7 @@ class Simulation:
                 self.checkpoints.live = None
                 ts.destroy()
         return info
+
     def _open_outputs(self):
         """The field writer, and at the run's start a fresh history with its row 0 (and fields)."""
         rec = self.recorder
@@ -267,7 +267,6 @@ class Simulation:
             self._record(0, 0.0, 0, self.local_solution())
             if rec.series:
                 self._write_fields()
-
 
     # -- outputs -------------------------------------------------------------------------
     @_timed_output
