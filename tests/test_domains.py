@@ -1,6 +1,7 @@
 """Domains are registered types: the built-in shapes declare what the schema and the scene
 builder need, and a third-party shape (plugins/cellmig-shapes: a wound, two sheets either side
-of a gap) installs from its folder, is listed, validated and run like a built-in one."""
+of a gap) installs from its folder, is listed, validated and run like a built-in one. A box's
+height has one source; a gmsh .geo file gives its named regions and its area."""
 import ast
 import csv
 import json
@@ -8,10 +9,15 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
+from mpi4py import MPI
 
 from cellmig.config import load_config
 from cellmig.config.schema import ConfigError
+from cellmig.core import gmsh_io
+from cellmig.core.fields import DirichletBC, Field, FieldLayout
+from cellmig.core.problem import Problem
 from cellmig.config import load_builtins
 from cellmig.registries import DOMAINS
 from conftest import ENV, ROOT, run_cellmig
@@ -215,3 +221,41 @@ def test_the_wound_plugin_installs_is_listed_validated_and_runs_as_two_strips(sh
     info = json.load(open(tmp_path / "w" / "run.json"))
     assert info["mesh"]["generator"].endswith("(cellmig-shapes wound)")
     assert info["types"]["domain"]["type"] == "wound" and info["types"]["domain"]["package"] == "cellmig-shapes"
+
+
+def _box(tmp_path, dom_h=None, model_h=None):
+    dom = "domain: {type: box, length: 100 um, width: 10 um, cells: [4, 1, 1]"
+    dom += f", height: {dom_h}}}\n" if dom_h else "}\n"
+    text = dom + "model:\n  reduction: {type: solid}\n" + (f"  height: {model_h}\n" if model_h else "")
+    p = tmp_path / "box.yaml"
+    p.write_text(text + "time: {end: 1 h, dt: 10 min}\n")
+    return str(p)
+
+
+def test_box_height_and_model_height_have_one_source(tmp_path):
+    cfg, _ = load_config(_box(tmp_path, dom_h="4 um"), [])
+    assert cfg["model"]["height"] == 4.0 and cfg["domain"]["height"] == 4.0
+    cfg, _ = load_config(_box(tmp_path, model_h="5 um"), [])
+    assert cfg["model"]["height"] == 5.0 and cfg["domain"]["height"] == 5.0
+    cfg, _ = load_config(_box(tmp_path, dom_h="6 um", model_h="6 um"), [])
+    assert cfg["model"]["height"] == 6.0
+    with pytest.raises(ConfigError) as exc:
+        load_config(_box(tmp_path, dom_h="4 um", model_h="6 um"), [])
+    msg = str(exc.value)
+    assert "box.yaml:" in msg and "model.height" in msg and "differs from domain.height (4 um)" in msg
+
+
+def test_gmsh_geo_file(tmp_path):
+    geo = tmp_path / "square.geo"
+    geo.write_text("""
+        SetFactory("OpenCASCADE");
+        Rectangle(1) = {0, 0, 0, 100, 40};
+        Physical Curve("rim") = {1, 2, 3, 4};
+        Physical Surface("sheet") = {1};
+        Mesh.MeshSizeMax = 10;
+        """)
+    mesh = gmsh_io.load(MPI.COMM_WORLD, str(geo), 2)
+    assert mesh.boundary_regions == ["rim"] and mesh.cell_regions == ["sheet"]
+    lay = FieldLayout(mesh, [Field("c", 1, 2)], [DirichletBC("c", "rim", 1.0)])
+    area = mesh.comm.allreduce(float(np.abs(Problem(lay, []).assembler.wdet).sum()) if mesh.ncells else 0.0)
+    assert abs(area - 4000.0) < 1e-8

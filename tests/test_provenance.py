@@ -93,3 +93,14 @@ def test_restart_without_the_plugin_names_its_package(tmp_path):
     r = run_cellmig("restart", d, "--until", "4 min", timeout=120)
     assert r.returncode == 2
     assert "model.material type 'soft_neo_hookean' came from the package soft-lab 1.0, which is not installed" in r.stderr, r.stderr
+
+
+def test_run_json_mpi_string_is_the_library_version_without_nul(tmp_path):
+    from mpi4py import MPI
+    r = run_cellmig("run", PAPER, "-o", tmp_path / "r", "-q", "--set", "time.end=10 min", "--set", "output.figures=false",
+                    timeout=120)
+    assert r.returncode == 0, r.stderr
+    info = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert "\x00" not in info["mpi"]
+    assert info["mpi"] == MPI.Get_library_version().replace("\x00", "").strip()
+    assert info["mpi_standard"] == "{}.{}".format(*MPI.Get_version())

@@ -12,7 +12,11 @@ import sys
 import numpy as np
 import pytest
 
+from mpi4py import MPI
+
+from cellmig.core.timestepping import TimeIntegrator, TimeSettings
 from conftest import ENV, ROOT
+import mms
 CONFIGS = os.path.join(ROOT, "configs")
 MEMBRANE = ("membrane_strip.yaml", ["domain.cells=[40, 4]", "time.dt=60 s", "time.end=180 s"])
 SLAB = ("slab_strip.yaml", ["domain.cells=[10, 1, 1]", "time.dt=10 min", "time.end=20 min"])
@@ -307,3 +311,20 @@ def test_one_two_three_ranks_agree(tmp_path):
 
 if __name__ == "__main__" and sys.argv[1:2] == ["--worker"]:
     _worker(sys.argv[2])
+
+
+def test_fieldsplit_splits_by_field_name():
+    """-pc_type fieldsplit with per-field options by the section's field names (c, v)."""
+    prob, ex = mms.build(MPI.COMM_WORLD, 2, 8, 1, transient=True)
+    X = mms.initial_vector(prob, 0.0, ex)
+    opts = {"ksp_type": "gmres", "ksp_rtol": 1e-12, "pc_type": "fieldsplit", "pc_fieldsplit_type": "multiplicative",
+            "fieldsplit_c_ksp_type": "preonly", "fieldsplit_c_pc_type": "lu",
+            "fieldsplit_v_ksp_type": "preonly", "fieldsplit_v_pc_type": "lu"}
+    ts = TimeIntegrator(prob, TimeSettings(t_end=0.1, dt=0.05, options=opts))
+    ts.run(X)
+    pc = ts.ts.getSNES().getKSP().getPC()
+    assert pc.getType() == "fieldsplit"
+    prefixes = [k.getOptionsPrefix() for k in pc.getFieldSplitSubKSP()]
+    assert any(p.endswith("fieldsplit_c_") for p in prefixes) and any(p.endswith("fieldsplit_v_") for p in prefixes)
+    e = mms.l2_errors(prob, prob.local_solution(X, 0.1), 0.1, ex)
+    assert max(e) < 5e-3
