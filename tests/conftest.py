@@ -55,7 +55,10 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # the paper's scheme: a fixed scheme (no accuracy asked), the scene most command tests run
 PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
 CELLMIG = [sys.executable, "-m", "cellmig.cli"]
-ENV = dict(_BEFORE_MPI, OMPI_MCA_rmaps_base_oversubscribe="1")
+# oversubscribe: -n 3 on two cores; yield when idle: two xdist workers' mpiexec jobs share the two
+# cores without either knowing, and ranks spinning in a wait would starve the others (polling only:
+# the numbers do not change)
+ENV = dict(_BEFORE_MPI, OMPI_MCA_rmaps_base_oversubscribe="1", OMPI_MCA_mpi_yield_when_idle="1")
 
 
 def run_cellmig(*args, ranks=1, timeout=300, env=None, cwd=ROOT, check=False, **run):
@@ -65,8 +68,6 @@ def run_cellmig(*args, ranks=1, timeout=300, env=None, cwd=ROOT, check=False, **
     other than 0 fails the test with both streams; anything else (input=...) goes to
     subprocess.run."""
     cmd = (["mpiexec", "-n", str(ranks)] if ranks > 1 else []) + CELLMIG + [str(a) for a in args]
-    if "input" not in run:        # mpiexec forwards stdin: never the test runner's (xdist talks over it)
-        run["stdin"] = subprocess.DEVNULL
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env or ENV, cwd=cwd, **run)
     if check and r.returncode != 0:
         raise AssertionError(f"{' '.join(cmd)} -> {r.returncode}\n{r.stdout}\n{r.stderr}")
