@@ -341,9 +341,9 @@ WITHOUT_PETSC = ("validate", "schema", "plugins", "plot")
 
 
 # Open MPI's start-up as a singleton (a run without mpiexec): by default it initialises UCX
-# (pml and osc) and contacts a daemon, 0.35–0.55 s of a 1D run's whole process (measured,
-# Open MPI 4.1.4); the shared-memory ob1 pml, no UCX one-sided component and an isolated
-# singleton start in 0.04–0.07 s. One process needs none of what is skipped (a singleton
+# (pml and osc) and contacts a daemon, a large part of a 1D run's whole process; the
+# shared-memory ob1 pml, no UCX one-sided component and an isolated singleton start in a
+# fraction of that (docs/accuracy.md, "Start-up"). One process needs none of what is skipped (a singleton
 # would need the daemon only to spawn processes; cellmig's local workers are started by
 # ProcessPoolExecutor, not MPI_Comm_spawn). Under mpiexec, and where the user set them,
 # nothing is changed.

@@ -114,12 +114,12 @@ class Plan:
 
 def plan(cfg: dict, samples: int = DEFAULT_SAMPLES) -> Plan:
     t2 = coarsened_time(cfg, 2)
-    two = two_steps_per_interval(cfg, samples)
-    time_triple = (coarsened_time(cfg, 0.5), cfg, t2) if two else (cfg, t2, coarsened_time(cfg, 4))
+    two_steps = two_steps_per_interval(cfg, samples)
+    time_triple = (coarsened_time(cfg, 0.5), cfg, t2) if two_steps else (cfg, t2, coarsened_time(cfg, 4))
     refines = one_dimensional(cfg)
     # at two steps per interval the space companions step as the run does: at 2 dt they
     # would take one step per report interval
-    at = cfg if two else t2
+    at = cfg if two_steps else t2
     space = ((coarsened_space(at, 0.5), at, coarsened_space(at, 2)) if refines
              else (at, coarsened_space(at, 2), coarsened_space(at, 4)))
-    return Plan(cfg, samples, two, refines, time_triple, space, coarsened_time(cfg, 0.5))
+    return Plan(cfg, samples, two_steps, refines, time_triple, space, coarsened_time(cfg, 0.5))

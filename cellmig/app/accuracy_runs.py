@@ -105,8 +105,8 @@ def comparison_points(sim, n: int) -> np.ndarray:
 
 
 def weight(cfg: dict) -> float:
-    """A run's relative cost, for sharing companions out: its steps × (1 + cells / 200)
-    (a 1D step's cost is mostly a fixed overhead; in 2D/3D the cells dominate)."""
+    """A run's relative work, for sharing companions out: its steps × (1 + cells / 200)
+    (a 1D step's work is mostly a fixed overhead; in 2D/3D the cells dominate)."""
     t = cfg["time"]
     steps = float(t["end"]) / float(t.get("dt") or t["end"])
     cells = cfg.get("domain", {}).get("cells")

@@ -220,8 +220,8 @@ class RunFolder:
     def progress(self, t, t_end, dt, its, step, wall, steps_done=None, dt_nominal=None):
         """One progress line. The ETA: with fixed steps (`dt_nominal`) the wall time per step
         so far times the steps left — a step costs about the same at any size, and a graded
-        start's first steps are tiny, so the share of time done would overstate it (measured:
-        871 s predicted after the first step of a 3 s run); else by the share of time done."""
+        start's first steps are tiny, so the share of time done would overstate it many times
+        over; else by the share of time done."""
         if self.rank != 0 or self.quiet:
             return
         frac = t / t_end if t_end else 1.0
