@@ -21,7 +21,7 @@ test: setup
 # test that uninstalls a plugin package for a while
 test-serial:
 	$(PYTEST) -q -n 2 --dist worksteal -m "not alone" tests plugins/cellmig-lab/tests plugins/cellmig-axisym/tests
-	$(PYTEST) -q -m alone tests
+	$(PYTEST) -q -m alone tests/test_plugins.py
 
 test-mpi:
 	$(MPIEXEC) -n 2 $(PY) -m mpi4py -m pytest -p no:cacheprovider --color=no -q -m mpi tests
