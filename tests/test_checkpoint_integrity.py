@@ -1,5 +1,5 @@
 """Checkpoints that cannot be lost or silently wrong: a full disk at a checkpoint, many
-checkpointing processes at once, damaged files (issue 30, items 8, 9 and 13).
+checkpointing processes at once, damaged files.
 
 A checkpoint's datasets each carry a checksum (a sum over the global element indices, so a
 file written on 2 ranks is checked on 1 or 3); a damaged file is one line naming the file and
@@ -31,7 +31,7 @@ def _errors(stderr):
     return [ln for ln in stderr.splitlines() if ln.startswith(("error:", "warning:", "cellmig:"))]
 
 
-# -- item 8: a full disk at an HDF5 checkpoint ----------------------------------------------------
+# -- a full disk at an HDF5 checkpoint ----------------------------------------------------
 @pytest.fixture
 def small_disk(tmp_path):
     mnt = tmp_path / "small"
@@ -91,7 +91,7 @@ def test_a_full_disk_met_inside_the_hdf5_write_also_ends_cleanly(small_disk):
     assert (run / "checkpoints" / "last.h5").read_bytes() == before
 
 
-# -- item 9: many checkpointing processes at once ------------------------------------------------
+# -- many checkpointing processes at once ------------------------------------------------
 def test_many_concurrent_checkpointing_runs_do_not_disturb_each_other(tmp_path):
     """One-process runs started alone are isolated MPI singletons, which share one session
     directory: OMPIO's shared-file-pointer component put a file there at every checkpoint.
@@ -112,7 +112,7 @@ def test_many_concurrent_checkpointing_runs_do_not_disturb_each_other(tmp_path):
         assert json.load(open(tmp_path / f"r{i}" / "run.json"))["status"] == "completed"
 
 
-# -- item 13: damaged checkpoints ----------------------------------------------------------------
+# -- damaged checkpoints ----------------------------------------------------------------
 def _dataset(path, group, name):
     """A dataset of an HDF5 checkpoint, read with PETSc as cellmig writes it."""
     from petsc4py import PETSc

@@ -1,4 +1,4 @@
-"""Bounded inputs (issue 30, items 10, 12, 14, 15 and the .vti message of 16): configs that
+"""Bounded inputs: configs that
 expand or nest without end, data files that are FIFOs or devices, meshes the machine cannot
 hold, fit data at the edge of floating point, units of scale 0, steps below dt_min, a free
 parameter without effect, moduli where float64 keeps no digits, a .vti that is not one.
@@ -34,7 +34,7 @@ def _one_line_error(r, *words):
     return lines[0]
 
 
-# -- item 10: unbounded inputs ------------------------------------------------------------------
+# -- unbounded inputs ------------------------------------------------------------------
 
 def _billion_laughs(levels=10):
     lines = ['a0: &a0 ["lol","lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
@@ -154,7 +154,7 @@ def test_memory_estimate_counts_the_unknowns_and_passes_what_runs_here():
     assert estimate(cfg, 3)[0] == 6 * p2 + (p1 if cfg["model"]["reduction"]["pressure_degree"] == 1 else p2)
 
 
-# -- item 12: fit data at the edge of floating point --------------------------------------------
+# -- fit data at the edge of floating point --------------------------------------------
 
 FIT_SETS = ["domain.cells=10", "time.end=1 h", "time.dt=600 s", "output.fields=false", "output.figures=false"]
 
@@ -197,7 +197,7 @@ def test_a_unit_of_scale_zero_inf_or_nan_is_refused_in_configs(value):
     _one_line_error(r, "model.material.mu:", "a unit must be a finite, non-zero multiple of kPa")
 
 
-# -- item 14: no step is accepted below dt_min, on 1 and 2 ranks alike ------------------------
+# -- no step is accepted below dt_min, on 1 and 2 ranks alike ------------------------
 
 STEEP = ["model.substrate={type: formula, expression: 'where(x > 265, log(270 - x), 20)'}", "model.traction.xi=8 Pa",
          "time.end=2 h", "output.fields=false", "output.figures=false", "accuracy.estimate=false"]
@@ -243,7 +243,7 @@ def test_a_solver_error_is_a_collective_step_failure(tmp_path, ranks):
     assert json.load(open(tmp_path / f"k{ranks}" / "run.json"))["status"] == "failed"
 
 
-# -- item 15: quantities that mean nothing -----------------------------------------------------
+# -- quantities that mean nothing -----------------------------------------------------
 
 def test_a_free_parameter_without_effect_is_warned(tmp_path):
     """E0 of a linear gradient does not enter the model when xi = 0 (only the gradient does):
@@ -298,7 +298,7 @@ def test_moduli_beyond_the_plausible_range_are_refused(key):
     _one_line_error(r, f"{key}: must be <= 1e+06 kPa, got '1e300 kPa'")
 
 
-# -- item 16 (third message): a .vti that is not one ------------------------------------------
+# -- a .vti that is not one ------------------------------------------
 
 @pytest.mark.parametrize("content", [b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 4, os.urandom(2048)])
 def test_a_vti_that_is_not_a_vtk_image_says_so(tmp_path, content):

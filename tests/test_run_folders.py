@@ -1,4 +1,4 @@
-"""Run, sweep and fit folders (issue 30, items 4, 5, 7, 16): nothing cellmig did not write is
+"""Run, sweep and fit folders: nothing cellmig did not write is
 removed, a finished run is not replaced unasked, two processes never share a folder, a fit
 leaves a record of itself however it ends, and the messages about killed segments and
 vanished folders say what happened.
@@ -73,8 +73,8 @@ def _intact(d, files):
 
 
 def test_a_folder_of_other_files_is_refused_and_force_writes_beside_them(tmp_path):
-    """Issue 30 item 4: myproj/fields/microscopy_001.tif and myproj/checkpoints/epoch10.pt
-    vanished after `cellmig run base.yaml -o myproj`."""
+    """A user's myproj/fields/microscopy_001.tif and myproj/checkpoints/epoch10.pt are still
+    there after `cellmig run base.yaml -o myproj`."""
     d = tmp_path / "myproj"
     files = _user_files(d)
     r = run_cellmig("run", PAPER, "-o", d, *SHORT)
@@ -118,7 +118,7 @@ def test_replacing_a_run_removes_only_what_it_wrote(tmp_path, record):
 
 
 def test_default_folders_of_two_configs_of_one_name_do_not_overwrite_each_other(tmp_path):
-    """Issue 30 item 4: a/scene.yaml and b/scene.yaml both wrote runs/scene."""
+    """a/scene.yaml and b/scene.yaml run without -o get folders of their own (runs/scene, runs/scene-2)."""
     for sub in ("a", "b"):
         (tmp_path / sub).mkdir()
         shutil.copy(PAPER, tmp_path / sub / "scene.yaml")
@@ -134,7 +134,7 @@ def test_default_folders_of_two_configs_of_one_name_do_not_overwrite_each_other(
 
 
 def test_a_completed_run_is_not_replaced_without_force_a_failed_one_is(tmp_path):
-    """Issue 30 item 4: a completed run replaced another completed run (exit 0, no message)."""
+    """A completed run is not replaced by another run unless --force says so."""
     d = tmp_path / "run"
     run_cellmig("run", PAPER, "-o", d, *SHORT, check=True)
     before = (d / "run.json").read_text()
@@ -165,8 +165,8 @@ def test_an_interrupted_run_is_refused_and_points_to_restart(tmp_path):
 
 
 def test_a_second_run_into_a_folder_in_use_is_refused_and_a_killed_holder_blocks_nothing(tmp_path):
-    """Issue 30 item 5: runs A and B into one -o both exited 0, run.json and the checkpoint
-    A's, history.csv and config.resolved.yaml B's."""
+    """A second run into a folder a running one holds ends at once with one line naming the
+    holder, leaves the holder's files alone; a killed holder blocks nothing."""
     d = tmp_path / "run"
     a = _start("run", PAPER, "-o", d, *LONG)
     try:
@@ -215,7 +215,7 @@ def test_on_two_ranks_a_folder_in_use_is_refused_with_one_line(tmp_path):
 
 
 def test_a_restart_after_a_sigkill_marks_the_killed_segment(tmp_path):
-    """Issue 30 item 16: a SIGKILLed segment stayed `running` in run.json after a successful restart."""
+    """After a SIGKILLed segment and a successful restart, run.json marks that segment killed, not running."""
     d = tmp_path / "run"
     p = _start("run", PAPER, "-o", d, *LONG)
     assert _wait_for(_running_with_checkpoint(d))
@@ -231,7 +231,7 @@ def test_a_restart_after_a_sigkill_marks_the_killed_segment(tmp_path):
 
 
 def test_a_folder_removed_mid_run_is_not_called_intact(tmp_path):
-    """Issue 30 item 16: a folder deleted mid-run was reported as "files written before are intact"."""
+    """A folder deleted mid-run is reported as gone, not as "files written before are intact"."""
     d = tmp_path / "run"
     p = _start("run", PAPER, "-o", d, "-q", "--set", "time.end=50 h", "--set", "output.every=1")
     assert _wait_for(lambda: (d / "history.csv").exists())
@@ -293,7 +293,7 @@ def _fit_record(out):
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_an_interrupted_fit_says_so_with_the_runs_it_tried(tmp_path, sig):
-    """Issue 30 item 7: a fit killed by SIGTERM/SIGINT left an empty folder."""
+    """A fit killed by SIGTERM or SIGINT leaves fit.json recording the runs it made and how it ended."""
     out = tmp_path / "fit"
     p = _start(*_fit_args(tmp_path, out, slow=True))
     assert _wait_for(lambda: len(_fit_record(out).get("runs", [])) >= 1, 120), _end(p)
@@ -308,7 +308,8 @@ def test_an_interrupted_fit_says_so_with_the_runs_it_tried(tmp_path, sig):
 
 
 def test_a_killed_fit_is_recognised_and_a_refit_never_shows_the_old_result(tmp_path):
-    """Issue 30 item 7: refitting into a folder and killing it left the old fit.json saying converged."""
+    """A finished fit is not refitted without --force; a refit with --force that is killed
+    leaves its own fit.json (running, then named an interrupted fit), not the old converged one."""
     out = tmp_path / "fit"
     args = _fit_args(tmp_path, out)
     r = run_cellmig(*args)
@@ -346,9 +347,9 @@ def _completed(d, *more):
 
 
 def test_symbolic_links_inside_a_run_folder_are_refused_for_run_and_restart(tmp_path):
-    """Review P1: `run --force` beside a fields -> elsewhere link wrote its .vtu files there; a
-    restart wrote through checkpoints/ and history.csv links; a failed run's replacement
-    appended through a run.log link."""
+    """Symbolic links inside a run folder (fields/, checkpoints/, history.csv, run.log) are
+    refused by `run --force`, by restart and by a failed run's replacement: nothing is
+    written through them."""
     outside = tmp_path / "outside"
     outside.mkdir()
     (outside / "keep.txt").write_text("k")
@@ -386,7 +387,7 @@ def test_symbolic_links_inside_a_run_folder_are_refused_for_run_and_restart(tmp_
 
 
 def test_a_forged_written_record_does_not_remove_a_users_file(tmp_path):
-    """Review P3: fig/thesis.tex added to an old run.json's `written` was removed by `run --force`."""
+    """`run --force` removes only what cellmig wrote: fig/thesis.tex listed in an old run.json's `written` stays."""
     d = tmp_path / "run"
     _completed(d)
     (d / "fig").mkdir()
@@ -402,7 +403,7 @@ def test_a_forged_written_record_does_not_remove_a_users_file(tmp_path):
 
 
 def test_a_restart_with_nothing_to_run_after_a_sigkill_marks_the_run_killed(tmp_path):
-    """Review P7: the segment was marked killed, the top-level status stayed `running`."""
+    """When a segment is marked killed, the run's top-level status is no longer `running` either."""
     d = tmp_path / "run"
     p = _start("run", PAPER, "-o", d, *LONG)
     assert _wait_for(_running_with_checkpoint(d))
@@ -417,8 +418,8 @@ def test_a_restart_with_nothing_to_run_after_a_sigkill_marks_the_run_killed(tmp_
 
 
 def test_sigterm_during_a_fits_best_run_is_sigterm_and_keeps_the_fitted_parameters(tmp_path):
-    """Review P4: SIGTERM in the best run was reported as SIGINT (exit 130) and fit.json had
-    no parameters, standard errors or covariance."""
+    """SIGTERM during the fit's best run ends it as SIGTERM (exit 143), and fit.json keeps the
+    fitted parameters, their standard errors and the covariance."""
     out = tmp_path / "fit"
     p = _start(*_fit_args(tmp_path, out, slow=True))
     assert _wait_for(lambda: _status(out / "best_run") == "running", 240), _end(p)
@@ -433,8 +434,8 @@ def test_sigterm_during_a_fits_best_run_is_sigterm_and_keeps_the_fitted_paramete
 
 @pytest.mark.parametrize("ranks", [1, 2])
 def test_an_unexpected_error_while_claiming_reaches_every_rank(tmp_path, ranks):
-    """Review, MPI: an exception on rank 0 inside claim() other than a refusal (a RecursionError
-    in a folder of deeply nested empty directories) left rank 1 waiting in a broadcast."""
+    """An exception on rank 0 inside claim() other than a refusal (a RecursionError in a folder
+    of deeply nested empty directories) is one error line on every rank; no rank waits."""
     d = tmp_path / "deep"
     os.makedirs(os.path.join(d, *["a"] * 700))
     r = run_cellmig("run", PAPER, "-o", d, *SHORT, ranks=ranks, timeout=60)

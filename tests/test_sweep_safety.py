@@ -1,5 +1,5 @@
-"""A sweep's points keep to folders of their own, and a signal stops the whole sweep
-(issue 30 items 6 and 11): no point starts after it, the running points end `interrupted`
+"""A sweep's points keep to folders of their own, and a signal stops the whole sweep:
+no point starts after it, the running points end `interrupted`
 with their checkpoints, no worker outlives the sweep, summary.csv says what became of
 every point, and the exit status is 128 + the signal's number."""
 import csv

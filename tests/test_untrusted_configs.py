@@ -1,5 +1,5 @@
 """A config, or a run folder, from someone else: it must not run code or write files outside
-its run unless the user asked for that on the command line (issue 30, items 1-3)."""
+its run unless the user asked for that on the command line."""
 import os
 
 import pytest
@@ -22,7 +22,7 @@ def _gmsh_scene(tmp_path, geo_text):
     return cfg
 
 
-# -- item 1: gmsh .geo files --------------------------------------------------------------------
+# -- gmsh .geo files --------------------------------------------------------------------
 
 def test_a_geo_with_a_system_call_is_refused_at_validate_and_at_run(tmp_path):
     cfg = _gmsh_scene(tmp_path, RECTANGLE.replace("Physical Curve", 'SystemCall "touch MARK";\nPhysical Curve'))
@@ -81,7 +81,7 @@ def test_an_opt_file_beside_the_mesh_is_not_run(tmp_path):
     assert not (tmp_path / "OPTMARK").exists()
 
 
-# -- item 2: solver.petsc_options -----------------------------------------------------------------
+# -- solver.petsc_options -----------------------------------------------------------------
 
 def test_config_viewers_cannot_write_outside_the_run(tmp_path):
     victim = tmp_path / "victim.txt"
@@ -125,7 +125,7 @@ def test_a_relative_viewer_file_lands_in_the_run_folder_and_the_command_line_is_
     assert "KSP Object" in anywhere.read_text()
 
 
-# -- item 3: plugins: ------------------------------------------------------------------------------
+# -- plugins: ------------------------------------------------------------------------------
 
 def test_plugins_this_is_not_imported_unless_allowed(tmp_path):
     cfg = tmp_path / "c.yaml"
