@@ -128,7 +128,9 @@ def errors(dim, n, degree, dt=0.1):
     return out
 
 
-CASES = {(1, 1): [8, 16, 32], (1, 2): [4, 8, 16], (2, 1): [8, 16, 32], (2, 2): [4, 8, 16], (3, 2): [2, 4, 8]}
+# each case's rate is that of its last mesh doubling; the 3D P2 case doubles 3 -> 6: its errors are
+# in the asymptotic range from 3 cells on, and 8 cells would be most of this file's time
+CASES = {(1, 1): [8, 16, 32], (1, 2): [4, 8, 16], (2, 1): [8, 16, 32], (2, 2): [4, 8, 16], (3, 2): [3, 6]}
 
 
 @pytest.mark.parametrize("dim,degree", sorted(CASES))
