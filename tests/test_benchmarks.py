@@ -186,3 +186,19 @@ def test_ensemble_quick(tmp_path):
     assert [x["mode"] for x in res["runs"]] == ["serial", "-j 2"]
     assert all(x["identical"] for x in res["runs"]), res["runs"]
     assert "identical to serial" in r.stdout
+
+
+def test_fit_recovery_quick(tmp_path):
+    """benchmarks/studies/fit_recovery.py --quick: a fit of γ to data made by the model recovers
+    it, at the cost of a one-parameter fit (within 15 model-run equivalents; the full study:
+    8.1 at the paper's resolution)."""
+    out = tmp_path / "fit.json"
+    _script("studies/fit_recovery.py", "--quick", "--seeds", "1", "--cases", "gamma", "--out", out)
+    res = json.load(open(out))
+    g = res["recovery"]["gamma"]["parameters"]["model.flow_rule.gamma"]
+    # seed 0 is the one of the 20 seeds outside 2 standard errors: within 3 here; the 2-se
+    # recovery is tested in test_fit.py on other seeds, the 20-seed statistics are the study's
+    assert abs(g["mean"] - 1e-5) < 3 * g["mean_stderr"]
+    c = res["cost"]
+    assert c["model_runs"] <= 10 and c["sensitivity_solves"] == c["model_runs"] * 24
+    assert c["run_equivalents"] <= 15, c

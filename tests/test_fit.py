@@ -5,8 +5,6 @@ Coarse strips and a small membrane, a few steps: each test takes about a second 
 """
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -221,24 +219,6 @@ def test_cli_fit(tmp_path):
     bad.write_text("t [h],x_max\n0.5,300\n0.25,301\n")
     r = run_cellmig(*base, *sargs, "--data", bad, "--free", "model.flow_rule.gamma", env=env, timeout=120)
     assert r.returncode == 2 and f"{bad}:3: t = 0.25 is not after the previous time" in r.stderr, r.stderr
-
-
-def test_fit_recovery_benchmark_quick(tmp_path):
-    """benchmarks/studies/fit_recovery.py --quick cannot rot; the cost of a one-parameter fit stays
-    within 15 model-run equivalents (the full benchmark: 8.1 at the paper's resolution)."""
-    out = tmp_path / "fit.json"
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
-    r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "fit_recovery.py"), "--quick", "--seeds", "1",
-                        "--cases", "gamma", "--out", str(out)], capture_output=True, text=True, env=env, timeout=300)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    res = json.load(open(out))
-    g = res["recovery"]["gamma"]["parameters"]["model.flow_rule.gamma"]
-    # seed 0 is the one of the 20 seeds outside 2 standard errors: within 3 here; the 2-se
-    # recovery is tested above on other seeds, the 20-seed statistics are the full benchmark's
-    assert abs(g["mean"] - 1e-5) < 3 * g["mean_stderr"]
-    c = res["cost"]
-    assert c["model_runs"] <= 10 and c["sensitivity_solves"] == c["model_runs"] * 24
-    assert c["run_equivalents"] <= 15, c
 
 
 @pytest.mark.mpi
