@@ -181,19 +181,24 @@ def test_a_loose_target_starts_at_two_steps_per_interval():
     assert (first["domain"]["cells"], first["time"]["dt"]) == (40, 450.0)
 
 
-def test_the_estimate_after_the_run_reuses_the_rounds_companions(monkeypatch):
-    """`cellmig run` at 1e-2 (two steps per interval): the choice's round makes the run
-    itself as the triples' middle companion; the estimate after the run (the run with
-    outputs as its main run) runs nothing more."""
+def test_the_speculative_run_is_the_rounds_companion_at_two_steps(monkeypatch):
+    """`cellmig run` at 1e-2 runs the first candidate (two steps per interval) before the
+    choice; confirm(main=...) hands that run to the choice's round, which needs it as its
+    middle companion: it is not made again, and the choice is the run made."""
     cfg, _ = load_config(os.path.join(ROOT, "configs", "homogeneous.yaml"), QUIET + ["accuracy.target=1e-2"])
+    first = accuracy.Choice(cfg, 1e-2, set(cfg["_given"])).cfg
+    assert accuracy.two_steps_per_interval(first)
+    main = accuracy_runs.sample(first, MPI.COMM_SELF)
+    key, real = accuracy.companion_key(first), accuracy_runs.sample
+
+    def sample(c, *a, **k):
+        assert accuracy.companion_key(c) != key, "the run made was made again"
+        return real(c, *a, **k)
+    monkeypatch.setattr(accuracy_runs, "sample", sample)
+    first["_given"] = sorted(set(cfg["_given"]) | set(accuracy.CHOSEN_KEYS))
     made = accuracy_runs.Companions(MPI.COMM_SELF)
-    out, _, rounds = accuracy_runs.choose(cfg, MPI.COMM_SELF, 1e-2, set(cfg["_given"]), companions=made, final=False)
-    assert accuracy.two_steps_per_interval(out) and len(rounds) == 1
-    assert accuracy.companion_key(out) in made.runs
-    main = accuracy_runs.sample(out, MPI.COMM_SELF)
-    monkeypatch.setattr(accuracy_runs, "sample", lambda *a, **k: pytest.fail("ran a run already made"))
-    est = accuracy_runs.estimated(out, made, main=main, target=1e-2)
-    assert est["time_refined"] and est["largest"] <= 1e-2
+    chosen = accuracy_runs.Speculation(cfg, first, made).confirm(main=main)
+    assert chosen.cfg == first and chosen.rerun is None and made.runs[key] is main
 
 
 def test_the_choice_refines_by_the_nominal_order_where_a_triple_is_not_asymptotic():

@@ -143,12 +143,12 @@ def test_a_failed_companion_is_recorded_once(here):
 @pytest.mark.parametrize("sets, rechosen", [
     ([], False),                                               # the first candidate is the choice
     (["accuracy.target=1e-2"], False),     # two steps per report interval: the run is the rounds' companion
-    (["discretisation.degree=1", "accuracy.target=1e-2"], True),  # three rounds
+    (["discretisation.degree=1", "accuracy.target=1e-2"], True),  # three rounds: the run is made again
 ])
 def test_runs_with_and_without_the_worker_are_the_same(tmp_path, sets, rechosen):
-    """End to end: `cellmig run` forks the worker, which runs some of the choice's
-    companions; the history and every number of the estimate are those of the run without
-    the worker (bit for bit)."""
+    """End to end: `cellmig run` forks the worker, runs the choice's first candidate beside its
+    companions and confirms it after, or makes the chosen run again; the history and every
+    number of the estimate are those of the run without the worker (bit for bit)."""
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
     for k in LAUNCHER:
         env.pop(k, None)
@@ -167,7 +167,9 @@ def test_runs_with_and_without_the_worker_are_the_same(tmp_path, sets, rechosen)
     assert out["0"]["companions_in_worker"] == 0
     if len(os.sched_getaffinity(0)) >= 2:
         assert out["1"]["companions_in_worker"] >= 1
-    assert logs["0"].count("accuracy: round") == logs["1"].count("accuracy: round") == (3 if rechosen else 1)
+        assert "running the first candidate" in logs["1"]
+        assert ("not the candidate run: running it" in logs["1"]) == rechosen
+        assert ("the run made is the one chosen" in logs["1"]) != rechosen
     assert len(out["0"]["rounds"]) == (3 if rechosen else 1)
     for e in out.values():
         e.pop("companions_in_worker")
@@ -200,7 +202,7 @@ if mode == "stuck":
     os.kill(pid, 19)                  # SIGSTOP: alive, never answering
     c.here = [1.0, 0.001]             # as if this process had timed a companion
 t0 = time.monotonic()
-c.share(cfgs, 8)                      # the second to the worker
+c.share(cfgs, 8, busy=1e9)            # everything to the worker
 if mode == "interrupt":
     w.submit(time.sleep, 60)
     try:

@@ -2,7 +2,10 @@
 worker: executor.EarlyWorker), the choice's rounds and the estimate after a run.
 
 `cellmig run` with a target: choose (rounds of companions) → run → estimate, where the run
-itself is the estimate's main run (RunSampler) and the companions are the choice's.
+itself is the estimate's main run (RunSampler). With an early worker, on an interval, the
+choice's first candidate is run at once while the worker runs its companions
+(`speculate`); after the run the choice is made (`Speculation.confirm`) and, where it is
+another discretisation, the runner runs that one (docs/accuracy.md, "Where the companions run").
 """
 from __future__ import annotations
 
@@ -10,13 +13,15 @@ import contextlib
 import copy
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from cellmig import accuracy
 from cellmig.accuracy import DEFAULT_SAMPLES, Failed, companion_key
 
+# this process's figures, in units of `weight`, counted in its share beside a speculative run
+FIGURES_WEIGHT = 50.0
 # the wait for a companion of the worker's: this process's own seconds per unit of weight
 # × WAIT_FACTOR, + WAIT_SLACK (the worker's first companion also starts PETSc there)
 WAIT_FACTOR = 4.0
@@ -127,13 +132,13 @@ class Companions:
     def _usable(self) -> bool:
         return self.worker is not None and not self.worker.broken
 
-    def share(self, cfgs: list, samples: int) -> None:
+    def share(self, cfgs: list, samples: int, busy: float = 0.0) -> None:
         """Give the worker the last of `cfgs` (the estimate's order), up to about half of
-        their weight; the rest are run here."""
+        their weight and `busy` (what this process does first); the rest are run here."""
         if not self._usable():
             return
         todo = [c for c in cfgs if companion_key(c) not in self.runs and companion_key(c) not in self.given]
-        total = sum(weight(c) for c in todo)
+        total = sum(weight(c) for c in todo) + busy
         given = 0.0
         while todo and given + 0.5 * weight(todo[-1]) < 0.5 * total:
             c = todo.pop()
@@ -177,7 +182,7 @@ class Companions:
         return WAIT_FACTOR * self.here[1] / self.here[0] * ahead + WAIT_SLACK
 
     def timed_here(self, cfg: dict, seconds: float) -> None:
-        """A run made here: its rate bounds the wait for the worker."""
+        """A run made here (a companion, or the speculative run): its rate bounds the wait."""
         if seconds > 0.0:
             self.here[0] += weight(cfg)
             self.here[1] += seconds
@@ -264,11 +269,15 @@ def _with_target(cfg: dict) -> bool:
 
 @dataclass
 class Chosen:
-    """A discretisation chosen for a target, its rounds and what was said on the way."""
+    """A discretisation chosen for a target, its rounds and what was said on the way;
+    `rerun`: where set, the run made was a speculative candidate and this is the one to run
+    (the message says so)."""
     cfg: dict
     rounds: list
     messages: list
     t_end: float
+    rerun: str | None = None
+    notes: list = field(default_factory=list)
 
 
 def choose_for_run(cfg: dict, companions: Companions) -> Chosen | None:
@@ -282,6 +291,49 @@ def choose_for_run(cfg: dict, companions: Companions) -> Chosen | None:
     msgs.append(f"accuracy: chose {accuracy.described(out)}")
     out["_given"] = sorted(given | set(accuracy.CHOSEN_KEYS))
     return Chosen(out, rounds, msgs, float(out["time"]["end"]))
+
+
+class Speculation:
+    """The choice's first candidate run as the run itself while the worker runs its
+    companions: where the first round meets the target, the run and its companions take
+    the time of the longer instead of their sum. `confirm` makes the choice after the run."""
+
+    def __init__(self, user_cfg: dict, cfg: dict, companions: Companions):
+        self.user_cfg, self.cfg, self.companions = user_cfg, cfg, companions
+        self.chosen: Chosen | None = None
+        self.messages = [f"accuracy: running the first candidate, {accuracy.described(cfg)}, while its companion "
+                         "runs go on the other core; the choice is confirmed after the run"]
+
+    def confirm(self, main: dict | None = None, failed: bool = False) -> Chosen:
+        """The choice, its first round from the worker's companions and `main` (the run
+        made, sampled); `rerun` set where it is another discretisation than the run's."""
+        if main is not None:
+            self.companions.timed_here(self.cfg, float(main["wall"]))
+            if not failed:
+                self.companions.runs[companion_key(self.cfg)] = main
+        chosen = choose_for_run(self.user_cfg, self.companions)
+        if chosen.cfg != self.cfg:
+            chosen.rerun = (f"accuracy: the choice is {accuracy.described(chosen.cfg)}, not the candidate run"
+                            + (" (which failed)" if failed else "") + ": running it")
+        elif not failed:
+            chosen.messages.append("accuracy: the run made is the one chosen")
+        self.chosen = chosen
+        return chosen
+
+
+def speculate(cfg: dict, companions: Companions) -> Speculation | None:
+    """A Speculation where the worker runs beside this process and the discretisation of an
+    interval is to be chosen; else None (in 2D/3D the companions are coarser than the run
+    and share the cores without it)."""
+    if not _with_target(cfg) or not accuracy.one_dimensional(cfg) or not companions._usable():
+        return None
+    given, samples = _given(cfg), _samples(cfg)
+    first = accuracy.Choice(cfg, accuracy.target_of(cfg), given, samples).cfg
+    # this process's share: the run, and its figures where it draws them
+    busy = weight(first) + (FIGURES_WEIGHT if cfg["output"].get("figures", True) else 0.0)
+    companions.share(accuracy.plan(first, samples).companions(), samples, busy=busy)
+    first["_given"] = sorted(given | set(accuracy.CHOSEN_KEYS))
+    return Speculation(cfg, first, companions)
 
 
 def report_for_run(cfg: dict, companions: Companions, t_end: float, sim, chosen: Chosen | None, log,

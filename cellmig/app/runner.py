@@ -353,8 +353,8 @@ class _Execution:
         from cellmig.core.options import write_log_view
         return write_log_view(os.path.join(self.folder.path, "petsc_log_view.txt"), self.sim.problem.dm.getComm())
 
-    def completed(self, info, chosen, companions) -> int:
-        """After the steps: outputs, figures and the estimate."""
+    def completed(self, info, chosen, speculation, companions) -> int:
+        """After the steps: outputs, figures, the choice's confirmation and the estimate."""
         from cellmig.app import accuracy_runs
         from cellmig.post.plotting import plot_run
         from cellmig.model import final_cells
@@ -377,28 +377,39 @@ class _Execution:
             if serial and self.received is not None:
                 raise KeyboardInterrupt(self.received)
             main = self.sampler.result(sim, self.comm, info["wall"], info["steps"]) if self.sampler else None
-            # the figures first: they read the run's files, not its estimate
+            # the figures first: they read the run's files, not its estimate, and are drawn
+            # while the worker still runs the choice's companions
             figs = plot_run(folder.path) if cfg["output"].get("figures", True) and self.comm.Get_rank() == 0 else []
+            if speculation is not None:
+                chosen = speculation.confirm(main)
+                if chosen.rerun is not None:
+                    return 0              # the caller runs the choice (speculation.chosen)
+                for m in chosen.messages:
+                    folder.log(m)
             error = accuracy_runs.report_for_run(cfg, companions, self.t_end, sim, chosen, folder.log, main=main)
         except KeyboardInterrupt as exc:
-            return self.interrupted_after_steps(exc, seg, figs)
+            return self.interrupted_after_steps(exc, seg, figs, speculation is not None and chosen is None)
         self.provenance_after()
         folder.finish("completed", None, segment=seg, summary=getattr(sim, "last_summary", {}), warnings=sim.warnings,
                       petsc_options=getattr(sim, "petsc_options", {}),
                       figures=[os.path.basename(f) for f in figs], error_estimate=error)
         return 0
 
-    def interrupted_after_steps(self, exc, seg, figs) -> int:
+    def interrupted_after_steps(self, exc, seg, figs, unconfirmed: bool) -> int:
         for sig in self.old:                 # a second signal must not cut the folder's last words
             signal.signal(sig, signal.SIG_IGN)
         signum = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
         self.provenance_after()
+        if unconfirmed:
+            self.sim.warnings.append("interrupted after its steps, before the accuracy choice confirmed this "
+                                     "discretisation (its first candidate); run it again for the choice and the "
+                                     "estimate")
         self.folder.finish("interrupted", f"{signal.Signals(signum).name} after the run's steps; its outputs are "
                            "complete, its error estimate is not", segment=seg, warnings=self.sim.warnings,
                            figures=[os.path.basename(f) for f in figs])
         return 128 + signum
 
-    def interrupted(self) -> int:
+    def interrupted(self, speculative: bool) -> int:
         sim = self.sim
         sim.checkpoint()
         sim.close()
@@ -406,14 +417,27 @@ class _Execution:
         name = signal.Signals(self.received).name if self.received else "signal"
         seg = self.segment()
         self.provenance_after()
+        if speculative:
+            # the choice was not made: a restart continues this candidate and reports its error
+            sim.warnings.append("interrupted before the accuracy choice confirmed this discretisation (its first "
+                                "candidate); a restart continues it and reports its estimated error")
         self.folder.finish("interrupted", f"{name} at t = {sim.t:g} s (step {sim.step}); checkpoint written",
                            segment=seg, t=sim.t, steps=sim.step, warnings=sim.warnings)
         return 128 + (self.received or signal.SIGTERM)
 
-    def failed(self, exc) -> int:
+    def failed(self, exc, speculation) -> int:
         sim = self.sim
         sim.close()
         self.petsc_log()
+        if speculation is not None and self.received is None:
+            raise_on_signals(self.old)    # a signal now ends the choice: the failure stands
+            try:
+                if speculation.confirm(failed=True).rerun is not None:
+                    return 1              # the caller runs the choice (speculation.chosen)
+            except KeyboardInterrupt:
+                pass
+            for sig, h in self.old.items():
+                signal.signal(sig, h)
         seg = self.segment()
         self.provenance_after()
         self.folder.finish("failed", str(exc), segment=seg, t=sim.t, steps=sim.step, warnings=sim.warnings)
@@ -423,10 +447,12 @@ class _Execution:
 
 
 def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_from: str | None = None,
-            chosen=None, companions=None) -> int:
+            chosen=None, speculation=None, companions=None) -> int:
     """Run a Simulation to t_end in `folder`; returns the exit status. `chosen`: the
-    discretisation accuracy_runs.choose_for_run picked, with its rounds; `companions`: the
-    choice's companion runs (accuracy_runs.Companions), which the estimate reuses."""
+    discretisation accuracy_runs.choose_for_run picked, with its rounds. `speculation`: the
+    run is the choice's first candidate (accuracy_runs.Speculation), confirmed after the
+    run; where the choice is another discretisation, `speculation.chosen.rerun` says so
+    and the caller runs that one (the status returned is then the candidate's)."""
     from cellmig.core.timestepping import StepFailure
     from cellmig.model.simulation import Interrupted
     from cellmig.post import provenance
@@ -457,12 +483,15 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     for sig in run.old:
         signal.signal(sig, run.note)
     try:
-        info = sim.run(t_end, on_step=run.on_step)
-        return run.completed(info, chosen, companions)
+        # under speculation the run stops at the report times as a sampled companion does
+        # (the choice takes its sample for the companion it would make: the same numbers)
+        info = sim.run(t_end, on_step=run.on_step,
+                       stops=sampler.marks[:-1] if speculation is not None and sampler is not None else ())
+        return run.completed(info, chosen, speculation, companions)
     except Interrupted:
-        return run.interrupted()
+        return run.interrupted(speculation is not None)
     except StepFailure as exc:
-        return run.failed(exc)
+        return run.failed(exc, speculation)
     finally:
         for sig, h in run.old.items():
             signal.signal(sig, h)
@@ -498,7 +527,7 @@ def run_config(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None
         folder.release()
 
 
-def _run_in_folder(cfg, folder, t_end, restart_from, argv, companions, chosen=None):
+def _run_in_folder(cfg, folder, t_end, restart_from, argv, companions, chosen=None, speculation=None, notes=()):
     """Open the folder for `cfg` and execute it there."""
     from cellmig.config import resolved_yaml
     from cellmig.model.simulation import Simulation
@@ -508,15 +537,16 @@ def _run_in_folder(cfg, folder, t_end, restart_from, argv, companions, chosen=No
     fp = fingerprint(cfg, text) if comm.Get_rank() == 0 else None
     folder.open(argv or sys.argv, text, restart=restart_from is not None, fingerprint=fp)
     folder.log(f"cellmig {cfg['name']!r} -> {folder.path}")
-    for m in chosen.messages if chosen else ():
+    for m in [*notes, *(chosen.messages if chosen else speculation.messages if speculation else ())]:
         folder.log(m)
     factory = lambda: Simulation(cfg, folder.path, comm, quiet=True, log=lambda m: folder.log(m))
     return execute(factory, folder, float(t_end if t_end is not None else cfg["time"]["end"]), cfg,
-                   restart_from=restart_from, chosen=chosen, companions=companions)
+                   restart_from=restart_from, chosen=chosen, speculation=speculation, companions=companions)
 
 
 def _run_claimed(cfg, folder, t_end, restart_from, argv) -> int:
-    """choose → run → estimate (the companions on the early worker where one runs)."""
+    """choose → run → estimate: with the early worker the choice's first candidate is run at
+    once beside its companions (accuracy_runs.Speculation), else the choice first."""
     from cellmig.app import accuracy_runs
     from cellmig.app.executor import early_worker
     from cellmig.app.messages import EXIT_CONFIG, say
@@ -525,8 +555,19 @@ def _run_claimed(cfg, folder, t_end, restart_from, argv) -> int:
     comm = folder.comm
     companions = accuracy_runs.Companions(comm, early_worker())
     try:
-        chosen = accuracy_runs.choose_for_run(cfg, companions) if restart_from is None else None
-        return _run_in_folder(chosen.cfg if chosen else cfg, folder, t_end, restart_from, argv, companions, chosen)
+        speculation = accuracy_runs.speculate(cfg, companions) if restart_from is None else None
+        chosen = accuracy_runs.choose_for_run(cfg, companions) if restart_from is None and speculation is None \
+            else None
+        run_cfg = speculation.cfg if speculation else chosen.cfg if chosen else cfg
+        if speculation is None:
+            return _run_in_folder(run_cfg, folder, t_end, restart_from, argv, companions, chosen)
+        with companions.one_thread():     # the worker computes meanwhile
+            code = _run_in_folder(run_cfg, folder, t_end, restart_from, argv, companions, speculation=speculation)
+        again = speculation.chosen
+        if again is None or again.rerun is None:
+            return code
+        # the candidate was not the choice: the folder is cleared and the choice run
+        return _run_in_folder(again.cfg, folder, t_end, restart_from, argv, companions, again, notes=[again.rerun])
     except PermissionError as exc:
         say(f"error: {exc}", err=True)
         return 1
