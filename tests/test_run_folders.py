@@ -278,7 +278,7 @@ def _fit_args(tmp_path, out, slow=False):
     data.write(str(d), times, ["x_min", "x_max"], vals, np.full_like(vals, 0.1), time_unit="h")
     # slow: every use stops the fit by a signal after its first model run; the rest must still be
     # running then, also on a loaded machine
-    sets = FIT_SETS + (["domain.cells=400", "time.dt=5 s"] if slow else [])
+    sets = FIT_SETS + (["domain.cells=400", "time.dt=" + (slow if isinstance(slow, str) else "5 s")] if slow else [])
     return ["fit", os.path.join(ROOT, "configs/gradient_i.yaml"), *sum((["--set", s] for s in sets), []),
             "--set", "model.flow_rule.gamma=2e-5 um/(kPa*s)", "--data", d,
             "--free", "model.flow_rule.gamma=1e-7 um/(kPa*s)..1e-3 um/(kPa*s)", "-o", out]
@@ -295,7 +295,9 @@ def _fit_record(out):
 def test_an_interrupted_fit_says_so_with_the_runs_it_tried(tmp_path, sig):
     """A fit killed by SIGTERM or SIGINT leaves fit.json recording the runs it made and how it ended."""
     out = tmp_path / "fit"
-    p = _start(*_fit_args(tmp_path, out, slow=True))
+    # steps of 2 s: a fit that is still running when the signal comes after its first run,
+    # however the two cores are shared
+    p = _start(*_fit_args(tmp_path, out, slow="2 s"))
     assert _wait_for(lambda: len(_fit_record(out).get("runs", [])) >= 1, 120), _end(p)
     rec = _fit_record(out)
     assert rec["status"] == "running" and "--set" not in rec["sets"]

@@ -129,20 +129,24 @@ class Companions:
         self.in_worker = 0              # companions the worker ran that were used
         self.here = [0.0, 0.0]          # weight and seconds of the runs made here
 
-    def _usable(self) -> bool:
+    def usable(self) -> bool:
+        """Whether a worker is there to take companions."""
         return self.worker is not None and not self.worker.broken
 
     def share(self, cfgs: list, samples: int, busy: float = 0.0) -> None:
         """Give the worker the last of `cfgs` (the estimate's order), up to about half of
         their weight and `busy` (what this process does first); the rest are run here."""
-        if not self._usable():
+        if not self.usable():
             return
         todo = [c for c in cfgs if companion_key(c) not in self.runs and companion_key(c) not in self.given]
         total = sum(weight(c) for c in todo) + busy
         given = 0.0
         while todo and given + 0.5 * weight(todo[-1]) < 0.5 * total:
+            future = self.worker.submit(sample_in_worker, todo[-1], samples)
+            if future is None:          # the worker is gone: the rest are run here
+                break
             c = todo.pop()
-            self.given[companion_key(c)] = (self.worker.submit(sample_in_worker, c, samples), weight(c))
+            self.given[companion_key(c)] = (future, weight(c))
             given += weight(c)
         self.queue = todo
 
@@ -155,7 +159,7 @@ class Companions:
         key = companion_key(cfg)
         if key in self.runs:
             return self.runs[key]
-        if key in self.given and self._usable():
+        if key in self.given and self.usable():
             while self.queue:          # this process's own share first (asked for earlier)
                 c = self.queue.pop(0)
                 if companion_key(c) not in self.runs:
@@ -202,7 +206,7 @@ class Companions:
     def one_thread(self):
         """One BLAS thread here while the worker computes (two processes with two BLAS
         threads each on two cores slow each other down; docs/accuracy.md)."""
-        if not self._usable() or not any(not f.done() for f, _ in self.given.values()):
+        if not self.usable() or not any(not f.done() for f, _ in self.given.values()):
             return contextlib.nullcontext()
         try:
             from threadpoolctl import threadpool_limits
@@ -325,7 +329,7 @@ def speculate(cfg: dict, companions: Companions) -> Speculation | None:
     """A Speculation where the worker runs beside this process and the discretisation of an
     interval is to be chosen; else None (in 2D/3D the companions are coarser than the run
     and share the cores without it)."""
-    if not _with_target(cfg) or not accuracy.one_dimensional(cfg) or not companions._usable():
+    if not _with_target(cfg) or not accuracy.one_dimensional(cfg) or not companions.usable():
         return None
     given, samples = _given(cfg), _samples(cfg)
     first = accuracy.Choice(cfg, accuracy.target_of(cfg), given, samples).cfg

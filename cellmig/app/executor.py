@@ -468,13 +468,23 @@ class EarlyWorker:
         from concurrent.futures import ProcessPoolExecutor
         self.pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork"),
                                         initializer=_init_early, initargs=(tuple(petsc_tokens), os.getpid()))
+        before = set(multiprocessing.active_children())
         self.pool.submit(int)                       # forks the worker now
-        self.processes = list(self.pool._processes.values())     # (no public handle on them)
+        # the pool's process, to end it at once (the executor's own shutdown waits for it)
+        self.processes = [p for p in multiprocessing.active_children() if p not in before]
         self.broken = self.timed_out = False
         self.futures: list = []
 
     def submit(self, fn: Callable, *args):
-        self.futures.append(self.pool.submit(fn, *args))
+        """The future of fn(*args) in the worker, or None where the worker is gone."""
+        from concurrent.futures.process import BrokenProcessPool
+        if self.broken:
+            return None
+        try:
+            self.futures.append(self.pool.submit(fn, *args))
+        except (BrokenProcessPool, RuntimeError):   # it died (killed, out of memory): none is left
+            self.close()
+            return None
         return self.futures[-1]
 
     def result(self, future, timeout: float | None):
