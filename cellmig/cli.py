@@ -16,7 +16,7 @@ from cellmig.app.messages import load as _load
 
 
 def cmd_validate(a):
-    cfg, _ = _load(a.config, a.set)
+    cfg, _, _ = _load(a.config, a.set)
     say(f"{a.config}: valid ({cfg['name']}; {cfg['domain']['type']}, {cfg['model']['reduction']['type']}, "
         f"end {cfg['time']['end']:g} s)")
     return 0
@@ -74,10 +74,10 @@ def _run_folder(cfg, config_path, out):
 
 def cmd_run(a):
     sets = list(a.set) + ([f"accuracy.target={a.accuracy}"] if a.accuracy is not None else [])
-    cfg, _ = _load(a.config, sets)
+    cfg, _, given = _load(a.config, sets)
     from cellmig.app.runner import run_config
     return run_config(cfg, _run_folder(cfg, a.config, a.output), a.quiet, force=a.force,
-                      config=os.path.realpath(a.config) if a.config else None, auto=not a.output)
+                      config=os.path.realpath(a.config) if a.config else None, auto=not a.output, given=given)
 
 
 def cmd_restart(a):

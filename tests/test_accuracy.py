@@ -6,17 +6,16 @@ promises), then the command."""
 import copy
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from conftest import run_cellmig
 from mpi4py import MPI
 
 from cellmig import accuracy
 from cellmig.accuracy import choice, companions
 from cellmig.app import accuracy_runs
-from cellmig.config import load_config
+from cellmig.config import load_config, load_with_given
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 QUIET = ["output.fields=false", "output.figures=false"]
@@ -185,8 +184,9 @@ def test_the_speculative_run_is_the_rounds_companion_at_two_steps(monkeypatch):
     """`cellmig run` at 1e-2 runs the first candidate (two steps per interval) before the
     choice; confirm(main=...) hands that run to the choice's round, which needs it as its
     middle companion: it is not made again, and the choice is the run made."""
-    cfg, _ = load_config(os.path.join(ROOT, "configs", "homogeneous.yaml"), QUIET + ["accuracy.target=1e-2"])
-    first = accuracy.Choice(cfg, 1e-2, set(cfg["_given"])).cfg
+    cfg, _, given = load_with_given(os.path.join(ROOT, "configs", "homogeneous.yaml"),
+                                    QUIET + ["accuracy.target=1e-2"])
+    first = accuracy.Choice(cfg, 1e-2, set(given)).cfg
     assert accuracy.two_steps_per_interval(first)
     main = accuracy_runs.sample(first, MPI.COMM_SELF)
     key, real = accuracy.companion_key(first), accuracy_runs.sample
@@ -195,9 +195,8 @@ def test_the_speculative_run_is_the_rounds_companion_at_two_steps(monkeypatch):
         assert accuracy.companion_key(c) != key, "the run made was made again"
         return real(c, *a, **k)
     monkeypatch.setattr(accuracy_runs, "sample", sample)
-    first["_given"] = sorted(set(cfg["_given"]) | set(accuracy.CHOSEN_KEYS))
     made = accuracy_runs.Companions(MPI.COMM_SELF)
-    chosen = accuracy_runs.Speculation(cfg, first, made).confirm(main=main)
+    chosen = accuracy_runs.Speculation(cfg, first, made, given).confirm(main=main)
     assert chosen.cfg == first and chosen.rerun is None and made.runs[key] is main
 
 
@@ -311,15 +310,10 @@ def test_the_paper_schemes_estimate_is_within_a_factor_2():
              "time.grading=2", "time.grading_span=3600 s"], 2)
 
 
-def cellmig(*args):
-    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.run([sys.executable, "-m", "cellmig.cli", *args], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=300)
-
 
 def test_run_with_an_accuracy_meets_it_keeps_what_is_given_and_reports_the_error(tmp_path):
     d = tmp_path / "r"
-    r = cellmig("run", "-o", str(d), "--accuracy", "3e-3", "--set", "time.end=2 h", "--set", "domain.cells=48",
+    r = run_cellmig("run", "-o", str(d), "--accuracy", "3e-3", "--set", "time.end=2 h", "--set", "domain.cells=48",
                 *[x for s in QUIET for x in ("--set", s)])
     assert r.returncode == 0, r.stderr
     info = json.loads((d / "run.json").read_text())
@@ -332,9 +326,22 @@ def test_run_with_an_accuracy_meets_it_keeps_what_is_given_and_reports_the_error
     assert any(l.startswith("estimated relative error") for l in r.stdout.splitlines()[-4:])
 
 
+def test_a_sweep_point_keeps_its_own_discretisation_under_a_target(tmp_path):
+    """A swept discretisation key is the user's for that point: the choice keeps it."""
+    d = tmp_path / "S"
+    r = run_cellmig("sweep", os.path.join(ROOT, "configs", "homogeneous.yaml"), "-o", d, "--set", "time.end=2 h",
+                    "--set", "accuracy.target=3e-3", *[x for s in QUIET for x in ("--set", s)],
+                    "--param", "domain.cells=48")
+    assert r.returncode == 0, r.stdout + r.stderr
+    (point,) = [p for p in d.iterdir() if p.is_dir()]
+    resolved = (point / "config.resolved.yaml").read_text()
+    assert "cells: 48" in resolved and "degree: 2" in resolved     # the swept mesh kept; the degree chosen
+    assert "keeping what the config gives: domain.cells" in (point / "run.log").read_text()
+
+
 def test_a_fixed_discretisation_that_misses_the_target_is_a_warning(tmp_path):
     d = tmp_path / "r"
-    r = cellmig("run", "-o", str(d), "-q", "--accuracy", "1e-5", "--set", "time.end=1 h", "--set", "domain.cells=40",
+    r = run_cellmig("run", "-o", str(d), "-q", "--accuracy", "1e-5", "--set", "time.end=1 h", "--set", "domain.cells=40",
                 "--set", "discretisation.degree=1", "--set", "time.dt=300 s", "--set", "time.method=beuler",
                 *[x for s in QUIET for x in ("--set", s)])
     assert r.returncode == 0, r.stderr

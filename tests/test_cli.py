@@ -95,8 +95,6 @@ def test_run_writes_a_complete_folder(tmp_path):
     from cellmig.config import load_config
     a, _ = load_config(str(d / "config.resolved.yaml"))
     b, _ = load_config(PAPER, SHORT[1::2])
-    # which discretisation keys the user wrote differs (the resolved file writes them all)
-    a.pop("_given"), b.pop("_given")
     assert a == b
     r = run_cellmig("plot", str(d), check=True)
     assert "expansion.png" in r.stdout

@@ -3,11 +3,10 @@ paper's scheme is configs/homogeneous_paper_scheme.yaml, equal bit for bit to th
 defaults; the graded start and the run sampled as it steps (the estimate's main run)."""
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from conftest import run_cellmig
 from mpi4py import MPI
 
 from cellmig import accuracy
@@ -19,11 +18,6 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAPER = os.path.join(ROOT, "configs", "homogeneous_paper_scheme.yaml")
 QUIET = ["--set", "output.fields=false", "--set", "output.figures=false"]
 
-
-def cellmig(*args):
-    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.run([sys.executable, "-m", "cellmig.cli", *args], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=300)
 
 
 def test_the_default_scene_asks_for_1e_3_and_the_paper_config_for_nothing():
@@ -38,8 +32,6 @@ def test_the_default_scene_asks_for_1e_3_and_the_paper_config_for_nothing():
             paper["time"]["method"]) == (1, 250, 60.0, "beuler")
     # ... and the rest is the default scene's (the schema's defaults)
     plain, _ = load_config(None, ["accuracy.target=null"])
-    for c in (paper, plain):
-        c.pop("_given")
     assert paper == plain
 
 
@@ -48,8 +40,8 @@ def test_the_paper_config_gives_the_former_default_run_bit_for_bit(tmp_path):
     paper config must give the same files, byte for byte (30 min; estimate off)."""
     short = ["--set", "time.end=30 min", "--set", "accuracy.estimate=false", *QUIET]
     a, b = tmp_path / "paper", tmp_path / "plain"
-    assert cellmig("run", PAPER, "-o", str(a), "-q", *short).returncode == 0
-    assert cellmig("run", "-o", str(b), "-q", "--set", "accuracy.target=null", *short).returncode == 0
+    assert run_cellmig("run", PAPER, "-o", str(a), "-q", *short).returncode == 0
+    assert run_cellmig("run", "-o", str(b), "-q", "--set", "accuracy.target=null", *short).returncode == 0
     for f in ("history.csv", "profile.csv"):
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
     fa, fb = np.load(a / "final_cells.npz"), np.load(b / "final_cells.npz")
@@ -58,7 +50,7 @@ def test_the_paper_config_gives_the_former_default_run_bit_for_bit(tmp_path):
 
 def test_cellmig_run_without_a_config_meets_the_default_accuracy(tmp_path):
     d = tmp_path / "r"
-    r = cellmig("run", "-o", str(d), *QUIET)        # the whole default scene, 8 h (≈ 3 s)
+    r = run_cellmig("run", "-o", str(d), *QUIET)        # the whole default scene, 8 h (≈ 3 s)
     assert r.returncode == 0, r.stderr
     e = json.loads((d / "run.json").read_text())["error_estimate"]
     assert e["target"] == 1e-3 and e["meets_target"] is True and 1e-6 < e["largest"] <= 1e-3

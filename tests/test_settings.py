@@ -44,3 +44,12 @@ def test_the_view_is_read_only_and_its_mappings_are_copies():
         s.time = None
     s.solver.petsc_options["ksp_type"] = "gmres"
     assert SCHEMA["solver"]["petsc_options"].default == {} and cfg["solver"]["petsc_options"] == {}
+
+
+def test_what_the_user_gave_is_beside_the_config_not_inside_it():
+    from conftest import PAPER
+    from cellmig.config import load_with_given
+    cfg, _, given = load_with_given(PAPER, ["time.dt=30 s"])
+    assert {"time.dt", "domain.cells", "time.method"} <= given and "time.order" not in given
+    assert not any(k.startswith("_") for k in cfg)
+    assert cfg == load_config(PAPER, ["time.dt=30 s"])[0]

@@ -119,14 +119,14 @@ class Choice:
                 tc["order"] = 3
         if "time.adaptive" not in given:
             tc["adaptive"] = False
-        if "time.grading" not in given and not tc.get("adaptive"):
+        if "time.grading" not in given and not tc["adaptive"]:
             tc["grading"] = 2.0
-        if "solver.update_tolerance" not in given and tc["method"] == "bdf" and not tc.get("adaptive"):
+        if "solver.update_tolerance" not in given and tc["method"] == "bdf" and not tc["adaptive"]:
             cfg.setdefault("solver", {})["update_tolerance"] = NEWTON_FRACTION * target
         # the mesh is chosen where it is one count of cells along a line (an interval)
         self.free_mesh = "domain.cells" not in given and isinstance(dom.get("cells"), int)
         self.free_dt = "time.dt" not in given
-        self.graded = float(tc.get("grading", 1.0) or 1.0) > 1.0 and "time.grading_span" not in given
+        self.graded = float(tc["grading"] or 1.0) > 1.0 and "time.grading_span" not in given
         self.p_nominal, self.q0 = nominal_orders(cfg)     # the scheme's: the rounds change cells and dt only
         self._start(float(dom.get("length", 500.0)))
 
@@ -139,7 +139,7 @@ class Choice:
         e_h0 = C_H * (length / cells0 / length) ** p0
         e_t0 = C_T * (dt0 / self.interval) ** self.q0
         at_two_steps = {self.interval / 2.0: E_T_TWO_STEPS} if self.graded and disc["degree"] == 2 and \
-            tc["method"] == "bdf" and int(tc.get("order", 2)) == 3 and not tc.get("adaptive") else None
+            tc["method"] == "bdf" and tc["order"] == 3 and not tc["adaptive"] else None
         self._take(*cheapest(SAFETY * self.target, e_h0, p0, e_t0, self.q0, cells0, dt0, self.free_mesh,
                              self.free_dt, self.interval, float(tc["end"]), 4, self.graded, e_t_at=at_two_steps))
 
@@ -206,11 +206,11 @@ def estimate_requested(cfg: dict) -> bool:
         from cellmig.registries import REDUCTIONS
         red = REDUCTIONS.get(cfg["model"]["reduction"]["type"])
         asked = target_of(cfg) is not None or len(getattr(red, "summary_axes", "xy")) == 1
-    return bool(asked) and cfg["model"].get("mechanics", True)
+    return bool(asked) and cfg["model"]["mechanics"]
 
 
 def described(cfg: dict) -> str:
     d, t = cfg["domain"], cfg["time"]
-    step = "adaptive" if t.get("adaptive") else f"dt = {t['dt']:.4g} s"
-    scheme = t["method"] + (str(t.get("order", 2)) if t["method"] == "bdf" else "")
+    step = "adaptive" if t["adaptive"] else f"dt = {t['dt']:.4g} s"
+    scheme = t["method"] + (str(t["order"]) if t["method"] == "bdf" else "")
     return f"P{cfg['discretisation']['degree']}, {d.get('cells', d.get('cell_size'))} cells, {scheme}, {step}"

@@ -117,11 +117,11 @@ def nominal_orders(cfg: dict) -> tuple[dict, float]:
     final profiles degree + 1 (u_x) and degree (σ_xx: a gradient). In time the scheme's
     order. Observed orders above them come from pre-asymptotic coarse companions and would
     make the estimate optimistic."""
-    deg = int(cfg.get("discretisation", {}).get("degree", 1))
+    deg = int(cfg["discretisation"]["degree"])
     t = cfg["time"]
-    q = {"beuler": 1, "bdf": int(t.get("order", 2)), "cn": 2, "theta": 2 if float(t.get("theta", 0.5)) == 0.5 else 1}
+    q = {"beuler": 1, "bdf": int(t["order"]), "cn": 2, "theta": 2 if float(t["theta"]) == 0.5 else 1}
     line = one_dimensional(cfg)
     nodal = 2 * deg if line else deg + 1
     space = {"disp_left": nodal, "disp_right": nodal, "centroid": nodal, "sigma_xx_max": deg + 1 if line else deg,
              "profile_sigma_xx": deg, "profile_u_x": deg + 1}
-    return ({k: float(v) for k, v in space.items()}, float(q.get(t.get("method", "beuler"), 1)))
+    return ({k: float(v) for k, v in space.items()}, float(q.get(t["method"], 1)))

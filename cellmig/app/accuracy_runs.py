@@ -19,6 +19,7 @@ import numpy as np
 
 from cellmig import accuracy
 from cellmig.accuracy import DEFAULT_SAMPLES, Failed, companion_key
+from cellmig.config.settings import settings
 
 # this process's figures, in units of `weight`, counted in its share beside a speculative run
 FIGURES_WEIGHT = 50.0
@@ -259,16 +260,12 @@ def choose(cfg: dict, comm, target: float, given: set, samples: int = DEFAULT_SA
     return choice.cfg, est, rounds
 
 
-def _given(cfg: dict) -> set:
-    return set(cfg.get("_given", ()))
-
-
 def _samples(cfg: dict) -> int:
-    return int(cfg["accuracy"].get("samples") or DEFAULT_SAMPLES)
+    return settings(cfg).accuracy.samples
 
 
 def _with_target(cfg: dict) -> bool:
-    return accuracy.target_of(cfg) is not None and cfg["model"].get("mechanics", True)
+    return accuracy.target_of(cfg) is not None and cfg["model"]["mechanics"]
 
 
 @dataclass
@@ -284,16 +281,16 @@ class Chosen:
     notes: list = field(default_factory=list)
 
 
-def choose_for_run(cfg: dict, companions: Companions) -> Chosen | None:
-    """For `cellmig run`: the discretisation meeting accuracy.target (None without one)."""
+def choose_for_run(cfg: dict, companions: Companions, given=frozenset()) -> Chosen | None:
+    """For `cellmig run`: the discretisation meeting accuracy.target (None without one),
+    keeping the keys the user `given`."""
     if not _with_target(cfg):
         return None
-    given, target = _given(cfg), accuracy.target_of(cfg)
+    given, target = set(given), accuracy.target_of(cfg)
     msgs = ["accuracy: keeping what the config gives: " + ", ".join(sorted(given))] if given else []
     out, _, rounds = choose(cfg, companions.comm, target, given, _samples(cfg), log=msgs.append,
                             companions=companions, final=False)
     msgs.append(f"accuracy: chose {accuracy.described(out)}")
-    out["_given"] = sorted(given | set(accuracy.CHOSEN_KEYS))
     return Chosen(out, rounds, msgs, float(out["time"]["end"]))
 
 
@@ -302,8 +299,8 @@ class Speculation:
     companions: where the first round meets the target, the run and its companions take
     the time of the longer instead of their sum. `confirm` makes the choice after the run."""
 
-    def __init__(self, user_cfg: dict, cfg: dict, companions: Companions):
-        self.user_cfg, self.cfg, self.companions = user_cfg, cfg, companions
+    def __init__(self, user_cfg: dict, cfg: dict, companions: Companions, given=frozenset()):
+        self.user_cfg, self.cfg, self.companions, self.given = user_cfg, cfg, companions, frozenset(given)
         self.chosen: Chosen | None = None
         self.messages = [f"accuracy: running the first candidate, {accuracy.described(cfg)}, while its companion "
                          "runs go on the other core; the choice is confirmed after the run"]
@@ -315,7 +312,7 @@ class Speculation:
             self.companions.timed_here(self.cfg, float(main["wall"]))
             if not failed:
                 self.companions.runs[companion_key(self.cfg)] = main
-        chosen = choose_for_run(self.user_cfg, self.companions)
+        chosen = choose_for_run(self.user_cfg, self.companions, self.given)
         if chosen.cfg != self.cfg:
             chosen.rerun = (f"accuracy: the choice is {accuracy.described(chosen.cfg)}, not the candidate run"
                             + (" (which failed)" if failed else "") + ": running it")
@@ -325,19 +322,18 @@ class Speculation:
         return chosen
 
 
-def speculate(cfg: dict, companions: Companions) -> Speculation | None:
+def speculate(cfg: dict, companions: Companions, given=frozenset()) -> Speculation | None:
     """A Speculation where the worker runs beside this process and the discretisation of an
     interval is to be chosen; else None (in 2D/3D the companions are coarser than the run
     and share the cores without it)."""
     if not _with_target(cfg) or not accuracy.one_dimensional(cfg) or not companions.usable():
         return None
-    given, samples = _given(cfg), _samples(cfg)
+    given, samples = set(given), _samples(cfg)
     first = accuracy.Choice(cfg, accuracy.target_of(cfg), given, samples).cfg
     # this process's share: the run, and its figures where it draws them
-    busy = weight(first) + (FIGURES_WEIGHT if cfg["output"].get("figures", True) else 0.0)
+    busy = weight(first) + (FIGURES_WEIGHT if settings(cfg).output.figures else 0.0)
     companions.share(accuracy.plan(first, samples).companions(), samples, busy=busy)
-    first["_given"] = sorted(given | set(accuracy.CHOSEN_KEYS))
-    return Speculation(cfg, first, companions)
+    return Speculation(cfg, first, companions, given)
 
 
 def report_for_run(cfg: dict, companions: Companions, t_end: float, sim, chosen: Chosen | None, log,

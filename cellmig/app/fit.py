@@ -110,7 +110,7 @@ def cmd_fit(a) -> int:
     from cellmig.fit.parameters import FreeParameterError, parse_free
     from cellmig.fit.sensitivity import NotDifferentiable, check_differentiable
     comm = MPI.COMM_WORLD
-    cfg, _ = _load(a.config, a.set)
+    cfg, _, given = _load(a.config, a.set)
     try:
         check_differentiable(cfg)
         free = [parse_free(cfg, f) for f in a.free]
@@ -148,7 +148,7 @@ def cmd_fit(a) -> int:
     progress = None
     try:
         progress = Progress(claim.path, head, comm.Get_rank() == 0)
-        return _fit(a, cfg, free, keys, obs, jobs, comm, claim.path, progress, say)
+        return _fit(a, cfg, given, free, keys, obs, jobs, comm, claim.path, progress, say)
     except BaseException as exc:
         for sig in old:         # a second signal must not cut the record's last words
             signal.signal(sig, signal.SIG_IGN)
@@ -176,7 +176,7 @@ def cmd_fit(a) -> int:
             claim.lock.release()
 
 
-def _fit(a, cfg, free, keys, obs, jobs, comm, out, progress, say) -> int:
+def _fit(a, cfg, given, free, keys, obs, jobs, comm, out, progress, say) -> int:
     from cellmig.fit.fitting import FitFailure, cost_in_runs, figure, fit
     from cellmig.fit.parameters import with_values
     what = ", ".join(obs.columns) + (f"sigma_xx at {len(obs.profile_x)} positions" if len(obs.profile_x) else "")
@@ -212,15 +212,15 @@ def _fit(a, cfg, free, keys, obs, jobs, comm, out, progress, say) -> int:
     record["plain_run_seconds"] = plain
     record["cost_run_equivalents"] = record["seconds"] / plain if plain > 0 else None
     best = with_values(cfg, keys, [record["parameters"][k]["value"] for k in keys])
-    from cellmig.app.runner import run_config as _execute
+    from cellmig.app.runner import run_config
     run_dir = os.path.join(out, "best_run")
     # the fit's result (parameters, standard errors, covariance) is kept whatever becomes of
     # the best run: fit.json still says running until the best run ends
     progress.record.update(record, written=["fit.json", "best_run/"])
     progress.write()
     # the fit's --force reaches its best run: files a user put in best_run/ are written beside
-    code = _execute(best, run_dir, True, argv=["cellmig", "run", "(fit best point)", "-o", run_dir], replace=True,
-                    config=os.path.abspath(a.config), force=a.force)
+    code = run_config(best, run_dir, True, argv=["cellmig", "run", "(fit best point)", "-o", run_dir],
+                      replace=True, config=os.path.abspath(a.config), force=a.force, given=given)
     if code in (128 + 2, 128 + 15):        # a signal during the best run: it is interrupted
         raise FitInterrupted(code - 128)
     record["best_run"] = os.path.abspath(run_dir)

@@ -38,9 +38,10 @@ def config_error(exc) -> int:
 
 
 def load(path, sets):
-    """load_config, or exit status 2 after the errors' lines."""
-    from cellmig.config import ConfigError, load_config
+    """(config, its text, the keys the user gave): config.load_with_given, or exit status 2
+    after the errors' lines."""
+    from cellmig.config import ConfigError, load_with_given
     try:
-        return load_config(path, sets)
+        return load_with_given(path, sets)
     except ConfigError as exc:
         raise SystemExit(config_error(exc))

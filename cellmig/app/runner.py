@@ -19,6 +19,7 @@ import traceback
 from mpi4py import MPI
 
 from cellmig.app.folders import now as _now
+from cellmig.config.settings import settings
 from cellmig.post.provenance import versions
 
 
@@ -359,7 +360,7 @@ class _Execution:
         from cellmig.post.plotting import plot_run
         from cellmig.model import final_cells
         sim, folder, cfg = self.sim, self.folder, self.cfg
-        sim.write_profile(int(cfg["output"].get("profile_points", 201)))
+        sim.write_profile(settings(cfg).output.profile_points)
         final_cells.write(sim, folder.path, self.outlines)
         sim.checkpoint()
         sim.close()
@@ -379,7 +380,7 @@ class _Execution:
             main = self.sampler.result(sim, self.comm, info["wall"], info["steps"]) if self.sampler else None
             # the figures first: they read the run's files, not its estimate, and are drawn
             # while the worker still runs the choice's companions
-            figs = plot_run(folder.path) if cfg["output"].get("figures", True) and self.comm.Get_rank() == 0 else []
+            figs = plot_run(folder.path) if settings(cfg).output.figures and self.comm.Get_rank() == 0 else []
             if speculation is not None:
                 chosen = speculation.confirm(main)
                 if chosen.rerun is not None:
@@ -477,7 +478,7 @@ def execute(sim_factory, folder: RunFolder, t_end: float, cfg: dict, restart_fro
     folder.log(f"mesh: {mesh['cells']} cells, {mesh['unknowns']} unknowns on {comm.Get_size()} rank(s)")
     from cellmig import accuracy
     # the run's own reported quantities at the report times: the error estimate's main run
-    samples = int(cfg["accuracy"].get("samples") or accuracy.DEFAULT_SAMPLES)
+    samples = settings(cfg).accuracy.samples
     sampler = accuracy_runs.RunSampler(sim, t_end, samples) if accuracy.estimate_requested(cfg) else None
     run = _Execution(sim, folder, t_end, cfg, events0, sampler)
     for sig in run.old:
@@ -509,9 +510,9 @@ def raise_on_signals(handlers: dict) -> None:
 
 
 def run_config(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None, force=False, replace=False,
-               config=None, auto=False, claimed=None) -> int:
+               config=None, auto=False, claimed=None, given=frozenset()) -> int:
     """Run `cfg` into `folder_path` (see RunFolder for force, replace, config, auto and
-    claimed); the exit status. The folder is claimed before anything is computed or written,
+    claimed; `given`: the keys the user wrote, which an accuracy's choice keeps); the exit status. The folder is claimed before anything is computed or written,
     and held until the run ends."""
     from cellmig.app.executor import own_comm
     ignore_sigpipe()
@@ -522,7 +523,7 @@ def run_config(cfg, folder_path, quiet, t_end=None, restart_from=None, argv=None
     if isinstance(refused, int):      # said on rank 0
         return refused
     try:
-        return _run_claimed(cfg, folder, t_end, restart_from, argv)
+        return _run_claimed(cfg, folder, t_end, restart_from, argv, given)
     finally:
         folder.release()
 
@@ -544,7 +545,7 @@ def _run_in_folder(cfg, folder, t_end, restart_from, argv, companions, chosen=No
                    restart_from=restart_from, chosen=chosen, speculation=speculation, companions=companions)
 
 
-def _run_claimed(cfg, folder, t_end, restart_from, argv) -> int:
+def _run_claimed(cfg, folder, t_end, restart_from, argv, given) -> int:
     """choose → run → estimate: with the early worker the choice's first candidate is run at
     once beside its companions (accuracy_runs.Speculation), else the choice first."""
     from cellmig.app import accuracy_runs
@@ -555,8 +556,8 @@ def _run_claimed(cfg, folder, t_end, restart_from, argv) -> int:
     comm = folder.comm
     companions = accuracy_runs.Companions(comm, early_worker())
     try:
-        speculation = accuracy_runs.speculate(cfg, companions) if restart_from is None else None
-        chosen = accuracy_runs.choose_for_run(cfg, companions) if restart_from is None and speculation is None \
+        speculation = accuracy_runs.speculate(cfg, companions, given) if restart_from is None else None
+        chosen = accuracy_runs.choose_for_run(cfg, companions, given) if restart_from is None and speculation is None \
             else None
         run_cfg = speculation.cfg if speculation else chosen.cfg if chosen else cfg
         if speculation is None:

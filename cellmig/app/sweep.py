@@ -25,7 +25,7 @@ import re
 import sys
 
 from cellmig.app.messages import EXIT_CONFIG, config_error, say
-from cellmig.app.runner import run_config as _execute
+from cellmig.app.runner import run_config
 
 SUMMARY_COLUMNS = ["status", "t", "t_end", "x_min", "x_max", "x_centroid", "y_min", "y_max", "y_centroid",
                    "sigma_xx_max", "wall_seconds", "warnings", "reason"]
@@ -122,14 +122,14 @@ def point_status(d, cfg) -> tuple[bool, str]:
 
 
 def run_point(task) -> int:
-    """One point, in whatever process the ensemble gives it: (cfg, folder, argv, config) -> exit
-    status. In a worker the config's plugin modules are imported first (their types must be
+    """One point, in whatever process the ensemble gives it: (cfg, the keys the user gave,
+    folder, argv, config) -> exit status. In a worker the config's plugin modules are imported first (their types must be
     registered there too) and the run spans this process alone (executor.own_comm)."""
-    cfg, folder, argv, config = task
+    cfg, given, folder, argv, config = task
     from cellmig.app import executor
     executor.prepare_point(cfg)
     # the sweep decided to (re)run it (point_status); its run.json names the sweep's config file
-    code = _execute(cfg, folder, True, argv=argv, replace=True, config=config)
+    code = run_config(cfg, folder, True, argv=argv, replace=True, config=config, given=given)
     if code in _SIGNAL_EXITS:
         executor.point_stopped_by(code - 128)
     return code
@@ -203,7 +203,8 @@ class Sweep:
         self._executor()
         self.keys = [k for k, _ in axes]
         self.points = list(itertools.product(*[[(k, v) for v in vs] for k, vs in axes]))
-        self.cfgs = [self._load(pt) for pt in self.points]
+        loaded = [self._load(pt) for pt in self.points]
+        self.cfgs, self.given = [c for c, _ in loaded], [g for _, g in loaded]
         twice = same_points(self.points, self.cfgs)
         if twice:
             raise _refuse(twice)
@@ -223,12 +224,12 @@ class Sweep:
                           "mpi4py.futures -m cellmig sweep ...`")
 
     def _load(self, pt):
-        from cellmig.config import ConfigError, load_config
+        from cellmig.config import ConfigError, load_with_given
         try:
-            cfg, _ = load_config(self.a.config, list(self.a.set) + [f"{k}={v}" for k, v in pt])
+            cfg, _, given = load_with_given(self.a.config, list(self.a.set) + [f"{k}={v}" for k, v in pt])
         except ConfigError as exc:
             raise Ended(config_error(exc)) from None
-        return cfg
+        return cfg, given
 
     # -- the folder: held for the sweep's life, so a second sweep or run into it is refused
     def claim(self):
@@ -279,7 +280,7 @@ class Sweep:
                 self.record(i)
             else:
                 self.todo.append(i)
-                self.tasks.append((cfg, self.folders[i], list(sys.argv), self.config))
+                self.tasks.append((cfg, self.given[i], self.folders[i], list(sys.argv), self.config))
         if self.tasks and self.kind != "serial":
             where = (f"the {executor.futures_workers()} workers of mpi4py.futures" if self.kind == "mpi4py.futures"
                      else f"{min(self.jobs, len(self.tasks))} local worker processes")

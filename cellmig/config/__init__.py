@@ -88,6 +88,13 @@ def load_builtins() -> None:
 
 def load_config(path: str | None, sets=()) -> tuple[dict, str]:
     """Validated config from a file (None: the default scene) with --set overrides."""
+    cfg, text, _ = load_with_given(path, sets)
+    return cfg, text
+
+
+def load_with_given(path: str | None, sets=()) -> tuple[dict, str, frozenset]:
+    """load_config, and beside the config the keys the file and the --set items wrote: the
+    discretisation a user gives wins over the accuracy's choice (cellmig/accuracy/choice.py)."""
     load_builtins()
     if path is None:
         filename, text, base = "<default scene>", "", os.getcwd()
@@ -116,8 +123,7 @@ def load_config(path: str | None, sets=()) -> tuple[dict, str]:
         # the default scene asks for an accuracy (docs/accuracy.md); the paper's scheme is
         # configs/homogeneous_paper_scheme.yaml, `--set accuracy.target=null` the schema's defaults
         cfg["accuracy"]["target"] = DEFAULT_SCENE_TARGET
-    cfg["_given"] = sorted(given_keys(data))     # the discretisation the user wrote wins over accuracy
-    return cfg, text
+    return cfg, text, frozenset(given_keys(data))
 
 
 def resolved_yaml(cfg: dict) -> str:

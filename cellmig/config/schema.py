@@ -407,7 +407,6 @@ def resolve(data: dict, lines: dict, filename: str, base_dir: str) -> dict:
         r.attempt(check_formulas_on_domain, r, cfg["model"], cfg["domain"])
     if r.errors:
         raise ConfigErrors(r.errors)
-    cfg["_dim"] = dim
     return cfg
 
 

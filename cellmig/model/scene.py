@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 from petsc4py import PETSc
 
+from cellmig.config.settings import section
 from cellmig.core.fields import FieldLayout
 from cellmig.core.problem import Problem
 from cellmig.domains import domain_of
@@ -20,7 +21,7 @@ class Scene:
     extent), `parts`, `mechanics`, `layout`, `problem`."""
 
     def __init__(self, cfg: dict, comm):
-        dom, model, disc = cfg["domain"], cfg["model"], cfg.get("discretisation", {})
+        dom, model, disc = cfg["domain"], cfg["model"], section(cfg, "discretisation")
         self.cfg = cfg
         self.domain = domain_of(dom)
         self.mesh = self.domain.build_mesh(PETSc.Comm(comm))
@@ -31,15 +32,15 @@ class Scene:
         if self.parts.reduction.dim != dim:
             raise ValueError(f"reduction {model['reduction']['type']!r} is {self.parts.reduction.dim}D "
                              f"but the domain is {dim}D")
-        self.mechanics = model.get("mechanics", True)
-        self.degree = int(disc.get("degree", 1))
-        fields = fields_for(self.parts, self.degree, disc.get("pressure_degree"))
+        self.mechanics = model["mechanics"]
+        self.degree = disc.degree
+        fields = fields_for(self.parts, self.degree, disc.pressure_degree)
         if not self.mechanics:
             fields = [f for f in fields if f.name == "p"]
         bcs = [bc for bc in conditions(self.mesh, dom, self.parts) if any(f.name == bc.field for f in fields)]
         self.layout = FieldLayout(self.mesh, fields, bcs)
         terms = terms_for(self.parts, self.mechanics, free_boundary(self.mesh, dom, self.parts.reduction))
-        self.problem = Problem(self.layout, terms, disc.get("quadrature_degree"))
+        self.problem = Problem(self.layout, terms, disc.quadrature_degree)
 
     def initial_solution(self) -> PETSc.Vec:
         """u = 0, p = 0 inside (the edge values come from the conditions), and the
@@ -71,8 +72,8 @@ class Scene:
         if h / deg > ell:
             out.append(f"cell size {h:.3g} um (P{deg}) exceeds the polarisation boundary layer sqrt(kappa*dt) = "
                        f"{ell:.3g} um of the first step: early edge values are under-resolved")
-        method = tcfg.get("method", "beuler")
-        if method == "cn" or (method == "theta" and float(tcfg.get("theta", 0.5)) < 1.0):
+        method = tcfg["method"]
+        if method == "cn" or (method == "theta" and float(tcfg["theta"]) < 1.0):
             out.append("Crank-Nicolson / theta < 1 does not damp the jump of p at the leading edges at "
                        "t = 0: expect oscillations near the edges (backward Euler and BDF damp them)")
         return out

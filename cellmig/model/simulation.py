@@ -159,12 +159,10 @@ class Simulation:
     def run(self, t_end: float | None = None, on_step=None, stops=()) -> dict:
         """Integrate to t_end (default: time.end). on_step(sim, step, t, dt, its) after each step."""
         t_end = float(self.cfg["time"]["end"] if t_end is None else t_end)
-        ocfg = self.cfg.get("output", {})
-        every = int(ocfg.get("every", 10))
-        ck_every = int(ocfg.get("checkpoint_every", 0) or 0)
+        typed = settings(self.cfg)
+        every, ck_every = typed.output.every, typed.output.checkpoint_every or 0
         self._open_outputs()
-        stops = list(stops) + graded_start(self.cfg["time"], self.t, t_end,
-                                           int((self.cfg.get("accuracy") or {}).get("samples") or 8))
+        stops = list(stops) + graded_start(self.cfg["time"], self.t, t_end, typed.accuracy.samples)
         ts = TimeIntegrator(self.problem, self.time_settings(t_end))
         if self.checkpoints.kept is not None:
             ts.import_state(self.checkpoints.kept)    # continue the previous steps (a restart)

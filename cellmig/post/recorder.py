@@ -14,6 +14,8 @@ import os
 
 import numpy as np
 
+from cellmig.config.settings import typed_section
+
 HISTORY_COLUMNS = ["step", "t", "dt", "newton_its", "x_min", "x_max", "x_centroid", "sigma_xx_max",
                    "disp_left", "disp_right", "area", "y_min", "y_max", "y_centroid",
                    "sigma_xx_max_x", "sigma_xx_max_y", "sigma_xx_min", "sigma_xx_min_x", "sigma_xx_min_y",
@@ -35,11 +37,12 @@ class Recorder:
     # -- the field series ----------------------------------------------------------------
     def open_series(self):
         """The registered field writer of `output.writer` (None when `output.fields` is off)."""
-        if self.series is None and self.cfg.get("fields", True):
+        output = typed_section("output", self.cfg)
+        if self.series is None and output.fields:
             from cellmig.config import load_builtins
             from cellmig.registries import WRITERS
             load_builtins()
-            self.series = WRITERS.get(self.cfg.get("writer", "vtk"))(self.outdir, self.layout)
+            self.series = WRITERS.get(output.writer)(self.outdir, self.layout)
             params = inspect.signature(self.series.write).parameters
             self.takes_extras = ("extra_point" in params and "extra_cell" in params
                                  and hasattr(self.series, "point_values"))
