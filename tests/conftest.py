@@ -1,9 +1,11 @@
 import contextlib
+import fcntl
 import json
 import os
 import signal
 import subprocess
 import sys
+import tempfile
 
 import pytest
 
@@ -61,6 +63,32 @@ CELLMIG = [sys.executable, "-m", "cellmig.cli"]
 ENV = dict(_BEFORE_MPI, OMPI_MCA_rmaps_base_oversubscribe="1", OMPI_MCA_mpi_yield_when_idle="1")
 
 
+# Two xdist workers share the two cores. A command on several MPI ranks beside another
+# command oversubscribes them, and ranks waiting in MPI spin for their share (a 7 s sweep under
+# mpiexec took 120 s so). So a launch on several ranks has the machine's commands to itself: it
+# holds this lock exclusively, every one-process launch holds it shared. Only between xdist
+# workers: under `mpiexec pytest` (make test-mpi) the ranks of one test must not wait for each other.
+_MACHINE_LOCK = os.path.join(tempfile.gettempdir(), f"cellmig-tests-{os.getuid()}.lock")
+_held = {"exclusive": False}
+
+
+@contextlib.contextmanager
+def whole_machine(ranks: int):
+    """Hold the test commands' lock: exclusively for `ranks` > 1, else shared (a no-op outside
+    pytest-xdist, and inside a block that already holds it exclusively)."""
+    if "PYTEST_XDIST_WORKER" not in os.environ or _held["exclusive"]:
+        yield
+        return
+    fd = os.open(_MACHINE_LOCK, os.O_CREAT | os.O_RDWR, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX if ranks > 1 else fcntl.LOCK_SH)
+        _held["exclusive"] = ranks > 1
+        yield
+    finally:
+        _held["exclusive"] = False
+        os.close(fd)
+
+
 def run_cellmig(*args, ranks=1, timeout=300, env=None, cwd=ROOT, check=False, **run):
     """`cellmig ARGS` as a user types it (under `mpiexec -n RANKS` when ranks > 1): the
     CompletedProcess, text output. env: the whole environment (default ENV); cwd: where it
@@ -68,7 +96,8 @@ def run_cellmig(*args, ranks=1, timeout=300, env=None, cwd=ROOT, check=False, **
     other than 0 fails the test with both streams; anything else (input=...) goes to
     subprocess.run."""
     cmd = (["mpiexec", "-n", str(ranks)] if ranks > 1 else []) + CELLMIG + [str(a) for a in args]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env or ENV, cwd=cwd, **run)
+    with whole_machine(ranks):
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env or ENV, cwd=cwd, **run)
     if check and r.returncode != 0:
         raise AssertionError(f"{' '.join(cmd)} -> {r.returncode}\n{r.stdout}\n{r.stderr}")
     return r

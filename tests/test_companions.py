@@ -8,6 +8,7 @@ import sys
 from concurrent.futures import Future
 
 import pytest
+from conftest import run_cellmig
 from mpi4py import MPI
 
 from cellmig.accuracy import Failed, companion_key
@@ -157,9 +158,7 @@ def test_runs_with_and_without_the_worker_are_the_same(tmp_path, sets, rechosen)
         d = tmp_path / f"w{w}"
         args = ["--set", "time.end=2 h", "--set", "output.fields=false", "--set", "output.figures=false"]
         args += [x for kv in sets for x in ("--set", kv)]
-        r = subprocess.run([sys.executable, "-m", "cellmig", "run", "-o", str(d), "-q", *args],
-                           env=dict(env, CELLMIG_COMPANION_WORKER=w), cwd=ROOT, capture_output=True, text=True,
-                           timeout=300)
+        r = run_cellmig("run", "-o", d, "-q", *args, env=dict(env, CELLMIG_COMPANION_WORKER=w))
         assert r.returncode == 0, r.stdout + r.stderr
         out[w] = json.loads((d / "run.json").read_text())["error_estimate"]
         hist[w] = (d / "history.csv").read_text()

@@ -62,7 +62,9 @@ def _sweep(out, *extra, mpi=0):
            *TINY, *GRID, *extra]
     if mpi:
         cmd = ["mpiexec", "-n", str(mpi), sys.executable, "-m", "mpi4py.futures"] + cmd[1:]
-    return subprocess.run(cmd, capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300)
+    from conftest import whole_machine     # here: the module is also imported by the pools' workers
+    with whole_machine(mpi or 1):
+        return subprocess.run(cmd, capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300)
 
 
 def _rows(p):
@@ -103,17 +105,16 @@ def test_sweep_on_workers_matches_the_serial_sweep_and_reports_failures(tmp_path
 
 
 def test_sweep_j_under_mpiexec_without_futures_is_an_error(tmp_path):
-    r = subprocess.run(["mpiexec", "-n", "2", sys.executable, "-m", "cellmig", "sweep",
-                        os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", str(tmp_path / "S"), "-j", "2",
-                        "--param", "model.traction.xi=2 Pa"], capture_output=True, text=True, env=ENV, cwd=ROOT,
-                       timeout=120)
+    from conftest import run_cellmig     # here: the module is also imported by the pools' workers
+    r = run_cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", tmp_path / "S", "-j", "2",
+                    "--param", "model.traction.xi=2 Pa", ranks=2, env=ENV, timeout=120)
     assert r.returncode == 2, r.stdout + r.stderr
     assert "mpi4py.futures" in r.stderr and "Traceback" not in r.stderr
 
 
 @pytest.mark.parametrize("jobs", ["-1"])
 def test_sweep_negative_jobs_is_an_error(tmp_path, jobs):
-    r = subprocess.run([sys.executable, "-m", "cellmig", "sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"),
-                        "-o", str(tmp_path / "S"), "-j", jobs, "--param", "model.traction.xi=2 Pa"],
-                       capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=120)
+    from conftest import run_cellmig
+    r = run_cellmig("sweep", os.path.join(ROOT, "configs", "sweep_xi.yaml"), "-o", tmp_path / "S", "-j", jobs,
+                    "--param", "model.traction.xi=2 Pa", env=ENV, timeout=120)
     assert r.returncode == 2 and "-j -1" in r.stderr, r.stdout + r.stderr

@@ -13,7 +13,7 @@ import subprocess
 import time
 
 import pytest
-from conftest import CELLMIG, ENV, PAPER, ROOT, run_cellmig
+from conftest import CELLMIG, ENV, PAPER, ROOT, run_cellmig, whole_machine
 
 SHORT = ["-q", "--set", "time.end=1 h"]
 # a run that is still going when the test acts on it (ended by the test)
@@ -204,14 +204,15 @@ def test_on_two_ranks_a_folder_in_use_is_refused_with_one_line(tmp_path):
     finally:
         _end(a)
     # and a 2-rank run holds the folder against a one-rank one
-    b = subprocess.Popen(["mpiexec", "-n", "2"] + CELLMIG + ["run", PAPER, "-o", str(tmp_path / "two"), *LONG],
-                         cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert _wait_for(_running_with_checkpoint(str(tmp_path / "two")), 120)
-        r = run_cellmig("run", PAPER, "-o", tmp_path / "two", *SHORT)
-        assert r.returncode == 2 and "is in use by pid" in r.stderr, r.stderr
-    finally:
-        _end(b)
+    with whole_machine(2):
+        b = subprocess.Popen(["mpiexec", "-n", "2"] + CELLMIG + ["run", PAPER, "-o", str(tmp_path / "two"), *LONG],
+                             cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            assert _wait_for(_running_with_checkpoint(str(tmp_path / "two")), 120)
+            r = run_cellmig("run", PAPER, "-o", tmp_path / "two", *SHORT)
+            assert r.returncode == 2 and "is in use by pid" in r.stderr, r.stderr
+        finally:
+            _end(b)
 
 
 def test_a_restart_after_a_sigkill_marks_the_killed_segment(tmp_path):

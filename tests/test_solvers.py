@@ -15,7 +15,7 @@ import pytest
 from mpi4py import MPI
 
 from cellmig.core.timestepping import TimeIntegrator, TimeSettings
-from conftest import ENV, ROOT
+from conftest import ENV, ROOT, whole_machine
 import mms
 CONFIGS = os.path.join(ROOT, "configs")
 MEMBRANE = ("membrane_strip.yaml", ["domain.cells=[40, 4]", "time.dt=60 s", "time.end=180 s"])
@@ -296,7 +296,8 @@ def test_one_two_three_ranks_agree(tmp_path):
         out = tmp_path / f"r{n}.json"
         cmd = ["mpiexec", "-n", str(n), sys.executable, "-m", "mpi4py", os.path.abspath(__file__),
                "--worker", str(out)]
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env, cwd=ROOT)
+        with whole_machine(n):
+            r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env, cwd=ROOT)
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         res[n] = json.loads(out.read_text())
     for name in ("membrane", "slab"):

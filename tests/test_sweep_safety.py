@@ -13,7 +13,7 @@ import time
 
 import pytest
 
-from conftest import ENV, PAPER, ROOT, run_cellmig
+from conftest import ENV, PAPER, ROOT, run_cellmig, whole_machine
 
 STATES = {"completed", "interrupted", "failed", "not run"}
 XI = "model.traction.xi=1 Pa,2 Pa,3 Pa,4 Pa,5 Pa,6 Pa"
@@ -61,6 +61,11 @@ def _session(sid):
 
 
 def _interrupted_sweep(tmp_path, send, extra=(), mpi=0):
+    with whole_machine(mpi or 1):
+        return _interrupt_sweep(tmp_path, send, extra, mpi)
+
+
+def _interrupt_sweep(tmp_path, send, extra, mpi):
     """Start a 6-point sweep in a session of its own, `send(proc)` once a point's run is
     under way, and wait for it to end: (returncode, stdout, stderr, folder, processes that
     outlived it by 10 s). Whatever is left is killed by pid at the end."""
