@@ -11,7 +11,7 @@ decades), the front over both; re-timing a front takes seconds. Each front point
 configuration is timed here, side by side, under the machine's CPU lock
 (CELLMIG_CPU_LOCK), median of 5 repeats (3 above 1 s), as the time integration alone
 (in process, no outputs) — the same measure as workprecision.py's tables. cellmig's
-configurations: the scheme `accuracy.choose` picks (P2, BDF3, graded start γ = 2 over
+configurations: the scheme the accuracy's choice (`app/accuracy_runs.choose`) picks (P2, BDF3, graded start γ = 2 over
 the first report interval(s)) with Newton stopped on its update (`solver.update_tolerance`,
 core/newton.py) at 1 % of the a-priori model's error (a hand-picked setting: the choice sets
 1e-4 of its target) over a diagonal of (cells, dt), and the best fixed-step
@@ -28,7 +28,7 @@ error, and peer / cellmig (the issue's bar: ≥ 1 at every level), the ratio fro
 rounds: each side's 3 cheapest candidates at the level timed interleaved, 7 rounds, the
 median of the rounds' ratios (`paired`).
 
-Then the accuracy-driven runs (`accuracy.choose` at T = 1e-2 … 1e-5, its Newton and all,
+Then the accuracy-driven runs (`accuracy_runs.choose` at T = 1e-2 … 1e-5, its Newton and all,
 sampled as an accuracy request samples) against the cheapest run of cellmig's grid at ≤
 their error, once in every reported quantity (what a request bounds: accuracy.difference's
 measure against the same reference) and once in the edges alone, in paired rounds too (the
@@ -160,7 +160,7 @@ def strip_config(sets=()):
 
 
 def sampled(sets):
-    """The homogeneous strip run as an accuracy request's runs are (accuracy.sample: every
+    """The homogeneous strip run as an accuracy request's runs are (accuracy_runs.sample: every
     reported quantity at the report times, the final midline profile; no outputs)."""
     from mpi4py import MPI
     from cellmig.app import accuracy_runs
@@ -203,8 +203,8 @@ def search(ref_all, points, log):
 
 
 def accuracy_driven(ref_all, rows, levels, log, candidates=CANDIDATES):
-    """For each target T: the run `accuracy.choose` picks (its Newton, grading and all),
-    timed as accuracy.sample runs it, against the cheapest run of cellmig's grid at ≤ its
+    """For each target T: the run the accuracy's choice (`app/accuracy_runs.choose`) picks (its Newton, grading and all),
+    timed as accuracy_runs.sample runs it, against the cheapest run of cellmig's grid at ≤ its
     error, once in every reported quantity (what the request bounds) and once in the edges
     alone: the grid's `candidates` cheapest at that error (it timed each once) and the
     chosen run in paired rounds (`paired`), the ratio the median of the rounds'."""
@@ -377,7 +377,7 @@ def markdown(res) -> list[str]:
         L.append(f"| {t['level']:g} | {pt.get('peer', '—')} ({f(err.get(pt.get('peer')), '{:.1e}')}) | "
               f"{f(pt.get('peer_wall'))} | {pt.get('ours', '—')} ({f(err.get(pt.get('ours')), '{:.1e}')}) | "
               f"{f(pt.get('ours_wall'))} | {f(pt.get('peer_over_ours'), '{:.3f}')} |")
-    L += ["", "The accuracy-driven runs (`accuracy.choose` at each T, run as a request runs them) against the "
+    L += ["", "The accuracy-driven runs (`accuracy_runs.choose` at each T, run as a request runs them) against the "
           "cheapest run of cellmig's grid at ≤ their error, in every reported quantity and in the edges alone "
           "(issue 12's bar: ≤ 2× in every quantity: " + ("met" if res["accuracy_driven_meets_bar"] else "not met")
           + "):", "",

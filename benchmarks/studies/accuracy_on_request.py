@@ -19,13 +19,16 @@ import time
 import numpy as np
 from mpi4py import MPI
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # benchmarks/ (studies/ is inside it)
+sys.path.insert(0, os.path.dirname(HERE))
+sys.path.insert(0, HERE)
+
+from common import write_result  # noqa: E402
 
 from cellmig import accuracy  # noqa: E402
 from cellmig.app import accuracy_runs  # noqa: E402
 from cellmig.config import load_config  # noqa: E402
 
-HERE = os.path.dirname(os.path.abspath(__file__))
 CONFIGS = os.path.join(os.path.dirname(HERE), "configs")
 QUIET = ["output.fields=false", "output.figures=false"]
 
@@ -98,9 +101,7 @@ def main():
         print(f"{r['scene']:12s} {r['target']:7.0e} {r['quantity']:18s} {r['estimated']:10.2e} {r['true']:10.2e} "
               f"{r['ratio']:6.2f} {r['cells']:5d} {r['dt']:7.2f} {r['run_seconds']:6.2f} {r['total_seconds']:6.2f}")
     print(json.dumps(summary, indent=1))
-    os.makedirs(os.path.dirname(a.out), exist_ok=True)
-    with open(a.out, "w") as fh:
-        json.dump({"quick": a.quick, "summary": summary, "rows": rows}, fh, indent=1)
+    write_result(a.out, {"quick": a.quick, "summary": summary, "rows": rows})
 
 
 if __name__ == "__main__":
