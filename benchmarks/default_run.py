@@ -67,7 +67,7 @@ def whole(cmd, cwd, env):
 HEADING = "## The default run against an independent numpy solver"
 
 
-def markdown(res) -> str:
+def markdown(res) -> list[str]:
     c, p = res["cellmig"], res["peer"]
     ch = c["chosen"]
     L = [HEADING, "",

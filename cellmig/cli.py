@@ -80,125 +80,14 @@ def cmd_run(a):
                       config=os.path.realpath(a.config) if a.config else None, auto=not a.output, given=given)
 
 
+def cmd_fit(a):
+    from cellmig.app.fit import cmd_fit as fit
+    return fit(a)
+
+
 def cmd_restart(a):
-    run = a.run_dir
-    from cellmig.core.checkpoint import find
-    ck = find(os.path.join(run, "checkpoints"))
-    cfgp = os.path.join(run, "config.resolved.yaml")
-    if ck is None or not os.path.exists(cfgp):
-        say(f"error: {run}: no checkpoint to restart from (need checkpoints/last.h5 or last.npz, and "
-            "config.resolved.yaml)", err=True)
-        return EXIT_CONFIG
-    from cellmig.app import folders
-    from cellmig.app.executor import own_comm
-    # held from here to the end: nothing else writes the folder meanwhile
-    claimed = folders.claim_or_exit(own_comm(), run, "restart", sys.argv)
-    if isinstance(claimed, int):      # said on rank 0
-        return claimed
-    try:
-        return _restart(a, run, ck, cfgp, claimed)
-    finally:
-        if claimed.lock is not None:
-            claimed.lock.release()
-
-
-def _restart(a, run, ck, cfgp, claimed):
-    from cellmig.config import ConfigError, PluginRefused, load_config
-    try:
-        cfg, _ = load_config(cfgp)
-    except PluginRefused as exc:         # a shared folder's config names a module: not imported
-        return config_error(exc)
-    except ConfigError as exc:
-        missing = _missing_plugins(run)
-        for m in missing:
-            say(f"error: {run}: cannot restart: {m}", err=True)
-        return EXIT_CONFIG if missing else config_error(exc)
-    from cellmig.core.checkpoint import CheckpointError, inspect
-    from cellmig.app.executor import own_comm
-    try:
-        record = inspect(ck, own_comm())   # a truncated or foreign file: one line, before any mesh exists
-    except CheckpointError as exc:
-        say(f"error: {exc}", err=True)
-        return EXIT_CONFIG
-    if a.until is not None:
-        from cellmig.config.units import UnitError, to_internal
-        a.until_text = f"{to_internal(a.until, 's'):g} s" if _valid_time(a.until) else a.until
-        try:
-            until = to_internal(a.until, "s")
-        except UnitError as exc:
-            say(f"error: --until: {exc}", err=True)
-            return EXIT_CONFIG
-        cfg["time"]["end"] = max(cfg["time"]["end"], until)
-    else:
-        until = cfg["time"]["end"]
-    t_ck = float(record["t"])
-    if until <= t_ck + 1e-9 * max(1.0, abs(t_ck)):
-        what = (f"restart --until {a.until_text} is not after the checkpoint at t = {t_ck:g} s" if a.until is not None
-                else f"the run already reached its end time {until:g} s (checkpoint at t = {t_ck:g} s; give --until)")
-        msg = f"{what}: nothing to run"
-        say(f"warning: {msg}", err=True)
-        if _rank() == 0:
-            _note_warning(run, msg)
-        return 0
-    from cellmig.app.runner import run_config
-    return run_config(cfg, run, a.quiet, t_end=until, restart_from=ck, claimed=claimed)
-
-
-def _missing_plugins(run) -> list[str]:
-    """The types a run used (run.json -> types) that this installation cannot provide,
-    each with the package and version that supplied it."""
-    from cellmig import registries
-    regs = {"model.reduction": registries.REDUCTIONS, "model.material": registries.MATERIALS,
-            "model.traction": registries.TRACTIONS, "model.flow_rule": registries.FLOW_RULES,
-            "model.substrate": registries.SUBSTRATES, "output.writer": registries.WRITERS,
-            "domain": registries.DOMAINS}
-    try:
-        types = json.load(open(os.path.join(run, "run.json"))).get("types") or {}
-    except (OSError, ValueError):
-        return []
-    out = []
-    for sec, o in sorted(types.items()):
-        reg = regs.get(sec)
-        if reg is None or o.get("type") in reg:
-            continue
-        if o.get("package"):
-            out.append(f"{sec} type {o['type']!r} came from the package {o['package']} {o.get('version')}, which is "
-                       f"not installed (pip install '{o['package']}=={o.get('version')}')")
-        else:
-            out.append(f"{sec} type {o['type']!r} came from the module {o.get('module')}, which is not importable "
-                       "here (put it on PYTHONPATH)")
-    return out
-
-
-def _note_warning(run, msg):
-    """Add a warning to a run folder's run.json (and its log) without changing its status;
-    called by a restart holding the folder, so a run or segment still `running` was killed."""
-    import datetime as dt
-
-    from cellmig.core.output import _atomic_write
-    from cellmig.app.folders import KILLED, mark_killed
-    p = os.path.join(run, "run.json")
-    try:
-        info = json.load(open(p))
-    except (OSError, ValueError):
-        return
-    info.setdefault("warnings", []).append(msg)
-    if isinstance(info.get("segments"), list):
-        info["segments"] = mark_killed(info["segments"])
-    if info.get("status") == "running":
-        info.update(status="killed", reason=KILLED)
-    _atomic_write(p, json.dumps(info, indent=2, default=str))
-    with open(os.path.join(run, "run.log"), "a") as fh:
-        fh.write(f"{dt.datetime.now().strftime('%H:%M:%S')} warning: {msg}\n")
-
-
-def _valid_time(text):
-    from cellmig.config.units import UnitError, to_internal
-    try:
-        to_internal(text, "s")
-        return True
-    except UnitError:
-        return False
+    from cellmig.app.restart import restart
+    return restart(a.run_dir, a.until, a.quiet)
 
 
 def _is_sweep(d):
@@ -331,9 +220,32 @@ def build_parser():
     _allow_plugin_argument(ck)
     ck.set_defaults(fn=cmd_check)
 
-    from cellmig.app.fit import add_parser as add_fit_parser
-    add_fit_parser(sub)
+    _fit_parser(sub)
     return p
+
+
+def _fit_parser(sub):
+    f = sub.add_parser("fit", help="fit model parameters to data (weighted least squares, exact gradients)")
+    f.add_argument("config")
+    f.add_argument("--data", required=True, help="CSV with t and history.csv columns (units in the header: `t [h]`)")
+    f.add_argument("--free", action="append", required=True, metavar="KEY[=LO..HI]",
+                   help="a parameter to fit, e.g. model.flow_rule.gamma or model.traction.xi=\"1 Pa..20 Pa\"")
+    f.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    f.add_argument("--allow-plugin", action="append", default=[], metavar="MODULE",
+                   help="let the config's plugins: import MODULE (not an installed cellmig plugin package)")
+    f.add_argument("-o", "--output", help="fit folder (default runs/<config>-fit; if that holds a fit already, the "
+                                          "next free runs/<config>-fit-2, -3, ...)")
+    f.add_argument("--force", action="store_true",
+                   help="replace a finished or interrupted fit in the folder (only its files are removed), or write "
+                        "beside files cellmig did not write (they are left alone)")
+    f.add_argument("--max-runs", type=int, default=40, help="at most this many model runs (default 40; per start)")
+    f.add_argument("--starts", type=int, default=1, metavar="K",
+                   help="fit from K starting points (the given start and K-1 spread over the bounds), keep the best")
+    f.add_argument("--check-gradient", action="store_true",
+                   help="compare the sensitivities at the fit with central differences of whole runs (2 runs per parameter)")
+    f.add_argument("-j", "--jobs", type=int, default=None, metavar="N",
+                   help="run the independent evaluations (starts, gradient check) on N local processes (0: one per core)")
+    f.set_defaults(fn=cmd_fit)
 
 
 # commands that never touch PETSc: they start without it (and without MPI)

@@ -117,6 +117,37 @@ def test_no_import_cycle():
     assert not found, "import cycles:\n" + "\n".join(" <-> ".join(c) for c in found)
 
 
+def string_imports(mods: dict[str, str]) -> list[str]:
+    """Imports the walk above cannot follow: importlib.import_module / __import__ of a literal
+    cellmig module name (a user's or a plugin's module, named at run time, is not one)."""
+    found = []
+    for name, path in mods.items():
+        for node in ast.walk(ast.parse(open(path).read(), path)):
+            if isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant):
+                f = node.func
+                called = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")
+                arg = node.args[0].value
+                if called in ("import_module", "__import__") and isinstance(arg, str) and arg.startswith("cellmig"):
+                    found.append(f"{name}:{node.lineno} imports {arg!r} by name")
+    return found
+
+
+def test_no_module_is_imported_by_a_name_in_a_string():
+    found = string_imports(modules())
+    assert not found, "\n".join(found)
+
+
+def test_the_layers_are_the_ones_docs_architecture_md_draws():
+    """The table of docs/architecture.md, "Layers", names the same folders in the same order."""
+    text = open(os.path.join(ROOT, "docs", "architecture.md")).read()
+    table = text.split("## Layers", 1)[1].split("\n## ", 1)[0]
+    rows = [line.split("|")[2] for line in table.splitlines() if line.startswith("| ") and "`cellmig" in line]
+    documented = [sorted(p.strip("`/ ").replace("/", ".").removesuffix(".py") for p in row.split(","))
+                  for row in rows]
+    drawn = [sorted(p for p in prefixes if p != "cellmig") for _, prefixes in LAYERS]
+    assert documented == drawn
+
+
 def test_the_checks_see_a_cycle_and_an_upward_import(tmp_path):
     """The walk counts imports inside functions and relative ones."""
     pkg = tmp_path / "cellmig"
@@ -127,6 +158,9 @@ def test_the_checks_see_a_cycle_and_an_upward_import(tmp_path):
     (pkg / "app" / "__init__.py").write_text("")
     (pkg / "core" / "a.py").write_text("def f():\n    from cellmig.app import b\n")
     (pkg / "app" / "b.py").write_text("from ..core import a\n")
+    (pkg / "app" / "c.py").write_text("import importlib\nimportlib.import_module('cellmig.core.a')\n")
+    assert string_imports(modules(str(pkg))) == ["cellmig.app.c:2 imports 'cellmig.core.a' by name"]
+    (pkg / "app" / "c.py").unlink()
     graph = imports(modules(str(pkg)))
     assert graph["cellmig.core.a"] == {"cellmig.app", "cellmig.app.b"}
     assert "cellmig.core.a" in graph["cellmig.app.b"]

@@ -125,7 +125,7 @@ def test_the_element_wise_augmentation_is_positive_and_bounds_the_assembled_one(
         M.destroy()
         return out
     J, P = assembled(vals), assembled(pvals)
-    idx = {n: solvers._field_is(lay, [n]).getIndices() for n in ("u", "p", "Pi")}
+    idx = {n: solvers.field_is(lay, [n]).getIndices() for n in ("u", "p", "Pi")}
     G = (P - J).toarray() / aug.gamma
     u = idx["u"]
     off = np.ones(G.shape, bool)
@@ -135,7 +135,7 @@ def test_the_element_wise_augmentation_is_positive_and_bounds_the_assembled_one(
     assert np.abs(D - D.T).max() <= 1e-12 * np.abs(D).max()
     assert np.linalg.eigvalsh(D).min() >= -1e-10 * np.abs(D).max()
     B = J.toarray()[np.ix_(idx["Pi"], u)]
-    Mm = solvers.pressure_mass(lay, "Pi", solvers._field_is(lay, ["Pi"]), 1.0)
+    Mm = solvers.pressure_mass(lay, "Pi", solvers.field_is(lay, ["Pi"]), 1.0)
     w = Mm.getValuesCSR()
     W = np.asarray(scipy.sparse.csr_matrix((w[2], w[1], w[0]), shape=Mm.getSize()).sum(axis=1)).ravel()
     Ga = B.T @ (B / W[:, None])

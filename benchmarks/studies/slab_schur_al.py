@@ -54,12 +54,12 @@ def dump(cells, base):
     sim.run()
     lay = sim.layout
     De = element_penalty(asm, last["vals"])
-    for obj, ext in ((sim.problem.J, ".mat"), (solvers.pressure_mass(lay, "Pi", solvers._field_is(lay, ["Pi"]), 1.0), ".mp"),
+    for obj, ext in ((sim.problem.J, ".mat"), (solvers.pressure_mass(lay, "Pi", solvers.field_is(lay, ["Pi"]), 1.0), ".mp"),
                      (De, ".de")):
         v = PETSc.Viewer().createBinary(base + ext, "w")
         obj.view(v)
         v.destroy()
-    is_u = solvers._field_is(lay, ["u"])
+    is_u = solvers.field_is(lay, ["u"])
     modes = [v.getArray().copy() for v in solvers.rigid_body_modes_on(lay, is_u)]
     nodes = {n: lay.lgmap.apply(lay.field_slices_of_local(n)[0].ravel().astype(PETSc.IntType)).reshape(-1, 3) for n in ("u", "p")}
     xg = np.zeros((lay.nglobal, 3))          # the coordinates of every unknown (serial dump)
@@ -70,7 +70,7 @@ def dump(cells, base):
             ok = g[:, k] >= 0
             xg[g[ok, k]] = xyz[ok]
     np.savez(base + ".npz", modes_u=np.array(modes), nodes_u=nodes["u"], nodes_p=nodes["p"], coords=xg,
-             **{n: solvers._field_is(lay, [n]).getIndices() for n in ("u", "p", "Pi")})
+             **{n: solvers.field_is(lay, [n]).getIndices() for n in ("u", "p", "Pi")})
     print(cells, lay.nglobal)
 
 

@@ -28,7 +28,7 @@ C_H, C_T = 0.6, 0.06
 # The a-priori time error at two steps per report interval, where C_T's cube is far off
 # (docs/accuracy.md, "The a-priori start")
 E_T_TWO_STEPS = 2e-3
-STEP_OVERHEAD_UNKNOWNS = 4400    # a step's fixed work in unknowns' worth (1D; benchmarks/step_cost.py)
+STEP_OVERHEAD_UNKNOWNS = 4400    # a step's fixed work in unknowns' worth (1D; benchmarks/studies/step_cost.py)
 SAFETY = 0.7                     # the first candidate aims at 0.7 of the target, later ones at 0.8 of it
 DEFAULT_SCENE_TARGET = 1e-3      # the accuracy of `cellmig run` without a config (docs/accuracy.md)
 

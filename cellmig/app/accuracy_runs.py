@@ -13,7 +13,7 @@ import contextlib
 import copy
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -125,7 +125,7 @@ class Companions:
         self.comm = comm
         self.worker = worker if comm.Get_size() == 1 else None
         self.runs: dict = {}
-        self.given: dict = {}           # key -> (future, weight) of a companion the worker runs
+        self.handed: dict = {}          # key -> (future, weight) of a companion the worker runs
         self.queue: list = []           # companions this process runs first while the worker computes
         self.in_worker = 0              # companions the worker ran that were used
         self.here = [0.0, 0.0]          # weight and seconds of the runs made here
@@ -139,16 +139,16 @@ class Companions:
         their weight and `busy` (what this process does first); the rest are run here."""
         if not self.usable():
             return
-        todo = [c for c in cfgs if companion_key(c) not in self.runs and companion_key(c) not in self.given]
+        todo = [c for c in cfgs if companion_key(c) not in self.runs and companion_key(c) not in self.handed]
         total = sum(weight(c) for c in todo) + busy
-        given = 0.0
-        while todo and given + 0.5 * weight(todo[-1]) < 0.5 * total:
+        handed_weight = 0.0
+        while todo and handed_weight + 0.5 * weight(todo[-1]) < 0.5 * total:
             future = self.worker.submit(sample_in_worker, todo[-1], samples)
             if future is None:          # the worker is gone: the rest are run here
                 break
             c = todo.pop()
-            self.given[companion_key(c)] = (future, weight(c))
-            given += weight(c)
+            self.handed[companion_key(c)] = (future, weight(c))
+            handed_weight += weight(c)
         self.queue = todo
 
     def fetch(self, cfgs: list, samples: int) -> None:
@@ -160,18 +160,18 @@ class Companions:
         key = companion_key(cfg)
         if key in self.runs:
             return self.runs[key]
-        if key in self.given and self.usable():
+        if key in self.handed and self.usable():
             while self.queue:          # this process's own share first (asked for earlier)
                 c = self.queue.pop(0)
                 if companion_key(c) not in self.runs:
                     self._run_here(c, samples)
             limit = self._wait_limit(key)
-            got = self.worker.result(self.given.pop(key)[0], limit)
+            got = self.worker.result(self.handed.pop(key)[0], limit)
             if got is not None:
                 self.in_worker += 1
                 self.runs[key] = got
                 return got
-        self.given.pop(key, None)
+        self.handed.pop(key, None)
         return self._run_here(cfg, samples)
 
     def _wait_limit(self, key: str) -> float | None:
@@ -180,7 +180,7 @@ class Companions:
         if self.here[0] <= 0.0:
             return None
         ahead = 0.0
-        for k, (future, w) in self.given.items():
+        for k, (future, w) in self.handed.items():
             ahead += 0.0 if future.done() else w
             if k == key:
                 break
@@ -207,7 +207,7 @@ class Companions:
     def one_thread(self):
         """One BLAS thread here while the worker computes (two processes with two BLAS
         threads each on two cores slow each other down; docs/accuracy.md)."""
-        if not self.usable() or not any(not f.done() for f, _ in self.given.values()):
+        if not self.usable() or not any(not f.done() for f, _ in self.handed.values()):
             return contextlib.nullcontext()
         try:
             from threadpoolctl import threadpool_limits
@@ -278,7 +278,6 @@ class Chosen:
     messages: list
     t_end: float
     rerun: str | None = None
-    notes: list = field(default_factory=list)
 
 
 def choose_for_run(cfg: dict, companions: Companions, given=frozenset()) -> Chosen | None:
@@ -305,13 +304,16 @@ class Speculation:
         self.messages = [f"accuracy: running the first candidate, {accuracy.described(cfg)}, while its companion "
                          "runs go on the other core; the choice is confirmed after the run"]
 
-    def confirm(self, main: dict | None = None, failed: bool = False) -> Chosen:
+    def confirm(self, main: dict | None = None, failed: bool = False, seconds: float | None = None) -> Chosen:
         """The choice, its first round from the worker's companions and `main` (the run
-        made, sampled); `rerun` set where it is another discretisation than the run's."""
-        if main is not None:
-            self.companions.timed_here(self.cfg, float(main["wall"]))
-            if not failed:
-                self.companions.runs[companion_key(self.cfg)] = main
+        made, sampled); `rerun` set where it is another discretisation than the run's.
+        `seconds`: how long the run took where it has no sample (it failed, or no estimate
+        is asked): the run's rate bounds the wait for the worker (Companions._wait_limit)."""
+        wall = float(main["wall"]) if main is not None else seconds
+        if wall:
+            self.companions.timed_here(self.cfg, wall)
+        if main is not None and not failed:
+            self.companions.runs[companion_key(self.cfg)] = main
         chosen = choose_for_run(self.user_cfg, self.companions, self.given)
         if chosen.cfg != self.cfg:
             chosen.rerun = (f"accuracy: the choice is {accuracy.described(chosen.cfg)}, not the candidate run"

@@ -72,11 +72,6 @@ class Outcome:
     interrupted: bool = False
 
 
-def in_worker() -> bool:
-    """True in a worker process of `map_points` (local or mpi4py.futures)."""
-    return _in_worker
-
-
 class Stop:
     """SIGINT/SIGTERM handling for an ensemble (see the module's doc); a context manager
     that installs it in this process (main thread only) and restores the handlers after.

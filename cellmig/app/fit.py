@@ -32,9 +32,9 @@ class Progress:
         import json
         import math
 
-        from cellmig.core.output import _atomic_write
+        from cellmig.core.output import atomic_write
         clean = lambda v: None if isinstance(v, float) and not math.isfinite(v) else v
-        _atomic_write(self.path, json.dumps(self.record, indent=2, default=clean) + "\n")
+        atomic_write(self.path, json.dumps(self.record, indent=2, default=clean) + "\n")
 
     def run(self, theta: dict, chi2, error=None):
         import math
@@ -182,8 +182,8 @@ def _fit(a, cfg, given, free, keys, obs, jobs, comm, out, progress, say) -> int:
     what = ", ".join(obs.columns) + (f"sigma_xx at {len(obs.profile_x)} positions" if len(obs.profile_x) else "")
     say(f"cellmig fit {cfg['name']!r}: {', '.join(keys)} to {obs.count} values of {what} in {a.data} -> {out}")
     from cellmig.app import executor
-    from cellmig.app.sweep import _petsc_tokens
-    petsc = _petsc_tokens()
+    from cellmig.core import options
+    petsc = options.command_line_tokens()
     if a.starts > 1:
         from cellmig.app.fit_independent import multi_start
         say(f"  {a.starts} starts, on {executor.executor_kind(jobs)}")
@@ -242,28 +242,3 @@ def _fit(a, cfg, given, free, keys, obs, jobs, comm, out, progress, say) -> int:
     for w in record["warnings"]:
         say(f"warning: {w}", err=True)
     return 0 if code == 0 else code
-
-
-def add_parser(sub):
-    f = sub.add_parser("fit", help="fit model parameters to data (weighted least squares, exact gradients)")
-    f.add_argument("config")
-    f.add_argument("--data", required=True, help="CSV with t and history.csv columns (units in the header: `t [h]`)")
-    f.add_argument("--free", action="append", required=True, metavar="KEY[=LO..HI]",
-                   help="a parameter to fit, e.g. model.flow_rule.gamma or model.traction.xi=\"1 Pa..20 Pa\"")
-    f.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    f.add_argument("--allow-plugin", action="append", default=[], metavar="MODULE",
-                   help="let the config's plugins: import MODULE (not an installed cellmig plugin package)")
-    f.add_argument("-o", "--output", help="fit folder (default runs/<config>-fit; if that holds a fit already, the "
-                                          "next free runs/<config>-fit-2, -3, ...)")
-    f.add_argument("--force", action="store_true",
-                   help="replace a finished or interrupted fit in the folder (only its files are removed), or write "
-                        "beside files cellmig did not write (they are left alone)")
-    f.add_argument("--max-runs", type=int, default=40, help="at most this many model runs (default 40; per start)")
-    f.add_argument("--starts", type=int, default=1, metavar="K",
-                   help="fit from K starting points (the given start and K-1 spread over the bounds), keep the best")
-    f.add_argument("--check-gradient", action="store_true",
-                   help="compare the sensitivities at the fit with central differences of whole runs (2 runs per parameter)")
-    f.add_argument("-j", "--jobs", type=int, default=None, metavar="N",
-                   help="run the independent evaluations (starts, gradient check) on N local processes (0: one per core)")
-    f.set_defaults(fn=cmd_fit)
-    return f

@@ -23,14 +23,6 @@ from cellmig.config.settings import settings
 from cellmig.post.provenance import versions
 
 
-def clear_outputs(path: str, old_info: dict | None = None) -> list[str]:
-    """Remove what an earlier run recorded it wrote in `path` (and the names only a run
-    writes: cellmig.app.folders), so that a new run's folder never mixes its files with stale
-    ones; nothing else in the folder is touched. Returns what was removed."""
-    from cellmig.app import folders
-    return folders.remove_written(path, old_info)
-
-
 def interactive_stdout() -> bool:
     """True only where a one-line progress display (carriage returns, ANSI erase) is safe:
     a real terminal, not 'dumb', not behind an MPI launcher."""
@@ -160,7 +152,7 @@ class RunFolder:
 
     def write(self):
         from cellmig.app import folders
-        from cellmig.core.output import _atomic_write
+        from cellmig.core.output import atomic_write
         from cellmig.core.options import viewer_files
         try:      # what this run wrote so far (its config's viewer files too): what a later run here may remove
             viewers = tuple(viewer_files(self.path))
@@ -169,7 +161,7 @@ class RunFolder:
                 self.info[folders.VIEWERS_KEY] = sorted(set(viewers) | set(self.info.get(folders.VIEWERS_KEY) or ()))
         except OSError:
             pass
-        _atomic_write(os.path.join(self.path, "run.json"), json.dumps(self.info, indent=2, default=str))
+        atomic_write(os.path.join(self.path, "run.json"), json.dumps(self.info, indent=2, default=str))
 
     def finish(self, status: str, reason: str | None = None, segment: dict | None = None, **extra):
         """Final status of this segment and of the run; counts and times are the segment's
@@ -382,7 +374,7 @@ class _Execution:
             # while the worker still runs the choice's companions
             figs = plot_run(folder.path) if settings(cfg).output.figures and self.comm.Get_rank() == 0 else []
             if speculation is not None:
-                chosen = speculation.confirm(main)
+                chosen = speculation.confirm(main, seconds=info["wall"])
                 if chosen.rerun is not None:
                     return 0              # the caller runs the choice (speculation.chosen)
                 for m in chosen.messages:
@@ -433,7 +425,7 @@ class _Execution:
         if speculation is not None and self.received is None:
             raise_on_signals(self.old)    # a signal now ends the choice: the failure stands
             try:
-                if speculation.confirm(failed=True).rerun is not None:
+                if speculation.confirm(failed=True, seconds=time.perf_counter() - self.wall0).rerun is not None:
                     return 1              # the caller runs the choice (speculation.chosen)
             except KeyboardInterrupt:
                 pass

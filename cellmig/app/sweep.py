@@ -322,8 +322,9 @@ class Sweep:
     # -- running them
     def run(self) -> int:
         from cellmig.app import executor
+        from cellmig.core import options
         with executor.Stop(on_abort=self.abort) as self.stop:
-            executor.map_points(run_point, self.tasks, jobs=self.jobs, petsc_options=_petsc_tokens(),
+            executor.map_points(run_point, self.tasks, jobs=self.jobs, petsc_options=options.command_line_tokens(),
                                 on_done=self.on_done, stop=self.stop)
         return self.report()
 
@@ -388,12 +389,6 @@ def cmd_sweep(a):
             sweep.release()
     except Ended as end:
         return end.code
-
-
-def _petsc_tokens() -> list[str]:
-    """The command line's PETSc options (for the workers' PETSc)."""
-    from cellmig.core import options
-    return options.command_line_tokens()
 
 
 def write_summary(base, keys, rows, points=None, names=None):

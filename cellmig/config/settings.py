@@ -42,11 +42,11 @@ def section(cfg: dict, name: str):
     return typed_section(name, cfg.get(name) or {})
 
 
-def typed_section(name: str, given: dict):
-    """The frozen, typed view of the values `given` for the plain section `name`."""
+def typed_section(name: str, values: dict):
+    """The frozen, typed view of `values` (a config's section `name`, whole or in part)."""
     params = SCHEMA[name]
-    values = {k: _typed_value(p, given.get(k, p.default)) for k, p in params.items()}
-    return _section_class(name)(**values)
+    typed = {k: _typed_value(p, values.get(k, p.default)) for k, p in params.items()}
+    return _section_class(name)(**typed)
 
 
 class Settings:

@@ -19,7 +19,7 @@ if TYPE_CHECKING:   # an annotation only: importing this module (the writer's re
 _VTK_CELL = {(1, 1): 3, (2, 1): 5, (3, 1): 10, (1, 2): 21, (2, 2): 22, (3, 2): 24}
 
 
-def _atomic_write(path: str, content) -> None:
+def atomic_write(path: str, content) -> None:
     """Write beside, then rename: a failed write (a full disk) leaves the old file intact.
     `content`: text, or a list of bytes written one after the other."""
     tmp = path + ".tmp"
@@ -107,7 +107,7 @@ def _write_vtu(path: str, xyz: np.ndarray, conn: np.ndarray, cell_type: int, poi
             f'      <Cells>\n{tags(n_cell + 1, n_cell + 4)}      </Cells>\n'
             '    </Piece>\n  </UnstructuredGrid>\n  <AppendedData encoding="raw">\n   _')
     tail = "\n  </AppendedData>\n</VTKFile>\n"
-    _atomic_write(path, [head.encode()] + [b for _, b in arrays] + [tail.encode()])
+    atomic_write(path, [head.encode()] + [b for _, b in arrays] + [tail.encode()])
 
 
 class VTKSeries:
@@ -188,12 +188,12 @@ class VTKSeries:
         if self.size > 1:
             name = f"{self.base}/{self.base}_{step:06d}.pvtu"
             if self.rank == 0:
-                _atomic_write(os.path.join(self.dir, name), self._pvtu(step, arrays, carrays))
+                atomic_write(os.path.join(self.dir, name), self._pvtu(step, arrays, carrays))
         else:
             name = piece
         self.entries.append((t, name))
         if self.rank == 0:
-            _atomic_write(os.path.join(self.dir, f"{self.base}.pvd"), self._pvd())
+            atomic_write(os.path.join(self.dir, f"{self.base}.pvd"), self._pvd())
         return name
 
     def _pvtu(self, step, arrays, carrays) -> str:

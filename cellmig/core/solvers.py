@@ -226,7 +226,7 @@ def field_index_sets(layout) -> dict[str, PETSc.IS]:
     return dict(zip(fnames, ises))
 
 
-def _field_is(layout, names) -> PETSc.IS:
+def field_is(layout, names) -> PETSc.IS:
     """The global indices (owned) of the given fields, sorted."""
     by = field_index_sets(layout)
     idx = np.sort(np.concatenate([by[n].getIndices() for n in names])).astype(PETSc.IntType)
@@ -317,16 +317,16 @@ def configure(ksp: PETSc.KSP, layout, saddle: bool, schur_scale: float = 1.0, pr
         return None
     comm = layout.mesh.comm
     keep = Splits()
-    is_u = _field_is(layout, ["u"])
-    is_p = _field_is(layout, ["p"])
+    is_u = field_is(layout, ["u"])
+    is_p = field_is(layout, ["p"])
     modes_u = rigid_body_modes_on(layout, is_u)
     ns = near_nullspace(modes_u, comm)
     keep.objects += [is_u, is_p, ns] + modes_u
     db = PETSc.Options()
     schur = db.getString(prefix + "pc_fieldsplit_type", "") == "schur"
     if saddle and "Pi" in names and schur and len(names) == 3:
-        is_up = _field_is(layout, ["u", "p"])
-        is_pi = _field_is(layout, ["Pi"])
+        is_up = field_is(layout, ["u", "p"])
+        is_pi = field_is(layout, ["Pi"])
         su, sp = _sub_is(is_up, is_u), _sub_is(is_up, is_p)
         su.compose("nearnullspace", ns)
         pc.setFieldSplitIS(("up", is_up), ("Pi", is_pi))
@@ -374,8 +374,8 @@ def _bind_augmented(pc, layout, prefix: str, assembler, augmentation=None) -> Sp
     others = [n for n in names if n not in (m, "u")]
     comm = layout.mesh.comm
     keep = Splits()
-    is_u, is_m = _field_is(layout, ["u"]), _field_is(layout, [m])
-    is_r = _field_is(layout, others)
+    is_u, is_m = field_is(layout, ["u"]), field_is(layout, [m])
+    is_r = field_is(layout, others)
     modes_u = rigid_body_modes_on(layout, is_u)
     ns = near_nullspace(modes_u, comm)
     Mm = pressure_mass(layout, m, is_m, 1.0)
