@@ -5,6 +5,8 @@
   model, cores) and the date.
 - `timed(fn, runs)`: the one timing rule (below, `TIMING_RULE`).
 - `run_scene`, `edge_error`, `profile_error`: a scene run in process and its errors.
+- `membrane_assembly`: our membrane residual and Jacobian assembly, timed (the suite's
+  scikit-fem comparison, run.py, and benchmarks/studies/assembly.py).
 
 cellmig is imported inside the functions that need it (a scene run, a stamp), so that a
 script may import this module before it sets up its own environment.
@@ -162,6 +164,44 @@ def run_scene(config: str, sets: list[str], comm=None, sample_every: float = HOU
            "rejected": info.get("rejected", 0)}
     sim.destroy()
     return out
+
+
+def membrane_assembly(n, repeat, comm=None, length=1.0, lock=None):
+    """Median residual and Jacobian times of the neo-Hookean membrane momentum + friction on an
+    n×n mesh of side `length`, on `comm` (default COMM_WORLD), by TIMING_RULE: a kept problem
+    assembled again, so warmup=1; the CPU lock held by rank 0 alone (lock=None; every rank
+    queueing for the one lock would deadlock at the barriers)."""
+    from mpi4py import MPI
+
+    from cellmig.core import mesh as meshes
+    from cellmig.core.fields import Field, FieldLayout
+    from cellmig.core.problem import Problem
+    from cellmig.materials.neohookean import NeoHookean
+    from cellmig.physics.reductions import Membrane
+    from cellmig.physics.terms import Friction, Momentum
+    comm = comm or MPI.COMM_WORLD
+    lock = comm.rank == 0 if lock is None else lock
+    t0 = time.perf_counter()
+    mesh = meshes.rectangle(comm, n, n, (0, 0), (length, length), diagonal="right")
+    lay = FieldLayout(mesh, [Field("u", 2, 1)])
+    red = Membrane()
+    prob = Problem(lay, [Momentum(red, NeoHookean(2.5), 6.0), Friction(red, 1.0)], quadrature_degree=2)
+    setup = time.perf_counter() - t0
+    X = prob.create_global()
+    rng = np.random.default_rng(comm.rank)
+    X.setArray(0.01 * rng.standard_normal(X.getLocalSize()))
+    Xd = X.duplicate()
+    Xd.setArray(0.01 * rng.standard_normal(X.getLocalSize()))
+    F = X.duplicate()
+
+    def together(fn):                # every rank starts and ends a run at once
+        return lambda: (comm.Barrier(), fn(), comm.Barrier())
+
+    res_s = timed(together(lambda: prob.assemble_residual(0.0, X, Xd, F)), repeat, warmup=1, lock=lock)[0]
+    jac_s = timed(together(lambda: prob.assemble_jacobian(0.0, X, Xd, 10.0, prob.J)), repeat, warmup=1,
+                  lock=lock)[0]
+    return {"dofs": int(lay.nglobal), "cells": int(mesh.global_num_cells()), "setup_s": setup,
+            "residual_s": res_s, "jacobian_s": jac_s}
 
 
 def node_extent(sim):

@@ -15,7 +15,8 @@ gives a stiff solver: an analytic Jacobian in its band structure.
     (displacements in μm, p in [-1, 1]). `fd_grid` searches (cells, rtol, atol) for the
     cheapest run at each error.
 (c) 2D: scikit-fem assembling the same membrane residual and Jacobian (neo-Hookean plane
-    stress + friction) on the same mesh, against our assembly.
+    stress + friction) on the same mesh, against our assembly (common.membrane_assembly,
+    outside this file).
 
 Only numpy at import: scipy is imported where it is used, so that the whole-process time of
 (a) is what such a script costs.
@@ -368,26 +369,20 @@ def skfem_membrane_assembly(n: int, repeat: int = 3):
         # friction: J ζ u̇·v, ∂/∂u through J (J F⁻ᵀ : ∇δu) and ∂/∂u̇ with shift 10
         return H0 * ddot(Adu, grad(v)) + J * tr * ZETA * dot(w["ud"], v) + 10.0 * J * ZETA * dot(du, v)
 
-    tr, tj = [], []
-    for _ in range(repeat):
-        t = time.perf_counter()
+    from common import timed     # the suite's timing rule (here, not at import: see above)
+
+    def residual_run():
         uw, udw = ib.interpolate(U), ib.interpolate(V)
         skfem.asm(residual, ib, u=uw, ud=udw)
-        tr.append(time.perf_counter() - t)
-        t = time.perf_counter()
+
+    def jacobian_run():
         uw, udw = ib.interpolate(U), ib.interpolate(V)
         skfem.asm(jacobian, ib, u=uw, ud=udw)
-        tj.append(time.perf_counter() - t)
-    return {"dofs": int(ib.N), "residual_s": float(np.median(tr)), "jacobian_s": float(np.median(tj))}
 
-
-def ours_membrane_assembly(n: int, repeat: int = 3):
-    """The same on cellmig (serial), through the assembly benchmark's own measurement."""
-    from mpi4py import MPI
-
-    from studies.assembly import ours   # the same assembly timing as the study (benchmarks/studies/assembly.py)
-    r = ours(n, repeat, comm=MPI.COMM_SELF, length=500.0)
-    return {"dofs": r["dofs"], "residual_s": r["residual_s"], "jacobian_s": r["jacobian_s"]}
+    # a kept basis assembled again: one warm-up call each, as ours (common.membrane_assembly)
+    res_s = timed(residual_run, repeat, warmup=1)[0]
+    jac_s = timed(jacobian_run, repeat, warmup=1)[0]
+    return {"dofs": int(ib.N), "residual_s": float(res_s), "jacobian_s": float(jac_s)}
 
 
 if __name__ == "__main__":

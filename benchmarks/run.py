@@ -31,7 +31,7 @@ import peers  # noqa: E402
 import report  # noqa: E402
 import scaling  # noqa: E402
 import workprecision  # noqa: E402
-from common import TIMING_RULE, machine_line, run_scene, write_result  # noqa: E402
+from common import TIMING_RULE, machine_line, membrane_assembly, run_scene, write_result  # noqa: E402
 
 DOC = os.path.join(os.path.dirname(HERE), "docs", "accuracy-vs-speed.md")
 
@@ -85,7 +85,10 @@ def measure_accuracy(argv):
                       "tables": res["workprecision"][0]["peer_tables"]}
     step("peer (b): scikit-fem membrane assembly")
     n = 60 if a.quick else 250
-    sk, me = peers.skfem_membrane_assembly(n), peers.ours_membrane_assembly(n)
+    from mpi4py import MPI
+    sk = peers.skfem_membrane_assembly(n)
+    me = {k: v for k, v in membrane_assembly(n, 3, comm=MPI.COMM_SELF, length=500.0).items()
+          if k in ("dofs", "residual_s", "jacobian_s")}
     res["peer_skfem"] = {"skfem": sk, "ours": me,
                          "ratio": (sk["residual_s"] + sk["jacobian_s"]) / (me["residual_s"] + me["jacobian_s"])}
     step("cost against size")

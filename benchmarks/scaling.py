@@ -11,8 +11,9 @@ Writes DIR/scaling.json (rows + summary: log–log slopes, iterations N → 16 N
 unknown, 2-rank speed-up) and DIR/scaling_solvers.png (benchmarks/run.py, which calls
 measure(mode) for the default solver, draws scaling.png). The membrane's cells keep the strip's 500 × 20 µm
 and grow in both directions (aspect ~1); the slab's grow in x, y, z (to 5.3e5 unknowns at
-[160, 8, 8], run iteratively only). With --lock every case
-holds the shared CPU lock (flock /tmp/cellmig-cpu.lock).
+[160, 8, 8], run iteratively only). Each case's run is timed by the suite's rule (common.timed:
+under the machine's CPU lock when CELLMIG_CPU_LOCK names it, held by rank 0); --lock names
+/tmp/cellmig-cpu.lock for the workers when CELLMIG_CPU_LOCK does not.
 """
 from __future__ import annotations
 
@@ -21,11 +22,14 @@ import json
 import os
 import subprocess
 import sys
-import time
 
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+from cpu_lock import release  # noqa: E402
+
 LOCK = "/tmp/cellmig-cpu.lock"
 # (scene, cells, steps, dt [s]) per mode
 SIZES = {
@@ -51,7 +55,7 @@ def worker(scene, cells, steps, dt, solver):
     PETSc.Log.begin()
     if SOLVER_ENV[solver] is not None:
         os.environ["CELLMIG_DIRECT_MAX_DOFS"] = SOLVER_ENV[solver]
-    from common import CONFIGS
+    from common import CONFIGS, timed
     from cellmig.config import load_config
     from cellmig.model.simulation import Simulation
     comm = MPI.COMM_WORLD
@@ -60,10 +64,11 @@ def worker(scene, cells, steps, dt, solver):
                                                          "output.figures=false"])
     sim = Simulation(cfg, None, comm)
     comm.Barrier()
-    t0 = time.perf_counter()
-    info = sim.run()
-    comm.Barrier()
-    wall = time.perf_counter() - t0
+    # the suite's rule (common.timed): one run (a scene run, cold on purpose: warmup 0; run
+    # again it would go on from its end time), the CPU lock held by rank 0 alone (every rank
+    # queueing for the one lock would deadlock at the barriers)
+    wall, _, (_, info, _) = timed(lambda: (comm.Barrier(), sim.run(), comm.Barrier()), runs=1,
+                                  lock=comm.rank == 0)
     ev = {e: comm.allreduce(PETSc.Log.Event(e).getPerfInfo()["time"], op=MPI.MAX) for e in EVENTS}
     mem = comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, op=MPI.SUM)
     s = sim.summary()
@@ -87,8 +92,9 @@ def _one(scene, cells, steps, dt, ranks, solver, timeout=1800, lock=False):
                PYTHONPATH=os.path.dirname(HERE) + os.pathsep + HERE)
     cmd = ([] if ranks == 1 else ["mpiexec", "-n", str(ranks)]) + [
         sys.executable, os.path.join(HERE, "scaling.py"), "--worker", scene, cells, str(steps), str(dt), solver]
-    if lock and os.path.exists(LOCK):      # never from inside a locked caller (run.py under the lead's lock)
-        cmd = ["flock", LOCK] + cmd
+    if lock:                               # --lock: the workers' timed run under LOCK (cpu_lock.held)
+        env.setdefault("CELLMIG_CPU_LOCK", LOCK)
+    release()                              # this process's hold (an earlier timed run's), for the worker to take
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
     if r.returncode != 0:
         return {"scene": scene, "cells": cells, "ranks": ranks, "solver": solver, "error": r.stderr[-800:]}
@@ -190,7 +196,7 @@ if __name__ == "__main__":
     ap.add_argument("--solvers", default="direct,iterative")
     ap.add_argument("--ranks", default="1,2")
     ap.add_argument("--out", default=os.path.join(HERE, "results"))
-    ap.add_argument("--lock", action="store_true", help=f"run each case under flock {LOCK}")
+    ap.add_argument("--lock", action="store_true", help=f"time each case under the CPU lock {LOCK} (CELLMIG_CPU_LOCK's default)")
     ap.add_argument("--rows", help="summarise these rows (JSON lines of --worker output) instead of measuring")
     a = ap.parse_args()
     if a.rows:

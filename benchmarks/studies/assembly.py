@@ -7,14 +7,16 @@ elasticity matrix, on the same 2D P1 vector mesh, in the same run.
 Ours: the neo-Hookean membrane momentum term plus friction (a nonlinear vector problem),
 residual F(U, U̇) = gather + terms + bincount + localToGlobal, Jacobian = terms + element
 matrices + setValuesCOO + assemble. Theirs: `asm(linear_elasticity, ib)` (values and the
-scipy COO → CSR conversion). Medians of `repeat` timings; dofs/s = global dofs / time.
+scipy COO → CSR conversion). Timed by the suite's rule (common.timed: medians of `repeat`
+runs after one warm-up, under the CPU lock on rank 0; ours is common.membrane_assembly, the
+suite's own, on its 500 µm square: the random state stays admissible there, and a side does
+not change an assembly's cost); dofs/s = global dofs / time.
 """
 from __future__ import annotations
 
 import argparse
 import os
 import sys
-import time
 
 import numpy as np
 from mpi4py import MPI
@@ -22,38 +24,7 @@ from mpi4py import MPI
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from common import timed, write_result  # noqa: E402
-
-
-def ours(n, repeat, comm=None, length=1.0):
-    """Median residual and Jacobian times of the membrane momentum + friction on an n×n mesh."""
-    from cellmig.core import mesh as meshes
-    from cellmig.core.fields import Field, FieldLayout
-    from cellmig.core.problem import Problem
-    from cellmig.materials.neohookean import NeoHookean
-    from cellmig.physics.reductions import Membrane
-    from cellmig.physics.terms import Friction, Momentum
-    comm = comm or MPI.COMM_WORLD
-    t0 = time.perf_counter()
-    mesh = meshes.rectangle(comm, n, n, (0, 0), (length, length), diagonal="right")
-    lay = FieldLayout(mesh, [Field("u", 2, 1)])
-    red = Membrane()
-    prob = Problem(lay, [Momentum(red, NeoHookean(2.5), 6.0), Friction(red, 1.0)], quadrature_degree=2)
-    setup = time.perf_counter() - t0
-    X = prob.create_global()
-    rng = np.random.default_rng(comm.rank)
-    X.setArray(0.01 * rng.standard_normal(X.getLocalSize()))
-    Xd = X.duplicate()
-    Xd.setArray(0.01 * rng.standard_normal(X.getLocalSize()))
-    F = X.duplicate()
-
-    def together(fn):                # every rank starts and ends a run at once
-        return lambda: (comm.Barrier(), fn(), comm.Barrier())
-
-    res_s = timed(together(lambda: prob.assemble_residual(0.0, X, Xd, F)), repeat, lock=False)[0]
-    jac_s = timed(together(lambda: prob.assemble_jacobian(0.0, X, Xd, 10.0, prob.J)), repeat, lock=False)[0]
-    return {"dofs": int(lay.nglobal), "cells": int(mesh.global_num_cells()), "setup_s": setup,
-            "residual_s": res_s, "jacobian_s": jac_s}
+from common import membrane_assembly, timed, write_result  # noqa: E402
 
 
 def skfem_elasticity(n, repeat):
@@ -62,7 +33,7 @@ def skfem_elasticity(n, repeat):
     m = skfem.MeshTri.init_tensor(np.linspace(0, 1, n + 1), np.linspace(0, 1, n + 1))
     ib = skfem.Basis(m, skfem.ElementVector(skfem.ElementTriP1()), intorder=2)
     form = linear_elasticity(*lame_parameters(1.0, 0.3))
-    matrix_s, _, K = timed(lambda: skfem.asm(form, ib), repeat)
+    matrix_s, _, K = timed(lambda: skfem.asm(form, ib), repeat, warmup=1)
     return {"dofs": int(ib.N), "cells": int(m.t.shape[1]), "matrix_s": matrix_s, "nnz": int(K.nnz)}
 
 
@@ -76,7 +47,7 @@ def main():
     n = 40 if a.quick else a.n
     comm = MPI.COMM_WORLD
     size = comm.Get_size()
-    me = ours(n, a.repeat)
+    me = membrane_assembly(n, a.repeat, length=500.0)   # the suite's square (µm): the state stays admissible
     peer = skfem_elasticity(n, a.repeat) if comm.rank == 0 else None
     if comm.rank != 0:
         return
