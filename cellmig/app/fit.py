@@ -148,7 +148,12 @@ def cmd_fit(a) -> int:
     progress = None
     try:
         progress = Progress(claim.path, head, comm.Get_rank() == 0)
-        return _fit(a, cfg, given, free, keys, obs, jobs, comm, claim.path, progress, say)
+        code = _fit(a, cfg, given, free, keys, obs, jobs, comm, claim.path, progress, say)
+        if got["sig"] is not None:
+            # the handler's exception was caught on its way out (raised inside a solver's
+            # callback it fails that call, not the fit): the fit is interrupted all the same
+            raise FitInterrupted(got["sig"])
+        return code
     except BaseException as exc:
         for sig in old:         # a second signal must not cut the record's last words
             signal.signal(sig, signal.SIG_IGN)

@@ -304,6 +304,12 @@ class TimeIntegrator:
                 ts.step()
             except (PETSc.Error, DomainError) as exc:
                 failure = self._step_error(exc, ts, t, dt)
+            stop = self.problem.callback_error
+            if isinstance(stop, KeyboardInterrupt):
+                # a signal handler's exception raised inside a callback: PETSc took it for a
+                # failed evaluation and went on (a cut step); the signal still ends the run
+                self.problem.callback_error = None
+                raise stop
             failure = self._agree(failure, t)
             if failure is not None:
                 raise StepFailure(failure)
