@@ -57,12 +57,12 @@ def _restart(run, until_text, quiet, ck, cfgp, claimed):
         return EXIT_CONFIG
     if until_text is not None:
         from cellmig.config.units import UnitError, to_internal
-        shown = f"{to_internal(until_text, 's'):g} s" if _valid_time(until_text) else until_text
         try:
             until = to_internal(until_text, "s")
         except UnitError as exc:
             say(f"error: --until: {exc}", err=True)
             return EXIT_CONFIG
+        shown = f"{until:g} s"
         cfg["time"]["end"] = max(cfg["time"]["end"], until)
     else:
         until = cfg["time"]["end"]
@@ -125,12 +125,3 @@ def _note_warning(run, msg):
     atomic_write(p, json.dumps(info, indent=2, default=str))
     with open(os.path.join(run, "run.log"), "a") as fh:
         fh.write(f"{dt.datetime.now().strftime('%H:%M:%S')} warning: {msg}\n")
-
-
-def _valid_time(text):
-    from cellmig.config.units import UnitError, to_internal
-    try:
-        to_internal(text, "s")
-        return True
-    except UnitError:
-        return False
